@@ -1,0 +1,20 @@
+# Source this file (bash or zsh) for a shell with the delfly-ssl workspace on its paths:
+#   source env.sh
+# It activates .venv (the ROS 2 Jazzy prefix made by tools/setup), overlays install/, picks
+# Fast DDS and puts the project's `delfly` command on PATH.
+if [ -n "${BASH_SOURCE[0]:-}" ]; then _delfly_env="${BASH_SOURCE[0]}"; else _delfly_env="$0"; fi
+DELFLY_REPO=$(cd "$(dirname "$_delfly_env")" && pwd)
+export DELFLY_REPO
+unset _delfly_env
+if [ ! -x "$DELFLY_REPO/.venv/bin/python" ] || [ ! -f "$DELFLY_REPO/install/local_setup.bash" ]; then
+  echo "env.sh: the workspace is not set up yet; run $DELFLY_REPO/tools/setup first" >&2
+  return 1 2>/dev/null || exit 1
+fi
+# shellcheck disable=SC1091
+. "$DELFLY_REPO/.venv/bin/activate"
+export AMENT_PREFIX_PATH="$DELFLY_REPO/.venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
+export CMAKE_PREFIX_PATH="$DELFLY_REPO/.venv${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}"
+# shellcheck disable=SC1091
+. "$DELFLY_REPO/install/local_setup.bash"
+export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
+case ":$PATH:" in *":$DELFLY_REPO/tools/bin:"*) ;; *) export PATH="$DELFLY_REPO/tools/bin:$PATH" ;; esac

@@ -1,0 +1,34 @@
+"""ament_python build of delfly_ssl_learner: modules, executables in lib/delfly_ssl_learner, config in share/."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'delfly_ssl_learner'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+        (f'share/{PACKAGE}', ['package.xml']),
+        (f'share/{PACKAGE}/config', glob('config/*.yaml') + glob('config/*.textons')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=False,
+    maintainer='delfly-ssl developers',
+    maintainer_email='dev@delfly-ssl.invalid',
+    description=open('package.xml').read().split('<description>')[1].split('</description>')[0],
+    license='MIT',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'histogram_node = delfly_ssl_learner.histogram_node:main',
+            'proximity_node = delfly_ssl_learner.proximity_node:main',
+            'learner_node = delfly_ssl_learner.learner_node:main',
+            'avoidance_node = delfly_ssl_learner.avoidance_node:main',
+            'learn_textons = delfly_ssl_learner.core.textons:main',
+        ],
+    },
+)

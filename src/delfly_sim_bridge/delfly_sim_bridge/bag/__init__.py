@@ -1,0 +1,14 @@
+"""rosbag2 MCAP reading, writing and replay planning (no rclpy)."""
+
+from delfly_sim_bridge.bag.reader import BagMessage, BagReader, BagReadError
+from delfly_sim_bridge.bag.typestore import make_typestore
+from delfly_sim_bridge.bag.writer import BagWriteError, BagWriter
+
+__all__ = [
+    'BagMessage',
+    'BagReadError',
+    'BagReader',
+    'BagWriteError',
+    'BagWriter',
+    'make_typestore',
+]

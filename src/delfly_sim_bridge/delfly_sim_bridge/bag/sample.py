@@ -1,0 +1,176 @@
+"""Generate a simulated flight log (rosbag2 MCAP) without rclpy, deterministic for a seed.
+
+    python -m delfly_sim_bridge.bag.sample --output bags/sim_flight_60s --duration 60 --seed 1
+
+writes camera/image_raw (rgb8), proximity, odom, ground_truth/range and ground_truth/odom
+at the simulator's frame rate, stamped in sim time starting at --start-time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+import numpy as np
+from rosbags.typesys.store import Typestore
+
+from delfly_sim_bridge.bag.typestore import make_typestore
+from delfly_sim_bridge.bag.writer import BagWriteError, BagWriter
+from delfly_sim_bridge.sim import SimConfig, SimConfigError, SimFrame, Simulator
+
+TOPICS = {
+    '/camera/image_raw': 'sensor_msgs/msg/Image',
+    '/proximity': 'sensor_msgs/msg/Range',
+    '/odom': 'nav_msgs/msg/Odometry',
+    '/ground_truth/range': 'sensor_msgs/msg/Range',
+    '/ground_truth/odom': 'nav_msgs/msg/Odometry',
+}
+INFRARED = 1
+
+
+def frame_messages(
+    frame: SimFrame, config: SimConfig, store: Typestore, stamp_offset_ns: int = 0
+) -> list[tuple[str, object]]:
+    """rosbags messages for one simulator frame, keyed by (absolute) topic name."""
+    t = store.types
+    stamp_ns = stamp_offset_ns + round(frame.stamp * 1e9)
+    stamp = t['builtin_interfaces/msg/Time'](sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)
+
+    def header(frame_id: str) -> object:
+        return t['std_msgs/msg/Header'](stamp=stamp, frame_id=frame_id)
+
+    def range_msg(frame_id: str, value: float, min_r: float, max_r: float) -> object:
+        return t['sensor_msgs/msg/Range'](
+            header=header(frame_id),
+            radiation_type=INFRARED,
+            field_of_view=math.radians(config.proximity_fov_deg),
+            min_range=min_r,
+            max_range=max_r,
+            range=value,
+            variance=config.proximity_noise_std**2,
+        )
+
+    def odom_msg(parent: str) -> object:
+        half = 0.5 * frame.yaw
+        pose = t['geometry_msgs/msg/Pose'](
+            position=t['geometry_msgs/msg/Point'](x=frame.x, y=frame.y, z=frame.z),
+            orientation=t['geometry_msgs/msg/Quaternion'](
+                x=0.0, y=0.0, z=math.sin(half), w=math.cos(half)
+            ),
+        )
+        vec = t['geometry_msgs/msg/Vector3']
+        twist = t['geometry_msgs/msg/Twist'](
+            linear=vec(x=frame.forward_speed, y=0.0, z=0.0),
+            angular=vec(x=0.0, y=0.0, z=frame.yaw_rate),
+        )
+        zeros = np.zeros(36, dtype=np.float64)
+        return t['nav_msgs/msg/Odometry'](
+            header=header(parent),
+            child_frame_id='base_link',
+            pose=t['geometry_msgs/msg/PoseWithCovariance'](pose=pose, covariance=zeros),
+            twist=t['geometry_msgs/msg/TwistWithCovariance'](twist=twist, covariance=zeros),
+        )
+
+    image = frame.image
+    messages: list[tuple[str, object]] = []
+    if image is not None:
+        h, w = image.shape[:2]
+        messages.append(
+            (
+                '/camera/image_raw',
+                t['sensor_msgs/msg/Image'](
+                    header=header('camera'),
+                    height=h,
+                    width=w,
+                    encoding='rgb8',
+                    is_bigendian=0,
+                    step=w * 3,
+                    data=np.ascontiguousarray(image).reshape(-1),
+                ),
+            )
+        )
+    messages.append(
+        (
+            '/proximity',
+            range_msg(
+                'proximity',
+                frame.proximity_range,
+                config.proximity_min_range,
+                config.proximity_max_range,
+            ),
+        )
+    )
+    messages.append(('/odom', odom_msg('odom')))
+    messages.append(
+        ('/ground_truth/range', range_msg('base_link', frame.ground_truth_range, 0.0, 100.0))
+    )
+    messages.append(('/ground_truth/odom', odom_msg('map')))
+    return messages
+
+
+def write_flight(
+    output: str,
+    duration: float,
+    seed: int,
+    config: SimConfig | None = None,
+    start_time_ns: int = 0,
+    compression: str = 'zstd',
+) -> int:
+    """Fly the autopilot for `duration` sim seconds into a new bag; returns frame count."""
+    config = config or SimConfig()
+    sim = Simulator(config, seed)
+    store = make_typestore()
+    frames = round(duration * config.frame_rate)
+    with BagWriter(output, store, compression=compression) as writer:
+        for topic, typename in TOPICS.items():
+            writer.add_topic(topic, typename)
+        for _ in range(frames):
+            frame = sim.step()
+            stamp_ns = start_time_ns + round(frame.stamp * 1e9)
+            for topic, message in frame_messages(frame, config, store, start_time_ns):
+                writer.write_message(topic, stamp_ns, message)
+    return frames
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: regenerate the sample bag or longer flights, deterministically."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--output', required=True, help='new bag directory')
+    parser.add_argument('--duration', type=float, default=60.0, help='sim seconds')
+    parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument('--room-width', type=float, default=4.0)
+    parser.add_argument('--room-depth', type=float, default=4.0)
+    parser.add_argument('--altitude-std', type=float, default=0.0)
+    parser.add_argument('--heading-noise-std', type=float, default=0.0)
+    parser.add_argument('--vibration-std-deg', type=float, default=0.0)
+    parser.add_argument('--image-noise-std', type=float, default=0.0)
+    parser.add_argument('--start-time', type=float, default=0.0, help='stamp of t=0, s')
+    parser.add_argument('--compression', default='zstd', choices=['zstd', 'lz4', 'none'])
+    args = parser.parse_args(argv)
+    try:
+        config = SimConfig(
+            room_width=args.room_width,
+            room_depth=args.room_depth,
+            altitude_std=args.altitude_std,
+            heading_noise_std=args.heading_noise_std,
+            vibration_std_deg=args.vibration_std_deg,
+            image_noise_std=args.image_noise_std,
+        )
+        frames = write_flight(
+            args.output,
+            args.duration,
+            args.seed,
+            config,
+            round(args.start_time * 1e9),
+            args.compression,
+        )
+    except (SimConfigError, BagWriteError) as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    print(f'wrote {frames} frames to {args.output}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,194 @@
+"""rosbag2 MCAP directory writer (metadata.yaml + <name>.mcap, profile ros2, ros2msg, cdr).
+
+Crash safety: chunks are compressed (zstd by default) and flushed to disk as soon as
+they are complete, and metadata.yaml is written when the bag opens and whenever a topic is
+added, so a recording killed with SIGKILL leaves a bag that `BagReader` reads up to its
+last complete chunk (only the summary section is missing). `close()` writes the summary
+and the final metadata.yaml with message counts (atomically, temp file + rename).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import yaml
+from mcap.writer import CompressionType, Writer
+from rosbags.rosbag2.metadata import dump_qos_v9
+from rosbags.typesys.store import Typestore
+
+from delfly_sim_bridge.bag.typestore import make_typestore
+
+DEFAULT_CHUNK_SIZE = 256 * 1024
+
+
+class BagWriteError(RuntimeError):
+    """The bag cannot be created or a message cannot be written."""
+
+
+class BagWriter:
+    """Write serialized (CDR) or rosbags messages to a new rosbag2 MCAP directory."""
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        typestore: Typestore | None = None,
+        compression: str = 'zstd',
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+    ) -> None:
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagWriteError(f'{self.path} already exists; refusing to overwrite a bag')
+        try:
+            comp = {
+                'zstd': CompressionType.ZSTD,
+                'lz4': CompressionType.LZ4,
+                'none': CompressionType.NONE,
+            }[compression]
+        except KeyError as exc:
+            raise BagWriteError(
+                f'compression must be zstd, lz4 or none, not {compression!r}'
+            ) from exc
+        self.compression = compression
+        self.typestore = typestore or make_typestore()
+        try:
+            self.path.mkdir(parents=True)
+        except OSError as exc:
+            raise BagWriteError(f'cannot create {self.path}: {exc}') from exc
+        self.mcap_name = f'{self.path.name}.mcap'
+        self._file = (self.path / self.mcap_name).open('wb')
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
+        self._writer.start(profile='ros2', library='delfly_sim_bridge')
+        self._channels: dict[str, int] = {}
+        self._types: dict[str, str] = {}
+        self._schemas: dict[str, int] = {}
+        self._counts: dict[str, int] = {}
+        self._start_ns: int | None = None
+        self._end_ns = 0
+        self._flushed_at = 0
+        self._closed = False
+        self._write_metadata()
+
+    @property
+    def topics(self) -> dict[str, str]:
+        """Topic name to message type (ROS 2 form 'pkg/msg/Name')."""
+        return dict(self._types)
+
+    def add_topic(self, topic: str, typename: str) -> None:
+        """Declare a topic; the schema comes from the typestore (custom types included)."""
+        if self._closed:
+            raise BagWriteError('bag is closed')
+        if topic in self._types:
+            if self._types[topic] != typename:
+                raise BagWriteError(f'{topic} already has type {self._types[topic]}')
+            return
+        if typename not in self._schemas:
+            try:
+                msgdef, _ = self.typestore.generate_msgdef(typename, ros_version=2)
+            except (KeyError, ValueError) as exc:
+                raise BagWriteError(f'unknown message type {typename!r}') from exc
+            self._schemas[typename] = self._writer.register_schema(
+                name=typename, encoding='ros2msg', data=msgdef.encode()
+            )
+        self._channels[topic] = self._writer.register_channel(
+            topic=topic, message_encoding='cdr', schema_id=self._schemas[typename]
+        )
+        self._types[topic] = typename
+        self._counts[topic] = 0
+        self._write_metadata()
+
+    def write(self, topic: str, log_time_ns: int, data: bytes | memoryview) -> None:
+        """Append one serialized CDR message received at log_time_ns."""
+        if self._closed:
+            raise BagWriteError('bag is closed')
+        channel = self._channels.get(topic)
+        if channel is None:
+            raise BagWriteError(f'topic {topic!r} was not added')
+        stamp = int(log_time_ns)
+        if stamp < 0:
+            raise BagWriteError(f'negative log time {stamp}')
+        sequence = self._counts[topic]
+        self._writer.add_message(
+            channel_id=channel,
+            log_time=stamp,
+            data=bytes(data),
+            publish_time=stamp,
+            sequence=sequence,
+        )
+        self._counts[topic] = sequence + 1
+        self._start_ns = stamp if self._start_ns is None else min(self._start_ns, stamp)
+        self._end_ns = max(self._end_ns, stamp)
+        position = self._file.tell()
+        if position != self._flushed_at:  # a chunk was just written: put it on disk
+            self._file.flush()
+            self._flushed_at = position
+
+    def write_message(self, topic: str, log_time_ns: int, message: object) -> None:
+        """Serialize a rosbags message object of the topic's type and append it."""
+        data = self.typestore.serialize_cdr(message, self._types[topic])
+        self.write(topic, log_time_ns, data)
+
+    def _metadata(self) -> dict:
+        start = self._start_ns or 0
+        duration = max(0, self._end_ns - start)
+        count = sum(self._counts.values())
+        return {
+            'rosbag2_bagfile_information': {
+                'version': 9,
+                'storage_identifier': 'mcap',
+                'relative_file_paths': [self.mcap_name],
+                'duration': {'nanoseconds': duration},
+                'starting_time': {'nanoseconds_since_epoch': start},
+                'message_count': count,
+                'topics_with_message_count': [
+                    {
+                        'topic_metadata': {
+                            'name': topic,
+                            'type': typename,
+                            'serialization_format': 'cdr',
+                            'offered_qos_profiles': dump_qos_v9([]),
+                            'type_description_hash': self.typestore.hash_rihs01(typename),
+                        },
+                        'message_count': self._counts[topic],
+                    }
+                    for topic, typename in self._types.items()
+                ],
+                'compression_format': '',
+                'compression_mode': '',
+                'files': [
+                    {
+                        'path': self.mcap_name,
+                        'starting_time': {'nanoseconds_since_epoch': start},
+                        'duration': {'nanoseconds': duration},
+                        'message_count': count,
+                    }
+                ],
+                'custom_data': None,
+                'ros_distro': 'jazzy',
+            }
+        }
+
+    def _write_metadata(self) -> None:
+        target = self.path / 'metadata.yaml'
+        temp = self.path / 'metadata.yaml.tmp'
+        with temp.open('w') as stream:
+            yaml.safe_dump(self._metadata(), stream, sort_keys=False)
+            stream.flush()
+            os.fsync(stream.fileno())
+        temp.replace(target)
+
+    def close(self) -> None:
+        """Finish the MCAP summary and write the final metadata.yaml."""
+        if self._closed:
+            return
+        self._closed = True
+        self._writer.finish()
+        self._file.flush()
+        self._file.close()
+        self._write_metadata()
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,227 @@
+"""Vehicle kinematics, sensors, disturbances and the data-collection autopilot.
+
+`Simulator(config, seed).step(dt, command)` advances time and returns a `SimFrame`.
+
+Order inside one step (so that the learner sees the reading that caused a turn):
+  1. autopilot only: if the previous frame's proximity reading was <= the trigger range,
+     turn instantly to a new random heading that has at least `autopilot_min_clearance`
+     of free space ahead (the paper's "heading changed instantly with a random offset
+     such that it continues flying within the test room"); the frame gets
+     `heading_changed=True`;
+  2. move: forward speed and yaw rate (command, or the autopilot's constant speed),
+     plus heading noise; altitude follows an Ornstein-Uhlenbeck deviation;
+  3. contact: the vehicle never passes a wall. If a move would bring it closer than
+     `collision_radius` to a wall along its flight direction, it stops at that distance
+     (forward speed of the frame becomes the distance actually travelled / dt) and a
+     collision is counted once per contact (again only after it has left contact);
+  4. sense: ground-truth range along the flight direction, proximity (REP-117: +inf
+     beyond max range, -inf below min range), camera image (with vibration jitter and
+     image noise).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from delfly_sim_bridge.sim.config import SimConfig
+from delfly_sim_bridge.sim.render import RoomRenderer, ray_box_hit
+
+AUTOPILOT_HEADING_TRIES = 200
+YAW_RATE_TURNING = 1e-3  # rad/s: commanded rates above this mark the frame heading_changed
+
+
+class SimError(ValueError):
+    """A step was requested with an invalid time step or command."""
+
+
+@dataclass(frozen=True)
+class SimFrame:
+    """Everything the simulator knows at one instant (sim time `stamp`, seconds)."""
+
+    stamp: float
+    image: np.ndarray | None  # HxWx3 uint8 RGB, None when rendering was skipped
+    proximity_range: float  # m, REP-117 (+inf: nothing within max range)
+    ground_truth_range: float  # m, true distance to the wall along the flight direction
+    x: float
+    y: float
+    z: float  # camera height above the floor, m
+    yaw: float  # flight direction, rad, wrapped to (-pi, pi]
+    camera_yaw: float  # yaw of the camera axis including offset and jitter
+    forward_speed: float  # m/s actually flown during the last step
+    yaw_rate: float  # rad/s actually turned during the last step (noise included)
+    heading_changed: bool  # autopilot turn, or a commanded yaw rate, in the last step
+    collisions: int  # wall contacts so far
+    in_contact: bool  # the vehicle is stopped at a wall
+    autopilot: bool  # the last step was flown by the autopilot
+
+
+def wrap_angle(angle: float) -> float:
+    """Wrap to (-pi, pi]."""
+    wrapped = math.atan2(math.sin(angle), math.cos(angle))
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+class Simulator:
+    """Deterministic for a given (config, seed): same steps, same frames, bit for bit."""
+
+    def __init__(
+        self,
+        config: SimConfig | None = None,
+        seed: int = 0,
+        textures: dict[str, np.ndarray] | None = None,
+    ) -> None:
+        self.config = config or SimConfig()
+        self.config.validate()
+        self.seed = int(seed)
+        streams = np.random.SeedSequence(self.seed).spawn(4)
+        # Separate streams: switching a disturbance on does not change the autopilot's turns.
+        self._rng_autopilot = np.random.default_rng(streams[0])
+        self._rng_motion = np.random.default_rng(streams[1])
+        self._rng_vibration = np.random.default_rng(streams[2])
+        self._rng_image = np.random.default_rng(streams[3])
+        self.renderer = RoomRenderer(self.config, textures)
+        self.x, self.y = self.config.start_position()
+        self.yaw = wrap_angle(self.config.start_yaw)
+        self.altitude_deviation = 0.0
+        self.time = 0.0
+        self.collisions = 0
+        self.in_contact = False
+        self.heading_changes = 0
+        self._last_proximity = math.inf
+
+    @property
+    def z(self) -> float:
+        """Camera height, kept at least 5 cm inside floor and ceiling."""
+        cfg = self.config
+        return float(
+            np.clip(cfg.camera_height + self.altitude_deviation, 0.05, cfg.room_height - 0.05)
+        )
+
+    def forward_distance(self, yaw: float | None = None) -> float:
+        """True horizontal distance to the wall along `yaw` (default: flight direction)."""
+        heading = self.yaw if yaw is None else yaw
+        cfg = self.config
+        _, dist = ray_box_hit(
+            (self.x, self.y, self.z),
+            (math.cos(heading), math.sin(heading), 0.0),
+            (cfg.room_width, cfg.room_depth, cfg.room_height),
+        )
+        return dist
+
+    def _autopilot_new_heading(self) -> float:
+        """A random heading with enough free space ahead; the freest sampled one otherwise."""
+        cfg = self.config
+        best_yaw, best_clearance = self.yaw, -1.0
+        for _ in range(AUTOPILOT_HEADING_TRIES):
+            candidate = float(self._rng_autopilot.uniform(-math.pi, math.pi))
+            clearance = self.forward_distance(candidate)
+            if clearance >= cfg.autopilot_min_clearance:
+                return candidate
+            if clearance > best_clearance:
+                best_yaw, best_clearance = candidate, clearance
+        return best_yaw
+
+    def _proximity(self, true_range: float) -> float:
+        cfg = self.config
+        reading = true_range
+        if cfg.proximity_noise_std > 0:
+            reading += float(self._rng_motion.normal(0.0, cfg.proximity_noise_std))
+        if reading > cfg.proximity_max_range:
+            return math.inf
+        if reading < cfg.proximity_min_range:
+            return -math.inf
+        return reading
+
+    def step(
+        self,
+        dt: float | None = None,
+        command: tuple[float, float] | None = None,
+        render: bool = True,
+    ) -> SimFrame:
+        """Advance by dt seconds (default 1/frame_rate) and return the new frame.
+
+        command: (forward speed m/s, yaw rate rad/s, left positive), clamped to
+        [0, max_speed] and +-max_yaw_rate; None lets the autopilot fly.
+        """
+        cfg = self.config
+        if dt is None:
+            dt = 1.0 / cfg.frame_rate
+        if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
+            raise SimError(f'dt must be a finite number > 0, got {dt!r}')
+        heading_changed = False
+        if command is None:
+            speed, yaw_rate = cfg.speed, 0.0
+            if self._last_proximity <= cfg.autopilot_trigger_range:
+                self.yaw = wrap_angle(self._autopilot_new_heading())
+                heading_changed = True
+        else:
+            try:
+                speed, yaw_rate = (float(command[0]), float(command[1]))
+            except (TypeError, ValueError, IndexError) as exc:
+                raise SimError(f'command must be (speed, yaw_rate), got {command!r}') from exc
+            if not (math.isfinite(speed) and math.isfinite(yaw_rate)):
+                raise SimError(f'command must be finite, got {command!r}')
+            speed = min(max(speed, 0.0), cfg.max_speed)
+            yaw_rate = min(max(yaw_rate, -cfg.max_yaw_rate), cfg.max_yaw_rate)
+            heading_changed = abs(yaw_rate) > YAW_RATE_TURNING
+        yaw_before = self.yaw
+        turn = yaw_rate * dt
+        if cfg.heading_noise_std > 0:
+            turn += float(self._rng_motion.normal(0.0, cfg.heading_noise_std * math.sqrt(dt)))
+        self.yaw = wrap_angle(self.yaw + turn)
+        if cfg.altitude_std > 0:
+            decay = math.exp(-dt / cfg.altitude_tau)
+            kick = cfg.altitude_std * math.sqrt(1.0 - decay * decay)
+            self.altitude_deviation = decay * self.altitude_deviation + kick * float(
+                self._rng_motion.normal()
+            )
+        travel = speed * dt
+        clearance = self.forward_distance() - cfg.collision_radius
+        contact = travel > 0 and travel >= clearance
+        if contact:
+            travel = max(clearance, 0.0)
+            if not self.in_contact:
+                self.collisions += 1
+        self.in_contact = contact
+        self.x += travel * math.cos(self.yaw)
+        self.y += travel * math.sin(self.yaw)
+        self.time += dt
+        if heading_changed:
+            self.heading_changes += 1
+        true_range = self.forward_distance()
+        proximity = self._proximity(true_range)
+        self._last_proximity = proximity
+        camera_yaw = self.yaw + math.radians(cfg.camera_yaw_offset_deg)
+        image = None
+        if cfg.vibration_std_deg > 0:
+            jitter = np.radians(self._rng_vibration.normal(0.0, cfg.vibration_std_deg, 3))
+        else:
+            jitter = np.zeros(3)
+        camera_yaw += float(jitter[2])
+        if render:
+            image = self.renderer.render(
+                self.x, self.y, self.z, camera_yaw, float(jitter[1]), float(jitter[0])
+            )
+            if cfg.image_noise_std > 0:
+                noise = self._rng_image.normal(0.0, cfg.image_noise_std, image.shape)
+                image = np.clip(image + noise, 0, 255).astype(np.uint8)
+        return SimFrame(
+            stamp=self.time,
+            image=image,
+            proximity_range=proximity,
+            ground_truth_range=true_range,
+            x=self.x,
+            y=self.y,
+            z=self.z,
+            yaw=self.yaw,
+            camera_yaw=wrap_angle(camera_yaw),
+            forward_speed=travel / dt,
+            yaw_rate=wrap_angle(self.yaw - yaw_before) / dt,
+            heading_changed=heading_changed,
+            collisions=self.collisions,
+            in_contact=self.in_contact,
+            autopilot=command is None,
+        )

@@ -1,0 +1,1 @@
+"""delfly_hw_bridge: MAVLink bridge to the DelFly autopilot and camera board, and its emulator."""

@@ -1,0 +1,223 @@
+"""Byte stream → validated MAVLink frames, with resynchronisation and counters.
+
+pymavlink's own parser trusts a frame's length byte: when the CRC fails it drops the whole
+claimed length, so a garbage byte that looks like a start marker can swallow the valid frames
+behind it. This framer checks the CRC (with the message's CRC_EXTRA) before it consumes a
+frame and, on failure, skips one byte only and searches again, so valid frames survive.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, fields
+
+from .dialect import (
+    HEADER_LEN_V1,
+    HEADER_LEN_V2,
+    IFLAG_SIGNED,
+    MESSAGE_TYPES,
+    PROTOCOL_MARKER_V1,
+    PROTOCOL_MARKER_V2,
+    SIGNATURE_LEN,
+    MAVError,
+    MAVLink,
+    MAVLinkMessage,
+    new_codec,
+    x25crc,
+)
+from .signing import SignatureVerifier, signing_timestamp_now
+
+_START = re.compile(b'[\xfd\xfe]')
+# A partial frame can never be longer than this; anything beyond is stale garbage.
+_MAX_FRAME = HEADER_LEN_V2 + 255 + 2 + SIGNATURE_LEN
+
+
+@dataclass
+class FrameCounters:
+    """What the framer saw; every rejected byte or frame lands in exactly one counter."""
+
+    bytes_received: int = 0
+    frames_ok: int = 0
+    garbage_bytes: int = 0
+    bad_crc: int = 0
+    bad_header: int = 0
+    unknown_messages: int = 0
+    decode_errors: int = 0
+    unsigned_refused: int = 0
+    bad_signature_refused: int = 0
+    replay_refused: int = 0
+    dropped_messages: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """Plain mapping for diagnostics."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One decoded inbound message with the header facts the link needs."""
+
+    message: MAVLinkMessage
+    system_id: int
+    component_id: int
+    sequence: int
+    signed: bool
+
+
+class FrameParser:
+    """Feeds bytes in, yields decoded messages; never raises on bad input."""
+
+    def __init__(self, verifier: SignatureVerifier | None = None) -> None:
+        self.counters = FrameCounters()
+        self._buffer = bytearray()
+        self._verifier = verifier
+        self._codec = new_codec(0, 0)
+        self._last_sequence: dict[tuple[int, int], int] = {}
+
+    def feed(self, data: bytes) -> list[Frame]:
+        """Append received bytes and return every complete valid frame, in order."""
+        self.counters.bytes_received += len(data)
+        self._buffer += data
+        out: list[Frame] = []
+        buf = self._buffer
+        pos = 0
+        while True:
+            match = _START.search(buf, pos)
+            if match is None:
+                self.counters.garbage_bytes += len(buf) - pos
+                pos = len(buf)
+                break
+            start = match.start()
+            self.counters.garbage_bytes += start - pos
+            pos = start
+            status, length = self._frame_at(buf, pos)
+            if status == 'incomplete':
+                break
+            if status == 'bad':
+                self.counters.garbage_bytes += 1
+                pos += 1
+                continue
+            frame_bytes = bytes(buf[pos : pos + length])
+            pos += length
+            frame = self._decode(frame_bytes)
+            if frame is not None:
+                out.append(frame)
+        del buf[:pos]
+        if len(buf) > _MAX_FRAME:
+            # Cannot happen with a consistent length check; kept so memory stays bounded.
+            self.counters.garbage_bytes += len(buf)
+            buf.clear()
+        return out
+
+    def _frame_at(self, buf: bytearray, pos: int) -> tuple[str, int]:
+        """Classify the candidate frame at pos: ('ok', length), ('incomplete', 0) or ('bad', 0)."""
+        available = len(buf) - pos
+        magic = buf[pos]
+        header_len = HEADER_LEN_V2 if magic == PROTOCOL_MARKER_V2 else HEADER_LEN_V1
+        if available < header_len:
+            return 'incomplete', 0
+        payload_len = buf[pos + 1]
+        if magic == PROTOCOL_MARKER_V2:
+            incompat = buf[pos + 2]
+            if incompat & ~IFLAG_SIGNED:
+                self.counters.bad_header += 1
+                return 'bad', 0
+            msg_id = buf[pos + 7] | (buf[pos + 8] << 8) | (buf[pos + 9] << 16)
+            signed = bool(incompat & IFLAG_SIGNED)
+        else:
+            msg_id = buf[pos + 5]
+            signed = False
+        length = header_len + payload_len + 2 + (SIGNATURE_LEN if signed else 0)
+        if available < length:
+            return 'incomplete', 0
+        message_type = MESSAGE_TYPES.get(msg_id)
+        if message_type is None:
+            # No CRC_EXTRA, so the CRC cannot be checked: trust the boundary only when another
+            # frame (or the end of the data) follows it, otherwise treat the marker as garbage.
+            after = pos + length
+            if after == len(buf) or buf[after] in (PROTOCOL_MARKER_V1, PROTOCOL_MARKER_V2):
+                self.counters.unknown_messages += 1
+                return 'ok', length
+            return 'bad', 0
+        crc_end = pos + header_len + payload_len
+        crc = x25crc(bytes(buf[pos + 1 : crc_end]) + bytes([message_type.crc_extra])).crc
+        received = buf[crc_end] | (buf[crc_end + 1] << 8)
+        if crc != received:
+            self.counters.bad_crc += 1
+            return 'bad', 0
+        return 'ok', length
+
+    def _decode(self, frame: bytes) -> Frame | None:
+        """Check signing and sequence, then let pymavlink unpack the payload."""
+        magic = frame[0]
+        if magic == PROTOCOL_MARKER_V2:
+            signed = bool(frame[2] & IFLAG_SIGNED)
+            sequence, system_id, component_id = frame[4], frame[5], frame[6]
+            msg_id = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+        else:
+            signed = False
+            sequence, system_id, component_id, msg_id = frame[2], frame[3], frame[4], frame[5]
+        if msg_id not in MESSAGE_TYPES:
+            return None
+        if self._verifier is not None:
+            if not signed:
+                self.counters.unsigned_refused += 1
+                return None
+            reason = self._verifier.verify(frame, system_id, component_id)
+            if reason == 'replay' or reason == 'stale':
+                self.counters.replay_refused += 1
+                return None
+            if reason is not None:
+                self.counters.bad_signature_refused += 1
+                return None
+        try:
+            message = self._codec.decode(bytearray(frame))
+        except MAVError:
+            self.counters.decode_errors += 1
+            return None
+        self._count_gap(system_id, component_id, sequence)
+        self.counters.frames_ok += 1
+        return Frame(message, system_id, component_id, sequence, signed)
+
+    def _count_gap(self, system_id: int, component_id: int, sequence: int) -> None:
+        """Sequence numbers run per sender; a jump means frames were lost on the way."""
+        key = (system_id, component_id)
+        last = self._last_sequence.get(key)
+        if last is not None:
+            gap = (sequence - last - 1) % 256
+            # A gap near 255 is a duplicate or reordering, not 255 losses.
+            if gap < 128:
+                self.counters.dropped_messages += gap
+        self._last_sequence[key] = sequence
+
+
+class FrameEncoder:
+    """Packs outbound messages with our ids; signs them when a key is configured."""
+
+    def __init__(
+        self,
+        system_id: int,
+        component_id: int,
+        key: bytes | None = None,
+        link_id: int = 0,
+        timestamp: int | None = None,
+    ) -> None:
+        self._codec = new_codec(system_id, component_id)
+        if key is not None:
+            self._codec.signing.secret_key = key
+            self._codec.signing.link_id = link_id
+            self._codec.signing.timestamp = (
+                timestamp if timestamp is not None else signing_timestamp_now()
+            )
+            self._codec.signing.sign_outgoing = True
+
+    @property
+    def codec(self) -> MAVLink:
+        """pymavlink codec, for its *_encode helpers."""
+        return self._codec
+
+    def pack(self, message: MAVLinkMessage) -> bytes:
+        """Serialise one message and advance the sequence number (not thread-safe)."""
+        data = message.pack(self._codec)
+        self._codec.seq = (self._codec.seq + 1) % 256
+        return data

@@ -1,0 +1,294 @@
+"""A supervised MAVLink link: one I/O thread reads, supervises, reconnects and runs timers.
+
+The owner (a ROS node or the emulator) never touches sockets: it gets decoded frames and link
+events through callbacks on the I/O thread, and sends through a thread-safe `send`.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from .dialect import MAVLink, MAVLinkMessage, mavlink2
+from .framing import Frame, FrameEncoder, FrameParser
+from .signing import SignatureVerifier
+from .supervision import HeartbeatSupervisor, LinkEvent, LinkState
+from .transport import Transport, TransportError, make_transport, parse_link_url
+
+_LOG = logging.getLogger('delfly_hw_bridge.link')
+# Errors a frame handler may raise on odd but well-formed input; they are counted, not fatal.
+HANDLER_ERRORS = (ValueError, TypeError, KeyError, IndexError, ArithmeticError)
+
+
+@dataclass
+class LinkConfig:
+    """Everything that defines one end of a link; the key is kept out of repr and logs."""
+
+    url: str
+    system_id: int = 255
+    component_id: int = 190
+    target_system: int = 1
+    heartbeat_component: int = 0  # 0: a heartbeat from any component of the target counts
+    heartbeat_timeout: float = 2.0
+    reconnect_interval: float = 1.0
+    heartbeat_period: float = 1.0
+    heartbeat_type: int = mavlink2.MAV_TYPE_GCS
+    heartbeat_autopilot: int = mavlink2.MAV_AUTOPILOT_INVALID
+    signing_key: bytes | None = field(default=None, repr=False)
+    signing_link_id: int = 0
+    poll_interval: float = 0.02
+
+    def validate(self) -> None:
+        """Raise ValueError on ids or times that MAVLink or the supervisor cannot use."""
+        for name in ('system_id', 'component_id', 'target_system', 'heartbeat_component'):
+            value = getattr(self, name)
+            if not 0 <= value <= 255:
+                raise ValueError(f'{name} must be 0..255, got {value}')
+        if self.system_id == 0:
+            raise ValueError('system_id 0 is the broadcast id and cannot be ours')
+        for name in ('heartbeat_timeout', 'reconnect_interval', 'heartbeat_period'):
+            if not getattr(self, name) > 0:
+                raise ValueError(f'{name} must be positive')
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError('signing key must be 32 bytes')
+        parse_link_url(self.url)
+
+
+@dataclass
+class LinkStats:
+    """Snapshot for diagnostics."""
+
+    state: LinkState
+    counters: dict[str, int]
+    foreign_system: int
+    reopens: int
+    transport_errors: int
+    handler_errors: int
+    packets_sent: int
+    send_failures: int
+    losses: int
+    recoveries: int
+    last_loss_detection: float | None  # seconds from the last heartbeat to the LOST event
+
+
+class MavlinkLink:
+    """Owns transport, framer, encoder and supervisor; all I/O runs on its own thread."""
+
+    def __init__(
+        self,
+        config: LinkConfig,
+        on_frame: Callable[[Frame], None],
+        on_event: Callable[[LinkEvent], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        transport: Transport | None = None,
+    ) -> None:
+        config.validate()
+        self.config = config
+        self._on_frame = on_frame
+        self._on_event = on_event
+        self._clock = clock
+        self._transport = transport or make_transport(parse_link_url(config.url))
+        verifier = SignatureVerifier(config.signing_key) if config.signing_key else None
+        self._parser = FrameParser(verifier)
+        self._encoder = FrameEncoder(
+            config.system_id, config.component_id, config.signing_key, config.signing_link_id
+        )
+        self._supervisor = HeartbeatSupervisor(config.heartbeat_timeout)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._periodic: list[list] = []  # [period, next_due, callback]
+        self._foreign = 0
+        self._reopens = 0
+        self._transport_errors = 0
+        self._handler_errors = 0
+        self._sent = 0
+        self._send_failures = 0
+        self._last_loss_detection: float | None = None
+        self._next_reopen = 0.0
+        self._opened_once = threading.Event()
+        self.add_periodic(config.heartbeat_period, self._send_heartbeat)
+
+    # -- public API ---------------------------------------------------------------------------
+
+    def add_periodic(self, period: float, callback: Callable[[float], None]) -> None:
+        """Run callback(now) every period seconds on the I/O thread (call before start)."""
+        if not period > 0:
+            raise ValueError('period must be positive')
+        self._periodic.append([period, 0.0, callback])
+
+    def start(self, wait_open: float = 2.0) -> None:
+        """Start the I/O thread and wait (bounded) for the first open attempt."""
+        if self._thread is not None:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name='mavlink-link', daemon=True)
+        self._thread.start()
+        self._opened_once.wait(wait_open)
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Stop and join the I/O thread, then close the transport."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+        with self._lock:
+            self._transport.close()
+
+    def send(self, build: Callable[[MAVLink], MAVLinkMessage]) -> bool:
+        """Encode build(codec) and write it; False (and counted) when the link cannot send."""
+        with self._lock:
+            try:
+                data = self._encoder.pack(build(self._encoder.codec))
+                if not self._transport.is_open:
+                    self._send_failures += 1
+                    return False
+                self._transport.write(data)
+            except TransportError as exc:
+                self._send_failures += 1
+                _LOG.debug('send failed: %s', exc)
+                return False
+            self._sent += 1
+            return True
+
+    def send_raw(self, data: bytes) -> bool:
+        """Write bytes as they are (tests inject garbage and forged frames this way)."""
+        with self._lock:
+            try:
+                self._transport.write(data)
+            except TransportError:
+                self._send_failures += 1
+                return False
+            return True
+
+    @property
+    def connected(self) -> bool:
+        """True while heartbeats from the target arrive in time."""
+        return self._supervisor.connected
+
+    @property
+    def state(self) -> LinkState:
+        """Current supervision state."""
+        return self._supervisor.state
+
+    @property
+    def transport(self) -> Transport:
+        """The transport (for its bound port in tests and diagnostics)."""
+        return self._transport
+
+    def stats(self) -> LinkStats:
+        """A consistent snapshot of every counter."""
+        return LinkStats(
+            state=self._supervisor.state,
+            counters=self._parser.counters.as_dict(),
+            foreign_system=self._foreign,
+            reopens=self._reopens,
+            transport_errors=self._transport_errors,
+            handler_errors=self._handler_errors,
+            packets_sent=self._sent,
+            send_failures=self._send_failures,
+            losses=self._supervisor.losses,
+            recoveries=self._supervisor.recoveries,
+            last_loss_detection=self._last_loss_detection,
+        )
+
+    # -- I/O thread -----------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            now = self._clock()
+            if not self._transport.is_open and not self._try_open(now):
+                self._opened_once.set()
+                self._stop.wait(min(self.config.poll_interval * 5, self.config.reconnect_interval))
+                continue
+            self._opened_once.set()
+            try:
+                data = self._transport.read(self.config.poll_interval)
+            except TransportError as exc:
+                self._transport_errors += 1
+                _LOG.warning('transport failed, reconnecting: %s', exc)
+                with self._lock:
+                    self._transport.close()
+                continue
+            if data:
+                for frame in self._parser.feed(data):
+                    self._dispatch(frame)
+            now = self._clock()
+            self._supervise(now)
+            self._run_periodic(now)
+
+    def _try_open(self, now: float) -> bool:
+        if now < self._next_reopen:
+            return False
+        self._next_reopen = now + self.config.reconnect_interval
+        with self._lock:
+            try:
+                self._transport.open()
+            except TransportError as exc:
+                self._transport_errors += 1
+                _LOG.warning('cannot open link %s: %s', self.config.url, exc)
+                return False
+        self._reopens += 1
+        return True
+
+    def _dispatch(self, frame: Frame) -> None:
+        if frame.system_id != self.config.target_system:
+            self._foreign += 1
+            return
+        if frame.message.get_msgId() == mavlink2.MAVLINK_MSG_ID_HEARTBEAT and (
+            self.config.heartbeat_component in (0, frame.component_id)
+        ):
+            self._emit(self._supervisor.heartbeat(self._clock()))
+        try:
+            self._on_frame(frame)
+        except HANDLER_ERRORS as exc:
+            self._handler_errors += 1
+            _LOG.warning('frame handler rejected %s: %s', frame.message.get_type(), exc)
+
+    def _supervise(self, now: float) -> None:
+        event = self._supervisor.poll(now)
+        if event is not None:
+            self._last_loss_detection = event.since_heartbeat
+            self._emit(event)
+        if self._supervisor.state is LinkState.LOST and now >= self._next_reopen:
+            # Serial re-open / socket re-bind: the device may have been unplugged or the
+            # address may have changed under us.
+            with self._lock:
+                self._transport.close()
+
+    def _run_periodic(self, now: float) -> None:
+        for task in self._periodic:
+            period, due, callback = task
+            if now < due:
+                continue
+            task[1] = now + period if now - due > period else due + period
+            try:
+                callback(now)
+            except HANDLER_ERRORS as exc:
+                self._handler_errors += 1
+                _LOG.warning('periodic task failed: %s', exc)
+
+    def _emit(self, event: LinkEvent | None) -> None:
+        if event is None:
+            return
+        if event.state is LinkState.LOST:
+            _LOG.warning('link lost: no heartbeat for %.2f s', event.since_heartbeat)
+        else:
+            _LOG.info('link connected')
+        if self._on_event is not None:
+            self._on_event(event)
+
+    def _send_heartbeat(self, now: float) -> None:
+        del now
+        self.send(
+            lambda codec: codec.heartbeat_encode(
+                self.config.heartbeat_type,
+                self.config.heartbeat_autopilot,
+                0,
+                0,
+                mavlink2.MAV_STATE_ACTIVE,
+            )
+        )

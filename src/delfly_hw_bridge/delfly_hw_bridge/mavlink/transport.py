@@ -1,0 +1,336 @@
+"""Byte transports for the link: UDP (in/out), TCP client and serial, all with read timeouts.
+
+Serial uses termios directly (POSIX), so no pyserial is needed; it also works on a pty,
+which is how it is tested.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import termios
+import tty
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+_UDP_MAX = 65535
+
+
+class TransportError(Exception):
+    """The transport could not be opened, or failed while in use (the link reconnects)."""
+
+
+class LinkUrlError(ValueError):
+    """A link description that cannot be parsed."""
+
+
+@dataclass(frozen=True)
+class LinkUrl:
+    """Parsed link description.
+
+    Forms: ``udpin:HOST:PORT`` (bind, reply to whoever sent last), ``udpout:HOST:PORT``
+    (bind an ephemeral port, send to HOST:PORT), ``udp:LHOST:LPORT:RHOST:RPORT`` (both fixed),
+    ``tcp:HOST:PORT`` (client), ``serial:DEVICE:BAUD``.
+    """
+
+    kind: str
+    local_host: str = ''
+    local_port: int = 0
+    remote_host: str = ''
+    remote_port: int = 0
+    device: str = ''
+    baud: int = 0
+
+
+def parse_link_url(url: str) -> LinkUrl:
+    """Parse a link description; raises LinkUrlError with the expected forms otherwise."""
+    kind, _, rest = url.strip().partition(':')
+    parts = rest.split(':') if rest else []
+    try:
+        if kind == 'udpin' and len(parts) == 2:
+            return LinkUrl('udpin', local_host=parts[0], local_port=_port(parts[1]))
+        if kind == 'udpout' and len(parts) == 2:
+            return LinkUrl(
+                'udpout', local_host='0.0.0.0', remote_host=parts[0], remote_port=_port(parts[1])
+            )
+        if kind == 'udp' and len(parts) == 4:
+            return LinkUrl(
+                'udp',
+                local_host=parts[0],
+                local_port=_port(parts[1]),
+                remote_host=parts[2],
+                remote_port=_port(parts[3]),
+            )
+        if kind == 'tcp' and len(parts) == 2:
+            return LinkUrl('tcp', remote_host=parts[0], remote_port=_port(parts[1]))
+        if kind == 'serial' and len(parts) == 2:
+            baud = int(parts[1])
+            if baud not in _BAUD_RATES:
+                raise LinkUrlError(f'unsupported baud rate {baud}')
+            return LinkUrl('serial', device=parts[0], baud=baud)
+    except ValueError as exc:
+        raise LinkUrlError(f'bad link {url!r}: {exc}') from exc
+    raise LinkUrlError(
+        f'bad link {url!r}; expected udpin:HOST:PORT, udpout:HOST:PORT, '
+        'udp:LHOST:LPORT:RHOST:RPORT, tcp:HOST:PORT or serial:DEVICE:BAUD'
+    )
+
+
+def _port(text: str) -> int:
+    port = int(text)
+    if not 0 <= port <= 65535:
+        raise ValueError(f'port {port} out of range')
+    return port
+
+
+class Transport(ABC):
+    """A reopenable byte pipe: read() gives b'' on timeout, raises TransportError on failure."""
+
+    @abstractmethod
+    def open(self) -> None:
+        """Open or re-open (re-bind, re-connect) the underlying device or socket."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the device or socket; safe to call twice."""
+
+    @abstractmethod
+    def read(self, timeout: float) -> bytes:
+        """Wait at most timeout seconds for data."""
+
+    @abstractmethod
+    def write(self, data: bytes) -> None:
+        """Send bytes; a transport with no known peer yet silently drops them."""
+
+    @property
+    def is_open(self) -> bool:
+        """Whether open() succeeded and close() was not called since."""
+        return False
+
+
+class UdpTransport(Transport):
+    """UDP socket; re-binds the same port on reopen so the peer keeps reaching us."""
+
+    def __init__(self, url: LinkUrl) -> None:
+        self._url = url
+        self._sock: socket.socket | None = None
+        self._bound_port = url.local_port
+        self._peer: tuple[str, int] | None = (
+            (url.remote_host, url.remote_port) if url.remote_host else None
+        )
+
+    @property
+    def local_port(self) -> int:
+        """The bound port (the OS-chosen one when 0 was asked for)."""
+        return self._bound_port
+
+    @property
+    def is_open(self) -> bool:
+        return self._sock is not None
+
+    def open(self) -> None:
+        self.close()
+        try:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind((self._url.local_host or '0.0.0.0', self._bound_port))
+        except OSError as exc:
+            raise TransportError(
+                f'cannot bind UDP {self._url.local_host}:{self._bound_port}'
+            ) from exc
+        self._bound_port = sock.getsockname()[1]
+        self._sock = sock
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def read(self, timeout: float) -> bytes:
+        sock = self._require()
+        try:
+            ready, _, _ = select.select([sock], [], [], timeout)
+            if not ready:
+                return b''
+            data, sender = sock.recvfrom(_UDP_MAX)
+        except ConnectionRefusedError:
+            # ICMP port unreachable from an earlier send: the peer is not up yet.
+            return b''
+        except OSError as exc:
+            raise TransportError('UDP receive failed') from exc
+        if self._url.kind == 'udpin':
+            self._peer = sender
+        return data
+
+    def write(self, data: bytes) -> None:
+        sock = self._require()
+        if self._peer is None:
+            return
+        try:
+            sock.sendto(data, self._peer)
+        except (ConnectionRefusedError, BlockingIOError):
+            return
+        except OSError as exc:
+            raise TransportError('UDP send failed') from exc
+
+    def _require(self) -> socket.socket:
+        if self._sock is None:
+            raise TransportError('UDP transport is not open')
+        return self._sock
+
+
+class TcpTransport(Transport):
+    """TCP client (e.g. SITL or a WiFi bridge); reconnects on reopen."""
+
+    def __init__(self, url: LinkUrl, connect_timeout: float = 2.0) -> None:
+        self._url = url
+        self._timeout = connect_timeout
+        self._sock: socket.socket | None = None
+
+    @property
+    def is_open(self) -> bool:
+        return self._sock is not None
+
+    def open(self) -> None:
+        self.close()
+        try:
+            sock = socket.create_connection(
+                (self._url.remote_host, self._url.remote_port), timeout=self._timeout
+            )
+        except OSError as exc:
+            raise TransportError(
+                f'cannot connect TCP {self._url.remote_host}:{self._url.remote_port}'
+            ) from exc
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._sock = sock
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def read(self, timeout: float) -> bytes:
+        sock = self._require()
+        try:
+            ready, _, _ = select.select([sock], [], [], timeout)
+            if not ready:
+                return b''
+            data = sock.recv(4096)
+        except OSError as exc:
+            raise TransportError('TCP receive failed') from exc
+        if not data:
+            raise TransportError('TCP peer closed the connection')
+        return data
+
+    def write(self, data: bytes) -> None:
+        sock = self._require()
+        try:
+            sock.sendall(data)
+        except OSError as exc:
+            raise TransportError('TCP send failed') from exc
+
+    def _require(self) -> socket.socket:
+        if self._sock is None:
+            raise TransportError('TCP transport is not open')
+        return self._sock
+
+
+_BAUD_RATES = {
+    rate: getattr(termios, f'B{rate}')
+    for rate in (
+        9600,
+        19200,
+        38400,
+        57600,
+        115200,
+        230400,
+        460800,
+        500000,
+        921600,
+        1000000,
+        1500000,
+        2000000,
+        3000000,
+    )
+    if hasattr(termios, f'B{rate}')
+}
+
+
+class SerialTransport(Transport):
+    """Raw 8N1 serial port through termios; re-opens the device after unplugging."""
+
+    def __init__(self, url: LinkUrl) -> None:
+        self._url = url
+        self._fd: int | None = None
+
+    @property
+    def is_open(self) -> bool:
+        return self._fd is not None
+
+    def open(self) -> None:
+        self.close()
+        try:
+            fd = os.open(self._url.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as exc:
+            raise TransportError(f'cannot open serial device {self._url.device!r}') from exc
+        try:
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            speed = _BAUD_RATES[self._url.baud]
+            attrs[4] = speed
+            attrs[5] = speed
+            attrs[2] |= termios.CLOCAL | termios.CREAD
+            attrs[2] &= ~getattr(termios, 'CRTSCTS', 0)
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except termios.error as exc:
+            os.close(fd)
+            raise TransportError(f'cannot configure serial device {self._url.device!r}') from exc
+        self._fd = fd
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def read(self, timeout: float) -> bytes:
+        fd = self._require()
+        try:
+            ready, _, _ = select.select([fd], [], [], timeout)
+            if not ready:
+                return b''
+            data = os.read(fd, 4096)
+        except BlockingIOError:
+            return b''
+        except OSError as exc:
+            raise TransportError('serial read failed') from exc
+        if not data:
+            raise TransportError('serial device closed')
+        return data
+
+    def write(self, data: bytes) -> None:
+        fd = self._require()
+        view = memoryview(data)
+        try:
+            while view:
+                written = os.write(fd, view)
+                view = view[written:]
+        except BlockingIOError:
+            # Output buffer full: dropping is better than blocking the I/O thread.
+            return
+        except OSError as exc:
+            raise TransportError('serial write failed') from exc
+
+    def _require(self) -> int:
+        if self._fd is None:
+            raise TransportError('serial transport is not open')
+        return self._fd
+
+
+def make_transport(url: LinkUrl) -> Transport:
+    """The transport for a parsed link description."""
+    if url.kind in ('udpin', 'udpout', 'udp'):
+        return UdpTransport(url)
+    if url.kind == 'tcp':
+        return TcpTransport(url)
+    return SerialTransport(url)

@@ -40,6 +40,7 @@ class LinkConfig:
     signing_key: bytes | None = field(default=None, repr=False)
     signing_link_id: int = 0
     poll_interval: float = 0.02
+    extra_components: tuple[int, ...] = ()  # more senders on this link (e.g. a camera board)
 
     def validate(self) -> None:
         """Raise ValueError on ids or times that MAVLink or the supervisor cannot use."""
@@ -96,6 +97,12 @@ class MavlinkLink:
         self._encoder = FrameEncoder(
             config.system_id, config.component_id, config.signing_key, config.signing_link_id
         )
+        self._extra_encoders = {
+            component: FrameEncoder(
+                config.system_id, component, config.signing_key, config.signing_link_id
+            )
+            for component in config.extra_components
+        }
         self._supervisor = HeartbeatSupervisor(config.heartbeat_timeout)
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -138,11 +145,17 @@ class MavlinkLink:
         with self._lock:
             self._transport.close()
 
-    def send(self, build: Callable[[MAVLink], MAVLinkMessage]) -> bool:
-        """Encode build(codec) and write it; False (and counted) when the link cannot send."""
+    def send(
+        self, build: Callable[[MAVLink], MAVLinkMessage], component_id: int | None = None
+    ) -> bool:
+        """Encode build(codec) and write it; False (and counted) when the link cannot send.
+
+        component_id picks one of config.extra_components as the sender (default: ours).
+        """
+        encoder = self._encoder if component_id is None else self._extra_encoders[component_id]
         with self._lock:
             try:
-                data = self._encoder.pack(build(self._encoder.codec))
+                data = encoder.pack(build(encoder.codec))
                 if not self._transport.is_open:
                     self._send_failures += 1
                     return False

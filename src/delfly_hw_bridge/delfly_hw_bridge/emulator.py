@@ -1,0 +1,353 @@
+"""DelFly emulator: the vehicle side of the MAVLink link (autopilot + camera board), no rclpy.
+
+A vehicle model (the textured-room simulator of delfly_sim_bridge by default) is stepped in
+real time; its frames go out as MAVLink exactly as the DelFly would send them:
+
+- autopilot (component 1): HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED, DISTANCE_SENSOR (cm);
+- camera board (component 100): HEARTBEAT, images over DATA_TRANSMISSION_HANDSHAKE +
+  ENCAPSULATED_DATA, and texton histograms as DEBUG_FLOAT_ARRAY when a dictionary is given.
+
+Inbound MANUAL_CONTROL or SET_ATTITUDE_TARGET steer the model; when commands stop for
+`command_timeout` seconds the on-board autopilot flies again (the model gets command=None).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from .mavlink.command import (
+    CommandLimits,
+    Setpoint,
+    from_attitude_target,
+    from_manual_control,
+)
+from .mavlink.dialect import COMP_ID_AUTOPILOT, COMP_ID_CAMERA, mavlink2
+from .mavlink.framing import Frame
+from .mavlink.image_transfer import JPEG, RAW8U, ImageDecodeError, encode_image
+from .mavlink.link import LinkConfig, MavlinkLink
+from .mavlink.mapping import MappingError, encode_histogram, range_to_centimetres
+from .mavlink.signing import load_signing_key
+
+_LOG = logging.getLogger('delfly_hw_bridge.emulator')
+
+
+class VehicleFrame(Protocol):
+    """What a vehicle model step returns (delfly_sim_bridge's SimFrame satisfies it)."""
+
+    image: np.ndarray | None
+    proximity_range: float
+    x: float
+    y: float
+    z: float
+    yaw: float
+    forward_speed: float
+    yaw_rate: float
+
+
+class VehicleModel(Protocol):
+    """step(dt, (speed m/s, yaw rate rad/s left positive) or None for the autopilot)."""
+
+    def step(self, dt: float, command: tuple[float, float] | None) -> VehicleFrame: ...
+
+
+class HistogramSource(Protocol):
+    """Camera-board histogram extractor: rgb image → {region: (num_patches, bins)}."""
+
+    def __call__(self, image: np.ndarray) -> dict[str, tuple[int, list[float]]]: ...
+
+
+@dataclass
+class EmulatorConfig:
+    """Link, ids and sensor conventions of the emulated DelFly."""
+
+    link: str = 'udpin:127.0.0.1:14555'
+    system_id: int = 1
+    gcs_system: int = 255
+    rate_hz: float = 10.0
+    image_format: str = 'jpeg'  # jpeg | raw | none
+    jpeg_quality: int = 85
+    command_timeout: float = 0.5
+    proximity_min_cm: int = 2
+    proximity_max_cm: int = 60
+    limits: CommandLimits = field(default_factory=CommandLimits)
+    signing_key: bytes | None = field(default=None, repr=False)
+    heartbeat_timeout: float = 2.0
+
+
+@dataclass
+class EmulatorStats:
+    """Counts the tests and the log look at."""
+
+    steps: int = 0
+    images_sent: int = 0
+    histograms_sent: int = 0
+    commands_received: int = 0
+    commands_foreign: int = 0
+    autopilot_steps: int = 0
+    last_frame: VehicleFrame | None = None
+
+
+class DelflyEmulator:
+    """Steps the model on the link's I/O thread at rate_hz and speaks MAVLink for it."""
+
+    def __init__(
+        self,
+        config: EmulatorConfig,
+        model: VehicleModel,
+        histograms: HistogramSource | None = None,
+    ) -> None:
+        if config.image_format not in ('jpeg', 'raw', 'none'):
+            raise ValueError(f'image_format must be jpeg, raw or none: {config.image_format!r}')
+        if not config.rate_hz > 0:
+            raise ValueError('rate_hz must be positive')
+        self.config = config
+        self.model = model
+        self.histograms = histograms
+        self.stats = EmulatorStats()
+        self._lock = threading.Lock()
+        self._command: Setpoint | None = None
+        self._command_time = -math.inf
+        self._boot = time.monotonic()
+        self._last_step: float | None = None
+        self._frame_counter = 0
+        self.link = MavlinkLink(
+            LinkConfig(
+                url=config.link,
+                system_id=config.system_id,
+                component_id=COMP_ID_AUTOPILOT,
+                target_system=config.gcs_system,
+                heartbeat_timeout=config.heartbeat_timeout,
+                heartbeat_type=mavlink2.MAV_TYPE_FLAPPING_WING,
+                heartbeat_autopilot=mavlink2.MAV_AUTOPILOT_GENERIC,
+                signing_key=config.signing_key,
+                extra_components=(COMP_ID_CAMERA,),
+            ),
+            on_frame=self._on_frame,
+        )
+        self.link.add_periodic(1.0, self._camera_heartbeat)
+        self.link.add_periodic(1.0 / config.rate_hz, self._step)
+
+    def start(self) -> None:
+        """Open the link and start flying."""
+        self.link.start()
+
+    def stop(self) -> None:
+        """Stop flying and close the link."""
+        self.link.stop()
+
+    # -- inbound --------------------------------------------------------------------------------
+
+    def _on_frame(self, frame: Frame) -> None:
+        message = frame.message
+        msg_id = message.get_msgId()
+        limits = self.config.limits
+        if msg_id == mavlink2.MAVLINK_MSG_ID_MANUAL_CONTROL:
+            if message.target != self.config.system_id:
+                self.stats.commands_foreign += 1
+                return
+            setpoint = from_manual_control(message.x, message.r, limits)
+        elif msg_id == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
+            if message.target_system != self.config.system_id:
+                self.stats.commands_foreign += 1
+                return
+            setpoint = from_attitude_target(list(message.q), message.body_yaw_rate, limits)
+        else:
+            return
+        with self._lock:
+            self._command = setpoint
+            self._command_time = time.monotonic()
+            self.stats.commands_received += 1
+
+    def latest_command(self) -> Setpoint | None:
+        """The command the model flies now (None: on-board autopilot)."""
+        with self._lock:
+            if time.monotonic() - self._command_time > self.config.command_timeout:
+                return None
+            return self._command
+
+    # -- outbound -------------------------------------------------------------------------------
+
+    def _camera_heartbeat(self, now: float) -> None:
+        del now
+        self.link.send(
+            lambda c: c.heartbeat_encode(
+                mavlink2.MAV_TYPE_CAMERA,
+                mavlink2.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink2.MAV_STATE_ACTIVE,
+            ),
+            component_id=COMP_ID_CAMERA,
+        )
+
+    def _step(self, now: float) -> None:
+        dt = 1.0 / self.config.rate_hz if self._last_step is None else now - self._last_step
+        self._last_step = now
+        dt = min(max(dt, 1e-3), 0.5)
+        command = self.latest_command()
+        frame = self.model.step(
+            dt, None if command is None else (command.linear_x, command.angular_z)
+        )
+        self.stats.steps += 1
+        self.stats.autopilot_steps += command is None
+        self.stats.last_frame = frame
+        self._send_telemetry(frame, int((now - self._boot) * 1000))
+        if frame.image is not None:
+            self._send_camera(frame.image, int((now - self._boot) * 1e6))
+
+    def _send_telemetry(self, frame: VehicleFrame, boot_ms: int) -> None:
+        cfg = self.config
+        # The model is ENU (x east, yaw from x towards y); MAVLink wants NED and FRD.
+        yaw_ned = math.atan2(math.cos(frame.yaw), math.sin(frame.yaw))
+        v_east = frame.forward_speed * math.cos(frame.yaw)
+        v_north = frame.forward_speed * math.sin(frame.yaw)
+        self.link.send(
+            lambda c: c.attitude_encode(boot_ms, 0.0, 0.0, yaw_ned, 0.0, 0.0, -frame.yaw_rate)
+        )
+        self.link.send(
+            lambda c: c.local_position_ned_encode(
+                boot_ms, frame.y, frame.x, -frame.z, v_north, v_east, 0.0
+            )
+        )
+        current = range_to_centimetres(
+            frame.proximity_range, cfg.proximity_min_cm, cfg.proximity_max_cm
+        )
+        self.link.send(
+            lambda c: c.distance_sensor_encode(
+                boot_ms,
+                cfg.proximity_min_cm,
+                cfg.proximity_max_cm,
+                current,
+                mavlink2.MAV_DISTANCE_SENSOR_INFRARED,
+                0,
+                mavlink2.MAV_SENSOR_ROTATION_NONE,
+                0,
+            )
+        )
+
+    def _send_camera(self, image: np.ndarray, time_usec: int) -> None:
+        cfg = self.config
+        self._frame_counter = (self._frame_counter + 1) % 65536
+        if cfg.image_format != 'none':
+            kind = JPEG if cfg.image_format == 'jpeg' else RAW8U
+            try:
+                transfer = encode_image(image, kind, cfg.jpeg_quality)
+            except ImageDecodeError as exc:
+                _LOG.warning('image not sent: %s', exc)
+                return
+            self.link.send(
+                lambda c: c.data_transmission_handshake_encode(
+                    transfer.kind,
+                    transfer.size,
+                    transfer.width,
+                    transfer.height,
+                    len(transfer.chunks),
+                    253,
+                    transfer.quality,
+                ),
+                component_id=COMP_ID_CAMERA,
+            )
+            for seqnr, chunk in enumerate(transfer.chunks):
+                self.link.send(
+                    lambda c, s=seqnr, d=chunk: c.encapsulated_data_encode(s, d),
+                    component_id=COMP_ID_CAMERA,
+                )
+            self.stats.images_sent += 1
+        if self.histograms is None:
+            return
+        for region, (num_patches, bins) in self.histograms(image).items():
+            try:
+                name, data = encode_histogram(region, num_patches, bins)
+            except MappingError as exc:
+                _LOG.warning('histogram not sent: %s', exc)
+                continue
+            self.link.send(
+                lambda c, n=name, d=data: c.debug_float_array_encode(
+                    time_usec, n, self._frame_counter, d
+                ),
+                component_id=COMP_ID_CAMERA,
+            )
+        self.stats.histograms_sent += 1
+
+
+def learner_histogram_source(dictionary_path: str) -> tuple[HistogramSource, str]:
+    """Camera-board histograms from delfly_ssl_learner's extractor and a dictionary file."""
+    from delfly_ssl_learner.core.histogram import HistogramExtractor
+    from delfly_ssl_learner.core.textons import load_dictionary
+
+    dictionary = load_dictionary(dictionary_path)
+    extractor = HistogramExtractor(dictionary)
+
+    def compute(image: np.ndarray) -> dict[str, tuple[int, list[float]]]:
+        return {
+            name: (hist.num_patches, [float(b) for b in hist.bins])
+            for name, hist in extractor.compute(image, 'rgb8').items()
+        }
+
+    return compute, dictionary.dictionary_id
+
+
+class SimulatorVehicle:
+    """Adapts delfly_sim_bridge's Simulator to the VehicleModel protocol."""
+
+    def __init__(self, seed: int = 0, **config: float) -> None:
+        from delfly_sim_bridge.sim import SimConfig, Simulator
+
+        self.simulator = Simulator(SimConfig(**config), seed=seed)
+
+    def step(self, dt: float, command: tuple[float, float] | None) -> VehicleFrame:
+        """One simulator step, rendered."""
+        return self.simulator.step(dt, command)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the emulator as a plain process: `delfly_emulator --link udpin:127.0.0.1:14555`."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--link', default=EmulatorConfig.link)
+    parser.add_argument('--system-id', type=int, default=1)
+    parser.add_argument('--rate', type=float, default=10.0, help='steps per second')
+    parser.add_argument('--image-format', choices=('jpeg', 'raw', 'none'), default='jpeg')
+    parser.add_argument('--dictionary', default='', help='texton dictionary for histograms')
+    parser.add_argument('--signing-key-file', default='')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--duration', type=float, default=0.0, help='seconds, 0: forever')
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format='%(asctime)s %(name)s %(message)s')
+    key = load_signing_key(args.signing_key_file) if args.signing_key_file else None
+    histograms = None
+    if args.dictionary:
+        histograms, dictionary_id = learner_histogram_source(args.dictionary)
+        _LOG.info('camera board sends histograms of dictionary %s', dictionary_id)
+    emulator = DelflyEmulator(
+        EmulatorConfig(
+            link=args.link,
+            system_id=args.system_id,
+            rate_hz=args.rate,
+            image_format=args.image_format,
+            signing_key=key,
+        ),
+        SimulatorVehicle(seed=args.seed),
+        histograms,
+    )
+    emulator.start()
+    deadline = time.monotonic() + args.duration if args.duration > 0 else math.inf
+    try:
+        while time.monotonic() < deadline:
+            time.sleep(min(1.0, max(0.0, deadline - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emulator.stop()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

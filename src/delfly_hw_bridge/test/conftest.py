@@ -1,0 +1,14 @@
+"""Make the package (and its sibling cores used by the emulator) importable from a checkout.
+
+After a colcon install the packages are importable already and nothing is added.
+"""
+
+import importlib.util
+import os
+import sys
+
+_SRC = os.path.abspath(os.path.join(os.path.dirname(__file__), '..', '..'))
+
+for _package in ('delfly_hw_bridge', 'delfly_sim_bridge', 'delfly_ssl_learner'):
+    if importlib.util.find_spec(_package) is None:
+        sys.path.insert(0, os.path.join(_SRC, _package))

@@ -1,6 +1,12 @@
 """rosbag2 MCAP reading, writing and replay planning (no rclpy)."""
 
 from delfly_sim_bridge.bag.reader import BagMessage, BagReader, BagReadError
+from delfly_sim_bridge.bag.replay import (
+    PlaybackEvent,
+    ReplayConfigError,
+    parse_remaps,
+    playback_events,
+)
 from delfly_sim_bridge.bag.typestore import make_typestore
 from delfly_sim_bridge.bag.writer import BagWriteError, BagWriter
 
@@ -10,5 +16,9 @@ __all__ = [
     'BagReader',
     'BagWriteError',
     'BagWriter',
+    'PlaybackEvent',
+    'ReplayConfigError',
+    'parse_remaps',
+    'playback_events',
     'make_typestore',
 ]

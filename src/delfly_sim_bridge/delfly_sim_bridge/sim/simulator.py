@@ -182,7 +182,7 @@ class Simulator:
         clearance = self.forward_distance() - cfg.collision_radius
         contact = travel > 0 and travel >= clearance
         if contact:
-            travel = max(clearance, 0.0)
+            travel = clearance if clearance > 1e-9 else 0.0  # no float creep into walls
             if not self.in_contact:
                 self.collisions += 1
         self.in_contact = contact

@@ -30,6 +30,8 @@ from .signing import SignatureVerifier, signing_timestamp_now
 _START = re.compile(b'[\xfd\xfe]')
 # A partial frame can never be longer than this; anything beyond is stale garbage.
 _MAX_FRAME = HEADER_LEN_V2 + 255 + 2 + SIGNATURE_LEN
+# An unknown-id candidate also waits for the frame after it; bounded so memory stays bounded.
+_MAX_PENDING = 2 * _MAX_FRAME
 
 
 @dataclass
@@ -67,8 +69,11 @@ class Frame:
 class FrameParser:
     """Feeds bytes in, yields decoded messages; never raises on bad input."""
 
-    def __init__(self, verifier: SignatureVerifier | None = None) -> None:
+    def __init__(self, verifier: SignatureVerifier | None = None, datagrams: bool = False) -> None:
+        """datagrams=True: each feed() is one whole UDP datagram, so frames never span feeds."""
         self.counters = FrameCounters()
+        self._datagrams = datagrams
+        self._datagram_end = False
         self._buffer = bytearray()
         self._verifier = verifier
         self._codec = new_codec(0, 0)
@@ -78,6 +83,7 @@ class FrameParser:
         """Append received bytes and return every complete valid frame, in order."""
         self.counters.bytes_received += len(data)
         self._buffer += data
+        self._datagram_end = self._datagrams
         out: list[Frame] = []
         buf = self._buffer
         pos = 0
@@ -91,6 +97,9 @@ class FrameParser:
             self.counters.garbage_bytes += start - pos
             pos = start
             status, length = self._frame_at(buf, pos)
+            if status == 'incomplete' and len(buf) - pos > _MAX_PENDING:
+                # Only an unknown-id candidate waiting for its follower gets here; give up on it.
+                status = 'bad'
             if status == 'incomplete':
                 break
             if status == 'bad':
@@ -103,24 +112,22 @@ class FrameParser:
             if frame is not None:
                 out.append(frame)
         del buf[:pos]
-        if len(buf) > _MAX_FRAME:
-            # Cannot happen with a consistent length check; kept so memory stays bounded.
-            self.counters.garbage_bytes += len(buf)
-            buf.clear()
         return out
 
-    def _frame_at(self, buf: bytearray, pos: int) -> tuple[str, int]:
+    def _frame_at(
+        self, buf: bytearray, pos: int, allow_unknown: bool = True, count: bool = True
+    ) -> tuple[str, int]:
         """Classify the candidate frame at pos: ('ok', length), ('incomplete', 0) or ('bad', 0)."""
         available = len(buf) - pos
         magic = buf[pos]
         header_len = HEADER_LEN_V2 if magic == PROTOCOL_MARKER_V2 else HEADER_LEN_V1
         if available < header_len:
-            return 'incomplete', 0
+            return ('bad' if self._datagram_end else 'incomplete'), 0
         payload_len = buf[pos + 1]
         if magic == PROTOCOL_MARKER_V2:
             incompat = buf[pos + 2]
             if incompat & ~IFLAG_SIGNED:
-                self.counters.bad_header += 1
+                self.counters.bad_header += count
                 return 'bad', 0
             msg_id = buf[pos + 7] | (buf[pos + 8] << 8) | (buf[pos + 9] << 16)
             signed = bool(incompat & IFLAG_SIGNED)
@@ -129,23 +136,42 @@ class FrameParser:
             signed = False
         length = header_len + payload_len + 2 + (SIGNATURE_LEN if signed else 0)
         if available < length:
-            return 'incomplete', 0
+            # In a datagram nothing more will come: a frame cannot continue in the next one.
+            return ('bad' if self._datagram_end else 'incomplete'), 0
         message_type = MESSAGE_TYPES.get(msg_id)
         if message_type is None:
-            # No CRC_EXTRA, so the CRC cannot be checked: trust the boundary only when another
-            # frame (or the end of the data) follows it, otherwise treat the marker as garbage.
+            # No CRC_EXTRA, so the CRC cannot be checked: trust the boundary only when a frame
+            # that does pass its CRC follows it; otherwise treat the marker as garbage.
+            if not allow_unknown:
+                return 'bad', 0
             after = pos + length
-            if after == len(buf) or buf[after] in (PROTOCOL_MARKER_V1, PROTOCOL_MARKER_V2):
-                self.counters.unknown_messages += 1
-                return 'ok', length
-            return 'bad', 0
+            if after > len(buf) - 1 and not (self._datagram_end and after == len(buf)):
+                return 'incomplete', 0
+            if after < len(buf):
+                if buf[after] not in (PROTOCOL_MARKER_V1, PROTOCOL_MARKER_V2):
+                    return 'bad', 0
+                follower, _ = self._frame_at(buf, after, allow_unknown=False, count=False)
+                if follower != 'ok':
+                    return follower, 0
+            if self._valid_frame_inside(buf, pos + 1, after):
+                return 'bad', 0
+            self.counters.unknown_messages += 1
+            return 'ok', length
         crc_end = pos + header_len + payload_len
         crc = x25crc(bytes(buf[pos + 1 : crc_end]) + bytes([message_type.crc_extra])).crc
         received = buf[crc_end] | (buf[crc_end + 1] << 8)
         if crc != received:
-            self.counters.bad_crc += 1
+            self.counters.bad_crc += count
             return 'bad', 0
         return 'ok', length
+
+    def _valid_frame_inside(self, buf: bytearray, start: int, end: int) -> bool:
+        """Whether a CRC-valid frame of a known message starts within buf[start:end]."""
+        for match in _START.finditer(buf, start, end):
+            status, _ = self._frame_at(buf, match.start(), allow_unknown=False, count=False)
+            if status == 'ok':
+                return True
+        return False
 
     def _decode(self, frame: bytes) -> Frame | None:
         """Check signing and sequence, then let pymavlink unpack the payload."""

@@ -1,0 +1,369 @@
+"""Pure core tests: framing under garbage, signing, supervision, shaping, mapping, images."""
+
+import math
+import os
+import random
+
+import numpy as np
+import pytest
+from delfly_hw_bridge.mavlink.command import (
+    CommandLimits,
+    CommandShaper,
+    Setpoint,
+    from_attitude_target,
+    from_manual_control,
+    to_attitude_target,
+    to_manual_control,
+)
+from delfly_hw_bridge.mavlink.dialect import mavlink2, new_codec
+from delfly_hw_bridge.mavlink.framing import FrameEncoder, FrameParser
+from delfly_hw_bridge.mavlink.image_transfer import (
+    JPEG,
+    RAW8U,
+    ImageReassembler,
+    encode_image,
+)
+from delfly_hw_bridge.mavlink.mapping import (
+    HistogramAssembler,
+    MappingError,
+    OdometryAssembler,
+    distance_sensor_to_range,
+    encode_histogram,
+)
+from delfly_hw_bridge.mavlink.signing import (
+    SignatureVerifier,
+    SigningKeyError,
+    load_signing_key,
+    signature_of,
+)
+from delfly_hw_bridge.mavlink.supervision import HeartbeatSupervisor, LinkState
+from delfly_hw_bridge.mavlink.transport import LinkUrlError, parse_link_url
+
+KEY = bytes(range(32))
+
+
+def heartbeat(encoder: FrameEncoder) -> bytes:
+    return encoder.pack(encoder.codec.heartbeat_encode(16, 0, 0, 0, 4))
+
+
+def corrupt_crc(frame: bytes) -> bytes:
+    data = bytearray(frame)
+    data[-1] ^= 0x5A
+    return bytes(data)
+
+
+def test_valid_frames_survive_garbage_and_crc_errors():
+    rng = random.Random(7)
+    encoder = FrameEncoder(1, 1)
+    valid = 400
+    stream = bytearray()
+    for i in range(valid):
+        msg = encoder.codec.attitude_encode(i, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+        stream += encoder.pack(msg)
+        # Garbage biased towards start markers and a CRC-corrupted frame after each valid one.
+        stream += bytes(rng.choice([0xFD, 0xFE, rng.randrange(256)]) for _ in range(20))
+        stream += corrupt_crc(encoder.pack(msg))
+    stream += bytes(300)  # the line keeps going; a garbage 'frame' at the end waits for it
+    parser = FrameParser()
+    frames = []
+    for start in range(0, len(stream), 61):
+        frames += parser.feed(bytes(stream[start : start + 61]))
+    got = [f.message.time_boot_ms for f in frames]
+    survival = len(got) / valid
+    print(f'\nMEASURED framer survival {len(got)}/{valid} = {survival:.4f}', parser.counters)
+    assert got == list(range(valid))
+    assert parser.counters.bad_crc >= valid
+    assert parser.counters.garbage_bytes > valid * 20
+
+
+def test_pymavlink_parser_baseline_loses_frames_under_the_same_garbage():
+    # Context for the measured figure: pymavlink's own parser on the same kind of stream.
+    rng = random.Random(7)
+    encoder = FrameEncoder(1, 1)
+    valid = 200
+    stream = bytearray()
+    for i in range(valid):
+        msg = encoder.codec.attitude_encode(i, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+        stream += encoder.pack(msg)
+        stream += bytes(rng.choice([0xFD, 0xFE, rng.randrange(256)]) for _ in range(20))
+    codec = new_codec(0, 0)
+    ok = 0
+    for start in range(0, len(stream), 61):
+        for message in codec.parse_buffer(bytes(stream[start : start + 61])) or []:
+            ok += message.get_type() == 'ATTITUDE'
+    stream += bytes(300)
+    parser = FrameParser()
+    ours = len(parser.feed(bytes(stream)))
+    print(f'\nMEASURED pymavlink parse_buffer survival {ok}/{valid}; framer {ours}/{valid}')
+    assert ours == valid
+    assert ok <= ours
+
+
+def test_sequence_gaps_count_dropped_messages():
+    encoder = FrameEncoder(1, 1)
+    frames = [heartbeat(encoder) for _ in range(10)]
+    parser = FrameParser()
+    for index, frame in enumerate(frames):
+        if index not in (3, 4, 7):
+            parser.feed(frame)
+    assert parser.counters.dropped_messages == 3
+
+
+def test_unknown_message_id_is_counted():
+    encoder = FrameEncoder(1, 1)
+    unknown = bytearray(heartbeat(encoder))
+    unknown[7:10] = (0xFF, 0xFF, 0x0F)  # message id not in the dialect
+    parser = FrameParser()
+    frames = parser.feed(bytes(unknown) + heartbeat(encoder))
+    assert len(frames) == 1 and parser.counters.unknown_messages == 1
+    # Not followed by a verifiable frame: its marker is treated as garbage instead.
+    parser.feed(bytes(unknown) + b'junk')
+    assert parser.counters.unknown_messages == 1
+
+
+def test_signing_accepts_signed_refuses_unsigned_forged_and_replayed():
+    signed = FrameEncoder(1, 1, key=KEY, timestamp=10**12)
+    plain = FrameEncoder(1, 1)
+    forger = FrameEncoder(1, 1, key=bytes(32), timestamp=10**12 + 50)
+    parser = FrameParser(SignatureVerifier(KEY, local_timestamp=10**12))
+    good = heartbeat(signed)
+    assert len(parser.feed(good)) == 1
+    assert parser.feed(heartbeat(plain)) == []
+    assert parser.feed(heartbeat(forger)) == []
+    assert parser.feed(good) == []  # replay of the same timestamp
+    assert len(parser.feed(heartbeat(signed))) == 1  # the genuine stream still works
+    c = parser.counters
+    assert (c.unsigned_refused, c.bad_signature_refused, c.replay_refused) == (1, 1, 1)
+    assert c.frames_ok == 2
+
+
+def test_forged_frame_with_future_timestamp_does_not_block_the_stream():
+    parser = FrameParser(SignatureVerifier(KEY, local_timestamp=10**12))
+    genuine = FrameEncoder(1, 1, key=KEY, timestamp=10**12)
+    frame = bytearray(heartbeat(FrameEncoder(1, 1, key=KEY, timestamp=10**12)))
+    frame[-12:-6] = (10**13).to_bytes(6, 'little')  # timestamp changed, signature now wrong
+    assert parser.feed(bytes(frame)) == []
+    assert len(parser.feed(heartbeat(genuine))) == 1
+    assert signature_of(KEY, bytes(frame[:-6])) != bytes(frame[-6:])
+
+
+def test_signing_key_file_formats(tmp_path):
+    raw = tmp_path / 'raw.key'
+    raw.write_bytes(KEY)
+    hexed = tmp_path / 'hex.key'
+    hexed.write_text(KEY.hex() + '\n')
+    bad = tmp_path / 'bad.key'
+    bad.write_text('secret')
+    assert load_signing_key(str(raw)) == KEY == load_signing_key(str(hexed))
+    with pytest.raises(SigningKeyError):
+        load_signing_key(str(bad))
+    with pytest.raises(SigningKeyError):
+        load_signing_key(str(tmp_path / 'missing.key'))
+
+
+def test_supervisor_detects_loss_after_timeout_and_recovers():
+    sup = HeartbeatSupervisor(2.0)
+    assert sup.poll(0.0) is None and sup.state is LinkState.WAITING
+    assert sup.heartbeat(0.0).state is LinkState.CONNECTED
+    sup.heartbeat(1.0)
+    assert sup.poll(2.9) is None
+    lost = sup.poll(3.0)
+    assert lost.state is LinkState.LOST and lost.since_heartbeat == pytest.approx(2.0)
+    assert sup.poll(3.5) is None  # reported once
+    assert sup.heartbeat(4.0).state is LinkState.CONNECTED and sup.recoveries == 1
+
+
+def test_shaper_clamps_slews_and_stops_safely():
+    limits = CommandLimits(
+        max_linear_x=1.0,
+        max_angular_z=1.0,
+        max_linear_accel=1.0,
+        max_angular_accel=10.0,
+        cmd_timeout=0.5,
+        stop_repeats=2,
+    )
+    shaper = CommandShaper(limits)
+    assert shaper.tick(0.0) is None  # nothing commanded yet: silence
+    assert shaper.set_target(5.0, -9.0, 0.0)
+    sp = shaper.tick(0.1)
+    assert sp.linear_x == pytest.approx(0.1) and sp.angular_z == pytest.approx(-1.0)
+    assert not shaper.set_target(math.nan, 0.0, 0.1) and shaper.rejected == 1
+    shaper.set_target(1.0, 0.0, 0.4)
+    sp = shaper.tick(0.5)
+    assert sp.linear_x == pytest.approx(0.5)  # 0.1 + 1 m/s^2 * 0.4 s
+    # cmd_vel stale after 0.5 s: two neutral setpoints, then silence.
+    assert shaper.tick(1.0) == Setpoint(0.0, 0.0, neutral=True)
+    assert shaper.tick(1.05) == Setpoint(0.0, 0.0, neutral=True)
+    assert shaper.tick(1.1) is None
+
+
+def test_shaper_requires_fresh_command_after_link_loss():
+    shaper = CommandShaper(CommandLimits())
+    shaper.set_target(0.5, 0.0, 0.0)
+    shaper.link_lost(0.1)
+    assert shaper.tick(0.2) is None
+    shaper.set_target(0.5, 0.0, 0.3)
+    assert shaper.tick(0.35) is not None
+
+
+def test_command_encodings_round_trip():
+    limits = CommandLimits(max_linear_x=1.0, max_angular_z=1.5, hover_thrust=0.4)
+    sp = Setpoint(0.55, 0.75)
+    x, y, z, r = to_manual_control(sp, limits)
+    assert (x, y, z, r) == (550, 0, 400, -500)  # yaw stick right-positive
+    back = from_manual_control(x, r, limits)
+    assert back.linear_x == pytest.approx(0.55) and back.angular_z == pytest.approx(0.75)
+    q, yaw_rate, thrust = to_attitude_target(sp, limits)
+    assert yaw_rate == pytest.approx(-0.75) and thrust == pytest.approx(0.4)
+    back = from_attitude_target(list(q), yaw_rate, limits)
+    assert back.linear_x == pytest.approx(0.55) and back.angular_z == pytest.approx(0.75)
+
+
+def distance_message(current: int, orientation: int = 0):
+    return new_codec(1, 1).distance_sensor_encode(
+        1000, 2, 60, current, mavlink2.MAV_DISTANCE_SENSOR_INFRARED, 0, orientation, 0
+    )
+
+
+def test_distance_sensor_centimetres_to_rep117_range():
+    sample = distance_message(45)
+    r = distance_sensor_to_range(sample, 0.17)
+    assert (r.range, r.min_range, r.max_range) == (0.45, 0.02, 0.6)
+    assert r.radiation_type == 1 and r.field_of_view == 0.17
+    assert distance_sensor_to_range(distance_message(60), 0.17).range == math.inf
+    assert distance_sensor_to_range(distance_message(1), 0.17).range == -math.inf
+    with pytest.raises(MappingError):
+        distance_sensor_to_range(distance_message(45, orientation=25), 0.17)  # downward
+
+
+def test_ned_attitude_and_position_become_enu_odometry():
+    codec = new_codec(1, 1)
+    odom = OdometryAssembler()
+    # Heading north-east in NED (yaw 45°), flying 1 m/s along it, 2 m up, yawing right.
+    yaw = math.pi / 4
+    odom.attitude(codec.attitude_encode(0, 0.0, 0.0, yaw, 0.0, 0.0, 0.2))
+    v = (math.cos(yaw), math.sin(yaw))
+    sample = odom.local_position(codec.local_position_ned_encode(0, 3.0, 1.0, -2.0, *v, 0.0))
+    assert sample.position == (1.0, 3.0, 2.0)
+    assert sample.linear[0] == pytest.approx(1.0) and sample.linear[1] == pytest.approx(0.0)
+    assert sample.angular[2] == pytest.approx(-0.2)  # right turn is negative in FLU
+    x, y, z, w = sample.orientation
+    yaw_enu = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    assert yaw_enu == pytest.approx(math.pi / 4)  # NE is 45° from east too
+
+
+def test_histograms_group_by_frame_and_reject_bad_payloads():
+    codec = new_codec(1, 100)
+    assembler = HistogramAssembler(['front', 'left'])
+
+    def msg(region, frame, bins, patches=35):
+        name, data = encode_histogram(region, patches, bins)
+        return codec.debug_float_array_encode(123, name, frame, data)
+
+    bins = [1 / 24] * 24
+    assert assembler.add(msg('front', 1, bins)) == []
+    (done,) = assembler.add(msg('left', 1, bins))
+    assert done.complete and {r.region for r in done.regions} == {'front', 'left'}
+    assert done.regions[0].num_patches == 35 and len(done.regions[0].bins) == 24
+    assembler.add(msg('front', 2, bins))
+    (partial,) = assembler.add(msg('front', 3, bins))
+    assert not partial.complete and assembler.incomplete == 1
+    name, data = encode_histogram('front', 35, bins)
+    data[1] = 99.0
+    with pytest.raises(MappingError):
+        assembler.add(codec.debug_float_array_encode(0, name, 4, data))
+    with pytest.raises(MappingError):
+        encode_histogram('front', 35, [0.0] * 57)
+
+
+def image_messages(transfer):
+    codec = new_codec(1, 100)
+    hs = codec.data_transmission_handshake_encode(
+        transfer.kind,
+        transfer.size,
+        transfer.width,
+        transfer.height,
+        len(transfer.chunks),
+        253,
+        transfer.quality,
+    )
+    chunks = [codec.encapsulated_data_encode(i, c) for i, c in enumerate(transfer.chunks)]
+    return hs, chunks
+
+
+def pack_unpack(message):
+    """Through the wire format, so zero-truncated payloads are exercised too."""
+    encoder = FrameEncoder(1, 100)
+    return FrameParser().feed(encoder.pack(message))[0].message
+
+
+def test_raw_image_full_frame_in_order_and_with_a_lost_packet():
+    rng = np.random.default_rng(1)
+    pixels = rng.integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    pixels[-1, -40:] = 0  # trailing zeros, truncated on the wire by MAVLink 2
+    transfer = encode_image(pixels, RAW8U)
+    hs, chunks = image_messages(transfer)
+    assembler = ImageReassembler()
+    assembler.handshake(pack_unpack(hs), 0.0)
+    results = [assembler.chunk(pack_unpack(c), 0.01) for c in chunks]
+    assert all(r is None for r in results[:-1])
+    image = results[-1]
+    assert image.encoding == 'rgb8' and np.array_equal(image.pixels, pixels)
+    # Same image with packet 5 lost: nothing published, counted when the next one starts.
+    assembler.handshake(hs, 1.0)
+    for index, chunk in enumerate(chunks):
+        if index != 5:
+            assert assembler.chunk(chunk, 1.01) is None
+    assembler.handshake(hs, 2.0)
+    assert assembler.counters.incomplete == 1 and assembler.counters.completed == 1
+
+
+def test_jpeg_image_out_of_order_and_lost_handshake():
+    pixels = np.zeros((96, 128, 3), np.uint8)
+    pixels[:, :64] = (200, 30, 30)
+    transfer = encode_image(pixels, JPEG, 90)
+    hs, chunks = image_messages(transfer)
+    assembler = ImageReassembler()
+    assembler.handshake(hs, 0.0)
+    image = None
+    for chunk in reversed(chunks):
+        image = assembler.chunk(chunk, 0.0) or image
+    assert image is not None and image.encoding == 'rgb8'
+    assert abs(int(image.pixels[10, 10, 0]) - 200) < 10  # red stays red: RGB order kept
+    # No handshake: chunks are orphans, never an image.
+    assert all(assembler.chunk(c, 1.0) is None for c in chunks)
+    assert assembler.counters.orphan_packets == len(chunks)
+
+
+def test_link_urls():
+    assert parse_link_url('udpin:0.0.0.0:14550').local_port == 14550
+    url = parse_link_url('udpout:127.0.0.1:14555')
+    assert (url.remote_host, url.remote_port) == ('127.0.0.1', 14555)
+    assert parse_link_url('serial:/dev/ttyUSB0:921600').baud == 921600
+    assert parse_link_url('tcp:10.0.0.1:5760').remote_port == 5760
+    for bad in ('udpin:x', 'serial:/dev/ttyUSB0:12345', 'tcp:h:99999', 'carrier-pigeon:1'):
+        with pytest.raises(LinkUrlError):
+            parse_link_url(bad)
+
+
+def test_serial_transport_over_a_pty():
+    from delfly_hw_bridge.mavlink.transport import SerialTransport
+
+    master, slave = os.openpty()
+    try:
+        transport = SerialTransport(parse_link_url(f'serial:{os.ttyname(slave)}:57600'))
+        transport.open()
+        encoder = FrameEncoder(1, 1)
+        os.write(master, heartbeat(encoder))
+        data = b''
+        for _ in range(20):
+            data += transport.read(0.05)
+            if len(data) >= 21:
+                break
+        assert FrameParser().feed(data)[0].message.get_type() == 'HEARTBEAT'
+        transport.write(b'\xfd\x00')
+        assert os.read(master, 2) == b'\xfd\x00'
+        transport.close()
+    finally:
+        os.close(master)
+        os.close(slave)

@@ -16,7 +16,13 @@ from .dialect import MAVLink, MAVLinkMessage, mavlink2
 from .framing import Frame, FrameEncoder, FrameParser
 from .signing import SignatureVerifier
 from .supervision import HeartbeatSupervisor, LinkEvent, LinkState
-from .transport import Transport, TransportError, make_transport, parse_link_url
+from .transport import (
+    Transport,
+    TransportError,
+    UdpTransport,
+    make_transport,
+    parse_link_url,
+)
 
 _LOG = logging.getLogger('delfly_hw_bridge.link')
 # Errors a frame handler may raise on odd but well-formed input; they are counted, not fatal.
@@ -93,7 +99,7 @@ class MavlinkLink:
         self._clock = clock
         self._transport = transport or make_transport(parse_link_url(config.url))
         verifier = SignatureVerifier(config.signing_key) if config.signing_key else None
-        self._parser = FrameParser(verifier)
+        self._parser = FrameParser(verifier, datagrams=isinstance(self._transport, UdpTransport))
         self._encoder = FrameEncoder(
             config.system_id, config.component_id, config.signing_key, config.signing_link_id
         )

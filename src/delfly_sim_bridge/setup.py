@@ -27,6 +27,7 @@ setup(
             'sim_node = delfly_sim_bridge.sim_node:main',
             'replay_node = delfly_sim_bridge.replay_node:main',
             'record_node = delfly_sim_bridge.record_node:main',
+            'make_sample_bag = delfly_sim_bridge.bag.sample:main',
         ],
     },
 )

@@ -1,0 +1,81 @@
+"""ROS-free learning core of delfly_ssl_learner: textons, histograms, labels, learners,
+evaluation, model files, near-collision detection and the online learner the nodes wrap."""
+
+from .errors import (
+    ConfigurationError,
+    CoreError,
+    DictionaryError,
+    DictionaryMismatchError,
+    ImageError,
+    LearnerError,
+    ModelFileError,
+)
+from .evaluation import (
+    LowPassFilter,
+    SlidingCorrelation,
+    correlation_over_time,
+    evaluate_held_out,
+    pearson,
+)
+from .histogram import HistogramExtractor, RegionSpec, default_regions, image_from_buffer
+from .labels import LabelledBatch, RetrogradeLabeller
+from .learners import (
+    LEARNER_KINDS,
+    ClusteredStore,
+    Estimate,
+    KnnClusteredLearner,
+    KnnFifoLearner,
+    KnnLearner,
+    Learner,
+    WidrowHoffLearner,
+    make_learner,
+)
+from .model_file import ModelContents, load_model, save_model
+from .offline import OfflineRun, run_sequence
+from .online import FrameEstimates, OnlineConfig, OnlineSelfSupervisedLearner
+from .proximity import NearCollisionDetector, NearCollisionEvent
+from .textons import TextonDictionary, learn_dictionary, load_dictionary, save_dictionary
+
+__all__ = [
+    'LEARNER_KINDS',
+    'ClusteredStore',
+    'ConfigurationError',
+    'CoreError',
+    'DictionaryError',
+    'DictionaryMismatchError',
+    'Estimate',
+    'FrameEstimates',
+    'HistogramExtractor',
+    'ImageError',
+    'KnnClusteredLearner',
+    'KnnFifoLearner',
+    'KnnLearner',
+    'LabelledBatch',
+    'Learner',
+    'LearnerError',
+    'LowPassFilter',
+    'ModelContents',
+    'ModelFileError',
+    'NearCollisionDetector',
+    'NearCollisionEvent',
+    'OfflineRun',
+    'OnlineConfig',
+    'OnlineSelfSupervisedLearner',
+    'RegionSpec',
+    'RetrogradeLabeller',
+    'SlidingCorrelation',
+    'TextonDictionary',
+    'WidrowHoffLearner',
+    'correlation_over_time',
+    'default_regions',
+    'evaluate_held_out',
+    'image_from_buffer',
+    'learn_dictionary',
+    'load_dictionary',
+    'load_model',
+    'make_learner',
+    'pearson',
+    'run_sequence',
+    'save_dictionary',
+    'save_model',
+]

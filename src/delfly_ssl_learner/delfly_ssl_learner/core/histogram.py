@@ -1,0 +1,255 @@
+"""Texton histograms of image regions, vectorised (one gather + one matrix product a frame).
+
+The camera is yawed 15° to the left of the flight direction, so the flight direction lies in
+the right part of the image: `front` is the right part, `left` the left part, `full` the
+whole image. Where the split lies is a parameter (`front_split`, fraction of the width).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigurationError, ImageError
+from .textons import TextonDictionary
+
+SUPPORTED_ENCODINGS = ('rgb8', 'bgr8', 'mono8')
+DEFAULT_GRID = (10, 7)  # columns × rows = 70 patches, as on board
+
+
+@dataclass(frozen=True)
+class RegionSpec:
+    """A vertical strip of the image, from x_start to x_end as fractions of the width."""
+
+    name: str
+    x_start: float
+    x_end: float
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            raise ConfigurationError('a region needs a name')
+        if not (0.0 <= self.x_start < self.x_end <= 1.0):
+            raise ConfigurationError(
+                f'region {self.name!r}: need 0 <= x_start < x_end <= 1, '
+                f'got {self.x_start}..{self.x_end}'
+            )
+
+
+def default_regions(front_split: float = 0.5) -> tuple[RegionSpec, ...]:
+    """`full`, `front` (right of the split) and `left` (left of the split)."""
+    if not 0.0 < front_split < 1.0:
+        raise ConfigurationError(f'front_split must be within (0, 1), got {front_split}')
+    return (
+        RegionSpec('full', 0.0, 1.0),
+        RegionSpec('front', front_split, 1.0),
+        RegionSpec('left', 0.0, front_split),
+    )
+
+
+@dataclass(frozen=True)
+class RegionHistogram:
+    """Texton frequencies of one region (sum 1) and how many patches were matched."""
+
+    region: str
+    bins: np.ndarray
+    num_patches: int
+
+
+def image_from_buffer(
+    data: bytes | bytearray | memoryview | np.ndarray,
+    height: int,
+    width: int,
+    step: int,
+    encoding: str,
+) -> np.ndarray:
+    """View a raw image buffer (as in sensor_msgs/Image) as an (H, W[, C]) uint8 array.
+
+    Checks encoding, size and step against the buffer so a malformed message is refused
+    with a clear reason instead of producing garbage.
+    """
+    if encoding not in SUPPORTED_ENCODINGS:
+        raise ImageError(f'unsupported encoding {encoding!r} (supported: {SUPPORTED_ENCODINGS})')
+    channels = 1 if encoding == 'mono8' else 3
+    if height <= 0 or width <= 0:
+        raise ImageError(f'image size {width}×{height} is empty')
+    if step < width * channels:
+        raise ImageError(f'step {step} is smaller than width × channels = {width * channels}')
+    buffer = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data
+    buffer = buffer.reshape(-1).view(np.uint8)
+    if buffer.size < step * height:
+        raise ImageError(f'buffer has {buffer.size} bytes, step × height needs {step * height}')
+    rows = buffer[: step * height].reshape(height, step)[:, : width * channels]
+    if channels == 1:
+        return rows
+    return rows.reshape(height, width, 3)
+
+
+class HistogramExtractor:
+    """Turns images into per-region texton histograms with a fixed dictionary.
+
+    Patch positions are a regular grid (columns × rows) inside each region, or random
+    positions drawn anew for every image when sampling='random'. The gather indices for a
+    given image shape and encoding are computed once and cached.
+    """
+
+    def __init__(
+        self,
+        dictionary: TextonDictionary,
+        regions: Sequence[RegionSpec] | None = None,
+        grid: tuple[int, int] = DEFAULT_GRID,
+        sampling: str = 'grid',
+        seed: int | None = None,
+    ) -> None:
+        self.dictionary = dictionary
+        self.regions = tuple(regions) if regions is not None else default_regions()
+        if not self.regions:
+            raise ConfigurationError('at least one region is needed')
+        names = [region.name for region in self.regions]
+        if len(set(names)) != len(names):
+            raise ConfigurationError(f'region names must be unique, got {names}')
+        if len(grid) != 2 or grid[0] < 1 or grid[1] < 1:
+            raise ConfigurationError(f'grid must be (columns, rows) >= 1, got {grid}')
+        if sampling not in ('grid', 'random'):
+            raise ConfigurationError(f"sampling must be 'grid' or 'random', got {sampling!r}")
+        self.grid = (int(grid[0]), int(grid[1]))
+        self.sampling = sampling
+        self._rng = np.random.default_rng(seed)
+        flat = dictionary.flat().astype(np.float32)
+        self._textons_t = np.ascontiguousarray(flat.T)
+        self._texton_norms = (flat.astype(np.float64) ** 2).sum(1).astype(np.float32)
+        self._bin_offsets = np.repeat(
+            np.arange(len(self.regions)) * dictionary.num_textons, self.patches_per_region
+        )
+        self._total_bins = len(self.regions) * dictionary.num_textons
+        self._cache: dict[tuple[int, int, str], tuple[np.ndarray, np.ndarray]] = {}
+
+    @property
+    def patches_per_region(self) -> int:
+        """N, the number of patches matched in each region."""
+        return self.grid[0] * self.grid[1]
+
+    @property
+    def region_names(self) -> tuple[str, ...]:
+        """Region names in output order."""
+        return tuple(region.name for region in self.regions)
+
+    def patch_origins(self, height: int, width: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Top-left (ys, xs) of the grid patches of each region, evenly spread."""
+        patch = self.dictionary.patch_size
+        columns, rows = self.grid
+        origins = []
+        for region in self.regions:
+            x_lo = int(round(region.x_start * width))
+            x_hi = int(round(region.x_end * width)) - patch
+            if x_hi < x_lo or height < patch:
+                raise ImageError(
+                    f'region {region.name!r} of a {width}×{height} image is narrower than '
+                    f'the {patch}px patch'
+                )
+            xs = np.rint(np.linspace(x_lo, x_hi, columns)).astype(np.int64)
+            ys = np.rint(np.linspace(0, height - patch, rows)).astype(np.int64)
+            grid_y, grid_x = np.meshgrid(ys, xs, indexing='ij')
+            origins.append((grid_y.ravel(), grid_x.ravel()))
+        return origins
+
+    def _random_origins(self, height: int, width: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        patch = self.dictionary.patch_size
+        count = self.patches_per_region
+        origins = []
+        for region in self.regions:
+            x_lo = int(round(region.x_start * width))
+            x_hi = int(round(region.x_end * width)) - patch
+            if x_hi < x_lo or height < patch:
+                raise ImageError(f'region {region.name!r} is narrower than the patch')
+            origins.append(
+                (
+                    self._rng.integers(0, height - patch + 1, count),
+                    self._rng.integers(x_lo, x_hi + 1, count),
+                )
+            )
+        return origins
+
+    def _offsets(self, width: int, encoding: str) -> np.ndarray:
+        """Flat offsets of one patch's values in (y, x, channel) order, in RGB order."""
+        patch = self.dictionary.patch_size
+        channels = 1 if encoding == 'mono8' else 3
+        dy, dx, colour = np.meshgrid(
+            np.arange(patch), np.arange(patch), np.arange(3), indexing='ij'
+        )
+        if encoding == 'mono8':
+            source_channel = np.zeros_like(colour)  # grey replicates into R, G and B
+        elif encoding == 'bgr8':
+            source_channel = 2 - colour
+        else:
+            source_channel = colour
+        return (dy * width * channels + dx * channels + source_channel).ravel()
+
+    def _gather_index(self, height: int, width: int, encoding: str) -> np.ndarray:
+        key = (height, width, encoding)
+        cached = self._cache.get(key)
+        if cached is not None and self.sampling == 'grid':
+            return cached[0]
+        channels = 1 if encoding == 'mono8' else 3
+        if self.sampling == 'grid':
+            origins = self.patch_origins(height, width)
+        else:
+            origins = self._random_origins(height, width)
+        ys = np.concatenate([o[0] for o in origins])
+        xs = np.concatenate([o[1] for o in origins])
+        base = ys * width * channels + xs * channels
+        index = (base[:, None] + self._offsets(width, encoding)[None, :]).astype(np.intp)
+        if self.sampling == 'grid':
+            if len(self._cache) > 16:
+                self._cache.clear()
+            self._cache[key] = (index, base)
+        return index
+
+    def compute_bins(self, image: np.ndarray, encoding: str) -> np.ndarray:
+        """(num_regions, R) frequencies for an (H, W, 3) rgb8/bgr8 or (H, W) mono8 image."""
+        pixels = self._validated(image, encoding)
+        height, width = pixels.shape[:2]
+        index = self._gather_index(height, width, encoding)
+        flat = pixels.reshape(-1) if pixels.flags.c_contiguous else np.ravel(pixels)
+        patches = flat.take(index).astype(np.float32)
+        # argmin_t |p - t|² = argmin_t (|t|² - 2 p·t); exact for integer-valued textons.
+        scores = self._texton_norms - 2.0 * (patches @ self._textons_t)
+        nearest = scores.argmin(axis=1)
+        counts = np.bincount(nearest + self._bin_offsets, minlength=self._total_bins)
+        return counts.reshape(len(self.regions), -1) / float(self.patches_per_region)
+
+    def compute(self, image: np.ndarray, encoding: str = 'rgb8') -> dict[str, RegionHistogram]:
+        """Histograms of every configured region, keyed by region name."""
+        bins = self.compute_bins(image, encoding)
+        return {
+            region.name: RegionHistogram(region.name, bins[i], self.patches_per_region)
+            for i, region in enumerate(self.regions)
+        }
+
+    @staticmethod
+    def _validated(image: np.ndarray, encoding: str) -> np.ndarray:
+        if encoding not in SUPPORTED_ENCODINGS:
+            raise ImageError(
+                f'unsupported encoding {encoding!r} (supported: {SUPPORTED_ENCODINGS})'
+            )
+        pixels = np.asarray(image)
+        if pixels.dtype != np.uint8:
+            raise ImageError(f'image dtype must be uint8, got {pixels.dtype}')
+        if encoding == 'mono8':
+            if pixels.ndim == 3 and pixels.shape[2] == 1:
+                pixels = pixels[:, :, 0]
+            if pixels.ndim != 2:
+                raise ImageError(f'mono8 image must be (H, W), got shape {pixels.shape}')
+        elif pixels.ndim != 3 or pixels.shape[2] != 3:
+            raise ImageError(f'{encoding} image must be (H, W, 3), got shape {pixels.shape}')
+        if not pixels.flags.c_contiguous:
+            pixels = np.ascontiguousarray(pixels)
+        return pixels
+
+
+def histograms_as_arrays(
+    histograms: Mapping[str, RegionHistogram],
+) -> dict[str, np.ndarray]:
+    """Plain {region: bins} mapping as the online learner takes it."""
+    return {name: hist.bins for name, hist in histograms.items()}

@@ -1,0 +1,651 @@
+"""The four learners of the paper behind one interface (paper §III-B).
+
+- `widrow_hoff`: ADALINE a = W·p + b trained with the Widrow-Hoff rule (α = 0.05).
+- `knn`: k-NN regression over every labelled histogram.
+- `knn_fifo`: k-NN over the most recent `capacity` histograms.
+- `knn_clustered`: k-NN over at most `capacity` points; to make room, the most similar
+  pair is merged into the average of their histograms and labels. The store keeps every
+  point's nearest neighbour, so an insertion costs O(M·R) plus the points whose neighbour
+  was merged, instead of the firmware's O(M²·R) pair search.
+
+Every learner returns an estimate with a spread: the standard deviation of the k
+neighbours' labels for k-NN, and the running RMS training error for Widrow-Hoff.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .errors import ConfigurationError, LearnerError
+
+DEFAULT_K = 5
+DEFAULT_CAPACITY = 500
+DEFAULT_LEARNING_RATE = 0.05
+LEARNER_KINDS = ('knn_clustered', 'knn', 'knn_fifo', 'widrow_hoff')
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A distance estimate in metres and its spread (NaN when unknown)."""
+
+    distance: float
+    spread: float
+
+
+NO_ESTIMATE = Estimate(math.nan, math.nan)
+
+
+class Learner(ABC):
+    """Learns from labelled histograms, estimates distance from one histogram."""
+
+    kind: ClassVar[str]
+
+    def __init__(self, num_bins: int) -> None:
+        if num_bins < 1:
+            raise ConfigurationError(f'num_bins must be >= 1, got {num_bins}')
+        self.num_bins = int(num_bins)
+
+    # --- interface -----------------------------------------------------------------------
+    @abstractmethod
+    def _learn_validated(self, histograms: np.ndarray, labels: np.ndarray) -> None: ...
+
+    @abstractmethod
+    def estimate(self, histogram: np.ndarray) -> Estimate:
+        """Distance estimate for one histogram of num_bins frequencies."""
+
+    @property
+    @abstractmethod
+    def training_samples(self) -> int:
+        """Points stored (k-NN) or samples trained on (Widrow-Hoff)."""
+
+    @property
+    def capacity(self) -> int:
+        """Maximum number of stored points; 0 means unbounded."""
+        return 0
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Forget everything learned."""
+
+    @abstractmethod
+    def parameters(self) -> dict[str, Any]:
+        """Parameters that, with the state, fully describe the learner (for model files)."""
+
+    @abstractmethod
+    def state(self) -> dict[str, np.ndarray]:
+        """Learned state as plain arrays (for model files)."""
+
+    @abstractmethod
+    def _load_validated_state(self, state: dict[str, np.ndarray]) -> None: ...
+
+    # --- shared validation -----------------------------------------------------------------
+    def learn(self, histograms: np.ndarray, labels: np.ndarray) -> int:
+        """Learn from (M, R) histograms with (M,) labels in metres; returns M."""
+        rows = np.asarray(histograms, dtype=np.float64)
+        targets = np.asarray(labels, dtype=np.float64).reshape(-1)
+        if rows.ndim == 1 and rows.size == self.num_bins:
+            rows = rows[None, :]
+        if rows.size == 0 and targets.size == 0:
+            return 0
+        if rows.ndim != 2 or rows.shape[1] != self.num_bins:
+            raise LearnerError(f'histograms must be (M, {self.num_bins}), got {rows.shape}')
+        if rows.shape[0] != targets.size:
+            raise LearnerError(f'{rows.shape[0]} histograms but {targets.size} labels')
+        if not (np.all(np.isfinite(rows)) and np.all(np.isfinite(targets))):
+            raise LearnerError('histograms and labels must be finite')
+        self._learn_validated(rows, targets)
+        return int(targets.size)
+
+    def estimate_many(self, histograms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distances and spreads for (M, R) histograms (offline evaluation)."""
+        rows = self._check_rows(histograms)
+        results = [self.estimate(row) for row in rows]
+        return (
+            np.array([r.distance for r in results], dtype=np.float64),
+            np.array([r.spread for r in results], dtype=np.float64),
+        )
+
+    def load_state(self, state: dict[str, np.ndarray]) -> None:
+        """Replace the learned state; raises LearnerError (state unchanged) if invalid."""
+        for name, value in state.items():
+            if not np.all(np.isfinite(value)):
+                raise LearnerError(f'state array {name!r} contains non-finite values')
+        self._load_validated_state(state)
+
+    def _check_row(self, histogram: np.ndarray) -> np.ndarray:
+        row = np.asarray(histogram, dtype=np.float64).reshape(-1)
+        if row.size != self.num_bins:
+            raise LearnerError(f'histogram has {row.size} bins, expected {self.num_bins}')
+        return row
+
+    def _check_rows(self, histograms: np.ndarray) -> np.ndarray:
+        rows = np.asarray(histograms, dtype=np.float64)
+        if rows.ndim != 2 or rows.shape[1] != self.num_bins:
+            raise LearnerError(f'histograms must be (M, {self.num_bins}), got {rows.shape}')
+        return rows
+
+
+class WidrowHoffLearner(Learner):
+    """ADALINE: a = W·p + b, updated per labelled sample with W += 2αe·p, b += 2αe."""
+
+    kind = 'widrow_hoff'
+    # Weight of the newest squared error in the running RMS used as spread.
+    ERROR_AVERAGING = 0.05
+
+    def __init__(self, num_bins: int, learning_rate: float = DEFAULT_LEARNING_RATE) -> None:
+        super().__init__(num_bins)
+        if not (math.isfinite(learning_rate) and learning_rate > 0):
+            raise ConfigurationError(f'learning_rate must be > 0, got {learning_rate}')
+        self.learning_rate = float(learning_rate)
+        self.reset()
+
+    def reset(self) -> None:
+        self.weights = np.zeros(self.num_bins)
+        self.bias = 0.0
+        self.mean_squared_error = math.nan
+        self._trained = 0
+
+    def _learn_validated(self, histograms: np.ndarray, labels: np.ndarray) -> None:
+        step = 2.0 * self.learning_rate
+        for row, label in zip(histograms, labels, strict=True):
+            error = label - (float(self.weights @ row) + self.bias)
+            self.weights += step * error * row
+            self.bias += step * error
+            squared = error * error
+            if math.isnan(self.mean_squared_error):
+                self.mean_squared_error = squared
+            else:
+                self.mean_squared_error += self.ERROR_AVERAGING * (
+                    squared - self.mean_squared_error
+                )
+            self._trained += 1
+
+    def estimate(self, histogram: np.ndarray) -> Estimate:
+        row = self._check_row(histogram)
+        if self._trained == 0:
+            return NO_ESTIMATE
+        return Estimate(float(self.weights @ row) + self.bias, math.sqrt(self.mean_squared_error))
+
+    def estimate_many(self, histograms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rows = self._check_rows(histograms)
+        if self._trained == 0:
+            nan = np.full(rows.shape[0], math.nan)
+            return nan, nan.copy()
+        return rows @ self.weights + self.bias, np.full(
+            rows.shape[0], math.sqrt(self.mean_squared_error)
+        )
+
+    @property
+    def training_samples(self) -> int:
+        return self._trained
+
+    def parameters(self) -> dict[str, Any]:
+        return {'learning_rate': self.learning_rate}
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {
+            'weights': self.weights.copy(),
+            'bias': np.array([self.bias]),
+            'mean_squared_error': np.array(
+                [0.0 if math.isnan(self.mean_squared_error) else self.mean_squared_error]
+            ),
+            'trained': np.array([float(self._trained)]),
+        }
+
+    def _load_validated_state(self, state: dict[str, np.ndarray]) -> None:
+        try:
+            weights = np.asarray(state['weights'], dtype=np.float64).reshape(-1)
+            bias = float(np.asarray(state['bias']).reshape(-1)[0])
+            mse = float(np.asarray(state['mean_squared_error']).reshape(-1)[0])
+            trained = int(np.asarray(state['trained']).reshape(-1)[0])
+        except (KeyError, IndexError) as exc:
+            raise LearnerError(f'widrow_hoff state is incomplete: {exc}') from exc
+        if weights.size != self.num_bins or trained < 0 or mse < 0:
+            raise LearnerError('widrow_hoff state has the wrong shape or negative values')
+        self.weights, self.bias, self._trained = weights.copy(), bias, trained
+        self.mean_squared_error = mse if trained > 0 else math.nan
+
+
+class _KnnBase(Learner):
+    """Shared k-NN estimate over the points in self._points[:n] / self._labels[:n]."""
+
+    def __init__(self, num_bins: int, k: int = DEFAULT_K) -> None:
+        super().__init__(num_bins)
+        if k < 1:
+            raise ConfigurationError(f'k must be >= 1, got {k}')
+        self.k = int(k)
+
+    @abstractmethod
+    def _stored(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Views of (points, labels, squared norms) of the stored points."""
+
+    def estimate(self, histogram: np.ndarray) -> Estimate:
+        row = np.asarray(histogram, dtype=np.float64)
+        if row.shape != (self.num_bins,):
+            row = self._check_row(row)
+        points, labels, norms = self._stored()
+        count = labels.shape[0]
+        if count == 0:
+            return NO_ESTIMATE
+        # |x - p|² up to the constant |x|², which does not change the ranking.
+        scores = norms - 2.0 * (points @ row)
+        if count > self.k:
+            chosen = labels[scores.argpartition(self.k - 1)[: self.k]].tolist()
+        else:
+            chosen = labels.tolist()
+        mean = sum(chosen) / len(chosen)
+        spread = math.sqrt(sum((value - mean) ** 2 for value in chosen) / len(chosen))
+        return Estimate(mean, spread)
+
+    def estimate_many(self, histograms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rows = self._check_rows(histograms)
+        points, labels, norms = self._stored()
+        if labels.shape[0] == 0:
+            nan = np.full(rows.shape[0], math.nan)
+            return nan, nan.copy()
+        k = min(self.k, labels.shape[0])
+        distances = np.empty(rows.shape[0])
+        spreads = np.empty(rows.shape[0])
+        for start in range(0, rows.shape[0], 256):
+            block = rows[start : start + 256]
+            scores = norms[None, :] - 2.0 * (block @ points.T)
+            if labels.shape[0] > k:
+                nearest = np.argpartition(scores, k - 1, axis=1)[:, :k]
+            else:
+                nearest = np.broadcast_to(np.arange(k), (block.shape[0], k))
+            chosen = labels[nearest]
+            distances[start : start + 256] = chosen.mean(axis=1)
+            spreads[start : start + 256] = chosen.std(axis=1)
+        return distances, spreads
+
+    @property
+    def training_samples(self) -> int:
+        return int(self._stored()[1].shape[0])
+
+    def state(self) -> dict[str, np.ndarray]:
+        points, labels, _ = self._stored()
+        return {'points': points.copy(), 'labels': labels.copy()}
+
+    def _state_arrays(self, state: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        try:
+            points = np.asarray(state['points'], dtype=np.float64)
+            labels = np.asarray(state['labels'], dtype=np.float64).reshape(-1)
+        except KeyError as exc:
+            raise LearnerError(f'{self.kind} state lacks {exc}') from exc
+        if points.size == 0:
+            points = points.reshape(0, self.num_bins)
+        if points.ndim != 2 or points.shape[1] != self.num_bins:
+            raise LearnerError(f'{self.kind} points must be (M, {self.num_bins})')
+        if points.shape[0] != labels.size:
+            raise LearnerError(f'{self.kind} has {points.shape[0]} points, {labels.size} labels')
+        if self.capacity and labels.size > self.capacity:
+            raise LearnerError(f'{self.kind} state holds more than capacity {self.capacity}')
+        return points, labels
+
+
+class KnnLearner(_KnnBase):
+    """k-NN over every labelled histogram (memory grows with every near collision)."""
+
+    kind = 'knn'
+
+    def __init__(self, num_bins: int, k: int = DEFAULT_K) -> None:
+        super().__init__(num_bins, k)
+        self.reset()
+
+    def reset(self) -> None:
+        self._points = np.empty((64, self.num_bins))
+        self._labels = np.empty(64)
+        self._norms = np.empty(64)
+        self._count = 0
+
+    def _stored(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = self._count
+        return self._points[:n], self._labels[:n], self._norms[:n]
+
+    def _learn_validated(self, histograms: np.ndarray, labels: np.ndarray) -> None:
+        needed = self._count + labels.size
+        if needed > self._labels.size:
+            size = max(needed, 2 * self._labels.size)
+            self._points = np.resize(self._points, (size, self.num_bins))
+            self._labels = np.resize(self._labels, size)
+            self._norms = np.resize(self._norms, size)
+        self._points[self._count : needed] = histograms
+        self._labels[self._count : needed] = labels
+        self._norms[self._count : needed] = np.einsum('ij,ij->i', histograms, histograms)
+        self._count = needed
+
+    def parameters(self) -> dict[str, Any]:
+        return {'k': self.k}
+
+    def _load_validated_state(self, state: dict[str, np.ndarray]) -> None:
+        points, labels = self._state_arrays(state)
+        self.reset()
+        self._learn_validated(points, labels)
+
+
+class KnnFifoLearner(_KnnBase):
+    """k-NN over the most recent `capacity` histograms; the oldest are dropped."""
+
+    kind = 'knn_fifo'
+
+    def __init__(self, num_bins: int, k: int = DEFAULT_K, capacity: int = DEFAULT_CAPACITY):
+        super().__init__(num_bins, k)
+        if capacity < 1:
+            raise ConfigurationError(f'capacity must be >= 1, got {capacity}')
+        self._capacity = int(capacity)
+        self.reset()
+
+    @property
+    def capacity(self) -> int:
+        return self._capacity
+
+    def reset(self) -> None:
+        self._points = np.zeros((self._capacity, self.num_bins))
+        self._labels = np.zeros(self._capacity)
+        self._norms = np.zeros(self._capacity)
+        self._next = 0  # slot the next sample goes to
+        self._count = 0
+
+    def _stored(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # Order does not matter for k-NN, so the ring is used as it lies.
+        n = self._count
+        return self._points[:n], self._labels[:n], self._norms[:n]
+
+    def _learn_validated(self, histograms: np.ndarray, labels: np.ndarray) -> None:
+        if labels.size > self._capacity:  # only the newest `capacity` can survive
+            histograms, labels = histograms[-self._capacity :], labels[-self._capacity :]
+        slots = (self._next + np.arange(labels.size)) % self._capacity
+        self._points[slots] = histograms
+        self._labels[slots] = labels
+        self._norms[slots] = np.einsum('ij,ij->i', histograms, histograms)
+        self._next = int((self._next + labels.size) % self._capacity)
+        self._count = min(self._count + int(labels.size), self._capacity)
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Points oldest first, so a reloaded store drops the same ones next."""
+        if self._count < self._capacity:
+            order = np.arange(self._count)
+        else:
+            order = (self._next + np.arange(self._capacity)) % self._capacity
+        return {'points': self._points[order].copy(), 'labels': self._labels[order].copy()}
+
+    def parameters(self) -> dict[str, Any]:
+        return {'k': self.k, 'capacity': self._capacity}
+
+    def _load_validated_state(self, state: dict[str, np.ndarray]) -> None:
+        points, labels = self._state_arrays(state)
+        self.reset()
+        self._learn_validated(points, labels)
+
+
+class ClusteredStore:
+    """At most `capacity` (histogram, label) points, kept by merging similar pairs.
+
+    Rule (paper §III-B.3, as the firmware applies it per near collision): a batch of B new
+    points is added, then as many merges as needed to get back to capacity, each taking
+    the closest remaining pair (Euclidean) of points not yet paired in this batch --
+    greedy disjoint closest pairs, one per new sample -- and replacing it by the average
+    of the two histograms and of the two labels.
+
+    Incremental: every point keeps its nearest neighbour (nn, squared nn_dist), so the
+    closest pair is found among n candidate edges instead of n²/2 pairs. Only the new
+    points, the merged points, and points whose neighbour was used get their row of
+    distances recomputed: O((B + affected)·n·R) per batch instead of O(B·n²·R).
+    """
+
+    def __init__(self, num_bins: int, capacity: int = DEFAULT_CAPACITY) -> None:
+        if capacity < 2:
+            raise ConfigurationError(f'capacity must be >= 2, got {capacity}')
+        self.num_bins = int(num_bins)
+        self.capacity = int(capacity)
+        self.clear()
+
+    def clear(self) -> None:
+        """Empty the store."""
+        self._allocate(self.capacity + 64)
+        self.count = 0
+        self.merges = 0
+
+    def _allocate(self, size: int) -> None:
+        self.points = np.zeros((size, self.num_bins))
+        self.labels = np.zeros(size)
+        self.weights = np.zeros(size)  # how many original samples a point stands for
+        self.norms = np.zeros(size)
+        self.nn = np.full(size, -1, dtype=np.intp)
+        self.nn_dist = np.full(size, np.inf)
+
+    def _grow(self, size: int) -> None:
+        old = (self.points, self.labels, self.weights, self.norms, self.nn, self.nn_dist)
+        n = self.count
+        self._allocate(size)
+        for target, source in zip(
+            (self.points, self.labels, self.weights, self.norms, self.nn, self.nn_dist),
+            old,
+            strict=True,
+        ):
+            target[:n] = source[:n]
+
+    def _distances(self, rows: np.ndarray, n: int) -> np.ndarray:
+        """Squared distances from the points at `rows` to the first n points."""
+        block = self.points[rows]
+        dists = (
+            self.norms[rows][:, None] + self.norms[None, :n] - 2.0 * (block @ self.points[:n].T)
+        )
+        np.maximum(dists, 0.0, out=dists)
+        dists[np.arange(rows.size), rows] = np.inf
+        return dists
+
+    def insert(self, histogram: np.ndarray, label: float) -> None:
+        """Insert one point (a batch of one)."""
+        self.insert_batch(np.asarray(histogram, dtype=np.float64)[None, :], np.array([label]))
+
+    def insert_batch(self, histograms: np.ndarray, labels: np.ndarray) -> None:
+        """Add a batch of points, then merge greedy disjoint closest pairs down to capacity."""
+        batch = int(labels.shape[0])
+        if batch == 0:
+            return
+        if batch > self.capacity:  # keeps n <= 2·capacity, so enough disjoint pairs exist
+            for first in range(0, batch, self.capacity):
+                chunk = slice(first, first + self.capacity)
+                self.insert_batch(histograms[chunk], labels[chunk])
+            return
+        start = self.count
+        n = start + batch
+        if n > self.points.shape[0]:
+            self._grow(n + 64)
+        new = np.arange(start, n)
+        self.points[start:n] = histograms
+        self.labels[start:n] = labels
+        self.weights[start:n] = 1.0
+        self.norms[start:n] = np.einsum('ij,ij->i', histograms, histograms)
+        self.count = n
+        if n == 1:
+            self.nn[0], self.nn_dist[0] = -1, np.inf
+            return
+        dists = self._distances(new, n)
+        self.nn[new] = dists.argmin(axis=1)
+        self.nn_dist[new] = dists[np.arange(batch), self.nn[new]]
+        if start:
+            # Old points that now have a new point as nearest neighbour.
+            column_best = dists[:, :start].min(axis=0)
+            closer = np.flatnonzero(column_best < self.nn_dist[:start])
+            if closer.size:
+                self.nn[closer] = start + dists[:, closer].argmin(axis=0)
+                self.nn_dist[closer] = column_best[closer]
+        excess = n - self.capacity
+        if excess > 0:
+            self._merge(self._greedy_pairs(n, excess), n)
+
+    def _greedy_pairs(self, n: int, wanted: int) -> list[tuple[int, int]]:
+        """`wanted` disjoint pairs, each the closest pair among points not yet paired."""
+        nn, nn_dist = self.nn, self.nn_dist
+        available = np.ones(n, dtype=bool)
+        pairs: list[tuple[int, int]] = []
+        while len(pairs) < wanted:
+            # Points whose neighbour was paired hold only a lower bound. Recompute (among
+            # available points) those whose bound is below the best trustworthy edge;
+            # the others cannot be next and wait, as in a lazy priority queue.
+            stale_mask = available & ~available[nn[:n]]
+            trusted = np.flatnonzero(available & ~stale_mask)
+            # About `remaining` more edges will be taken: recompute the stale points whose
+            # bound lies below the remaining-th trusted edge.
+            remaining = min(wanted - len(pairs), trusted.size)
+            if remaining:
+                bound = np.partition(nn_dist[trusted], remaining - 1)[remaining - 1]
+            else:
+                bound = np.inf
+            stale = np.flatnonzero(stale_mask & (nn_dist[:n] <= bound))
+            if stale.size:
+                dists = self._distances(stale, n)
+                dists[:, ~available] = np.inf
+                nn[stale] = dists.argmin(axis=1)
+                nn_dist[stale] = dists[np.arange(stale.size), nn[stale]]
+            candidates = np.flatnonzero(available)
+            order = candidates[np.argsort(nn_dist[candidates], kind='stable')]
+            for point in order.tolist():
+                if not available[point]:
+                    continue
+                partner = int(nn[point])
+                if not available[partner]:
+                    break  # a lower bound: recompute before trusting later candidates
+                pairs.append((point, partner) if point < partner else (partner, point))
+                available[point] = available[partner] = False
+                if len(pairs) == wanted:
+                    break
+        return pairs
+
+    def _merge(self, pairs: list[tuple[int, int]], n: int) -> None:
+        keep = np.array([pair[0] for pair in pairs], dtype=np.intp)
+        drop = np.array([pair[1] for pair in pairs], dtype=np.intp)
+        points, nn = self.points, self.nn
+        points[keep] = (points[keep] + points[drop]) * 0.5
+        self.labels[keep] = (self.labels[keep] + self.labels[drop]) * 0.5
+        self.weights[keep] += self.weights[drop]
+        self.norms[keep] = np.einsum('ij,ij->i', points[keep], points[keep])
+        changed = np.zeros(n, dtype=bool)
+        changed[keep] = True
+        changed[drop] = True
+        # Points whose neighbour was merged or dropped need a fresh search.
+        affected = changed[nn[:n]] & ~changed[:n]
+        affected[keep] = True
+        survivors = np.ones(n, dtype=bool)
+        survivors[drop] = False
+        remap = np.cumsum(survivors) - 1
+        order = np.flatnonzero(survivors)
+        m = order.size
+        for array in (self.points, self.labels, self.weights, self.norms, self.nn_dist):
+            array[:m] = array[order]
+        nn[:m] = remap[nn[order]]
+        affected = np.flatnonzero(affected[order])
+        merged = remap[keep]
+        self.count = m
+        self.merges += len(pairs)
+        self.nn[m:n] = -1
+        self.nn_dist[m:n] = np.inf
+        if m < 2:
+            self.nn[:m], self.nn_dist[:m] = -1, np.inf
+            return
+        dists = self._distances(affected, m)
+        nn[affected] = dists.argmin(axis=1)
+        self.nn_dist[affected] = dists[np.arange(affected.size), nn[affected]]
+        # Everyone else keeps a valid neighbour unless a merged point is now closer.
+        merged_rows = dists[np.searchsorted(affected, merged)]
+        column_best = merged_rows.min(axis=0)
+        closer = np.flatnonzero(column_best < self.nn_dist[:m])
+        if closer.size:
+            nn[closer] = merged[merged_rows[:, closer].argmin(axis=0)]
+            self.nn_dist[closer] = column_best[closer]
+
+    def closest_pair(self) -> tuple[int, int]:
+        """Indices (i < j) of the two most similar stored points."""
+        if self.count < 2:
+            raise LearnerError('need at least two points for a pair')
+        first = int(self.nn_dist[: self.count].argmin())
+        second = int(self.nn[first])
+        return (first, second) if first < second else (second, first)
+
+    def rebuild_neighbours(self) -> None:
+        """Recompute the nearest-neighbour table from scratch (after loading a file)."""
+        n = self.count
+        self.nn[:] = -1
+        self.nn_dist[:] = np.inf
+        if n < 2:
+            return
+        self.norms[:n] = np.einsum('ij,ij->i', self.points[:n], self.points[:n])
+        rows = np.arange(n)
+        dists = self._distances(rows, n)
+        self.nn[:n] = dists.argmin(axis=1)
+        self.nn_dist[:n] = dists[rows, self.nn[:n]]
+
+
+class KnnClusteredLearner(_KnnBase):
+    """k-NN over at most `capacity` points kept by merging the most similar pairs."""
+
+    kind = 'knn_clustered'
+
+    def __init__(self, num_bins: int, k: int = DEFAULT_K, capacity: int = DEFAULT_CAPACITY):
+        super().__init__(num_bins, k)
+        self.store = ClusteredStore(num_bins, capacity)
+
+    @property
+    def capacity(self) -> int:
+        return self.store.capacity
+
+    def reset(self) -> None:
+        self.store.clear()
+
+    def _stored(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = self.store.count
+        return self.store.points[:n], self.store.labels[:n], self.store.norms[:n]
+
+    def _learn_validated(self, histograms: np.ndarray, labels: np.ndarray) -> None:
+        self.store.insert_batch(histograms, labels)
+
+    def parameters(self) -> dict[str, Any]:
+        return {'k': self.k, 'capacity': self.store.capacity}
+
+    def state(self) -> dict[str, np.ndarray]:
+        n = self.store.count
+        return {
+            'points': self.store.points[:n].copy(),
+            'labels': self.store.labels[:n].copy(),
+            'weights': self.store.weights[:n].copy(),
+        }
+
+    def _load_validated_state(self, state: dict[str, np.ndarray]) -> None:
+        points, labels = self._state_arrays(state)
+        weights = np.asarray(state.get('weights', np.ones(labels.size)), dtype=np.float64)
+        if weights.shape != labels.shape or np.any(weights <= 0):
+            raise LearnerError('knn_clustered weights must be positive, one per point')
+        store = self.store
+        store.clear()
+        n = labels.size
+        store.points[:n] = points
+        store.labels[:n] = labels
+        store.weights[:n] = weights
+        store.count = n
+        store.rebuild_neighbours()
+
+
+_LEARNER_CLASSES: dict[str, type[Learner]] = {
+    'widrow_hoff': WidrowHoffLearner,
+    'knn': KnnLearner,
+    'knn_fifo': KnnFifoLearner,
+    'knn_clustered': KnnClusteredLearner,
+}
+
+
+def make_learner(kind: str, num_bins: int, **parameters: Any) -> Learner:
+    """Create a learner by name (knn_clustered | knn | knn_fifo | widrow_hoff)."""
+    cls = _LEARNER_CLASSES.get(kind)
+    if cls is None:
+        raise ConfigurationError(f'unknown learner {kind!r} (one of {LEARNER_KINDS})')
+    try:
+        return cls(num_bins, **parameters)
+    except TypeError as exc:
+        raise ConfigurationError(f'bad parameters for {kind}: {exc}') from exc

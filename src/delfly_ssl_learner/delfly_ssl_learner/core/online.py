@@ -1,0 +1,421 @@
+"""The online self-supervised learner that the learner node wraps (no ROS in here).
+
+Which regions are learned: every region of the histogram messages gets its own learner
+(one learner per region, e.g. `full`, `front`, `left`). All of them are trained at each
+near collision with the same retrograde labels, each on its own region's histograms: the
+label is the distance along the flight direction at the time of the frame, and each
+region's learner learns how *its* part of the view looks at that distance. This is the
+paper's control set-up (separate front and left estimates from image halves) without
+hard-wiring which halves exist.
+
+Running correlation vs ground truth uses one region (`correlation_region`, default
+`front`, which looks along the flight direction where the ground-truth range is measured;
+`full` or the first region when there is no `front`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigurationError, LearnerError, ModelFileError
+from .evaluation import LowPassFilter, SlidingCorrelation
+from .labels import (
+    DEFAULT_BUFFER_SIZE,
+    DEFAULT_MAX_LABEL_DISTANCE,
+    DEFAULT_SPEED,
+    RetrogradeLabeller,
+)
+from .learners import LEARNER_KINDS, Learner, make_learner
+from .model_file import load_model, save_model
+
+
+@dataclass
+class OnlineConfig:
+    """Settings of the online learner (the node maps its parameters onto these)."""
+
+    learner: str = 'knn_clustered'
+    learner_parameters: dict[str, Any] = field(default_factory=dict)
+    regions: tuple[str, ...] | None = None  # None: the regions of the first accepted frame
+    dictionary_id: str | None = None  # None: the dictionary of the first accepted frame
+    buffer_size: int = DEFAULT_BUFFER_SIZE
+    default_speed: float = DEFAULT_SPEED
+    max_label_distance: float = DEFAULT_MAX_LABEL_DISTANCE
+    use_odometry_speed: bool = True
+    odometry_max_age_s: float = 0.5
+    filter_time_constant_s: float = 1.0
+    correlation_window_s: float = 60.0
+    correlation_region: str = 'front'
+    ground_truth_tolerance_s: float = 0.15
+    histogram_sum_tolerance: float = 0.02
+
+    def validate(self) -> None:
+        """Raise ConfigurationError for values the learner cannot work with."""
+        if self.learner not in LEARNER_KINDS:
+            raise ConfigurationError(f'unknown learner {self.learner!r} (one of {LEARNER_KINDS})')
+        if self.regions is not None and (
+            not self.regions or len(set(self.regions)) != len(self.regions)
+        ):
+            raise ConfigurationError(f'regions must be unique and non-empty: {self.regions}')
+        for name in ('correlation_window_s', 'default_speed', 'max_label_distance'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigurationError(f'{name} must be > 0, got {value}')
+        for name in (
+            'filter_time_constant_s',
+            'ground_truth_tolerance_s',
+            'histogram_sum_tolerance',
+            'odometry_max_age_s',
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigurationError(f'{name} must be >= 0, got {value}')
+        if self.buffer_size < 1:
+            raise ConfigurationError(f'buffer_size must be >= 1, got {self.buffer_size}')
+
+
+@dataclass(frozen=True)
+class RegionEstimate:
+    """One region's estimate as DistanceEstimate.msg carries it."""
+
+    region: str
+    distance: float
+    distance_filtered: float
+    spread: float
+
+
+@dataclass(frozen=True)
+class FrameEstimates:
+    """All regions' estimates for one frame (DistanceEstimateArray.msg)."""
+
+    stamp: float
+    learner: str
+    training_samples: int
+    estimates: tuple[RegionEstimate, ...]
+
+
+@dataclass(frozen=True)
+class LearnerStatusSnapshot:
+    """The fields of LearnerStatus.msg."""
+
+    learner: str
+    dictionary_id: str
+    training_samples: int
+    capacity: int
+    near_collisions: int
+    labelled_total: int
+    correlation: float
+    correlation_window: float
+
+
+@dataclass
+class InputCounters:
+    """Accepted and rejected inputs, for diagnostics."""
+
+    frames: int = 0
+    wrong_length: int = 0
+    wrong_dictionary: int = 0
+    not_finite: int = 0
+    not_normalised: int = 0
+    missing_region: int = 0
+    bad_near_collision: int = 0
+    bad_ground_truth: int = 0
+    bad_speed: int = 0
+    time_jumps: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """Counters by name."""
+        return dict(self.__dict__)
+
+    @property
+    def rejected_frames(self) -> int:
+        """Frames refused for any reason."""
+        return (
+            self.wrong_length
+            + self.wrong_dictionary
+            + self.not_finite
+            + self.not_normalised
+            + self.missing_region
+        )
+
+
+class OnlineSelfSupervisedLearner:
+    """Histograms in, estimates out; near collisions turn recent frames into training data."""
+
+    def __init__(self, config: OnlineConfig | None = None) -> None:
+        self.config = config or OnlineConfig()
+        self.config.validate()
+        make_learner(self.config.learner, 1, **self.config.learner_parameters)  # check early
+        self.counters = InputCounters()
+        self.regions: tuple[str, ...] | None = self.config.regions
+        self.dictionary_id: str | None = self.config.dictionary_id
+        self.num_bins: int | None = None
+        self.learners: dict[str, Learner] = {}
+        self.learner_parameters = dict(self.config.learner_parameters)
+        self.near_collisions = 0
+        self.labelled_total = 0
+        self._labeller = RetrogradeLabeller(
+            self.config.buffer_size,
+            self.config.default_speed,
+            self.config.max_label_distance,
+            use_frame_speeds=self.config.use_odometry_speed,
+        )
+        self._filters: dict[str, LowPassFilter] = {}
+        self._correlation = SlidingCorrelation(self.config.correlation_window_s)
+        self._last_stamp = -math.inf
+        self._speed: tuple[float, float] | None = None
+        self._pending_estimate: tuple[float, float] | None = None
+        self._last_truth: tuple[float, float] | None = None
+
+    # --- frames ------------------------------------------------------------------------
+    def add_histograms(
+        self, stamp: float, histograms: Mapping[str, Sequence[float]], dictionary_id: str
+    ) -> FrameEstimates | None:
+        """Estimate every region of one frame and buffer it for labelling.
+
+        Returns None (and counts why) for a frame of the wrong dictionary, bin count,
+        region set, or with non-finite or unnormalised bins.
+        """
+        if self.dictionary_id is not None and dictionary_id != self.dictionary_id:
+            self.counters.wrong_dictionary += 1
+            return None
+        regions = self.regions if self.regions is not None else tuple(histograms)
+        if not regions or any(region not in histograms for region in regions):
+            self.counters.missing_region += 1
+            return None
+        try:
+            rows = np.array([histograms[region] for region in regions], dtype=np.float64)
+        except (ValueError, TypeError):
+            self.counters.wrong_length += 1
+            return None
+        if (
+            rows.ndim != 2
+            or rows.shape[1] == 0
+            or (self.num_bins is not None and rows.shape[1] != self.num_bins)
+        ):
+            self.counters.wrong_length += 1
+            return None
+        if not np.all(np.isfinite(rows)):
+            self.counters.not_finite += 1
+            return None
+        sums = rows.sum(axis=1)
+        if np.any(rows < 0) or np.any(np.abs(sums - 1.0) > self.config.histogram_sum_tolerance):
+            self.counters.not_normalised += 1
+            return None
+        if not math.isfinite(stamp):
+            self.counters.not_finite += 1
+            return None
+        if stamp < self._last_stamp:
+            self.time_jumped_back()
+        if self.regions is None or self.num_bins is None or not self.learners:
+            self._adopt(regions, rows.shape[1], dictionary_id)
+        self._last_stamp = stamp
+        self.counters.frames += 1
+        self._labeller.add(stamp, rows.reshape(-1), self._fresh_speed(stamp))
+        estimates = []
+        for index, region in enumerate(regions):
+            result = self.learners[region].estimate(rows[index])
+            filtered = self._filters[region].update(stamp, result.distance)
+            estimates.append(RegionEstimate(region, result.distance, filtered, result.spread))
+            if region == self._correlation_region:
+                self._pair_estimate(stamp, result.distance)
+        primary = self.learners[self._correlation_region]
+        return FrameEstimates(
+            stamp, self.config.learner, primary.training_samples, tuple(estimates)
+        )
+
+    def _adopt(self, regions: tuple[str, ...], num_bins: int, dictionary_id: str) -> None:
+        self.regions = tuple(regions)
+        self.num_bins = num_bins
+        if self.dictionary_id is None:
+            self.dictionary_id = dictionary_id
+        self.learners = {
+            region: make_learner(self.config.learner, num_bins, **self.learner_parameters)
+            for region in self.regions
+        }
+        self._filters = {
+            region: LowPassFilter(self.config.filter_time_constant_s) for region in self.regions
+        }
+        self._labeller.clear()
+
+    @property
+    def _correlation_region(self) -> str:
+        regions = self.regions or ()
+        for candidate in (self.config.correlation_region, 'front', 'full'):
+            if candidate in regions:
+                return candidate
+        return regions[0]
+
+    # --- events ------------------------------------------------------------------------
+    def odometry_speed(self, stamp: float, speed: float) -> None:
+        """Latest forward speed from odometry; frames carry it for retrograde labelling."""
+        if not (math.isfinite(speed) and speed >= 0 and math.isfinite(stamp)):
+            self.counters.bad_speed += 1
+            return
+        self._speed = (stamp, speed)
+
+    def _fresh_speed(self, stamp: float) -> float | None:
+        if self._speed is None or abs(stamp - self._speed[0]) > self.config.odometry_max_age_s:
+            return None
+        return self._speed[1]
+
+    def near_collision(
+        self, stamp: float, trigger_distance: float, speed: float | None = None
+    ) -> int:
+        """Label the buffered frames up to `stamp` and learn from them; returns how many.
+
+        A speed that is missing, NaN or not positive means "use the default speed".
+        Frames that carried odometry speeds are labelled by integrating those instead.
+        """
+        if not (
+            math.isfinite(stamp) and math.isfinite(trigger_distance) and trigger_distance >= 0
+        ):
+            self.counters.bad_near_collision += 1
+            return 0
+        usable_speed = speed if speed is not None and math.isfinite(speed) and speed > 0 else None
+        batch = self._labeller.label(stamp, trigger_distance, usable_speed)
+        self.near_collisions += 1
+        if len(batch) == 0 or self.num_bins is None or self.regions is None:
+            return 0
+        features = batch.features.reshape(len(batch), len(self.regions), self.num_bins)
+        for index, region in enumerate(self.regions):
+            self.learners[region].learn(features[:, index, :], batch.labels)
+        self.labelled_total += len(batch)
+        return len(batch)
+
+    def heading_changed(self) -> None:
+        """The vehicle turned: buffered frames no longer lie on one straight approach."""
+        self._labeller.clear()
+
+    def ground_truth(self, stamp: float, range_m: float) -> None:
+        """True distance along the flight direction, paired with estimates for correlation."""
+        if not (math.isfinite(stamp) and math.isfinite(range_m) and range_m >= 0):
+            self.counters.bad_ground_truth += 1
+            return
+        self._last_truth = (stamp, range_m)
+        pending = self._pending_estimate
+        if pending is not None and abs(pending[0] - stamp) <= self.config.ground_truth_tolerance_s:
+            self._correlation.add(pending[0], pending[1], range_m)
+            self._pending_estimate = None
+
+    def _pair_estimate(self, stamp: float, distance: float) -> None:
+        if not math.isfinite(distance):
+            return
+        truth = self._last_truth
+        if truth is not None and abs(truth[0] - stamp) <= self.config.ground_truth_tolerance_s:
+            self._correlation.add(stamp, distance, truth[1])
+            self._pending_estimate = None
+        else:
+            self._pending_estimate = (stamp, distance)
+
+    def time_jumped_back(self) -> None:
+        """Time went backwards (bag loop): drop buffers, filters and the correlation window,
+        which mix times; keep the trained model."""
+        self.counters.time_jumps += 1
+        self._clear_transient()
+
+    def _clear_transient(self) -> None:
+        self._labeller.clear()
+        for lowpass in self._filters.values():
+            lowpass.reset()
+        self._correlation.clear()
+        self._last_stamp = -math.inf
+        self._speed = None
+        self._pending_estimate = None
+        self._last_truth = None
+
+    def reset(self) -> None:
+        """Forget everything learned (the learner/reset service)."""
+        self._clear_transient()
+        for learner in self.learners.values():
+            learner.reset()
+        self.near_collisions = 0
+        self.labelled_total = 0
+        if self.config.dictionary_id is None:
+            self.dictionary_id = None
+            self.learners = {}
+            self.num_bins = None
+            if self.config.regions is None:
+                self.regions = None
+
+    # --- status and persistence ---------------------------------------------------------
+    @property
+    def correlation(self) -> float:
+        """Running Pearson r of the correlation region's estimates vs ground truth."""
+        return self._correlation.value()
+
+    def status(self) -> LearnerStatusSnapshot:
+        """The numbers LearnerStatus.msg publishes."""
+        if self.learners:
+            primary = self.learners[self._correlation_region]
+            samples, capacity = primary.training_samples, primary.capacity
+        else:
+            probe = make_learner(self.config.learner, 1, **self.learner_parameters)
+            samples, capacity = 0, probe.capacity
+        return LearnerStatusSnapshot(
+            learner=self.config.learner,
+            dictionary_id=self.dictionary_id or '',
+            training_samples=samples,
+            capacity=capacity,
+            near_collisions=self.near_collisions,
+            labelled_total=self.labelled_total,
+            correlation=self.correlation,
+            correlation_window=self.config.correlation_window_s,
+        )
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the model (all regions) atomically."""
+        if not self.learners or self.dictionary_id is None:
+            raise ModelFileError('nothing to save yet: no histograms received')
+        save_model(
+            path,
+            self.learners,
+            self.dictionary_id,
+            metadata={
+                'regions': list(self.regions or ()),
+                'near_collisions': self.near_collisions,
+                'labelled_total': self.labelled_total,
+            },
+        )
+
+    def load(self, path: str | os.PathLike[str]) -> None:
+        """Replace the model by a file's; on any error the model in memory is unchanged."""
+        contents = load_model(path, self.dictionary_id, self.num_bins)
+        if contents.learner_kind != self.config.learner:
+            raise ModelFileError(
+                f'{path}: model holds a {contents.learner_kind} learner, this learner is '
+                f'configured for {self.config.learner}'
+            )
+        order = contents.metadata.get('regions')
+        file_regions = tuple(order) if isinstance(order, list) else tuple(contents.learners)
+        if set(file_regions) != set(contents.learners):
+            file_regions = tuple(contents.learners)
+        if self.regions is not None and set(self.regions) != set(file_regions):
+            raise ModelFileError(
+                f'{path}: model has regions {sorted(file_regions)}, '
+                f'histograms in use have {sorted(self.regions)}'
+            )
+        regions = self.regions if self.regions is not None else file_regions
+        # Everything validated: switch over in one go.
+        if self.num_bins is not None and self.num_bins != contents.num_bins:
+            raise LearnerError('bin count changed during load')  # guarded by load_model
+        self.regions = regions
+        self.num_bins = contents.num_bins
+        self.dictionary_id = contents.dictionary_id
+        self.learner_parameters = dict(contents.parameters)
+        self.learners = {region: contents.learners[region] for region in regions}
+        if set(self._filters) != set(regions):
+            self._filters = {
+                region: LowPassFilter(self.config.filter_time_constant_s) for region in regions
+            }
+        self.near_collisions = _count(contents.metadata.get('near_collisions'))
+        self.labelled_total = _count(contents.metadata.get('labelled_total'))
+
+
+def _count(value: Any) -> int:
+    return value if isinstance(value, int) and not isinstance(value, bool) and value >= 0 else 0

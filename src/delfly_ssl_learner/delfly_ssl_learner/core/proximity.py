@@ -1,0 +1,121 @@
+"""Near-collision detection from a range sensor following REP-117.
+
+REP-117: +inf means nothing within max_range, -inf means closer than min_range, NaN
+means an invalid reading. Negative finite ranges are invalid too. The detector fires once
+when the range stays at or below the trigger for `debounce` consecutive readings, and
+re-arms only after `rearm_samples` readings beyond trigger + hysteresis, so a hovering
+obstacle at the threshold does not fire again and again.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .errors import ConfigurationError
+
+DEFAULT_TRIGGER_DISTANCE = 0.5  # m, the IR sensor of the paper
+
+
+@dataclass(frozen=True)
+class NearCollisionEvent:
+    """The sensor saw an obstacle: when it first came within the trigger, and how close."""
+
+    stamp: float
+    distance: float
+
+
+@dataclass
+class ProximityCounters:
+    """Readings accepted and rejected, for diagnostics."""
+
+    accepted: int = 0
+    nan: int = 0
+    negative: int = 0
+    time_backwards: int = 0
+    too_close: int = 0  # -inf or below min_range: accepted as "at min_range"
+    out_of_range: int = 0  # +inf or above max_range: accepted as "nothing in range"
+    events: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """Counters by name."""
+        return dict(self.__dict__)
+
+
+@dataclass
+class NearCollisionDetector:
+    """Debounced, hysteretic near-collision trigger on REP-117 range readings."""
+
+    trigger_distance: float = DEFAULT_TRIGGER_DISTANCE
+    debounce: int = 2
+    hysteresis: float = 0.1
+    rearm_samples: int = 3
+    counters: ProximityCounters = field(default_factory=ProximityCounters)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.trigger_distance) and self.trigger_distance > 0):
+            raise ConfigurationError(f'trigger_distance must be > 0, got {self.trigger_distance}')
+        if self.debounce < 1 or self.rearm_samples < 1:
+            raise ConfigurationError('debounce and rearm_samples must be >= 1')
+        if not (math.isfinite(self.hysteresis) and self.hysteresis >= 0):
+            raise ConfigurationError(f'hysteresis must be >= 0, got {self.hysteresis}')
+        self.reset()
+
+    def reset(self) -> None:
+        """Arm the detector and forget any partial run (counters are kept)."""
+        self.armed = True
+        self._near_run = 0
+        self._far_run = 0
+        self._run_start: tuple[float, float] | None = None
+        self._last_stamp = -math.inf
+
+    def feed(
+        self, stamp: float, range_m: float, min_range: float = 0.0, max_range: float = math.inf
+    ) -> NearCollisionEvent | None:
+        """Process one reading; returns an event the moment a near collision is confirmed."""
+        if math.isnan(range_m) or math.isnan(stamp):
+            self.counters.nan += 1
+            return None
+        if range_m < 0 and range_m != -math.inf:
+            self.counters.negative += 1
+            return None
+        if stamp < self._last_stamp:
+            # Time went backwards (bag loop, restarted sim): start over, do not mix runs.
+            self.counters.time_backwards += 1
+            self.reset()
+        self._last_stamp = stamp
+        self.counters.accepted += 1
+        low = min_range if math.isfinite(min_range) and min_range >= 0 else 0.0
+        if range_m == -math.inf or range_m < low:
+            self.counters.too_close += 1
+            distance = low
+        elif range_m == math.inf or range_m > max_range:
+            self.counters.out_of_range += 1
+            distance = math.inf
+        else:
+            distance = range_m
+        if distance <= self.trigger_distance:
+            self._far_run = 0
+            if not self.armed:
+                return None
+            if self._near_run == 0:
+                self._run_start = (stamp, distance)
+            self._near_run += 1
+            if self._near_run >= self.debounce:
+                self.armed = False
+                self._near_run = 0
+                self.counters.events += 1
+                start = self._run_start or (stamp, distance)
+                self._run_start = None
+                return NearCollisionEvent(stamp=start[0], distance=start[1])
+            return None
+        self._near_run = 0
+        self._run_start = None
+        if not self.armed and distance > self.trigger_distance + self.hysteresis:
+            self._far_run += 1
+            if self._far_run >= self.rearm_samples:
+                self.armed = True
+                self._far_run = 0
+        elif not self.armed:
+            self._far_run = 0
+        return None

@@ -1,0 +1,364 @@
+"""Texton dictionaries: learning, fingerprinting, files, and the `learn textons` command.
+
+A texton is a small RGB patch; a dictionary of R textons turns an image into a histogram
+of which texton each sampled patch resembles most (paper §III-A.1). Dictionaries are
+learned off-line from images by competitive (winner-take-all) learning with a decaying
+learning rate, as the DelFly group's tools do, or by k-means.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._fileio import decode_array, encode_array, read_document, write_document_atomically
+from .errors import DictionaryError, ImageError
+
+DICTIONARY_FORMAT = 'delfly-ssl-textons'
+DICTIONARY_FORMAT_VERSION = 1
+DEFAULT_NUM_TEXTONS = 24
+DEFAULT_PATCH_SIZE = 5
+IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg', '.bmp', '.ppm', '.pgm', '.tif', '.tiff')
+
+
+def compute_dictionary_id(textons: np.ndarray) -> str:
+    """Fingerprint of a dictionary: the same textons give the same id on every machine."""
+    canonical = np.ascontiguousarray(textons, dtype='<f4')
+    digest = hashlib.sha256()
+    digest.update(f'{DICTIONARY_FORMAT}-v{DICTIONARY_FORMAT_VERSION}:'.encode())
+    digest.update(repr(tuple(canonical.shape)).encode())
+    digest.update(canonical.tobytes())
+    return digest.hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class TextonDictionary:
+    """R textons of patch_size×patch_size RGB pixels (values 0..255) and their fingerprint."""
+
+    textons: np.ndarray  # (R, patch, patch, 3) float32
+    method: str = 'unknown'
+    parameters: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        textons = np.asarray(self.textons, dtype=np.float32)
+        if textons.ndim != 4 or textons.shape[3] != 3 or textons.shape[1] != textons.shape[2]:
+            raise DictionaryError(
+                f'textons must have shape (R, p, p, 3), got {tuple(np.shape(self.textons))}'
+            )
+        if textons.shape[0] < 1 or textons.shape[1] < 1:
+            raise DictionaryError('a dictionary needs at least one texton of at least 1×1 pixels')
+        if not np.all(np.isfinite(textons)) or textons.min() < 0 or textons.max() > 255:
+            raise DictionaryError('texton values must be finite and within 0..255')
+        textons = textons.copy()
+        textons.setflags(write=False)
+        object.__setattr__(self, 'textons', textons)
+
+    @property
+    def num_textons(self) -> int:
+        """R, the number of histogram bins this dictionary produces."""
+        return int(self.textons.shape[0])
+
+    @property
+    def patch_size(self) -> int:
+        """Side length of a texton in pixels."""
+        return int(self.textons.shape[1])
+
+    @property
+    def dictionary_id(self) -> str:
+        """Fingerprint carried in every histogram message and model file."""
+        return compute_dictionary_id(self.textons)
+
+    def flat(self) -> np.ndarray:
+        """Textons as (R, p*p*3) rows in row-major (y, x, channel) order."""
+        return self.textons.reshape(self.num_textons, -1)
+
+
+def save_dictionary(dictionary: TextonDictionary, path: str | os.PathLike[str]) -> None:
+    """Write a versioned, checksummed dictionary file atomically."""
+    document = {
+        'format': DICTIONARY_FORMAT,
+        'format_version': DICTIONARY_FORMAT_VERSION,
+        'dictionary_id': dictionary.dictionary_id,
+        'num_textons': dictionary.num_textons,
+        'patch_size': dictionary.patch_size,
+        'channels': 'rgb',
+        'method': dictionary.method,
+        'parameters': dictionary.parameters,
+        'textons': encode_array(dictionary.textons.astype('<f4')),
+    }
+    write_document_atomically(path, document)
+
+
+def load_dictionary(path: str | os.PathLike[str]) -> TextonDictionary:
+    """Read a dictionary file, refusing damaged, forged or inconsistent ones."""
+    document = read_document(path, DICTIONARY_FORMAT, DictionaryError)
+    if document.get('format_version') != DICTIONARY_FORMAT_VERSION:
+        raise DictionaryError(
+            f'{path}: dictionary format version {document.get("format_version")!r} '
+            f'is not supported (this build reads {DICTIONARY_FORMAT_VERSION})'
+        )
+    textons = decode_array(document.get('textons'), ('<f4',), DictionaryError)
+    parameters = document.get('parameters', {})
+    if not isinstance(parameters, dict):
+        raise DictionaryError(f'{path}: parameters must be an object')
+    try:
+        dictionary = TextonDictionary(
+            textons=textons, method=str(document.get('method', 'unknown')), parameters=parameters
+        )
+    except DictionaryError as exc:
+        raise DictionaryError(f'{path}: {exc}') from exc
+    if dictionary.dictionary_id != document.get('dictionary_id'):
+        raise DictionaryError(f'{path}: stored dictionary_id does not match its textons')
+    if document.get('num_textons') != dictionary.num_textons:
+        raise DictionaryError(f'{path}: num_textons does not match the texton array')
+    return dictionary
+
+
+def sample_patches(
+    images: Iterable[np.ndarray], patch_size: int, patches_per_image: int, rng: np.random.Generator
+) -> np.ndarray:
+    """Random patch_size² RGB patches from each image, as (n, p*p*3) float32 rows."""
+    rows = []
+    for image in images:
+        rgb = as_rgb(image)
+        height, width = rgb.shape[:2]
+        if height < patch_size or width < patch_size:
+            raise ImageError(f'image {width}×{height} is smaller than the {patch_size}px patch')
+        ys = rng.integers(0, height - patch_size + 1, patches_per_image)
+        xs = rng.integers(0, width - patch_size + 1, patches_per_image)
+        offsets = np.arange(patch_size)
+        yy = ys[:, None, None] + offsets[None, :, None]
+        xx = xs[:, None, None] + offsets[None, None, :]
+        rows.append(rgb[yy, xx].reshape(patches_per_image, -1).astype(np.float32))
+    if not rows:
+        raise ImageError('no images to learn textons from')
+    return np.concatenate(rows)
+
+
+def as_rgb(image: np.ndarray) -> np.ndarray:
+    """Return an RGB uint8 (H, W, 3) view of a grey, RGB or RGBA image (no colour reorder)."""
+    array = np.asarray(image)
+    if array.dtype != np.uint8:
+        if np.issubdtype(array.dtype, np.floating) and array.size and array.max() <= 1.0:
+            array = np.clip(array * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        else:
+            array = np.clip(array, 0, 255).astype(np.uint8)
+    if array.ndim == 2:
+        return np.repeat(array[:, :, None], 3, axis=2)
+    if array.ndim == 3 and array.shape[2] == 1:
+        return np.repeat(array, 3, axis=2)
+    if array.ndim == 3 and array.shape[2] in (3, 4):
+        return array[:, :, :3]
+    raise ImageError(f'cannot interpret an array of shape {array.shape} as an image')
+
+
+def learn_competitive(
+    patches: np.ndarray,
+    num_textons: int = DEFAULT_NUM_TEXTONS,
+    iterations: int | None = None,
+    initial_rate: float = 0.2,
+    final_rate: float = 0.005,
+    rng: np.random.Generator | None = None,
+    progress: Any = None,
+) -> np.ndarray:
+    """Winner-take-all (Kohonen without neighbourhood) learning with a decaying rate.
+
+    Each step draws one patch, finds the nearest texton and moves only that texton toward
+    the patch; the rate decays exponentially so early steps organise and late steps refine.
+    Textons start as distinct random patches, which keeps every texton in use.
+    """
+    rng = rng or np.random.default_rng(0)
+    samples = np.asarray(patches, dtype=np.float64)
+    if samples.ndim != 2 or samples.shape[0] < num_textons:
+        raise DictionaryError(
+            f'need at least {num_textons} patches as rows, got shape {samples.shape}'
+        )
+    iterations = iterations or max(20 * num_textons, 2 * samples.shape[0])
+    textons = samples[rng.choice(samples.shape[0], num_textons, replace=False)].copy()
+    order = rng.integers(0, samples.shape[0], iterations)
+    decay = (final_rate / initial_rate) ** (1.0 / max(iterations - 1, 1))
+    rate = initial_rate
+    report_every = max(iterations // 10, 1)
+    for step, index in enumerate(order):
+        patch = samples[index]
+        diff = patch - textons
+        winner = int(np.argmin(np.einsum('ij,ij->i', diff, diff)))
+        textons[winner] += rate * diff[winner]
+        rate *= decay
+        if progress is not None and (step + 1) % report_every == 0:
+            progress(f'competitive learning: {step + 1}/{iterations} steps, rate {rate:.4f}')
+    return textons
+
+
+def learn_kmeans(
+    patches: np.ndarray,
+    num_textons: int = DEFAULT_NUM_TEXTONS,
+    iterations: int = 50,
+    rng: np.random.Generator | None = None,
+    progress: Any = None,
+) -> np.ndarray:
+    """Lloyd's k-means with k-means++ seeding; empty clusters are re-seeded from far points."""
+    rng = rng or np.random.default_rng(0)
+    samples = np.asarray(patches, dtype=np.float64)
+    if samples.ndim != 2 or samples.shape[0] < num_textons:
+        raise DictionaryError(
+            f'need at least {num_textons} patches as rows, got shape {samples.shape}'
+        )
+    centres = np.empty((num_textons, samples.shape[1]))
+    centres[0] = samples[rng.integers(samples.shape[0])]
+    closest = ((samples - centres[0]) ** 2).sum(1)
+    for index in range(1, num_textons):
+        total = closest.sum()
+        if total <= 0:
+            choice = rng.integers(samples.shape[0])
+        else:
+            choice = rng.choice(samples.shape[0], p=closest / total)
+        centres[index] = samples[choice]
+        closest = np.minimum(closest, ((samples - centres[index]) ** 2).sum(1))
+    sample_norms = (samples**2).sum(1)
+    for step in range(iterations):
+        dists = sample_norms[:, None] - 2 * samples @ centres.T + (centres**2).sum(1)[None]
+        assignment = np.argmin(dists, axis=1)
+        counts = np.bincount(assignment, minlength=num_textons)
+        sums = np.zeros_like(centres)
+        np.add.at(sums, assignment, samples)
+        moved = centres.copy()
+        filled = counts > 0
+        moved[filled] = sums[filled] / counts[filled, None]
+        if not filled.all():
+            far = np.argsort(dists[np.arange(samples.shape[0]), assignment])[::-1]
+            moved[~filled] = samples[far[: int((~filled).sum())]]
+        shift = float(np.abs(moved - centres).max())
+        centres = moved
+        if progress is not None:
+            progress(f'k-means: iteration {step + 1}/{iterations}, largest shift {shift:.3f}')
+        if shift < 1e-3:
+            break
+    return centres
+
+
+def learn_dictionary(
+    images: Sequence[np.ndarray],
+    num_textons: int = DEFAULT_NUM_TEXTONS,
+    patch_size: int = DEFAULT_PATCH_SIZE,
+    method: str = 'competitive',
+    patches_per_image: int = 500,
+    iterations: int | None = None,
+    seed: int = 0,
+    progress: Any = None,
+) -> TextonDictionary:
+    """Learn a dictionary from RGB (or grey) images; deterministic for a given seed."""
+    if num_textons < 1 or patch_size < 1:
+        raise DictionaryError('num_textons and patch_size must be positive')
+    rng = np.random.default_rng(seed)
+    patches = sample_patches(images, patch_size, patches_per_image, rng)
+    if progress is not None:
+        progress(f'sampled {patches.shape[0]} patches of {patch_size}×{patch_size} pixels')
+    if method == 'competitive':
+        flat = learn_competitive(
+            patches, num_textons, iterations=iterations, rng=rng, progress=progress
+        )
+    elif method == 'kmeans':
+        flat = learn_kmeans(
+            patches, num_textons, iterations=iterations or 50, rng=rng, progress=progress
+        )
+    else:
+        raise DictionaryError(f'unknown method {method!r} (competitive or kmeans)')
+    textons = np.clip(flat, 0, 255).reshape(num_textons, patch_size, patch_size, 3)
+    return TextonDictionary(
+        textons=textons,
+        method=method,
+        parameters={
+            'seed': seed,
+            'patches_per_image': patches_per_image,
+            'iterations': iterations,
+            'num_images': len(images),
+        },
+    )
+
+
+def find_image_files(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
+    """Image files named directly or found (recursively, sorted) inside folders."""
+    found: list[Path] = []
+    for entry in paths:
+        path = Path(entry)
+        if path.is_dir():
+            found.extend(sorted(p for p in path.rglob('*') if p.suffix.lower() in IMAGE_SUFFIXES))
+        elif path.is_file():
+            found.append(path)
+        else:
+            raise FileNotFoundError(f'{path}: no such file or folder')
+    return found
+
+
+def read_image_rgb(path: Path) -> np.ndarray:
+    """Read an image file as RGB uint8 with OpenCV."""
+    import cv2  # imported here so the core itself does not need OpenCV
+
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ImageError(f'{path}: not a readable image')
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: learn a texton dictionary from image files or folders."""
+    parser = argparse.ArgumentParser(
+        description='Learn a texton dictionary (delfly-ssl) from images.'
+    )
+    parser.add_argument('inputs', nargs='+', help='image files or folders (searched recursively)')
+    parser.add_argument('-o', '--output', required=True, help='dictionary file to write (.json)')
+    parser.add_argument('--textons', type=int, default=DEFAULT_NUM_TEXTONS, help='R (24)')
+    parser.add_argument('--patch-size', type=int, default=DEFAULT_PATCH_SIZE, help='pixels (5)')
+    parser.add_argument('--method', choices=('competitive', 'kmeans'), default='competitive')
+    parser.add_argument('--patches-per-image', type=int, default=500)
+    parser.add_argument(
+        '--iterations',
+        type=int,
+        default=None,
+        help='learning steps (competitive) or rounds (k-means)',
+    )
+    parser.add_argument('--seed', type=int, default=0)
+    args = parser.parse_args(argv)
+
+    def progress(message: str) -> None:
+        print(message, flush=True)
+
+    try:
+        files = find_image_files(args.inputs)
+        if not files:
+            print('error: no image files found', file=sys.stderr)
+            return 2
+        progress(f'reading {len(files)} images')
+        images = [read_image_rgb(path) for path in files]
+        dictionary = learn_dictionary(
+            images,
+            num_textons=args.textons,
+            patch_size=args.patch_size,
+            method=args.method,
+            patches_per_image=args.patches_per_image,
+            iterations=args.iterations,
+            seed=args.seed,
+            progress=progress,
+        )
+        save_dictionary(dictionary, args.output)
+    except (FileNotFoundError, ImageError, DictionaryError, OSError) as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 1
+    progress(
+        f'wrote {args.output}: {dictionary.num_textons} textons, '
+        f'dictionary_id {dictionary.dictionary_id}'
+    )
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -30,7 +30,7 @@ def replacement_paths() -> dict[str, str]:
 def repair(prefix: Path) -> list[Path]:
     """Rewrite the baked-in paths in every CMake file under ``prefix/share``."""
     if Path(sys.prefix).resolve() != prefix.resolve():
-        raise SystemExit(f'refusing to repair {prefix}: run this with that environment\'s python')
+        raise SystemExit(f"refusing to repair {prefix}: run this with that environment's python")
     changed = []
     mapping = replacement_paths()
     for cmake_file in sorted((prefix / 'share').glob('*/cmake/*.cmake')):
@@ -40,7 +40,7 @@ def repair(prefix: Path) -> list[Path]:
         for old, new in mapping.items():
             text = text.replace(old, new)
         if BUILD_PREFIX in text:
-            raise SystemExit(f'{cmake_file}: an unknown {BUILD_PREFIX} path is left; see DESIGN §6')
+            raise SystemExit(f'{cmake_file}: unknown {BUILD_PREFIX} path left (DESIGN §6)')
         cmake_file.write_text(text, encoding='utf-8')
         changed.append(cmake_file)
     return changed

@@ -16,7 +16,9 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-pymavlink</exec_depend>
-  <exec_depend>python3-serial</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>delfly_sim_bridge</exec_depend>
+  <exec_depend>delfly_ssl_learner</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

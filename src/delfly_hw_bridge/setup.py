@@ -1,4 +1,4 @@
-"""ament_python build of delfly_hw_bridge: modules, executables in lib/delfly_hw_bridge, config in share/."""
+"""ament_python build: scripts into lib/<package>, config into share/<package>."""
 
 from glob import glob
 

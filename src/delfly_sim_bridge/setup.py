@@ -1,4 +1,4 @@
-"""ament_python build of delfly_sim_bridge: modules, executables in lib/delfly_sim_bridge, config in share/."""
+"""ament_python build: scripts into lib/<package>, config into share/<package>."""
 
 from glob import glob
 

@@ -1,4 +1,4 @@
-"""ament_python build of delfly_ssl_learner: modules, executables in lib/delfly_ssl_learner, config in share/."""
+"""ament_python build: scripts into lib/<package>, config into share/<package>."""
 
 from glob import glob
 

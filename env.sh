@@ -10,6 +10,8 @@ if [ ! -x "$DELFLY_REPO/.venv/bin/python" ] || [ ! -f "$DELFLY_REPO/install/loca
   echo "env.sh: the workspace is not set up yet; run $DELFLY_REPO/tools/setup first" >&2
   return 1 2>/dev/null || exit 1
 fi
+# The activate and colcon scripts read unset variables: relax `set -u` while they run.
+case $- in *u*) _delfly_nounset=1; set +u ;; *) _delfly_nounset= ;; esac
 # shellcheck disable=SC1091
 . "$DELFLY_REPO/.venv/bin/activate"
 export AMENT_PREFIX_PATH="$DELFLY_REPO/.venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
@@ -18,3 +20,5 @@ export CMAKE_PREFIX_PATH="$DELFLY_REPO/.venv${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_
 . "$DELFLY_REPO/install/local_setup.bash"
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 case ":$PATH:" in *":$DELFLY_REPO/tools/bin:"*) ;; *) export PATH="$DELFLY_REPO/tools/bin:$PATH" ;; esac
+if [ -n "$_delfly_nounset" ]; then set -u; fi
+unset _delfly_nounset

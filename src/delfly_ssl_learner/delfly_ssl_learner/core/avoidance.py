@@ -1,0 +1,370 @@
+"""Reactive obstacle avoidance of the paper (section V-B, VI): proximity-only and vision modes.
+
+Proximity-only: fly straight at `forward_speed`; at each near collision make an evasive turn
+(constant rate, a random angle in [evasive_angle_min, evasive_angle_max] degrees, direction
+`random` (seeded), `alternate`, `left` or `right`), then fly straight again. The default is
+`random`, like the paper's simulation (a random heading offset at each wall): alternating turns
+tend to trap the vehicle in a corner, a fixed side makes it circle one wall.
+
+Vision: turn left at `vision_turn_rate` while the `front` estimate is below `front_threshold`
+or the `left` estimate is below `left_threshold` (larger: keeps free space on the left for the
+turn), else fly straight. Near collisions still trigger the evasive turn, which has priority.
+An estimate that is NaN (learner untrained) or missing gives no information: with no usable
+estimate the controller behaves as proximity-only. Vision starts once `vision_start_time` is
+reached (-1: never, 0: at once), measured as controller time since the first update
+(`vision_start_reference: elapsed`) or as the clock value itself (`clock`, e.g. sim time).
+
+Stale estimates (none received for `estimate_timeout` s while vision is on, including none at
+all yet) are a fault of the learner or the link: the controller then flies proximity-only at
+the reduced `stale_speed` (a lower speed leaves more room for the evasive turn when the
+proximity sensor fires) and reports `estimates_stale` for diagnostics.
+
+Time is passed in by the caller (the node clock, so sim time works). Internally durations run
+on an accumulated controller time that never goes backwards: a clock jump back (bag loop,
+simulator restart) is counted and treated as zero elapsed time, so a turn in progress or the
+elapsed vision start are not restarted.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+
+from .errors import ConfigurationError
+
+DIRECTIONS = ('random', 'alternate', 'left', 'right')
+ESTIMATE_SOURCES = ('filtered', 'raw')
+VISION_START_REFERENCES = ('elapsed', 'clock')
+
+MODE_PROXIMITY_ONLY = 'proximity_only'
+MODE_VISION = 'vision'
+BEHAVIOUR_STRAIGHT = 'straight'
+BEHAVIOUR_VISION_TURN = 'vision_turn'
+BEHAVIOUR_EVASIVE_TURN = 'evasive_turn'
+
+
+class AvoidanceConfigError(ConfigurationError):
+    """An avoidance parameter is out of range or inconsistent with another one."""
+
+
+@dataclass(frozen=True)
+class AvoidanceConfig:
+    """Parameters of the controller; defaults are the paper's flight values where it has one."""
+
+    forward_speed: float = 0.55  # m/s, the paper's constant forward speed
+    vision_turn_rate: float = 1.0  # rad/s, left positive; the "constant input" of the paper
+    front_threshold: float = 1.2  # m, the paper's flight threshold
+    left_threshold: float = 1.5  # m, more conservative than front
+    threshold_hysteresis: float = 0.0  # m, keep turning until estimates exceed threshold + this
+    vision_start_time: float = -1.0  # s; -1: never, 0: from the start
+    vision_start_reference: str = 'elapsed'  # elapsed | clock
+    estimate_source: str = 'filtered'  # filtered | raw
+    estimate_timeout: float = 1.0  # s without estimates -> stale
+    stale_speed: float = 0.3  # m/s forward speed while estimates are stale
+    front_region: str = 'front'
+    left_region: str = 'left'
+    evasive_turn_rate: float = 1.5  # rad/s magnitude
+    evasive_speed: float = 0.2  # m/s during the evasive turn (turn radius 0.13 m)
+    evasive_angle_min: float = 90.0  # degrees
+    evasive_angle_max: float = 180.0  # degrees
+    evasive_direction: str = 'random'  # random | alternate | left | right
+    seed: int = 0
+
+    def validate(self) -> AvoidanceConfig:
+        """Raise AvoidanceConfigError naming the first bad value; returns self for chaining."""
+
+        def finite(name: str, low: float | None = None, positive: bool = False) -> None:
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise AvoidanceConfigError(f'{name} must be a finite number, got {value!r}')
+            if positive and value <= 0:
+                raise AvoidanceConfigError(f'{name} must be > 0, got {value}')
+            if low is not None and value < low:
+                raise AvoidanceConfigError(f'{name} must be >= {low}, got {value}')
+
+        for name in ('vision_turn_rate', 'estimate_timeout', 'evasive_turn_rate'):
+            finite(name, positive=True)
+        for name in ('front_threshold', 'left_threshold'):
+            finite(name, positive=True)
+        for name in (
+            'forward_speed',
+            'stale_speed',
+            'evasive_speed',
+            'threshold_hysteresis',
+            'evasive_angle_min',
+        ):
+            finite(name, low=0.0)
+        finite('evasive_angle_max', positive=True)
+        finite('vision_start_time')
+        if self.evasive_angle_max > 360.0:
+            raise AvoidanceConfigError(
+                f'evasive_angle_max must be <= 360 degrees, got {self.evasive_angle_max}'
+            )
+        if self.evasive_angle_min > self.evasive_angle_max:
+            raise AvoidanceConfigError(
+                f'evasive_angle_min ({self.evasive_angle_min}) must not exceed '
+                f'evasive_angle_max ({self.evasive_angle_max})'
+            )
+        if self.vision_start_time < 0 and self.vision_start_time != -1:
+            raise AvoidanceConfigError(
+                f'vision_start_time must be -1 (never) or >= 0, got {self.vision_start_time}'
+            )
+        for name, allowed in (
+            ('evasive_direction', DIRECTIONS),
+            ('estimate_source', ESTIMATE_SOURCES),
+            ('vision_start_reference', VISION_START_REFERENCES),
+        ):
+            if getattr(self, name) not in allowed:
+                raise AvoidanceConfigError(
+                    f'{name} must be one of {", ".join(allowed)}, got {getattr(self, name)!r}'
+                )
+        if not self.front_region or not self.left_region:
+            raise AvoidanceConfigError('front_region and left_region must not be empty')
+        if not isinstance(self.seed, int):
+            raise AvoidanceConfigError(f'seed must be an integer, got {self.seed!r}')
+        return self
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, object]) -> AvoidanceConfig:
+        """Build and validate from e.g. ROS parameters; unknown keys are ignored."""
+        names = {f.name for f in fields(cls)}
+        try:
+            config = cls(**{k: v for k, v in values.items() if k in names})
+        except TypeError as error:
+            raise AvoidanceConfigError(str(error)) from error
+        return config.validate()
+
+
+@dataclass(frozen=True)
+class RegionEstimate:
+    """One region's distance estimate, as in delfly_ssl_msgs/DistanceEstimate (metres)."""
+
+    distance: float = math.nan
+    distance_filtered: float = math.nan
+
+
+@dataclass(frozen=True)
+class Command:
+    """Velocity command: linear_x forward m/s, angular_z rad/s (left positive)."""
+
+    linear_x: float
+    angular_z: float
+    behaviour: str
+
+
+@dataclass
+class AvoidanceCounters:
+    """Event counts for diagnostics."""
+
+    updates: int = 0
+    near_collisions: int = 0
+    evasive_turns: int = 0
+    near_collisions_during_turn: int = 0
+    vision_turn_updates: int = 0
+    uninformed_updates: int = 0  # vision on, but every estimate NaN/missing
+    stale_updates: int = 0
+    estimate_messages: int = 0
+    rejected_estimates: int = 0  # negative or -inf distances
+    missing_regions: int = 0
+    time_jumps_back: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """Counters by name."""
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class AvoidanceStatus:
+    """What the controller is doing and why, for diagnostics."""
+
+    mode: str
+    behaviour: str
+    vision_active: bool
+    estimates_stale: bool
+    vision_informed: bool
+    front: float
+    left: float
+    turn_remaining: float  # s of evasive turn left
+    elapsed: float  # controller time, s
+    counters: dict[str, int] = field(default_factory=dict)
+
+
+class AvoidanceController:
+    """The paper's avoidance rules as a deterministic state machine; time is passed in."""
+
+    def __init__(self, config: AvoidanceConfig | None = None) -> None:
+        self._config = (config or AvoidanceConfig()).validate()
+        self._rng = random.Random(self._config.seed)
+        self.counters = AvoidanceCounters()
+        self._last_now: float | None = None
+        self._elapsed = 0.0
+        self._turn_remaining = 0.0
+        self._turn_sign = 1.0
+        self._last_direction_sign = -1.0  # so that `alternate` starts with a left turn
+        self._estimate_at: float | None = None  # controller time of the last estimate message
+        self._front = math.nan
+        self._left = math.nan
+        self._vision_turning = False
+        self._behaviour = BEHAVIOUR_STRAIGHT
+
+    @property
+    def config(self) -> AvoidanceConfig:
+        """The configuration in use."""
+        return self._config
+
+    def reconfigure(self, config: AvoidanceConfig) -> None:
+        """Switch to new parameters keeping the state; a new seed restarts the random stream."""
+        config.validate()
+        if config.seed != self._config.seed:
+            self._rng = random.Random(config.seed)
+        self._config = config
+
+    def update_config(self, **changes: object) -> None:
+        """reconfigure() with some fields changed."""
+        self.reconfigure(replace(self._config, **changes))
+
+    # -- inputs ----------------------------------------------------------------------------------
+
+    def _advance(self, now: float) -> None:
+        if not math.isfinite(now):
+            raise ValueError(f'time must be finite, got {now}')
+        if self._last_now is not None:
+            dt = now - self._last_now
+            if dt < 0:
+                self.counters.time_jumps_back += 1
+                dt = 0.0
+            self._elapsed += dt
+            self._turn_remaining = max(0.0, self._turn_remaining - dt)
+        self._last_now = now
+
+    def observe_estimates(self, now: float, regions: Mapping[str, RegionEstimate]) -> None:
+        """Take one DistanceEstimateArray; NaN means untrained, negative values are rejected."""
+        self._advance(now)
+        self.counters.estimate_messages += 1
+        self._estimate_at = self._elapsed
+        self._front = self._pick(regions, self._config.front_region)
+        self._left = self._pick(regions, self._config.left_region)
+
+    def _pick(self, regions: Mapping[str, RegionEstimate], name: str) -> float:
+        estimate = regions.get(name)
+        if estimate is None:
+            self.counters.missing_regions += 1
+            return math.nan
+        if self._config.estimate_source == 'filtered':
+            value = estimate.distance_filtered
+        else:
+            value = estimate.distance
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            self.counters.rejected_estimates += 1
+            return math.nan
+        if value < 0:  # includes -inf; NaN compares False and stays "no information"
+            self.counters.rejected_estimates += 1
+            return math.nan
+        return value
+
+    def observe_near_collision(self, now: float) -> None:
+        """The proximity sensor fired: start an evasive turn (or restart the one in progress)."""
+        self._advance(now)
+        self.counters.near_collisions += 1
+        if self._turn_remaining > 0:
+            # A new obstacle during the turn: turn further the same way; flipping would
+            # oscillate in front of the wall.
+            self.counters.near_collisions_during_turn += 1
+        else:
+            self._turn_sign = self._choose_direction()
+            self.counters.evasive_turns += 1
+        config = self._config
+        angle = math.radians(self._rng.uniform(config.evasive_angle_min, config.evasive_angle_max))
+        self._turn_remaining = angle / config.evasive_turn_rate
+
+    def _choose_direction(self) -> float:
+        direction = self._config.evasive_direction
+        if direction == 'left':
+            sign = 1.0
+        elif direction == 'right':
+            sign = -1.0
+        elif direction == 'alternate':
+            sign = -self._last_direction_sign
+        else:
+            sign = 1.0 if self._rng.random() < 0.5 else -1.0
+        self._last_direction_sign = sign
+        return sign
+
+    # -- output ----------------------------------------------------------------------------------
+
+    def vision_active(self, now: float | None = None) -> bool:
+        """Whether vision-based control has been switched on (by vision_start_time)."""
+        start = self._config.vision_start_time
+        if start < 0:
+            return False
+        if self._config.vision_start_reference == 'clock':
+            reference = self._last_now if now is None else now
+            return reference is not None and reference >= start
+        return self._elapsed >= start
+
+    def estimates_stale(self) -> bool:
+        """No estimate message within estimate_timeout (or none at all yet)."""
+        if self._estimate_at is None:
+            return True
+        return self._elapsed - self._estimate_at > self._config.estimate_timeout
+
+    def update(self, now: float) -> Command:
+        """The command to send now (call at the control rate)."""
+        self._advance(now)
+        self.counters.updates += 1
+        config = self._config
+        vision = self.vision_active(now)
+        stale = vision and self.estimates_stale()
+        if stale:
+            self.counters.stale_updates += 1
+            self._vision_turning = False
+        speed = config.stale_speed if stale else config.forward_speed
+        if self._turn_remaining > 0:
+            command = Command(
+                config.evasive_speed,
+                self._turn_sign * config.evasive_turn_rate,
+                BEHAVIOUR_EVASIVE_TURN,
+            )
+            self._vision_turning = False
+        elif vision and not stale and self._vision_says_turn():
+            self.counters.vision_turn_updates += 1
+            command = Command(speed, config.vision_turn_rate, BEHAVIOUR_VISION_TURN)
+        else:
+            if vision and not stale and not self._informed():
+                self.counters.uninformed_updates += 1
+            command = Command(speed, 0.0, BEHAVIOUR_STRAIGHT)
+        self._behaviour = command.behaviour
+        return command
+
+    def _informed(self) -> bool:
+        return not (math.isnan(self._front) and math.isnan(self._left))
+
+    def _vision_says_turn(self) -> bool:
+        config = self._config
+        margin = config.threshold_hysteresis if self._vision_turning else 0.0
+        # NaN < x is False: an unknown region never asks for a turn.
+        turn = self._front < config.front_threshold + margin or (
+            self._left < config.left_threshold + margin
+        )
+        self._vision_turning = turn
+        return turn
+
+    def status(self) -> AvoidanceStatus:
+        """Snapshot for diagnostics (as of the last call)."""
+        vision = self.vision_active()
+        return AvoidanceStatus(
+            mode=MODE_VISION if vision else MODE_PROXIMITY_ONLY,
+            behaviour=self._behaviour,
+            vision_active=vision,
+            estimates_stale=vision and self.estimates_stale(),
+            vision_informed=self._informed(),
+            front=self._front,
+            left=self._left,
+            turn_remaining=self._turn_remaining,
+            elapsed=self._elapsed,
+            counters=self.counters.as_dict(),
+        )

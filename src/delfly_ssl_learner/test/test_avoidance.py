@@ -1,0 +1,350 @@
+"""Unit tests of the avoidance rules (core.avoidance), one or more per rule; no ROS."""
+
+import math
+
+import pytest
+from delfly_ssl_learner.core.avoidance import (
+    BEHAVIOUR_EVASIVE_TURN,
+    BEHAVIOUR_STRAIGHT,
+    BEHAVIOUR_VISION_TURN,
+    MODE_PROXIMITY_ONLY,
+    MODE_VISION,
+    AvoidanceConfig,
+    AvoidanceConfigError,
+    AvoidanceController,
+    RegionEstimate,
+)
+from delfly_ssl_learner.core.errors import ConfigurationError
+
+NAN = math.nan
+
+
+def estimates(front: float = NAN, left: float = NAN, raw_front: float | None = None) -> dict:
+    """Filtered values as given; raw values default to the same."""
+    return {
+        'front': RegionEstimate(front if raw_front is None else raw_front, front),
+        'left': RegionEstimate(left, left),
+    }
+
+
+def vision_controller(**changes) -> AvoidanceController:
+    return AvoidanceController(AvoidanceConfig(vision_start_time=0.0, **changes))
+
+
+def run(controller: AvoidanceController, start: float, stop: float, dt: float = 0.1) -> list:
+    commands = []
+    steps = round((stop - start) / dt)
+    for i in range(steps):
+        commands.append(controller.update(start + i * dt))
+    return commands
+
+
+# -- configuration ---------------------------------------------------------------------------
+
+
+def test_defaults_are_the_paper_values():
+    config = AvoidanceConfig()
+    assert config.forward_speed == 0.55
+    assert config.front_threshold == 1.2
+    assert config.left_threshold > config.front_threshold
+    assert config.vision_start_time == -1.0
+
+
+@pytest.mark.parametrize(
+    'changes',
+    [
+        {'forward_speed': -0.1},
+        {'forward_speed': math.nan},
+        {'front_threshold': 0.0},
+        {'left_threshold': math.inf},
+        {'vision_turn_rate': 0.0},
+        {'estimate_timeout': -1.0},
+        {'evasive_angle_min': 200.0, 'evasive_angle_max': 100.0},
+        {'evasive_angle_max': 400.0},
+        {'vision_start_time': -2.0},
+        {'evasive_direction': 'up'},
+        {'estimate_source': 'median'},
+        {'vision_start_reference': 'wall'},
+        {'front_region': ''},
+    ],
+)
+def test_bad_configuration_is_refused_with_a_named_error(changes):
+    with pytest.raises(AvoidanceConfigError) as info:
+        AvoidanceController(AvoidanceConfig(**changes))
+    assert isinstance(info.value, ConfigurationError)
+    assert next(iter(changes)) in str(info.value)
+
+
+def test_from_mapping_ignores_unknown_keys_and_validates():
+    config = AvoidanceConfig.from_mapping({'forward_speed': 0.4, 'rate': 10.0})
+    assert config.forward_speed == 0.4
+    with pytest.raises(AvoidanceConfigError):
+        AvoidanceConfig.from_mapping({'front_threshold': -1.0})
+
+
+# -- proximity-only mode ---------------------------------------------------------------------
+
+
+def test_proximity_only_flies_straight_at_forward_speed():
+    controller = AvoidanceController()
+    for command in run(controller, 0.0, 5.0):
+        assert (command.linear_x, command.angular_z) == (0.55, 0.0)
+        assert command.behaviour == BEHAVIOUR_STRAIGHT
+    assert controller.status().mode == MODE_PROXIMITY_ONLY
+
+
+def test_proximity_only_ignores_estimates_even_when_close():
+    controller = AvoidanceController()
+    controller.observe_estimates(0.0, estimates(0.3, 0.3))
+    assert controller.update(0.1).behaviour == BEHAVIOUR_STRAIGHT
+
+
+def test_near_collision_turns_by_an_angle_within_the_limits_then_straight():
+    config = AvoidanceConfig(evasive_angle_min=120.0, evasive_angle_max=120.0)
+    controller = AvoidanceController(config)
+    controller.update(0.0)
+    controller.observe_near_collision(1.0)
+    dt = 0.01
+    commands = run(controller, 1.0, 4.0, dt)
+    turning = [c for c in commands if c.behaviour == BEHAVIOUR_EVASIVE_TURN]
+    turned = sum(abs(c.angular_z) for c in turning) * dt
+    assert turned == pytest.approx(math.radians(120.0), abs=config.evasive_turn_rate * dt * 1.01)
+    assert all(c.linear_x == config.evasive_speed for c in turning)
+    assert len({c.angular_z for c in turning}) == 1
+    assert commands[-1].behaviour == BEHAVIOUR_STRAIGHT
+    assert commands[-1].linear_x == config.forward_speed
+
+
+def test_random_direction_and_angle_are_reproducible_with_a_seed():
+    def turns(seed: int) -> list:
+        controller = AvoidanceController(AvoidanceConfig(seed=seed))
+        result = []
+        for i in range(20):
+            t = 10.0 * i
+            controller.observe_near_collision(t)
+            result.append(
+                (controller.update(t).angular_z, round(controller.status().turn_remaining, 9))
+            )
+        return result
+
+    first = turns(7)
+    assert first == turns(7)
+    assert first != turns(8)
+    signs = {math.copysign(1.0, rate) for rate, _ in first}
+    assert signs == {1.0, -1.0}  # both directions occur
+    rate = AvoidanceConfig().evasive_turn_rate
+    for _, remaining in first:
+        assert math.radians(90.0) / rate - 1e-9 <= remaining <= math.radians(180.0) / rate + 1e-9
+
+
+@pytest.mark.parametrize(
+    ('direction', 'expected'),
+    [('alternate', [1, -1, 1, -1]), ('left', [1, 1, 1, 1]), ('right', [-1, -1, -1, -1])],
+)
+def test_direction_modes(direction, expected):
+    controller = AvoidanceController(AvoidanceConfig(evasive_direction=direction))
+    signs = []
+    for i in range(4):
+        t = 10.0 * i
+        controller.observe_near_collision(t)
+        signs.append(int(math.copysign(1, controller.update(t).angular_z)))
+    assert signs == expected
+
+
+def test_near_collision_during_a_turn_extends_it_in_the_same_direction():
+    config = AvoidanceConfig(evasive_angle_min=90.0, evasive_angle_max=90.0)
+    controller = AvoidanceController(config)
+    controller.observe_near_collision(0.0)
+    first = controller.update(0.5).angular_z
+    controller.observe_near_collision(0.5)
+    duration = math.radians(90.0) / config.evasive_turn_rate
+    assert controller.update(0.5 + duration - 0.05).angular_z == first
+    assert controller.update(0.5 + duration + 0.05).behaviour == BEHAVIOUR_STRAIGHT
+    assert controller.counters.evasive_turns == 1
+    assert controller.counters.near_collisions_during_turn == 1
+
+
+# -- vision mode -----------------------------------------------------------------------------
+
+
+def test_vision_turns_left_when_front_is_below_its_threshold():
+    controller = vision_controller()
+    controller.observe_estimates(0.0, estimates(front=1.1, left=3.0))
+    command = controller.update(0.1)
+    assert command.behaviour == BEHAVIOUR_VISION_TURN
+    assert command.angular_z == controller.config.vision_turn_rate > 0
+    assert command.linear_x == controller.config.forward_speed
+
+
+def test_vision_turns_left_when_left_is_below_its_larger_threshold():
+    controller = vision_controller()
+    controller.observe_estimates(0.0, estimates(front=3.0, left=1.4))  # 1.4 > front threshold
+    assert controller.update(0.1).behaviour == BEHAVIOUR_VISION_TURN
+
+
+def test_vision_flies_straight_when_both_are_clear():
+    controller = vision_controller()
+    controller.observe_estimates(0.0, estimates(front=1.3, left=1.6))
+    command = controller.update(0.1)
+    assert (command.linear_x, command.angular_z, command.behaviour) == (
+        0.55,
+        0.0,
+        BEHAVIOUR_STRAIGHT,
+    )
+    assert controller.status().mode == MODE_VISION
+
+
+def test_near_collision_has_priority_over_vision():
+    controller = vision_controller(evasive_direction='right')
+    controller.observe_estimates(0.0, estimates(front=0.8, left=0.8))
+    controller.observe_near_collision(0.0)
+    command = controller.update(0.1)
+    assert command.behaviour == BEHAVIOUR_EVASIVE_TURN
+    assert command.angular_z < 0
+
+
+def test_nan_estimates_behave_as_proximity_only():
+    controller = vision_controller()
+    controller.observe_estimates(0.0, estimates(NAN, NAN))
+    command = controller.update(0.1)
+    assert (command.linear_x, command.angular_z) == (0.55, 0.0)
+    status = controller.status()
+    assert not status.vision_informed and not status.estimates_stale
+    assert controller.counters.uninformed_updates == 1
+    controller.observe_near_collision(0.2)
+    assert controller.update(0.3).behaviour == BEHAVIOUR_EVASIVE_TURN
+
+
+def test_one_nan_region_does_not_hide_the_other():
+    controller = vision_controller()
+    controller.observe_estimates(0.0, estimates(front=NAN, left=1.0))
+    assert controller.update(0.1).behaviour == BEHAVIOUR_VISION_TURN
+
+
+def test_missing_and_negative_regions_are_counted_and_ignored():
+    controller = vision_controller()
+    controller.observe_estimates(0.0, {'left': RegionEstimate(-1.0, -1.0)})
+    assert controller.update(0.1).behaviour == BEHAVIOUR_STRAIGHT
+    assert controller.counters.missing_regions == 1
+    assert controller.counters.rejected_estimates == 1
+    controller.observe_estimates(0.2, {'front': RegionEstimate(-math.inf, -math.inf)})
+    assert controller.counters.rejected_estimates == 2
+
+
+def test_infinite_estimate_means_far():
+    controller = vision_controller()
+    controller.observe_estimates(0.0, estimates(front=math.inf, left=math.inf))
+    assert controller.update(0.1).behaviour == BEHAVIOUR_STRAIGHT
+    assert controller.status().vision_informed
+
+
+def test_estimate_source_selects_filtered_or_raw():
+    raw = vision_controller(estimate_source='raw')
+    filtered = vision_controller(estimate_source='filtered')
+    for controller in (raw, filtered):
+        controller.observe_estimates(0.0, estimates(front=2.0, left=3.0, raw_front=0.9))
+    assert raw.update(0.1).behaviour == BEHAVIOUR_VISION_TURN
+    assert filtered.update(0.1).behaviour == BEHAVIOUR_STRAIGHT
+
+
+def test_region_names_are_configurable():
+    controller = vision_controller(front_region='ahead', left_region='port')
+    controller.observe_estimates(0.0, {'ahead': RegionEstimate(0.5, 0.5)})
+    assert controller.update(0.1).behaviour == BEHAVIOUR_VISION_TURN
+
+
+def test_threshold_hysteresis_keeps_turning_until_clear_by_the_margin():
+    controller = vision_controller(threshold_hysteresis=0.2)
+    controller.observe_estimates(0.0, estimates(front=1.1, left=3.0))
+    assert controller.update(0.1).behaviour == BEHAVIOUR_VISION_TURN
+    controller.observe_estimates(0.2, estimates(front=1.3, left=3.0))  # < 1.2 + 0.2
+    assert controller.update(0.3).behaviour == BEHAVIOUR_VISION_TURN
+    controller.observe_estimates(0.4, estimates(front=1.5, left=3.0))
+    assert controller.update(0.5).behaviour == BEHAVIOUR_STRAIGHT
+    controller.observe_estimates(0.6, estimates(front=1.3, left=3.0))  # not turning: plain
+    assert controller.update(0.7).behaviour == BEHAVIOUR_STRAIGHT
+
+
+# -- switching and staleness -----------------------------------------------------------------
+
+
+def test_vision_start_time_elapsed_switches_after_that_long():
+    controller = AvoidanceController(AvoidanceConfig(vision_start_time=300.0))
+    controller.update(1000.0)  # the first update anchors elapsed time
+    controller.observe_estimates(1299.0, estimates(front=0.5))
+    assert controller.update(1299.5).behaviour == BEHAVIOUR_STRAIGHT
+    assert controller.status().mode == MODE_PROXIMITY_ONLY
+    controller.observe_estimates(1300.0, estimates(front=0.5))
+    assert controller.update(1300.1).behaviour == BEHAVIOUR_VISION_TURN
+
+
+def test_vision_start_time_clock_compares_the_clock_itself():
+    controller = AvoidanceController(
+        AvoidanceConfig(vision_start_time=300.0, vision_start_reference='clock')
+    )
+    controller.observe_estimates(299.0, estimates(front=0.5))
+    assert controller.update(299.5).behaviour == BEHAVIOUR_STRAIGHT
+    controller.observe_estimates(300.0, estimates(front=0.5))
+    assert controller.update(300.1).behaviour == BEHAVIOUR_VISION_TURN
+
+
+def test_vision_never_with_minus_one():
+    controller = AvoidanceController(AvoidanceConfig(vision_start_time=-1.0))
+    controller.update(0.0)
+    controller.observe_estimates(1e6, estimates(front=0.1, left=0.1))
+    assert controller.update(1e6).behaviour == BEHAVIOUR_STRAIGHT
+
+
+def test_stale_estimates_fly_proximity_only_at_reduced_speed_and_flag_it():
+    controller = vision_controller(estimate_timeout=1.0, stale_speed=0.25)
+    controller.observe_estimates(0.0, estimates(front=0.5))
+    assert controller.update(0.9).behaviour == BEHAVIOUR_VISION_TURN
+    command = controller.update(1.2)
+    assert (command.linear_x, command.angular_z) == (0.25, 0.0)
+    assert controller.status().estimates_stale
+    controller.observe_near_collision(1.3)
+    assert controller.update(1.4).behaviour == BEHAVIOUR_EVASIVE_TURN
+    controller.observe_estimates(20.0, estimates(front=3.0, left=3.0))
+    assert controller.update(20.1).linear_x == 0.55
+    assert not controller.status().estimates_stale
+
+
+def test_no_estimate_at_all_counts_as_stale_once_vision_is_on():
+    controller = vision_controller()
+    command = controller.update(0.0)
+    assert command.linear_x == controller.config.stale_speed
+    assert controller.status().estimates_stale
+    assert controller.counters.stale_updates == 1
+
+
+def test_staleness_is_not_reported_in_proximity_only_mode():
+    controller = AvoidanceController()
+    assert controller.update(0.0).linear_x == 0.55
+    assert not controller.status().estimates_stale
+
+
+def test_time_going_back_is_counted_and_does_not_restart_a_turn():
+    config = AvoidanceConfig(evasive_angle_min=90.0, evasive_angle_max=90.0)
+    controller = AvoidanceController(config)
+    controller.observe_near_collision(100.0)
+    duration = math.radians(90.0) / config.evasive_turn_rate
+    controller.update(100.0 + duration / 2)
+    assert controller.update(5.0).behaviour == BEHAVIOUR_EVASIVE_TURN  # jump back: dt = 0
+    assert controller.counters.time_jumps_back == 1
+    assert controller.update(5.0 + duration / 2 + 0.01).behaviour == BEHAVIOUR_STRAIGHT
+
+
+def test_non_finite_time_is_refused():
+    with pytest.raises(ValueError, match='finite'):
+        AvoidanceController().update(math.nan)
+
+
+def test_reconfigure_keeps_state_and_validates():
+    controller = vision_controller()
+    controller.observe_estimates(0.0, estimates(front=1.3, left=3.0))
+    assert controller.update(0.1).behaviour == BEHAVIOUR_STRAIGHT
+    controller.update_config(front_threshold=1.4)
+    assert controller.update(0.2).behaviour == BEHAVIOUR_VISION_TURN
+    with pytest.raises(AvoidanceConfigError):
+        controller.update_config(front_threshold=-1.0)
+    assert controller.config.front_threshold == 1.4

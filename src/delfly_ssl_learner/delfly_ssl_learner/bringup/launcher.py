@@ -1,0 +1,349 @@
+"""Run a validated graph: one OS process per entry, logs streamed with a prefix, clean stop.
+
+Each child runs in its own session (process group), so a terminal Ctrl-C reaches only the
+launcher, which then stops the children in a fixed order of escalation: SIGINT to every
+group (rclpy nodes shut down cleanly on it), SIGTERM after the graph's grace period,
+SIGKILL after `term_timeout` more. A second Ctrl-C skips the waiting.
+
+Exit status of `run()`: 0 after a requested stop (signal, --duration) or when every process
+ended with status 0; 1 when a required process exited, a shutdown_on_exit process failed, or
+a process could not be started.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import IO
+
+import yaml
+
+from delfly_ssl_learner.bringup.graph import Graph, ProcessSpec
+
+COLOURS = ('\033[32m', '\033[36m', '\033[33m', '\033[35m', '\033[34m', '\033[91m', '\033[92m')
+RESET = '\033[0m'
+POLL_INTERVAL = 0.05
+
+
+def default_log_dir() -> Path:
+    """A fresh folder under ROS_LOG_DIR (or $ROS_HOME/log, ~/.ros/log), like ros2 launch."""
+    base = os.environ.get('ROS_LOG_DIR')
+    if not base:
+        home = os.environ.get('ROS_HOME') or str(Path.home() / '.ros')
+        base = str(Path(home) / 'log')
+    stamp = datetime.now().strftime('%Y-%m-%d-%H-%M-%S')
+    return Path(base).expanduser() / f'delfly_launch_{stamp}_{os.getpid()}'
+
+
+def _write_params_file(path: Path, parameters: dict) -> Path:
+    """A standard ROS params file; `/**` matches the one node of this process, whatever its
+    namespace, so the file need not repeat the node name or namespace."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = yaml.safe_dump({'/**': {'ros__parameters': parameters}}, default_flow_style=False)
+    path.write_text(text, encoding='utf-8')
+    return path
+
+
+def build_command(spec: ProcessSpec, graph: Graph, params_dir: Path) -> list[str]:
+    """The full argv of a process; for a ROS node it writes the generated params files.
+
+    Parameter precedence (last wins): graph use_sim_time, the node's params files, its
+    inline parameters, then `--set` overrides (as -p k:=v).
+    """
+    command = list(spec.command)
+    if not spec.is_ros_node:
+        return command
+    command += ['--ros-args', '-r', f'__node:={spec.name}', '-r', f'__ns:={spec.namespace}']
+    if graph.use_sim_time is not None:
+        path = params_dir / f'{spec.name}.graph.yaml'
+        _write_params_file(path, {'use_sim_time': graph.use_sim_time})
+        command += ['--params-file', str(path)]
+    for path in spec.params_files:
+        command += ['--params-file', str(path)]
+    if spec.parameters:
+        path = _write_params_file(params_dir / f'{spec.name}.yaml', spec.parameters)
+        command += ['--params-file', str(path)]
+    for name, value in spec.overrides.items():
+        command += ['-p', f'{name}:={json.dumps(value)}']
+    for source, target in spec.remappings:
+        command += ['-r', f'{source}:={target}']
+    return command + list(spec.ros_arguments)
+
+
+def describe_status(returncode: int) -> str:
+    """'code 3' or 'signal SIGSEGV' for a Popen return code."""
+    if returncode < 0:
+        try:
+            return f'signal {signal.Signals(-returncode).name}'
+        except ValueError:
+            return f'signal {-returncode}'
+    return f'code {returncode}'
+
+
+@dataclass
+class _Child:
+    spec: ProcessSpec
+    argv: list[str]
+    colour: str
+    popen: subprocess.Popen | None = None
+    log: IO[str] | None = None
+    readers: list[threading.Thread] = field(default_factory=list)
+    starts: int = 0
+    restart_at: float | None = None
+    last_status: int | None = None
+
+
+class Launcher:
+    """Starts, supervises and stops the processes of one graph."""
+
+    def __init__(
+        self,
+        graph: Graph,
+        log_dir: Path | None = None,
+        output: IO[str] | None = None,
+        colour: bool | None = None,
+        duration: float | None = None,
+        term_timeout: float = 2.0,
+    ) -> None:
+        self.graph = graph
+        self.log_dir = Path(log_dir) if log_dir else default_log_dir()
+        self.output = output or sys.stdout
+        if colour is None:
+            colour = self.output.isatty() and 'NO_COLOR' not in os.environ
+        self.colour = colour
+        self.duration = duration
+        self.term_timeout = term_timeout
+        self.children: list[_Child] = []
+        self._lock = threading.Lock()
+        self._stop_requests = 0
+        self._stop_reason = ''
+        self._launch_log: IO[str] | None = None
+        width = max(len(p.name) for p in graph.processes)
+        self._width = max(width, len('launch'))
+
+    # -- output -----------------------------------------------------------------------------------
+
+    def _emit(self, name: str, colour: str, line: str, log: IO[str] | None) -> None:
+        prefix = f'[{name}]'
+        with self._lock:
+            if self.colour:
+                self.output.write(f'{colour}{prefix}{RESET} {line}\n')
+            else:
+                self.output.write(f'{prefix} {line}\n')
+            self.output.flush()
+            if log is not None and not log.closed:
+                log.write(line + '\n')
+                log.flush()
+
+    def say(self, message: str) -> None:
+        """A message of the launcher itself, on the console and in launch.log."""
+        self._emit('launch', '\033[1m', message, self._launch_log)
+
+    def _pump(self, child: _Child, stream: IO[bytes], log: IO[str]) -> None:
+        for raw in iter(stream.readline, b''):
+            line = raw.decode('utf-8', errors='replace').rstrip('\r\n')
+            self._emit(child.spec.name, child.colour, line, log)
+        stream.close()
+
+    # -- process control --------------------------------------------------------------------------
+
+    def _environment(self, spec: ProcessSpec) -> dict[str, str]:
+        env = dict(os.environ)
+        env.update(self.graph.env)
+        env.update(spec.env)
+        env.setdefault('PYTHONUNBUFFERED', '1')
+        env.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '0')
+        env['ROS_LOG_DIR'] = str(self.log_dir / 'ros')
+        return env
+
+    def _start(self, child: _Child) -> bool:
+        child.starts += 1
+        child.restart_at = None
+        child.last_status = None
+        if child.log is None:
+            child.log = open(self.log_dir / f'{child.spec.name}.log', 'a', encoding='utf-8')  # noqa: SIM115
+        child.log.write(f'# start {child.starts}: {" ".join(child.argv)}\n')
+        try:
+            child.popen = subprocess.Popen(
+                child.argv,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                env=self._environment(child.spec),
+                cwd=child.spec.cwd,
+                start_new_session=True,
+            )
+        except OSError as exc:
+            self.say(f"cannot start '{child.spec.name}': {exc}")
+            child.popen = None
+            return False
+        child.readers = [
+            threading.Thread(target=self._pump, args=(child, stream, child.log), daemon=True)
+            for stream in (child.popen.stdout, child.popen.stderr)
+        ]
+        for reader in child.readers:
+            reader.start()
+        again = (
+            f' (restart {child.starts - 1}/{child.spec.respawn_max})' if child.starts > 1 else ''
+        )
+        self.say(f"started '{child.spec.name}' pid {child.popen.pid}{again}")
+        return True
+
+    def _signal(self, child: _Child, signum: int) -> None:
+        if child.popen is None or child.popen.poll() is not None:
+            return
+        try:
+            os.killpg(child.popen.pid, signum)
+        except ProcessLookupError:
+            pass
+
+    def _running(self) -> list[_Child]:
+        return [c for c in self.children if c.popen is not None and c.popen.poll() is None]
+
+    def _wait_all(self, timeout: float, requests_at_start: int) -> bool:
+        deadline = time.monotonic() + timeout
+        while self._running() and time.monotonic() < deadline:
+            if self._stop_requests > requests_at_start:
+                return False
+            time.sleep(POLL_INTERVAL)
+        return not self._running()
+
+    def _finish_output(self, child: _Child) -> None:
+        for reader in child.readers:
+            reader.join(timeout=2.0)
+
+    def stop_all(self) -> None:
+        """SIGINT every running child, then SIGTERM after the grace period, then SIGKILL."""
+        requests = self._stop_requests
+        running = self._running()
+        if not running:
+            return
+        for child in running:
+            self._signal(child, signal.SIGINT)
+        if self._wait_all(self.graph.grace_period, requests):
+            return
+        for child in self._running():
+            self.say(f"'{child.spec.name}' still running: SIGTERM")
+            self._signal(child, signal.SIGTERM)
+        if self._wait_all(self.term_timeout, self._stop_requests):
+            return
+        for child in self._running():
+            self.say(f"'{child.spec.name}' still running: SIGKILL")
+            self._signal(child, signal.SIGKILL)
+        self._wait_all(self.term_timeout, 10**9)
+
+    def request_stop(self, reason: str) -> None:
+        """Ask the supervision loop to stop the graph (safe from a signal handler)."""
+        self._stop_requests += 1
+        if not self._stop_reason:
+            self._stop_reason = reason
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        self.request_stop(signal.Signals(signum).name)
+
+    # -- supervision ------------------------------------------------------------------------------
+
+    def _on_exit(self, child: _Child, now: float) -> int | None:
+        """Handle one child's exit; a return value ends the graph with that status."""
+        status = child.popen.returncode
+        child.last_status = status
+        self._finish_output(child)
+        spec = child.spec
+        if spec.respawn and child.starts <= spec.respawn_max:
+            self.say(
+                f"'{spec.name}' exited with {describe_status(status)}; "
+                f'respawning in {spec.respawn_delay:g} s'
+            )
+            child.restart_at = now + spec.respawn_delay
+            return None
+        if spec.shutdown_on_exit:
+            self.say(f"'{spec.name}' exited with {describe_status(status)}: ending the graph")
+            return 0 if status == 0 else 1
+        if spec.required:
+            gave_up = ' after its last respawn' if spec.respawn else ''
+            self.say(
+                f"required process '{spec.name}' exited with {describe_status(status)}"
+                f'{gave_up}: stopping the graph'
+            )
+            return 1
+        self.say(f"'{spec.name}' exited with {describe_status(status)} (not required)")
+        return None
+
+    def _supervise(self) -> int:
+        deadline = None if self.duration is None else time.monotonic() + self.duration
+        while True:
+            if self._stop_requests:
+                self.say(f'{self._stop_reason}: stopping the graph')
+                return 0
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
+                self.say(f'duration of {self.duration:g} s reached: stopping the graph')
+                return 0
+            waiting = False
+            for child in self.children:
+                if child.restart_at is not None:
+                    waiting = True
+                    if now >= child.restart_at and not self._start(child):
+                        return 1
+                elif child.popen is not None and child.last_status is None:
+                    if child.popen.poll() is not None:
+                        result = self._on_exit(child, now)
+                        if result is not None:
+                            return result
+                        waiting = waiting or child.restart_at is not None
+                    else:
+                        waiting = True
+            if not waiting:
+                failed = [c.spec.name for c in self.children if c.last_status != 0]
+                if failed:
+                    self.say(f'all processes ended; failed: {", ".join(failed)}')
+                    return 1
+                self.say('all processes ended')
+                return 0
+            time.sleep(POLL_INTERVAL)
+
+    def run(self, install_signal_handlers: bool = True) -> int:
+        """Start every process in order, supervise them, stop them all; the exit status."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self._launch_log = open(self.log_dir / 'launch.log', 'a', encoding='utf-8')  # noqa: SIM115
+        previous = {}
+        if install_signal_handlers:
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                previous[signum] = signal.signal(signum, self._on_signal)
+        try:
+            self.say(f'graph {self.graph.source}, logs in {self.log_dir}')
+            for index, spec in enumerate(self.graph.processes):
+                argv = build_command(spec, self.graph, self.log_dir / 'params')
+                self.children.append(_Child(spec, argv, COLOURS[index % len(COLOURS)]))
+            status = 0
+            for child in self.children:
+                if self._stop_requests:
+                    break
+                if not self._start(child):
+                    status = 1
+                    break
+            if status == 0:
+                status = self._supervise()
+            self.stop_all()
+            for child in self.children:
+                if child.popen is not None:
+                    self._finish_output(child)
+                    if child.last_status is None:
+                        child.last_status = child.popen.returncode
+            return status
+        finally:
+            for child in self.children:
+                if child.log is not None:
+                    child.log.close()
+            self.say('stopped')
+            self._launch_log.close()
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)

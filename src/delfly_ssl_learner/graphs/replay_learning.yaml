@@ -1,0 +1,24 @@
+# Learning from a recorded flight: replay an MCAP bag instead of the simulator.
+#   delfly launch replay_learning.yaml --set replay.bag=/path/to/bag [--set replay.rate=4.0]
+# The replay ends the graph when the bag ends (unless replay.loop is true).
+description: bag replay + histogram + proximity + learner
+use_sim_time: true
+processes:
+  - name: replay
+    package: delfly_sim_bridge
+    executable: replay_node
+    shutdown_on_exit: true
+    parameters:
+      use_sim_time: false   # the replay publishes /clock from bag time
+      bag: $(env DELFLY_REPO .)/bags/sim_flight_40s
+      rate: 1.0
+      loop: false
+  - name: histogram
+    package: delfly_ssl_learner
+    executable: histogram_node
+  - name: proximity
+    package: delfly_ssl_learner
+    executable: proximity_node
+  - name: learner
+    package: delfly_ssl_learner
+    executable: learner_node

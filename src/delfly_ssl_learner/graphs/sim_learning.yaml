@@ -1,0 +1,29 @@
+# Simulated learning flight: textured-room simulator -> histograms -> learner -> avoidance.
+#   delfly launch sim_learning.yaml [--set sim.real_time_factor=2.0] [--duration 600]
+# The simulator publishes /clock and drives time; every other node runs on sim time.
+# Parameter values: use the type the node declares (1.0 for a double, not 1).
+description: simulator + histogram + proximity + learner + avoidance
+use_sim_time: true
+processes:
+  - name: sim
+    package: delfly_sim_bridge
+    executable: sim_node
+    parameters:
+      use_sim_time: false   # the simulator is the clock
+      real_time_factor: 1.0
+      seed: 1
+  - name: histogram
+    package: delfly_ssl_learner
+    executable: histogram_node
+  - name: proximity
+    package: delfly_ssl_learner
+    executable: proximity_node
+  - name: learner
+    package: delfly_ssl_learner
+    executable: learner_node
+    respawn: true           # a killed learner restarts from its autosave
+    respawn_delay: 1.0
+    respawn_max: 5
+  - name: avoidance
+    package: delfly_ssl_learner
+    executable: avoidance_node

@@ -1,0 +1,245 @@
+"""Small helpers the learner package's nodes share: parameters, rejections, diagnostics.
+
+- `ParamSpec` + `declare_parameters()`: every parameter declared once from a table, with a
+  typed default, a description and a validator; `ParameterTable` checks updates (each value
+  and then all values together) and applies them after rclpy has stored them.
+- `RejectionCounter`: bad input is counted by reason and logged throttled per reason, so a
+  flood of one kind of garbage does not hide another kind, and never stops the node.
+- `diagnostic_status()` / `DiagnosticsReporter`: one DiagnosticStatus per node on
+  `diagnostics`, published on a timer.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+
+from .qos import DIAGNOSTICS
+
+Validator = Callable[[Any], 'str | None']  # returns an error text, or None when valid
+
+
+class ParameterValidationError(ValueError):
+    """A parameter value (at start or in an update) is refused."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: name, typed default (its type is the parameter's type), why it exists."""
+
+    name: str
+    default: Any
+    description: str
+    validate: Validator | None = None
+    read_only: bool = False
+
+
+# -- validators (each returns an error text or None) --------------------------------------------
+
+
+def positive(value: Any) -> str | None:
+    """Finite and > 0."""
+    return None if _finite(value) and value > 0 else f'must be a finite number > 0, got {value}'
+
+
+def non_negative(value: Any) -> str | None:
+    """Finite and >= 0."""
+    return None if _finite(value) and value >= 0 else f'must be a finite number >= 0, got {value}'
+
+
+def at_least(low: float) -> Validator:
+    """Finite and >= low."""
+
+    def check(value: Any) -> str | None:
+        return None if _finite(value) and value >= low else f'must be >= {low}, got {value}'
+
+    return check
+
+
+def one_of(*allowed: str) -> Validator:
+    """One of the given strings."""
+
+    def check(value: Any) -> str | None:
+        return None if value in allowed else f'must be one of {", ".join(allowed)}, got {value!r}'
+
+    return check
+
+
+def non_empty(value: Any) -> str | None:
+    """A non-empty string."""
+    return None if isinstance(value, str) and value else 'must not be empty'
+
+
+def _finite(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+# -- parameter table ------------------------------------------------------------------------------
+
+
+class ParameterTable:
+    """Declares a node's parameters from specs and validates/apply updates to them.
+
+    `check(values)` validates the whole candidate set (cross-parameter rules, e.g. by building
+    the core's config) and returns an error text or None; `apply(values)` runs after rclpy has
+    stored accepted values, with the full current set.
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        specs: Iterable[ParamSpec],
+        check: Callable[[dict[str, Any]], str | None] | None = None,
+        apply: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        self._node = node
+        self._specs = {spec.name: spec for spec in specs}
+        self._check = check
+        self._apply = apply
+        for spec in self._specs.values():
+            node.declare_parameter(
+                spec.name,
+                spec.default,
+                ParameterDescriptor(description=spec.description, read_only=spec.read_only),
+            )
+        error = self.validate(self.values())
+        if error:
+            raise ParameterValidationError(error)
+        node.add_on_set_parameters_callback(self._on_set)
+        node.add_post_set_parameters_callback(self._on_post_set)
+
+    def values(self) -> dict[str, Any]:
+        """Current values of the table's parameters."""
+        return {name: self._node.get_parameter(name).value for name in self._specs}
+
+    def __getitem__(self, name: str) -> Any:
+        return self._node.get_parameter(name).value
+
+    def validate(self, values: Mapping[str, Any]) -> str | None:
+        """Error text for the first bad value (per parameter, then together), else None."""
+        for name, value in values.items():
+            spec = self._specs.get(name)
+            if spec is not None and spec.validate is not None:
+                error = spec.validate(value)
+                if error:
+                    return f'{name} {error}'
+        if self._check is not None:
+            return self._check(dict(values))
+        return None
+
+    def _on_set(self, params: list) -> SetParametersResult:  # rclpy Parameter list
+        candidate = self.values()
+        for param in params:
+            if param.name in self._specs:
+                candidate[param.name] = param.value
+        error = self.validate(candidate)
+        if error:
+            self._node.get_logger().warning(f'parameter update refused: {error}')
+            return SetParametersResult(successful=False, reason=error)
+        return SetParametersResult(successful=True)
+
+    def _on_post_set(self, params: list) -> None:
+        if self._apply is not None and any(p.name in self._specs for p in params):
+            self._apply(self.values())
+
+
+# -- counted rejections ---------------------------------------------------------------------------
+
+
+class RejectionCounter:
+    """Counts rejected inputs by reason; logs each reason at most once per `throttle` s."""
+
+    def __init__(
+        self,
+        logger: Any,  # an rclpy logger (anything with .warning(str))
+        throttle: float = 5.0,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._logger = logger
+        self._throttle = throttle
+        self._monotonic = monotonic
+        self._last_logged: dict[str, float] = {}
+        self.counts: dict[str, int] = {}
+
+    def reject(self, reason: str, detail: str = '') -> None:
+        """Count one rejected input of this reason and log it unless logged recently."""
+        self.counts[reason] = self.counts.get(reason, 0) + 1
+        now = self._monotonic()
+        last = self._last_logged.get(reason)
+        if last is None or now - last >= self._throttle:
+            self._last_logged[reason] = now
+            text = f'rejected input ({reason}, {self.counts[reason]} so far)'
+            self._logger.warning(f'{text}: {detail}' if detail else text)
+
+    @property
+    def total(self) -> int:
+        """All rejections of every reason."""
+        return sum(self.counts.values())
+
+
+# -- diagnostics ----------------------------------------------------------------------------------
+
+
+def diagnostic_status(
+    name: str,
+    level: int,
+    message: str,
+    values: Mapping[str, Any],
+    hardware_id: str = '',
+) -> DiagnosticStatus:
+    """A DiagnosticStatus with values stringified (floats with 4 significant digits)."""
+
+    def text(value: Any) -> str:
+        if isinstance(value, bool):
+            return 'true' if value else 'false'
+        if isinstance(value, float):
+            return f'{value:.4g}'
+        return str(value)
+
+    return DiagnosticStatus(
+        level=bytes([level]) if isinstance(level, int) else level,
+        name=name,
+        message=message,
+        hardware_id=hardware_id,
+        values=[KeyValue(key=str(key), value=text(value)) for key, value in values.items()],
+    )
+
+
+class DiagnosticsReporter:
+    """Publishes `provide()` as one DiagnosticStatus on `diagnostics` every `period` s.
+
+    `provide()` returns (level, message, values); level is DiagnosticStatus.OK/WARN/ERROR.
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        provide: Callable[[], tuple[int, str, Mapping[str, Any]]],
+        period: float = 1.0,
+        topic: str = 'diagnostics',
+    ) -> None:
+        self._node = node
+        self._provide = provide
+        self._name = f'{node.get_fully_qualified_name().lstrip("/")}'
+        self._publisher = node.create_publisher(DiagnosticArray, topic, DIAGNOSTICS)
+        self._timer = node.create_timer(period, self.publish)
+
+    def publish(self) -> None:
+        """Publish now (also called by the timer)."""
+        level, message, values = self._provide()
+        array = DiagnosticArray()
+        array.header.stamp = self._node.get_clock().now().to_msg()
+        array.status = [diagnostic_status(self._name, level, message, values)]
+        self._publisher.publish(array)
+
+
+OK = int.from_bytes(DiagnosticStatus.OK, 'little')
+WARN = int.from_bytes(DiagnosticStatus.WARN, 'little')
+ERROR = int.from_bytes(DiagnosticStatus.ERROR, 'little')

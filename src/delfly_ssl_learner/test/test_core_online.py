@@ -1,0 +1,206 @@
+"""The online learner the learner node wraps."""
+
+import math
+
+import numpy as np
+import pytest
+from delfly_ssl_learner.core import (
+    DictionaryMismatchError,
+    ModelFileError,
+    OnlineConfig,
+    OnlineSelfSupervisedLearner,
+)
+from delfly_ssl_learner.core.errors import ConfigurationError
+
+DICT = 'dict-a'
+FRONT = LEFT = None
+
+
+@pytest.fixture(autouse=True)
+def _views(make_scene):
+    global FRONT, LEFT  # noqa: PLW0603 - the helpers below read the current scenes
+    FRONT, LEFT = make_scene(seed=1), make_scene(seed=2)
+
+
+def frame(distance):
+    # The left view looks different from the front view: its own learner, same labels.
+    return {'front': FRONT.histogram(distance), 'left': LEFT.histogram(distance)}
+
+
+def approach(learner, start_stamp, start=3.5, stop=0.5, speed=0.55, rate=10.0, truth=False):
+    """Fly straight at a wall from `start` m until `stop` m, then report a near collision."""
+    stamp, distance = start_stamp, start
+    while distance > stop:
+        learner.add_histograms(stamp, frame(distance), DICT)
+        if truth:
+            learner.ground_truth(stamp, distance)
+        stamp += 1.0 / rate
+        distance -= speed / rate
+    labelled = learner.near_collision(stamp, distance, speed)
+    learner.heading_changed()
+    return stamp + 1.0, labelled
+
+
+def trained_learner(flights=6, **config):
+    learner = OnlineSelfSupervisedLearner(OnlineConfig(**config))
+    stamp = 0.0
+    for _ in range(flights):
+        stamp, _ = approach(learner, stamp)
+    return learner, stamp
+
+
+def test_learns_each_region_from_retrograde_labels():
+    learner = OnlineSelfSupervisedLearner()
+    first = learner.add_histograms(0.0, frame(2.0), DICT)
+    assert all(math.isnan(e.distance) for e in first.estimates)
+    assert [e.region for e in first.estimates] == ['front', 'left']
+    learner.heading_changed()  # that frame was not on the coming approach
+    stamp, labelled = approach(learner, 1.0)
+    assert labelled == 55  # 3.0 m at 0.055 m per frame
+    for _ in range(5):
+        stamp, _ = approach(learner, stamp)
+    out = learner.add_histograms(stamp, frame(1.5), DICT)
+    by_region = {e.region: e for e in out.estimates}
+    assert by_region['front'].distance == pytest.approx(1.5, abs=0.2)
+    assert by_region['left'].distance == pytest.approx(1.5, abs=0.2)
+    assert out.training_samples == 330 and out.learner == 'knn_clustered'
+    status = learner.status()
+    assert status.near_collisions == 6 and status.labelled_total == 330
+    assert status.dictionary_id == DICT and status.capacity == 500
+
+
+def test_filtered_estimate_is_low_passed():
+    learner, stamp = trained_learner(learner='knn', filter_time_constant_s=1.0)
+    first = learner.add_histograms(stamp, frame(3.0), DICT).estimates[0]
+    second = learner.add_histograms(stamp + 1.0, frame(1.0), DICT).estimates[0]
+    # One second later with τ = 1 s: half way from the previous filtered value.
+    expected = first.distance_filtered + 0.5 * (second.distance - first.distance_filtered)
+    assert second.distance_filtered == pytest.approx(expected)
+    learner.time_jumped_back()
+    restarted = learner.add_histograms(0.0, frame(3.0), DICT).estimates[0]
+    assert restarted.distance_filtered == pytest.approx(restarted.distance)
+
+
+def test_running_correlation_against_ground_truth():
+    learner, stamp = trained_learner()
+    assert math.isnan(learner.status().correlation)
+    for _ in range(2):
+        stamp, _ = approach(learner, stamp, truth=True)
+    assert learner.status().correlation > 0.95
+    assert learner.status().correlation_window == 60.0
+
+
+def test_rejected_inputs_are_counted_not_raised():
+    learner, stamp = trained_learner(flights=1)
+    good = frame(2.0)
+    assert learner.add_histograms(stamp, good, 'other-dictionary') is None
+    assert (
+        learner.add_histograms(stamp, {'front': good['front'][:10], 'left': good['left']}, DICT)
+        is None
+    )
+    assert (
+        learner.add_histograms(stamp, {'front': np.ones(24), 'left': good['left']}, DICT) is None
+    )
+    nan = good['front'].copy()
+    nan[0] = np.nan
+    assert learner.add_histograms(stamp, {'front': nan, 'left': good['left']}, DICT) is None
+    assert learner.add_histograms(stamp, {'front': good['front']}, DICT) is None
+    assert learner.add_histograms(stamp, {'front': 'abc', 'left': good['left']}, DICT) is None
+    learner.ground_truth(stamp, math.nan)
+    learner.near_collision(math.nan, 0.5)
+    learner.odometry_speed(stamp, -1.0)
+    c = learner.counters
+    assert (
+        c.wrong_dictionary,
+        c.wrong_length,
+        c.not_normalised,
+        c.not_finite,
+        c.missing_region,
+    ) == (1, 2, 1, 1, 1)
+    assert c.bad_ground_truth == 1 and c.bad_near_collision == 1 and c.bad_speed == 1
+    assert c.rejected_frames == 6
+    assert learner.add_histograms(stamp, good, DICT) is not None
+
+
+def test_time_jump_back_keeps_the_model_and_drops_buffered_frames():
+    learner, stamp = trained_learner(flights=2)
+    samples = learner.status().training_samples
+    for index in range(10):
+        learner.add_histograms(stamp + index * 0.1, frame(2.0), DICT)
+    learner.time_jumped_back()
+    assert learner.near_collision(0.5, 0.5) == 0
+    assert learner.status().training_samples == samples
+    # Automatic detection when a frame's stamp goes backwards.
+    for index in range(10):
+        learner.add_histograms(5.0 + index * 0.1, frame(2.0), DICT)
+    learner.add_histograms(1.0, frame(2.0), DICT)
+    assert learner.counters.time_jumps == 2
+    assert learner.near_collision(1.05, 0.5) == 1
+
+
+def test_odometry_speed_is_used_for_labels():
+    learner = OnlineSelfSupervisedLearner(OnlineConfig(learner='knn', regions=('front',)))
+    for index in range(11):
+        stamp = index * 0.1
+        learner.odometry_speed(stamp, 1.0)
+        learner.add_histograms(stamp, {'front': FRONT.histogram(1.0)}, DICT)
+    learner.near_collision(1.0, 0.5, speed=0.55)
+    labels = np.sort(learner.learners['front'].state()['labels'])
+    np.testing.assert_allclose(labels, 0.5 + np.arange(11) * 0.1)  # 1 m/s, not 0.55
+
+
+def test_reset_forgets_the_model():
+    learner, stamp = trained_learner(flights=2)
+    learner.reset()
+    assert learner.status().training_samples == 0 and learner.status().near_collisions == 0
+    out = learner.add_histograms(stamp, frame(2.0), 'new-dictionary')
+    assert out is not None and learner.dictionary_id == 'new-dictionary'
+
+
+def test_save_and_load_round_trip(tmp_path):
+    learner, stamp = trained_learner(flights=3)
+    path = tmp_path / 'autosave.json'
+    learner.save(path)
+    fresh = OnlineSelfSupervisedLearner()
+    fresh.load(path)
+    assert fresh.status() == learner.status()
+    query = frame(1.2)
+    mine = learner.add_histograms(stamp, query, DICT).estimates
+    theirs = fresh.add_histograms(stamp, query, DICT).estimates
+    assert [e.distance for e in mine] == [e.distance for e in theirs]
+
+
+def test_failed_loads_leave_the_model_in_memory_unchanged(tmp_path):
+    learner, _ = trained_learner(flights=2)
+    before = learner.status()
+    other = OnlineSelfSupervisedLearner()
+    other.add_histograms(0.0, frame(2.0), 'dict-b')
+    other.save(tmp_path / 'other-dict.json')
+    with pytest.raises(DictionaryMismatchError):
+        learner.load(tmp_path / 'other-dict.json')
+    learner.save(tmp_path / 'good.json')
+    data = (tmp_path / 'good.json').read_bytes()
+    (tmp_path / 'cut.json').write_bytes(data[: len(data) // 3])
+    with pytest.raises(ModelFileError):
+        learner.load(tmp_path / 'cut.json')
+    widrow, _ = trained_learner(flights=1, learner='widrow_hoff')
+    widrow.save(tmp_path / 'widrow.json')
+    with pytest.raises(ModelFileError, match='widrow_hoff'):
+        learner.load(tmp_path / 'widrow.json')
+    single = OnlineSelfSupervisedLearner(OnlineConfig(regions=('front',)))
+    single.add_histograms(0.0, frame(2.0), DICT)
+    single.save(tmp_path / 'front-only.json')
+    with pytest.raises(ModelFileError, match='regions'):
+        learner.load(tmp_path / 'front-only.json')
+    assert learner.status() == before
+    with pytest.raises(ModelFileError):
+        OnlineSelfSupervisedLearner().save(tmp_path / 'empty.json')
+
+
+def test_bad_configuration_is_refused():
+    with pytest.raises(ConfigurationError):
+        OnlineSelfSupervisedLearner(OnlineConfig(learner='svm'))
+    with pytest.raises(ConfigurationError):
+        OnlineSelfSupervisedLearner(OnlineConfig(correlation_window_s=0))
+    with pytest.raises(ConfigurationError):
+        OnlineSelfSupervisedLearner(OnlineConfig(learner_parameters={'capacity': 1}))

@@ -7,7 +7,7 @@ import pytest
 os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-rclpy = pytest.importorskip('rclpy')
+import rclpy  # noqa: E402
 from delfly_ssl_learner.node_common import (  # noqa: E402
     WARN,
     DiagnosticsReporter,

@@ -1,0 +1,202 @@
+"""ROS 2 node: `proximity` (sensor_msgs/Range) → `near_collision` (delfly_ssl_msgs/NearCollision).
+
+The debounced, re-arming trigger is core.proximity.NearCollisionDetector; this node checks
+each Range against REP-117 and its own min/max, feeds the detector, and publishes one
+NearCollision per confirmed event, stamped with the reading that started it. The message's
+`trigger_distance` is the distance measured at that reading (for a fixed-distance sensor,
+min_range == max_range, that is the sensor's range), the best d_trigger for labelling.
+`speed` is the `speed` parameter, or the latest `odom` twist speed with `speed_source: odom`
+(falling back to the parameter, counted, when odom is older than `odom_timeout`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import rclpy
+from nav_msgs.msg import Odometry
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.time import Time
+from sensor_msgs.msg import Range
+
+from delfly_ssl_msgs.msg import NearCollision
+
+from .core.errors import ConfigurationError
+from .core.proximity import NearCollisionDetector
+from .node_common import (
+    OK,
+    WARN,
+    DiagnosticsReporter,
+    ParameterTable,
+    ParamSpec,
+    RejectionCounter,
+    at_least,
+    non_negative,
+    one_of,
+    positive,
+)
+from .qos import RELIABLE, SENSOR_DATA
+
+DETECTOR_PARAMS = ('trigger_distance', 'debounce', 'hysteresis', 'rearm_samples')
+
+PARAMS = (
+    ParamSpec('trigger_distance', 0.5, 'near collision at or below this range, m', positive),
+    ParamSpec('debounce', 2, 'consecutive readings at or below trigger to fire', at_least(1)),
+    ParamSpec('hysteresis', 0.1, 're-arm only beyond trigger_distance + this, m', non_negative),
+    ParamSpec(
+        'rearm_samples', 3, 'consecutive readings beyond the hysteresis to re-arm', at_least(1)
+    ),
+    ParamSpec('speed', 0.55, 'forward speed put in NearCollision.speed, m/s', non_negative),
+    ParamSpec(
+        'speed_source',
+        'parameter',
+        'parameter: the speed parameter; odom: latest odom twist speed',
+        one_of('parameter', 'odom'),
+    ),
+    ParamSpec('odom_timeout', 1.0, 'odom older than this (s) falls back to speed', positive),
+    ParamSpec('diagnostics_period', 1.0, 'diagnostics publish period, s', positive, True),
+)
+
+
+def range_rejection(msg: Range) -> str | None:
+    """Why a Range reading cannot be used (REP-117 plus the message's own limits), or None."""
+    value, low, high = msg.range, msg.min_range, msg.max_range
+    if math.isnan(value):
+        return 'nan'
+    if value < 0 and value != -math.inf:
+        return 'negative'
+    if not (math.isfinite(low) and math.isfinite(high)) or low < 0 or low > high:
+        return 'bad_limits'
+    if math.isfinite(value) and (value < low or value > high):
+        return 'out_of_limits'
+    return None
+
+
+class ProximityNode(Node):
+    """Turns range readings into debounced near-collision events."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('proximity', **kwargs)
+        self.rejections = RejectionCounter(self.get_logger())
+        self.params = ParameterTable(self, PARAMS, check=self._check, apply=self._apply)
+        self.detector = self._make_detector(self.params.values())
+        self.published = 0
+        self.odom_fallbacks = 0
+        self._odom_speed: float | None = None
+        self._odom_time: Time | None = None
+        self._pub = self.create_publisher(NearCollision, 'near_collision', RELIABLE)
+        self.create_subscription(Range, 'proximity', self._on_range, SENSOR_DATA)
+        self.create_subscription(Odometry, 'odom', self._on_odom, SENSOR_DATA)
+        self.diagnostics = DiagnosticsReporter(
+            self, self._diagnostics, self.params['diagnostics_period']
+        )
+
+    # -- parameters ------------------------------------------------------------------------------
+
+    @staticmethod
+    def _make_detector(values: dict[str, Any]) -> NearCollisionDetector:
+        return NearCollisionDetector(**{name: values[name] for name in DETECTOR_PARAMS})
+
+    def _check(self, values: dict[str, Any]) -> str | None:
+        try:
+            self._make_detector(values)
+        except ConfigurationError as error:
+            return str(error)
+        return None
+
+    def _apply(self, values: dict[str, Any]) -> None:
+        new = self._make_detector(values)
+        old = self.detector
+        if any(getattr(old, name) != getattr(new, name) for name in DETECTOR_PARAMS):
+            new.counters = old.counters  # keep the counts, restart the trigger armed
+            self.detector = new
+
+    # -- inputs ----------------------------------------------------------------------------------
+
+    def _on_odom(self, msg: Odometry) -> None:
+        linear = msg.twist.twist.linear
+        speed = math.hypot(linear.x, linear.y)
+        if not math.isfinite(speed):
+            self.rejections.reject('odom_nonfinite', 'odom twist is not finite')
+            return
+        self._odom_speed = speed
+        self._odom_time = self.get_clock().now()
+
+    def _speed(self) -> float:
+        if self.params['speed_source'] == 'odom':
+            now = self.get_clock().now()
+            if (
+                self._odom_time is not None
+                and self._odom_speed is not None
+                and (now - self._odom_time).nanoseconds * 1e-9 <= self.params['odom_timeout']
+            ):
+                return self._odom_speed
+            self.odom_fallbacks += 1
+            self.rejections.reject('odom_stale', 'no recent odom: using the speed parameter')
+        return float(self.params['speed'])
+
+    def _on_range(self, msg: Range) -> None:
+        reason = range_rejection(msg)
+        if reason is not None:
+            self.rejections.reject(
+                reason,
+                f'range {msg.range} with limits [{msg.min_range}, {msg.max_range}]',
+            )
+            return
+        stamp = Time.from_msg(msg.header.stamp)
+        if stamp.nanoseconds == 0:  # drivers that do not stamp: use our clock
+            stamp = self.get_clock().now()
+        event = self.detector.feed(
+            stamp.nanoseconds * 1e-9, msg.range, msg.min_range, msg.max_range
+        )
+        if event is None:
+            return
+        out = NearCollision()
+        out.header.frame_id = msg.header.frame_id
+        seconds = math.floor(event.stamp)
+        out.header.stamp.sec = int(seconds)
+        out.header.stamp.nanosec = min(int(round((event.stamp - seconds) * 1e9)), 999_999_999)
+        out.trigger_distance = float(event.distance)
+        out.speed = self._speed()
+        self._pub.publish(out)
+        self.published += 1
+        self.get_logger().info(
+            f'near collision at {event.distance:.2f} m (speed {out.speed:.2f} m/s)'
+        )
+
+    # -- diagnostics -----------------------------------------------------------------------------
+
+    def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
+        values: dict[str, Any] = {
+            f'readings_{k}': v for k, v in self.detector.counters.as_dict().items()
+        }
+        values.update({f'rejected_{k}': v for k, v in self.rejections.counts.items()})
+        values['rejected_total'] = self.rejections.total
+        values['near_collisions_published'] = self.published
+        values['armed'] = self.detector.armed
+        values['speed_source'] = self.params['speed_source']
+        values['odom_fallbacks'] = self.odom_fallbacks
+        if self.rejections.total:
+            return WARN, f'{self.rejections.total} readings rejected', values
+        return OK, 'ok', values
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point: `ros2 run delfly_ssl_learner proximity_node`."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ProximityNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,268 @@
+"""ROS 2 node: the avoidance controller of core.avoidance between the learner and the vehicle.
+
+Subscribes `distance/estimates` (delfly_ssl_msgs/DistanceEstimateArray) and `near_collision`
+(delfly_ssl_msgs/NearCollision); publishes `cmd_vel` (geometry_msgs/Twist, linear.x m/s,
+angular.z rad/s left positive) every 1/`rate` s of the node clock, so with use_sim_time the
+commands follow /clock; and `diagnostics`. All rules live in the core; this node converts
+messages and times (node clock, seconds) and owns parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from typing import Any
+
+import rclpy
+from geometry_msgs.msg import Twist
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from delfly_ssl_msgs.msg import DistanceEstimateArray, NearCollision
+
+from .core.avoidance import (
+    DIRECTIONS,
+    ESTIMATE_SOURCES,
+    VISION_START_REFERENCES,
+    AvoidanceConfig,
+    AvoidanceConfigError,
+    AvoidanceController,
+    RegionEstimate,
+)
+from .node_common import (
+    OK,
+    WARN,
+    DiagnosticsReporter,
+    ParameterTable,
+    ParamSpec,
+    RejectionCounter,
+    non_empty,
+    non_negative,
+    one_of,
+    positive,
+)
+from .qos import RELIABLE
+
+
+def _vision_start(value: Any) -> str | None:
+    if isinstance(value, float) and (value == -1.0 or value >= 0.0):
+        return None
+    return f'must be -1 (never) or >= 0 s, got {value}'
+
+
+_DEFAULTS = AvoidanceConfig()
+
+PARAMS = (
+    ParamSpec('rate', 10.0, 'cmd_vel publish rate on the node clock, Hz', positive),
+    ParamSpec(
+        'forward_speed', _DEFAULTS.forward_speed, 'straight flight speed, m/s', non_negative
+    ),
+    ParamSpec(
+        'vision_turn_rate',
+        _DEFAULTS.vision_turn_rate,
+        'left turn rate while an estimate is below its threshold, rad/s',
+        positive,
+    ),
+    ParamSpec(
+        'front_threshold',
+        _DEFAULTS.front_threshold,
+        'turn left while the front estimate is below this, m (paper: 1.2)',
+        positive,
+    ),
+    ParamSpec(
+        'left_threshold',
+        _DEFAULTS.left_threshold,
+        'turn left while the left estimate is below this, m (more conservative than front)',
+        positive,
+    ),
+    ParamSpec(
+        'threshold_hysteresis',
+        _DEFAULTS.threshold_hysteresis,
+        'once turning, keep turning until estimates exceed threshold + this, m (0: paper)',
+        non_negative,
+    ),
+    ParamSpec(
+        'vision_start_time',
+        _DEFAULTS.vision_start_time,
+        'switch from proximity-only to vision control at this time, s; -1 never, 0 at once',
+        _vision_start,
+    ),
+    ParamSpec(
+        'vision_start_reference',
+        _DEFAULTS.vision_start_reference,
+        'elapsed: s since this node started; clock: the node clock value (e.g. sim time)',
+        one_of(*VISION_START_REFERENCES),
+    ),
+    ParamSpec(
+        'estimate_source',
+        _DEFAULTS.estimate_source,
+        'filtered: distance_filtered; raw: distance',
+        one_of(*ESTIMATE_SOURCES),
+    ),
+    ParamSpec(
+        'estimate_timeout',
+        _DEFAULTS.estimate_timeout,
+        'no estimates for this long (s): proximity-only at stale_speed, flagged stale',
+        positive,
+    ),
+    ParamSpec(
+        'stale_speed',
+        _DEFAULTS.stale_speed,
+        'forward speed while estimates are stale, m/s',
+        non_negative,
+    ),
+    ParamSpec('front_region', _DEFAULTS.front_region, 'estimate region looking ahead', non_empty),
+    ParamSpec('left_region', _DEFAULTS.left_region, 'estimate region looking left', non_empty),
+    ParamSpec(
+        'evasive_turn_rate',
+        _DEFAULTS.evasive_turn_rate,
+        'turn rate of the evasive turn after a near collision, rad/s',
+        positive,
+    ),
+    ParamSpec(
+        'evasive_speed',
+        _DEFAULTS.evasive_speed,
+        'forward speed during the evasive turn, m/s',
+        non_negative,
+    ),
+    ParamSpec(
+        'evasive_angle_min',
+        _DEFAULTS.evasive_angle_min,
+        'smallest evasive turn, degrees',
+        non_negative,
+    ),
+    ParamSpec(
+        'evasive_angle_max',
+        _DEFAULTS.evasive_angle_max,
+        'largest evasive turn, degrees (the angle is uniform in [min, max])',
+        positive,
+    ),
+    ParamSpec(
+        'evasive_direction',
+        _DEFAULTS.evasive_direction,
+        'random (seeded) | alternate | left | right',
+        one_of(*DIRECTIONS),
+    ),
+    ParamSpec('seed', _DEFAULTS.seed, 'seed of the evasive turn random choices', None, True),
+    ParamSpec('diagnostics_period', 1.0, 'diagnostics publish period, s', positive, True),
+)
+
+_CONFIG_NAMES = {f.name for f in fields(AvoidanceConfig)}
+
+
+class AvoidanceNode(Node):
+    """Publishes cmd_vel from near collisions and distance estimates."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('avoidance', **kwargs)
+        self.rejections = RejectionCounter(self.get_logger())
+        self.params = ParameterTable(self, PARAMS, check=self._check, apply=self._apply)
+        self.controller = AvoidanceController(self._config(self.params.values()))
+        self.published = 0
+        self._pub = self.create_publisher(Twist, 'cmd_vel', RELIABLE)
+        self.create_subscription(
+            DistanceEstimateArray, 'distance/estimates', self._on_estimates, RELIABLE
+        )
+        self.create_subscription(
+            NearCollision, 'near_collision', self._on_near_collision, RELIABLE
+        )
+        self._rate = self.params['rate']
+        self._timer = self.create_timer(1.0 / self._rate, self._on_timer)
+        self.diagnostics = DiagnosticsReporter(
+            self, self._diagnostics, self.params['diagnostics_period']
+        )
+
+    # -- parameters ------------------------------------------------------------------------------
+
+    @staticmethod
+    def _config(values: dict[str, Any]) -> AvoidanceConfig:
+        return AvoidanceConfig.from_mapping(
+            {k: v for k, v in values.items() if k in _CONFIG_NAMES}
+        )
+
+    def _check(self, values: dict[str, Any]) -> str | None:
+        try:
+            self._config(values)
+        except AvoidanceConfigError as error:
+            return str(error)
+        return None
+
+    def _apply(self, values: dict[str, Any]) -> None:
+        self.controller.reconfigure(self._config(values))
+        if values['rate'] != self._rate:
+            self._rate = values['rate']
+            self._timer.cancel()
+            self.destroy_timer(self._timer)
+            self._timer = self.create_timer(1.0 / self._rate, self._on_timer)
+
+    # -- inputs and output -----------------------------------------------------------------------
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_estimates(self, msg: DistanceEstimateArray) -> None:
+        regions: dict[str, RegionEstimate] = {}
+        for estimate in msg.estimates:
+            if estimate.region in regions:
+                self.rejections.reject('duplicate_region', f'region {estimate.region!r} twice')
+                continue
+            regions[estimate.region] = RegionEstimate(
+                float(estimate.distance), float(estimate.distance_filtered)
+            )
+        before = self.controller.counters.rejected_estimates
+        self.controller.observe_estimates(self._now(), regions)
+        if self.controller.counters.rejected_estimates > before:
+            self.rejections.reject('negative_estimate', 'negative distance estimate ignored')
+
+    def _on_near_collision(self, msg: NearCollision) -> None:
+        self.controller.observe_near_collision(self._now())
+
+    def _on_timer(self) -> None:
+        command = self.controller.update(self._now())
+        twist = Twist()
+        twist.linear.x = float(command.linear_x)
+        twist.angular.z = float(command.angular_z)
+        self._pub.publish(twist)
+        self.published += 1
+
+    # -- diagnostics -----------------------------------------------------------------------------
+
+    def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
+        status = self.controller.status()
+        values: dict[str, Any] = {
+            'mode': status.mode,
+            'behaviour': status.behaviour,
+            'vision_active': status.vision_active,
+            'estimates_stale': status.estimates_stale,
+            'vision_informed': status.vision_informed,
+            'front': status.front,
+            'left': status.left,
+            'turn_remaining': status.turn_remaining,
+            'elapsed': status.elapsed,
+            'cmd_vel_published': self.published,
+        }
+        values.update(status.counters)
+        values.update({f'rejected_{k}': v for k, v in self.rejections.counts.items()})
+        if status.estimates_stale:
+            return WARN, 'distance estimates stale: proximity-only at reduced speed', values
+        if self.rejections.total:
+            return WARN, f'{self.rejections.total} inputs rejected', values
+        return OK, status.mode, values
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point: `ros2 run delfly_ssl_learner avoidance_node`."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = AvoidanceNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,235 @@
+"""avoidance node over real DDS in a private context: estimates and near collisions in,
+cmd_vel out, on wall time and on sim time (/clock)."""
+
+import math
+import os
+import time
+
+import pytest
+
+os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+import rclpy  # noqa: E402
+from delfly_ssl_learner.avoidance_node import AvoidanceNode  # noqa: E402
+from delfly_ssl_learner.qos import DIAGNOSTICS, RELIABLE  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import Twist  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+
+from delfly_ssl_msgs.msg import DistanceEstimate, DistanceEstimateArray, NearCollision  # noqa: E402
+
+CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def estimate_array(front, left, extra=()):
+    msg = DistanceEstimateArray()
+    msg.learner = 'knn_clustered'
+    for region, value in (('front', front), ('left', left), *extra):
+        msg.estimates.append(
+            DistanceEstimate(
+                region=region, distance=value, distance_filtered=value, spread=math.nan
+            )
+        )
+    return msg
+
+
+class Graph:
+    def __init__(self, ctx, overrides=()):
+        self.node = AvoidanceNode(context=ctx, parameter_overrides=list(overrides))
+        self.probe = rclpy.create_node('probe', context=ctx)
+        self.twists, self.diagnostics = [], []
+        self.probe.create_subscription(Twist, 'cmd_vel', self.twists.append, RELIABLE)
+        self.probe.create_subscription(
+            DiagnosticArray, 'diagnostics', self.diagnostics.append, DIAGNOSTICS
+        )
+        self.estimates = self.probe.create_publisher(
+            DistanceEstimateArray, 'distance/estimates', RELIABLE
+        )
+        self.near = self.probe.create_publisher(NearCollision, 'near_collision', RELIABLE)
+        self.clock = self.probe.create_publisher(Clock, '/clock', CLOCK_QOS)
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.probe)
+        assert self.spin_until(
+            lambda: (
+                self.estimates.get_subscription_count() > 0
+                and self.near.get_subscription_count() > 0
+                and self.probe.count_publishers('cmd_vel') > 0
+            )
+        )
+
+    def spin_until(self, condition, timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not condition():
+            self.executor.spin_once(timeout_sec=0.02)
+        return condition()
+
+    def send_estimates(self, front, left, extra=()):
+        count = self.node.controller.counters.estimate_messages
+        self.estimates.publish(estimate_array(front, left, extra))
+        assert self.spin_until(lambda: self.node.controller.counters.estimate_messages > count)
+
+    def send_near_collision(self):
+        count = self.node.controller.counters.near_collisions
+        self.near.publish(NearCollision(trigger_distance=0.45, speed=0.55))
+        assert self.spin_until(lambda: self.node.controller.counters.near_collisions > count)
+
+    def wait_twist(self, linear_x, angular_z, timeout=5.0):
+        """Spin until the latest cmd_vel is this command (older ones may still be queued)."""
+
+        def latest_matches():
+            if not self.twists:
+                return False
+            twist = self.twists[-1]
+            return math.isclose(twist.linear.x, linear_x, abs_tol=1e-9) and math.isclose(
+                twist.angular.z, angular_z, abs_tol=1e-9
+            )
+
+        return self.spin_until(latest_matches, timeout)
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.probe.destroy_node()
+
+
+@pytest.fixture
+def ctx():
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+def test_vision_rules_near_collision_and_bad_estimates(ctx):
+    graph = Graph(
+        ctx,
+        [
+            Parameter('vision_start_time', value=0.0),
+            Parameter('rate', value=50.0),
+            Parameter('evasive_direction', value='right'),
+            Parameter('diagnostics_period', value=0.1),
+        ],
+    )
+    try:
+        assert graph.wait_twist(0.3, 0.0)  # no estimates yet: stale, reduced speed
+        graph.send_estimates(math.nan, math.nan)  # untrained learner: proximity-only
+        assert graph.wait_twist(0.55, 0.0)
+        graph.send_estimates(1.0, 3.0)  # front below 1.2: turn left
+        assert graph.wait_twist(0.55, 1.0)
+        graph.send_estimates(3.0, 3.0)
+        assert graph.wait_twist(0.55, 0.0)
+        graph.send_estimates(3.0, 1.4)  # left below 1.5: turn left
+        assert graph.wait_twist(0.55, 1.0)
+        graph.send_near_collision()  # evasive turn, to the right as configured
+        assert graph.wait_twist(0.2, -1.5)
+        # Bad estimates: negative and duplicated regions are counted, never crash the node.
+        graph.send_estimates(-1.0, 3.0, extra=(('left', 0.1),))
+        rejected = graph.node.rejections.counts
+        assert rejected == {'duplicate_region': 1, 'negative_estimate': 1}
+        graph.diagnostics.clear()
+        assert graph.spin_until(lambda: graph.diagnostics)
+        values = {kv.key: kv.value for kv in graph.diagnostics[-1].status[0].values}
+        assert values['mode'] == 'vision'
+        assert values['near_collisions'] == '1'
+        assert values['rejected_duplicate_region'] == '1'
+    finally:
+        graph.close()
+
+
+def test_stale_estimates_slow_down_and_are_flagged(ctx):
+    graph = Graph(
+        ctx,
+        [
+            Parameter('vision_start_time', value=0.0),
+            Parameter('rate', value=50.0),
+            Parameter('estimate_timeout', value=0.3),
+            Parameter('diagnostics_period', value=0.1),
+        ],
+    )
+    try:
+        graph.send_estimates(0.8, 3.0)
+        assert graph.wait_twist(0.55, 1.0)
+        # No estimates for longer than the timeout: proximity-only at the stale speed.
+        assert graph.wait_twist(0.3, 0.0)
+        assert graph.node.controller.counters.estimate_messages == 1
+        graph.diagnostics.clear()
+        assert graph.spin_until(lambda: graph.diagnostics)
+        status = graph.diagnostics[-1].status[0]
+        assert status.level == bytes([1])
+        assert {kv.key: kv.value for kv in status.values}['estimates_stale'] == 'true'
+    finally:
+        graph.close()
+
+
+def test_sim_time_drives_the_timer_and_the_vision_switch(ctx):
+    graph = Graph(
+        ctx,
+        [
+            Parameter('use_sim_time', value=True),
+            Parameter('vision_start_time', value=5.0),
+            Parameter('vision_start_reference', value='clock'),
+            Parameter('estimate_timeout', value=100.0),
+        ],
+    )
+    try:
+
+        def tick(seconds):
+            graph.clock.publish(Clock(clock=rclpy.time.Time(seconds=seconds).to_msg()))
+
+        tick(1.0)
+        assert graph.spin_until(lambda: graph.node.get_clock().now().nanoseconds == int(1e9))
+        graph.send_estimates(0.5, 0.5)  # close, but vision starts at sim time 5 s
+        graph.spin_until(lambda: False, timeout=0.2)  # let the tick of the jump to 1 s pass
+        graph.twists.clear()
+        graph.spin_until(lambda: graph.twists, timeout=0.3)
+        assert graph.twists == []  # sim time stands still: no timer ticks
+        for step in range(1, 11):
+            tick(1.0 + 0.1 * step)
+            graph.spin_until(lambda s=step: len(graph.twists) >= s, timeout=2.0)
+        assert len(graph.twists) >= 5
+        assert all(t.angular.z == 0.0 and t.linear.x == pytest.approx(0.55) for t in graph.twists)
+        tick(5.5)
+        graph.send_estimates(0.5, 0.5)
+        graph.twists.clear()
+        tick(5.6)
+        assert graph.spin_until(lambda: graph.twists)
+        assert graph.twists[-1].angular.z == pytest.approx(1.0)
+    finally:
+        graph.close()
+
+
+def test_parameter_updates_are_validated_and_applied(ctx):
+    graph = Graph(ctx)
+    node = graph.node
+    try:
+        bad = [
+            Parameter('front_threshold', value=-1.0),
+            Parameter('rate', value=0.0),
+            Parameter('evasive_direction', value='up'),
+            Parameter('vision_start_time', value=-5.0),
+            Parameter('evasive_angle_min', value=270.0),  # above evasive_angle_max
+        ]
+        for param in bad:
+            result = node.set_parameters([param])[0]
+            assert not result.successful, param.name
+            assert param.name in result.reason
+        assert not node.set_parameters([Parameter('seed', value=3)])[0].successful  # read-only
+        assert node.set_parameters(
+            [Parameter('front_threshold', value=2.0), Parameter('rate', value=40.0)]
+        )[0].successful
+        assert node.controller.config.front_threshold == 2.0
+        start = len(graph.twists)
+        graph.spin_until(lambda: len(graph.twists) >= start + 10, timeout=3.0)
+        assert len(graph.twists) >= start + 10  # 40 Hz: ten ticks well within 3 s
+    finally:
+        graph.close()
+
+
+def test_bad_initial_parameters_are_refused(ctx):
+    with pytest.raises(ValueError, match='left_threshold'):
+        AvoidanceNode(context=ctx, parameter_overrides=[Parameter('left_threshold', value=0.0)])

@@ -6,6 +6,7 @@ node only converts messages and owns publishers, the cmd_vel subscription and pa
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -32,10 +33,12 @@ from .mavlink.framing import Frame
 from .mavlink.image_transfer import DecodedImage, ImageDecodeError, ImageReassembler
 from .mavlink.link import LinkConfig, MavlinkLink
 from .mavlink.mapping import (
+    BootTimeMapper,
     HistogramAssembler,
     HistogramSample,
     MappingError,
     OdometryAssembler,
+    OdometrySample,
     distance_sensor_to_range,
 )
 from .mavlink.signing import SigningKeyError, key_is_private, load_signing_key
@@ -52,6 +55,28 @@ _LIMIT_PARAMS = {
     'hover_thrust': (0.5, 'thrust 0..1 sent with every setpoint and the safe stop'),
     'max_pitch': (0.35, 'nose-down pitch (rad) at max_linear_x in attitude_target mode'),
 }
+
+
+class BridgeConfigError(Exception):
+    """A parameter combination the bridge cannot start with (e.g. an unreadable dictionary)."""
+
+
+# Covariance diagonal entry for a quantity the source does not measure (sensor_msgs style).
+NOT_MEASURED = -1.0
+
+
+def read_dictionary_fingerprint(path: str) -> tuple[str, int]:
+    """(dictionary_id, number of bins) of a delfly_ssl_learner texton dictionary file."""
+    try:
+        from delfly_ssl_learner.core.errors import DictionaryError
+        from delfly_ssl_learner.core.textons import load_dictionary
+    except ImportError as exc:
+        raise BridgeConfigError('dictionary_file needs delfly_ssl_learner installed') from exc
+    try:
+        dictionary = load_dictionary(path)
+    except (DictionaryError, OSError) as exc:
+        raise BridgeConfigError(f'cannot read texton dictionary {path!r}: {exc}') from exc
+    return dictionary.dictionary_id, dictionary.num_textons
 
 
 def histograms_to_msg(sample: HistogramSample, header, dictionary_id: str):  # noqa: ANN001, ANN201
@@ -110,7 +135,33 @@ class MavlinkBridgeNode(Node):
         self._declare('odom_frame_id', 'odom', 'odom header frame (ENU)')
         self._declare('base_frame_id', 'base_link', 'odom child frame (FLU)')
         self._declare('proximity_fov', 0.17, 'field of view when the sensor reports none, rad')
-        self._declare('dictionary_id', '', 'fingerprint of the camera board texton dictionary')
+        self._declare(
+            'dictionary_file',
+            '',
+            'texton dictionary file the camera board uses; its fingerprint and bin count are '
+            'read at start and every histogram is checked against them',
+            **ro,
+        )
+        self._declare(
+            'dictionary_id',
+            '',
+            'expected dictionary fingerprint when no dictionary_file is given; empty: take '
+            'the fingerprint the camera board sends',
+            **ro,
+        )
+        self._declare(
+            'odom_fallback_after',
+            1.0,
+            'no LOCAL_POSITION_NED for this long (s): odom from VFR_HUD, then ATTITUDE only',
+            **ro,
+        )
+        self._declare(
+            'stamp_source',
+            'vehicle',
+            'vehicle: odom/proximity stamped from time_boot_ms mapped to ROS time; '
+            'arrival: stamped on arrival',
+            **ro,
+        )
         self._declare(
             'histogram_regions',
             ['full', 'front', 'left'],
@@ -120,7 +171,19 @@ class MavlinkBridgeNode(Node):
 
         p = self._p
         if p('command_mode') not in ('manual_control', 'attitude_target'):
-            raise ValueError('command_mode must be manual_control or attitude_target')
+            raise BridgeConfigError('command_mode must be manual_control or attitude_target')
+        if p('stamp_source') not in ('vehicle', 'arrival'):
+            raise BridgeConfigError('stamp_source must be vehicle or arrival')
+        self._expected_dictionary = str(p('dictionary_id'))
+        self._expected_bins: int | None = None
+        if p('dictionary_file'):
+            file_id, self._expected_bins = read_dictionary_fingerprint(p('dictionary_file'))
+            if self._expected_dictionary and self._expected_dictionary != file_id:
+                raise BridgeConfigError(
+                    f'dictionary_id {self._expected_dictionary} contradicts dictionary_file '
+                    f'{p("dictionary_file")} ({file_id})'
+                )
+            self._expected_dictionary = file_id
         key = None
         if p('signing_key_file'):
             key = load_signing_key(p('signing_key_file'))
@@ -129,7 +192,8 @@ class MavlinkBridgeNode(Node):
         self._shaper_lock = threading.Lock()
         self._shaper = CommandShaper(self._limits_from({}))
         self._images = ImageReassembler(timeout=p('image_timeout'))
-        self._odometry = OdometryAssembler()
+        self._odometry = OdometryAssembler(fallback_after=p('odom_fallback_after'))
+        self._boot_time = BootTimeMapper()
         self._histograms = HistogramAssembler(list(p('histogram_regions')))
         self._rejected: dict[str, int] = {}
         self._published: dict[str, int] = {}
@@ -267,9 +331,11 @@ class MavlinkBridgeNode(Node):
             if msg_id == mavlink2.MAVLINK_MSG_ID_DISTANCE_SENSOR:
                 self._publish_range(message)
             elif msg_id == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
-                self._odometry.attitude(message)
+                self._publish_odom(self._odometry.attitude(message, self.link_clock()))
             elif msg_id == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-                self._publish_odom(message)
+                self._publish_odom(self._odometry.local_position(message, self.link_clock()))
+            elif msg_id == mavlink2.MAVLINK_MSG_ID_VFR_HUD:
+                self._publish_odom(self._odometry.vfr_hud(message, self.link_clock()))
             elif msg_id == mavlink2.MAVLINK_MSG_ID_DATA_TRANSMISSION_HANDSHAKE:
                 self._images.handshake(message, self.link_clock())
             elif msg_id == mavlink2.MAVLINK_MSG_ID_ENCAPSULATED_DATA:
@@ -285,13 +351,22 @@ class MavlinkBridgeNode(Node):
                 f'rejected {message.get_type()}: {exc}', throttle_duration_sec=5.0
             )
 
-    def _header(self, frame_id: str) -> Header:
-        return Header(stamp=self.get_clock().now().to_msg(), frame_id=frame_id)
+    def _header(self, frame_id: str, time_boot_ms: int | None = None) -> Header:
+        """Arrival time, or the vehicle's time_boot_ms mapped to ROS time (stamp_source)."""
+        now = self.get_clock().now()
+        if time_boot_ms is None or self._p('stamp_source') == 'arrival':
+            return Header(stamp=now.to_msg(), frame_id=frame_id)
+        host = self._boot_time.to_host(time_boot_ms, now.nanoseconds * 1e-9)
+        seconds = math.floor(host)
+        header = Header(frame_id=frame_id)
+        header.stamp.sec = int(seconds)
+        header.stamp.nanosec = min(int((host - seconds) * 1e9), 999_999_999)
+        return header
 
     def _publish_range(self, message) -> None:  # noqa: ANN001
         sample = distance_sensor_to_range(message, self._p('proximity_fov'))
         msg = Range()
-        msg.header = self._header(self._p('proximity_frame_id'))
+        msg.header = self._header(self._p('proximity_frame_id'), sample.time_boot_ms)
         msg.radiation_type = sample.radiation_type
         msg.field_of_view = float(sample.field_of_view)
         msg.min_range = float(sample.min_range)
@@ -300,10 +375,11 @@ class MavlinkBridgeNode(Node):
         self._pub_range.publish(msg)
         self._count('proximity')
 
-    def _publish_odom(self, message) -> None:  # noqa: ANN001
-        sample = self._odometry.local_position(message)
+    def _publish_odom(self, sample: OdometrySample | None) -> None:
+        if sample is None:
+            return  # another, better source drives odom now
         msg = Odometry()
-        msg.header = self._header(self._p('odom_frame_id'))
+        msg.header = self._header(self._p('odom_frame_id'), sample.time_boot_ms)
         msg.child_frame_id = self._p('base_frame_id')
         pose = msg.pose.pose
         pose.position.x, pose.position.y, pose.position.z = sample.position
@@ -312,8 +388,19 @@ class MavlinkBridgeNode(Node):
         t = msg.twist.twist
         t.linear.x, t.linear.y, t.linear.z = sample.linear
         t.angular.x, t.angular.y, t.angular.z = sample.angular
+        if not sample.position_known:
+            pose_cov = list(msg.pose.covariance)
+            for i in (0, 7, 14):
+                pose_cov[i] = NOT_MEASURED
+            msg.pose.covariance = pose_cov
+        if not sample.linear_known:
+            twist_cov = list(msg.twist.covariance)
+            for i in (0, 7, 14):
+                twist_cov[i] = NOT_MEASURED
+            msg.twist.covariance = twist_cov
         self._pub_odom.publish(msg)
         self._count('odom')
+        self._count('odom_' + sample.source)
 
     def _publish_image(self, image: DecodedImage) -> None:
         msg = Image()
@@ -331,11 +418,39 @@ class MavlinkBridgeNode(Node):
         if self._pub_hist is None:
             self._count_rejected('histograms_without_msgs')
             return
-        msg = histograms_to_msg(
-            sample, self._header(self._p('camera_frame_id')), self._p('dictionary_id')
-        )
+        dictionary_id = self._check_dictionary(sample)
+        if dictionary_id is None:
+            return
+        msg = histograms_to_msg(sample, self._header(self._p('camera_frame_id')), dictionary_id)
         self._pub_hist.publish(msg)
         self._count('histograms')
+
+    def _check_dictionary(self, sample: HistogramSample) -> str | None:
+        """The dictionary_id to publish, or None (counted, logged) when it must be refused.
+
+        The expected id comes from dictionary_file (or dictionary_id); the camera board sends
+        its own fingerprint with every region. Both present and different: the board uses
+        another dictionary than the graph expects, and a learner fed those bins would learn
+        nonsense, so the frame is refused. Neither present: nobody can tell, refused too.
+        """
+        sent, expected = sample.dictionary_id, self._expected_dictionary
+        reason = None
+        if sent and expected and sent != expected:
+            reason = f'dictionary mismatch: camera board sends {sent}, expected {expected}'
+            key = 'dictionary_mismatch'
+        elif not (sent or expected):
+            reason = 'no dictionary fingerprint: set dictionary_file or dictionary_id'
+            key = 'dictionary_unknown'
+        elif self._expected_bins is not None and any(
+            len(r.bins) != self._expected_bins for r in sample.regions
+        ):
+            reason = f'histogram length differs from the dictionary ({self._expected_bins})'
+            key = 'histogram_length'
+        if reason is None:
+            return expected or sent
+        self._count_rejected(key)
+        self.get_logger().warning(f'histograms refused: {reason}', throttle_duration_sec=5.0)
+        return None
 
     # -- diagnostics ----------------------------------------------------------------------------
 
@@ -373,6 +488,9 @@ class MavlinkBridgeNode(Node):
         ):
             values[f'images_{name}'] = str(getattr(images, name))
         values['histograms_incomplete'] = str(self._histograms.incomplete)
+        values['dictionary_id'] = self._expected_dictionary or '(from the camera board)'
+        values['odom_source'] = self._odometry.active_source(self.link_clock())
+        values['boot_time_resets'] = str(self._boot_time.resets)
         with self._shaper_lock:
             values['cmd_vel_rejected'] = str(self._shaper.rejected)
             values['safe_stops'] = str(self._shaper.stops)
@@ -412,7 +530,7 @@ def main(args: list[str] | None = None) -> None:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except SigningKeyError as exc:
+    except (SigningKeyError, BridgeConfigError) as exc:
         print(f'mavlink_bridge_node: {exc}')
     finally:
         if node is not None:

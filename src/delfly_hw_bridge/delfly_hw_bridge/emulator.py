@@ -3,9 +3,11 @@
 A vehicle model (the textured-room simulator of delfly_sim_bridge by default) is stepped in
 real time; its frames go out as MAVLink exactly as the DelFly would send them:
 
-- autopilot (component 1): HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED, DISTANCE_SENSOR (cm);
+- autopilot (component 1): HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED and VFR_HUD (or fewer,
+  see `odometry`), DISTANCE_SENSOR (cm);
 - camera board (component 100): HEARTBEAT, images over DATA_TRANSMISSION_HANDSHAKE +
-  ENCAPSULATED_DATA, and texton histograms as DEBUG_FLOAT_ARRAY when a dictionary is given.
+  ENCAPSULATED_DATA, and texton histograms as DEBUG_FLOAT_ARRAY (with the dictionary's
+  fingerprint, see mapping.encode_histogram) when a dictionary is given.
 
 Inbound MANUAL_CONTROL or SET_ATTITUDE_TARGET steer the model; when commands stop for
 `command_timeout` seconds the on-board autopilot flies again (the model gets command=None).
@@ -80,6 +82,13 @@ class EmulatorConfig:
     limits: CommandLimits = field(default_factory=CommandLimits)
     signing_key: bytes | None = field(default=None, repr=False)
     heartbeat_timeout: float = 2.0
+    # Telemetry an autopilot sends: local_position (ATTITUDE + LOCAL_POSITION_NED + VFR_HUD),
+    # vfr_hud (ATTITUDE + VFR_HUD, no position estimate) or attitude (ATTITUDE only).
+    odometry: str = 'local_position'
+    dictionary_id: str = ''  # fingerprint the camera board sends with its histograms
+
+
+ODOMETRY_MODES = ('local_position', 'vfr_hud', 'attitude')
 
 
 @dataclass
@@ -108,6 +117,8 @@ class DelflyEmulator:
             raise ValueError(f'image_format must be jpeg, raw or none: {config.image_format!r}')
         if not config.rate_hz > 0:
             raise ValueError('rate_hz must be positive')
+        if config.odometry not in ODOMETRY_MODES:
+            raise ValueError(f'odometry must be one of {ODOMETRY_MODES}: {config.odometry!r}')
         self.config = config
         self.model = model
         self.histograms = histograms
@@ -212,11 +223,19 @@ class DelflyEmulator:
         self.link.send(
             lambda c: c.attitude_encode(boot_ms, 0.0, 0.0, yaw_ned, 0.0, 0.0, -frame.yaw_rate)
         )
-        self.link.send(
-            lambda c: c.local_position_ned_encode(
-                boot_ms, frame.y, frame.x, -frame.z, v_north, v_east, 0.0
+        if cfg.odometry == 'local_position':
+            self.link.send(
+                lambda c: c.local_position_ned_encode(
+                    boot_ms, frame.y, frame.x, -frame.z, v_north, v_east, 0.0
+                )
             )
-        )
+        if cfg.odometry in ('local_position', 'vfr_hud'):
+            heading = int(round(math.degrees(yaw_ned))) % 360
+            self.link.send(
+                lambda c: c.vfr_hud_encode(
+                    frame.forward_speed, abs(frame.forward_speed), heading, 50, frame.z, 0.0
+                )
+            )
         current = range_to_centimetres(
             frame.proximity_range, cfg.proximity_min_cm, cfg.proximity_max_cm
         )
@@ -265,7 +284,7 @@ class DelflyEmulator:
             return
         for region, (num_patches, bins) in self.histograms(image).items():
             try:
-                name, data = encode_histogram(region, num_patches, bins)
+                name, data = encode_histogram(region, num_patches, bins, cfg.dictionary_id)
             except MappingError as exc:
                 _LOG.warning('histogram not sent: %s', exc)
                 continue
@@ -317,12 +336,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--image-format', choices=('jpeg', 'raw', 'none'), default='jpeg')
     parser.add_argument('--dictionary', default='', help='texton dictionary for histograms')
     parser.add_argument('--signing-key-file', default='')
+    parser.add_argument(
+        '--odometry',
+        choices=ODOMETRY_MODES,
+        default='local_position',
+        help='telemetry the autopilot sends (vfr_hud, attitude: no position estimate)',
+    )
+    parser.add_argument(
+        '--no-fingerprint',
+        action='store_true',
+        help='camera board sends histograms without the dictionary fingerprint',
+    )
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--duration', type=float, default=0.0, help='seconds, 0: forever')
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format='%(asctime)s %(name)s %(message)s')
     key = load_signing_key(args.signing_key_file) if args.signing_key_file else None
     histograms = None
+    dictionary_id = ''
     if args.dictionary:
         histograms, dictionary_id = learner_histogram_source(args.dictionary)
         _LOG.info('camera board sends histograms of dictionary %s', dictionary_id)
@@ -333,6 +364,8 @@ def main(argv: list[str] | None = None) -> int:
             rate_hz=args.rate,
             image_format=args.image_format,
             signing_key=key,
+            odometry=args.odometry,
+            dictionary_id='' if args.no_fingerprint else dictionary_id,
         ),
         SimulatorVehicle(seed=args.seed),
         histograms,

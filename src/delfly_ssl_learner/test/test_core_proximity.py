@@ -68,3 +68,9 @@ def test_bad_configuration_is_refused():
         NearCollisionDetector(trigger_distance=0)
     with pytest.raises(ConfigurationError):
         NearCollisionDetector(debounce=0)
+
+
+def test_default_fires_on_the_first_reading_like_a_vehicle_that_turns_at_once():
+    detector = NearCollisionDetector()
+    events = feed_all(detector, [0.57, 0.515, 0.46, INF])  # the simulator turns after 0.46
+    assert len(events) == 1 and events[0].distance == pytest.approx(0.46)

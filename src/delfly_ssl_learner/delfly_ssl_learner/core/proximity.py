@@ -47,7 +47,9 @@ class NearCollisionDetector:
     """Debounced, hysteretic near-collision trigger on REP-117 range readings."""
 
     trigger_distance: float = DEFAULT_TRIGGER_DISTANCE
-    debounce: int = 2
+    # 1 = fire on the first reading at or below the trigger: a vehicle (or the simulator's
+    # autopilot) that turns at that reading gives no second one. Raise it for noisy sensors.
+    debounce: int = 1
     hysteresis: float = 0.1
     rearm_samples: int = 3
     counters: ProximityCounters = field(default_factory=ProximityCounters)

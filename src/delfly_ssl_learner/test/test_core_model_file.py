@@ -123,3 +123,17 @@ def test_not_a_model_file_is_refused(tmp_path):
         load_model(tmp_path / 'y.json')
     with pytest.raises(ModelFileError, match='cannot read'):
         load_model(tmp_path / 'missing.json')
+
+
+def test_service_paths_are_confined_to_the_model_directory(tmp_path):
+    from delfly_ssl_learner.core import confined_model_path
+
+    models = tmp_path / 'models'
+    models.mkdir()
+    assert confined_model_path(models, '') == (models / 'model.json').resolve()
+    assert confined_model_path(models, 'flight2.json') == (models / 'flight2.json').resolve()
+    assert confined_model_path(models, str(models / 'a.json')) == (models / 'a.json').resolve()
+    (models / 'escape').symlink_to(tmp_path)
+    for bad in ('../x.json', '/etc/passwd', 'escape/x.json', '.'):
+        with pytest.raises(ModelFileError, match='outside'):
+            confined_model_path(models, bad)

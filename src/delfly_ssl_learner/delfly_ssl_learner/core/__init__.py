@@ -30,7 +30,7 @@ from .learners import (
     WidrowHoffLearner,
     make_learner,
 )
-from .model_file import ModelContents, load_model, save_model
+from .model_file import ModelContents, confined_model_path, load_model, save_model
 from .offline import OfflineRun, run_sequence
 from .online import FrameEstimates, OnlineConfig, OnlineSelfSupervisedLearner
 from .proximity import NearCollisionDetector, NearCollisionEvent
@@ -66,6 +66,7 @@ __all__ = [
     'SlidingCorrelation',
     'TextonDictionary',
     'WidrowHoffLearner',
+    'confined_model_path',
     'correlation_over_time',
     'default_regions',
     'evaluate_held_out',

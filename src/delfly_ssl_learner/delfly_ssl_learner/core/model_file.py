@@ -12,6 +12,7 @@ import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from ._fileio import decode_array, encode_array, read_document, write_document_atomically
@@ -167,3 +168,19 @@ def load_model(
             raise ModelFileError(f'{path}: region {region!r}: {exc}') from exc
         learners[region] = learner
     return ModelContents(kind, parameters, dictionary_id, num_bins, learners, metadata)
+
+
+def confined_model_path(
+    model_directory: str | os.PathLike[str], requested: str, default_name: str = 'model.json'
+) -> Path:
+    """Resolve a save/load service path inside the configured model directory.
+
+    Empty means the configured file; relative paths are taken inside the directory;
+    anything that resolves outside it (.., absolute elsewhere, symlinks out) is refused,
+    so a service caller cannot read or overwrite arbitrary files.
+    """
+    base = Path(model_directory).expanduser().resolve()
+    candidate = (base / (requested or default_name)).resolve()
+    if candidate == base or base not in candidate.parents:
+        raise ModelFileError(f'{requested!r} is outside the model directory {base}')
+    return candidate

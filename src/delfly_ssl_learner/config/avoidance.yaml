@@ -1,0 +1,32 @@
+# Parameters of the avoidance controller (delfly_ssl_learner avoidance_node).
+# Use: avoidance_node --ros-args --params-file avoidance.yaml
+# Types are part of the contract: write floats with a decimal point (10.0, not 10).
+/**/avoidance:
+  ros__parameters:
+    rate: 10.0                    # Hz, cmd_vel on the node clock (sim time aware)
+    forward_speed: 0.55           # m/s, the paper's straight flight speed
+    # Vision control (paper V-B / VI): turn left while front < front_threshold or
+    # left < left_threshold; the left threshold is more conservative (larger).
+    vision_start_time: -1.0       # s; -1 never (proximity-only), 0 from the start, 300.0 = Fig. 6
+    vision_start_reference: elapsed  # elapsed: since node start | clock: the clock value
+    front_threshold: 1.2          # m, the paper's flight value
+    left_threshold: 1.5           # m
+    threshold_hysteresis: 0.0     # m, 0 is the paper's plain threshold
+    vision_turn_rate: 1.0         # rad/s, left positive
+    estimate_source: filtered     # filtered (distance_filtered) | raw (distance)
+    front_region: front
+    left_region: left
+    # No estimates for estimate_timeout s while vision is on: proximity-only at stale_speed,
+    # diagnostics WARN. With a stale_speed other than the labelling speed, run the proximity
+    # node with speed_source: odom so the labels use the real speed.
+    estimate_timeout: 1.0         # s
+    stale_speed: 0.3              # m/s
+    # Evasive turn at each near collision (both modes): a uniform random angle in
+    # [evasive_angle_min, evasive_angle_max] at evasive_turn_rate, then straight flight.
+    evasive_direction: random     # random (seeded) | alternate | left | right
+    evasive_angle_min: 90.0       # degrees
+    evasive_angle_max: 180.0      # degrees
+    evasive_turn_rate: 1.5        # rad/s
+    evasive_speed: 0.2            # m/s (turn radius 0.13 m: inside the 0.5 m sensor range)
+    seed: 0
+    diagnostics_period: 1.0       # s

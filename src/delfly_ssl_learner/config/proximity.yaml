@@ -1,0 +1,13 @@
+# Parameters of the proximity node (delfly_ssl_learner proximity_node): sensor_msgs/Range on
+# `proximity` -> delfly_ssl_msgs/NearCollision on `near_collision`.
+# Use: proximity_node --ros-args --params-file proximity.yaml
+/**/proximity:
+  ros__parameters:
+    trigger_distance: 0.5         # m, fires at or below this (the paper's IR sensor)
+    debounce: 2                   # consecutive valid readings at or below the trigger
+    hysteresis: 0.1               # m, re-arm only beyond trigger_distance + hysteresis ...
+    rearm_samples: 3              # ... for this many consecutive readings
+    speed_source: parameter       # parameter | odom (latest odom twist speed)
+    speed: 0.55                   # m/s, NearCollision.speed (and the fallback without odom)
+    odom_timeout: 1.0             # s, older odom falls back to speed
+    diagnostics_period: 1.0       # s

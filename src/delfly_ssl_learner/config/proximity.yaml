@@ -4,7 +4,8 @@
 /**/proximity:
   ros__parameters:
     trigger_distance: 0.5         # m, fires at or below this (the paper's IR sensor)
-    debounce: 2                   # consecutive valid readings at or below the trigger
+    debounce: 1                   # valid readings at or below the trigger to fire; 1: the
+                                  # first (a vehicle that turns at once gives no second)
     hysteresis: 0.1               # m, re-arm only beyond trigger_distance + hysteresis ...
     rearm_samples: 3              # ... for this many consecutive readings
     speed_source: parameter       # parameter | odom (latest odom twist speed)

@@ -12,6 +12,7 @@ min_range == max_range, that is the sensor's range), the best d_trigger for labe
 from __future__ import annotations
 
 import math
+from dataclasses import fields
 from typing import Any
 
 import rclpy
@@ -41,12 +42,35 @@ from .qos import RELIABLE, SENSOR_DATA
 
 DETECTOR_PARAMS = ('trigger_distance', 'debounce', 'hysteresis', 'rearm_samples')
 
+# The trigger's defaults are the detector's own: the node and the core cannot drift apart.
+_DETECTOR_DEFAULTS = {
+    f.name: f.default for f in fields(NearCollisionDetector) if f.name in DETECTOR_PARAMS
+}
+
 PARAMS = (
-    ParamSpec('trigger_distance', 0.5, 'near collision at or below this range, m', positive),
-    ParamSpec('debounce', 2, 'consecutive readings at or below trigger to fire', at_least(1)),
-    ParamSpec('hysteresis', 0.1, 're-arm only beyond trigger_distance + this, m', non_negative),
     ParamSpec(
-        'rearm_samples', 3, 'consecutive readings beyond the hysteresis to re-arm', at_least(1)
+        'trigger_distance',
+        float(_DETECTOR_DEFAULTS['trigger_distance']),
+        'near collision at or below this range, m',
+        positive,
+    ),
+    ParamSpec(
+        'debounce',
+        int(_DETECTOR_DEFAULTS['debounce']),
+        'consecutive valid readings at or below trigger to fire (1: the first one)',
+        at_least(1),
+    ),
+    ParamSpec(
+        'hysteresis',
+        float(_DETECTOR_DEFAULTS['hysteresis']),
+        're-arm only beyond trigger_distance + this, m',
+        non_negative,
+    ),
+    ParamSpec(
+        'rearm_samples',
+        int(_DETECTOR_DEFAULTS['rearm_samples']),
+        'consecutive readings beyond the hysteresis to re-arm',
+        at_least(1),
     ),
     ParamSpec('speed', 0.55, 'forward speed put in NearCollision.speed, m/s', non_negative),
     ParamSpec(

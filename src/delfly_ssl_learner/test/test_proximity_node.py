@@ -35,8 +35,10 @@ def make_range(value, t, low=0.05, high=2.0):
 class Graph:
     """Node under test + a probe node with publishers and recording subscriptions."""
 
-    def __init__(self, ctx, overrides=()):
-        self.node = ProximityNode(context=ctx, parameter_overrides=list(overrides))
+    def __init__(self, ctx, overrides=(), debounce=2):
+        self.node = ProximityNode(
+            context=ctx, parameter_overrides=[Parameter('debounce', value=debounce), *overrides]
+        )
         self.probe = rclpy.create_node('probe', context=ctx)
         self.events, self.diagnostics = [], []
         self.probe.create_subscription(
@@ -121,6 +123,16 @@ def test_debounced_trigger_rearm_and_message_fields(ctx):
         graph.feed([1.0, 1.2, 1.5, 0.45, 0.42], t0=102.0)
         assert graph.spin_until(lambda: len(graph.events) == 2)
         assert graph.node.published == 2
+    finally:
+        graph.close()
+
+
+def test_default_fires_on_the_first_near_reading(ctx):
+    graph = Graph(ctx, debounce=1)
+    try:
+        graph.feed([1.0, 0.45, 1.0])
+        assert graph.spin_until(lambda: graph.events)
+        assert graph.events[0].trigger_distance == pytest.approx(0.45)
     finally:
         graph.close()
 

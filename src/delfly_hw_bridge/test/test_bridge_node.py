@@ -1,0 +1,324 @@
+"""The bridge node over real UDP on loopback: on-board histograms with their dictionary,
+odom fallbacks, signing with the key file parameter, link-loss time at the default timeout."""
+
+import math
+import os
+import queue
+import time
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+pytest.importorskip('delfly_sim_bridge.sim')
+pytest.importorskip('delfly_ssl_msgs.msg')
+pytest.importorskip('delfly_ssl_learner.core.textons')
+
+from delfly_hw_bridge.bridge_node import (  # noqa: E402
+    NOT_MEASURED,
+    BridgeConfigError,
+    MavlinkBridgeNode,
+)
+from delfly_hw_bridge.emulator import (  # noqa: E402
+    DelflyEmulator,
+    EmulatorConfig,
+    SimulatorVehicle,
+    learner_histogram_source,
+)
+from delfly_hw_bridge.mavlink.dialect import mavlink2  # noqa: E402
+from delfly_hw_bridge.mavlink.link import LinkConfig, MavlinkLink  # noqa: E402
+from delfly_hw_bridge.mavlink.signing import SigningKeyError  # noqa: E402
+from delfly_hw_bridge.qos import RELIABLE, SENSOR_DATA  # noqa: E402
+from delfly_ssl_learner.core.textons import learn_dictionary, save_dictionary  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import Twist  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from sensor_msgs.msg import Range  # noqa: E402
+
+from delfly_ssl_msgs.msg import TextonHistogramArray  # noqa: E402
+
+KEY = bytes(range(40, 72))
+
+
+@pytest.fixture
+def context():
+    os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture(scope='module')
+def dictionary_file(tmp_path_factory):
+    """A small dictionary learned from simulator frames with the learning core's API."""
+    vehicle = SimulatorVehicle(seed=11)
+    frames = [vehicle.step(0.1, None).image for _ in range(3)]
+    dictionary = learn_dictionary(
+        frames, num_textons=24, method='kmeans', patches_per_image=300, iterations=10, seed=1
+    )
+    path = tmp_path_factory.mktemp('textons') / 'room.textons'
+    save_dictionary(dictionary, path)
+    return str(path), dictionary.dictionary_id
+
+
+class Graph:
+    """A bridge node and a probe node on one executor, spun by the test."""
+
+    def __init__(self, context, **params):
+        self.bridge = MavlinkBridgeNode(
+            context=context,
+            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()],
+        )
+        self.probe = rclpy.create_node('probe', context=context)
+        self.seen = {'hist': [], 'odom': [], 'range': [], 'diag': []}
+        self.probe.create_subscription(
+            TextonHistogramArray, 'textons/histograms', self.seen['hist'].append, RELIABLE
+        )
+        self.probe.create_subscription(Odometry, 'odom', self.seen['odom'].append, SENSOR_DATA)
+        self.probe.create_subscription(Range, 'proximity', self.seen['range'].append, SENSOR_DATA)
+        self.probe.create_subscription(
+            DiagnosticArray, 'diagnostics', self.seen['diag'].append, 10
+        )
+        self.cmd = self.probe.create_publisher(Twist, 'cmd_vel', RELIABLE)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.bridge)
+        self.executor.add_node(self.probe)
+
+    def spin_until(self, condition, timeout):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+            if condition():
+                return True
+        return False
+
+    def values(self):
+        return self.bridge.diagnostic_values()
+
+    def close(self):
+        self.executor.shutdown()
+        self.bridge.destroy_node()
+        self.probe.destroy_node()
+
+
+def start_emulator(dictionary_path, **config):
+    histograms, dictionary_id = learner_histogram_source(dictionary_path)
+    config.setdefault('dictionary_id', dictionary_id)
+    emulator = DelflyEmulator(
+        EmulatorConfig(link='udpin:127.0.0.1:0', rate_hz=10.0, image_format='none', **config),
+        SimulatorVehicle(seed=5),
+        histograms,
+    )
+    emulator.start()
+    return emulator, emulator.link.transport.local_port
+
+
+def test_onboard_histograms_reach_the_topic_and_odom_falls_back_to_vfr_hud(
+    context, dictionary_file
+):
+    path, dictionary_id = dictionary_file
+    emulator, port = start_emulator(path, odometry='vfr_hud')
+    graph = Graph(context, link=f'udpout:127.0.0.1:{port}', dictionary_file=path)
+    try:
+        assert graph.spin_until(
+            lambda: len(graph.seen['hist']) >= 3 and len(graph.seen['odom']) >= 5, 6.0
+        ), graph.values()
+        values = graph.values()
+        speed = emulator.stats.last_frame.forward_speed
+    finally:
+        graph.close()
+        emulator.stop()
+    for msg in graph.seen['hist']:
+        assert msg.dictionary_id == dictionary_id
+        assert [h.region for h in msg.histograms] == ['full', 'front', 'left']
+        for histogram in msg.histograms:
+            assert len(histogram.bins) == 24 and histogram.num_patches > 0
+            assert sum(histogram.bins) == pytest.approx(1.0, abs=1e-4)
+    assert int(values['published_histograms']) >= len(graph.seen['hist'])
+    # No LOCAL_POSITION_NED: odom comes from VFR_HUD, position marked as not measured.
+    odom = graph.seen['odom'][-1]
+    assert values['odom_source'] == 'vfr_hud' and int(values['published_odom_vfr_hud']) >= 4
+    # Only the ATTITUDE before the very first VFR_HUD can have driven odom.
+    assert int(values.get('published_odom_attitude', 0)) <= 1
+    assert 'published_odom_local_position' not in values
+    assert odom.twist.twist.linear.x == pytest.approx(speed, abs=0.15)
+    assert odom.pose.covariance[0] == NOT_MEASURED and odom.twist.covariance[0] != NOT_MEASURED
+    # ATTITUDE and DISTANCE_SENSOR carry time_boot_ms: stamps are vehicle time on ROS time,
+    # never later than arrival; VFR_HUD has no time, so it is stamped on arrival.
+    now = time.time()
+    for msg in graph.seen['range'][-3:] + graph.seen['odom'][-3:]:
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        assert now - 5.0 < stamp <= now
+
+
+def test_dictionary_mismatch_is_refused_and_odom_from_attitude_only(context, dictionary_file):
+    path, _ = dictionary_file
+    emulator, port = start_emulator(path, odometry='attitude')
+    graph = Graph(context, link=f'udpout:127.0.0.1:{port}', dictionary_id='0123456789abcdef')
+    try:
+        assert graph.spin_until(
+            lambda: (
+                int(graph.values().get('rejected_dictionary_mismatch', 0)) >= 3
+                and len(graph.seen['odom']) >= 3
+            ),
+            6.0,
+        ), graph.values()
+        values = graph.values()
+    finally:
+        graph.close()
+        emulator.stop()
+    assert graph.seen['hist'] == [] and 'published_histograms' not in values
+    odom = graph.seen['odom'][-1]
+    assert values['odom_source'] == 'attitude'
+    assert math.isnan(odom.twist.twist.linear.x) and math.isnan(odom.pose.pose.position.x)
+    assert odom.twist.covariance[0] == NOT_MEASURED and odom.pose.covariance[0] == NOT_MEASURED
+    assert odom.pose.pose.orientation.w != 0.0 or odom.pose.pose.orientation.z != 0.0
+
+
+def test_histograms_without_any_fingerprint_are_refused(context, dictionary_file):
+    path, _ = dictionary_file
+    emulator, port = start_emulator(path, dictionary_id='')
+    graph = Graph(context, link=f'udpout:127.0.0.1:{port}')
+    try:
+        assert graph.spin_until(
+            lambda: int(graph.values().get('rejected_dictionary_unknown', 0)) >= 2, 5.0
+        ), graph.values()
+    finally:
+        graph.close()
+        emulator.stop()
+    assert graph.seen['hist'] == []
+
+
+def test_bad_dictionary_file_and_key_file_stop_the_start(context, tmp_path):
+    broken = tmp_path / 'broken.textons'
+    broken.write_text('{"format": "delfly-ssl-textons"')
+    with pytest.raises(BridgeConfigError):
+        MavlinkBridgeNode(
+            context=context,
+            parameter_overrides=[
+                Parameter('link', value='udpin:127.0.0.1:0'),
+                Parameter('dictionary_file', value=str(broken)),
+            ],
+        )
+    with pytest.raises(SigningKeyError):
+        MavlinkBridgeNode(
+            context=context,
+            parameter_overrides=[
+                Parameter('link', value='udpin:127.0.0.1:0'),
+                Parameter('signing_key_file', value=str(tmp_path / 'missing.key')),
+            ],
+        )
+
+
+def vehicle_link(port, key, frames):
+    link = MavlinkLink(
+        LinkConfig(
+            f'udpout:127.0.0.1:{port}',
+            system_id=1,
+            component_id=1,
+            target_system=255,
+            signing_key=key,
+            heartbeat_period=0.2,
+        ),
+        frames.put,
+    )
+    link.start()
+    return link
+
+
+def test_signing_through_the_node(context, tmp_path):
+    key_file = tmp_path / 'mavlink.key'
+    fd = os.open(key_file, os.O_WRONLY | os.O_CREAT, 0o600)
+    os.write(fd, KEY.hex().encode() + b'\n')
+    os.close(fd)
+    graph = Graph(context, link='udpin:127.0.0.1:0', signing_key_file=str(key_file))
+    port = graph.bridge.link.transport.local_port
+    frames = queue.Queue()
+    try:
+        # 1. A vehicle that does not sign: every heartbeat refused, the link never comes up.
+        vehicle = vehicle_link(port, None, frames)
+        graph.spin_until(lambda: int(graph.values()['unsigned_refused']) >= 3, 3.0)
+        vehicle.stop()
+        # 2. A vehicle signing with another key: refused as bad signatures.
+        vehicle = vehicle_link(port, os.urandom(32), frames)
+        graph.spin_until(lambda: int(graph.values()['bad_signature_refused']) >= 3, 3.0)
+        vehicle.stop()
+        refused = graph.values()
+        assert refused['link_state'] == 'waiting' and graph.seen['range'] == []
+        while not frames.empty():
+            frames.get()
+        # 3. The right key: accepted, and what the bridge sends back is signed.
+        vehicle = vehicle_link(port, KEY, frames)
+        assert graph.spin_until(lambda: graph.bridge.link.connected, 3.0)
+        vehicle.send(lambda c: c.distance_sensor_encode(5, 2, 60, 44, 1, 0, 0, 0))
+        twist = Twist()
+        twist.linear.x = 0.5
+        got = []
+
+        def commanded():
+            graph.cmd.publish(twist)
+            while not frames.empty():
+                got.append(frames.get())
+            ids = {f.message.get_msgId() for f in got}
+            return (
+                graph.seen['range']
+                and {
+                    mavlink2.MAVLINK_MSG_ID_MANUAL_CONTROL,
+                    mavlink2.MAVLINK_MSG_ID_HEARTBEAT,  # the bridge's own, at 1 Hz
+                }
+                <= ids
+            )
+
+        assert graph.spin_until(commanded, 3.5), graph.values()
+        vehicle.stop()
+        # Diagnostics (1 Hz) carry the refusal counters too.
+        assert graph.spin_until(lambda: graph.seen['diag'], 2.0)
+        published = {kv.key: kv.value for kv in graph.seen['diag'][-1].status[0].values}
+    finally:
+        graph.close()
+    assert int(refused['unsigned_refused']) >= 3 and int(refused['bad_signature_refused']) >= 3
+    assert int(published['unsigned_refused']) >= 3
+    assert int(published['bad_signature_refused']) >= 3
+    assert graph.seen['range'][-1].range == pytest.approx(0.44)
+    assert got and all(f.signed for f in got)
+    kinds = {f.message.get_type() for f in got}
+    assert {'HEARTBEAT', 'MANUAL_CONTROL'} <= kinds
+    print(
+        f'\nsigning: refused {refused["unsigned_refused"]} unsigned, '
+        f'{refused["bad_signature_refused"]} wrong-key; accepted {len(got)} signed frames'
+    )
+
+
+def test_link_loss_detection_time_at_the_default_timeout(context):
+    graph = Graph(context, link='udpin:127.0.0.1:0')
+    assert graph.bridge.get_parameter('heartbeat_timeout').value == 2.0
+    port = graph.bridge.link.transport.local_port
+    frames = queue.Queue()
+    vehicle = MavlinkLink(  # heartbeats at the usual 1 Hz
+        LinkConfig(f'udpout:127.0.0.1:{port}', system_id=1, component_id=1, target_system=255),
+        frames.put,
+    )
+    vehicle.start()
+    try:
+        assert graph.spin_until(lambda: graph.bridge.link.connected, 3.0)
+        graph.spin_until(lambda: False, 1.2)  # a second heartbeat at least
+        vehicle.stop()
+        cut = time.monotonic()
+        assert graph.spin_until(lambda: graph.values()['link_state'] == 'lost', 4.0)
+        detected = time.monotonic() - cut
+        values = graph.values()
+    finally:
+        graph.close()
+        vehicle.stop()
+    since_heartbeat = float(values['last_loss_detection_s'])
+    print(
+        f'\nMEASURED link-loss detection at the default 2.0 s timeout: {since_heartbeat:.3f} s '
+        f'after the last heartbeat, {detected:.3f} s after the vehicle went silent '
+        '(heartbeats at 1 Hz)'
+    )
+    assert 2.0 <= since_heartbeat < 3.0
+    assert 1.0 <= detected < 3.5
+    assert values['losses'] == '1'

@@ -4,7 +4,8 @@ Subscribes `distance/estimates` (delfly_ssl_msgs/DistanceEstimateArray) and `nea
 (delfly_ssl_msgs/NearCollision); publishes `cmd_vel` (geometry_msgs/Twist, linear.x m/s,
 angular.z rad/s left positive) every 1/`rate` s of the node clock, so with use_sim_time the
 commands follow /clock; and `diagnostics`. All rules live in the core; this node converts
-messages and times (node clock, seconds) and owns parameters.
+messages and times (node clock, seconds) and owns parameters. Inputs act when they arrive
+(their header stamps are not used), and estimate staleness is measured on the node clock.
 """
 
 from __future__ import annotations

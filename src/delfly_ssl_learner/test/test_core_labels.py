@@ -79,3 +79,25 @@ def test_time_going_back_restarts_and_bad_triggers_are_refused():
         labeller.label(2.0, float('nan'))
     with pytest.raises(LearnerError):
         labeller.add(1.1, np.array([1.0, 2.0, 3.0]))
+
+
+def test_a_turn_reported_before_its_near_collision_keeps_the_approach():
+    """Odometry reporting the turn can arrive before the near collision that caused it."""
+    labeller = RetrogradeLabeller()
+    fly(labeller, np.arange(0, 3.0, 0.1))  # the approach, frames 0..29
+    labeller.heading_changed(3.05)  # the turn after the trigger, reported first
+    labeller.add(3.1, np.array([99, 1.0]))  # a frame after the turn
+    batch = labeller.label(trigger_stamp=2.95, trigger_distance=0.5)
+    assert len(batch) == 30
+    np.testing.assert_array_equal(batch.features[:, 0], np.arange(30))
+
+
+def test_a_stamped_turn_cuts_off_earlier_frames_for_later_triggers():
+    labeller = RetrogradeLabeller()
+    fly(labeller, np.arange(0, 2.0, 0.1))  # frames 0..19 on the old heading
+    labeller.heading_changed(2.0)
+    for index, stamp in enumerate(np.arange(2.0, 3.0, 0.1)):
+        labeller.add(stamp, np.array([100 + index, 1.0]))
+    batch = labeller.label(trigger_stamp=3.0, trigger_distance=0.5)
+    np.testing.assert_array_equal(batch.features[:, 0], 100 + np.arange(10))
+    np.testing.assert_allclose(batch.labels, 0.5 + 0.55 * (3.0 - np.arange(2.0, 3.0, 0.1)))

@@ -137,3 +137,15 @@ def test_service_paths_are_confined_to_the_model_directory(tmp_path):
     for bad in ('../x.json', '/etc/passwd', 'escape/x.json', '.'):
         with pytest.raises(ModelFileError, match='outside'):
             confined_model_path(models, bad)
+
+
+def test_model_files_get_the_mode_of_a_plain_open(tmp_path):
+    """Atomic writes go through a private temp file; the result must not stay 0600."""
+    import os
+
+    old = os.umask(0o022)
+    try:
+        save_model(tmp_path / 'shared.json', {'full': make_learner('knn', 24)}, 'd')
+    finally:
+        os.umask(old)
+    assert (tmp_path / 'shared.json').stat().st_mode & 0o777 == 0o644

@@ -65,6 +65,12 @@ def document_checksum(document: dict[str, Any]) -> str:
     return hashlib.sha256(canonical_bytes(body)).hexdigest()
 
 
+def _current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def write_document_atomically(path: str | os.PathLike[str], document: dict[str, Any]) -> None:
     """Write a checksummed JSON document via temp file + fsync + rename.
 
@@ -78,6 +84,8 @@ def write_document_atomically(path: str | os.PathLike[str], document: dict[str, 
     fd, tmp_name = tempfile.mkstemp(prefix=f'.{target.name}.', suffix='.tmp', dir=target.parent)
     try:
         with os.fdopen(fd, 'wb') as handle:
+            # mkstemp makes the file private (0600); give it the mode a plain open() would.
+            os.fchmod(handle.fileno(), 0o666 & ~_current_umask())
             handle.write(payload)
             handle.flush()
             os.fsync(handle.fileno())

@@ -57,6 +57,9 @@ class RetrogradeLabeller:
         self.max_label_distance = float(max_label_distance)
         self.use_frame_speeds = use_frame_speeds
         self._frames: deque[tuple[float, np.ndarray, float]] = deque(maxlen=self.buffer_size)
+        # Stamps of heading changes not yet applied: odometry that reports a turn may arrive
+        # before the near collision that caused it, so frames are cut off by stamp.
+        self._boundaries: deque[float] = deque(maxlen=8)
 
     def __len__(self) -> int:
         return len(self._frames)
@@ -69,13 +72,30 @@ class RetrogradeLabeller:
                 f'feature length {row.size} differs from buffered {self._frames[-1][1].size}'
             )
         if self._frames and stamp < self._frames[-1][0]:
-            self._frames.clear()
+            self.clear()
         frame_speed = float(speed) if speed is not None and math.isfinite(speed) else math.nan
         self._frames.append((float(stamp), row, frame_speed))
 
     def clear(self) -> None:
         """Forget buffered frames (heading change, time jump, reset)."""
         self._frames.clear()
+        self._boundaries.clear()
+
+    def heading_changed(self, stamp: float) -> None:
+        """The heading changed at `stamp`: no later trigger labels frames from before it.
+
+        Frames before it stay available to a trigger stamped before it, since messages from
+        different sensors arrive in any order.
+        """
+        if not math.isfinite(stamp):
+            self.clear()
+            return
+        self._boundaries.append(float(stamp))
+        # Frames older than every boundary's predecessor can never be labelled again.
+        if len(self._boundaries) > 1:
+            oldest_useful = sorted(self._boundaries)[-2]
+            while self._frames and self._frames[0][0] < oldest_useful:
+                self._frames.popleft()
 
     def label(
         self, trigger_stamp: float, trigger_distance: float, speed: float | None = None
@@ -90,8 +110,10 @@ class RetrogradeLabeller:
         constant = self.default_speed if speed is None or not math.isfinite(speed) else speed
         if constant < 0:
             raise LearnerError(f'speed must be >= 0, got {constant}')
-        frames = [frame for frame in self._frames if frame[0] <= trigger_stamp]
+        start = max((b for b in self._boundaries if b <= trigger_stamp), default=-math.inf)
+        frames = [frame for frame in self._frames if start <= frame[0] <= trigger_stamp]
         self._frames.clear()
+        self._boundaries.clear()
         if not frames:
             return LabelledBatch(np.empty((0, 0)), np.empty(0), np.empty(0))
         stamps = np.array([frame[0] for frame in frames])

@@ -151,7 +151,7 @@ def run_sequence(
                     learner.near_collision(event.stamp, event.distance, latest_speed)
         else:
             for learner in online.values():
-                learner.heading_changed()
+                learner.heading_changed(stamp)
 
     stamp_array = np.array(stamps)
     truth_array = np.array(truths)

@@ -288,9 +288,13 @@ class OnlineSelfSupervisedLearner:
         self.labelled_total += len(batch)
         return len(batch)
 
-    def heading_changed(self) -> None:
-        """The vehicle turned: buffered frames no longer lie on one straight approach."""
-        self._labeller.clear()
+    def heading_changed(self, stamp: float | None = None) -> None:
+        """The vehicle turned (at `stamp`): frames before it no longer lie on the approach
+        that a later near collision ends. Without a stamp the buffer is emptied at once."""
+        if stamp is None:
+            self._labeller.clear()
+        else:
+            self._labeller.heading_changed(stamp)
 
     def ground_truth(self, stamp: float, range_m: float) -> None:
         """True distance along the flight direction, paired with estimates for correlation."""

@@ -166,8 +166,11 @@ class MavlinkBridgeNode(Node):
             'histogram_regions',
             ['full', 'front', 'left'],
             'regions the camera board sends per frame',
+            **ro,
         )
-        self._declare('image_timeout', 1.0, 'an image transfer older than this is dropped, s')
+        self._declare(
+            'image_timeout', 1.0, 'an image transfer older than this is dropped, s', **ro
+        )
 
         p = self._p
         if p('command_mode') not in ('manual_control', 'attitude_target'):

@@ -322,3 +322,26 @@ def test_link_loss_detection_time_at_the_default_timeout(context):
     assert 2.0 <= since_heartbeat < 3.0
     assert 1.0 <= detected < 3.5
     assert values['losses'] == '1'
+
+
+def test_params_file_lists_every_parameter_with_its_default(context):
+    import yaml
+
+    path = os.path.join(os.path.dirname(__file__), '..', 'config', 'bridge.yaml')
+    with open(path, encoding='utf-8') as params_file:
+        document = yaml.safe_load(params_file)['/**']['mavlink_bridge']['ros__parameters']
+    node = MavlinkBridgeNode(
+        context=context, parameter_overrides=[Parameter('link', value='udpin:127.0.0.1:0')]
+    )
+    try:
+        declared = {
+            name: node.get_parameter(name).value
+            for name in node._parameters
+            if name not in ('use_sim_time', 'start_type_description_service')
+        }
+    finally:
+        node.destroy_node()
+    declared['link'] = 'udpin:0.0.0.0:14550'  # the default, overridden above to a free port
+    assert set(document) == set(declared)
+    for name, value in declared.items():
+        assert document[name] == (list(value) if isinstance(value, list | tuple) else value), name

@@ -20,7 +20,7 @@ def is_message(value: object) -> bool:
 def _is_array(value: object) -> bool:
     if isinstance(value, (str, bytes, bytearray)):
         return isinstance(value, (bytes, bytearray))
-    return isinstance(value, Sequence) or hasattr(value, 'tolist') and hasattr(value, 'shape')
+    return isinstance(value, Sequence) or (hasattr(value, 'tolist') and hasattr(value, 'shape'))
 
 
 def _scalar(value: Any) -> str:

@@ -221,7 +221,7 @@ def _print_endpoints(endpoints: list) -> None:
         name = f'{info.node_namespace.rstrip("/")}/{info.node_name}'
         print(
             f'  {name}: {info.topic_type}, {qos.reliability.name.lower()}, '
-            f'{qos.durability.name.lower()}, depth {qos.depth}'
+            f'{qos.durability.name.lower()}'
         )
 
 
@@ -237,6 +237,9 @@ def run_topic_command(args: argparse.Namespace) -> int:
         print(f'delfly topic {args.verb}: {exc}', file=sys.stderr)
         return EXIT_FAILED
     except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    except BrokenPipeError:  # `delfly topic echo ... | head`: the reader has gone
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     finally:
         tool.close()

@@ -429,8 +429,9 @@ def find_graph(name: str) -> Path:
 
 
 def apply_overrides(graph: Graph, assignments: list[str]) -> None:
-    """Apply `--set process.param=value` (value parsed as YAML) to the graph's processes."""
+    """Apply `--set process.param=value` (value parsed as YAML); all or none of them."""
     problems = []
+    staged: list[tuple[ProcessSpec, str, Any]] = []
     for assignment in assignments:
         target, sep, text = assignment.partition('=')
         name, dot, param = target.partition('.')
@@ -454,6 +455,8 @@ def apply_overrides(graph: Graph, assignments: list[str]) -> None:
         if value is None or isinstance(value, dict):
             problems.append(f'--set {assignment!r}: value must be a scalar or a list')
             continue
-        spec.overrides[param] = value
+        staged.append((spec, param, value))
     if problems:
         raise GraphError(str(graph.source), problems)
+    for spec, param, value in staged:
+        spec.overrides[param] = value

@@ -30,6 +30,8 @@ setup(
             'learner_node = delfly_ssl_learner.learner_node:main',
             'avoidance_node = delfly_ssl_learner.avoidance_node:main',
             'learn_textons = delfly_ssl_learner.core.textons:main',
+            'fly = delfly_ssl_learner.experiments.closed_loop:main',
+            'evaluate = delfly_ssl_learner.experiments.offline_eval:main',
         ],
     },
 )

@@ -85,6 +85,14 @@ class SimNode(Node):
         self.publish_clock = self.declare_parameter(
             'publish_clock', True, ParameterDescriptor(description='publish /clock')
         ).value
+        self.max_sim_time = self.declare_parameter(
+            'max_sim_time',
+            0.0,
+            ParameterDescriptor(
+                description='end the flight (and the node) at this sim time, s; 0: never'
+            ),
+        ).value
+        self.finished = False
         self.frames = {}
         for key, default in (
             ('camera_frame', 'camera'),
@@ -154,6 +162,16 @@ class SimNode(Node):
         self.command_time = self.sim.time
 
     def _tick(self) -> None:
+        if self.finished:
+            return
+        if 0 < self.max_sim_time <= self.sim.time + 1e-9:
+            self.finished = True
+            self.timer.cancel()
+            self.get_logger().info(
+                f'flight ended at sim time {self.sim.time:.1f} s (max_sim_time): '
+                f'{self.frame_count} frames, {self.sim.collisions} wall contacts'
+            )
+            return
         controlled = self.sim.time - self.command_time <= self.cmd_vel_timeout
         if controlled == self.autopilot_active:
             self.autopilot_active = not controlled
@@ -237,7 +255,8 @@ def main(args: list[str] | None = None) -> None:
     node = None
     try:
         node = SimNode()
-        rclpy.spin(node)
+        while rclpy.ok() and not node.finished:
+            rclpy.spin_once(node, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -8,6 +8,8 @@
                                   # first (a vehicle that turns at once gives no second)
     hysteresis: 0.1               # m, re-arm only beyond trigger_distance + hysteresis ...
     rearm_samples: 3              # ... for this many consecutive readings
+    repeat_interval: 1.0          # s, fire again while the obstacle stays within the
+                                  # trigger (a turn that did not get clear); 0: never
     speed_source: parameter       # parameter | odom (latest odom twist speed)
     speed: 0.55                   # m/s, NearCollision.speed (and the fallback without odom)
     odom_timeout: 1.0             # s, older odom falls back to speed

@@ -42,6 +42,7 @@ from delfly_ssl_msgs.msg import (
 from delfly_ssl_msgs.srv import LoadModel, SaveModel
 
 from .core.errors import ConfigurationError, CoreError, ModelFileError
+from .core.heading import HeadingChangeDetector
 from .core.learners import LEARNER_KINDS
 from .core.model_file import save_model
 from .core.online import FrameEstimates, OnlineConfig, OnlineSelfSupervisedLearner
@@ -145,11 +146,6 @@ def stamp_seconds(stamp: Any) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
-def angle_between(a: float, b: float) -> float:
-    """Smallest absolute difference of two angles."""
-    return abs(math.atan2(math.sin(a - b), math.cos(a - b)))
-
-
 class LearnerNode(Node):
     """Learns distance from appearance at every near collision; estimates every frame."""
 
@@ -160,7 +156,9 @@ class LearnerNode(Node):
         self.params = ParameterTable(self, PARAMS, check=self._check, apply=self._apply)
         self.online = OnlineSelfSupervisedLearner(online_config(self.params.values()))
         self._model_changed_at: float | None = None  # time.monotonic() of the first unsaved change
-        self._segment_yaw: float | None = None
+        self._headings = HeadingChangeDetector(
+            self.params['heading_change_yaw'], self.params['heading_change_rate']
+        )
         self._last_clock_ns: int | None = None
         self.saves = 0
         self.save_failures = 0
@@ -219,6 +217,9 @@ class LearnerNode(Node):
                 self.online = OnlineSelfSupervisedLearner(config)
             else:
                 online.config.default_speed = config.default_speed
+            self._headings = HeadingChangeDetector(
+                values['heading_change_yaw'], values['heading_change_rate']
+            )
 
     # --- model files ---------------------------------------------------------------------
     def model_directory(self, values: dict[str, Any] | None = None) -> Path:
@@ -357,7 +358,7 @@ class LearnerNode(Node):
         if self._last_clock_ns is not None and now < self._last_clock_ns:
             self.get_logger().warning('time jumped back: clearing buffers, keeping the model')
             self.online.time_jumped_back()
-            self._segment_yaw = None
+            self._headings.reset()
         self._last_clock_ns = now
 
     def _on_histograms(self, msg: TextonHistogramArray) -> None:
@@ -432,11 +433,7 @@ class LearnerNode(Node):
             return
         with self._lock:
             self.online.odometry_speed(stamp, speed)
-        turning = abs(twist.angular.z) >= self.params['heading_change_rate']
-        if self._segment_yaw is None:
-            self._segment_yaw = yaw
-        elif turning or angle_between(yaw, self._segment_yaw) >= self.params['heading_change_yaw']:
-            self._segment_yaw = yaw
+        if self._headings.update(yaw, twist.angular.z):
             self._heading_changed(stamp)
 
     def _on_cmd_vel(self, msg: Twist) -> None:

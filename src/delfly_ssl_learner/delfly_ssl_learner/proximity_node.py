@@ -40,7 +40,13 @@ from .node_common import (
 )
 from .qos import RELIABLE, SENSOR_DATA
 
-DETECTOR_PARAMS = ('trigger_distance', 'debounce', 'hysteresis', 'rearm_samples')
+DETECTOR_PARAMS = (
+    'trigger_distance',
+    'debounce',
+    'hysteresis',
+    'rearm_samples',
+    'repeat_interval',
+)
 
 # The trigger's defaults are the detector's own: the node and the core cannot drift apart.
 _DETECTOR_DEFAULTS = {
@@ -71,6 +77,12 @@ PARAMS = (
         int(_DETECTOR_DEFAULTS['rearm_samples']),
         'consecutive readings beyond the hysteresis to re-arm',
         at_least(1),
+    ),
+    ParamSpec(
+        'repeat_interval',
+        float(_DETECTOR_DEFAULTS['repeat_interval']),
+        'fire again every this many s while the obstacle stays within the trigger; 0: never',
+        non_negative,
     ),
     ParamSpec('speed', 0.55, 'forward speed put in NearCollision.speed, m/s', non_negative),
     ParamSpec(

@@ -74,3 +74,20 @@ def test_default_fires_on_the_first_reading_like_a_vehicle_that_turns_at_once():
     detector = NearCollisionDetector()
     events = feed_all(detector, [0.57, 0.515, 0.46, INF])  # the simulator turns after 0.46
     assert len(events) == 1 and events[0].distance == pytest.approx(0.46)
+
+
+def test_an_obstacle_that_stays_within_the_trigger_fires_again_every_repeat_interval():
+    """A turn that did not get clear (pinned in a corner) must not silence the sensor."""
+    detector = NearCollisionDetector(repeat_interval=1.0)
+    events = [detector.feed(t / 10, 0.3, 0.02, 0.6) for t in range(35)]  # 3.5 s at 0.3 m
+    fired = [round(e.stamp, 1) for e in events if e is not None]
+    assert fired == [0.0, 1.0, 2.0, 3.0]
+    assert detector.counters.events == 4 and detector.counters.repeats == 3
+
+
+def test_repeats_can_be_switched_off():
+    detector = NearCollisionDetector(repeat_interval=0.0)
+    events = [detector.feed(t / 10, 0.3, 0.02, 0.6) for t in range(35)]
+    assert sum(e is not None for e in events) == 1
+    with pytest.raises(ConfigurationError):
+        NearCollisionDetector(repeat_interval=-1.0)

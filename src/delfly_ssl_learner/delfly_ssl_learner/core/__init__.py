@@ -1,6 +1,7 @@
 """ROS-free learning core of delfly_ssl_learner: textons, histograms, labels, learners,
 evaluation, model files, near-collision detection and the online learner the nodes wrap."""
 
+from .avoidance import AvoidanceConfig, AvoidanceController
 from .errors import (
     ConfigurationError,
     CoreError,
@@ -17,6 +18,7 @@ from .evaluation import (
     evaluate_held_out,
     pearson,
 )
+from .heading import HeadingChangeDetector
 from .histogram import HistogramExtractor, RegionSpec, default_regions, image_from_buffer
 from .labels import LabelledBatch, RetrogradeLabeller
 from .learners import (
@@ -37,6 +39,9 @@ from .proximity import NearCollisionDetector, NearCollisionEvent
 from .textons import TextonDictionary, learn_dictionary, load_dictionary, save_dictionary
 
 __all__ = [
+    'AvoidanceConfig',
+    'AvoidanceController',
+    'HeadingChangeDetector',
     'LEARNER_KINDS',
     'ClusteredStore',
     'ConfigurationError',

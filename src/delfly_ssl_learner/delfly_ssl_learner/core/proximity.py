@@ -4,7 +4,10 @@ REP-117: +inf means nothing within max_range, -inf means closer than min_range, 
 means an invalid reading. Negative finite ranges are invalid too. The detector fires once
 when the range stays at or below the trigger for `debounce` consecutive readings, and
 re-arms only after `rearm_samples` readings beyond trigger + hysteresis, so a hovering
-obstacle at the threshold does not fire again and again.
+obstacle at the threshold does not fire again and again. An obstacle that stays within the
+trigger (the vehicle's turn did not get it clear, it is pinned in a corner) fires again every
+`repeat_interval` seconds, so a controller keeps turning instead of waiting for a re-arm
+that never comes.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ class ProximityCounters:
     too_close: int = 0  # -inf or below min_range: accepted as "at min_range"
     out_of_range: int = 0  # +inf or above max_range: accepted as "nothing in range"
     events: int = 0
+    repeats: int = 0  # events of an obstacle that never left the trigger range
 
     def as_dict(self) -> dict[str, int]:
         """Counters by name."""
@@ -52,6 +56,7 @@ class NearCollisionDetector:
     debounce: int = 1
     hysteresis: float = 0.1
     rearm_samples: int = 3
+    repeat_interval: float = 1.0  # s; 0: never fire again before re-arming
     counters: ProximityCounters = field(default_factory=ProximityCounters)
 
     def __post_init__(self) -> None:
@@ -61,6 +66,8 @@ class NearCollisionDetector:
             raise ConfigurationError('debounce and rearm_samples must be >= 1')
         if not (math.isfinite(self.hysteresis) and self.hysteresis >= 0):
             raise ConfigurationError(f'hysteresis must be >= 0, got {self.hysteresis}')
+        if not (math.isfinite(self.repeat_interval) and self.repeat_interval >= 0):
+            raise ConfigurationError(f'repeat_interval must be >= 0, got {self.repeat_interval}')
         self.reset()
 
     def reset(self) -> None:
@@ -70,6 +77,7 @@ class NearCollisionDetector:
         self._far_run = 0
         self._run_start: tuple[float, float] | None = None
         self._last_stamp = -math.inf
+        self._last_event = -math.inf
 
     def feed(
         self, stamp: float, range_m: float, min_range: float = 0.0, max_range: float = math.inf
@@ -99,6 +107,11 @@ class NearCollisionDetector:
         if distance <= self.trigger_distance:
             self._far_run = 0
             if not self.armed:
+                if 0 < self.repeat_interval <= stamp - self._last_event:
+                    self._last_event = stamp
+                    self.counters.events += 1
+                    self.counters.repeats += 1
+                    return NearCollisionEvent(stamp=stamp, distance=distance)
                 return None
             if self._near_run == 0:
                 self._run_start = (stamp, distance)
@@ -109,6 +122,7 @@ class NearCollisionDetector:
                 self.counters.events += 1
                 start = self._run_start or (stamp, distance)
                 self._run_start = None
+                self._last_event = stamp
                 return NearCollisionEvent(stamp=start[0], distance=start[1])
             return None
         self._near_run = 0

@@ -1,0 +1,25 @@
+# Parameters of the learner (delfly_ssl_learner learner_node), with the paper's values.
+# Use: learner_node --ros-args --params-file learner.yaml
+# Types are part of the contract: write floats with a decimal point (5.0, not 5).
+/**/learner:
+  ros__parameters:
+    learner: knn_clustered        # knn_clustered | knn | knn_fifo | widrow_hoff
+    k: 5                          # neighbours (paper: 5; the firmware later used 3)
+    capacity: 500                 # stored points of knn_clustered / knn_fifo
+    learning_rate: 0.05           # Widrow-Hoff alpha
+    buffer_size: 64               # frames kept for retrograde labelling (on-board ring)
+    default_speed: 0.55           # m/s, labelling speed when odometry is stale
+    speed_source: odom            # odom: integrate odometry speeds | constant
+    max_label_distance: 5.0       # m, labels beyond are dropped
+    filter_time_constant: 1.0     # s, low-pass filter of estimates
+    correlation_window: 60.0      # s, running correlation vs ground_truth/range
+    correlation_region: front
+    heading_change_yaw: 0.2       # rad away from the straight segment = heading change
+    heading_change_rate: 0.3      # rad/s (odom or cmd_vel) = heading change
+    model_directory: ~/.local/share/delfly_ssl/models   # service paths are confined here
+    model_file: model.json
+    autoload: true
+    autosave: true
+    autosave_period: 5.0          # s (wall) after a change
+    status_period: 1.0            # s
+    diagnostics_period: 1.0       # s

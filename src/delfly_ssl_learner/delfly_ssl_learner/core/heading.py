@@ -1,0 +1,51 @@
+"""Heading changes from odometry: where one straight approach ends and the next begins.
+
+Retrograde labels assume a straight flight since the last heading change. A heading change
+is a yaw rate at or above `rate_threshold` (a commanded turn), or a yaw that has drifted
+`yaw_threshold` away from the yaw the current straight segment started with (an instant
+turn between two samples, or slow drift that accumulated).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .errors import ConfigurationError
+
+
+def angle_between(a: float, b: float) -> float:
+    """Smallest absolute difference of two angles (rad)."""
+    return abs(math.atan2(math.sin(a - b), math.cos(a - b)))
+
+
+@dataclass
+class HeadingChangeDetector:
+    """Feed (yaw, yaw rate) samples; `update` says whether the heading changed."""
+
+    yaw_threshold: float = 0.2  # rad
+    rate_threshold: float = 0.3  # rad/s
+
+    def __post_init__(self) -> None:
+        for name in ('yaw_threshold', 'rate_threshold'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigurationError(f'{name} must be > 0, got {value}')
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the current segment (the next sample starts one)."""
+        self.segment_yaw: float | None = None
+
+    def update(self, yaw: float, yaw_rate: float = 0.0) -> bool:
+        """True when this sample ends the current straight segment (and starts a new one)."""
+        if not (math.isfinite(yaw) and math.isfinite(yaw_rate)):
+            return False
+        if self.segment_yaw is None:
+            self.segment_yaw = yaw
+            return False
+        turning = abs(yaw_rate) >= self.rate_threshold
+        if turning or angle_between(yaw, self.segment_yaw) >= self.yaw_threshold:
+            self.segment_yaw = yaw
+            return True
+        return False

@@ -1,0 +1,2 @@
+"""Experiments on top of the nodes and the core: the closed-loop flight, reports, offline
+evaluation of recorded flights."""

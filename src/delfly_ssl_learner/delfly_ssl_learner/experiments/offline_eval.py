@@ -1,0 +1,359 @@
+"""Offline evaluation: all four learners over a recorded flight, in-process, without DDS.
+
+The bag's images (or, for flights whose camera board computed them, its texton
+histograms) go through the same core the learner node runs: histograms, near collisions from
+the recorded proximity readings, retrograde labels, learning. The output is the paper's
+Fig. 4 (correlation over time per learner) and a JSON of the figures; with `--held-out` each
+trained learner is also scored on another flight without learning from it, and `--model`
+scores a model file (e.g. a learner node's autosave) on the flight. `--tsne` adds the paper's
+Fig. 5: a t-SNE map of the histograms coloured by true distance.
+
+    delfly evaluate bags/sim_flight_40s --output /tmp/eval
+    delfly evaluate flight_a --held-out flight_b --output /tmp/eval_ab
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core.errors import CoreError
+from ..core.evaluation import pearson
+from ..core.histogram import HistogramExtractor
+from ..core.learners import LEARNER_KINDS
+from ..core.model_file import load_model
+from ..core.offline import OfflineRun, run_sequence
+from ..core.online import OnlineConfig
+from ..core.proximity import NearCollisionDetector
+from ..core.textons import load_dictionary
+from .flight_log import (
+    FlightLog,
+    FlightLogError,
+    FlightLogReader,
+    stamp_of,
+    topic_suffix,
+    truth_at,
+)
+
+HISTOGRAM_TYPE = 'delfly_ssl_msgs/msg/TextonHistogramArray'
+
+
+class EvaluationError(RuntimeError):
+    """The flight cannot be evaluated (no frames, no ground truth, bad files)."""
+
+
+def default_dictionary() -> Path:
+    from ..histogram_node import default_dictionary_path
+
+    return Path(default_dictionary_path())
+
+
+def recorded_histograms(reader: FlightLogReader) -> Iterator[tuple[float, dict[str, Any]]]:
+    """(stamp, {region: bins}) of the bag's textons/histograms topic."""
+    topics = [
+        topic
+        for topic, kind in reader.reader.topics.items()
+        if kind == HISTOGRAM_TYPE and topic_suffix(topic, 'textons/histograms')
+    ]
+    for message in reader.reader.messages(topics):
+        msg = reader.typestore.deserialize_cdr(message.data, message.typename)
+        yield stamp_of(msg), {h.region: np.asarray(h.bins) for h in msg.histograms}
+
+
+def recorded_dictionary_id(reader: FlightLogReader) -> str | None:
+    """The dictionary_id of the first recorded histogram message, if any."""
+    for message in reader.reader.messages(
+        [t for t, kind in reader.reader.topics.items() if kind == HISTOGRAM_TYPE]
+    ):
+        return reader.typestore.deserialize_cdr(message.data, message.typename).dictionary_id
+    return None
+
+
+class Flight:
+    """One bag prepared for run_sequence: its series and a way to iterate its frames."""
+
+    def __init__(self, path: Path, extractor: HistogramExtractor, use_images: bool) -> None:
+        self.reader = FlightLogReader(path)
+        self.log: FlightLog = self.reader.read()
+        self.extractor = extractor
+        self.use_images = use_images and self.log.image_count > 0
+        if not len(self.log.ground_truth):
+            raise EvaluationError(f'{path}: no ground_truth/range to evaluate against')
+        if self.use_images:
+            self.dictionary_id = extractor.dictionary.dictionary_id
+        else:
+            recorded = recorded_dictionary_id(self.reader)
+            if recorded is None:
+                raise EvaluationError(f'{path}: neither camera images nor texton histograms')
+            self.dictionary_id = recorded
+
+    def frames(self) -> Iterator[tuple]:
+        """Frames as run_sequence takes them."""
+        if self.use_images:
+            yield from self.reader.images()
+        else:
+            yield from recorded_histograms(self.reader)
+
+    def histograms(self, region: str) -> tuple[np.ndarray, np.ndarray]:
+        """(stamps, histograms) of one region over the whole flight."""
+        stamps, rows = [], []
+        for frame in self.frames():
+            if self.use_images:
+                bins = self.extractor.compute(frame[1], frame[2])[region].bins
+            else:
+                bins = frame[1][region]
+            stamps.append(frame[0])
+            rows.append(bins)
+        return np.array(stamps), np.array(rows)
+
+    def run(self, learners: tuple[str, ...], config: OnlineConfig) -> dict[str, OfflineRun]:
+        log = self.log
+        return run_sequence(
+            self.frames(),
+            proximity=log.proximity,
+            ground_truth=log.ground_truth,
+            speeds=log.speeds,
+            heading_changes=log.heading_changes,
+            learners=learners,
+            extractor=self.extractor if self.use_images else None,
+            dictionary_id=self.dictionary_id,
+            config=config,
+            detector=NearCollisionDetector(),
+        )
+
+
+def learner_figures(run: OfflineRun, region: str, window_s: float) -> dict[str, Any]:
+    """The figures of one learner's run."""
+    estimates = run.estimates.get(region, np.empty(0))
+    truth = run.ground_truth
+    curve = run.correlation
+    finite = curve[np.isfinite(curve)]
+    last = run.stamps >= (run.stamps[-1] - window_s) if run.stamps.size else np.empty(0, bool)
+    return {
+        'final_correlation': float(curve[-1]) if curve.size and np.isfinite(curve[-1]) else None,
+        'mean_correlation_last_window': (
+            _finite(pearson(estimates[last], truth[last])) if estimates.size else None
+        ),
+        'best_correlation': float(finite.max()) if finite.size else None,
+        'correlation_whole_flight': _finite(pearson(estimates, truth)) if estimates.size else None,
+        'near_collisions': run.near_collisions,
+        'labelled_total': run.labelled_total,
+        'training_samples': run.online.status().training_samples,
+    }
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def held_out_figures(
+    runs: dict[str, OfflineRun], flight: Flight, region: str
+) -> dict[str, dict[str, Any]]:
+    """Each trained learner scored on another flight, without learning from it."""
+    stamps, rows = flight.histograms(region)
+    truth = truth_at(flight.log, stamps)
+    result = {}
+    for kind, run in runs.items():
+        learner = run.online.learners.get(region)
+        if learner is None:
+            continue
+        estimates = np.array([learner.estimate(row).distance for row in rows])
+        result[kind] = {
+            'correlation': _finite(pearson(estimates, truth)),
+            'frames': int(rows.shape[0]),
+            'rmse_m': _rmse(estimates, truth),
+        }
+    return result
+
+
+def _rmse(estimates: np.ndarray, truth: np.ndarray) -> float | None:
+    finite = np.isfinite(estimates) & np.isfinite(truth)
+    if not finite.any():
+        return None
+    return float(np.sqrt(np.mean((estimates[finite] - truth[finite]) ** 2)))
+
+
+def model_figures(model: Path, flight: Flight, region: str) -> dict[str, Any]:
+    """A model file (e.g. the learner node's autosave) scored on the flight."""
+    try:
+        contents = load_model(model, expected_dictionary_id=flight.dictionary_id)
+    except CoreError as exc:
+        raise EvaluationError(str(exc)) from exc
+    learner = contents.learners.get(region)
+    if learner is None:
+        raise EvaluationError(f'{model}: no {region!r} region (has {sorted(contents.learners)})')
+    stamps, rows = flight.histograms(region)
+    truth = truth_at(flight.log, stamps)
+    estimates = np.array([learner.estimate(row).distance for row in rows])
+    return {
+        'model': str(model),
+        'learner': contents.learner_kind,
+        'training_samples': learner.training_samples,
+        'correlation': _finite(pearson(estimates, truth)),
+        'rmse_m': _rmse(estimates, truth),
+    }
+
+
+def plot_learners(runs: dict[str, OfflineRun], path: Path, window_s: float, title: str) -> None:
+    """Fig. 4: correlation over time of every learner."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    labels = {
+        'knn_clustered': 'k-NN, 500 clustered points',
+        'knn': 'k-NN, all points',
+        'knn_fifo': 'k-NN, 500 most recent points',
+        'widrow_hoff': 'Widrow-Hoff (α = 0.05)',
+    }
+    figure, axes = plt.subplots(figsize=(8, 4.5))
+    for kind, run in runs.items():
+        axes.plot(run.correlation_times, run.correlation, label=labels.get(kind, kind))
+    axes.axhspan(0.6, 0.7, color='grey', alpha=0.15, label='paper, 600 s (simulation)')
+    axes.set_xlabel('time [s]')
+    axes.set_ylabel(f'Pearson r ({window_s:g} s window)')
+    axes.set_ylim(-0.2, 1.0)
+    axes.set_title(title)
+    axes.grid(alpha=0.3)
+    axes.legend(loc='lower right', fontsize='small')
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def plot_tsne(flight: Flight, region: str, path: Path, limit: int = 3000, seed: int = 0) -> None:
+    """Fig. 5: t-SNE map of the histograms, coloured by the true distance."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from sklearn.manifold import TSNE
+
+    stamps, rows = flight.histograms(region)
+    truth = truth_at(flight.log, stamps)
+    keep = np.isfinite(truth)
+    rows, truth = rows[keep], truth[keep]
+    if rows.shape[0] > limit:
+        chosen = np.random.default_rng(seed).choice(rows.shape[0], limit, replace=False)
+        rows, truth = rows[chosen], truth[chosen]
+    if rows.shape[0] < 10:
+        raise EvaluationError('too few frames with ground truth for a t-SNE map')
+    points = TSNE(
+        n_components=2, perplexity=min(30, rows.shape[0] // 4), random_state=seed
+    ).fit_transform(rows)
+    figure, axes = plt.subplots(figsize=(6, 5.5))
+    scatter = axes.scatter(points[:, 0], points[:, 1], c=truth, s=4, cmap='viridis')
+    figure.colorbar(scatter, label='true distance [m]')
+    axes.set_title(f't-SNE of {rows.shape[0]} {region} histograms')
+    axes.set_xticks([])
+    axes.set_yticks([])
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def evaluate(args: argparse.Namespace) -> dict[str, Any]:
+    """Run the evaluation the arguments ask for; returns the JSON document."""
+    try:
+        dictionary = load_dictionary(args.dictionary or default_dictionary())
+    except (CoreError, OSError) as exc:
+        raise EvaluationError(f'texton dictionary: {exc}') from exc
+    extractor = HistogramExtractor(dictionary)
+    use_images = not args.recorded_histograms
+    flight = Flight(Path(args.bag), extractor, use_images)
+    config = OnlineConfig(correlation_window_s=args.window, correlation_region=args.region)
+    learners = tuple(args.learners)
+    print(
+        f'[evaluate] {args.bag}: {flight.log.duration:.0f} s, {flight.log.image_count} images, '
+        f'{"images" if flight.use_images else "recorded histograms"}, learners {list(learners)}',
+        flush=True,
+    )
+    started = time.monotonic()
+    runs = flight.run(learners, config)
+    elapsed = time.monotonic() - started
+    document: dict[str, Any] = {
+        'bag': str(args.bag),
+        'duration_s': flight.log.duration,
+        'dictionary_id': flight.dictionary_id,
+        'region': args.region,
+        'correlation_window_s': args.window,
+        'seconds_for_all_learners': elapsed,
+        'learners': {
+            kind: learner_figures(run, args.region, args.window) for kind, run in runs.items()
+        },
+    }
+    output = Path(args.output)
+    output.mkdir(parents=True, exist_ok=True)
+    plot_learners(
+        runs,
+        output / 'correlation_per_learner.png',
+        args.window,
+        f'Correlation of estimate and ground truth per learner — {Path(args.bag).name}',
+    )
+    if args.held_out:
+        held_out = Flight(Path(args.held_out), extractor, use_images)
+        if held_out.dictionary_id != flight.dictionary_id:
+            raise EvaluationError('the held-out flight uses another texton dictionary')
+        document['held_out'] = {
+            'bag': str(args.held_out),
+            'learners': held_out_figures(runs, held_out, args.region),
+        }
+    if args.model:
+        document['model'] = model_figures(Path(args.model), flight, args.region)
+    if args.tsne:
+        plot_tsne(flight, args.region, output / 'tsne_histograms.png')
+    (output / 'evaluation.json').write_text(json.dumps(document, indent=2) + '\n')
+    return document
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line of the offline evaluation."""
+    parser = argparse.ArgumentParser(
+        prog='delfly evaluate', description=__doc__.split('\n\n')[0].replace('\n', ' ')
+    )
+    parser.add_argument('bag', help='rosbag2 MCAP folder or .mcap file with a flight')
+    parser.add_argument('--output', default='reports/evaluation', help='folder for the results')
+    parser.add_argument(
+        '--learners', nargs='+', default=list(LEARNER_KINDS), choices=LEARNER_KINDS
+    )
+    parser.add_argument('--held-out', help='another flight to score the trained learners on')
+    parser.add_argument('--model', help='a model file to score on the flight')
+    parser.add_argument('--dictionary', help='texton dictionary (default: the shipped one)')
+    parser.add_argument('--region', default='front', help='region to evaluate (front)')
+    parser.add_argument('--window', type=float, default=60.0, help='correlation window, s')
+    parser.add_argument(
+        '--recorded-histograms',
+        action='store_true',
+        help="use the bag's textons/histograms instead of computing them from its images",
+    )
+    parser.add_argument('--tsne', action='store_true', help='also draw the t-SNE map (Fig. 5)')
+    args = parser.parse_args(argv)
+    try:
+        document = evaluate(args)
+    except (EvaluationError, FlightLogError, CoreError, OSError) as exc:
+        print(f'[evaluate] error: {exc}', file=sys.stderr)
+        return 1
+    for kind, figures in document['learners'].items():
+        r = figures['final_correlation']
+        print(
+            f'[evaluate] {kind:14s} r(final {args.window:g} s) = '
+            f'{"n/a" if r is None else f"{r:.3f}"}  labelled {figures["labelled_total"]}'
+        )
+    for kind, figures in document.get('held_out', {}).get('learners', {}).items():
+        r = figures['correlation']
+        print(f'[evaluate] {kind:14s} held-out r = {"n/a" if r is None else f"{r:.3f}"}')
+    print(f'[evaluate] {document["seconds_for_all_learners"]:.1f} s; results in {args.output}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

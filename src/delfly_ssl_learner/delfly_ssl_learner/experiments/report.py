@@ -1,0 +1,231 @@
+"""The report of a flight: figures a person looks at, and a summary JSON a script reads.
+
+- `correlation_over_time.png`: Pearson r of the estimates (raw and low-pass filtered) vs
+  ground truth over a sliding window, with the vision switch marked (the paper's Fig. 4).
+- `estimates_vs_truth.png`: estimated and true distance over the whole flight and over its
+  last minute (Fig. 3).
+- `trajectory.png`: the flight path before and after the switch with near collisions
+  marked (Fig. 6).
+- `summary.json`: final correlation, near collisions per minute before and after the switch,
+  training samples, and what the log held.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core.evaluation import correlation_over_time, pearson
+from .flight_log import FlightLog, truth_at
+
+PAPER_BAND = (0.6, 0.7)  # correlation after 600 s in the paper's simulations
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if value is not None and math.isfinite(value) else None
+
+
+def estimate_series(log: FlightLog, region: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(stamps, raw, filtered) of one region's estimates; empty arrays when absent."""
+    series = log.estimates.get(region)
+    if series is None or not len(series):
+        empty = np.empty(0)
+        return empty, empty, empty
+    return series[:, 0], series[:, 1], series[:, 2]
+
+
+def near_collision_rates(
+    log: FlightLog, switch_time: float | None, start: float, end: float
+) -> dict[str, Any]:
+    """Near collisions per minute before and after the vision switch."""
+    stamps = log.near_collisions[:, 0] if len(log.near_collisions) else np.empty(0)
+    result: dict[str, Any] = {'near_collisions_total': int(stamps.size)}
+    if switch_time is None or not (start < switch_time < end):
+        minutes = max(end - start, 1e-9) / 60.0
+        result['near_collisions_per_minute'] = float(stamps.size / minutes)
+        return result
+    before = int(np.count_nonzero(stamps < switch_time))
+    after = int(stamps.size - before)
+    per_minute_before = before / ((switch_time - start) / 60.0)
+    per_minute_after = after / ((end - switch_time) / 60.0)
+    result.update(
+        near_collisions_before_switch=before,
+        near_collisions_after_switch=after,
+        near_collisions_per_minute_before=per_minute_before,
+        near_collisions_per_minute_after=per_minute_after,
+        near_collision_reduction=(
+            per_minute_before / per_minute_after if per_minute_after > 0 else None
+        ),
+    )
+    return result
+
+
+def summarise(
+    log: FlightLog,
+    region: str = 'front',
+    window_s: float = 60.0,
+    switch_time: float | None = None,
+) -> dict[str, Any]:
+    """The figures of a flight as plain data."""
+    stamps, raw, filtered = estimate_series(log, region)
+    truth = truth_at(log, stamps)
+    start = float(log.ground_truth[0, 0]) if len(log.ground_truth) else 0.0
+    end = float(log.ground_truth[-1, 0]) if len(log.ground_truth) else 0.0
+    summary: dict[str, Any] = {
+        'bag': str(log.path),
+        'learner': log.learner,
+        'region': region,
+        'duration_s': end - start,
+        'images': log.image_count,
+        'estimates': int(stamps.size),
+        'correlation_window_s': window_s,
+        'vision_start_s': switch_time,
+        'truncated_log': log.truncated,
+    }
+    if stamps.size:
+        times, curve = correlation_over_time(stamps, raw, truth, window_s)
+        _, curve_filtered = correlation_over_time(stamps, filtered, truth, window_s)
+        last = stamps >= stamps[-1] - window_s
+        summary.update(
+            final_correlation=_finite_or_none(curve[-1]) if curve.size else None,
+            final_correlation_filtered=(
+                _finite_or_none(curve_filtered[-1]) if curve_filtered.size else None
+            ),
+            correlation_whole_flight=_finite_or_none(pearson(raw, truth)),
+            correlation_last_window=_finite_or_none(pearson(raw[last], truth[last])),
+        )
+        if switch_time is not None:
+            before = stamps < switch_time
+            summary['correlation_before_switch'] = _finite_or_none(
+                pearson(raw[before], truth[before])
+            )
+            summary['correlation_after_switch'] = _finite_or_none(
+                pearson(raw[~before], truth[~before])
+            )
+    if len(log.status):
+        summary['training_samples'] = int(log.status[-1, 1])
+        summary['learner_near_collisions'] = int(log.status[-1, 2])
+        summary['learner_running_correlation'] = _finite_or_none(log.status[-1, 3])
+    summary.update(near_collision_rates(log, switch_time, start, end))
+    return summary
+
+
+def _axes_vision_line(axes: Any, switch_time: float | None) -> None:
+    if switch_time is not None:
+        axes.axvline(switch_time, color='tab:green', linestyle='--', label='vision on')
+
+
+def plot_correlation(
+    log: FlightLog, path: Path, region: str, window_s: float, switch_time: float | None
+) -> None:
+    """Correlation over time, raw and filtered (Fig. 4)."""
+    import matplotlib.pyplot as plt
+
+    stamps, raw, filtered = estimate_series(log, region)
+    truth = truth_at(log, stamps)
+    figure, axes = plt.subplots(figsize=(8, 4))
+    if stamps.size:
+        times, curve = correlation_over_time(stamps, raw, truth, window_s)
+        _, curve_filtered = correlation_over_time(stamps, filtered, truth, window_s)
+        axes.plot(times, curve, label=f'{region} estimate')
+        axes.plot(times, curve_filtered, label=f'{region} estimate, low-pass', alpha=0.8)
+    axes.axhspan(*PAPER_BAND, color='grey', alpha=0.15, label='paper, 600 s (simulation)')
+    _axes_vision_line(axes, switch_time)
+    axes.set_xlabel('time [s]')
+    axes.set_ylabel(f'Pearson r ({window_s:g} s window)')
+    axes.set_ylim(-0.2, 1.0)
+    axes.set_title(f'Correlation of estimate and ground truth — {log.learner or "learner"}')
+    axes.grid(alpha=0.3)
+    axes.legend(loc='lower right')
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def plot_estimates(log: FlightLog, path: Path, region: str, switch_time: float | None) -> None:
+    """Estimated vs true distance: the whole flight and its last minute (Fig. 3)."""
+    import matplotlib.pyplot as plt
+
+    stamps, raw, filtered = estimate_series(log, region)
+    truth = log.ground_truth
+    figure, (whole, last) = plt.subplots(2, 1, figsize=(9, 6))
+    for axes, start in ((whole, -math.inf), (last, (stamps[-1] - 60) if stamps.size else 0)):
+        keep = stamps >= start
+        shown = truth[truth[:, 0] >= start] if len(truth) else truth
+        if len(shown):
+            axes.plot(shown[:, 0], shown[:, 1], color='black', lw=1, label='ground truth')
+        axes.plot(stamps[keep], raw[keep], '.', ms=2, alpha=0.5, label='estimate')
+        axes.plot(stamps[keep], filtered[keep], lw=1.2, label='estimate, low-pass')
+        axes.set_ylabel('distance [m]')
+        axes.set_ylim(0, 6)
+        axes.grid(alpha=0.3)
+    _axes_vision_line(whole, switch_time)
+    whole.set_title(f'{region} distance estimates vs ground truth')
+    whole.legend(loc='upper right', fontsize='small')
+    last.set_xlabel('time [s]')
+    last.set_title('last minute')
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def plot_trajectory(log: FlightLog, path: Path, switch_time: float | None) -> None:
+    """Flight path with near collisions, before and after the vision switch (Fig. 6)."""
+    import matplotlib.pyplot as plt
+
+    trajectory = log.trajectory
+    near = log.near_collisions
+    phases = [('whole flight', -math.inf, math.inf)]
+    if switch_time is not None:
+        phases = [('before vision', -math.inf, switch_time), ('vision on', switch_time, math.inf)]
+    figure, panels = plt.subplots(1, len(phases), figsize=(5 * len(phases), 5), squeeze=False)
+    for axes, (title, start, end) in zip(panels[0], phases, strict=True):
+        if len(trajectory):
+            part = trajectory[(trajectory[:, 0] >= start) & (trajectory[:, 0] < end)]
+            axes.plot(part[:, 1], part[:, 2], lw=0.6, color='tab:blue')
+            hits = near[(near[:, 0] >= start) & (near[:, 0] < end)] if len(near) else near
+            if len(hits):
+                xs = np.interp(hits[:, 0], trajectory[:, 0], trajectory[:, 1])
+                ys = np.interp(hits[:, 0], trajectory[:, 0], trajectory[:, 2])
+                axes.plot(xs, ys, 'x', color='tab:red', label=f'{len(hits)} near collisions')
+                axes.legend(loc='upper right', fontsize='small')
+            minutes = (min(end, trajectory[-1, 0]) - max(start, trajectory[0, 0])) / 60.0
+            title = f'{title} ({minutes:.1f} min)'
+        if len(trajectory):
+            # The same extent in every panel: the whole flight's, so phases compare.
+            axes.set_xlim(trajectory[:, 1].min() - 0.2, trajectory[:, 1].max() + 0.2)
+            axes.set_ylim(trajectory[:, 2].min() - 0.2, trajectory[:, 2].max() + 0.2)
+        axes.set_title(title)
+        axes.set_aspect('equal')
+        axes.set_xlabel('x [m]')
+        axes.set_ylabel('y [m]')
+        axes.grid(alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def write_report(
+    log: FlightLog,
+    out_dir: Path,
+    region: str = 'front',
+    window_s: float = 60.0,
+    switch_time: float | None = None,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Write the figures and summary.json into out_dir; returns the summary."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = summarise(log, region, window_s, switch_time)
+    summary.update(extra or {})
+    plot_correlation(log, out_dir / 'correlation_over_time.png', region, window_s, switch_time)
+    plot_estimates(log, out_dir / 'estimates_vs_truth.png', region, switch_time)
+    plot_trajectory(log, out_dir / 'trajectory.png', switch_time)
+    (out_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    return summary

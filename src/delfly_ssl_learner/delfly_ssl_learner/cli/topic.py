@@ -26,6 +26,7 @@ from delfly_ssl_learner.cli.message_text import format_message
 from delfly_ssl_learner.cli.rate import RateWindow
 
 EXIT_FAILED = 1
+SETTLE_TIME = 0.5  # s without news after which discovery counts as settled
 
 
 class TopicToolError(Exception):
@@ -75,6 +76,19 @@ class TopicTool:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
+
+    def settle(self) -> None:
+        """Wait spin_time for discovery, longer while new topics keep appearing (at most
+        three times spin_time): without a daemon, a busy machine discovers slowly."""
+        deadline = time.monotonic() + 3 * self.spin_time
+        self.spin_for(self.spin_time)
+        known = set(self.topics())
+        while time.monotonic() < deadline:
+            self.spin_for(SETTLE_TIME)
+            now = set(self.topics())
+            if now == known:
+                return
+            known = now
 
     def resolve(self, topic: str) -> str:
         """Absolute topic name (relative names resolve against /)."""
@@ -140,7 +154,7 @@ def _subscribe_setup(tool: TopicTool, args: argparse.Namespace) -> tuple[str, ty
 
 def cmd_list(tool: TopicTool, args: argparse.Namespace) -> int:
     """Print every topic (with its types on -t)."""
-    tool.spin_for(tool.spin_time)
+    tool.settle()
     for name, types in sorted(tool.topics().items()):
         print(f'{name} [{", ".join(types)}]' if args.show_types else name)
     return 0
@@ -198,11 +212,14 @@ def cmd_hz(tool: TopicTool, args: argparse.Namespace) -> int:
 
 def cmd_info(tool: TopicTool, args: argparse.Namespace) -> int:
     """Type and endpoint counts of one topic (-v: each endpoint with its QoS)."""
-    tool.spin_for(tool.spin_time)
     topic = tool.resolve(args.topic)
+    deadline = time.monotonic() + tool.spin_time
+    while not tool.topics().get(topic) and time.monotonic() < deadline:
+        tool.spin_for(0.1)
     types = tool.topics().get(topic)
     if not types:
-        raise TopicToolError(f'unknown topic {topic}')
+        raise TopicToolError(f'unknown topic {topic} (after {tool.spin_time:g} s of discovery)')
+    tool.spin_for(SETTLE_TIME)  # the other endpoints of a just-found topic
     publishers = tool.node.get_publishers_info_by_topic(topic)
     subscriptions = tool.node.get_subscriptions_info_by_topic(topic)
     print(f'Type: {", ".join(types)}')

@@ -1,0 +1,216 @@
+"""The closed loop in one process: simulator, histograms, learner, proximity trigger and
+avoidance controller stepped together, with no DDS in between.
+
+The same core objects the nodes wrap, wired the way the graph wires them, one frame at a
+time: it flies a 600 s experiment in well under a minute, deterministically, so learners and
+controller parameters can be compared and tuned quickly. The live graph (tools/fly) differs
+only in message latency and scheduling. Results are written like the main job's report.
+
+    python -m delfly_ssl_learner.experiments.inprocess_flight --output /tmp/f --vision-from 300
+    python -m delfly_ssl_learner.experiments.inprocess_flight --vision-from -1 \
+        --set avoidance.evasive_turn_rate=3.0 --output /tmp/g
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from ..core.avoidance import AvoidanceConfig, AvoidanceController, RegionEstimate
+from ..core.heading import HeadingChangeDetector
+from ..core.histogram import HistogramExtractor
+from ..core.online import OnlineConfig, OnlineSelfSupervisedLearner
+from ..core.proximity import NearCollisionDetector
+from ..core.textons import load_dictionary
+from .closed_loop import DISTURBANCES
+from .flight_log import FlightLog
+from .report import write_report
+
+
+@dataclass
+class LoopSettings:
+    """Everything one in-process flight needs."""
+
+    duration: float = 600.0
+    vision_from: float | None = 300.0
+    seed: int = 1
+    disturbances: bool = False
+    autopilot: bool = False  # True: the simulator's data-collection autopilot flies, no controller
+    dictionary: Path | None = None
+    sim: dict[str, Any] = field(default_factory=dict)
+    avoidance: dict[str, Any] = field(default_factory=dict)
+    online: dict[str, Any] = field(default_factory=dict)
+    proximity: dict[str, Any] = field(default_factory=dict)
+
+
+def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
+    """Fly the closed loop; returns the flight as a FlightLog (as if read from a bag)."""
+    from delfly_sim_bridge.sim.config import SimConfig
+    from delfly_sim_bridge.sim.simulator import Simulator
+
+    from ..histogram_node import default_dictionary_path
+
+    sim_values = dict(DISTURBANCES if settings.disturbances else {})
+    sim_values.update(settings.sim)
+    sim = Simulator(SimConfig.from_dict(sim_values) if sim_values else None, settings.seed)
+    dictionary = load_dictionary(settings.dictionary or default_dictionary_path())
+    extractor = HistogramExtractor(dictionary)
+    online = OnlineSelfSupervisedLearner(OnlineConfig(**settings.online))
+    detector = NearCollisionDetector(**settings.proximity)
+    vision = -1.0 if settings.vision_from is None else float(settings.vision_from)
+    controller = AvoidanceController(
+        replace(
+            AvoidanceConfig(),
+            vision_start_time=vision,
+            vision_start_reference='clock',
+            **settings.avoidance,
+        ).validate()
+    )
+    headings = HeadingChangeDetector()
+    config = sim.config
+    rows: dict[str, list] = {
+        k: [] for k in ('truth', 'trajectory', 'near', 'proximity', 'speeds', 'status')
+    }
+    estimates: dict[str, list] = {}
+    command = (config.speed, 0.0)
+    steps = round(settings.duration * config.frame_rate)
+    for step in range(steps):
+        frame = sim.step(command=None if settings.autopilot else command)
+        now = frame.stamp
+        rows['truth'].append((now, frame.ground_truth_range))
+        rows['trajectory'].append((now, frame.x, frame.y, frame.yaw))
+        rows['speeds'].append((now, frame.forward_speed))
+        rows['proximity'].append(
+            (now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range)
+        )
+        online.odometry_speed(now, frame.forward_speed)
+        if headings.update(frame.yaw, frame.yaw_rate):
+            online.heading_changed(now)
+        bins = extractor.compute_bins(frame.image, 'rgb8')
+        result = online.add_histograms(
+            now, dict(zip(extractor.region_names, bins, strict=True)), dictionary.dictionary_id
+        )
+        online.ground_truth(now, frame.ground_truth_range)
+        event = detector.feed(
+            now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range
+        )
+        if event is not None:
+            rows['near'].append((event.stamp, event.distance))
+            online.near_collision(event.stamp, event.distance, frame.forward_speed)
+            controller.observe_near_collision(now)
+        if result is not None:
+            regions = {}
+            for estimate in result.estimates:
+                estimates.setdefault(estimate.region, []).append(
+                    (now, estimate.distance, estimate.distance_filtered)
+                )
+                regions[estimate.region] = RegionEstimate(
+                    estimate.distance, estimate.distance_filtered
+                )
+            controller.observe_estimates(now, regions)
+        decided = controller.update(now)
+        command = (decided.linear_x, decided.angular_z)
+        if step % round(config.frame_rate) == 0:
+            status = online.status()
+            rows['status'].append(
+                (now, status.training_samples, status.near_collisions, status.correlation)
+            )
+            if progress is not None and step % round(30 * config.frame_rate) == 0 and step:
+                progress(now, status)
+    log = FlightLog(Path('in-process'), learner=online.config.learner, image_count=steps)
+    log.ground_truth = np.array(rows['truth'])
+    log.trajectory = np.array(rows['trajectory'])
+    log.speeds = np.array(rows['speeds'])
+    log.proximity = np.array(rows['proximity'])
+    log.near_collisions = np.array(rows['near']).reshape(-1, 2)
+    log.status = np.array(rows['status']).reshape(-1, 4)
+    log.estimates = {region: np.array(v) for region, v in estimates.items()}
+    return log
+
+
+def parse_sets(assignments: list[str]) -> dict[str, dict[str, Any]]:
+    """`--set group.name=value` (groups: sim, avoidance, online, proximity) as dicts."""
+    groups: dict[str, dict[str, Any]] = {
+        'sim': {},
+        'avoidance': {},
+        'online': {},
+        'proximity': {},
+    }
+    for assignment in assignments:
+        target, sep, text = assignment.partition('=')
+        group, dot, name = target.partition('.')
+        if not sep or not dot or group not in groups:
+            raise SystemExit(f'--set {assignment!r}: expected {"|".join(groups)}.name=value')
+        groups[group][name] = yaml.safe_load(text)
+    return groups
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: fly once in-process and write a report."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].replace('\n', ' '))
+    parser.add_argument('--duration', type=float, default=600.0)
+    parser.add_argument('--vision-from', type=float, default=300.0, help='-1: never')
+    parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument('--disturbances', action='store_true')
+    parser.add_argument(
+        '--autopilot',
+        action='store_true',
+        help="the simulator's data-collection pattern flies (paper Fig. 4); no controller",
+    )
+    parser.add_argument('--learner', default='knn_clustered')
+    parser.add_argument('--output', type=Path, required=True)
+    parser.add_argument('--set', action='append', default=[], help='group.name=value')
+    args = parser.parse_args(argv)
+    groups = parse_sets(args.set)
+    groups['online'].setdefault('learner', args.learner)
+    settings = LoopSettings(
+        duration=args.duration,
+        vision_from=args.vision_from if args.vision_from >= 0 else None,
+        seed=args.seed,
+        disturbances=args.disturbances,
+        autopilot=args.autopilot,
+        **groups,
+    )
+
+    def progress(now: float, status: Any) -> None:
+        r = status.correlation
+        print(
+            f'[in-process] t = {now:5.0f} s  samples {status.training_samples}  near '
+            f'collisions {status.near_collisions}  r = {r:.2f}'
+            if math.isfinite(r)
+            else f'[in-process] t = {now:5.0f} s',
+            flush=True,
+        )
+
+    started = time.monotonic()
+    log = fly_in_process(settings, progress)
+    summary = write_report(
+        log,
+        args.output,
+        switch_time=settings.vision_from,
+        extra={'in_process': True, 'wall_seconds': time.monotonic() - started, 'set': args.set},
+    )
+    keys = (
+        'final_correlation',
+        'correlation_whole_flight',
+        'near_collisions_per_minute_before',
+        'near_collisions_per_minute_after',
+        'near_collision_reduction',
+        'near_collisions_per_minute',
+        'wall_seconds',
+    )
+    print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

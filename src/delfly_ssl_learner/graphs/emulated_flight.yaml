@@ -8,23 +8,28 @@ processes:
     command:
       - $(exec delfly_hw_bridge delfly_emulator)
       - --link
-      - udpout:127.0.0.1:14550
+      - udpin:127.0.0.1:14555
       - --rate
       - '10'
-  - name: bridge
+  - name: mavlink_bridge       # the node name bridge.yaml is written for
     package: delfly_hw_bridge
     executable: mavlink_bridge_node
     parameters:
-      link: udpin:127.0.0.1:14550
+      - $(find-pkg-share delfly_hw_bridge)/config/bridge.yaml
+      - link: udpout:127.0.0.1:14555   # the emulator listens there
   - name: histogram
     package: delfly_ssl_learner
     executable: histogram_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/histogram.yaml
   - name: proximity
     package: delfly_ssl_learner
     executable: proximity_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/proximity.yaml
   - name: learner
     package: delfly_ssl_learner
     executable: learner_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/learner.yaml
   - name: avoidance
     package: delfly_ssl_learner
     executable: avoidance_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/avoidance.yaml

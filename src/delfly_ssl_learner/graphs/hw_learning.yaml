@@ -1,25 +1,30 @@
 # Learning on the real DelFly: the MAVLink bridge is the source of images and ranges.
-#   delfly launch hw_learning.yaml --set bridge.link=udpin:0.0.0.0:14550
+#   delfly launch hw_learning.yaml --set mavlink_bridge.link=udpin:0.0.0.0:14550
 description: MAVLink bridge + histogram + proximity + learner + avoidance
 use_sim_time: false
 processes:
-  - name: bridge
+  - name: mavlink_bridge       # the node name bridge.yaml is written for
     package: delfly_hw_bridge
     executable: mavlink_bridge_node
     parameters:
-      link: udpin:0.0.0.0:14550
+      - $(find-pkg-share delfly_hw_bridge)/config/bridge.yaml
+      - link: udpin:0.0.0.0:14550   # the radio's address, or serial:/dev/ttyUSB0:921600
   - name: histogram
     package: delfly_ssl_learner
     executable: histogram_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/histogram.yaml
   - name: proximity
     package: delfly_ssl_learner
     executable: proximity_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/proximity.yaml
   - name: learner
     package: delfly_ssl_learner
     executable: learner_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/learner.yaml
     respawn: true
     respawn_delay: 1.0
     respawn_max: 5
   - name: avoidance
     package: delfly_ssl_learner
     executable: avoidance_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/avoidance.yaml

@@ -16,9 +16,12 @@ processes:
   - name: histogram
     package: delfly_ssl_learner
     executable: histogram_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/histogram.yaml
   - name: proximity
     package: delfly_ssl_learner
     executable: proximity_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/proximity.yaml
   - name: learner
     package: delfly_ssl_learner
     executable: learner_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/learner.yaml

@@ -15,15 +15,19 @@ processes:
   - name: histogram
     package: delfly_ssl_learner
     executable: histogram_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/histogram.yaml
   - name: proximity
     package: delfly_ssl_learner
     executable: proximity_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/proximity.yaml
   - name: learner
     package: delfly_ssl_learner
     executable: learner_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/learner.yaml
     respawn: true           # a killed learner restarts from its autosave
     respawn_delay: 1.0
     respawn_max: 5
   - name: avoidance
     package: delfly_ssl_learner
     executable: avoidance_node
+    parameters: $(find-pkg-share delfly_ssl_learner)/config/avoidance.yaml

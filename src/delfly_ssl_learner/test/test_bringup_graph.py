@@ -6,7 +6,7 @@ executables the workspace has built.
 
 from __future__ import annotations
 
-import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -23,7 +23,8 @@ from delfly_ssl_learner.bringup import (
 from delfly_ssl_learner.bringup.errors import ExecutableNotFoundError, PackageNotFoundError
 from delfly_ssl_learner.bringup.graph import substitute
 
-GRAPHS = Path(__file__).resolve().parents[1] / 'graphs'
+SOURCES = Path(__file__).resolve().parents[2]
+GRAPHS = SOURCES / 'delfly_ssl_learner' / 'graphs'
 FAKE_PACKAGES = {
     'delfly_sim_bridge': ['sim_node', 'replay_node', 'record_node'],
     'delfly_ssl_learner': ['histogram_node', 'proximity_node', 'learner_node', 'avoidance_node'],
@@ -39,7 +40,11 @@ def prefix(tmp_path, monkeypatch) -> Path:
         marker = root / 'share' / 'ament_index' / 'resource_index' / 'packages' / package
         marker.parent.mkdir(parents=True, exist_ok=True)
         marker.touch()
-        (root / 'share' / package).mkdir(parents=True)
+        share = root / 'share' / package
+        share.mkdir(parents=True)
+        config = SOURCES / package / 'config'  # installed to share/<package>/config
+        if config.is_dir():
+            shutil.copytree(config, share / 'config')
         for name in executables:
             path = root / 'lib' / package / name
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -135,14 +140,15 @@ def test_a_full_graph_resolves_namespaces_paths_and_substitutions(prefix, tmp_pa
     assert yaml.safe_load(Path(files[0]).read_text()) == {
         '/**': {'ros__parameters': {'use_sim_time': True}}
     }
+    inline = {'use_sim_time': False, 'speed': 0.7, 'nested': {'x': [1, 2]}, 'name': 'x y'}
     assert yaml.safe_load(Path(files[2]).read_text()) == {
-        '/**': {'ros__parameters': {'use_sim_time': False, 'speed': 0.5, 'nested': {'x': [1, 2]}}}
+        '/delfly1/sim': {'ros__parameters': inline}  # --set speed=0.7 beat the inline 0.5
     }
-    overrides = [ros[i + 1] for i, arg in enumerate(ros) if arg == '-p']
-    assert overrides == ['speed:=0.7', f'name:={json.dumps("x y")}']
+    assert '-p' not in ros
     assert ros[-2:] == ['-r', 'cmd_vel:=cmd_vel_safe']
-    replay_argv = build_command(replay, graph, tmp_path / 'out')
-    assert 'topics:=["a", "b"]' in replay_argv
+    build_command(replay, graph, tmp_path / 'out')
+    written = yaml.safe_load((tmp_path / 'out' / 'replay.yaml').read_text())
+    assert written['/delfly1/sub/replay']['ros__parameters']['topics'] == ['a', 'b']
     assert build_command(emulator, graph, tmp_path / 'out') == emulator.command
 
 
@@ -250,6 +256,6 @@ def test_the_project_graphs_are_valid(prefix, name):
     assert source in packages
     if name == 'emulated_flight':
         assert not graph.process('emulator').is_ros_node
-        assert graph.process('bridge').is_ros_node
+        assert graph.process('mavlink_bridge').is_ros_node
     if name == 'replay_learning':
         assert 'bag' in graph.process('replay').parameters

@@ -6,6 +6,7 @@ one test starts real ROS nodes (sim + record) with DDS isolated by domain id.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -272,3 +273,65 @@ def test_a_ros_graph_streams_logs_and_leaves_nothing_behind(tmp_path):
     info = metadata['rosbag2_bagfile_information']
     assert info['message_count'] > 0, info
     assert all(group_gone(pid) for pids in run.pids().values() for pid in pids)
+
+
+PARAM_PROBE = '''#!{python}
+"""Prints the parameters it was given, then exits: a ROS node for precedence tests."""
+import json
+import sys
+
+import rclpy
+
+rclpy.init(args=sys.argv)
+node = rclpy.create_node('unnamed', automatically_declare_parameters_from_overrides=True)
+values = {{name: p.value for name, p in node._parameters.items() if name.startswith('p_')}}
+print('PARAMS ' + json.dumps(values, sort_keys=True), flush=True)
+print('NAME ' + node.get_fully_qualified_name(), flush=True)
+node.destroy_node()
+rclpy.try_shutdown()
+'''
+
+
+@pytest.mark.skipif(pytest.importorskip('rclpy') is None, reason='no rclpy')
+def test_parameter_precedence_in_a_real_node(tmp_path, monkeypatch):
+    """graph use_sim_time < the package config file < inline parameters < --set, even when
+    the config file uses a node-specific key (which plain -p k:=v would lose against)."""
+    root = tmp_path / 'prefix'
+    marker = root / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'probe_pkg'
+    marker.parent.mkdir(parents=True)
+    marker.touch()
+    config = root / 'share' / 'probe_pkg' / 'config' / 'probe.yaml'
+    config.parent.mkdir(parents=True)
+    config.write_text(
+        '/**/probe:\n  ros__parameters: {p_file: file, p_inline: file, p_set: file}\n'
+    )
+    script = root / 'lib' / 'probe_pkg' / 'param_probe'
+    script.parent.mkdir(parents=True)
+    script.write_text(PARAM_PROBE.format(python=sys.executable))
+    script.chmod(0o755)
+    monkeypatch.setenv(
+        'AMENT_PREFIX_PATH', f'{root}{os.pathsep}{os.environ.get("AMENT_PREFIX_PATH", "")}'
+    )
+    graph = write_graph(
+        tmp_path,
+        [
+            {
+                'name': 'probe',
+                'package': 'probe_pkg',
+                'executable': 'param_probe',
+                'namespace': 'inner',
+                'shutdown_on_exit': True,
+                'parameters': [
+                    '$(find-pkg-share probe_pkg)/config/probe.yaml',
+                    {'p_inline': 'inline', 'p_set': 'inline', 'use_sim_time': False},
+                ],
+            }
+        ],
+        namespace='outer',
+        use_sim_time=True,
+    )
+    run = LaunchRun(graph, '--set', 'probe.p_set=set', '--log-dir', str(tmp_path / 'logs'))
+    assert run.finish(30) == 0, run.text
+    assert '[probe] NAME /outer/inner/probe' in run.lines
+    params = json.loads(run.text.split('[probe] PARAMS ', 1)[1].splitlines()[0])
+    assert params == {'p_file': 'file', 'p_inline': 'inline', 'p_set': 'set'}

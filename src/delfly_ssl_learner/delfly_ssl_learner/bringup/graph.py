@@ -85,7 +85,7 @@ class ProcessSpec:
     is_ros_node: bool
     namespace: str = '/'
     parameters: dict[str, Any] = field(default_factory=dict)
-    overrides: dict[str, Any] = field(default_factory=dict)  # --set: passed as -p k:=v
+    overrides: dict[str, Any] = field(default_factory=dict)  # from --set, win over parameters
     params_files: list[Path] = field(default_factory=list)
     remappings: list[tuple[str, str]] = field(default_factory=list)
     ros_arguments: list[str] = field(default_factory=list)

@@ -12,7 +12,6 @@ a process could not be started.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -43,20 +42,29 @@ def default_log_dir() -> Path:
     return Path(base).expanduser() / f'delfly_launch_{stamp}_{os.getpid()}'
 
 
-def _write_params_file(path: Path, parameters: dict) -> Path:
-    """A standard ROS params file; `/**` matches the one node of this process, whatever its
-    namespace, so the file need not repeat the node name or namespace."""
+def _write_params_file(path: Path, node_key: str, parameters: dict) -> Path:
+    """A standard ROS params file: `{node_key: {ros__parameters: parameters}}`."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = yaml.safe_dump({'/**': {'ros__parameters': parameters}}, default_flow_style=False)
+    text = yaml.safe_dump({node_key: {'ros__parameters': parameters}}, default_flow_style=False)
     path.write_text(text, encoding='utf-8')
     return path
+
+
+def node_fqn(spec: ProcessSpec) -> str:
+    """Fully qualified node name of a ROS process: /namespace/name."""
+    return f'{spec.namespace.rstrip("/")}/{spec.name}'
 
 
 def build_command(spec: ProcessSpec, graph: Graph, params_dir: Path) -> list[str]:
     """The full argv of a process; for a ROS node it writes the generated params files.
 
     Parameter precedence (last wins): graph use_sim_time, the node's params files, its
-    inline parameters, then `--set` overrides (as -p k:=v).
+    inline parameters, then `--set` overrides. rcl orders parameters by the position of
+    each node key's first appearance, and `-p k:=v` lands under the `/**` key, which the
+    graph file already placed first: `-p` would lose against a node-specific key such as
+    `/**/learner` in a package config file. So the graph-wide values use `/**` (lowest),
+    and the inline parameters and `--set` overrides go, in that order, into one last file
+    keyed by the node's full name.
     """
     command = list(spec.command)
     if not spec.is_ros_node:
@@ -64,15 +72,14 @@ def build_command(spec: ProcessSpec, graph: Graph, params_dir: Path) -> list[str
     command += ['--ros-args', '-r', f'__node:={spec.name}', '-r', f'__ns:={spec.namespace}']
     if graph.use_sim_time is not None:
         path = params_dir / f'{spec.name}.graph.yaml'
-        _write_params_file(path, {'use_sim_time': graph.use_sim_time})
+        _write_params_file(path, '/**', {'use_sim_time': graph.use_sim_time})
         command += ['--params-file', str(path)]
     for path in spec.params_files:
         command += ['--params-file', str(path)]
-    if spec.parameters:
-        path = _write_params_file(params_dir / f'{spec.name}.yaml', spec.parameters)
+    own = {**spec.parameters, **spec.overrides}
+    if own:
+        path = _write_params_file(params_dir / f'{spec.name}.yaml', node_fqn(spec), own)
         command += ['--params-file', str(path)]
-    for name, value in spec.overrides.items():
-        command += ['-p', f'{name}:={json.dumps(value)}']
     for source, target in spec.remappings:
         command += ['-r', f'{source}:={target}']
     return command + list(spec.ros_arguments)

@@ -45,8 +45,8 @@ def _add_topic_parsers(topic: argparse.ArgumentParser) -> None:
     discovery.add_argument(
         '--spin-time',
         type=_positive,
-        default=1.0,
-        help='seconds to wait for discovery (default 1; there is no daemon)',
+        default=2.0,
+        help='seconds to wait for discovery (default 2; there is no daemon to ask)',
     )
     listing = verbs.add_parser('list', parents=[discovery], help='topics of the graph')
     listing.add_argument('-t', '--show-types', action='store_true', help='print types too')

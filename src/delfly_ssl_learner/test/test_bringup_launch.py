@@ -335,3 +335,22 @@ def test_parameter_precedence_in_a_real_node(tmp_path, monkeypatch):
     assert '[probe] NAME /outer/inner/probe' in run.lines
     params = json.loads(run.text.split('[probe] PARAMS ', 1)[1].splitlines()[0])
     assert params == {'p_file': 'file', 'p_inline': 'inline', 'p_set': 'set'}
+
+
+def test_a_second_ctrl_c_skips_the_grace_period(tmp_path):
+    graph = write_graph(
+        tmp_path,
+        [{'name': 'deaf', 'command': ['bash', '-c', "trap '' INT; echo ready; sleep 60 & wait"]}],
+        grace_period=30.0,
+    )
+    run = LaunchRun(graph, '--log-dir', str(tmp_path / 'logs'))
+    assert run.wait_for(r'^\[deaf\] ready$'), run.text
+    sent = time.monotonic()
+    run.popen.send_signal(signal.SIGINT)
+    assert run.wait_for('SIGINT: stopping the graph')
+    time.sleep(0.3)
+    run.popen.send_signal(signal.SIGINT)
+    assert run.finish() == 0, run.text
+    assert time.monotonic() - sent < 10.0  # far below the 30 s grace period
+    assert "'deaf' still running: SIGTERM" in run.text
+    assert group_gone(run.pids()['deaf'][0])

@@ -16,6 +16,8 @@ from delfly_ssl_learner.bringup import (
     apply_overrides,
     build_command,
     executable_path,
+    find_graph,
+    installed_graphs,
     load_graph,
     package_executables,
     parse_graph,
@@ -259,3 +261,15 @@ def test_the_project_graphs_are_valid(prefix, name):
         assert graph.process('mavlink_bridge').is_ros_node
     if name == 'replay_learning':
         assert 'bag' in graph.process('replay').parameters
+
+
+def test_installed_graphs_are_found_by_name(prefix):
+    folder = prefix / 'share' / 'delfly_ssl_learner' / 'graphs'
+    folder.mkdir()
+    (folder / 'b_graph.yaml').write_text('processes: []\n')
+    (folder / 'a_graph.yaml').write_text('processes: []\n')
+    assert installed_graphs() == ['a_graph', 'b_graph']
+    assert find_graph('a_graph') == folder / 'a_graph.yaml'
+    assert find_graph('b_graph.yaml') == folder / 'b_graph.yaml'
+    with pytest.raises(GraphError, match='no such graph file'):
+        find_graph('c_graph')

@@ -166,6 +166,8 @@ def test_signals_escalate_from_sigint_to_sigterm_to_sigkill(tmp_path):
     assert "'deaf' still running: SIGTERM" in run.text
     assert "'stone' still running: SIGKILL" in run.text
     assert "'deaf' still running: SIGKILL" not in run.text
+    assert "'stone' ended with signal SIGKILL at shutdown" in run.text
+    assert "'polite' ended with" not in run.text  # a clean exit is not worth a line
     assert 1.0 <= elapsed < 8.0  # grace 1 s + SIGTERM wait 2 s, plus start-up slack
     assert all(group_gone(pid) for pids in run.pids().values() for pid in pids)
 

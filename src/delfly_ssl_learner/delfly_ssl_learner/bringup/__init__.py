@@ -16,6 +16,7 @@ from delfly_ssl_learner.bringup.graph import (
     ProcessSpec,
     apply_overrides,
     find_graph,
+    installed_graphs,
     load_graph,
     parse_graph,
 )
@@ -40,6 +41,7 @@ __all__ = [
     'build_command',
     'executable_path',
     'find_graph',
+    'installed_graphs',
     'load_graph',
     'package_executables',
     'package_prefix',

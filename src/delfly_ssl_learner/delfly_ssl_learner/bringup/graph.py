@@ -428,6 +428,15 @@ def find_graph(name: str) -> Path:
     raise GraphError(name, ['no such graph file (nor in share/delfly_ssl_learner/graphs/)'])
 
 
+def installed_graphs() -> list[str]:
+    """Names of the graphs in share/delfly_ssl_learner/graphs/ (what `delfly launch` finds)."""
+    try:
+        folder = package_share('delfly_ssl_learner') / 'graphs'
+    except BringupError:
+        return []
+    return sorted(p.stem for p in folder.glob('*.yaml')) if folder.is_dir() else []
+
+
 def apply_overrides(graph: Graph, assignments: list[str]) -> None:
     """Apply `--set process.param=value` (value parsed as YAML); all or none of them."""
     problems = []

@@ -343,8 +343,13 @@ class Launcher:
             for child in self.children:
                 if child.popen is not None:
                     self._finish_output(child)
-                    if child.last_status is None:
+                    if child.last_status is None:  # it was stopped by us just now
                         child.last_status = child.popen.returncode
+                        if child.last_status not in (0, -signal.SIGINT):
+                            self.say(
+                                f"'{child.spec.name}' ended with "
+                                f'{describe_status(child.last_status)} at shutdown'
+                            )
             return status
         finally:
             for child in self.children:

@@ -25,6 +25,7 @@ from delfly_ssl_learner.bringup import (
     build_command,
     executable_path,
     find_graph,
+    installed_graphs,
     load_graph,
     package_executables,
 )
@@ -91,7 +92,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
     launch = commands.add_parser('launch', help='start a graph of processes from a YAML file')
-    launch.add_argument('graph', help='graph file, or a name in share/delfly_ssl_learner/graphs')
+    launch.add_argument(
+        'graph',
+        nargs='?',
+        help='graph file, or a name in share/delfly_ssl_learner/graphs (omit: list those)',
+    )
     launch.add_argument(
         '--set',
         dest='assignments',
@@ -116,6 +121,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _launch(args: argparse.Namespace) -> int:
+    if not args.graph:
+        names = installed_graphs()
+        print('\n'.join(names) if names else 'no installed graphs (is the workspace sourced?)')
+        return 0 if names else EXIT_USAGE
     try:
         graph = load_graph(find_graph(args.graph))
         apply_overrides(graph, args.assignments)

@@ -124,10 +124,12 @@ def test_message_text_shortens_arrays_and_nests():
     text = format_message(image, max_items=4)
     assert "  frame_id: 'cam: left'" in text.splitlines()
     assert "data: [0, 1, 2, 3, '...'] # 120 items" in text
-    assert "'<sequence type: sequence<uint8>, length: 120>'" in format_message(image, no_arr=True)
+    assert "'<sequence type: uint8, length: 120>'" in format_message(image, no_arr=True)
     cloud = sensor_msgs.PointCloud2(fields=[sensor_msgs.PointField(name='x', count=1)] * 3)
     lines = format_message(cloud, max_items=2).splitlines()
     assert lines.count('- name: x') == 2 and "- '... (1 more, 3 in all)'" in lines
+    odom = pytest.importorskip('nav_msgs.msg').Odometry()
+    assert "covariance: '<sequence type: double, length: 36>'" in format_message(odom, True)
     reading = sensor_msgs.Range(range=math.inf, min_range=float('nan'))
     text = format_message(reading)
     assert 'range: .inf' in text and 'min_range: .nan' in text
@@ -174,7 +176,7 @@ def test_topic_echo_once_and_no_arr(sim_node):
     lines = done.stdout.splitlines()
     assert lines[-1] == '---' and lines.count('---') == 1
     assert {'width: 128', 'height: 96', 'encoding: rgb8', '  frame_id: camera'} <= set(lines)
-    assert "data: '<sequence type: sequence<uint8>, length: 36864>'" in lines
+    assert "data: '<sequence type: uint8, length: 36864>'" in lines
     done = delfly(
         'topic', 'echo', 'clitest/proximity', '--type', 'sensor_msgs/msg/Range', '--count', '2'
     )

@@ -8,6 +8,7 @@ on plain objects too.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -40,6 +41,14 @@ def _scalar(value: Any) -> str:
     return str(value)
 
 
+def _element_type(type_name: str) -> str:
+    """'sequence<uint8>', 'sequence<uint8, 5>', 'double[36]' -> 'uint8', 'uint8', 'double'."""
+    match = re.fullmatch(r'sequence<([^,>]+)(?:, ?\d+)?>|([^\[]+)\[\d*\]', type_name)
+    if match is None:
+        return type_name
+    return match.group(1) or match.group(2)
+
+
 def _field_lines(
     name: str, value: Any, type_name: str, indent: str, no_arr: bool, max_items: int
 ) -> list[str]:
@@ -49,7 +58,8 @@ def _field_lines(
         return [f'{indent}{name}: {_scalar(value)}']
     items = list(value.tolist() if hasattr(value, 'tolist') else value)
     if no_arr:
-        return [f"{indent}{name}: '<sequence type: {type_name}, length: {len(items)}>'"]
+        element = _element_type(type_name)
+        return [f"{indent}{name}: '<sequence type: {element}, length: {len(items)}>'"]
     if items and is_message(items[0]):
         lines = [f'{indent}{name}:']
         for item in items[:max_items]:

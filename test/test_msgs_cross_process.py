@@ -74,7 +74,9 @@ def sample_messages() -> dict[str, list]:
                 ],
             )
         ],
-        'NearCollision': [NearCollision(header=header(12), trigger_distance=0.46875, speed=0.5625)],
+        'NearCollision': [
+            NearCollision(header=header(12), trigger_distance=0.46875, speed=0.5625)
+        ],
         'LearnerStatus': [
             LearnerStatus(
                 header=header(13),

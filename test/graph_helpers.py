@@ -1,0 +1,103 @@
+"""Helpers of the integration tests: run real nodes as separate processes with the project's
+own launcher, and talk to them from this process over real DDS."""
+
+from __future__ import annotations
+
+import io
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from delfly_ssl_learner.bringup.graph import parse_graph
+from delfly_ssl_learner.bringup.launcher import Launcher
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+
+
+class RunningGraph:
+    """A graph (as the YAML layout, in a dict) started in a background launcher thread."""
+
+    def __init__(self, processes: list[dict[str, Any]], log_dir: Path, **graph: Any) -> None:
+        self.spec = parse_graph({'processes': processes, **graph}, log_dir / 'graph.yaml')
+        self.output = io.StringIO()
+        self.launcher = Launcher(self.spec, log_dir=log_dir, output=self.output, colour=False)
+        self.status: int | None = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        self.status = self.launcher.run(install_signal_handlers=False)
+
+    def __enter__(self) -> RunningGraph:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.stop()
+
+    def stop(self, timeout: float = 30.0) -> int | None:
+        """Stop every process (SIGINT, then harder) and wait for the launcher."""
+        self.launcher.request_stop('test finished')
+        self._thread.join(timeout)
+        return self.status
+
+    def pid(self, name: str) -> int:
+        """The current pid of one process of the graph."""
+        for child in self.launcher.children:
+            if child.spec.name == name and child.popen is not None:
+                return child.popen.pid
+        raise KeyError(name)
+
+    def alive(self, name: str) -> bool:
+        for child in self.launcher.children:
+            if child.spec.name == name and child.popen is not None:
+                return child.popen.poll() is None
+        return False
+
+    def log(self) -> str:
+        return self.output.getvalue()
+
+
+class Probe:
+    """A node of the test process, in its own context, to publish, subscribe and call."""
+
+    def __init__(self, name: str = 'integration_probe') -> None:
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def collect(self, message_type: type, topic: str, qos: Any) -> list:
+        """Subscribe; received messages are appended to the returned list."""
+        received: list = []
+        self.node.create_subscription(message_type, topic, received.append, qos)
+        return received
+
+    def spin_until(self, condition: Callable[[], bool], timeout: float = 30.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not condition():
+            self.executor.spin_once(timeout_sec=0.05)
+        return bool(condition())
+
+    def spin_for(self, seconds: float) -> None:
+        self.spin_until(lambda: False, timeout=seconds)
+
+    def call(self, service_type: type, name: str, request: Any, timeout: float = 30.0) -> Any:
+        client = self.node.create_client(service_type, name)
+        assert self.spin_until(client.service_is_ready, timeout), f'{name} never appeared'
+        future = client.call_async(request)
+        assert self.spin_until(future.done, timeout), f'{name} did not answer'
+        return future.result()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def diagnostic_values(array: Any) -> dict[str, dict[str, str]]:
+    """{status name: {key: value}} of a DiagnosticArray."""
+    return {status.name: {kv.key: kv.value for kv in status.values} for status in array.status}

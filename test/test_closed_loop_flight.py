@@ -1,0 +1,59 @@
+"""The main job, short: a closed-loop simulated flight over real DDS, recorded and reported.
+
+Every node runs as its own process (simulator, histogram, proximity, learner, avoidance,
+recorder); the test checks what a user checks: the flight ends by itself, the learner
+trains from near collisions, estimates appear for the frames, and the report is complete.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+from delfly_ssl_learner.experiments.flight_log import FlightLogReader
+
+pytestmark = pytest.mark.integration
+
+
+def test_short_closed_loop_flight_learns_and_reports(tmp_path) -> None:
+    output = tmp_path / 'flight'
+    result = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'delfly_ssl_learner.experiments.closed_loop',
+            '--duration',
+            '40',
+            '--vision-from',
+            '20',
+            '--real-time-factor',
+            '4',
+            '--progress-every',
+            '10',
+            '--output',
+            str(output),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        check=False,
+    )
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert '[fly] t =   20.0 / 40 s sim' in result.stdout  # progress was shown
+    summary = json.loads((output / 'summary.json').read_text())
+    for figure in ('correlation_over_time.png', 'estimates_vs_truth.png', 'trajectory.png'):
+        assert (output / figure).stat().st_size > 10_000
+    assert summary['duration_s'] == pytest.approx(39.9, abs=0.5)
+    assert summary['near_collisions_total'] >= 3
+    assert summary['training_samples'] > 50
+    # Nearly every frame got its estimates (sensor-data QoS may drop a few).
+    assert summary['estimates'] >= 0.95 * summary['images']
+    assert summary['final_correlation'] is not None
+    log = FlightLogReader(output / 'flight').read()
+    first_collision = log.near_collisions[0, 0]
+    later = log.estimates['front'][log.estimates['front'][:, 0] > first_collision + 1.0]
+    assert later.size and all(math.isfinite(value) for value in later[:, 1])
+    assert (output / 'model' / 'model.json').exists()  # the learner autosaved its model

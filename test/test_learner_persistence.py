@@ -1,0 +1,113 @@
+"""The learner as a process: it keeps what it learned across a kill and a restart.
+
+Learner node in its own process (started by the project's launcher, respawned when it
+dies); this test process feeds it histograms and a near collision over DDS, then kills it
+with SIGKILL and checks that the respawned process reports the same training, loaded from
+its autosave; a model saved under a name is loaded into a fresh process by the service.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from delfly_ssl_learner.qos import RELIABLE, STATUS
+from graph_helpers import Probe, RunningGraph
+from std_srvs.srv import Trigger
+
+from delfly_ssl_msgs.msg import LearnerStatus, NearCollision, TextonHistogram, TextonHistogramArray
+from delfly_ssl_msgs.srv import LoadModel, SaveModel
+
+pytestmark = pytest.mark.integration
+
+FRAMES = 30
+
+
+def stamp(seconds: float) -> Time:
+    return Time(sec=int(seconds), nanosec=int(round((seconds % 1) * 1e9)) % 1_000_000_000)
+
+
+def histogram_array(seconds: float, distance: float) -> TextonHistogramArray:
+    share = min(distance / 4.0, 1.0)
+    bins = (1 - share) * np.linspace(1, 2, 8) + share * np.linspace(2, 1, 8)
+    bins = (bins / bins.sum()).tolist()
+    msg = TextonHistogramArray(dictionary_id='integration-test')
+    msg.header.stamp = stamp(seconds)
+    msg.histograms = [TextonHistogram(region='front', num_patches=70, bins=bins)]
+    return msg
+
+
+def learner_graph(tmp_path):
+    return RunningGraph(
+        [
+            {
+                'name': 'learner',
+                'package': 'delfly_ssl_learner',
+                'executable': 'learner_node',
+                'parameters': {
+                    'model_directory': str(tmp_path / 'models'),
+                    'autosave_period': 0.5,
+                    'status_period': 0.2,
+                },
+                'respawn': True,
+                'respawn_delay': 0.5,
+                'respawn_max': 2,
+            }
+        ],
+        tmp_path / 'logs',
+    )
+
+
+def test_a_killed_learner_restarts_from_its_autosave(tmp_path) -> None:
+    probe = Probe()
+    statuses = probe.collect(LearnerStatus, 'learner/status', STATUS)
+    histograms = probe.node.create_publisher(TextonHistogramArray, 'textons/histograms', RELIABLE)
+    near = probe.node.create_publisher(NearCollision, 'near_collision', RELIABLE)
+    try:
+        with learner_graph(tmp_path) as graph:
+            assert probe.spin_until(lambda: histograms.get_subscription_count() > 0)
+            assert probe.spin_until(lambda: near.get_subscription_count() > 0)
+            for index in range(FRAMES):
+                histograms.publish(histogram_array(1.0 + 0.1 * index, 2.1 - 0.055 * index))
+                probe.spin_for(0.01)
+            probe.spin_for(0.5)
+            collision = NearCollision(trigger_distance=0.5, speed=0.55)
+            collision.header.stamp = stamp(3.95)
+            near.publish(collision)
+            assert probe.spin_until(
+                lambda: statuses and statuses[-1].training_samples == FRAMES
+            ), [s.training_samples for s in statuses[-3:]]
+            model = tmp_path / 'models' / 'model.json'
+            assert probe.spin_until(model.exists, timeout=10), 'no autosave'
+            time.sleep(0.2)
+
+            saved = probe.call(SaveModel, 'learner/save', SaveModel.Request(path='named.json'))
+            assert saved.success, saved.message
+            first_pid = graph.pid('learner')
+            os.kill(first_pid, signal.SIGKILL)
+            statuses.clear()
+            assert probe.spin_until(
+                lambda: graph.alive('learner') and graph.pid('learner') != first_pid
+            ), graph.log()
+            # The respawned process loaded the autosave: same samples, same near collisions.
+            assert probe.spin_until(
+                lambda: statuses and statuses[-1].training_samples == FRAMES
+            ), graph.log()
+            assert statuses[-1].near_collisions == 1
+            assert statuses[-1].dictionary_id == 'integration-test'
+
+            reset = probe.call(Trigger, 'learner/reset', Trigger.Request())
+            assert reset.success
+            assert probe.spin_until(lambda: statuses and statuses[-1].training_samples == 0)
+            loaded = probe.call(LoadModel, 'learner/load', LoadModel.Request(path='named.json'))
+            assert loaded.success, loaded.message
+            assert probe.spin_until(lambda: statuses and statuses[-1].training_samples == FRAMES)
+            refused = probe.call(LoadModel, 'learner/load', LoadModel.Request(path='../x.json'))
+            assert not refused.success
+        assert graph.status == 0, graph.log()
+    finally:
+        probe.close()

@@ -356,3 +356,16 @@ def test_a_second_ctrl_c_skips_the_grace_period(tmp_path):
     assert time.monotonic() - sent < 10.0  # far below the 30 s grace period
     assert "'deaf' still running: SIGTERM" in run.text
     assert group_gone(run.pids()['deaf'][0])
+
+
+def test_children_do_not_outlive_a_killed_launcher(tmp_path):
+    graph = write_graph(tmp_path, [{'name': 'polite', 'command': python_command(PYTHON_POLITE)}])
+    run = LaunchRun(graph, '--log-dir', str(tmp_path / 'logs'))
+    assert run.wait_for(r'^\[polite\] ready$'), run.text
+    run.popen.kill()  # no chance to stop anything: the kernel's parent-death signal must
+    run.finish()
+    pid = run.pids()['polite'][0]
+    deadline = time.monotonic() + 5.0
+    while not group_gone(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert group_gone(pid)

@@ -12,12 +12,14 @@ a process could not be started.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -30,6 +32,31 @@ from delfly_ssl_learner.bringup.graph import Graph, ProcessSpec
 COLOURS = ('\033[32m', '\033[36m', '\033[33m', '\033[35m', '\033[34m', '\033[91m', '\033[92m')
 RESET = '\033[0m'
 POLL_INTERVAL = 0.05
+
+
+def _parent_death_signal() -> Callable[[], None] | None:
+    """A preexec function that makes Linux send SIGTERM to a child when the launcher dies
+    (SIGKILL, crash), so no node outlives it unsupervised; None elsewhere.
+
+    prctl is resolved here, in the parent, so the child only makes one foreign call
+    between fork and exec (no imports, no allocation that could meet a held lock).
+    """
+    if not sys.platform.startswith('linux'):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    pr_set_pdeathsig = 1
+    signum = int(signal.SIGTERM)
+
+    def set_parent_death_signal() -> None:
+        prctl(pr_set_pdeathsig, signum, 0, 0, 0)
+
+    return set_parent_death_signal
+
+
+PARENT_DEATH_SIGNAL = _parent_death_signal()
 
 
 def default_log_dir() -> Path:
@@ -187,6 +214,7 @@ class Launcher:
                 env=self._environment(child.spec),
                 cwd=child.spec.cwd,
                 start_new_session=True,
+                preexec_fn=PARENT_DEATH_SIGNAL,  # noqa: PLW1509 (see _parent_death_signal)
             )
         except OSError as exc:
             self.say(f"cannot start '{child.spec.name}': {exc}")

@@ -20,7 +20,12 @@ from sensor_msgs.msg import Image
 from delfly_ssl_msgs.msg import TextonHistogram, TextonHistogramArray
 
 from .core.errors import ConfigurationError, DictionaryError, ImageError
-from .core.histogram import HistogramExtractor, RegionSpec, image_from_buffer
+from .core.histogram import (
+    DEFAULT_BLUR_SIGMA,
+    HistogramExtractor,
+    RegionSpec,
+    image_from_buffer,
+)
 from .core.textons import load_dictionary
 from .node_common import (
     OK,
@@ -30,6 +35,7 @@ from .node_common import (
     ParamSpec,
     RejectionCounter,
     at_least,
+    non_negative,
     one_of,
     positive,
 )
@@ -80,6 +86,13 @@ PARAMS = (
     ParamSpec('grid_rows', 7, 'patch grid rows per region', at_least(1)),
     ParamSpec('sampling', 'grid', 'grid: evenly spread patches; random', one_of('grid', 'random')),
     ParamSpec('seed', 0, 'seed of random patch sampling', at_least(0)),
+    ParamSpec(
+        'blur_sigma',
+        DEFAULT_BLUR_SIGMA,
+        'Gaussian pre-smoothing before texton matching, px (0: none); robustness to sensor '
+        'noise. Learn the dictionary from images smoothed the same way',
+        non_negative,
+    ),
     ParamSpec('diagnostics_period', 1.0, 'diagnostics publish period, s', positive, True),
 )
 
@@ -95,6 +108,7 @@ def make_extractor(values: dict[str, Any]) -> HistogramExtractor:
         grid=(values['grid_columns'], values['grid_rows']),
         sampling=values['sampling'],
         seed=values['seed'],
+        blur_sigma=values['blur_sigma'],
     )
 
 

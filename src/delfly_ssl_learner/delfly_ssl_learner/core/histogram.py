@@ -17,6 +17,7 @@ from .textons import TextonDictionary
 
 SUPPORTED_ENCODINGS = ('rgb8', 'bgr8', 'mono8')
 DEFAULT_GRID = (10, 7)  # columns × rows = 70 patches, as on board
+DEFAULT_BLUR_SIGMA = 0.0  # px; 0: patches are matched on the raw image, as on board
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,37 @@ class RegionHistogram:
     num_patches: int
 
 
+def gaussian_kernel(sigma: float) -> np.ndarray:
+    """Normalised 1-D Gaussian taps over ±ceil(2.5 σ) pixels (at least ±1)."""
+    if not (np.isfinite(sigma) and sigma > 0):
+        raise ConfigurationError(f'blur sigma must be > 0, got {sigma}')
+    radius = max(1, int(np.ceil(2.5 * sigma)))
+    taps = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
+    return (taps / taps.sum()).astype(np.float32)
+
+
+def smooth_image(image: np.ndarray, sigma: float) -> np.ndarray:
+    """Separable Gaussian blur of an (H, W[, C]) uint8 image, edges replicated, uint8 out.
+
+    Sensor noise flips the nearest texton of low-contrast patches from frame to frame;
+    averaging each pixel with its neighbours first makes the assignment follow the texture
+    instead of the noise. Rounded back to uint8 so the matching sees the same value range.
+    """
+    taps = gaussian_kernel(sigma)
+    radius = len(taps) // 2
+    values = np.asarray(image).astype(np.float32)
+    for axis in (0, 1):
+        pad = [(0, 0)] * values.ndim
+        pad[axis] = (radius, radius)
+        padded = np.pad(values, pad, mode='edge')
+        length = values.shape[axis]
+        values = sum(
+            weight * np.take(padded, np.arange(i, i + length), axis=axis)
+            for i, weight in enumerate(taps)
+        )
+    return np.clip(np.rint(values), 0, 255).astype(np.uint8)
+
+
 def image_from_buffer(
     data: bytes | bytearray | memoryview | np.ndarray,
     height: int,
@@ -91,7 +123,9 @@ class HistogramExtractor:
 
     Patch positions are a regular grid (columns × rows) inside each region, or random
     positions drawn anew for every image when sampling='random'. The gather indices for a
-    given image shape and encoding are computed once and cached.
+    given image shape and encoding are computed once and cached. With `blur_sigma` > 0 the
+    image is smoothed by a Gaussian of that many pixels before matching (robustness to
+    sensor noise); the dictionary should then be learned from images smoothed the same way.
     """
 
     def __init__(
@@ -101,6 +135,7 @@ class HistogramExtractor:
         grid: tuple[int, int] = DEFAULT_GRID,
         sampling: str = 'grid',
         seed: int | None = None,
+        blur_sigma: float = DEFAULT_BLUR_SIGMA,
     ) -> None:
         self.dictionary = dictionary
         self.regions = tuple(regions) if regions is not None else default_regions()
@@ -113,7 +148,10 @@ class HistogramExtractor:
             raise ConfigurationError(f'grid must be (columns, rows) >= 1, got {grid}')
         if sampling not in ('grid', 'random'):
             raise ConfigurationError(f"sampling must be 'grid' or 'random', got {sampling!r}")
+        if not (np.isfinite(blur_sigma) and blur_sigma >= 0):
+            raise ConfigurationError(f'blur_sigma must be >= 0 pixels, got {blur_sigma}')
         self.grid = (int(grid[0]), int(grid[1]))
+        self.blur_sigma = float(blur_sigma)
         self.sampling = sampling
         self._rng = np.random.default_rng(seed)
         flat = dictionary.flat().astype(np.float32)
@@ -209,6 +247,8 @@ class HistogramExtractor:
     def compute_bins(self, image: np.ndarray, encoding: str) -> np.ndarray:
         """(num_regions, R) frequencies for an (H, W, 3) rgb8/bgr8 or (H, W) mono8 image."""
         pixels = self._validated(image, encoding)
+        if self.blur_sigma > 0:
+            pixels = smooth_image(pixels, self.blur_sigma)
         height, width = pixels.shape[:2]
         index = self._gather_index(height, width, encoding)
         flat = pixels.reshape(-1) if pixels.flags.c_contiguous else np.ravel(pixels)

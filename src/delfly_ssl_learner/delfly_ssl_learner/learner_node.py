@@ -18,6 +18,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import signal
 import threading
 import time
 from pathlib import Path
@@ -29,6 +30,7 @@ from nav_msgs.msg import Odometry
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Range
 from std_srvs.srv import Trigger
 
@@ -424,16 +426,22 @@ class LearnerNode(Node):
             self.online.heading_changed(stamp)
 
     def _on_odom(self, msg: Odometry) -> None:
+        # Each part is used when it is finite: an autopilot that reports attitude but no
+        # velocity (NaN) still tells heading changes.
         twist = msg.twist.twist
         speed = math.hypot(twist.linear.x, twist.linear.y)
         yaw = yaw_of(msg.pose.pose.orientation)
         stamp = stamp_seconds(msg.header.stamp)
-        if not all(math.isfinite(v) for v in (speed, yaw, twist.angular.z, stamp)):
-            self.rejections.reject('odom', 'non-finite odometry')
+        usable_speed = math.isfinite(speed) and math.isfinite(stamp)
+        usable_yaw = math.isfinite(yaw) and math.isfinite(stamp)
+        if not (usable_speed or usable_yaw):
+            self.rejections.reject('odom', 'neither a finite speed nor a finite yaw')
             return
-        with self._lock:
-            self.online.odometry_speed(stamp, speed)
-        if self._headings.update(yaw, twist.angular.z):
+        if usable_speed:
+            with self._lock:
+                self.online.odometry_speed(stamp, speed)
+        yaw_rate = twist.angular.z if math.isfinite(twist.angular.z) else 0.0
+        if usable_yaw and self._headings.update(yaw, yaw_rate):
             self._heading_changed(stamp)
 
     def _on_cmd_vel(self, msg: Twist) -> None:
@@ -498,9 +506,16 @@ class LearnerNode(Node):
                     self.get_logger().info(f'saved {self.model_path()} at shutdown')
 
 
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 def main(args: list[str] | None = None) -> None:
     """Run the learner node until Ctrl-C or shutdown; save unsaved learning on the way out."""
-    rclpy.init(args=args)
+    # Ctrl-C / SIGINT reaches Python as KeyboardInterrupt while the context is still valid,
+    # so the last save and its log line happen before rclpy shuts down.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, _interrupt)
     node = None
     try:
         node = LearnerNode()

@@ -269,7 +269,8 @@ def test_learner_counts_bad_inputs_and_keeps_working(context, tmp_path) -> None:
         harness.near.publish(bad_collision)
         harness.truth.publish(Range(range=math.nan))
         odom = Odometry()
-        odom.twist.twist.linear.x = math.inf
+        odom.twist.twist.linear.x = math.inf  # no usable speed ...
+        odom.pose.pose.orientation.w = math.nan  # ... and no usable yaw
         harness.odom.publish(odom)
         assert harness.spin_until(lambda: harness.node.rejections.total >= 8)
         counters = online.counters

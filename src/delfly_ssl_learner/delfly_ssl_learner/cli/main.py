@@ -6,6 +6,9 @@
     delfly topic echo TOPIC [--type pkg/msg/Type] [--once] [--count N] [--no-arr]
     delfly topic hz TOPIC [--window N]
     delfly topic info TOPIC [-v]
+    delfly fly [--duration S] [--vision-from S] [--output DIR] ...   (the main job; --help)
+    delfly evaluate BAG [--held-out BAG2] [--model FILE] [--output DIR] ...   (--help)
+    delfly fly-in-process --output DIR [--autopilot] [--set group.name=value] ...
 
 Exit status: 0 fine, 1 the run failed, 2 bad usage or an invalid graph.
 """
@@ -117,7 +120,19 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument('executable', nargs='?', help='omit to list the executables')
     run.add_argument('arguments', nargs=argparse.REMAINDER)
     _add_topic_parsers(commands.add_parser('topic', help='inspect topics (list/echo/hz/info)'))
+    # The experiments keep their own argument parsers: everything after the verb goes there.
+    for verb, text in EXPERIMENTS.items():
+        experiment = commands.add_parser(verb, help=text[1], add_help=False)
+        experiment.add_argument('arguments', nargs=argparse.REMAINDER)
     return parser
+
+
+# verb: (module, help) of the experiment commands
+EXPERIMENTS = {
+    'fly': ('closed_loop', 'closed-loop simulated flight over DDS with a report (the main job)'),
+    'evaluate': ('offline_eval', 'all four learners over a recorded flight, without DDS'),
+    'fly-in-process': ('inprocess_flight', 'the closed loop in one process, for fast tuning'),
+}
 
 
 def _launch(args: argparse.Namespace) -> int:
@@ -164,6 +179,13 @@ def _run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `delfly`; returns the exit status."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in EXPERIMENTS:
+        # Their own parsers take every argument after the verb (--help included).
+        from importlib import import_module
+
+        module = import_module(f'delfly_ssl_learner.experiments.{EXPERIMENTS[argv[0]][0]}')
+        return module.main(argv[1:])
     args = build_parser().parse_args(argv)
     if args.command == 'launch':
         return _launch(args)

@@ -1,0 +1,32 @@
+# Parameters of the textured-room simulator (delfly_sim_bridge sim_node), with their defaults.
+# Use: sim_node --ros-args --params-file sim.yaml   (or `parameters:` of a graph entry)
+# Types are part of the contract: write floats with a decimal point (4.0, not 4).
+/**:
+  ros__parameters:
+    # room and camera (read at start)
+    room_width: 4.0               # m (x); the paper's rooms: 4x4 and 6x6
+    room_depth: 4.0               # m (y)
+    room_height: 2.5              # m
+    image_width: 128              # px, as the DelFly's camera board
+    image_height: 96
+    hfov_deg: 60.0                # horizontal field of view
+    camera_yaw_offset_deg: 15.0   # camera yawed left of the flight direction (paper IV)
+    camera_height: 1.0            # m above the floor
+    texture_north: ''             # '' = default photo; skimage:NAME[#rrggbb], a file, #rrggbb
+                                  # (also texture_south, _east, _west, _floor, _ceiling)
+    # flight
+    speed: 0.55                   # m/s, autopilot forward speed
+    frame_rate: 10.0              # frames per sim second
+    proximity_max_range: 0.6      # m, IR sensor (+inf beyond, REP-117)
+    autopilot_trigger_range: 0.5  # m, the autopilot turns at this proximity reading
+    cmd_vel_timeout: 0.5          # sim s without cmd_vel before the autopilot flies again
+    seed: 1
+    # the real flights' disturbances (all 0 = off)
+    altitude_std: 0.0             # m
+    heading_noise_std: 0.0        # rad/sqrt(s)
+    vibration_std_deg: 0.0        # per-frame camera jitter
+    image_noise_std: 0.0          # grey levels
+    # time
+    real_time_factor: 1.0         # sim speed vs wall clock; <= 0: as fast as possible
+    max_sim_time: 0.0             # s; end the flight (and the node) here; 0: never
+    publish_clock: true

@@ -10,12 +10,11 @@ messages and times (node clock, seconds) and owns parameters. Inputs act when th
 
 from __future__ import annotations
 
+import sys
 from dataclasses import fields
 from typing import Any
 
-import rclpy
 from geometry_msgs.msg import Twist
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from delfly_ssl_msgs.msg import DistanceEstimateArray, NearCollision
@@ -40,6 +39,7 @@ from .node_common import (
     non_negative,
     one_of,
     positive,
+    run_node,
 )
 from .qos import RELIABLE
 
@@ -251,18 +251,8 @@ class AvoidanceNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    """Entry point: `ros2 run delfly_ssl_learner avoidance_node`."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = AvoidanceNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Run the avoidance node until Ctrl-C or shutdown."""
+    sys.exit(run_node(AvoidanceNode, args))
 
 
 if __name__ == '__main__':

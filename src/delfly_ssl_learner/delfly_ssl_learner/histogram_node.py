@@ -9,11 +9,10 @@ an empty buffer are counted and logged (throttled) and dropped; the node keeps r
 from __future__ import annotations
 
 import os
+import sys
 from typing import Any
 
-import rclpy
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 
@@ -38,6 +37,7 @@ from .node_common import (
     non_negative,
     one_of,
     positive,
+    run_node,
 )
 from .qos import RELIABLE, SENSOR_DATA
 
@@ -198,17 +198,7 @@ def _reason(exc: ImageError) -> str:
 
 def main(args: list[str] | None = None) -> None:
     """Run the histogram node until Ctrl-C or shutdown."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = HistogramNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    sys.exit(run_node(HistogramNode, args))
 
 
 if __name__ == '__main__':

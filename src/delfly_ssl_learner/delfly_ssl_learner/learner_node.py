@@ -18,7 +18,7 @@ from __future__ import annotations
 import copy
 import math
 import os
-import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -28,9 +28,7 @@ import rclpy
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Range
 from std_srvs.srv import Trigger
 
@@ -59,6 +57,7 @@ from .node_common import (
     non_negative,
     one_of,
     positive,
+    run_node,
 )
 from .qos import RELIABLE, SENSOR_DATA, STATUS
 
@@ -506,29 +505,9 @@ class LearnerNode(Node):
                     self.get_logger().info(f'saved {self.model_path()} at shutdown')
 
 
-def _interrupt(signum: int, _frame: object) -> None:
-    raise KeyboardInterrupt(signal.Signals(signum).name)
-
-
 def main(args: list[str] | None = None) -> None:
-    """Run the learner node until Ctrl-C or shutdown; save unsaved learning on the way out."""
-    # Ctrl-C / SIGINT reaches Python as KeyboardInterrupt while the context is still valid,
-    # so the last save and its log line happen before rclpy shuts down.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, _interrupt)
-    node = None
-    try:
-        node = LearnerNode()
-        executor = MultiThreadedExecutor(num_threads=2)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.shutdown_save()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Run the learner node until Ctrl-C or shutdown."""
+    sys.exit(run_node(LearnerNode, args, threads=2, before_shutdown=LearnerNode.shutdown_save))
 
 
 if __name__ == '__main__':

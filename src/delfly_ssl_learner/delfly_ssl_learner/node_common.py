@@ -12,15 +12,24 @@
 from __future__ import annotations
 
 import math
+import signal
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.executors import (
+    ExternalShutdownException,
+    MultiThreadedExecutor,
+    SingleThreadedExecutor,
+)
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
+from .core.errors import ConfigurationError
 from .qos import DIAGNOSTICS
 
 Validator = Callable[[Any], 'str | None']  # returns an error text, or None when valid
@@ -243,3 +252,45 @@ class DiagnosticsReporter:
 OK = int.from_bytes(DiagnosticStatus.OK, 'little')
 WARN = int.from_bytes(DiagnosticStatus.WARN, 'little')
 ERROR = int.from_bytes(DiagnosticStatus.ERROR, 'little')
+
+
+# -- process entry point --------------------------------------------------------------------------
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def run_node(
+    factory: Callable[[], Node],
+    args: list[str] | None = None,
+    threads: int = 1,
+    before_shutdown: Callable[[Any], None] | None = None,
+) -> int:
+    """The `main()` of every node: init, spin until Ctrl-C/SIGTERM/shutdown, clean up.
+
+    SIGINT and SIGTERM reach Python as KeyboardInterrupt while the context is still valid,
+    so `before_shutdown` (e.g. the learner's last save) can still log. A node whose
+    parameters are refused at start logs why and the process exits with status 1.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, _interrupt)
+    node = None
+    status = 0
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor() if threads == 1 else MultiThreadedExecutor(threads)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ParameterValidationError, ConfigurationError) as exc:
+        rclpy.logging.get_logger('delfly_ssl_learner').error(f'cannot start: {exc}')
+        status = 1
+    finally:
+        if node is not None:
+            if before_shutdown is not None:
+                before_shutdown(node)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status

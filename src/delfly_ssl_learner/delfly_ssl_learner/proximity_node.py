@@ -12,12 +12,11 @@ min_range == max_range, that is the sensor's range), the best d_trigger for labe
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import fields
 from typing import Any
 
-import rclpy
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import Range
@@ -37,6 +36,7 @@ from .node_common import (
     non_negative,
     one_of,
     positive,
+    run_node,
 )
 from .qos import RELIABLE, SENSOR_DATA
 
@@ -220,18 +220,8 @@ class ProximityNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    """Entry point: `ros2 run delfly_ssl_learner proximity_node`."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ProximityNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Run the proximity node until Ctrl-C or shutdown."""
+    sys.exit(run_node(ProximityNode, args))
 
 
 if __name__ == '__main__':

@@ -1,0 +1,40 @@
+"""The nodes' process entry point (node_common.run_node): refused start parameters end the
+process with status 1 and a reason; SIGTERM and SIGINT end it cleanly with status 0."""
+
+import signal
+import subprocess
+import time
+
+import pytest
+from delfly_ssl_learner.bringup.packages import executable_path
+
+
+def start(executable: str, *ros_args: str) -> subprocess.Popen:
+    path = executable_path('delfly_ssl_learner', executable)
+    return subprocess.Popen(
+        [str(path), '--ros-args', *ros_args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def test_a_refused_start_parameter_ends_the_process_with_a_reason(tmp_path) -> None:
+    node = start('learner_node', '-p', 'learner:=bogus', '-p', f'model_directory:={tmp_path}')
+    out, _ = node.communicate(timeout=30)
+    assert node.returncode == 1, out
+    assert 'cannot start' in out and 'bogus' in out
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_ends_the_node_cleanly(signum) -> None:
+    node = start('proximity_node')
+    try:
+        time.sleep(2.0)  # let it come up
+        assert node.poll() is None
+        node.send_signal(signum)
+        out, _ = node.communicate(timeout=15)
+    finally:
+        node.kill()
+    assert node.returncode == 0, out
+    assert 'Traceback' not in out

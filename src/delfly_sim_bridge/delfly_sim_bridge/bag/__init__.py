@@ -1,6 +1,6 @@
 """rosbag2 MCAP reading, writing and replay planning (no rclpy)."""
 
-from delfly_sim_bridge.bag.reader import BagMessage, BagReader, BagReadError
+from delfly_sim_bridge.bag.reader import BagDamage, BagMessage, BagReader, BagReadError
 from delfly_sim_bridge.bag.replay import (
     PlaybackEvent,
     ReplayConfigError,
@@ -11,6 +11,7 @@ from delfly_sim_bridge.bag.typestore import make_typestore
 from delfly_sim_bridge.bag.writer import BagWriteError, BagWriter
 
 __all__ = [
+    'BagDamage',
     'BagMessage',
     'BagReadError',
     'BagReader',

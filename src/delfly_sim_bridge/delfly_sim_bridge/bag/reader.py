@@ -31,6 +31,17 @@ class BagReadError(RuntimeError):
 
 
 @dataclass(frozen=True)
+class BagDamage:
+    """Where a file stops being readable: bytes [0, offset) held complete records."""
+
+    file: Path
+    offset: int  # end of the last complete record read (chunk granularity)
+    size: int  # file size on disk; size - offset bytes were lost
+    error: str  # what the stream reader raised at the damage
+    last_log_time_ns: int | None  # stamp of the last message read before the damage
+
+
+@dataclass(frozen=True)
 class BagMessage:
     """One recorded message: CDR bytes as they were on the wire."""
 
@@ -75,6 +86,9 @@ class BagReader:
         self.end_ns: int | None = None
         self.truncated = False
         self.warnings: list[str] = []
+        self.damage: list[BagDamage] = []
+        # typename -> (schema encoding, schema data): lets a copy keep the recorded schemas
+        self.schemas: dict[str, tuple[str, bytes]] = {}
         for message in self._iterate(collect=True):
             self.counts[message.topic] = self.counts.get(message.topic, 0) + 1
             stamp = message.log_time_ns
@@ -90,10 +104,17 @@ class BagReader:
             except OSError as exc:
                 raise BagReadError(f'cannot open {file}: {exc}') from exc
             with stream:
+                good_offset = 0
+                last_stamp = None
                 try:
                     for record in StreamReader(stream).records:
+                        good_offset = stream.tell()
                         if isinstance(record, Schema):
                             schemas[record.id] = record.name
+                            if collect:
+                                self.schemas.setdefault(
+                                    record.name, (record.encoding, bytes(record.data))
+                                )
                         elif isinstance(record, Channel):
                             typename = schemas.get(record.schema_id, '')
                             channels[record.id] = (record.topic, typename)
@@ -101,10 +122,21 @@ class BagReader:
                                 self.topics.setdefault(record.topic, typename)
                         elif isinstance(record, Message) and record.channel_id in channels:
                             topic, typename = channels[record.channel_id]
+                            last_stamp = record.log_time
                             yield BagMessage(topic, typename, record.log_time, bytes(record.data))
                 except DAMAGE_ERRORS as exc:
                     if collect:
                         self.truncated = True
+                        self.damage.append(
+                            BagDamage(
+                                file,
+                                good_offset,
+                                file.stat().st_size,
+                                f'{type(exc).__name__}: '
+                                f'{exc or "the file ends before its summary and footer"}',
+                                last_stamp,
+                            )
+                        )
                         self.warnings.append(
                             f'{file.name}: damaged or truncated after the last complete '
                             f'record ({type(exc).__name__}: {exc}); read up to the damage'

@@ -74,8 +74,14 @@ class BagWriter:
         """Topic name to message type (ROS 2 form 'pkg/msg/Name')."""
         return dict(self._types)
 
-    def add_topic(self, topic: str, typename: str) -> None:
-        """Declare a topic; the schema comes from the typestore (custom types included)."""
+    def add_topic(
+        self, topic: str, typename: str, schema: tuple[str, bytes] | None = None
+    ) -> None:
+        """Declare a topic; the schema comes from the typestore (custom types included).
+
+        `schema` (encoding, data) keeps a schema copied from another bag byte for byte
+        (the repair tool); the type must still be known to the typestore for its hash.
+        """
         if self._closed:
             raise BagWriteError('bag is closed')
         if topic in self._types:
@@ -84,11 +90,16 @@ class BagWriter:
             return
         if typename not in self._schemas:
             try:
-                msgdef, _ = self.typestore.generate_msgdef(typename, ros_version=2)
+                if typename not in self.typestore.types:
+                    raise KeyError(typename)
+                if schema is None:
+                    msgdef, _ = self.typestore.generate_msgdef(typename, ros_version=2)
+                    schema = ('ros2msg', msgdef.encode())
             except (KeyError, ValueError) as exc:
                 raise BagWriteError(f'unknown message type {typename!r}') from exc
+            encoding, data = schema
             self._schemas[typename] = self._writer.register_schema(
-                name=typename, encoding='ros2msg', data=msgdef.encode()
+                name=typename, encoding=encoding, data=bytes(data)
             )
         self._channels[topic] = self._writer.register_channel(
             topic=topic, message_encoding='cdr', schema_id=self._schemas[typename]

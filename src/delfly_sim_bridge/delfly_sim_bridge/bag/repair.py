@@ -1,0 +1,147 @@
+"""Repair a damaged recording into a complete rosbag2 MCAP directory.
+
+A recorder killed with SIGKILL (or a partial copy) leaves an MCAP file without its
+summary and end magic: `BagReader` streams it up to the damage, but rosbags and the mcap
+library's summary-based reader refuse it. This tool copies every readable message (same
+topics, types, recorded schemas byte for byte, log times) into a new bag written by
+`BagWriter`, which then has a summary and final metadata.yaml:
+
+    python -m delfly_sim_bridge.bag.repair DAMAGED_BAG OUTPUT_BAG
+
+Exit status 0 when the output is complete (also when the input was not damaged), 1 when
+the input cannot be read at all or the output cannot be written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+from rosbags.typesys import get_types_from_msg
+from rosbags.typesys.store import Typestore
+
+from delfly_sim_bridge.bag.reader import BagDamage, BagReader, BagReadError
+from delfly_sim_bridge.bag.typestore import make_typestore
+from delfly_sim_bridge.bag.writer import BagWriteError, BagWriter
+
+PROGRESS_EVERY = 5000
+
+
+class BagRepairError(RuntimeError):
+    """The damaged bag cannot be read at all, or the repaired bag cannot be written."""
+
+
+@dataclass
+class RepairReport:
+    """What was copied and where the input was damaged."""
+
+    output: Path
+    counts: dict[str, int] = field(default_factory=dict)  # topic -> messages recovered
+    types: dict[str, str] = field(default_factory=dict)  # topic -> message type
+    damage: list[BagDamage] = field(default_factory=list)
+    start_ns: int | None = None
+    end_ns: int | None = None
+
+    @property
+    def total(self) -> int:
+        """Messages recovered over all topics."""
+        return sum(self.counts.values())
+
+    def summary(self) -> str:
+        """Human-readable lines: per-topic counts, time range, where the damage was."""
+        lines = [f'repaired bag: {self.output} ({self.total} messages)']
+        for topic in sorted(self.counts):
+            lines.append(f'  {topic} [{self.types[topic]}]: {self.counts[topic]} messages')
+        if self.start_ns is not None and self.end_ns is not None:
+            span = (self.end_ns - self.start_ns) / 1e9
+            lines.append(f'  log time {self.start_ns} .. {self.end_ns} ns ({span:.3f} s)')
+        if not self.damage:
+            lines.append('  input was not damaged: copied as is')
+        for item in self.damage:
+            lost = item.size - item.offset
+            last = 'none' if item.last_log_time_ns is None else f'{item.last_log_time_ns} ns'
+            lines.append(
+                f'  damage in {item.file.name}: readable up to byte {item.offset} of '
+                f'{item.size} ({lost} bytes lost after it); last message read at {last}; '
+                f'{item.error}'
+            )
+        return '\n'.join(lines)
+
+
+def _register_recorded_types(store: Typestore, schemas: dict[str, tuple[str, bytes]]) -> None:
+    """Types the local typestore lacks are taken from the bag's own ros2msg schemas."""
+    for typename, (encoding, data) in schemas.items():
+        if typename in store.types or encoding != 'ros2msg':
+            continue
+        try:
+            store.register(get_types_from_msg(data.decode(), typename))
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise BagRepairError(f'cannot use the recorded schema of {typename}: {exc}') from exc
+
+
+def repair(
+    damaged: str | os.PathLike,
+    output: str | os.PathLike,
+    compression: str = 'zstd',
+    progress: TextIO | None = None,
+) -> RepairReport:
+    """Copy the readable prefix of `damaged` into the new complete bag `output`."""
+    try:
+        reader = BagReader(damaged)
+    except BagReadError as exc:
+        raise BagRepairError(f'cannot read {damaged}: {exc}') from exc
+    store = make_typestore()
+    _register_recorded_types(store, reader.schemas)
+    report = RepairReport(Path(output), damage=list(reader.damage))
+    expected = sum(reader.counts.values())
+    try:
+        with BagWriter(output, store, compression=compression) as writer:
+            for topic, typename in reader.topics.items():
+                writer.add_topic(topic, typename, reader.schemas.get(typename))
+                report.types[topic] = typename
+                report.counts[topic] = 0
+            for message in reader.messages():
+                writer.write(message.topic, message.log_time_ns, message.data)
+                report.counts[message.topic] += 1
+                stamp = message.log_time_ns
+                report.start_ns = stamp if report.start_ns is None else min(report.start_ns, stamp)
+                report.end_ns = stamp if report.end_ns is None else max(report.end_ns, stamp)
+                if progress is not None and report.total % PROGRESS_EVERY == 0:
+                    print(f'  {report.total}/{expected} messages copied', file=progress)
+    except BagWriteError as exc:
+        raise BagRepairError(f'cannot write {output}: {exc}') from exc
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: repair, print progress to stderr and the summary to stdout."""
+    parser = argparse.ArgumentParser(
+        prog='python -m delfly_sim_bridge.bag.repair',
+        description='Copy the readable part of a damaged (e.g. SIGKILLed) rosbag2 MCAP '
+        'recording into a new, complete bag that rosbags, ros2 bag and Foxglove read.',
+    )
+    parser.add_argument('damaged', help='damaged bag directory or bare .mcap file')
+    parser.add_argument('output', help='new bag directory to write (must not exist)')
+    parser.add_argument(
+        '--compression', choices=('zstd', 'lz4', 'none'), default='zstd', help='chunks'
+    )
+    parser.add_argument('--quiet', action='store_true', help='no progress lines')
+    args = parser.parse_args(argv)
+    progress = None if args.quiet else sys.stderr
+    if progress is not None:
+        print(f'reading {args.damaged} ...', file=progress)
+    try:
+        report = repair(args.damaged, args.output, args.compression, progress)
+    except BagRepairError as exc:
+        print(f'repair failed: {exc}', file=sys.stderr)
+        return 1
+    print(report.summary())
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

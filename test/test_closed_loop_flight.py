@@ -46,13 +46,16 @@ def test_short_closed_loop_flight_learns_and_reports(tmp_path) -> None:
     summary = json.loads((output / 'summary.json').read_text())
     for figure in ('correlation_over_time.png', 'estimates_vs_truth.png', 'trajectory.png'):
         assert (output / figure).stat().st_size > 10_000
-    assert summary['duration_s'] == pytest.approx(39.9, abs=0.5)
+    log = FlightLogReader(output / 'flight').read()
+    # The flight ran to its end (the simulator stops itself at 40 s) and the recorder, which
+    # subscribes as topics appear, caught it from its first seconds.
+    assert log.ground_truth[-1, 0] == pytest.approx(40.0, abs=0.15)
+    assert log.ground_truth[0, 0] < 5.0
     assert summary['near_collisions_total'] >= 3
     assert summary['training_samples'] > 50
     # Nearly every frame got its estimates (sensor-data QoS may drop a few).
     assert summary['estimates'] >= 0.95 * summary['images']
     assert summary['final_correlation'] is not None
-    log = FlightLogReader(output / 'flight').read()
     first_collision = log.near_collisions[0, 0]
     later = log.estimates['front'][log.estimates['front'][:, 0] > first_collision + 1.0]
     assert later.size and all(math.isfinite(value) for value in later[:, 1])

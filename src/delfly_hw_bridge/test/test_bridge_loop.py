@@ -59,6 +59,12 @@ def test_full_emulated_loop_flies(context):
     executor.add_node(bridge)
     executor.add_node(probe)
     try:
+        # The measured window starts once commands flow (link set-up time varies with load).
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline and emulator.stats.commands_received < 3:
+            executor.spin_once(timeout_sec=0.05)
+        start = emulator.stats
+        start_steps, start_autopilot = start.steps, start.autopilot_steps
         deadline = time.monotonic() + 4.0
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
@@ -75,7 +81,9 @@ def test_full_emulated_loop_flies(context):
     assert (image.width, image.height, image.encoding, image.step) == (128, 96, 'rgb8', 384)
     assert stats.commands_received >= 10
     # Flown by our commands, not by the on-board autopilot, for most of the run.
-    assert stats.autopilot_steps < stats.steps / 2
+    steps = stats.steps - start_steps
+    assert steps >= 20
+    assert stats.autopilot_steps - start_autopilot < steps / 2
     # odom (ENU) agrees with the simulator's pose.
     last = stats.last_frame
     position = seen['odom'][-1].pose.pose.position

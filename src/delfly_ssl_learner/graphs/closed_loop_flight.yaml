@@ -5,15 +5,6 @@
 description: simulator + learning graph + avoidance + recorder; ends with the simulated flight
 use_sim_time: true
 processes:
-  - name: sim
-    package: delfly_sim_bridge
-    executable: sim_node
-    parameters:
-      use_sim_time: false         # the simulator is the clock
-      real_time_factor: 4.0
-      max_sim_time: 600.0
-      seed: 1
-    shutdown_on_exit: true        # the flight is over: stop the graph
   - name: histogram
     package: delfly_ssl_learner
     executable: histogram_node
@@ -44,3 +35,13 @@ processes:
       output: flight              # overridden by tools/fly
       topics: [camera/image_raw, proximity, odom, ground_truth/range, ground_truth/odom,
                textons/histograms, near_collision, distance/estimates, learner/status, cmd_vel]
+  # The simulator starts last, so the learning nodes and the recorder are already listening.
+  - name: sim
+    package: delfly_sim_bridge
+    executable: sim_node
+    parameters:
+      use_sim_time: false         # the simulator is the clock
+      real_time_factor: 4.0
+      max_sim_time: 600.0
+      seed: 1
+    shutdown_on_exit: true        # the flight is over: stop the graph

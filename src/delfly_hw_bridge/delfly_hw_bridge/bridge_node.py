@@ -11,6 +11,7 @@ import threading
 import time
 
 import rclpy
+from delfly_ssl_learner.qos import RELIABLE, SENSOR_DATA
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
@@ -43,7 +44,6 @@ from .mavlink.mapping import (
 )
 from .mavlink.signing import SigningKeyError, key_is_private, load_signing_key
 from .mavlink.supervision import LinkEvent, LinkState
-from .qos import RELIABLE, SENSOR_DATA
 
 _LIMIT_PARAMS = {
     'min_linear_x': (0.0, 'lowest forward speed commanded, m/s (the DelFly cannot reverse)'),

@@ -27,8 +27,8 @@ from delfly_hw_bridge.emulator import (  # noqa: E402
 from delfly_hw_bridge.mavlink.dialect import mavlink2  # noqa: E402
 from delfly_hw_bridge.mavlink.link import LinkConfig, MavlinkLink  # noqa: E402
 from delfly_hw_bridge.mavlink.signing import SigningKeyError  # noqa: E402
-from delfly_hw_bridge.qos import RELIABLE, SENSOR_DATA  # noqa: E402
 from delfly_ssl_learner.core.textons import learn_dictionary, save_dictionary  # noqa: E402
+from delfly_ssl_learner.qos import RELIABLE, SENSOR_DATA  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402

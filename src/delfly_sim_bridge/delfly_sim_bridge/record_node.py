@@ -7,12 +7,11 @@ Chunks are flushed as they complete, so a SIGKILLed recording stays readable.
 
 from __future__ import annotations
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from delfly_sim_bridge.bag import BagWriteError, BagWriter, make_typestore
+from delfly_sim_bridge.process import run_node
 from delfly_sim_bridge.qos import SENSOR_QOS, qos_for_topic
 from delfly_sim_bridge.replay_node import MessageTypeError, message_class
 
@@ -76,17 +75,6 @@ class RecordNode(Node):
         self.writer.close()
 
 
-def main(args: list[str] | None = None) -> None:
-    """Record until interrupted; the bag is closed cleanly on Ctrl-C."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RecordNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args: list[str] | None = None) -> int:
+    """Record until SIGINT/SIGTERM; the bag is closed (summary, metadata) before exit."""
+    return run_node(RecordNode, args, before_exit=RecordNode.close, start_errors=(BagWriteError,))

@@ -11,9 +11,7 @@ from __future__ import annotations
 import importlib
 import time
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
@@ -24,6 +22,7 @@ from delfly_sim_bridge.bag import (
     parse_remaps,
     playback_events,
 )
+from delfly_sim_bridge.process import run_node
 from delfly_sim_bridge.qos import CLOCK_QOS, qos_for_topic
 
 TICK_S = 0.002
@@ -120,17 +119,8 @@ class ReplayNode(Node):
             self.get_logger().info(f'replay finished: {self.published} messages published')
 
 
-def main(args: list[str] | None = None) -> None:
-    """Run the replay node until the bag ends (or forever with loop)."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ReplayNode()
-        while rclpy.ok() and node.pending is not None:
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args: list[str] | None = None) -> int:
+    """Replay until the bag ends (never with loop) or SIGINT/SIGTERM."""
+    return run_node(
+        ReplayNode, args, done=lambda node: node.pending is None, start_errors=(ReplayConfigError,)
+    )

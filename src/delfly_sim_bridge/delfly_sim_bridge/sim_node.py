@@ -9,17 +9,16 @@ from __future__ import annotations
 
 import math
 
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Range
 
+from delfly_sim_bridge.process import run_node
 from delfly_sim_bridge.qos import CLOCK_QOS, RELIABLE_QOS, SENSOR_QOS
 from delfly_sim_bridge.sim import SimConfig, SimConfigError, SimFrame, Simulator
 from delfly_sim_bridge.sim.config import SURFACES
@@ -249,17 +248,6 @@ class SimNode(Node):
         self.pub_diag.publish(msg)
 
 
-def main(args: list[str] | None = None) -> None:
-    """Run the simulator node until interrupted."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimNode()
-        while rclpy.ok() and not node.finished:
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args: list[str] | None = None) -> int:
+    """Fly until max_sim_time (if set) or SIGINT/SIGTERM."""
+    return run_node(SimNode, args, done=lambda node: node.finished, start_errors=(SimConfigError,))

@@ -15,7 +15,8 @@
     correlation_window: 60.0      # s, running correlation vs ground_truth/range
     correlation_region: front
     heading_change_yaw: 0.2       # rad away from the straight segment = heading change
-    heading_change_rate: 0.3      # rad/s (odom or cmd_vel) = heading change
+    heading_change_rate: 0.6      # rad/s (odom or cmd_vel) = heading change; above the
+                                  # yaw-rate noise of straight flight (docs/results.md)
     model_directory: ~/.local/share/delfly_ssl/models   # service paths are confined here
     model_file: model.json
     autoload: true

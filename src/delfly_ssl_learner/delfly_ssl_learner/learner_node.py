@@ -89,7 +89,7 @@ PARAMS = (
     ),
     ParamSpec(
         'heading_change_rate',
-        0.3,
+        0.6,
         'yaw rate (rad/s, odom or cmd_vel) that counts as a heading change',
         positive,
     ),

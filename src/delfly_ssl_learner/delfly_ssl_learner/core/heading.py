@@ -4,6 +4,12 @@ Retrograde labels assume a straight flight since the last heading change. A head
 is a yaw rate at or above `rate_threshold` (a commanded turn), or a yaw that has drifted
 `yaw_threshold` away from the yaw the current straight segment started with (an instant
 turn between two samples, or slow drift that accumulated).
+
+The rate threshold sits well above the yaw-rate noise of straight flight and well below the
+slowest commanded turn (the vision turn, 1 rad/s): with the real-flight heading disturbance
+of the simulator (a 0.05 rad/√s random walk, 0.16 rad/s of yaw-rate noise per 10 Hz frame) a
+0.3 rad/s threshold ended a "straight" segment every ~2 s, so only the last second or two of
+each approach got labels; at 0.6 rad/s (3.8 σ) that happens about once in 10 minutes.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ class HeadingChangeDetector:
     """Feed (yaw, yaw rate) samples; `update` says whether the heading changed."""
 
     yaw_threshold: float = 0.2  # rad
-    rate_threshold: float = 0.3  # rad/s
+    rate_threshold: float = 0.6  # rad/s
 
     def __post_init__(self) -> None:
         for name in ('yaw_threshold', 'rate_threshold'):

@@ -1,1 +1,15 @@
-"""delfly_sim_bridge: textured-room simulator, MCAP replay and recording for delfly-ssl."""
+"""delfly_sim_bridge: textured-room simulator, MCAP replay and recording for delfly-ssl.
+
+Executables (lib/delfly_sim_bridge): `sim_node`, `replay_node`, `record_node` (all end
+with status 0 on SIGINT/SIGTERM; record_node closes its bag first, see `process.run_node`)
+and `make_sample_bag`.
+
+Repairing a killed recording: a recorder that died without closing its bag (SIGKILL,
+power loss) leaves an MCAP file without summary; replay_node and `bag.BagReader` read it up
+to the damage, but rosbags, `ros2 bag` and Foxglove need a complete file. Make one with
+
+    python -m delfly_sim_bridge.bag.repair DAMAGED_BAG OUTPUT_BAG
+
+which copies every readable message (topics, types, recorded schemas, log times) into a new
+bag and prints the messages recovered per topic and where the damage was.
+"""

@@ -64,10 +64,14 @@ class RepairReport:
         for item in self.damage:
             lost = item.size - item.offset
             last = 'none' if item.last_log_time_ns is None else f'{item.last_log_time_ns} ns'
+            where = (
+                f'{lost} damaged bytes after it'
+                if lost
+                else 'the file ends there: the chunk being filled was never written'
+            )
             lines.append(
                 f'  damage in {item.file.name}: readable up to byte {item.offset} of '
-                f'{item.size} ({lost} bytes lost after it); last message read at {last}; '
-                f'{item.error}'
+                f'{item.size} ({where}); last message read at {last}; {item.error}'
             )
         return '\n'.join(lines)
 

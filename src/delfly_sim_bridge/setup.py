@@ -28,6 +28,7 @@ setup(
             'replay_node = delfly_sim_bridge.replay_node:main',
             'record_node = delfly_sim_bridge.record_node:main',
             'make_sample_bag = delfly_sim_bridge.bag.sample:main',
+            'repair_bag = delfly_sim_bridge.bag.repair:main',
         ],
     },
 )

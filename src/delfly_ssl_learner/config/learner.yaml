@@ -11,7 +11,7 @@
     default_speed: 0.55           # m/s, labelling speed when odometry is stale
     speed_source: odom            # odom: integrate odometry speeds | constant
     max_label_distance: 5.0       # m, labels beyond are dropped
-    filter_time_constant: 1.0     # s, low-pass filter of estimates
+    filter_time_constant: 0.3     # s, low-pass filter of estimates (lag v*tau: docs/results.md)
     correlation_window: 60.0      # s, running correlation vs ground_truth/range
     correlation_region: front
     heading_change_yaw: 0.2       # rad away from the straight segment = heading change

@@ -78,7 +78,13 @@ PARAMS = (
         True,
     ),
     ParamSpec('max_label_distance', 5.0, 'labels beyond this are dropped, m', positive, True),
-    ParamSpec('filter_time_constant', 1.0, 'low-pass filter of estimates, s', non_negative, True),
+    ParamSpec(
+        'filter_time_constant',
+        0.3,
+        'low-pass filter of estimates, s (its lag costs the avoidance controller v * tau)',
+        non_negative,
+        True,
+    ),
     ParamSpec('correlation_window', 60.0, 'running correlation window, s', positive, True),
     ParamSpec('correlation_region', 'front', 'region compared with ground truth', None, True),
     ParamSpec(

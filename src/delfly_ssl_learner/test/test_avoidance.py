@@ -27,8 +27,15 @@ def estimates(front: float = NAN, left: float = NAN, raw_front: float | None = N
     }
 
 
+# The logic tests use the paper's flight thresholds (1.2 m front, 1.5 m left), not the
+# measured defaults, so their numbers read against the paper.
+PAPER_THRESHOLDS = {'front_threshold': 1.2, 'left_threshold': 1.5}
+
+
 def vision_controller(**changes) -> AvoidanceController:
-    return AvoidanceController(AvoidanceConfig(vision_start_time=0.0, **changes))
+    return AvoidanceController(
+        AvoidanceConfig(vision_start_time=0.0, **{**PAPER_THRESHOLDS, **changes})
+    )
 
 
 def run(controller: AvoidanceController, start: float, stop: float, dt: float = 0.1) -> list:
@@ -45,8 +52,11 @@ def run(controller: AvoidanceController, start: float, stop: float, dt: float = 
 def test_defaults_are_the_paper_values():
     config = AvoidanceConfig()
     assert config.forward_speed == 0.55
-    assert config.front_threshold == 1.2
+    # Thresholds are measured (docs/results.md), the paper's 1.2 m flight value stays valid.
+    assert config.front_threshold == 1.5 and config.vision_turn_rate == 1.5
     assert config.left_threshold > config.front_threshold
+    paper = AvoidanceConfig(front_threshold=1.2, left_threshold=1.5, vision_turn_rate=1.0)
+    assert paper.validate().front_threshold == 1.2
     assert config.vision_start_time == -1.0
 
 

@@ -48,7 +48,7 @@ class OnlineConfig:
     max_label_distance: float = DEFAULT_MAX_LABEL_DISTANCE
     use_odometry_speed: bool = True
     odometry_max_age_s: float = 0.5
-    filter_time_constant_s: float = 1.0
+    filter_time_constant_s: float = 0.3  # s; at 0.55 m/s a 1 s filter lags 0.55 m behind
     correlation_window_s: float = 60.0
     correlation_region: str = 'front'
     ground_truth_tolerance_s: float = 0.15

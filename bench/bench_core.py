@@ -9,7 +9,7 @@ scalar loops, uint8 patches and textons, full pair search per insert), and
 scikit-learn's KNeighborsRegressor for the estimate. Same inputs, same work; the outputs
 are compared so a faster but different result would show.
 
-Run from the repository root: /tmp/probe-venv/bin/python bench/bench_core.py
+Run from the repository root: python bench/bench_core.py
 """
 
 from __future__ import annotations

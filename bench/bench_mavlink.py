@@ -6,7 +6,7 @@ HEARTBEAT, DEBUG_FLOAT_ARRAY histograms, ENCAPSULATED_DATA image chunks), fed in
 reads as a serial or TCP link delivers it. Prints `BENCH <name> <value> <unit>` lines, the
 frames each parser recovered, and ratios ours/pymavlink measured in the same run.
 
-    /tmp/probe-venv/bin/python bench/bench_mavlink.py [--frames 20000]
+    python bench/bench_mavlink.py [--frames 20000]
 """
 
 from __future__ import annotations

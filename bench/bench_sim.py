@@ -1,7 +1,7 @@
 """Simulator speed at 128x96: frames per second, vs real time (10 Hz) and vs a per-pixel
 scalar ray caster (the naive baseline) measured in the same run.
 
-    /tmp/probe-venv/bin/python bench/bench_sim.py
+    python bench/bench_sim.py
 """
 
 import sys

@@ -5,8 +5,10 @@
     dictionary_file: ''           # empty: share/delfly_ssl_learner/config/textons_default.json
     regions: [full, front, left]  # the camera is yawed 15 deg left: front = right part
     front_split: 0.5              # fraction of the width where left ends and front begins
-    grid_columns: 10              # 10 x 7 = 70 patches per region, as on board
-    grid_rows: 7
+    grid_columns: 20              # 20 x 14 = 280 patches per region (on board: 10 x 7 = 70;
+    grid_rows: 14                 # 4x the patches raise r by 0.03-0.09, docs/results.md)
     sampling: grid                # grid | random
     seed: 0
+    blur_sigma: 0.0               # px, Gaussian pre-smoothing before matching; 0: none (measured:
+                                  # no gain, image noise is not what limits r, docs/results.md)
     diagnostics_period: 1.0

@@ -21,6 +21,7 @@ from delfly_ssl_msgs.msg import TextonHistogram, TextonHistogramArray
 from .core.errors import ConfigurationError, DictionaryError, ImageError
 from .core.histogram import (
     DEFAULT_BLUR_SIGMA,
+    DEFAULT_GRID,
     HistogramExtractor,
     RegionSpec,
     image_from_buffer,
@@ -81,9 +82,12 @@ PARAMS = (
         lambda v: None if 0.0 < v < 1.0 else f'must lie within (0, 1), got {v}',
     ),
     ParamSpec(
-        'grid_columns', 10, 'patch grid columns per region (10×7 = 70 patches)', at_least(1)
+        'grid_columns',
+        DEFAULT_GRID[0],
+        'patch grid columns per region (20×14 = 280 patches; the camera board uses 10×7 = 70)',
+        at_least(1),
     ),
-    ParamSpec('grid_rows', 7, 'patch grid rows per region', at_least(1)),
+    ParamSpec('grid_rows', DEFAULT_GRID[1], 'patch grid rows per region', at_least(1)),
     ParamSpec('sampling', 'grid', 'grid: evenly spread patches; random', one_of('grid', 'random')),
     ParamSpec('seed', 0, 'seed of random patch sampling', at_least(0)),
     ParamSpec(

@@ -35,7 +35,7 @@ def test_halves_known_answer_regions_follow_camera_yaw():
     # Flight direction lies in the right half: `front` sees only the right (green) part.
     np.testing.assert_allclose(hist['front'].bins, [0, 1, 0, 0])
     np.testing.assert_allclose(hist['left'].bins, [1, 0, 0, 0])
-    assert all(h.num_patches == 70 for h in hist.values())
+    assert all(h.num_patches == 20 * 14 for h in hist.values())  # the default grid
 
 
 def test_bgr_and_mono_inputs_are_matched_in_rgb():
@@ -51,9 +51,9 @@ def test_bgr_and_mono_inputs_are_matched_in_rgb():
 
 
 def test_frequencies_count_patches_by_grid_position():
-    # Ten columns of patches; paint the first three grid columns blue.
+    # Ten columns of patches (the camera board's 10 × 7); paint the first three blue.
     dictionary = flat_dictionary(RED, BLUE)
-    extractor = HistogramExtractor(dictionary, regions=(RegionSpec('full', 0, 1),))
+    extractor = HistogramExtractor(dictionary, regions=(RegionSpec('full', 0, 1),), grid=(10, 7))
     _, xs = extractor.patch_origins(96, 128)[0]
     image = np.zeros((96, 128, 3), dtype=np.uint8)
     image[:] = RED

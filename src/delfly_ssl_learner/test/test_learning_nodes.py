@@ -121,7 +121,9 @@ def test_histogram_node_describes_images_and_survives_bad_ones(context) -> None:
         assert rgb.dictionary_id == node._extractor.dictionary.dictionary_id
         assert [h.region for h in rgb.histograms] == ['full', 'front', 'left']
         for histogram in rgb.histograms:
-            assert len(histogram.bins) == 24 and histogram.num_patches == 70
+            extractor = node._extractor
+            assert len(histogram.bins) == extractor.dictionary.num_textons
+            assert histogram.num_patches == extractor.patches_per_region
             assert math.isclose(sum(histogram.bins), 1.0, abs_tol=1e-5)
     finally:
         harness.close()
@@ -141,7 +143,7 @@ def test_histogram_node_refuses_a_bad_parameter_update(context) -> None:
         assert [r.successful for r in results] == [False, False, False]
         assert node.get_parameter('front_split').value == 0.5
         assert node.set_parameters([Parameter('grid_columns', value=4)])[0].successful
-        assert node._extractor.patches_per_region == 4 * 7
+        assert node._extractor.patches_per_region == 4 * node.get_parameter('grid_rows').value
     finally:
         harness.close()
 

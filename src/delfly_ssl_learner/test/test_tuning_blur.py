@@ -86,3 +86,20 @@ def test_histogram_node_passes_blur_sigma_to_its_extractor():
     assert make_extractor(values).blur_sigma == 0.8
     spec = next(spec for spec in PARAMS if spec.name == 'blur_sigma')
     assert spec.validate(-1.0) is not None and spec.validate(0.0) is None
+
+
+def test_shipped_defaults_are_the_measured_ones():
+    """docs/results.md: 48 textons, 20 × 14 patches, no blur; the node and its file agree."""
+    import yaml
+    from delfly_ssl_learner.core.histogram import DEFAULT_GRID, ON_BOARD_GRID
+    from delfly_ssl_learner.core.textons import load_dictionary
+    from delfly_ssl_learner.histogram_node import PARAMS
+
+    config = Path(__file__).resolve().parents[1] / 'config'
+    assert load_dictionary(config / 'textons_default.json').num_textons == 48
+    assert DEFAULT_GRID == (20, 14) and ON_BOARD_GRID == (10, 7)
+    defaults = {spec.name: spec.default for spec in PARAMS}
+    listed = yaml.safe_load((config / 'histogram.yaml').read_text())['/**/histogram']
+    for name in ('grid_columns', 'grid_rows', 'blur_sigma'):
+        assert listed['ros__parameters'][name] == defaults[name]
+    assert (defaults['grid_columns'], defaults['grid_rows']) == DEFAULT_GRID

@@ -16,7 +16,11 @@ from .errors import ConfigurationError, ImageError
 from .textons import TextonDictionary
 
 SUPPORTED_ENCODINGS = ('rgb8', 'bgr8', 'mono8')
-DEFAULT_GRID = (10, 7)  # columns × rows = 70 patches, as on board
+# columns × rows: 280 patches per region. The camera board matches 10 × 7 = 70 (the paper's
+# N, bounded by its 168 MHz processor); off board, four times as many patches halve the
+# sampling noise of the frequencies and raise r by 0.03-0.09 (docs/results.md).
+DEFAULT_GRID = (20, 14)
+ON_BOARD_GRID = (10, 7)
 DEFAULT_BLUR_SIGMA = 0.0  # px; 0: patches are matched on the raw image, as on board
 
 

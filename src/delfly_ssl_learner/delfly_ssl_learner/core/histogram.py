@@ -21,6 +21,7 @@ SUPPORTED_ENCODINGS = ('rgb8', 'bgr8', 'mono8')
 # sampling noise of the frequencies and raise r by 0.03-0.09 (docs/results.md).
 DEFAULT_GRID = (20, 14)
 ON_BOARD_GRID = (10, 7)
+_MATCH_BLOCK_ROWS = 256  # patches matched per matrix product (see compute_bins)
 DEFAULT_BLUR_SIGMA = 0.0  # px; 0: patches are matched on the raw image, as on board
 
 
@@ -258,8 +259,14 @@ class HistogramExtractor:
         flat = pixels.reshape(-1) if pixels.flags.c_contiguous else np.ravel(pixels)
         patches = flat.take(index).astype(np.float32)
         # argmin_t |p - t|² = argmin_t (|t|² - 2 p·t); exact for integer-valued textons.
-        scores = self._texton_norms - 2.0 * (patches @ self._textons_t)
-        nearest = scores.argmin(axis=1)
+        # In blocks of rows: above roughly a million multiply-adds the BLAS splits a product
+        # over threads, which on a busy 2-core machine made 840 × 75 × 48 take 12 ms instead
+        # of 0.2 ms; each block stays below that size, the result is the same.
+        nearest = np.empty(len(patches), dtype=np.intp)
+        for start in range(0, len(patches), _MATCH_BLOCK_ROWS):
+            block = patches[start : start + _MATCH_BLOCK_ROWS]
+            scores = self._texton_norms - 2.0 * (block @ self._textons_t)
+            nearest[start : start + len(block)] = scores.argmin(axis=1)
         counts = np.bincount(nearest + self._bin_offsets, minlength=self._total_bins)
         return counts.reshape(len(self.regions), -1) / float(self.patches_per_region)
 

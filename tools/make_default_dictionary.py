@@ -1,11 +1,14 @@
-"""Learn the shipped default texton dictionary from frames of the default simulated room.
+"""Learn the shipped texton dictionaries from frames of the default simulated room.
 
-The learner package ships `config/textons_default.json` so that the graph works out of the
-box in the simulator; it is learned here, deterministically, from a 60 s autopilot flight
-(every third frame) with a seed unrelated to the flights the tests and the main job fly.
-It has 48 textons, twice the paper's R = 24: with 24, the low-contrast brick wall of the
-simulated room fell almost entirely into one texton at every distance, so a quarter of the
-approaches carried no distance information (docs/results.md):
+The learner package ships two, learned here deterministically from a 60 s autopilot flight
+(every third frame) with a seed unrelated to the flights the tests and the main job fly:
+
+- `config/textons_default.json`: R = 24, the paper's; what the histogram node loads when no
+  `dictionary_file` is given.
+- `config/textons_sim_r48.json`: R = 48, the simulated room's operating point
+  (experiments/operating_point.py): with 24 textons the low-contrast brick wall of the room
+  falls almost entirely into one texton at every distance, so a quarter of the approaches
+  carry no distance information (docs/results.md).
 
     source env.sh && python tools/make_default_dictionary.py
 
@@ -21,24 +24,22 @@ from pathlib import Path
 from delfly_sim_bridge.sim.simulator import Simulator
 from delfly_ssl_learner.core import learn_dictionary, save_dictionary
 
-REPO = Path(__file__).resolve().parents[1]
-DEFAULT_OUTPUT = REPO / 'src/delfly_ssl_learner/config/textons_default.json'
+CONFIG = Path(__file__).resolve().parents[1] / 'src/delfly_ssl_learner/config'
+DICTIONARIES = {'textons_default.json': 24, 'textons_sim_r48.json': 48}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--output', type=Path, default=DEFAULT_OUTPUT)
+    parser.add_argument('--config', type=Path, default=CONFIG, help='folder to write into')
     parser.add_argument('--seed', type=int, default=99, help='simulator seed of the flight')
     parser.add_argument('--duration', type=float, default=60.0, help='seconds of flight')
-    parser.add_argument('--num-textons', type=int, default=48, help='R, textons (48)')
     args = parser.parse_args()
     simulator = Simulator(seed=args.seed)
     frames = [simulator.step().image for _ in range(int(args.duration * 10))]
-    dictionary = learn_dictionary(
-        frames[::3], num_textons=args.num_textons, seed=0, progress=print
-    )
-    save_dictionary(dictionary, args.output)
-    print(f'wrote {args.output} (dictionary_id {dictionary.dictionary_id})')
+    for name, num_textons in DICTIONARIES.items():
+        dictionary = learn_dictionary(frames[::3], num_textons=num_textons, seed=0, progress=print)
+        save_dictionary(dictionary, args.config / name)
+        print(f'wrote {args.config / name} (R = {num_textons}, id {dictionary.dictionary_id})')
 
 
 if __name__ == '__main__':

@@ -84,7 +84,7 @@ PARAMS = (
     ParamSpec(
         'grid_columns',
         DEFAULT_GRID[0],
-        'patch grid columns per region (20×14 = 280 patches; the camera board uses 10×7 = 70)',
+        'patch grid columns per region (10×7 = 70 patches, as on board; 20×14 off board)',
         at_least(1),
     ),
     ParamSpec('grid_rows', DEFAULT_GRID[1], 'patch grid rows per region', at_least(1)),

@@ -52,11 +52,9 @@ def run(controller: AvoidanceController, start: float, stop: float, dt: float = 
 def test_defaults_are_the_paper_values():
     config = AvoidanceConfig()
     assert config.forward_speed == 0.55
-    # Thresholds are measured (docs/results.md), the paper's 1.2 m flight value stays valid.
-    assert config.front_threshold == 1.5 and config.vision_turn_rate == 1.5
+    # The paper's 1.2 m flight threshold; the turn rate (not in the paper) is measured.
+    assert config.front_threshold == 1.2 and config.vision_turn_rate == 1.5
     assert config.left_threshold > config.front_threshold
-    paper = AvoidanceConfig(front_threshold=1.2, left_threshold=1.5, vision_turn_rate=1.0)
-    assert paper.validate().front_threshold == 1.2
     assert config.vision_start_time == -1.0
 
 

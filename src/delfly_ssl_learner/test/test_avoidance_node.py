@@ -252,8 +252,8 @@ def test_config_file_lists_every_parameter_and_loads_under_a_namespace(ctx, tmp_
     listed = yaml.safe_load(text)['/**/avoidance']['ros__parameters']
     assert listed == {p.name: p.default for p in PARAMS}
     changed = tmp_path / 'avoidance.yaml'
-    assert 'front_threshold: 1.5' in text
-    changed.write_text(text.replace('front_threshold: 1.5', 'front_threshold: 1.3'))
+    assert 'front_threshold: 1.2' in text
+    changed.write_text(text.replace('front_threshold: 1.2', 'front_threshold: 1.3'))
     node = AvoidanceNode(
         context=ctx, namespace='/delfly1', cli_args=['--ros-args', '--params-file', str(changed)]
     )

@@ -35,7 +35,7 @@ def test_halves_known_answer_regions_follow_camera_yaw():
     # Flight direction lies in the right half: `front` sees only the right (green) part.
     np.testing.assert_allclose(hist['front'].bins, [0, 1, 0, 0])
     np.testing.assert_allclose(hist['left'].bins, [1, 0, 0, 0])
-    assert all(h.num_patches == 20 * 14 for h in hist.values())  # the default grid
+    assert all(h.num_patches == 70 for h in hist.values())  # the paper's N, the default
 
 
 def test_bgr_and_mono_inputs_are_matched_in_rgb():

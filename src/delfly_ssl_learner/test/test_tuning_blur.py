@@ -88,18 +88,27 @@ def test_histogram_node_passes_blur_sigma_to_its_extractor():
     assert spec.validate(-1.0) is not None and spec.validate(0.0) is None
 
 
-def test_shipped_defaults_are_the_measured_ones():
-    """docs/results.md: 48 textons, 20 × 14 patches, no blur; the node and its file agree."""
+def test_defaults_are_the_papers_and_the_operating_point_is_the_measured_one():
+    """Core, node and config file default to the paper's R = 24 and 10 × 7 patches; the main
+    job's operating point (docs/results.md) is 48 textons and 20 × 14 patches, no blur."""
     import yaml
-    from delfly_ssl_learner.core.histogram import DEFAULT_GRID, ON_BOARD_GRID
+    from delfly_ssl_learner.core.histogram import DEFAULT_GRID, DENSE_GRID, ON_BOARD_GRID
     from delfly_ssl_learner.core.textons import load_dictionary
+    from delfly_ssl_learner.experiments.operating_point import (
+        SIM_ROOM_DICTIONARY,
+        sim_room_parameters,
+    )
     from delfly_ssl_learner.histogram_node import PARAMS
 
     config = Path(__file__).resolve().parents[1] / 'config'
-    assert load_dictionary(config / 'textons_default.json').num_textons == 48
-    assert DEFAULT_GRID == (20, 14) and ON_BOARD_GRID == (10, 7)
+    assert load_dictionary(config / 'textons_default.json').num_textons == 24
+    assert load_dictionary(config / SIM_ROOM_DICTIONARY).num_textons == 48
+    assert DEFAULT_GRID == ON_BOARD_GRID == (10, 7) and DENSE_GRID == (20, 14)
     defaults = {spec.name: spec.default for spec in PARAMS}
     listed = yaml.safe_load((config / 'histogram.yaml').read_text())['/**/histogram']
     for name in ('grid_columns', 'grid_rows', 'blur_sigma'):
         assert listed['ros__parameters'][name] == defaults[name]
     assert (defaults['grid_columns'], defaults['grid_rows']) == DEFAULT_GRID
+    point = sim_room_parameters()['histogram']
+    assert (point['grid_columns'], point['grid_rows']) == DENSE_GRID
+    assert point['dictionary_file'].endswith(SIM_ROOM_DICTIONARY)

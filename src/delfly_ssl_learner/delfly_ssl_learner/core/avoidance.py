@@ -53,16 +53,17 @@ class AvoidanceConfigError(ConfigurationError):
 class AvoidanceConfig:
     """Parameters of the controller; defaults are the paper's flight values where it has one.
 
-    Thresholds and the vision turn rate are measured ones (docs/results.md): the paper's 1.2 m
-    with a 1 rad/s turn gave no fewer near collisions in the simulated 4 m room, because the
-    estimate crosses the threshold late (k-NN averages pull short distances up, the low-pass
-    filter lags) and a 0.37 m radius turn at 1.5 rad/s needs less room than 0.55 m at 1 rad/s.
+    The front threshold is the paper's 1.2 m. The vision turn rate (the paper gives none) is
+    measured: a 0.37 m radius turn at 1.5 rad/s needs less room than 0.55 m at 1 rad/s. In
+    the simulated 4 m room the main job flies with 1.5 m / 1.8 m thresholds
+    (experiments/operating_point.py, docs/results.md): with 1.2 m the estimate crosses the
+    threshold too late (k-NN averages pull short distances up) to turn away in time.
     """
 
     forward_speed: float = 0.55  # m/s, the paper's constant forward speed
     vision_turn_rate: float = 1.5  # rad/s, left positive; the "constant input" of the paper
-    front_threshold: float = 1.5  # m (the paper's flight used 1.2 m; measured, see above)
-    left_threshold: float = 1.8  # m, more conservative than front
+    front_threshold: float = 1.2  # m, the paper's flight value
+    left_threshold: float = 1.5  # m, more conservative than front
     threshold_hysteresis: float = 0.0  # m, keep turning until estimates exceed threshold + this
     vision_start_time: float = -1.0  # s; -1: never, 0: from the start
     vision_start_reference: str = 'elapsed'  # elapsed | clock

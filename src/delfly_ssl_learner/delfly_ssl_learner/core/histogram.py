@@ -16,11 +16,13 @@ from .errors import ConfigurationError, ImageError
 from .textons import TextonDictionary
 
 SUPPORTED_ENCODINGS = ('rgb8', 'bgr8', 'mono8')
-# columns × rows: 280 patches per region. The camera board matches 10 × 7 = 70 (the paper's
-# N, bounded by its 168 MHz processor); off board, four times as many patches halve the
-# sampling noise of the frequencies and raise r by 0.03-0.09 (docs/results.md).
-DEFAULT_GRID = (20, 14)
-ON_BOARD_GRID = (10, 7)
+# columns × rows. The default is the paper's and the camera board's N = 10 × 7 = 70 patches
+# per region (bounded by its 168 MHz processor). Off board, DENSE_GRID's four times as many
+# patches halve the sampling noise of the frequencies and raise r by 0.03-0.09 in the
+# simulated room (docs/results.md); the main job's operating point uses it.
+DEFAULT_GRID = (10, 7)
+ON_BOARD_GRID = DEFAULT_GRID
+DENSE_GRID = (20, 14)
 _MATCH_BLOCK_ROWS = 256  # patches matched per matrix product (see compute_bins)
 DEFAULT_BLUR_SIGMA = 0.0  # px; 0: patches are matched on the raw image, as on board
 

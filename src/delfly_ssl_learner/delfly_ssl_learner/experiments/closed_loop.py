@@ -27,6 +27,7 @@ from ..bringup.errors import BringupError
 from ..bringup.graph import apply_overrides, find_graph, load_graph
 from ..bringup.launcher import Launcher
 from .flight_log import FlightLogError, FlightLogReader
+from .operating_point import sim_room_parameters
 from .report import write_report
 
 # The real flights' disturbances (paper §VI): altitude variation, heading disturbances,
@@ -61,6 +62,11 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument('--graph', default='closed_loop_flight.yaml', help='graph file')
     parser.add_argument('--progress-every', type=float, default=30.0, help='sim s (30)')
     parser.add_argument('--set', action='append', default=[], help='extra process.param=value')
+    parser.add_argument(
+        '--paper-defaults',
+        action='store_true',
+        help="the paper's R=24, N=70 and 1.2 m threshold instead of the measured operating point",
+    )
     args = parser.parse_args(argv)
     if not (args.duration > 0 and math.isfinite(args.duration)):
         parser.error('--duration must be > 0')
@@ -89,6 +95,9 @@ def overrides_for(args: argparse.Namespace, output: Path) -> list[str]:
         'learner.autoload=false',
         f'record.output={output / "flight"}',
     ]
+    if not args.paper_defaults:
+        for process, values in sim_room_parameters().items():
+            assignments += [f'{process}.{name}={value}' for name, value in values.items()]
     if args.disturbances:
         assignments += [f'sim.{name}={value}' for name, value in DISTURBANCES.items()]
     return assignments + list(args.set)
@@ -230,6 +239,7 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         switch_time=vision,
         extra={
             'seed': args.seed,
+            'operating_point': 'paper defaults' if args.paper_defaults else sim_room_parameters(),
             'disturbances': DISTURBANCES if args.disturbances else None,
             'real_time_factor': args.real_time_factor,
             'report_folder': str(output),

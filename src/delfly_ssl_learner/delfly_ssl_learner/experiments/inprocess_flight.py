@@ -33,6 +33,7 @@ from ..core.proximity import NearCollisionDetector
 from ..core.textons import load_dictionary
 from .closed_loop import DISTURBANCES
 from .flight_log import FlightLog
+from .operating_point import sim_room_parameters
 from .report import write_report
 
 
@@ -45,6 +46,7 @@ class LoopSettings:
     seed: int = 1
     disturbances: bool = False
     autopilot: bool = False  # True: the simulator's data-collection autopilot flies, no controller
+    paper_defaults: bool = False  # False: the measured operating point (operating_point.py)
     dictionary: Path | None = None
     sim: dict[str, Any] = field(default_factory=dict)
     avoidance: dict[str, Any] = field(default_factory=dict)
@@ -62,8 +64,13 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     sim_values = dict(DISTURBANCES if settings.disturbances else {})
     sim_values.update(settings.sim)
     sim = Simulator(SimConfig.from_dict(sim_values) if sim_values else None, settings.seed)
-    dictionary = load_dictionary(settings.dictionary or default_dictionary_path())
-    extractor = HistogramExtractor(dictionary)
+    point = {} if settings.paper_defaults else sim_room_parameters()
+    histogram = point.get('histogram', {})
+    dictionary = load_dictionary(
+        settings.dictionary or histogram.get('dictionary_file') or default_dictionary_path()
+    )
+    grid = (histogram['grid_columns'], histogram['grid_rows']) if histogram else None
+    extractor = HistogramExtractor(dictionary, **({'grid': grid} if grid else {}))
     online = OnlineSelfSupervisedLearner(OnlineConfig(**settings.online))
     detector = NearCollisionDetector(**settings.proximity)
     vision = -1.0 if settings.vision_from is None else float(settings.vision_from)
@@ -72,7 +79,7 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
             AvoidanceConfig(),
             vision_start_time=vision,
             vision_start_reference='clock',
-            **settings.avoidance,
+            **{'seed': settings.seed, **point.get('avoidance', {}), **settings.avoidance},
         ).validate()
     )
     headings = HeadingChangeDetector()
@@ -162,6 +169,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--disturbances', action='store_true')
     parser.add_argument(
+        '--paper-defaults',
+        action='store_true',
+        help="the paper's R=24, N=70 and 1.2 m threshold instead of the measured operating point",
+    )
+    parser.add_argument(
         '--autopilot',
         action='store_true',
         help="the simulator's data-collection pattern flies (paper Fig. 4); no controller",
@@ -178,6 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         seed=args.seed,
         disturbances=args.disturbances,
         autopilot=args.autopilot,
+        paper_defaults=args.paper_defaults,
         **groups,
     )
 

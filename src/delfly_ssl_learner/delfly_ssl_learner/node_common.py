@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import signal
+import sys
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
@@ -26,6 +27,7 @@ from rclpy.executors import (
     MultiThreadedExecutor,
     SingleThreadedExecutor,
 )
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -257,6 +259,9 @@ ERROR = int.from_bytes(DiagnosticStatus.ERROR, 'little')
 # -- process entry point --------------------------------------------------------------------------
 
 
+SPIN_SLICE_S = 0.1  # s, longest wait before a signal is handled
+
+
 def _interrupt(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
@@ -273,7 +278,11 @@ def run_node(
     so `before_shutdown` (e.g. the learner's last save) can still log. A node whose
     parameters are refused at start logs why and the process exits with status 1.
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except _rclpy.RCLError as exc:  # e.g. a --params-file that does not exist or does not parse
+        print(f'cannot start: {exc}'.splitlines()[0], file=sys.stderr)
+        return 2
     signal.signal(signal.SIGTERM, _interrupt)
     node = None
     status = 0
@@ -281,7 +290,10 @@ def run_node(
         node = factory()
         executor = SingleThreadedExecutor() if threads == 1 else MultiThreadedExecutor(threads)
         executor.add_node(node)
-        executor.spin()
+        # Spin in short slices: Python runs its signal handlers only between them, so an
+        # idle node (no messages arriving) still ends promptly on SIGINT/SIGTERM.
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_SLICE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ParameterValidationError, ConfigurationError) as exc:

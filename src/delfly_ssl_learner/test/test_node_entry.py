@@ -19,6 +19,13 @@ def start(executable: str, *ros_args: str) -> subprocess.Popen:
     )
 
 
+def test_a_missing_params_file_is_a_one_line_error(tmp_path) -> None:
+    node = start('learner_node', '--params-file', str(tmp_path / 'missing.yaml'))
+    out, _ = node.communicate(timeout=30)
+    assert node.returncode == 2, out
+    assert 'cannot start' in out and 'Traceback' not in out
+
+
 def test_a_refused_start_parameter_ends_the_process_with_a_reason(tmp_path) -> None:
     node = start('learner_node', '-p', 'learner:=bogus', '-p', f'model_directory:={tmp_path}')
     out, _ = node.communicate(timeout=30)
@@ -28,12 +35,14 @@ def test_a_refused_start_parameter_ends_the_process_with_a_reason(tmp_path) -> N
 
 @pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_ends_the_node_cleanly(signum) -> None:
-    node = start('proximity_node')
+    # use_sim_time without a /clock: no timer ever fires and no message arrives, the case of
+    # a graph whose simulator has ended. The node must still see the signal.
+    node = start('proximity_node', '-p', 'use_sim_time:=true')
     try:
         time.sleep(2.0)  # let it come up
         assert node.poll() is None
         node.send_signal(signum)
-        out, _ = node.communicate(timeout=15)
+        out, _ = node.communicate(timeout=5)
     finally:
         node.kill()
     assert node.returncode == 0, out

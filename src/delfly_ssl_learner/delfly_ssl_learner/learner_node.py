@@ -16,6 +16,7 @@ of a multi-threaded executor; the learner itself is guarded by one lock.
 from __future__ import annotations
 
 import copy
+import datetime as dt
 import math
 import os
 import sys
@@ -169,6 +170,7 @@ class LearnerNode(Node):
         self._last_clock_ns: int | None = None
         self.saves = 0
         self.save_failures = 0
+        self._autosave_blocked = False
         self.published = 0
 
         self.estimates_pub = self.create_publisher(
@@ -257,7 +259,20 @@ class LearnerNode(Node):
             with self._lock:
                 self.online.load(path)
         except (CoreError, OSError) as exc:
-            self.get_logger().error(f'autoload of {path} refused, starting empty: {exc}')
+            # Keep the refused file: the next autosave must not overwrite a trained model.
+            kept = path.with_name(f'{path.name}.refused-{dt.datetime.now():%Y%m%d-%H%M%S}')
+            try:
+                path.rename(kept)
+            except OSError as rename_error:
+                self._autosave_blocked = True
+                self.get_logger().error(
+                    f'autoload of {path} refused ({exc}) and it cannot be moved aside '
+                    f'({rename_error}): autosave is off so it is not overwritten'
+                )
+                return
+            self.get_logger().error(
+                f'autoload of {path} refused, starting empty; the file is kept as {kept}: {exc}'
+            )
             return
         status = self.online.status()
         self.get_logger().info(
@@ -299,7 +314,7 @@ class LearnerNode(Node):
 
     def _autosave_tick(self) -> None:
         changed = self._model_changed_at
-        if not self.params['autosave'] or changed is None:
+        if not self.params['autosave'] or self._autosave_blocked or changed is None:
             return
         if time.monotonic() - changed < self.params['autosave_period']:
             return
@@ -505,7 +520,8 @@ class LearnerNode(Node):
 
     def shutdown_save(self) -> None:
         """Save unsaved learning before the process ends."""
-        if self.params['autosave'] and self._model_changed_at is not None:
+        autosave = self.params['autosave'] and not self._autosave_blocked
+        if autosave and self._model_changed_at is not None:
             with self._lock:
                 if self._save_now('shutdown'):
                     self.get_logger().info(f'saved {self.model_path()} at shutdown')

@@ -339,3 +339,23 @@ def test_time_jump_back_clears_buffers_but_keeps_the_model(context, tmp_path) ->
         assert harness.node.online.status().training_samples == 30
     finally:
         harness.close()
+
+
+def test_a_refused_model_file_is_kept_not_overwritten_by_the_next_autosave(context, tmp_path):
+    """Starting with another learner kind must not destroy the trained model on disk."""
+    first = LearnerHarness(context, tmp_path, learner='knn')
+    try:
+        first.fly_approach(0.0, 1.0)
+        assert first.spin_until(lambda: (tmp_path / 'model.json').exists(), timeout=5)
+    finally:
+        first.close()
+    trained = (tmp_path / 'model.json').read_bytes()
+    second = LearnerHarness(context, tmp_path)  # knn_clustered: refuses the knn model
+    try:
+        kept = list(tmp_path.glob('model.json.refused-*'))
+        assert len(kept) == 1 and kept[0].read_bytes() == trained
+        second.fly_approach(0.0, 1.0)
+        assert second.spin_until(lambda: (tmp_path / 'model.json').exists(), timeout=5)
+        assert kept[0].read_bytes() == trained
+    finally:
+        second.close()

@@ -26,6 +26,7 @@ from typing import Any
 from ..bringup.errors import BringupError
 from ..bringup.graph import apply_overrides, find_graph, load_graph
 from ..bringup.launcher import Launcher
+from ..core.learners import LEARNER_KINDS
 from .flight_log import FlightLogError, FlightLogReader
 from .operating_point import sim_room_parameters
 from .report import write_report
@@ -50,9 +51,12 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument('--duration', type=float, default=600.0, help='sim seconds (600)')
     parser.add_argument(
-        '--vision-from', type=float, default=300.0, help='sim s; -1: proximity only (300)'
+        '--vision-from',
+        type=float,
+        default=None,
+        help='sim s; -1: proximity only (default: half the duration, 300 of 600)',
     )
-    parser.add_argument('--learner', default='knn_clustered', help='knn_clustered (default), ...')
+    parser.add_argument('--learner', default='knn_clustered', choices=LEARNER_KINDS)
     parser.add_argument('--seed', type=int, default=1, help='simulator seed (1)')
     parser.add_argument('--disturbances', action='store_true', help='real-flight disturbances')
     parser.add_argument(
@@ -70,6 +74,8 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if not (args.duration > 0 and math.isfinite(args.duration)):
         parser.error('--duration must be > 0')
+    if args.vision_from is None:
+        args.vision_from = args.duration / 2
     if args.vision_from >= args.duration:
         parser.error('--vision-from must be below --duration (or -1 for never)')
     if args.real_time_factor <= 0:
@@ -233,6 +239,10 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         raise FlightError(f'the recorded flight cannot be read: {exc}') from exc
     if not len(log.ground_truth):
         raise FlightError(f'{output / "flight"} holds no ground truth: nothing to report')
+    if not log.estimates:
+        raise FlightError(
+            f'the learner published no estimates: see {output / "logs" / "learner.log"}'
+        )
     return write_report(
         log,
         output,

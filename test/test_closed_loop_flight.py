@@ -56,6 +56,7 @@ def test_short_closed_loop_flight_learns_and_reports(tmp_path) -> None:
     # Nearly every frame got its estimates (sensor-data QoS may drop a few).
     assert summary['estimates'] >= 0.95 * summary['images']
     assert summary['final_correlation'] is not None
+    assert summary['wall_contacts'] >= 0  # the simulator's count, from recorded diagnostics
     first_collision = log.near_collisions[0, 0]
     later = log.estimates['front'][log.estimates['front'][:, 0] > first_collision + 1.0]
     assert later.size and all(math.isfinite(value) for value in later[:, 1])

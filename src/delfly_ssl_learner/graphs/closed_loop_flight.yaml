@@ -34,7 +34,8 @@ processes:
       use_sim_time: false
       output: flight              # overridden by tools/fly
       topics: [camera/image_raw, proximity, odom, ground_truth/range, ground_truth/odom,
-               textons/histograms, near_collision, distance/estimates, learner/status, cmd_vel]
+               textons/histograms, near_collision, distance/estimates, learner/status, cmd_vel,
+               diagnostics]
   # The simulator starts last, so the learning nodes and the recorder are already listening.
   - name: sim
     package: delfly_sim_bridge

@@ -273,8 +273,12 @@ def main(argv: list[str] | None = None) -> int:
         'near_collisions_per_minute_after',
         'near_collision_reduction',
         'near_collisions_per_minute',
+        'wall_contacts',
+        'wall_contacts_before_switch',
     )
     print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2))
+    if summary.get('near_collisions_after_switch') == 0:
+        print('[fly] no near collisions at all after the vision switch')
     print(f'[fly] report: {summary["report_folder"]}')
     return 0
 

@@ -57,6 +57,7 @@ class FlightLog:
     near_collisions: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, d
     estimates: dict[str, np.ndarray] = field(default_factory=dict)  # region: t, raw, filtered
     status: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t, samples, nc, r
+    wall_contacts: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, count
     learner: str = ''
     image_count: int = 0
     truncated: bool = False
@@ -103,7 +104,16 @@ class FlightLogReader:
         log.warnings = list(self.reader.warnings)
         rows: dict[str, list] = {
             name: []
-            for name in ('proximity', 'truth', 'trajectory', 'speeds', 'near', 'status', 'turns')
+            for name in (
+                'proximity',
+                'truth',
+                'trajectory',
+                'speeds',
+                'near',
+                'status',
+                'turns',
+                'contacts',
+            )
         }
         estimates: dict[str, list] = {}
         handlers: list[tuple[str, Callable[[Any], None]]] = []
@@ -141,7 +151,20 @@ class FlightLogReader:
                 (stamp_of(msg), msg.training_samples, msg.near_collisions, msg.correlation)
             )
 
+        def on_diagnostics(msg: Any) -> None:
+            # The simulator's cumulative count of wall contacts (diagnostics 'collisions').
+            for status in msg.status:
+                values = {kv.key: kv.value for kv in status.values}
+                if 'collisions' in values and 'sim_time' in values:
+                    try:
+                        rows['contacts'].append(
+                            (float(values['sim_time']), float(values['collisions']))
+                        )
+                    except ValueError:
+                        continue
+
         handlers = [
+            ('diagnostics', on_diagnostics),
             ('ground_truth/range', on_truth),
             ('ground_truth/odom', on_truth_odom),
             ('proximity', on_proximity),
@@ -176,6 +199,7 @@ class FlightLogReader:
         log.speeds = sorted_array(rows['speeds'], 2)
         log.near_collisions = sorted_array(rows['near'], 2)
         log.status = sorted_array(rows['status'], 4)
+        log.wall_contacts = sorted_array(rows['contacts'], 2)
         log.heading_changes = np.sort(np.array(rows['turns'], dtype=np.float64))
         log.estimates = {region: sorted_array(v, 3) for region, v in estimates.items()}
         return log

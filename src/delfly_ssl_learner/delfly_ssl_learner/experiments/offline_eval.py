@@ -273,8 +273,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     config = OnlineConfig(correlation_window_s=args.window, correlation_region=args.region)
     learners = tuple(args.learners)
     print(
-        f'[evaluate] {args.bag}: {flight.log.duration:.0f} s, {flight.log.image_count} images, '
-        f'{"images" if flight.use_images else "recorded histograms"}, learners {list(learners)}',
+        f'[evaluate] {args.bag}: {flight.log.duration:.0f} s, {flight.log.image_count} images; '
+        f'histograms {"computed from the images" if flight.use_images else "as recorded"}; '
+        f'learners {list(learners)}',
         flush=True,
     )
     started = time.monotonic()
@@ -351,7 +352,13 @@ def main(argv: list[str] | None = None) -> int:
     for kind, figures in document.get('held_out', {}).get('learners', {}).items():
         r = figures['correlation']
         print(f'[evaluate] {kind:14s} held-out r = {"n/a" if r is None else f"{r:.3f}"}')
-    print(f'[evaluate] {document["seconds_for_all_learners"]:.1f} s; results in {args.output}')
+    if 'model' in document:
+        r = document['model']['correlation']
+        print(f'[evaluate] model {args.model}: r = {"n/a" if r is None else f"{r:.3f}"}')
+    print(
+        f'[evaluate] learners ran in {document["seconds_for_all_learners"]:.1f} s; '
+        f'results in {args.output}'
+    )
     return 0
 
 

@@ -111,6 +111,12 @@ def summarise(
         summary['learner_near_collisions'] = int(log.status[-1, 2])
         summary['learner_running_correlation'] = _finite_or_none(log.status[-1, 3])
     summary.update(near_collision_rates(log, switch_time, start, end))
+    if len(log.wall_contacts):
+        contacts = log.wall_contacts
+        summary['wall_contacts'] = int(contacts[-1, 1])
+        if switch_time is not None:
+            before = contacts[contacts[:, 0] <= switch_time]
+            summary['wall_contacts_before_switch'] = int(before[-1, 1]) if len(before) else 0
     return summary
 
 
@@ -136,8 +142,8 @@ def plot_correlation(
     axes.axhspan(*PAPER_BAND, color='grey', alpha=0.15, label='paper, 600 s (simulation)')
     _axes_vision_line(axes, switch_time)
     axes.set_xlabel('time [s]')
-    axes.set_ylabel(f'Pearson r ({window_s:g} s window)')
-    axes.set_ylim(-0.2, 1.0)
+    axes.set_ylabel(f'Pearson r over the last {window_s:g} s (less at the start)')
+    axes.set_ylim(-1.0, 1.0)
     axes.set_title(f'Correlation of estimate and ground truth — {log.learner or "learner"}')
     axes.grid(alpha=0.3)
     axes.legend(loc='lower right')
@@ -161,11 +167,12 @@ def plot_estimates(log: FlightLog, path: Path, region: str, switch_time: float |
         axes.plot(stamps[keep], raw[keep], '.', ms=2, alpha=0.5, label='estimate')
         axes.plot(stamps[keep], filtered[keep], lw=1.2, label='estimate, low-pass')
         axes.set_ylabel('distance [m]')
-        axes.set_ylim(0, 6)
+        axes.set_ylim(0, 6.5)
         axes.grid(alpha=0.3)
-    _axes_vision_line(whole, switch_time)
+        if switch_time is not None and (not stamps.size or switch_time >= start):
+            _axes_vision_line(axes, switch_time)
     whole.set_title(f'{region} distance estimates vs ground truth')
-    whole.legend(loc='upper right', fontsize='small')
+    whole.legend(loc='upper left', fontsize='small', ncol=4, framealpha=0.9)
     last.set_xlabel('time [s]')
     last.set_title('last minute')
     figure.tight_layout()

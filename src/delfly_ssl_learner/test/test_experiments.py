@@ -77,3 +77,13 @@ def test_offline_evaluation_refuses_a_bag_that_is_not_a_flight(tmp_path, capsys)
     (tmp_path / 'junk.mcap').write_bytes(b'not an mcap file at all')
     assert evaluate_main([str(tmp_path / 'junk.mcap'), '--output', str(tmp_path / 'o')]) == 1
     assert 'error' in capsys.readouterr().err
+
+
+def test_offline_evaluation_at_the_sim_room_operating_point(tmp_path) -> None:
+    out = tmp_path / 'eval'
+    assert (
+        evaluate_main([str(SAMPLE), '--sim-room', '--learners', 'knn', '--output', str(out)]) == 0
+    )
+    document = json.loads((out / 'evaluation.json').read_text())
+    assert document['grid'] == [20, 14]
+    assert document['learners']['knn']['labelled_total'] > 100

@@ -42,6 +42,7 @@ from .flight_log import (
     topic_suffix,
     truth_at,
 )
+from .operating_point import sim_room_parameters
 
 HISTOGRAM_TYPE = 'delfly_ssl_msgs/msg/TextonHistogramArray'
 
@@ -263,11 +264,17 @@ def plot_tsne(flight: Flight, region: str, path: Path, limit: int = 3000, seed: 
 
 def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     """Run the evaluation the arguments ask for; returns the JSON document."""
+    point = sim_room_parameters()['histogram'] if args.sim_room else {}
     try:
-        dictionary = load_dictionary(args.dictionary or default_dictionary())
+        dictionary = load_dictionary(
+            args.dictionary or point.get('dictionary_file') or default_dictionary()
+        )
     except (CoreError, OSError) as exc:
         raise EvaluationError(f'texton dictionary: {exc}') from exc
-    extractor = HistogramExtractor(dictionary)
+    grid = tuple(args.grid) if args.grid else None
+    if grid is None and point:
+        grid = (point['grid_columns'], point['grid_rows'])
+    extractor = HistogramExtractor(dictionary, **({'grid': grid} if grid else {}))
     use_images = not args.recorded_histograms
     flight = Flight(Path(args.bag), extractor, use_images)
     config = OnlineConfig(correlation_window_s=args.window, correlation_region=args.region)
@@ -285,6 +292,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         'bag': str(args.bag),
         'duration_s': flight.log.duration,
         'dictionary_id': flight.dictionary_id,
+        'grid': list(extractor.grid),
         'region': args.region,
         'correlation_window_s': args.window,
         'seconds_for_all_learners': elapsed,
@@ -329,6 +337,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--held-out', help='another flight to score the trained learners on')
     parser.add_argument('--model', help='a model file to score on the flight')
     parser.add_argument('--dictionary', help='texton dictionary (default: the shipped one)')
+    parser.add_argument(
+        '--grid', type=int, nargs=2, metavar=('COLUMNS', 'ROWS'), help='patch grid (10 7)'
+    )
+    parser.add_argument(
+        '--sim-room',
+        action='store_true',
+        help="the simulated room's measured operating point (48 textons, 20 x 14 patches)",
+    )
     parser.add_argument('--region', default='front', help='region to evaluate (front)')
     parser.add_argument('--window', type=float, default=60.0, help='correlation window, s')
     parser.add_argument(

@@ -105,7 +105,9 @@ def test_garbage_on_every_input_topic_leaves_every_node_running(tmp_path) -> Non
             odom = Odometry()
             odom.twist.twist.linear.x = math.nan
             publishers['odom'].publish(odom)
-            publishers['ground_truth/range'].publish(range_msg(math.nan))
+            for _ in range(3):  # best effort: send it more than once
+                publishers['ground_truth/range'].publish(range_msg(math.nan))
+                probe.spin_for(0.05)
             wrong = TextonHistogramArray(dictionary_id='not-the-dictionary')
             wrong.histograms = [TextonHistogram(region='front', bins=[math.nan] * 3)]
             publishers['textons/histograms'].publish(wrong)
@@ -156,7 +158,8 @@ def test_garbage_on_every_input_topic_leaves_every_node_running(tmp_path) -> Non
 
             assert probe.spin_until(lambda: rejected('histogram') >= 4, timeout=10), counted()
             assert probe.spin_until(lambda: rejected('proximity') >= 3, timeout=10), counted()
-            assert probe.spin_until(lambda: rejected('learner') >= 4, timeout=10), counted()
+            # histograms, near_collision and cmd_vel are reliable: each garbage message counts
+            assert probe.spin_until(lambda: rejected('learner') >= 3, timeout=10), counted()
             assert probe.spin_until(lambda: rejected('avoidance') >= 1, timeout=10), counted()
             assert all(graph.alive(name) for name in NODES), graph.log()
         assert graph.status == 0, graph.log()

@@ -19,7 +19,13 @@ from delfly_ssl_learner.qos import RELIABLE, STATUS
 from graph_helpers import Probe, RunningGraph
 from std_srvs.srv import Trigger
 
-from delfly_ssl_msgs.msg import LearnerStatus, NearCollision, TextonHistogram, TextonHistogramArray
+from delfly_ssl_msgs.msg import (
+    DistanceEstimateArray,
+    LearnerStatus,
+    NearCollision,
+    TextonHistogram,
+    TextonHistogramArray,
+)
 from delfly_ssl_msgs.srv import LoadModel, SaveModel
 
 pytestmark = pytest.mark.integration
@@ -39,6 +45,11 @@ def histogram_array(seconds: float, distance: float) -> TextonHistogramArray:
     msg.header.stamp = stamp(seconds)
     msg.histograms = [TextonHistogram(region='front', num_patches=70, bins=bins)]
     return msg
+
+
+def estimates_pub_seen(probe: Probe) -> bool:
+    """The learner's estimates publisher has matched this process's subscription."""
+    return probe.node.count_publishers('distance/estimates') > 0
 
 
 def learner_graph(tmp_path):
@@ -67,14 +78,20 @@ def test_a_killed_learner_restarts_from_its_autosave(tmp_path) -> None:
     statuses = probe.collect(LearnerStatus, 'learner/status', STATUS)
     histograms = probe.node.create_publisher(TextonHistogramArray, 'textons/histograms', RELIABLE)
     near = probe.node.create_publisher(NearCollision, 'near_collision', RELIABLE)
+    estimates = probe.collect(DistanceEstimateArray, 'distance/estimates', RELIABLE)
     try:
         with learner_graph(tmp_path) as graph:
             assert probe.spin_until(lambda: histograms.get_subscription_count() > 0)
             assert probe.spin_until(lambda: near.get_subscription_count() > 0)
-            for index in range(FRAMES):
+            # Volatile reliable topics only deliver once both ends have matched.
+            assert probe.spin_until(lambda: estimates_pub_seen(probe), timeout=30)
+            probe.spin_for(1.0)
+            for index in range(FRAMES):  # a 20 Hz camera
                 histograms.publish(histogram_array(1.0 + 0.1 * index, 2.1 - 0.055 * index))
-                probe.spin_for(0.01)
-            probe.spin_for(0.5)
+                probe.spin_for(0.05)
+            assert probe.spin_until(lambda: len(estimates) == FRAMES), [
+                round(e.header.stamp.sec + e.header.stamp.nanosec * 1e-9, 1) for e in estimates
+            ]
             collision = NearCollision(trigger_distance=0.5, speed=0.55)
             collision.header.stamp = stamp(3.95)
             near.publish(collision)

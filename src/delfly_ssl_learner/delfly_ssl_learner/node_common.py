@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
@@ -259,13 +260,6 @@ ERROR = int.from_bytes(DiagnosticStatus.ERROR, 'little')
 # -- process entry point --------------------------------------------------------------------------
 
 
-SPIN_SLICE_S = 0.1  # s, longest wait before a signal is handled
-
-
-def _interrupt(signum: int, _frame: object) -> None:
-    raise KeyboardInterrupt(signal.Signals(signum).name)
-
-
 def run_node(
     factory: Callable[[], Node],
     args: list[str] | None = None,
@@ -274,28 +268,46 @@ def run_node(
 ) -> int:
     """The `main()` of every node: init, spin until Ctrl-C/SIGTERM/shutdown, clean up.
 
-    SIGINT and SIGTERM reach Python as KeyboardInterrupt while the context is still valid,
-    so `before_shutdown` (e.g. the learner's last save) can still log. A node whose
-    parameters are refused at start logs why and the process exits with status 1.
+    The executor spins on its own thread at full speed; the main thread only waits for
+    SIGINT/SIGTERM (Python runs signal handlers there, even when no message arrives), then
+    stops the executor while the context is still valid, so `before_shutdown` (e.g. the
+    learner's last save) can still log. Refused start parameters, or a params file rcl
+    cannot read, end the process with a one-line reason and status 1 or 2.
     """
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.RCLError as exc:  # e.g. a --params-file that does not exist or does not parse
         print(f'cannot start: {exc}'.splitlines()[0], file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, _interrupt)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
     node = None
     status = 0
+    failure: list[BaseException] = []
     try:
         node = factory()
         executor = SingleThreadedExecutor() if threads == 1 else MultiThreadedExecutor(threads)
         executor.add_node(node)
-        # Spin in short slices: Python runs its signal handlers only between them, so an
-        # idle node (no messages arriving) still ends promptly on SIGINT/SIGTERM.
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=SPIN_SLICE_S)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+
+        def spin() -> None:
+            try:
+                executor.spin()
+            except ExternalShutdownException:
+                pass
+            except Exception as exc:  # a callback raised: end the process, report it below
+                failure.append(exc)
+            finally:
+                stop.set()
+
+        spinner = threading.Thread(target=spin, name='executor', daemon=True)
+        spinner.start()
+        while not stop.wait(0.1):
+            pass
+        executor.shutdown(timeout_sec=5.0)
+        spinner.join(timeout=5.0)
+        if failure:
+            raise failure[0]
     except (ParameterValidationError, ConfigurationError) as exc:
         rclpy.logging.get_logger('delfly_ssl_learner').error(f'cannot start: {exc}')
         status = 1

@@ -16,6 +16,7 @@ from types import FrameType
 from typing import TypeVar
 
 import rclpy
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -36,6 +37,11 @@ class _StopRequest:
         if self.requested is not None:
             raise KeyboardInterrupt(name)
         self.requested = name
+
+
+# A parameter given with the wrong type (2 for a double) or a refused value: a reason, no
+# traceback.
+PARAMETER_ERRORS = (InvalidParameterTypeException, InvalidParameterValueException)
 
 
 def run_node(
@@ -67,7 +73,7 @@ def run_node(
             node.get_logger().info(f'{stop.requested} received: shutting down')
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except start_errors as exc:
+    except (*start_errors, *PARAMETER_ERRORS) as exc:
         logger.error(f'cannot start: {exc}')
         status = 1
     finally:

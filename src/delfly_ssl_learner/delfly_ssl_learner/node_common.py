@@ -23,6 +23,7 @@ from typing import Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import (
     ExternalShutdownException,
     MultiThreadedExecutor,
@@ -308,7 +309,12 @@ def run_node(
         spinner.join(timeout=5.0)
         if failure:
             raise failure[0]
-    except (ParameterValidationError, ConfigurationError) as exc:
+    except (
+        ParameterValidationError,
+        ConfigurationError,
+        InvalidParameterTypeException,  # 2 for a double
+        InvalidParameterValueException,
+    ) as exc:
         rclpy.logging.get_logger('delfly_ssl_learner').error(f'cannot start: {exc}')
         status = 1
     finally:

@@ -33,6 +33,13 @@ def test_a_refused_start_parameter_ends_the_process_with_a_reason(tmp_path) -> N
     assert 'cannot start' in out and 'bogus' in out
 
 
+def test_a_whole_number_for_a_double_parameter_is_a_one_line_error(tmp_path) -> None:
+    node = start('proximity_node', '-p', 'trigger_distance:=1')
+    out, _ = node.communicate(timeout=30)
+    assert node.returncode == 1, out
+    assert 'cannot start' in out and 'Traceback' not in out
+
+
 @pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_ends_the_node_cleanly(signum) -> None:
     # use_sim_time without a /clock: no timer ever fires and no message arrives, the case of

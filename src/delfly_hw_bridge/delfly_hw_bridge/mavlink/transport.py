@@ -109,8 +109,37 @@ class Transport(ABC):
         return False
 
 
-class UdpTransport(Transport):
+class _SocketTransport(Transport):
+    """What the UDP and TCP transports share: one socket, opened, waited on and closed."""
+
+    _kind = 'socket'
+    _sock: socket.socket | None = None
+
+    @property
+    def is_open(self) -> bool:
+        return self._sock is not None
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def _require(self) -> socket.socket:
+        if self._sock is None:
+            raise TransportError(f'{self._kind} transport is not open')
+        return self._sock
+
+    def _wait_readable(self, timeout: float) -> socket.socket | None:
+        """The socket once it has data, None after `timeout` seconds without."""
+        sock = self._require()
+        ready, _, _ = select.select([sock], [], [], timeout)
+        return sock if ready else None
+
+
+class UdpTransport(_SocketTransport):
     """UDP socket; re-binds the same port on reopen so the peer keeps reaching us."""
+
+    _kind = 'UDP'
 
     def __init__(self, url: LinkUrl) -> None:
         self._url = url
@@ -125,10 +154,6 @@ class UdpTransport(Transport):
         """The bound port (the OS-chosen one when 0 was asked for)."""
         return self._bound_port
 
-    @property
-    def is_open(self) -> bool:
-        return self._sock is not None
-
     def open(self) -> None:
         self.close()
         try:
@@ -142,16 +167,10 @@ class UdpTransport(Transport):
         self._bound_port = sock.getsockname()[1]
         self._sock = sock
 
-    def close(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
     def read(self, timeout: float) -> bytes:
-        sock = self._require()
         try:
-            ready, _, _ = select.select([sock], [], [], timeout)
-            if not ready:
+            sock = self._wait_readable(timeout)
+            if sock is None:
                 return b''
             data, sender = sock.recvfrom(_UDP_MAX)
         except ConnectionRefusedError:
@@ -174,23 +193,16 @@ class UdpTransport(Transport):
         except OSError as exc:
             raise TransportError('UDP send failed') from exc
 
-    def _require(self) -> socket.socket:
-        if self._sock is None:
-            raise TransportError('UDP transport is not open')
-        return self._sock
 
-
-class TcpTransport(Transport):
+class TcpTransport(_SocketTransport):
     """TCP client (e.g. SITL or a WiFi bridge); reconnects on reopen."""
+
+    _kind = 'TCP'
 
     def __init__(self, url: LinkUrl, connect_timeout: float = 2.0) -> None:
         self._url = url
         self._timeout = connect_timeout
         self._sock: socket.socket | None = None
-
-    @property
-    def is_open(self) -> bool:
-        return self._sock is not None
 
     def open(self) -> None:
         self.close()
@@ -205,16 +217,10 @@ class TcpTransport(Transport):
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._sock = sock
 
-    def close(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
     def read(self, timeout: float) -> bytes:
-        sock = self._require()
         try:
-            ready, _, _ = select.select([sock], [], [], timeout)
-            if not ready:
+            sock = self._wait_readable(timeout)
+            if sock is None:
                 return b''
             data = sock.recv(4096)
         except OSError as exc:
@@ -229,11 +235,6 @@ class TcpTransport(Transport):
             sock.sendall(data)
         except OSError as exc:
             raise TransportError('TCP send failed') from exc
-
-    def _require(self) -> socket.socket:
-        if self._sock is None:
-            raise TransportError('TCP transport is not open')
-        return self._sock
 
 
 _BAUD_RATES = {

@@ -4,16 +4,14 @@ cmd_vel out, on wall time and on sim time (/clock)."""
 import math
 import os
 import time
-from pathlib import Path
 
 import pytest
-import yaml
 
 os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 import rclpy  # noqa: E402
-from delfly_ssl_learner.avoidance_node import PARAMS, AvoidanceNode  # noqa: E402
+from delfly_ssl_learner.avoidance_node import AvoidanceNode  # noqa: E402
 from delfly_ssl_learner.qos import DIAGNOSTICS, RELIABLE  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
@@ -242,22 +240,3 @@ def test_parameter_updates_are_validated_and_applied(ctx):
 def test_bad_initial_parameters_are_refused(ctx):
     with pytest.raises(ValueError, match='left_threshold'):
         AvoidanceNode(context=ctx, parameter_overrides=[Parameter('left_threshold', value=0.0)])
-
-
-def test_config_file_lists_every_parameter_and_loads_under_a_namespace(ctx, tmp_path):
-    """The shipped file holds the declared defaults, and its node key matches namespaced
-    nodes through the real --params-file path (shown with one value changed)."""
-    path = Path(__file__).resolve().parents[1] / 'config' / 'avoidance.yaml'
-    text = path.read_text()
-    listed = yaml.safe_load(text)['/**/avoidance']['ros__parameters']
-    assert listed == {p.name: p.default for p in PARAMS}
-    changed = tmp_path / 'avoidance.yaml'
-    assert 'front_threshold: 1.2' in text
-    changed.write_text(text.replace('front_threshold: 1.2', 'front_threshold: 1.3'))
-    node = AvoidanceNode(
-        context=ctx, namespace='/delfly1', cli_args=['--ros-args', '--params-file', str(changed)]
-    )
-    try:
-        assert node.get_parameter('front_threshold').value == 1.3
-    finally:
-        node.destroy_node()

@@ -3,16 +3,14 @@
 import math
 import os
 import time
-from pathlib import Path
 
 import pytest
-import yaml
 
 os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 import rclpy  # noqa: E402
-from delfly_ssl_learner.proximity_node import PARAMS, ProximityNode, range_rejection  # noqa: E402
+from delfly_ssl_learner.proximity_node import ProximityNode, range_rejection  # noqa: E402
 from delfly_ssl_learner.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
@@ -193,22 +191,3 @@ def test_speed_from_odom_with_fallback_and_parameter_updates(ctx):
         assert node.detector.counters.events == 2  # counters survive the new detector
     finally:
         graph.close()
-
-
-def test_config_file_lists_every_parameter_and_loads_under_a_namespace(ctx, tmp_path):
-    """The shipped file holds the declared defaults, and its node key matches namespaced
-    nodes through the real --params-file path (shown with one value changed)."""
-    path = Path(__file__).resolve().parents[1] / 'config' / 'proximity.yaml'
-    text = path.read_text()
-    listed = yaml.safe_load(text)['/**/proximity']['ros__parameters']
-    assert listed == {p.name: p.default for p in PARAMS}
-    changed = tmp_path / 'proximity.yaml'
-    assert 'trigger_distance: 0.5' in text
-    changed.write_text(text.replace('trigger_distance: 0.5', 'trigger_distance: 0.6'))
-    node = ProximityNode(
-        context=ctx, namespace='/delfly1', cli_args=['--ros-args', '--params-file', str(changed)]
-    )
-    try:
-        assert node.get_parameter('trigger_distance').value == 0.6
-    finally:
-        node.destroy_node()

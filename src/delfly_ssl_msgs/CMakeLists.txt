@@ -8,6 +8,7 @@ find_package(std_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   msg/TextonHistogram.msg
   msg/TextonHistogramArray.msg
+  msg/TextonDictionary.msg
   msg/DistanceEstimate.msg
   msg/DistanceEstimateArray.msg
   msg/NearCollision.msg

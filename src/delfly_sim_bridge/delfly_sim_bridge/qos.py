@@ -32,9 +32,14 @@ SENSOR_TOPICS = (
 )
 
 
+LATCHED_TOPICS = ('learner/status', 'textons/dictionary')
+
+
 def qos_for_topic(name: str) -> QoSProfile:
-    """Contract QoS for a (relative or absolute) topic name: sensor data or reliable."""
+    """Contract QoS for a (relative or absolute) topic name: sensor data, latched or reliable."""
     relative = name.lstrip('/')
-    if relative.endswith(SENSOR_TOPICS) or relative == 'learner/status':
-        return STATUS_QOS if relative.endswith('learner/status') else SENSOR_QOS
+    if relative.endswith(LATCHED_TOPICS):
+        return STATUS_QOS
+    if relative.endswith(SENSOR_TOPICS):
+        return SENSOR_QOS
     return RELIABLE_QOS

@@ -26,9 +26,11 @@ STATUS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1,
 )
+# textons/dictionary: latched, a learner or recorder that starts later still gets it.
+DICTIONARY = STATUS
 # diagnostics: the ROS default (reliable, volatile, depth 10), as diagnostic aggregators expect.
 DIAGNOSTICS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10
 )
 
-__all__ = ['DIAGNOSTICS', 'RELIABLE', 'SENSOR_DATA', 'STATUS']
+__all__ = ['DIAGNOSTICS', 'DICTIONARY', 'RELIABLE', 'SENSOR_DATA', 'STATUS']

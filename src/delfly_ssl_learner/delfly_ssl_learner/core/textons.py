@@ -285,6 +285,105 @@ def learn_dictionary(
     )
 
 
+DEFAULT_IN_FLIGHT_SECONDS = 30.0
+DEFAULT_IN_FLIGHT_PATCHES_PER_FRAME = 100
+DEFAULT_IN_FLIGHT_METHOD = 'kmeans'
+
+
+@dataclass(frozen=True)
+class InFlightSettings:
+    """How a dictionary is learned in flight from the first seconds of images."""
+
+    num_textons: int = DEFAULT_NUM_TEXTONS
+    patch_size: int = DEFAULT_PATCH_SIZE
+    seconds: float = DEFAULT_IN_FLIGHT_SECONDS  # of image stamps from the first frame
+    patches_per_frame: int = DEFAULT_IN_FLIGHT_PATCHES_PER_FRAME
+    method: str = DEFAULT_IN_FLIGHT_METHOD
+    seed: int = 0
+
+    def validate(self) -> InFlightSettings:
+        """Raise DictionaryError for settings no dictionary can be learned with."""
+        if self.num_textons < 1 or self.patch_size < 1 or self.patches_per_frame < 1:
+            raise DictionaryError('num_textons, patch_size and patches_per_frame must be >= 1')
+        if not (np.isfinite(self.seconds) and self.seconds > 0):
+            raise DictionaryError(f'in-flight seconds must be > 0, got {self.seconds}')
+        if self.method not in ('competitive', 'kmeans'):
+            raise DictionaryError(f'unknown method {self.method!r} (competitive or kmeans)')
+        return self
+
+
+class InFlightPatchCollector:
+    """Collects random patches from the images of a flight's first seconds (no learning).
+
+    The robot learns in a room it has never seen, so its dictionary is made from that room:
+    `add` takes each image until `settings.seconds` of stamps have passed since the first,
+    then `complete` is True and `learn` turns the patches into a frozen dictionary. Learning
+    is separate from collecting so a node can run it off its image callback.
+    """
+
+    def __init__(self, settings: InFlightSettings | None = None) -> None:
+        self.settings = (settings or InFlightSettings()).validate()
+        self._rng = np.random.default_rng(self.settings.seed)
+        self._patches: list[np.ndarray] = []
+        self.first_stamp: float | None = None
+        self.frames = 0
+        self.complete = False
+
+    @property
+    def patch_count(self) -> int:
+        """Patches collected so far."""
+        return sum(block.shape[0] for block in self._patches)
+
+    def add(self, stamp: float, image: np.ndarray) -> bool:
+        """Take one RGB (or grey) image; returns True once enough seconds are collected.
+
+        Stamps before the first image's (a bag loop) restart the collection.
+        """
+        if self.complete:
+            return True
+        if not np.isfinite(stamp):
+            raise ImageError(f'image stamp must be finite, got {stamp}')
+        if self.first_stamp is None or stamp < self.first_stamp:
+            self.first_stamp = float(stamp)
+            self._patches.clear()
+            self.frames = 0
+        self._patches.append(
+            sample_patches(
+                [image], self.settings.patch_size, self.settings.patches_per_frame, self._rng
+            )
+        )
+        self.frames += 1
+        if stamp - self.first_stamp >= self.settings.seconds:
+            self.complete = self.patch_count >= self.settings.num_textons
+        return self.complete
+
+    def learn(self, progress: Any = None) -> TextonDictionary:
+        """Learn and freeze the dictionary from the collected patches (seconds of CPU)."""
+        if not self._patches:
+            raise DictionaryError('no images collected to learn textons from')
+        settings = self.settings
+        patches = np.concatenate(self._patches)
+        rng = np.random.default_rng(settings.seed)
+        if settings.method == 'kmeans':
+            flat = learn_kmeans(patches, settings.num_textons, rng=rng, progress=progress)
+        else:
+            flat = learn_competitive(patches, settings.num_textons, rng=rng, progress=progress)
+        textons = np.clip(flat, 0, 255).reshape(
+            settings.num_textons, settings.patch_size, settings.patch_size, 3
+        )
+        return TextonDictionary(
+            textons=textons,
+            method=settings.method,
+            parameters={
+                'source': 'in_flight',
+                'seconds': settings.seconds,
+                'frames': self.frames,
+                'patches': int(patches.shape[0]),
+                'seed': settings.seed,
+            },
+        )
+
+
 def find_image_files(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
     """Image files named directly or found (recursively, sorted) inside folders."""
     found: list[Path] = []

@@ -4,6 +4,8 @@ A texture source is a string:
   'skimage:NAME'          an image bundled with scikit-image (skimage.data.NAME)
   '/path/to/photo.png'    any image file OpenCV can read
   '#rrggbb'               a flat colour (useful for geometry tests)
+  'procedural:KIND[:SEED]' a texture generated from a seed (KIND in PROCEDURAL_KINDS), so
+                          rooms can have walls that no photograph and no dictionary has seen
 and may end in '#rrggbb' to tint it (a grey photo becomes a coloured one), e.g.
 'skimage:brick#d08060'.
 """
@@ -55,7 +57,9 @@ def load_texture(source: str) -> np.ndarray:
         tint = _parse_colour(tint_text)
     if base == '':
         return np.broadcast_to(tint.astype(np.uint8), (1, 1, 3)).copy()
-    if base.startswith('skimage:'):
+    if base.startswith('procedural:'):
+        image = procedural_texture(base.split(':', 1)[1])
+    elif base.startswith('skimage:'):
         name = base.split(':', 1)[1]
         try:
             import skimage.data
@@ -87,3 +91,133 @@ def mip_pyramid(texture: np.ndarray) -> list[np.ndarray]:
         h, w = prev.shape[:2]
         levels.append(cv2.resize(prev, (w // 2, h // 2), interpolation=cv2.INTER_AREA))
     return levels
+
+
+PROCEDURAL_SIZE = 512
+
+
+def _value_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
+    """Smoothly interpolated random values on a cells × cells lattice, tiled, in [0, 1]."""
+    lattice = rng.random((cells, cells)).astype(np.float32)
+    tiled = np.pad(lattice, ((0, 1), (0, 1)), mode='wrap')
+    return cv2.resize(
+        tiled, (size + size // cells, size + size // cells), interpolation=cv2.INTER_CUBIC
+    )[:size, :size]
+
+
+def _fractal_noise(
+    rng: np.random.Generator, size: int, octaves: int = 5, base: int = 4
+) -> np.ndarray:
+    """Sum of value-noise octaves (each twice as fine, half as strong), normalised to [0, 1]."""
+    total = np.zeros((size, size), np.float32)
+    weight = 1.0
+    for octave in range(octaves):
+        total += weight * _value_noise(rng, size, base * 2**octave)
+        weight *= 0.5
+    total -= total.min()
+    return total / max(float(total.max()), 1e-6)
+
+
+def _palette(rng: np.random.Generator, count: int) -> np.ndarray:
+    """`count` random but not garish RGB colours (0..255)."""
+    return (60 + 160 * rng.random((count, 3))).astype(np.float32)
+
+
+def _tiles(rng: np.random.Generator, size: int) -> np.ndarray:
+    tiles = int(rng.integers(4, 9))
+    pitch = size // tiles
+    colours = _palette(rng, tiles * tiles).reshape(tiles, tiles, 3)
+    ys, xs = np.mgrid[0:size, 0:size]
+    image = colours[np.minimum(ys // pitch, tiles - 1), np.minimum(xs // pitch, tiles - 1)]
+    grout = ((ys % pitch) < 4) | ((xs % pitch) < 4)
+    image[grout] = 235.0
+    return image * (0.85 + 0.3 * _fractal_noise(rng, size)[:, :, None])
+
+
+def _bricks(rng: np.random.Generator, size: int) -> np.ndarray:
+    rows = int(rng.integers(8, 14))
+    height = size // rows
+    width = 2 * height + int(rng.integers(0, height))
+    base = _palette(rng, 1)[0]
+    ys, xs = np.mgrid[0:size, 0:size]
+    row = ys // height
+    shifted = xs + (row % 2) * (width // 2)
+    brick = row * 97 + shifted // width
+    shade = 0.75 + 0.5 * rng.random(int(brick.max()) + 1).astype(np.float32)
+    image = base[None, None, :] * shade[brick][:, :, None]
+    mortar = ((ys % height) < 3) | ((shifted % width) < 3)
+    image[mortar] = 200.0
+    return image * (0.8 + 0.4 * _fractal_noise(rng, size, base=8)[:, :, None])
+
+
+def _stripes(rng: np.random.Generator, size: int) -> np.ndarray:
+    widths = rng.integers(6, 40, 64)
+    edges = np.cumsum(widths)
+    colours = _palette(rng, 3)[rng.integers(0, 3, 64)]
+    index = np.minimum(np.searchsorted(edges, np.arange(size), side='right'), 63)
+    row = colours[index]
+    return np.broadcast_to(row[None, :, :], (size, size, 3)) * (
+        0.9 + 0.2 * _fractal_noise(rng, size)[:, :, None]
+    )
+
+
+def _marble(rng: np.random.Generator, size: int) -> np.ndarray:
+    ys, xs = np.mgrid[0:size, 0:size].astype(np.float32)
+    turbulence = _fractal_noise(rng, size, octaves=6)
+    veins = 0.5 + 0.5 * np.sin((xs + ys) * (2 * np.pi / size) * 3 + 12.0 * turbulence)
+    low, high = _palette(rng, 2)
+    return low[None, None, :] + (high - low)[None, None, :] * veins[:, :, None] ** 0.6
+
+
+def _noise(rng: np.random.Generator, size: int) -> np.ndarray:
+    channels = [
+        _fractal_noise(rng, size, octaves=6, base=int(rng.integers(3, 9))) for _ in range(3)
+    ]
+    return 40.0 + 190.0 * np.stack(channels, axis=2)
+
+
+def _dots(rng: np.random.Generator, size: int) -> np.ndarray:
+    background, *colours = _palette(rng, 4)
+    image = np.broadcast_to(background, (size, size, 3)).copy()
+    for _ in range(int(rng.integers(40, 90))):
+        centre = (int(rng.integers(0, size)), int(rng.integers(0, size)))
+        radius = int(rng.integers(6, 40))
+        colour = colours[int(rng.integers(0, 3))]
+        cv2.circle(image, centre, radius, colour.tolist(), -1, lineType=cv2.LINE_AA)
+    return image
+
+
+def _plain(rng: np.random.Generator, size: int) -> np.ndarray:
+    """A painted wall: one colour with faint unevenness, as plain as real walls get."""
+    colour = _palette(rng, 1)[0]
+    return colour[None, None, :] * (0.95 + 0.1 * _fractal_noise(rng, size)[:, :, None])
+
+
+PROCEDURAL_KINDS = {
+    'tiles': _tiles,
+    'bricks': _bricks,
+    'stripes': _stripes,
+    'marble': _marble,
+    'noise': _noise,
+    'dots': _dots,
+    'plain': _plain,
+}
+
+
+def procedural_texture(spec: str, size: int = PROCEDURAL_SIZE) -> np.ndarray:
+    """The texture `KIND[:SEED]` as an RGB uint8 image; the same spec gives the same pixels."""
+    kind, _, seed_text = spec.partition(':')
+    generator = PROCEDURAL_KINDS.get(kind)
+    if generator is None:
+        raise TextureError(
+            f'unknown procedural texture {kind!r} (one of {sorted(PROCEDURAL_KINDS)})'
+        )
+    try:
+        seed = int(seed_text) if seed_text else 0
+    except ValueError as exc:
+        raise TextureError(f'procedural seed must be an integer, got {seed_text!r}') from exc
+    if seed < 0:
+        raise TextureError(f'procedural seed must be >= 0, got {seed}')
+    rng = np.random.default_rng([seed, sorted(PROCEDURAL_KINDS).index(kind)])
+    image = generator(rng, size)
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8)

@@ -9,6 +9,7 @@
     delfly fly [--duration S] [--vision-from S] [--output DIR] ...   (the main job; --help)
     delfly evaluate BAG [--held-out BAG2] [--model FILE] [--output DIR] ...   (--help)
     delfly fly-in-process --output DIR [--autopilot] [--set group.name=value] ...
+    delfly rooms [--role reporting|choosing|all] [--rooms NAME ...] [--cache DIR] ...
 
 Exit status: 0 fine, 1 the run failed, 2 bad usage or an invalid graph.
 """
@@ -132,6 +133,7 @@ EXPERIMENTS = {
     'fly': ('closed_loop', 'closed-loop simulated flight over DDS with a report (the main job)'),
     'evaluate': ('offline_eval', 'all four learners over a recorded flight, without DDS'),
     'fly-in-process': ('inprocess_flight', 'the closed loop in one process, for fast tuning'),
+    'rooms': ('room_suite', 'the Fig. 4 protocol in every simulated room, all learners'),
 }
 
 

@@ -93,14 +93,22 @@ def test_clustered_store_stays_bounded_and_merges_the_closest_pair():
     assert sorted(store.weights[:4]) == [1, 1, 1, 2]
 
 
-def brute_force_insert(points, labels, new_points, new_labels, capacity):
-    """Greedy disjoint closest pairs by full pair search (the firmware's way)."""
+def brute_force_insert(
+    points, labels, new_points, new_labels, capacity, weights=None, merge='plain', label_weight=0.0
+):
+    """Greedy disjoint closest pairs by full pair search (the firmware's way), with the pair
+    cost and mean of each merge rule."""
     points = np.vstack([points, new_points])
     labels = np.concatenate([labels, new_labels])
     n = len(labels)
+    weights = np.concatenate([np.ones(n - len(new_labels)) if weights is None else weights,
+                              np.ones(len(new_labels))])  # fmt: skip
     used = np.zeros(n, dtype=bool)
     pairs = []
     dists = ((points[:, None] - points[None]) ** 2).sum(-1)
+    dists += (label_weight * (labels[:, None] - labels[None])) ** 2
+    if merge == 'ward':
+        dists *= weights[:, None] * weights[None] / (weights[:, None] + weights[None])
     dists[np.tril_indices(n)] = np.inf
     for _ in range(max(n - capacity, 0)):
         masked = dists.copy()
@@ -111,31 +119,89 @@ def brute_force_insert(points, labels, new_points, new_labels, capacity):
         pairs.append((i, j))
     dropped = np.zeros(n, dtype=bool)
     for i, j in pairs:
-        points[i] = (points[i] + points[j]) / 2
-        labels[i] = (labels[i] + labels[j]) / 2
+        share = 0.5 if merge == 'plain' else weights[i] / (weights[i] + weights[j])
+        points[i] = share * points[i] + (1 - share) * points[j]
+        labels[i] = share * labels[i] + (1 - share) * labels[j]
+        weights[i] += weights[j]
         dropped[j] = True
-    return points[~dropped], labels[~dropped]
+    return points[~dropped], labels[~dropped], weights[~dropped]
 
 
-def test_incremental_store_equals_full_pair_search_and_keeps_its_invariant():
+@pytest.mark.parametrize(
+    ('merge', 'label_weight'), [('plain', 0.0), ('weighted', 0.0), ('ward', 0.0), ('ward', 0.7)]
+)
+def test_incremental_store_equals_full_pair_search_and_keeps_its_invariant(merge, label_weight):
     rng = np.random.default_rng(3)
     for _ in range(12):
         capacity = int(rng.integers(2, 30))
-        store = ClusteredStore(4, capacity)
-        points, labels = np.empty((0, 4)), np.empty(0)
+        store = ClusteredStore(4, capacity, label_weight=label_weight, merge=merge)
+        points, labels, weights = np.empty((0, 4)), np.empty(0), np.empty(0)
         for _ in range(6):
             size = int(rng.integers(1, capacity + 1))
             new_points, new_labels = rng.random((size, 4)), rng.random(size)
             store.insert_batch(new_points, new_labels)
-            points, labels = brute_force_insert(points, labels, new_points, new_labels, capacity)
+            points, labels, weights = brute_force_insert(
+                points, labels, new_points, new_labels, capacity, weights, merge, label_weight
+            )
             n = store.count
             assert n == len(labels) <= capacity
             np.testing.assert_allclose(store.points[:n], points)
             np.testing.assert_allclose(store.labels[:n], labels)
+            np.testing.assert_allclose(store.weights[:n], weights)
             if n > 1:
                 dists = ((store.points[:n, None] - store.points[None, :n]) ** 2).sum(-1)
+                dists += (label_weight * (labels[:, None] - labels[None])) ** 2
+                if merge == 'ward':
+                    dists *= weights[:, None] * weights[None] / (weights[:, None] + weights[None])
                 np.fill_diagonal(dists, np.inf)
                 np.testing.assert_allclose(store.nn_dist[:n], dists.min(axis=1), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ('merge', 'expected'),
+    [
+        ('plain', [2.0, 4.0, 6.0]),  # the cluster swallowed 3 m and its label moved half-way
+        ('weighted', [13 / 11, 4.0, 6.0]),  # the same pair, averaged by what each stands for
+        ('ward', [1.0, 3.5, 6.0]),  # the two single samples merge: the least error added
+    ],
+)
+def test_merge_rules_choose_and_average_pairs_as_documented(merge, expected):
+    learner = KnnClusteredLearner(1, k=1, capacity=3, merge=merge)
+    learner.load_state(
+        {
+            'points': np.array([[0.0], [0.3], [0.65]]),
+            'labels': np.array([1.0, 3.0, 4.0]),
+            'weights': np.array([10.0, 1.0, 1.0]),  # the first point stands for 10 samples
+        }
+    )
+    learner.learn(np.array([[1.5]]), np.array([6.0]))
+    np.testing.assert_allclose(sorted(learner.store.labels[:3]), expected)
+    assert learner.store.weights[:3].sum() == 13
+
+
+def test_weighted_merges_average_by_the_samples_each_point_stands_for():
+    store = ClusteredStore(1, capacity=2, merge='weighted')
+    store.insert_batch(np.array([[0.0], [10.0]]), np.array([1.0, 5.0]))
+    store.insert(np.array([0.1]), 2.0)  # merges with 0.0: weights 1 and 1
+    store.insert(np.array([0.2]), 4.0)  # merges with that cluster: weights 2 and 1
+    order = np.argsort(store.points[:2, 0])
+    np.testing.assert_allclose(store.points[:2, 0][order], [0.1, 10.0])
+    np.testing.assert_allclose(store.labels[:2][order], [(1.0 + 2.0 + 4.0) / 3, 5.0])
+
+
+def test_a_label_weight_keeps_similar_looking_points_at_distinct_distances_apart():
+    for label_weight, expected in ((0.0, [1.5, 2.1]), (10.0, [1.0, 2.05])):
+        store = ClusteredStore(1, capacity=2, label_weight=label_weight)
+        store.insert_batch(np.array([[0.0], [0.01]]), np.array([1.0, 2.0]))
+        store.insert(np.array([0.3]), 2.1)
+        np.testing.assert_allclose(sorted(store.labels[:2]), expected)
+
+
+def test_store_options_are_checked():
+    with pytest.raises(ConfigurationError):
+        ClusteredStore(2, merge='median')
+    with pytest.raises(ConfigurationError):
+        ClusteredStore(2, label_weight=-1.0)
 
 
 def test_clustered_learner_bound_with_batches_larger_than_capacity(scene):

@@ -70,7 +70,9 @@ def test_learns_each_region_from_retrograde_labels():
 
 
 def test_filtered_estimate_is_low_passed():
-    learner, stamp = trained_learner(learner='knn', filter_time_constant_s=1.0)
+    learner, stamp = trained_learner(
+        learner='knn', filter_time_constant_s=1.0, filter_follows_motion=False
+    )
     first = learner.add_histograms(stamp, frame(3.0), DICT).estimates[0]
     second = learner.add_histograms(stamp + 1.0, frame(1.0), DICT).estimates[0]
     # One second later with τ = 1 s: half way from the previous filtered value.
@@ -79,6 +81,25 @@ def test_filtered_estimate_is_low_passed():
     learner.time_jumped_back()
     restarted = learner.add_histograms(0.0, frame(3.0), DICT).estimates[0]
     assert restarted.distance_filtered == pytest.approx(restarted.distance)
+
+
+def test_filtered_estimate_follows_the_approach_and_restarts_at_a_turn():
+    learner, stamp = trained_learner(learner='knn', filter_time_constant_s=1.0)
+    learner.odometry_speed(stamp, 0.5)
+    first = learner.add_histograms(stamp, frame(3.0), DICT).estimates[0]
+    learner.odometry_speed(stamp + 1.0, 0.5)
+    second = learner.add_histograms(stamp + 1.0, frame(2.5), DICT).estimates[0]
+    # Moved along the approach by speed × 1 s first, then half way to the new estimate.
+    predicted = first.distance_filtered - 0.5
+    expected = predicted + 0.5 * (second.distance - predicted)
+    assert second.distance_filtered == pytest.approx(expected)
+    # A turn (reported before or after the frame's own stamp) restarts the filter at the
+    # first frame from the turn on: the distance ahead jumps to the next wall there.
+    learner.heading_changed(stamp + 1.5)
+    before_turn = learner.add_histograms(stamp + 1.4, frame(2.4), DICT).estimates[0]
+    assert before_turn.distance_filtered != pytest.approx(before_turn.distance)
+    after_turn = learner.add_histograms(stamp + 1.6, frame(3.5), DICT).estimates[0]
+    assert after_turn.distance_filtered == pytest.approx(after_turn.distance)
 
 
 def test_running_correlation_against_ground_truth():

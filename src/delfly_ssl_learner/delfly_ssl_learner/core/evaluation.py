@@ -66,7 +66,9 @@ class LowPassFilter:
     """First-order low-pass y += a·(x − y), a = dt/(τ + dt) from the stamps.
 
     Time-based rather than per-sample, so dropped frames do not change the smoothing; NaN
-    inputs leave the state as it is, and time going backwards restarts the filter.
+    inputs leave the state as it is, and time going backwards restarts the filter. With a
+    known `rate` of change (the distance ahead shrinks at the flight speed) the state is
+    first moved along it, so the filter smooths noise without lagging behind the approach.
     """
 
     def __init__(self, time_constant_s: float = 1.0) -> None:
@@ -80,14 +82,20 @@ class LowPassFilter:
         self.value = math.nan
         self._stamp = math.nan
 
-    def update(self, stamp: float, sample: float) -> float:
-        """Feed one sample; returns the filtered value (NaN until the first finite sample)."""
+    def update(self, stamp: float, sample: float, rate: float = 0.0) -> float:
+        """Feed one sample; returns the filtered value (NaN until the first finite sample).
+
+        `rate`: how fast the value is known to change (units per second) since the last
+        sample, e.g. minus the forward speed for the distance ahead.
+        """
         if not math.isfinite(sample):
             return self.value
         if math.isnan(self.value) or not stamp >= self._stamp:
             self.value, self._stamp = float(sample), float(stamp)
             return self.value
         dt = stamp - self._stamp
+        if math.isfinite(rate):
+            self.value += rate * dt
         if self.time_constant_s == 0.0:
             gain = 1.0
         else:

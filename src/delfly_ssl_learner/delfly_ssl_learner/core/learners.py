@@ -26,6 +26,10 @@ from .errors import ConfigurationError, LearnerError
 DEFAULT_K = 5
 DEFAULT_CAPACITY = 500
 DEFAULT_LEARNING_RATE = 0.05
+# How a pair is chosen and merged: 'plain' (the paper's: the closest pair, its plain mean),
+# 'weighted' (the closest pair, the mean weighted by the samples each point stands for),
+# 'ward' (the pair whose merge adds the least squared error, weighted mean).
+MERGE_RULES = ('plain', 'weighted', 'ward')
 LEARNER_KINDS = ('knn_clustered', 'knn', 'knn_fifo', 'widrow_hoff')
 
 
@@ -398,11 +402,23 @@ class ClusteredStore:
     distances recomputed: O((B + affected)·n·R) per batch instead of O(B·n²·R).
     """
 
-    def __init__(self, num_bins: int, capacity: int = DEFAULT_CAPACITY) -> None:
+    def __init__(
+        self,
+        num_bins: int,
+        capacity: int = DEFAULT_CAPACITY,
+        label_weight: float = 0.0,
+        merge: str = 'plain',
+    ) -> None:
         if capacity < 2:
             raise ConfigurationError(f'capacity must be >= 2, got {capacity}')
+        if not (math.isfinite(label_weight) and label_weight >= 0):
+            raise ConfigurationError(f'label_weight must be >= 0, got {label_weight}')
+        if merge not in MERGE_RULES:
+            raise ConfigurationError(f'merge must be one of {MERGE_RULES}, got {merge!r}')
         self.num_bins = int(num_bins)
         self.capacity = int(capacity)
+        self.label_weight = float(label_weight)
+        self.merge_rule = merge
         self.clear()
 
     def clear(self) -> None:
@@ -431,11 +447,20 @@ class ClusteredStore:
             target[:n] = source[:n]
 
     def _distances(self, rows: np.ndarray, n: int) -> np.ndarray:
-        """Squared distances from the points at `rows` to the first n points."""
+        """Squared distances from the points at `rows` to the first n points (with the
+        label term (label_weight · Δlabel)² when label_weight > 0)."""
         block = self.points[rows]
         dists = (
             self.norms[rows][:, None] + self.norms[None, :n] - 2.0 * (block @ self.points[:n].T)
         )
+        if self.label_weight > 0:
+            gaps = self.labels[rows][:, None] - self.labels[None, :n]
+            dists += (self.label_weight * gaps) ** 2
+        if self.merge_rule == 'ward':
+            # What a merge costs: the growth of the squared error around the cluster means,
+            # w_i·w_j/(w_i + w_j)·|x_i − x_j|², so large clusters stop absorbing everything.
+            mine, theirs = self.weights[rows][:, None], self.weights[None, :n]
+            dists *= mine * theirs / (mine + theirs)
         np.maximum(dists, 0.0, out=dists)
         dists[np.arange(rows.size), rows] = np.inf
         return dists
@@ -522,10 +547,14 @@ class ClusteredStore:
     def _merge(self, pairs: list[tuple[int, int]], n: int) -> None:
         keep = np.array([pair[0] for pair in pairs], dtype=np.intp)
         drop = np.array([pair[1] for pair in pairs], dtype=np.intp)
-        points, nn = self.points, self.nn
-        points[keep] = (points[keep] + points[drop]) * 0.5
-        self.labels[keep] = (self.labels[keep] + self.labels[drop]) * 0.5
-        self.weights[keep] += self.weights[drop]
+        points, nn, weights = self.points, self.nn, self.weights
+        if self.merge_rule in ('weighted', 'ward'):
+            share = weights[keep] / (weights[keep] + weights[drop])
+        else:
+            share = np.full(keep.size, 0.5)
+        points[keep] = share[:, None] * points[keep] + (1.0 - share[:, None]) * points[drop]
+        self.labels[keep] = share * self.labels[keep] + (1.0 - share) * self.labels[drop]
+        weights[keep] += weights[drop]
         self.norms[keep] = np.einsum('ij,ij->i', points[keep], points[keep])
         changed = np.zeros(n, dtype=bool)
         changed[keep] = True
@@ -588,9 +617,16 @@ class KnnClusteredLearner(_KnnBase):
 
     kind = 'knn_clustered'
 
-    def __init__(self, num_bins: int, k: int = DEFAULT_K, capacity: int = DEFAULT_CAPACITY):
+    def __init__(
+        self,
+        num_bins: int,
+        k: int = DEFAULT_K,
+        capacity: int = DEFAULT_CAPACITY,
+        label_weight: float = 0.0,
+        merge: str = 'plain',
+    ):
         super().__init__(num_bins, k)
-        self.store = ClusteredStore(num_bins, capacity)
+        self.store = ClusteredStore(num_bins, capacity, label_weight, merge)
 
     @property
     def capacity(self) -> int:
@@ -607,7 +643,12 @@ class KnnClusteredLearner(_KnnBase):
         self.store.insert_batch(histograms, labels)
 
     def parameters(self) -> dict[str, Any]:
-        return {'k': self.k, 'capacity': self.store.capacity}
+        return {
+            'k': self.k,
+            'capacity': self.store.capacity,
+            'label_weight': self.store.label_weight,
+            'merge': self.store.merge_rule,
+        }
 
     def state(self) -> dict[str, np.ndarray]:
         n = self.store.count

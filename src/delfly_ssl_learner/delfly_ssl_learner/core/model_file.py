@@ -17,7 +17,7 @@ from typing import Any
 
 from ._fileio import decode_array, encode_array, read_document, write_document_atomically
 from .errors import ConfigurationError, DictionaryMismatchError, LearnerError, ModelFileError
-from .learners import LEARNER_KINDS, Learner, make_learner
+from .learners import LEARNER_KINDS, MERGE_RULES, Learner, make_learner
 
 MODEL_FORMAT = 'delfly-ssl-model'
 MODEL_FORMAT_VERSION = 1
@@ -25,11 +25,12 @@ MODEL_FORMAT_VERSION = 1
 MAX_CAPACITY = 200_000
 MAX_K = 1_000
 MAX_BINS = 4_096
+MAX_LABEL_WEIGHT = 1e6
 ALLOWED_PARAMETERS = {
     'widrow_hoff': {'learning_rate'},
     'knn': {'k'},
     'knn_fifo': {'k', 'capacity'},
-    'knn_clustered': {'k', 'capacity'},
+    'knn_clustered': {'k', 'capacity', 'label_weight', 'merge'},
 }
 
 
@@ -96,6 +97,16 @@ def _checked_parameters(kind: str, parameters: Any) -> dict[str, Any]:
             if not (math.isfinite(value) and 0 < value <= 1):
                 raise ModelFileError(f'learning_rate {value} outside (0, 1]')
             checked[name] = float(value)
+        elif name == 'label_weight':
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise ModelFileError('label_weight must be a number')
+            if not (math.isfinite(value) and 0 <= value <= MAX_LABEL_WEIGHT):
+                raise ModelFileError(f'label_weight {value} outside [0, {MAX_LABEL_WEIGHT}]')
+            checked[name] = float(value)
+        elif name == 'merge':
+            if value not in MERGE_RULES:
+                raise ModelFileError(f'merge must be one of {MERGE_RULES}, got {value!r}')
+            checked[name] = value
         else:
             limit = MAX_K if name == 'k' else MAX_CAPACITY
             if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= limit:

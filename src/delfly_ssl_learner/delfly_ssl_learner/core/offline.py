@@ -23,8 +23,9 @@ from .learners import LEARNER_KINDS
 from .online import OnlineConfig, OnlineSelfSupervisedLearner
 from .proximity import NearCollisionDetector
 
-# Order of simultaneous events: a frame taken at the trigger instant is still labelled.
-_SPEED, _TRUTH, _FRAME, _RANGE, _HEADING = range(5)
+# Order of simultaneous events: a frame taken at the trigger instant is still labelled, and
+# a frame taken at the instant of a heading change already belongs to the new heading.
+_SPEED, _TRUTH, _HEADING, _FRAME, _RANGE = range(5)
 
 
 @dataclass

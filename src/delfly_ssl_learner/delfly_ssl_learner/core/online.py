@@ -48,7 +48,11 @@ class OnlineConfig:
     max_label_distance: float = DEFAULT_MAX_LABEL_DISTANCE
     use_odometry_speed: bool = True
     odometry_max_age_s: float = 0.5
-    filter_time_constant_s: float = 0.3  # s; at 0.55 m/s a 1 s filter lags 0.55 m behind
+    filter_time_constant_s: float = 0.3  # s
+    # The filtered estimate follows the approach: between frames it shrinks at the forward
+    # speed (odometry, else default_speed), and it restarts at every heading change, where
+    # the distance ahead jumps to the next wall.
+    filter_follows_motion: bool = True
     correlation_window_s: float = 60.0
     correlation_region: str = 'front'
     ground_truth_tolerance_s: float = 0.15
@@ -171,6 +175,7 @@ class OnlineSelfSupervisedLearner:
         self._speed: tuple[float, float] | None = None
         self._pending_estimate: tuple[float, float] | None = None
         self._last_truth: tuple[float, float] | None = None
+        self._filter_restart_at: float | None = None
 
     # --- frames ------------------------------------------------------------------------
     def add_histograms(
@@ -216,11 +221,19 @@ class OnlineSelfSupervisedLearner:
             self._adopt(regions, rows.shape[1], dictionary_id)
         self._last_stamp = stamp
         self.counters.frames += 1
-        self._labeller.add(stamp, rows.reshape(-1), self._fresh_speed(stamp))
+        speed = self._fresh_speed(stamp)
+        self._labeller.add(stamp, rows.reshape(-1), speed)
+        if self._filter_restart_at is not None and stamp >= self._filter_restart_at:
+            self._filter_restart_at = None
+            for lowpass in self._filters.values():
+                lowpass.reset()
+        rate = 0.0
+        if self.config.filter_follows_motion:
+            rate = -(self.config.default_speed if speed is None else speed)
         estimates = []
         for index, region in enumerate(regions):
             result = self.learners[region].estimate(rows[index])
-            filtered = self._filters[region].update(stamp, result.distance)
+            filtered = self._filters[region].update(stamp, result.distance, rate)
             estimates.append(RegionEstimate(region, result.distance, filtered, result.spread))
             if region == self._correlation_region:
                 self._pair_estimate(stamp, result.distance)
@@ -295,6 +308,10 @@ class OnlineSelfSupervisedLearner:
             self._labeller.clear()
         else:
             self._labeller.heading_changed(stamp)
+        if self.config.filter_follows_motion:
+            # From the first frame at or after the turn on (odometry and images arrive in
+            # either order), the filters start again.
+            self._filter_restart_at = -math.inf if stamp is None else stamp
 
     def ground_truth(self, stamp: float, range_m: float) -> None:
         """True distance along the flight direction, paired with estimates for correlation."""
@@ -332,6 +349,7 @@ class OnlineSelfSupervisedLearner:
         self._speed = None
         self._pending_estimate = None
         self._last_truth = None
+        self._filter_restart_at = None
 
     def reset(self) -> None:
         """Forget everything learned (the learner/reset service)."""

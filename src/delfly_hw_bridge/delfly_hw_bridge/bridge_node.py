@@ -291,10 +291,11 @@ class MavlinkBridgeNode(Node):
         return time.monotonic()
 
     def _send_command(self, now: float) -> None:
-        if not self.link.connected:
-            return
+        # Runs on the link's I/O thread right after supervision: a loss seen in this turn
+        # already stops commanding here (only the safe stop's neutral setpoints go out).
+        link_up = self.link.connected
         with self._shaper_lock:
-            setpoint = self._shaper.tick(now)
+            setpoint = self._shaper.tick(now, link_up)
             limits = self._shaper.limits
         if setpoint is None:
             return
@@ -304,15 +305,16 @@ class MavlinkBridgeNode(Node):
         target = self._p('target_system')
         if self._p('command_mode') == 'manual_control':
             x, y, z, r = to_manual_control(setpoint, limits)
-            self.link.send(lambda c: c.manual_control_encode(target, x, y, z, r, 0))
+            sent = self.link.send(lambda c: c.manual_control_encode(target, x, y, z, r, 0))
         else:
             q, yaw_rate, thrust = to_attitude_target(setpoint, limits)
-            self.link.send(
+            sent = self.link.send(
                 lambda c: c.set_attitude_target_encode(
                     0, target, 0, ATTITUDE_TYPE_MASK, q, 0.0, 0.0, yaw_rate, thrust
                 )
             )
-        self._count('setpoints_neutral' if setpoint.neutral else 'setpoints')
+        key = 'setpoints_neutral' if setpoint.neutral else 'setpoints'
+        self._count(key if sent else key + '_unsent')
 
     def _on_link_event(self, event: LinkEvent) -> None:
         if event.state is LinkState.LOST:
@@ -320,7 +322,7 @@ class MavlinkBridgeNode(Node):
                 self._shaper.link_lost(self.link_clock())
             self.get_logger().error(
                 f'MAVLink link lost: no heartbeat for {event.since_heartbeat:.2f} s; '
-                'commanding stopped, reconnecting'
+                'commanding stopped (safe stop, then silence), reconnecting'
             )
         else:
             self.get_logger().info('MAVLink link connected')
@@ -466,7 +468,10 @@ class MavlinkBridgeNode(Node):
     def diagnostic_values(self) -> dict[str, str]:
         """Every counter as strings, for diagnostics and tests."""
         stats = self.link.stats()
-        values = {'link_state': stats.state.value}
+        # connected only while heartbeats arrive and the transport is up (else reconnecting).
+        values = {'link_state': stats.summary, 'transport_state': stats.transport_state}
+        since = stats.since_heartbeat
+        values['since_heartbeat_s'] = 'never' if since is None else f'{since:.3f}'
         values.update({k: str(v) for k, v in stats.counters.items()})
         for name in (
             'foreign_system',
@@ -477,8 +482,12 @@ class MavlinkBridgeNode(Node):
             'send_failures',
             'losses',
             'recoveries',
+            'frames_shed',
         ):
             values[name] = str(getattr(stats, name))
+        # UDP: datagrams the kernel dropped (SO_RXQ_OVFL); TCP and serial cannot tell.
+        drops = stats.receive_drops
+        values['receive_drops'] = 'not measurable' if drops is None else str(drops)
         if stats.last_loss_detection is not None:
             values['last_loss_detection_s'] = f'{stats.last_loss_detection:.3f}'
         images = self._images.counters
@@ -510,6 +519,7 @@ class MavlinkBridgeNode(Node):
         status.level = {
             'connected': DiagnosticStatus.OK,
             'waiting': DiagnosticStatus.WARN,
+            'reconnecting': DiagnosticStatus.WARN,
         }.get(state, DiagnosticStatus.ERROR)
         status.message = f'link {state}'
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]

@@ -201,9 +201,35 @@ def test_shaper_requires_fresh_command_after_link_loss():
     shaper = CommandShaper(CommandLimits())
     shaper.set_target(0.5, 0.0, 0.0)
     shaper.link_lost(0.1)
+    # Issue 10: a loss while commanding is a safe stop, like stale cmd_vel: the neutral
+    # setpoints first (stop_repeats of them, sent even though the link is down), then silence.
+    neutral = [shaper.tick(0.15 + 0.01 * i, link_up=False) for i in range(5)]
+    assert neutral == [Setpoint(0.0, 0.0, neutral=True)] * 5 and shaper.stops == 1
     assert shaper.tick(0.2) is None
     shaper.set_target(0.5, 0.0, 0.3)
     assert shaper.tick(0.35) is not None
+
+
+def test_shaper_link_down_flies_nothing_but_the_safe_stop():
+    shaper = CommandShaper(CommandLimits(stop_repeats=3))
+    # No link yet: a fresh cmd_vel is kept but not flown, and no neutral setpoints either.
+    shaper.set_target(0.8, 0.5, 0.0)
+    assert shaper.tick(0.05, link_up=False) is None
+    assert shaper.tick(0.1).linear_x > 0.0  # the first heartbeat came: it flies
+    # Loss while commanding: neutral setpoints at once, even with cmd_vel still fresh.
+    shaper.link_lost(0.15)
+    shaper.set_target(0.8, 0.5, 0.16)  # the controller keeps publishing into the outage
+    out = [shaper.tick(0.2 + 0.05 * i, link_up=False) for i in range(5)]
+    assert out == [Setpoint(0.0, 0.0, neutral=True)] * 3 + [None, None]
+    # Back: a cmd_vel newer than the loss resumes, slewing up from zero.
+    resumed = shaper.tick(0.5)
+    assert resumed is not None and not resumed.neutral and resumed.linear_x < 0.8
+    # Loss while already silent (stale cmd_vel, stop done): nothing new is sent.
+    idle = CommandShaper(CommandLimits(stop_repeats=1))
+    idle.set_target(0.5, 0.0, 0.0)
+    assert idle.tick(0.6).neutral and idle.tick(0.65) is None
+    idle.link_lost(0.7)
+    assert idle.tick(0.75, link_up=False) is None and idle.stops == 1
 
 
 def test_command_encodings_round_trip():

@@ -2,8 +2,10 @@
 
 Safe stop (stale cmd_vel or link loss): the next `stop_repeats` setpoints are neutral — zero
 forward speed, zero yaw rate, hover thrust, level attitude — then commanding goes silent, so
-the autopilot's own command-loss failsafe takes over. After a link loss, nothing is sent
-until a cmd_vel newer than the reconnection arrives.
+the autopilot's own command-loss failsafe takes over. Link loss stops commanding at once:
+from the tick that sees the link down only the neutral setpoints go out (where the transport
+can still send them). After a link loss, nothing is sent until the link is back and a
+cmd_vel newer than the loss arrives.
 """
 
 from __future__ import annotations
@@ -81,17 +83,32 @@ class CommandShaper:
         return True
 
     def link_lost(self, now: float) -> None:
-        """Forget the target: after the link returns a fresh cmd_vel is required."""
+        """Safe stop if we were commanding; after the link returns a fresh cmd_vel is required.
+
+        A safe stop already under way (stale cmd_vel) goes on with the repeats it has left.
+        """
+        if self._target is not None:
+            self._stop_left = self.limits.stop_repeats
+            self.stops += 1
         self._target = None
         self._armed_after = now
         self._output = (0.0, 0.0)
-        self._stop_left = 0
 
-    def tick(self, now: float) -> Setpoint | None:
-        """The setpoint to send now, or None for silence."""
+    def tick(self, now: float, link_up: bool = True) -> Setpoint | None:
+        """The setpoint to send now, or None for silence.
+
+        link_up=False (no heartbeats): only the neutral setpoints of a safe stop under way;
+        a target is kept (a first connection may still come) but never flown.
+        """
         lim = self.limits
         dt = 0.0 if self._last_tick is None else max(0.0, now - self._last_tick)
         self._last_tick = now
+        if not link_up:
+            self._output = (0.0, 0.0)
+            if self._stop_left > 0:
+                self._stop_left -= 1
+                return Setpoint(0.0, 0.0, neutral=True)
+            return None
         fresh = (
             self._target is not None
             and now - self._target_time <= lim.cmd_timeout

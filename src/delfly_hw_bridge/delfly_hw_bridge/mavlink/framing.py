@@ -28,6 +28,11 @@ from .dialect import (
 from .signing import SignatureVerifier, signing_timestamp_now
 
 _START = re.compile(b'[\xfd\xfe]')
+# A header that may start a HEARTBEAT (message id 0): v2 magic, length 1..9, incompat 0 or
+# signed, 4 bytes (compat, seq, system, component), id 0 0 0; or v1 magic, length 9, id 0.
+_HEARTBEAT_HEADER = re.compile(
+    b'\xfd[\x01-\x09][\x00\x01].{4}\x00\x00\x00|\xfe\x09.{3}\x00', re.DOTALL
+)
 # A partial frame can never be longer than this; anything beyond is stale garbage.
 _MAX_FRAME = HEADER_LEN_V2 + 255 + 2 + SIGNATURE_LEN
 # An unknown-id candidate also waits for the frame after it; bounded so memory stays bounded.
@@ -49,6 +54,7 @@ class FrameCounters:
     bad_signature_refused: int = 0
     replay_refused: int = 0
     dropped_messages: int = 0
+    shed_bytes: int = 0  # skipped unparsed under overload (feed(heartbeats_only=True))
 
     def as_dict(self) -> dict[str, int]:
         """Plain mapping for diagnostics."""
@@ -79,11 +85,18 @@ class FrameParser:
         self._codec = new_codec(0, 0)
         self._last_sequence: dict[tuple[int, int], int] = {}
 
-    def feed(self, data: bytes) -> list[Frame]:
-        """Append received bytes and return every complete valid frame, in order."""
+    def feed(self, data: bytes, heartbeats_only: bool = False) -> list[Frame]:
+        """Append received bytes and return every complete valid frame, in order.
+
+        heartbeats_only: overload mode; only HEARTBEAT frames are checked and decoded, the
+        bytes around them are skipped unparsed (counted in shed_bytes). This costs a regex
+        scan instead of a CRC per frame, so a flood cannot starve the link supervision.
+        """
         self.counters.bytes_received += len(data)
         self._buffer += data
         self._datagram_end = self._datagrams
+        if heartbeats_only:
+            return self._heartbeats_only()
         out: list[Frame] = []
         buf = self._buffer
         pos = 0
@@ -112,6 +125,34 @@ class FrameParser:
             if frame is not None:
                 out.append(frame)
         del buf[:pos]
+        return out
+
+    def _heartbeats_only(self) -> list[Frame]:
+        buf = self._buffer
+        out: list[Frame] = []
+        pos = 0
+        keep = None  # where an unfinished heartbeat starts (stream transports)
+        for match in _HEARTBEAT_HEADER.finditer(buf):
+            start = match.start()
+            if start < pos:
+                continue
+            status, length = self._frame_at(buf, start, allow_unknown=False, count=False)
+            if status == 'incomplete':
+                keep = start
+                break
+            if status == 'ok':
+                frame = self._decode(bytes(buf[start : start + length]), count_gap=False)
+                if frame is not None:
+                    out.append(frame)
+                self.counters.shed_bytes += start - pos
+                pos = start + length
+        if keep is None:
+            # A stream may end inside a header the pattern could not match yet.
+            keep = len(buf) if self._datagram_end else max(pos, len(buf) - HEADER_LEN_V2 + 1)
+        self.counters.shed_bytes += keep - pos
+        del buf[:keep]
+        # Sequence numbers jumped over the shed frames: not a loss on the way.
+        self._last_sequence.clear()
         return out
 
     def _frame_at(
@@ -173,7 +214,7 @@ class FrameParser:
                 return True
         return False
 
-    def _decode(self, frame: bytes) -> Frame | None:
+    def _decode(self, frame: bytes, count_gap: bool = True) -> Frame | None:
         """Check signing and sequence, then let pymavlink unpack the payload."""
         magic = frame[0]
         if magic == PROTOCOL_MARKER_V2:
@@ -201,7 +242,8 @@ class FrameParser:
         except MAVError:
             self.counters.decode_errors += 1
             return None
-        self._count_gap(system_id, component_id, sequence)
+        if count_gap:
+            self._count_gap(system_id, component_id, sequence)
         self.counters.frames_ok += 1
         return Frame(message, system_id, component_id, sequence, signed)
 

@@ -2,6 +2,13 @@
 
 The owner (a ROS node or the emulator) never touches sockets: it gets decoded frames and link
 events through callbacks on the I/O thread, and sends through a thread-safe `send`.
+
+The supervision never sleeps: every turn of the I/O loop checks the heartbeat timeout and
+runs the timers, whether the transport is open, connecting or down, and no turn takes much
+longer than `poll_interval` + `receive_budget`. A turn drains what the OS has buffered
+(bounded), hands frames on until the budget is spent and then only looks for heartbeats:
+under a flood the excess is shed and counted (`frames_shed`, `shed_bytes`), never queued,
+so the receive path cannot fall behind and a heartbeat is never starved.
 """
 
 from __future__ import annotations
@@ -47,6 +54,13 @@ class LinkConfig:
     signing_link_id: int = 0
     poll_interval: float = 0.02
     extra_components: tuple[int, ...] = ()  # more senders on this link (e.g. a camera board)
+    # Time per I/O turn for handing frames on; beyond it only heartbeats are decoded.
+    receive_budget: float = 0.01
+    # UDP SO_RCVBUF asked for (the kernel caps it at net.core.rmem_max); 0: OS default.
+    receive_buffer: int = 4 << 20
+    # One turn takes at most this much from the OS (the rest waits for the next turn).
+    max_batch_bytes: int = 1 << 18
+    max_batch_reads: int = 2048
 
     def validate(self) -> None:
         """Raise ValueError on ids or times that MAVLink or the supervisor cannot use."""
@@ -56,12 +70,28 @@ class LinkConfig:
                 raise ValueError(f'{name} must be 0..255, got {value}')
         if self.system_id == 0:
             raise ValueError('system_id 0 is the broadcast id and cannot be ours')
-        for name in ('heartbeat_timeout', 'reconnect_interval', 'heartbeat_period'):
+        for name in (
+            'heartbeat_timeout',
+            'reconnect_interval',
+            'heartbeat_period',
+            'poll_interval',
+            'receive_budget',
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f'{name} must be positive')
+        if self.max_batch_bytes < 1 or self.max_batch_reads < 1 or self.receive_buffer < 0:
+            raise ValueError('batch limits must be positive and receive_buffer >= 0')
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError('signing key must be 32 bytes')
         parse_link_url(self.url)
+
+
+class TransportState:
+    """Whether bytes can flow: never opened yet, lost and being re-opened, or open."""
+
+    DISCONNECTED = 'disconnected'
+    RECONNECTING = 'reconnecting'
+    CONNECTED = 'connected'
 
 
 @dataclass
@@ -69,6 +99,8 @@ class LinkStats:
     """Snapshot for diagnostics."""
 
     state: LinkState
+    transport_state: str
+    since_heartbeat: float | None  # seconds since the last heartbeat, None: none yet
     counters: dict[str, int]
     foreign_system: int
     reopens: int
@@ -79,6 +111,15 @@ class LinkStats:
     losses: int
     recoveries: int
     last_loss_detection: float | None  # seconds from the last heartbeat to the LOST event
+    frames_shed: int  # decoded but not handed on: the turn's receive budget was spent
+    receive_drops: int | None  # dropped by the OS before we read them; None: cannot tell
+
+    @property
+    def summary(self) -> str:
+        """One honest word: connected only while heartbeats arrive AND the transport is up."""
+        if self.state is LinkState.CONNECTED and self.transport_state != 'connected':
+            return 'reconnecting'
+        return self.state.value
 
 
 class MavlinkLink:
@@ -97,7 +138,9 @@ class MavlinkLink:
         self._on_frame = on_frame
         self._on_event = on_event
         self._clock = clock
-        self._transport = transport or make_transport(parse_link_url(config.url))
+        self._transport = transport or make_transport(
+            parse_link_url(config.url), config.receive_buffer
+        )
         verifier = SignatureVerifier(config.signing_key) if config.signing_key else None
         self._parser = FrameParser(verifier, datagrams=isinstance(self._transport, UdpTransport))
         self._encoder = FrameEncoder(
@@ -121,6 +164,8 @@ class MavlinkLink:
         self._sent = 0
         self._send_failures = 0
         self._last_loss_detection: float | None = None
+        self._frames_shed = 0
+        self._ever_open = False
         self._next_reopen = 0.0
         self._opened_once = threading.Event()
         self.add_periodic(config.heartbeat_period, self._send_heartbeat)
@@ -198,10 +243,20 @@ class MavlinkLink:
         """The transport (for its bound port in tests and diagnostics)."""
         return self._transport
 
+    @property
+    def transport_state(self) -> str:
+        """TransportState of the transport right now."""
+        if self._transport.is_open:
+            return TransportState.CONNECTED
+        return TransportState.RECONNECTING if self._ever_open else TransportState.DISCONNECTED
+
     def stats(self) -> LinkStats:
         """A consistent snapshot of every counter."""
+        last = self._supervisor.last_heartbeat
         return LinkStats(
             state=self._supervisor.state,
+            transport_state=self.transport_state,
+            since_heartbeat=None if last is None else max(0.0, self._clock() - last),
             counters=self._parser.counters.as_dict(),
             foreign_system=self._foreign,
             reopens=self._reopens,
@@ -212,32 +267,62 @@ class MavlinkLink:
             losses=self._supervisor.losses,
             recoveries=self._supervisor.recoveries,
             last_loss_detection=self._last_loss_detection,
+            frames_shed=self._frames_shed,
+            receive_drops=self._transport.receive_drops,
         )
 
     # -- I/O thread -----------------------------------------------------------------------------
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            now = self._clock()
-            if not self._transport.is_open and not self._try_open(now):
-                self._opened_once.set()
-                self._stop.wait(min(self.config.poll_interval * 5, self.config.reconnect_interval))
-                continue
-            self._opened_once.set()
+            self._turn()
+
+    def _turn(self) -> None:
+        """One turn of the I/O loop; supervision and timers run whatever the transport does."""
+        cfg = self.config
+        transport = self._transport
+        was_open = transport.is_open
+        if not (was_open or transport.connecting):
+            self._try_open(self._clock())
+        if transport.is_open or transport.connecting:
             try:
-                data = self._transport.read(self.config.poll_interval)
+                chunks = transport.read_batch(
+                    cfg.poll_interval, cfg.max_batch_bytes, cfg.max_batch_reads
+                )
             except TransportError as exc:
+                chunks = []
                 self._transport_errors += 1
                 _LOG.warning('transport failed, reconnecting: %s', exc)
                 with self._lock:
-                    self._transport.close()
-                continue
-            if data:
-                for frame in self._parser.feed(data):
-                    self._dispatch(frame)
-            now = self._clock()
-            self._supervise(now)
-            self._run_periodic(now)
+                    transport.close()
+            if transport.is_open and not was_open:
+                self._ever_open = True
+                self._reopens += 1  # opened now, or a pending connect completed
+            if transport.is_open or not transport.connecting:
+                self._opened_once.set()
+            self._receive(chunks)
+        else:
+            self._opened_once.set()
+            self._stop.wait(min(cfg.poll_interval, max(0.0, self._next_reopen - self._clock())))
+        now = self._clock()
+        self._supervise(now)
+        self._run_periodic(now)
+        self._maintain(now)
+
+    def _receive(self, chunks: list[bytes]) -> None:
+        """Hand frames on until the turn's budget is spent; after that heartbeats only."""
+        deadline = self._clock() + self.config.receive_budget
+        for chunk in chunks:
+            shedding = self._clock() >= deadline
+            for frame in self._parser.feed(chunk, heartbeats_only=shedding):
+                if (
+                    not shedding
+                    and self._clock() >= deadline
+                    and frame.message.get_msgId() != mavlink2.MAVLINK_MSG_ID_HEARTBEAT
+                ):
+                    self._frames_shed += 1
+                    continue
+                self._dispatch(frame)
 
     def _try_open(self, now: float) -> bool:
         if now < self._next_reopen:
@@ -250,7 +335,6 @@ class MavlinkLink:
                 self._transport_errors += 1
                 _LOG.warning('cannot open link %s: %s', self.config.url, exc)
                 return False
-        self._reopens += 1
         return True
 
     def _dispatch(self, frame: Frame) -> None:
@@ -272,11 +356,24 @@ class MavlinkLink:
         if event is not None:
             self._last_loss_detection = event.since_heartbeat
             self._emit(event)
-        if self._supervisor.state is LinkState.LOST and now >= self._next_reopen:
-            # Serial re-open / socket re-bind: the device may have been unplugged or the
-            # address may have changed under us.
+
+    def _maintain(self, now: float) -> None:
+        """While lost, re-open every reconnect_interval (after this turn's timers have sent).
+
+        Serial re-open / socket re-bind: the device may have been unplugged or the address
+        may have changed under us. The new transport is opened at once, so a UDP or serial
+        link can go on sending the safe stop.
+        """
+        if (
+            self._supervisor.state is LinkState.LOST
+            and self._transport.is_open
+            and now >= self._next_reopen
+        ):
             with self._lock:
                 self._transport.close()
+            self._try_open(now)
+            if self._transport.is_open:
+                self._reopens += 1
 
     def _run_periodic(self, now: float) -> None:
         for task in self._periodic:

@@ -1,20 +1,39 @@
 """Byte transports for the link: UDP (in/out), TCP client and serial, all with read timeouts.
 
+No call blocks the link's I/O thread for longer than the read timeout it is given: the TCP
+connect is non-blocking (finished by later reads), so heartbeat supervision keeps running
+while a transport is down or reconnecting.
+
 Serial uses termios directly (POSIX), so no pyserial is needed; it also works on a pty,
 which is how it is tested.
+
+Receive-side drops, what each transport can tell (`receive_drops`):
+
+- UDP: the kernel drops datagrams when the socket buffer is full; Linux counts them per
+  socket and hands the count over with every datagram (SO_RXQ_OVFL ancillary data).
+- TCP: nothing is dropped on the receiving side; a slow reader makes the kernel stop the
+  sender (flow control), so a backlog shows as delay, not loss. None.
+- serial: a UART overrun loses bytes without telling the reader; some drivers count them
+  (TIOCGICOUNT), a pty does not. None; lost bytes show as CRC errors and sequence gaps.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import select
 import socket
+import struct
 import termios
+import time
 import tty
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 _UDP_MAX = 65535
+# Linux: setsockopt(SOL_SOCKET, SO_RXQ_OVFL, 1) makes recvmsg report the socket's drop count.
+SO_RXQ_OVFL = getattr(socket, 'SO_RXQ_OVFL', 40)
+_OVFL_ANCILLARY = socket.CMSG_SPACE(4)
 
 
 class TransportError(Exception):
@@ -108,6 +127,36 @@ class Transport(ABC):
         """Whether open() succeeded and close() was not called since."""
         return False
 
+    @property
+    def connecting(self) -> bool:
+        """An open() still under way (a TCP connect); read() finishes or fails it."""
+        return False
+
+    @property
+    def receive_drops(self) -> int | None:
+        """Data the OS dropped on reception since creation, None where it cannot tell."""
+        return None
+
+    def read_batch(self, timeout: float, max_bytes: int, max_reads: int) -> list[bytes]:
+        """Wait at most timeout for data, then take what is already waiting (bounded).
+
+        Draining the OS buffer in one go keeps it from overflowing under a flood; the
+        bounds keep one batch from growing without limit.
+        """
+        chunks: list[bytes] = []
+        total = 0
+        data = self.read(timeout)
+        while data:
+            chunks.append(data)
+            total += len(data)
+            if total >= max_bytes or len(chunks) >= max_reads:
+                break
+            try:
+                data = self.read(0.0)
+            except TransportError:
+                break  # keep what was read; the failure shows again on the next read
+        return chunks
+
 
 class _SocketTransport(Transport):
     """What the UDP and TCP transports share: one socket, opened, waited on and closed."""
@@ -141,13 +190,30 @@ class UdpTransport(_SocketTransport):
 
     _kind = 'UDP'
 
-    def __init__(self, url: LinkUrl) -> None:
+    def __init__(self, url: LinkUrl, receive_buffer: int = 0) -> None:
+        """receive_buffer: SO_RCVBUF to ask for, bytes (0: the OS default)."""
         self._url = url
+        self._receive_buffer = receive_buffer
         self._sock: socket.socket | None = None
         self._bound_port = url.local_port
         self._peer: tuple[str, int] | None = (
             (url.remote_host, url.remote_port) if url.remote_host else None
         )
+        self._drops_closed = 0  # drops counted by sockets closed since (re-binds)
+        self._drops_socket: int | None = None  # this socket's SO_RXQ_OVFL count
+
+    @property
+    def receive_drops(self) -> int | None:
+        if self._drops_socket is None:
+            return None
+        return self._drops_closed + self._drops_socket
+
+    @property
+    def receive_buffer(self) -> int:
+        """SO_RCVBUF as the kernel granted it (capped by net.core.rmem_max), 0 when closed."""
+        if self._sock is None:
+            return 0
+        return self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
     @property
     def local_port(self) -> int:
@@ -159,25 +225,42 @@ class UdpTransport(_SocketTransport):
         try:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if self._receive_buffer > 0:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self._receive_buffer)
             sock.bind((self._url.local_host or '0.0.0.0', self._bound_port))
         except OSError as exc:
             raise TransportError(
                 f'cannot bind UDP {self._url.local_host}:{self._bound_port}'
             ) from exc
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+            self._drops_socket = 0 if self._drops_socket is None else self._drops_socket
+        except OSError:
+            pass  # not Linux: the drop count stays unknown (None)
+        sock.setblocking(False)
         self._bound_port = sock.getsockname()[1]
         self._sock = sock
 
+    def close(self) -> None:
+        if self._drops_socket is not None:
+            self._drops_closed += self._drops_socket
+            self._drops_socket = 0
+        super().close()
+
     def read(self, timeout: float) -> bytes:
         try:
-            sock = self._wait_readable(timeout)
+            sock = self._wait_readable(timeout) if timeout > 0 else self._require()
             if sock is None:
                 return b''
-            data, sender = sock.recvfrom(_UDP_MAX)
-        except ConnectionRefusedError:
-            # ICMP port unreachable from an earlier send: the peer is not up yet.
+            data, ancillary, _, sender = sock.recvmsg(_UDP_MAX, _OVFL_ANCILLARY)
+        except (BlockingIOError, ConnectionRefusedError):
+            # Nothing waiting, or ICMP port unreachable from an earlier send (no peer yet).
             return b''
         except OSError as exc:
             raise TransportError('UDP receive failed') from exc
+        for level, kind, value in ancillary:
+            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
+                self._drops_socket = struct.unpack('=I', value[:4])[0]
         if self._url.kind == 'udpin':
             self._peer = sender
         return data
@@ -195,7 +278,11 @@ class UdpTransport(_SocketTransport):
 
 
 class TcpTransport(_SocketTransport):
-    """TCP client (e.g. SITL or a WiFi bridge); reconnects on reopen."""
+    """TCP client (e.g. SITL or a WiFi bridge); reconnects on reopen.
+
+    open() only starts the connect (non-blocking); read() completes it, so an unreachable
+    peer never holds the I/O thread for the connect timeout.
+    """
 
     _kind = 'TCP'
 
@@ -203,26 +290,76 @@ class TcpTransport(_SocketTransport):
         self._url = url
         self._timeout = connect_timeout
         self._sock: socket.socket | None = None
+        self._pending: socket.socket | None = None
+        self._connect_deadline = 0.0
+
+    @property
+    def connecting(self) -> bool:
+        return self._pending is not None
 
     def open(self) -> None:
         self.close()
+        address = (self._url.remote_host, self._url.remote_port)
         try:
-            sock = socket.create_connection(
-                (self._url.remote_host, self._url.remote_port), timeout=self._timeout
-            )
+            infos = socket.getaddrinfo(*address, type=socket.SOCK_STREAM)
+            family, kind, proto, _, target = infos[0]
+            sock = socket.socket(family, kind, proto)
         except OSError as exc:
+            raise TransportError(f'cannot connect TCP {address[0]}:{address[1]}') from exc
+        sock.setblocking(False)
+        code = sock.connect_ex(target)
+        if code not in (0, errno.EINPROGRESS, errno.EWOULDBLOCK):
+            sock.close()
             raise TransportError(
-                f'cannot connect TCP {self._url.remote_host}:{self._url.remote_port}'
-            ) from exc
+                f'cannot connect TCP {address[0]}:{address[1]}: {os.strerror(code)}'
+            )
+        self._pending = sock
+        self._connect_deadline = time.monotonic() + self._timeout
+        if code == 0:
+            self._established()
+
+    def close(self) -> None:
+        if self._pending is not None:
+            self._pending.close()
+            self._pending = None
+        super().close()
+
+    def _established(self) -> None:
+        sock, self._pending = self._pending, None
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._sock = sock
 
+    def _finish_connect(self, timeout: float) -> None:
+        """Wait (at most timeout) for the pending connect; raise TransportError if it failed."""
+        sock = self._pending
+        _, ready, _ = select.select([], [sock], [], timeout)
+        if ready:
+            code = sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+            if code == 0:
+                self._established()
+                return
+            self.close()
+            raise TransportError(
+                f'cannot connect TCP {self._url.remote_host}:{self._url.remote_port}: '
+                f'{os.strerror(code)}'
+            )
+        if time.monotonic() >= self._connect_deadline:
+            self.close()
+            raise TransportError(
+                f'TCP connect to {self._url.remote_host}:{self._url.remote_port} timed out'
+            )
+
     def read(self, timeout: float) -> bytes:
+        if self._pending is not None:
+            self._finish_connect(timeout)
+            return b''
         try:
             sock = self._wait_readable(timeout)
             if sock is None:
                 return b''
-            data = sock.recv(4096)
+            data = sock.recv(65536)
+        except BlockingIOError:
+            return b''
         except OSError as exc:
             raise TransportError('TCP receive failed') from exc
         if not data:
@@ -231,8 +368,13 @@ class TcpTransport(_SocketTransport):
 
     def write(self, data: bytes) -> None:
         sock = self._require()
+        view = memoryview(data)
         try:
-            sock.sendall(data)
+            while view:
+                view = view[sock.send(view) :]
+        except BlockingIOError:
+            # Send buffer full (the peer stopped reading): dropping beats blocking the thread.
+            return
         except OSError as exc:
             raise TransportError('TCP send failed') from exc
 
@@ -328,10 +470,10 @@ class SerialTransport(Transport):
         return self._fd
 
 
-def make_transport(url: LinkUrl) -> Transport:
-    """The transport for a parsed link description."""
+def make_transport(url: LinkUrl, receive_buffer: int = 0) -> Transport:
+    """The transport for a parsed link description (receive_buffer: UDP SO_RCVBUF)."""
     if url.kind in ('udpin', 'udpout', 'udp'):
-        return UdpTransport(url)
+        return UdpTransport(url, receive_buffer)
     if url.kind == 'tcp':
         return TcpTransport(url)
     return SerialTransport(url)

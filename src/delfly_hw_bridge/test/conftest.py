@@ -1,4 +1,5 @@
-"""Make the package (and its sibling cores used by the emulator) importable from a checkout.
+"""Make the package (and its sibling cores used by the emulator) importable from a checkout,
+and the helper modules beside the tests (link_peers) importable by the tests.
 
 After a colcon install the packages are importable already and nothing is added.
 """
@@ -8,6 +9,7 @@ import os
 import sys
 
 _SRC = os.path.abspath(os.path.join(os.path.dirname(__file__), '..', '..'))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 for _package in ('delfly_hw_bridge', 'delfly_sim_bridge', 'delfly_ssl_learner'):
     if importlib.util.find_spec(_package) is None:

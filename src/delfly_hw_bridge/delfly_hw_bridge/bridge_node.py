@@ -482,7 +482,7 @@ class MavlinkBridgeNode(Node):
             'send_failures',
             'losses',
             'recoveries',
-            'frames_shed',
+            'shed_reads',
         ):
             values[name] = str(getattr(stats, name))
         # UDP: datagrams the kernel dropped (SO_RXQ_OVFL); TCP and serial cannot tell.

@@ -29,7 +29,7 @@ from delfly_hw_bridge.mavlink.link import LinkConfig, MavlinkLink  # noqa: E402
 from delfly_hw_bridge.mavlink.signing import SigningKeyError  # noqa: E402
 from delfly_ssl_learner.core.textons import learn_dictionary, save_dictionary  # noqa: E402
 from delfly_ssl_learner.qos import RELIABLE, SENSOR_DATA  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
@@ -345,3 +345,191 @@ def test_params_file_lists_every_parameter_with_its_default(context):
     assert set(document) == set(declared)
     for name, value in declared.items():
         assert document[name] == (list(value) if isinstance(value, list | tuple) else value), name
+
+
+def _manual_controls(peer, after):
+    """(arrival, neutral?) of every MANUAL_CONTROL the vehicle got after `after`."""
+    return [
+        (t, f.message.x == 0 and f.message.r == 0)
+        for t, f in peer.received('MANUAL_CONTROL')
+        if t > after
+    ]
+
+
+def test_link_loss_safe_stop_then_silence_then_resume(context):
+    """Issue 10: on loss the bridge stops commanding at once, sends stop_repeats neutral
+    setpoints (as for stale cmd_vel), then nothing, although cmd_vel keeps coming; it
+    resumes only once heartbeats are back."""
+    from link_peers import UdpPeer
+
+    peer = UdpPeer(period=1.0).start()  # a vehicle beating at the usual 1 Hz
+    graph = Graph(context, link=peer.url)
+    twist = Twist()
+    twist.linear.x = 0.6
+
+    def spin(seconds, until=lambda: False):
+        deadline = time.monotonic() + seconds
+        next_cmd = 0.0
+        while time.monotonic() < deadline:
+            if time.monotonic() >= next_cmd:
+                graph.cmd.publish(twist)  # the controller never stops publishing
+                next_cmd = time.monotonic() + 0.1
+            graph.executor.spin_once(timeout_sec=0.02)
+            if until():
+                return True
+        return False
+
+    try:
+        peer.beat()
+        assert spin(5.0, lambda: any(not n for _, n in _manual_controls(peer, 0.0)))
+        spin(1.2)
+        last = peer.silent()
+        assert spin(4.0, lambda: graph.values()['link_state'] == 'lost'), graph.values()
+        lost = graph.values()
+        detected = last + float(lost['last_loss_detection_s'])
+        spin(1.5)  # cmd_vel still fresh all along
+        after_loss = graph.values()
+        beating_again = time.monotonic()
+        peer.beat()
+        assert spin(4.0, lambda: graph.values()['link_state'] == 'connected')
+        back = time.monotonic()
+        assert spin(2.0, lambda: any(not n for _, n in _manual_controls(peer, back)))
+    finally:
+        graph.close()
+        peer.close()
+    # Commanding went on until the loss was seen (the contract: 2 s after the last heartbeat)
+    # and not one tick longer (one 20 Hz command period, plus delivery).
+    commands = [(t, n) for t, n in _manual_controls(peer, last) if t < beating_again]
+    flown = [t for t, neutral in commands if not neutral]
+    neutral = [t for t, is_neutral in commands if is_neutral]
+    print(
+        f'\nMEASURED safe stop on loss: last setpoint {max(flown) - detected:+.3f} s from the '
+        f'detection, {len(neutral)} neutral setpoints within '
+        f'{max(neutral) - detected if neutral else float("nan"):.3f} s'
+    )
+    assert flown and max(flown) < detected + 0.08
+    assert len(neutral) == 5 and min(neutral) >= detected - 0.01
+    assert max(neutral) < detected + 0.6  # at the 20 Hz command rate
+    # Then silence, for the 1.5 s of fresh cmd_vel until the heartbeats came back ...
+    assert max(t for t, _ in commands) == max(neutral)
+    assert beating_again - max(neutral) > 1.0
+    # ... and commanding resumed after them.
+    assert any(not n for _, n in _manual_controls(peer, beating_again))
+    assert int(after_loss['published_setpoints_neutral']) == 5
+    assert int(after_loss['safe_stops']) == 1
+    assert lost['transport_state'] == 'connected'  # UDP can still send: the stop went out
+
+
+def test_diagnostics_never_say_connected_while_the_tcp_peer_is_gone(context):
+    from link_peers import TcpPeer
+
+    peer = TcpPeer(period=1.0).start()
+    graph = Graph(context, link=peer.url)
+    samples = []
+
+    def watch():
+        values = graph.values()
+        samples.append((time.monotonic(), values['link_state'], values.get('transport_state')))
+        return values['link_state'] == 'lost'
+
+    try:
+        peer.beat()
+        assert graph.spin_until(lambda: graph.values()['link_state'] == 'connected', 5.0)
+        graph.spin_until(lambda: False, 1.2)
+        last = peer.vanish()  # the vehicle's TCP server goes away
+        cut = time.monotonic()
+        assert graph.spin_until(watch, 4.0), samples[-3:]
+        detected = time.monotonic() - last
+        graph.seen['diag'].clear()
+        assert graph.spin_until(lambda: graph.seen['diag'], 2.0)
+        published = graph.seen['diag'][-1].status[0]
+        values = graph.values()
+    finally:
+        graph.close()
+        peer.close()
+    print(f'\nMEASURED TCP loss at the node: seen {detected:.3f} s after the last heartbeat')
+    assert detected < 2.5
+    late = [(t - cut, s, tr) for t, s, tr in samples if t - cut > 0.25]
+    assert late and all(s != 'connected' and tr != 'connected' for _, s, tr in late), late
+    assert 'reconnecting' in {s for _, s, _ in samples}
+    keys = {kv.key: kv.value for kv in published.values}
+    assert keys['link_state'] == 'lost' and keys['transport_state'] == 'reconnecting'
+    assert float(keys['since_heartbeat_s']) >= 2.0
+    assert published.level == DiagnosticStatus.ERROR
+    assert values['receive_drops'] == 'not measurable'  # TCP cannot tell (flow control)
+
+
+FLOOD_SENDER = r"""
+import socket, sys, time
+from delfly_hw_bridge.mavlink.framing import FrameEncoder
+port, rate, seconds = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+enc = FrameEncoder(1, 1)
+sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+address = ('127.0.0.1', port)
+frames = [enc.pack(enc.codec.attitude_encode(i, 0.1, 0.2, 0.3, 0, 0, 1)) for i in range(512)]
+start = next_heartbeat = last_heartbeat = time.monotonic()
+sent = heartbeats = 0
+gap = 0.0
+while time.monotonic() - start < seconds:
+    now = time.monotonic()
+    if now >= next_heartbeat:
+        sock.sendto(enc.pack(enc.codec.heartbeat_encode(16, 0, 0, 0, 4)), address)
+        heartbeats += 1
+        gap, last_heartbeat = max(gap, now - last_heartbeat), now
+        next_heartbeat = now + 0.5
+    while sent < int((now - start) * rate):
+        sock.sendto(frames[sent % 512], address)
+        sent += 1
+    time.sleep(0.0005)
+sock.sendto(enc.pack(enc.codec.heartbeat_encode(16, 0, 0, 0, 4)), address)
+time.sleep(0.2)
+sock.sendto(enc.pack(enc.codec.distance_sensor_encode(1, 2, 60, 42, 1, 0, 0, 0)), address)
+print(sent, heartbeats, time.monotonic() - start, gap, flush=True)
+"""
+
+
+def test_udp_flood_of_20000_frames_per_second_causes_no_false_loss(context):
+    """Issue 10: every ATTITUDE becomes an odom publish, far slower than 20,000/s. On main
+    the socket overflowed, heartbeats were dropped with everything else and the link was
+    declared lost; now the excess is shed (counted) and heartbeats always get through."""
+    import subprocess
+    import sys
+
+    # Only the proximity marker is subscribed in this process: the graph's odom subscribers
+    # live in other processes, and one here would fight the link thread for the GIL.
+    graph = Graph(context, link='udpin:127.0.0.1:0')
+    for subscription in list(graph.probe.subscriptions):
+        if subscription.topic_name != '/proximity':
+            graph.probe.destroy_subscription(subscription)
+    port = graph.bridge.link.transport.local_port
+    seconds = 6.0
+    sender = subprocess.Popen(
+        [sys.executable, '-c', FLOOD_SENDER, str(port), '20000', str(seconds)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    states = []
+    try:
+        graph.spin_until(lambda: states.append(graph.values()['link_state']), seconds + 0.1)
+        assert graph.spin_until(lambda: graph.seen['range'], 3.0), 'the marker never came'
+        sent, heartbeats, took, gap = sender.communicate(timeout=10.0)[0].split()
+        values = graph.values()
+    finally:
+        if sender.poll() is None:
+            sender.kill()
+        graph.close()
+    rate = int(sent) / float(took)
+    print(
+        f'\nMEASURED UDP flood at the node: {rate:.0f} frames/s for {float(took):.1f} s, '
+        f'odom published {values.get("published_odom", 0)}, shed {values.get("shed_reads")} '
+        f'reads ({values.get("shed_bytes")} B), kernel drops {values.get("receive_drops")}, '
+        f'losses {values["losses"]}, longest gap between heartbeats sent {float(gap):.2f} s'
+    )
+    # A vehicle beating at 2 Hz: a real loss needs the sender itself starved for > 1.5 s.
+    assert float(gap) < 1.5, f'the sender was starved ({gap} s), nothing to conclude'
+    assert values['losses'] == '0' and 'lost' not in states, states.count('lost')
+    assert states[-1] == 'connected'
+    assert rate > 10000  # the flood did happen
+    # The marker sent 0.2 s after the flood arrived and was published: nothing left behind.
+    assert graph.seen['range'][-1].range == pytest.approx(0.42)
+    assert int(values['receive_drops']) >= 0

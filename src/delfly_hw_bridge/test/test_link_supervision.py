@@ -236,7 +236,7 @@ def test_tcp_flood_with_a_slow_consumer_causes_no_false_loss():
     rate = sent['frames'] / 6.0
     print(
         f'\nMEASURED TCP flood: {rate:.0f} frames/s sent, {len(handled)} handed on, '
-        f'{stats.frames_shed} shed decoded + {stats.counters["shed_bytes"]} B unparsed, '
+        f'{stats.shed_reads} reads shed ({stats.counters["shed_bytes"]} B), '
         f'losses {stats.losses}, longest sendall {sent["max_send_s"]:.3f} s'
     )
     assert stats.losses == 0 and samples.count('lost') == 0
@@ -245,7 +245,7 @@ def test_tcp_flood_with_a_slow_consumer_causes_no_false_loss():
     # reader that falls behind fills the TCP window and holds the sender back).
     assert rate > 10000
     # Shedding happened (the handler cannot take 20,000/s), and no send waited long.
-    assert stats.frames_shed + stats.counters['shed_bytes'] > 0
+    assert stats.shed_reads > 0 and stats.counters['shed_bytes'] > 0
     assert sent['max_send_s'] < 1.0
     heartbeats = handled.count(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)
     assert heartbeats >= sent['heartbeats'] - 1  # every heartbeat reached the supervisor

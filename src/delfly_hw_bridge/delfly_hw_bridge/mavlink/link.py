@@ -6,13 +6,17 @@ events through callbacks on the I/O thread, and sends through a thread-safe `sen
 The supervision never sleeps: every turn of the I/O loop checks the heartbeat timeout and
 runs the timers, whether the transport is open, connecting or down, and no turn takes much
 longer than `poll_interval` + `receive_budget`. A turn drains what the OS has buffered
-(bounded), hands frames on until the budget is spent and then only looks for heartbeats:
-under a flood the excess is shed and counted (`frames_shed`, `shed_bytes`), never queued,
-so the receive path cannot fall behind and a heartbeat is never starved.
+(bounded) into a backlog, then hands frames on from the oldest for `receive_budget`
+seconds; the rest waits for the next turn. The backlog is bounded in bytes: under a flood
+its oldest chunks are only searched for heartbeats and otherwise shed, counted
+(`shed_reads`, `shed_bytes`). So the receive path cannot fall behind by more than
+`max_backlog_bytes`, a heartbeat is never starved, and a short burst on a busy machine is
+delayed, never shed.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
 import threading
 import time
@@ -54,8 +58,11 @@ class LinkConfig:
     signing_link_id: int = 0
     poll_interval: float = 0.02
     extra_components: tuple[int, ...] = ()  # more senders on this link (e.g. a camera board)
-    # Time per I/O turn for handing frames on; beyond it only heartbeats are decoded.
+    # Time per I/O turn for handing frames on; what is left waits in the backlog.
     receive_budget: float = 0.01
+    # Received bytes waiting to be handed on; beyond this the oldest are shed (heartbeats
+    # still found). At the bridge's ~150 kB/s of handling this is ~0.4 s of delay at most.
+    max_backlog_bytes: int = 1 << 16
     # UDP SO_RCVBUF asked for (the kernel caps it at net.core.rmem_max); 0: OS default.
     receive_buffer: int = 4 << 20
     # One turn takes at most this much from the OS (the rest waits for the next turn).
@@ -79,8 +86,10 @@ class LinkConfig:
         ):
             if not getattr(self, name) > 0:
                 raise ValueError(f'{name} must be positive')
-        if self.max_batch_bytes < 1 or self.max_batch_reads < 1 or self.receive_buffer < 0:
-            raise ValueError('batch limits must be positive and receive_buffer >= 0')
+        if min(self.max_batch_bytes, self.max_batch_reads, self.max_backlog_bytes) < 1:
+            raise ValueError('batch and backlog limits must be positive')
+        if self.receive_buffer < 0:
+            raise ValueError('receive_buffer must be >= 0')
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError('signing key must be 32 bytes')
         parse_link_url(self.url)
@@ -111,7 +120,7 @@ class LinkStats:
     losses: int
     recoveries: int
     last_loss_detection: float | None  # seconds from the last heartbeat to the LOST event
-    frames_shed: int  # decoded but not handed on: the turn's receive budget was spent
+    shed_reads: int  # reads (UDP: datagrams) the backlog bound made us skip but heartbeats
     receive_drops: int | None  # dropped by the OS before we read them; None: cannot tell
 
     @property
@@ -164,7 +173,9 @@ class MavlinkLink:
         self._sent = 0
         self._send_failures = 0
         self._last_loss_detection: float | None = None
-        self._frames_shed = 0
+        self._backlog: collections.deque[bytes] = collections.deque()
+        self._backlog_bytes = 0
+        self._shed_reads = 0
         self._ever_open = False
         self._next_reopen = 0.0
         self._opened_once = threading.Event()
@@ -267,7 +278,7 @@ class MavlinkLink:
             losses=self._supervisor.losses,
             recoveries=self._supervisor.recoveries,
             last_loss_detection=self._last_loss_detection,
-            frames_shed=self._frames_shed,
+            shed_reads=self._shed_reads,
             receive_drops=self._transport.receive_drops,
         )
 
@@ -287,7 +298,9 @@ class MavlinkLink:
         if transport.is_open or transport.connecting:
             try:
                 chunks = transport.read_batch(
-                    cfg.poll_interval, cfg.max_batch_bytes, cfg.max_batch_reads
+                    0.0 if self._backlog else cfg.poll_interval,
+                    cfg.max_batch_bytes,
+                    cfg.max_batch_reads,
                 )
             except TransportError as exc:
                 chunks = []
@@ -303,25 +316,31 @@ class MavlinkLink:
             self._receive(chunks)
         else:
             self._opened_once.set()
-            self._stop.wait(min(cfg.poll_interval, max(0.0, self._next_reopen - self._clock())))
+            self._receive([])  # what arrived before the transport went down
+            if not self._backlog:
+                wait = min(cfg.poll_interval, max(0.0, self._next_reopen - self._clock()))
+                self._stop.wait(wait)
         now = self._clock()
         self._supervise(now)
         self._run_periodic(now)
         self._maintain(now)
 
     def _receive(self, chunks: list[bytes]) -> None:
-        """Hand frames on until the turn's budget is spent; after that heartbeats only."""
-        deadline = self._clock() + self.config.receive_budget
+        """Queue what was read, shed the oldest beyond the bound, hand on for the budget."""
         for chunk in chunks:
-            shedding = self._clock() >= deadline
-            for frame in self._parser.feed(chunk, heartbeats_only=shedding):
-                if (
-                    not shedding
-                    and self._clock() >= deadline
-                    and frame.message.get_msgId() != mavlink2.MAVLINK_MSG_ID_HEARTBEAT
-                ):
-                    self._frames_shed += 1
-                    continue
+            self._backlog.append(chunk)
+            self._backlog_bytes += len(chunk)
+        while self._backlog_bytes > self.config.max_backlog_bytes:
+            chunk = self._backlog.popleft()
+            self._backlog_bytes -= len(chunk)
+            self._shed_reads += 1
+            for frame in self._parser.feed(chunk, heartbeats_only=True):
+                self._dispatch(frame)
+        deadline = self._clock() + self.config.receive_budget
+        while self._backlog and self._clock() < deadline:
+            chunk = self._backlog.popleft()
+            self._backlog_bytes -= len(chunk)
+            for frame in self._parser.feed(chunk):
                 self._dispatch(frame)
 
     def _try_open(self, now: float) -> bool:

@@ -357,7 +357,7 @@ class TcpTransport(_SocketTransport):
             sock = self._wait_readable(timeout)
             if sock is None:
                 return b''
-            data = sock.recv(65536)
+            data = sock.recv(4096)  # small reads: the backlog bound works per read
         except BlockingIOError:
             return b''
         except OSError as exc:

@@ -386,7 +386,10 @@ def test_link_loss_safe_stop_then_silence_then_resume(context):
         last = peer.silent()
         assert spin(4.0, lambda: graph.values()['link_state'] == 'lost'), graph.values()
         lost = graph.values()
-        detected = last + float(lost['last_loss_detection_s'])
+        # When the bridge saw the loss, on its own clock: its last heartbeat + the timeout.
+        # (On a loaded machine the peer thread's last heartbeat may reach it late.)
+        bridge_last = time.monotonic() - float(lost['since_heartbeat_s'])
+        detected = bridge_last + float(lost['last_loss_detection_s'])
         spin(1.5)  # cmd_vel still fresh all along
         after_loss = graph.values()
         beating_again = time.monotonic()
@@ -405,10 +408,15 @@ def test_link_loss_safe_stop_then_silence_then_resume(context):
     print(
         f'\nMEASURED safe stop on loss: last setpoint {max(flown) - detected:+.3f} s from the '
         f'detection, {len(neutral)} neutral setpoints within '
-        f'{max(neutral) - detected if neutral else float("nan"):.3f} s'
+        f'{max(neutral) - detected if neutral else float("nan"):.3f} s '
+        f"(the vehicle's last heartbeat {last - bridge_last:+.3f} s from the bridge's)"
     )
-    assert flown and max(flown) < detected + 0.08
-    assert len(neutral) == 5 and min(neutral) >= detected - 0.01
+    assert lost['losses'] == '1'
+
+    # In arrival order: setpoints, then exactly the 5 neutral ones, then nothing.
+    assert [n for _, n in commands] == [False] * len(flown) + [True] * 5
+    assert flown and max(flown) < detected + 0.15  # 50 ms command period + scheduling
+    assert min(neutral) >= detected - 0.01
     assert max(neutral) < detected + 0.6  # at the 20 Hz command rate
     # Then silence, for the 1.5 s of fresh cmd_vel until the heartbeats came back ...
     assert max(t for t, _ in commands) == max(neutral)

@@ -93,6 +93,16 @@ class FrameParser:
         scan instead of a CRC per frame, so a flood cannot starve the link supervision.
         """
         self.counters.bytes_received += len(data)
+        if (
+            heartbeats_only
+            and self._datagrams
+            and not self._buffer
+            and _HEARTBEAT_HEADER.search(data) is None
+        ):
+            # The overload fast path: a datagram without a heartbeat is skipped whole.
+            self.counters.shed_bytes += len(data)
+            self._last_sequence.clear()
+            return []
         self._buffer += data
         self._datagram_end = self._datagrams
         if heartbeats_only:

@@ -201,12 +201,21 @@ class UdpTransport(_SocketTransport):
         )
         self._drops_closed = 0  # drops counted by sockets closed since (re-binds)
         self._drops_socket: int | None = None  # this socket's SO_RXQ_OVFL count
+        self._ancillary: list | tuple = ()  # of the latest datagram, not parsed yet
 
     @property
     def receive_drops(self) -> int | None:
         if self._drops_socket is None:
             return None
+        self._take_drop_count()
         return self._drops_closed + self._drops_socket
+
+    def _take_drop_count(self) -> None:
+        """The socket's drop count as of the latest datagram (each one carries it)."""
+        ancillary, self._ancillary = self._ancillary, ()
+        for level, kind, value in ancillary:
+            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
+                self._drops_socket = struct.unpack('=I', value[:4])[0]
 
     @property
     def receive_buffer(self) -> int:
@@ -243,6 +252,7 @@ class UdpTransport(_SocketTransport):
 
     def close(self) -> None:
         if self._drops_socket is not None:
+            self._take_drop_count()
             self._drops_closed += self._drops_socket
             self._drops_socket = 0
         super().close()
@@ -258,9 +268,8 @@ class UdpTransport(_SocketTransport):
             return b''
         except OSError as exc:
             raise TransportError('UDP receive failed') from exc
-        for level, kind, value in ancillary:
-            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
-                self._drops_socket = struct.unpack('=I', value[:4])[0]
+        if ancillary:
+            self._ancillary = ancillary  # parsed when asked for: this is the hot path
         if self._url.kind == 'udpin':
             self._peer = sender
         return data

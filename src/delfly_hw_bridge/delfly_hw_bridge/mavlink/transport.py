@@ -215,7 +215,9 @@ class UdpTransport(_SocketTransport):
         ancillary, self._ancillary = self._ancillary, ()
         for level, kind, value in ancillary:
             if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
-                self._drops_socket = struct.unpack('=I', value[:4])[0]
+                # The count only grows; max() keeps it so if two threads race here.
+                count = struct.unpack('=I', value[:4])[0]
+                self._drops_socket = max(self._drops_socket or 0, count)
 
     @property
     def receive_buffer(self) -> int:

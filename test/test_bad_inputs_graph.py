@@ -48,6 +48,7 @@ def test_garbage_on_every_input_topic_leaves_every_node_running(tmp_path) -> Non
         {'name': name, 'package': 'delfly_ssl_learner', 'executable': f'{name}_node'}
         for name in NODES
     ]
+    processes[0]['parameters'] = {'dictionary_mode': 'file'}  # histograms from the first image
     processes[2]['parameters'] = {'model_directory': str(tmp_path / 'models')}
     processes[3]['parameters'] = {'vision_start_time': 0.0, 'diagnostics_period': 0.5}
     probe = Probe()

@@ -2,14 +2,24 @@
 # Use: histogram_node --ros-args --params-file histogram.yaml
 /**/histogram:
   ros__parameters:
-    dictionary_file: ''           # empty: share/delfly_ssl_learner/config/textons_default.json
-                                  # (R = 24, the paper's); textons_sim_r48.json: R = 48
+    dictionary_mode: in_flight    # in_flight: the dictionary is learned from this room's first
+                                  # seconds of flight (or reused from this vehicle's last flight);
+                                  # file: dictionary_file below
+    dictionary_file: ''           # file mode; empty: share/delfly_ssl_learner/config/
+                                  # textons_default.json (R = 24, learned in the simulated room)
+    dictionary_directory: ~/.local/share/delfly_ssl/models  # in_flight: saved as
+                                  # <this>/<namespace or default>/textons_in_flight.json
+    relearn_dictionary: false     # in_flight: learn anew even when this vehicle saved one
+    in_flight_seconds: 30.0       # in_flight: seconds of image stamps to collect patches from
+    in_flight_textons: 24         # in_flight: R, the paper's
+    in_flight_method: kmeans      # in_flight: kmeans | competitive (winner-take-all, on board)
+    in_flight_patches_per_frame: 100
     regions: [full, front, left]  # the camera is yawed 15 deg left: front = right part
     front_split: 0.5              # fraction of the width where left ends and front begins
     grid_columns: 10              # 10 x 7 = 70 patches per region, the paper's N (on board);
     grid_rows: 7                  # 20 x 14 raises r by 0.03-0.09 off board (docs/results.md)
     sampling: grid                # grid | random
-    seed: 0
+    seed: 0                       # random sampling and the in-flight dictionary's patches
     blur_sigma: 0.0               # px, Gaussian pre-smoothing before matching; 0: none (measured:
                                   # no gain, image noise is not what limits r, docs/results.md)
     diagnostics_period: 1.0

@@ -5,8 +5,8 @@
 description: simulator + learning graph + avoidance + recorder; ends with the simulated flight
 use_sim_time: true
 processes:
-  - name: histogram
-    package: delfly_ssl_learner
+  - name: histogram               # dictionary_mode in_flight (the default): the dictionary is
+    package: delfly_ssl_learner   # learned from the first 30 s of images, then histograms flow
     executable: histogram_node
     parameters: $(find-pkg-share delfly_ssl_learner)/config/histogram.yaml
   - name: proximity
@@ -34,8 +34,8 @@ processes:
       use_sim_time: false
       output: flight              # overridden by tools/fly
       topics: [camera/image_raw, proximity, odom, ground_truth/range, ground_truth/odom,
-               textons/histograms, near_collision, distance/estimates, learner/status, cmd_vel,
-               diagnostics]
+               textons/histograms, textons/dictionary, near_collision, distance/estimates,
+               learner/status, cmd_vel, diagnostics]
   # The simulator starts last, so the learning nodes and the recorder are already listening.
   - name: sim
     package: delfly_sim_bridge

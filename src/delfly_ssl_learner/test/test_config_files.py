@@ -41,6 +41,8 @@ def test_config_file_lists_every_parameter_and_loads_under_a_namespace(
     args = ['--ros-args', '--params-file', str(edited)]
     if name == 'learner':  # keep the test's model files out of the home folder
         args += ['-p', f'model_directory:={tmp_path}']
+    if name == 'histogram':  # and its in-flight dictionaries
+        args += ['-p', f'dictionary_directory:={tmp_path}']
     node = getattr(module, cls)(context=ctx, namespace='/delfly1', cli_args=args)
     try:
         assert node.get_parameter(param).value == float(changed)

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from delfly_sim_bridge.bag.sample import write_flight
+from delfly_ssl_learner.core.textons import load_dictionary
 from delfly_ssl_learner.experiments.flight_log import FlightLogReader, truth_at
 from delfly_ssl_learner.experiments.offline_eval import main as evaluate_main
 from delfly_ssl_learner.experiments.report import near_collision_rates, write_report
@@ -57,13 +58,26 @@ def test_report_of_a_flight_without_estimates_still_has_figures(tmp_path) -> Non
     assert stored['estimates'] == 0 and 'final_correlation' not in stored
 
 
+# The sample flight is 40 s: the in-flight dictionary is learned from its first 5 s (the
+# default 30 s would leave 10 s to learn from).
+SHORT_IN_FLIGHT = ['--in-flight-seconds', '5']
+
+
 def test_offline_evaluation_runs_all_learners_and_scores_a_held_out_flight(tmp_path) -> None:
     held_out = tmp_path / 'held_out'
     write_flight(str(held_out), duration=20.0, seed=5)
     out = tmp_path / 'eval'
-    status = evaluate_main([str(SAMPLE), '--held-out', str(held_out), '--output', str(out)])
+    status = evaluate_main(
+        [str(SAMPLE), '--held-out', str(held_out), '--output', str(out), *SHORT_IN_FLIGHT]
+    )
     assert status == 0
     document = json.loads((out / 'evaluation.json').read_text())
+    # The dictionary was learned in flight; the held-out flight is described with it.
+    record = document['dictionary']
+    assert record['made'] == 'in flight' and record['seconds'] == 5.0
+    assert record['id'] == document['dictionary_id'] == document['held_out']['dictionary_id']
+    assert record['num_textons'] == 24 and record['method'] == 'kmeans'
+    assert record['frames_before_frozen'] == 51  # stamps 0.0 .. 5.0 s at 10 Hz
     assert set(document['learners']) == {'knn_clustered', 'knn', 'knn_fifo', 'widrow_hoff'}
     for figures in document['learners'].values():
         assert figures['near_collisions'] >= 3
@@ -82,8 +96,43 @@ def test_offline_evaluation_refuses_a_bag_that_is_not_a_flight(tmp_path, capsys)
 def test_offline_evaluation_at_the_sim_room_operating_point(tmp_path) -> None:
     out = tmp_path / 'eval'
     assert (
-        evaluate_main([str(SAMPLE), '--sim-room', '--learners', 'knn', '--output', str(out)]) == 0
+        evaluate_main(
+            [str(SAMPLE), '--sim-room', '--learners', 'knn', '--output', str(out)]
+            + SHORT_IN_FLIGHT
+        )
+        == 0
     )
     document = json.loads((out / 'evaluation.json').read_text())
     assert document['grid'] == [20, 14]
+    assert document['dictionary']['made'] == 'in flight'
+    assert document['dictionary']['num_textons'] == 48
     assert document['learners']['knn']['labelled_total'] > 100
+
+
+def test_offline_evaluation_with_a_dictionary_file_uses_it_for_every_frame(tmp_path) -> None:
+    shipped = REPO / 'src/delfly_ssl_learner/config/textons_default.json'
+    out = tmp_path / 'eval'
+    args = [str(SAMPLE), '--dictionary', str(shipped), '--learners', 'knn', '--output', str(out)]
+    assert evaluate_main(args) == 0
+    document = json.loads((out / 'evaluation.json').read_text())
+    record = document['dictionary']
+    assert record == {
+        'id': load_dictionary(shipped).dictionary_id,
+        'num_textons': 24,
+        'method': 'competitive',
+        'made': 'file',
+        'file': str(shipped),
+    }
+    # From the first frame: more labels than with any in-flight dictionary of this flight.
+    assert document['learners']['knn']['labelled_total'] > 300
+
+
+def test_offline_evaluation_of_a_flight_too_short_for_the_in_flight_dictionary(
+    tmp_path, capsys
+) -> None:
+    short = tmp_path / 'short'
+    write_flight(str(short), duration=20.0, seed=5)
+    assert evaluate_main([str(short), '--output', str(tmp_path / 'o')]) == 1
+    error = capsys.readouterr().err
+    assert 'before the 30 s the in-flight dictionary is learned from' in error
+    assert 'use a dictionary file' in error

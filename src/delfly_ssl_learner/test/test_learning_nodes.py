@@ -88,8 +88,11 @@ def image_msg(pixels: np.ndarray, encoding: str = 'rgb8', step: int | None = Non
     return msg
 
 
+FILE_MODE = [Parameter('dictionary_mode', value='file')]  # the shipped dictionary
+
+
 def test_histogram_node_describes_images_and_survives_bad_ones(context) -> None:
-    harness = Harness(context, HistogramNode(context=context))
+    harness = Harness(context, HistogramNode(context=context, parameter_overrides=FILE_MODE))
     received: list[TextonHistogramArray] = []
     harness.probe.create_subscription(
         TextonHistogramArray, 'textons/histograms', received.append, RELIABLE
@@ -130,7 +133,7 @@ def test_histogram_node_describes_images_and_survives_bad_ones(context) -> None:
 
 
 def test_histogram_node_refuses_a_bad_parameter_update(context) -> None:
-    harness = Harness(context, HistogramNode(context=context))
+    harness = Harness(context, HistogramNode(context=context, parameter_overrides=FILE_MODE))
     try:
         node = harness.node
         results = node.set_parameters(

@@ -78,6 +78,7 @@ def test_histogram_node_passes_blur_sigma_to_its_extractor():
     from delfly_ssl_learner.histogram_node import PARAMS, make_extractor
 
     values = {spec.name: spec.default for spec in PARAMS}
+    values['dictionary_mode'] = 'file'
     values['dictionary_file'] = str(
         Path(__file__).resolve().parents[1] / 'config/textons_default.json'
     )
@@ -90,7 +91,8 @@ def test_histogram_node_passes_blur_sigma_to_its_extractor():
 
 def test_defaults_are_the_papers_and_the_operating_point_is_the_measured_one():
     """Core, node and config file default to the paper's R = 24 and 10 × 7 patches; the main
-    job's operating point (docs/results.md) is 48 textons and 20 × 14 patches, no blur."""
+    job's operating point (docs/results.md) is 48 textons, learned in flight, and 20 × 14
+    patches, no blur."""
     import yaml
     from delfly_ssl_learner.core.histogram import DEFAULT_GRID, DENSE_GRID, ON_BOARD_GRID
     from delfly_ssl_learner.core.textons import load_dictionary
@@ -106,9 +108,11 @@ def test_defaults_are_the_papers_and_the_operating_point_is_the_measured_one():
     assert DEFAULT_GRID == ON_BOARD_GRID == (10, 7) and DENSE_GRID == (20, 14)
     defaults = {spec.name: spec.default for spec in PARAMS}
     listed = yaml.safe_load((config / 'histogram.yaml').read_text())['/**/histogram']
-    for name in ('grid_columns', 'grid_rows', 'blur_sigma'):
+    for name in ('grid_columns', 'grid_rows', 'blur_sigma', 'in_flight_textons'):
         assert listed['ros__parameters'][name] == defaults[name]
     assert (defaults['grid_columns'], defaults['grid_rows']) == DEFAULT_GRID
+    assert defaults['in_flight_textons'] == 24 and defaults['dictionary_mode'] == 'in_flight'
     point = sim_room_parameters()['histogram']
     assert (point['grid_columns'], point['grid_rows']) == DENSE_GRID
-    assert point['dictionary_file'].endswith(SIM_ROOM_DICTIONARY)
+    assert point['dictionary_mode'] == 'in_flight' and point['in_flight_textons'] == 48
+    assert 'dictionary_file' not in point  # no hand-made file: the room makes its own

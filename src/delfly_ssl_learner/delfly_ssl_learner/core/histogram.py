@@ -7,13 +7,15 @@ whole image. Where the split lies is a parameter (`front_split`, fraction of the
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from .errors import ConfigurationError, ImageError
-from .textons import TextonDictionary
+from .errors import ConfigurationError, DictionaryError, ImageError
+from .textons import InFlightPatchCollector, InFlightSettings, TextonDictionary
 
 SUPPORTED_ENCODINGS = ('rgb8', 'bgr8', 'mono8')
 # columns × rows. The default is the paper's and the camera board's N = 10 × 7 = 70 patches
@@ -306,3 +308,98 @@ def histograms_as_arrays(
 ) -> dict[str, np.ndarray]:
     """Plain {region: bins} mapping as the online learner takes it."""
     return {name: hist.bins for name, hist in histograms.items()}
+
+
+class InFlightHistograms:
+    """Histograms with a dictionary made from the flight itself, one frame at a time.
+
+    The offline twin of the histogram node's `in_flight` mode: frames feed an
+    InFlightPatchCollector until `settings.seconds` of stamps have passed; the dictionary is
+    then learned and frozen at once (the node learns on a worker thread instead), and every
+    later frame gets histograms. Frames before the freeze get none, as live. Given a
+    `dictionary` (a file's, or one learned on an earlier flight) the stream is frozen from
+    the first frame, as the node with a dictionary file or a reused in-flight dictionary.
+    `extractor_options` are HistogramExtractor keyword arguments (regions, grid, ...).
+    """
+
+    def __init__(
+        self,
+        settings: InFlightSettings | None = None,
+        dictionary: TextonDictionary | None = None,
+        progress: Callable[[str], None] | None = None,
+        **extractor_options: Any,
+    ) -> None:
+        self.collector = InFlightPatchCollector(settings)
+        self.settings = self.collector.settings
+        self.extractor_options = extractor_options
+        self.progress = progress
+        self.extractor: HistogramExtractor | None = None
+        self.frames_before_frozen = 0
+        self.frozen_stamp: float | None = None
+        self.learning_seconds: float | None = None
+        # Options are checked now, not after the seconds of flight the dictionary takes.
+        self._make_extractor(dictionary or placeholder_dictionary(self.settings))
+        if dictionary is not None:
+            self.freeze(dictionary)
+
+    @property
+    def dictionary(self) -> TextonDictionary | None:
+        """The frozen dictionary, or None while collecting."""
+        return self.extractor.dictionary if self.extractor is not None else None
+
+    def _make_extractor(self, dictionary: TextonDictionary) -> HistogramExtractor:
+        return HistogramExtractor(dictionary, **self.extractor_options)
+
+    def freeze(self, dictionary: TextonDictionary, stamp: float | None = None) -> None:
+        """Use this dictionary from now on."""
+        self.extractor = self._make_extractor(dictionary)
+        self.frozen_stamp = stamp
+
+    def add(self, stamp: float, image: np.ndarray, encoding: str = 'rgb8') -> np.ndarray | None:
+        """(regions, R) frequencies once the dictionary is frozen, None while collecting."""
+        if self.extractor is not None:
+            return self.extractor.compute_bins(image, encoding)
+        self.frames_before_frozen += 1
+        if self.collector.add(stamp, image, encoding):
+            started = time.monotonic()
+            dictionary = self.collector.learn(self.progress)
+            self.learning_seconds = time.monotonic() - started
+            self.freeze(dictionary, stamp)
+        return None
+
+
+def placeholder_dictionary(settings: InFlightSettings) -> TextonDictionary:
+    """A dictionary of the settings' shape, to check histogram options before one is learned."""
+    size = settings.patch_size
+    return TextonDictionary(np.zeros((settings.num_textons, size, size, 3)), method='placeholder')
+
+
+def in_flight_histograms(
+    frames: Iterable[Sequence[Any]],
+    stream: InFlightHistograms,
+) -> Iterator[tuple[float, dict[str, np.ndarray], str]]:
+    """(stamp, {region: bins}, dictionary_id) of every frame after the dictionary froze.
+
+    frames: (stamp, image, encoding) in time order, as FlightLogReader.images() yields. The
+    stream keeps its state (dictionary, frames before the freeze) for the caller to report;
+    to read the same flight again with it, skip its first `frames_before_frozen` frames.
+    Raises DictionaryError when the frames end before the dictionary could be learned.
+    """
+    for stamp, image, encoding in frames:
+        bins = stream.add(float(stamp), image, encoding)
+        if bins is not None:
+            extractor = stream.extractor
+            assert extractor is not None  # bins come only from a frozen extractor
+            yield (
+                float(stamp),
+                dict(zip(extractor.region_names, bins, strict=True)),
+                extractor.dictionary.dictionary_id,
+            )
+    if stream.dictionary is None:
+        collector = stream.collector
+        raise DictionaryError(
+            f'the images end after {collector.seconds_collected:.1f} s '
+            f'({collector.frames} frames), before the {stream.settings.seconds:g} s the '
+            'in-flight dictionary is learned from: no histograms (fly longer, lower the '
+            'in-flight seconds, or use a dictionary file)'
+        )

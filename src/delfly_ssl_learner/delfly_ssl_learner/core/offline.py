@@ -67,14 +67,14 @@ def run_sequence(
     """Replay a sequence through one online learner per entry of `learners`.
 
     frames: (stamp, image, encoding) with an extractor, or (stamp, {region: bins}) with a
-    dictionary_id. proximity: (stamp, range, min_range, max_range) REP-117 readings fed to
-    a NearCollisionDetector. ground_truth: (stamp, range). speeds: (stamp, speed) from
+    dictionary_id, or (stamp, {region: bins}, dictionary_id) carrying their own (histograms
+    made with a dictionary learned in flight, core.histogram.in_flight_histograms).
+    proximity: (stamp, range, min_range, max_range) REP-117 readings fed to a
+    NearCollisionDetector. ground_truth: (stamp, range). speeds: (stamp, speed) from
     odometry. heading_changes: stamps at which the heading changed.
     """
     if extractor is not None:
         dictionary_id = extractor.dictionary.dictionary_id
-    if dictionary_id is None:
-        raise ConfigurationError('histogram frames need the dictionary_id they were made with')
     base = config or OnlineConfig()
     per_learner = learner_parameters or {}
     online = {}
@@ -111,11 +111,17 @@ def run_sequence(
                 encoding = item[2] if len(item) > 2 else 'rgb8'
                 hist = extractor.compute_bins(item[1], encoding)
                 bins = dict(zip(extractor.region_names, hist, strict=True))
+                frame_dictionary = dictionary_id
             else:
                 bins = item[1]
+                frame_dictionary = item[2] if len(item) > 2 else dictionary_id
+            if frame_dictionary is None:
+                raise ConfigurationError(
+                    'histogram frames need the dictionary_id they were made with'
+                )
             accepted = False
             for name, learner in online.items():
-                frame = learner.add_histograms(stamp, bins, dictionary_id)
+                frame = learner.add_histograms(stamp, bins, frame_dictionary)
                 if frame is None:
                     continue
                 accepted = True

@@ -12,7 +12,7 @@ import argparse
 import hashlib
 import os
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -198,6 +198,30 @@ def learn_competitive(
     return textons
 
 
+_NEAREST_BLOCK_ROWS = 256  # as core.histogram: small products stay on one BLAS thread
+
+
+def _nearest_centres(
+    samples: np.ndarray, sample_norms: np.ndarray, centres: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Index of and squared distance to the nearest centre of every sample row.
+
+    In blocks of rows: one large product is split over BLAS threads, which on a busy
+    2-core machine is several times slower than the same work in blocks (core.histogram).
+    """
+    centre_norms = (centres**2).sum(1)
+    transposed = np.ascontiguousarray(centres.T)
+    assignment = np.empty(samples.shape[0], dtype=np.intp)
+    nearest = np.empty(samples.shape[0])
+    for start in range(0, samples.shape[0], _NEAREST_BLOCK_ROWS):
+        stop = start + _NEAREST_BLOCK_ROWS
+        dists = centre_norms - 2.0 * (samples[start:stop] @ transposed)
+        best = dists.argmin(axis=1)
+        assignment[start:stop] = best
+        nearest[start:stop] = dists[np.arange(len(best)), best] + sample_norms[start:stop]
+    return assignment, nearest
+
+
 def learn_kmeans(
     patches: np.ndarray,
     num_textons: int = DEFAULT_NUM_TEXTONS,
@@ -224,17 +248,28 @@ def learn_kmeans(
         centres[index] = samples[choice]
         closest = np.minimum(closest, ((samples - centres[index]) ** 2).sum(1))
     sample_norms = (samples**2).sum(1)
+    columns = np.ascontiguousarray(samples.T)  # contiguous rows for the bincounts below
+    previous: np.ndarray | None = None
     for step in range(iterations):
-        dists = sample_norms[:, None] - 2 * samples @ centres.T + (centres**2).sum(1)[None]
-        assignment = np.argmin(dists, axis=1)
+        assignment, nearest = _nearest_centres(samples, sample_norms, centres)
+        if previous is not None and np.array_equal(assignment, previous):
+            # Same assignment, same means: converged exactly (the centres cannot move).
+            if progress is not None:
+                progress(f'k-means: converged after {step} iterations')
+            break
+        previous = assignment
         counts = np.bincount(assignment, minlength=num_textons)
-        sums = np.zeros_like(centres)
-        np.add.at(sums, assignment, samples)
+        # Per-column bincount: the same sums as np.add.at, several times faster (an in-flight
+        # dictionary is learned from ~30,000 patches while the robot flies).
+        sums = np.stack(
+            [np.bincount(assignment, weights=row, minlength=num_textons) for row in columns],
+            axis=1,
+        )
         moved = centres.copy()
         filled = counts > 0
         moved[filled] = sums[filled] / counts[filled, None]
         if not filled.all():
-            far = np.argsort(dists[np.arange(samples.shape[0]), assignment])[::-1]
+            far = np.argsort(nearest)[::-1]
             moved[~filled] = samples[far[: int((~filled).sum())]]
         shift = float(np.abs(moved - centres).max())
         centres = moved
@@ -288,6 +323,11 @@ def learn_dictionary(
 DEFAULT_IN_FLIGHT_SECONDS = 30.0
 DEFAULT_IN_FLIGHT_PATCHES_PER_FRAME = 100
 DEFAULT_IN_FLIGHT_METHOD = 'kmeans'
+IN_FLIGHT_FILE = 'textons_in_flight.json'  # the vehicle's in-flight dictionary, beside its model
+
+
+class LearningCancelledError(DictionaryError):
+    """Learning was stopped from outside (the node shuts down, or the collection restarted)."""
 
 
 @dataclass(frozen=True)
@@ -309,7 +349,46 @@ class InFlightSettings:
             raise DictionaryError(f'in-flight seconds must be > 0, got {self.seconds}')
         if self.method not in ('competitive', 'kmeans'):
             raise DictionaryError(f'unknown method {self.method!r} (competitive or kmeans)')
+        if self.seed < 0:
+            raise DictionaryError(f'seed must be >= 0, got {self.seed}')
         return self
+
+    @classmethod
+    def from_parameters(cls, values: Mapping[str, Any]) -> InFlightSettings:
+        """From the histogram node's parameter names (in_flight_*, seed); missing: defaults.
+
+        One mapping for the node and the offline paths, so both learn the same dictionary.
+        """
+        defaults = cls()
+        return cls(
+            num_textons=int(values.get('in_flight_textons', defaults.num_textons)),
+            seconds=float(values.get('in_flight_seconds', defaults.seconds)),
+            patches_per_frame=int(
+                values.get('in_flight_patches_per_frame', defaults.patches_per_frame)
+            ),
+            method=str(values.get('in_flight_method', defaults.method)),
+            seed=int(values.get('seed', defaults.seed)),
+        ).validate()
+
+    def matches(self, dictionary: TextonDictionary) -> bool:
+        """Whether a saved dictionary is what these settings would learn (R, p, method)."""
+        return (
+            dictionary.num_textons == self.num_textons
+            and dictionary.patch_size == self.patch_size
+            and dictionary.method == self.method
+        )
+
+
+def rgb_for_encoding(image: np.ndarray, encoding: str) -> np.ndarray:
+    """RGB (H, W, 3) uint8 of an rgb8, bgr8 or mono8 image (textons are RGB patches)."""
+    if encoding == 'bgr8':
+        array = np.asarray(image)
+        if array.ndim != 3 or array.shape[2] != 3:
+            raise ImageError(f'bgr8 image must be (H, W, 3), got shape {array.shape}')
+        return as_rgb(array[:, :, ::-1])
+    if encoding in ('rgb8', 'mono8'):
+        return as_rgb(image)
+    raise ImageError(f'unsupported encoding {encoding!r} (rgb8, bgr8 or mono8)')
 
 
 class InFlightPatchCollector:
@@ -326,7 +405,9 @@ class InFlightPatchCollector:
         self._rng = np.random.default_rng(self.settings.seed)
         self._patches: list[np.ndarray] = []
         self.first_stamp: float | None = None
+        self.last_stamp: float | None = None
         self.frames = 0
+        self.restarts = 0
         self.complete = False
 
     @property
@@ -334,54 +415,127 @@ class InFlightPatchCollector:
         """Patches collected so far."""
         return sum(block.shape[0] for block in self._patches)
 
-    def add(self, stamp: float, image: np.ndarray) -> bool:
-        """Take one RGB (or grey) image; returns True once enough seconds are collected.
+    @property
+    def seconds_collected(self) -> float:
+        """Seconds of image stamps covered so far (0 before the first image)."""
+        if self.first_stamp is None or self.last_stamp is None:
+            return 0.0
+        return self.last_stamp - self.first_stamp
 
-        Stamps before the first image's (a bag loop) restart the collection.
+    def restart(self) -> None:
+        """Forget every patch; the next image starts a new collection (same seed)."""
+        self._rng = np.random.default_rng(self.settings.seed)
+        self._patches.clear()
+        self.first_stamp = self.last_stamp = None
+        self.frames = 0
+        self.complete = False
+
+    def add(self, stamp: float, image: np.ndarray, encoding: str = 'rgb8') -> bool:
+        """Take one rgb8, bgr8 or mono8 image; returns True once enough seconds are collected.
+
+        A stamp earlier than the previous image's (a bag that loops, a simulator restarted)
+        restarts the collection: patches from two flights' beginnings are not one room's.
+        A bad image raises ImageError and changes nothing.
         """
         if self.complete:
             return True
         if not np.isfinite(stamp):
             raise ImageError(f'image stamp must be finite, got {stamp}')
-        if self.first_stamp is None or stamp < self.first_stamp:
-            self.first_stamp = float(stamp)
-            self._patches.clear()
-            self.frames = 0
-        self._patches.append(
-            sample_patches(
-                [image], self.settings.patch_size, self.settings.patches_per_frame, self._rng
-            )
+        rgb = rgb_for_encoding(image, encoding)
+        if self.last_stamp is not None and stamp < self.last_stamp:
+            self.restart()
+            self.restarts += 1
+        patches = sample_patches(
+            [rgb], self.settings.patch_size, self.settings.patches_per_frame, self._rng
         )
+        if self.first_stamp is None:
+            self.first_stamp = float(stamp)
+        self.last_stamp = float(stamp)
+        self._patches.append(patches)
         self.frames += 1
         if stamp - self.first_stamp >= self.settings.seconds:
             self.complete = self.patch_count >= self.settings.num_textons
         return self.complete
 
-    def learn(self, progress: Any = None) -> TextonDictionary:
-        """Learn and freeze the dictionary from the collected patches (seconds of CPU)."""
+    def patches(self) -> np.ndarray:
+        """All collected patches as (n, p*p*3) rows (a copy a worker thread may own)."""
         if not self._patches:
             raise DictionaryError('no images collected to learn textons from')
-        settings = self.settings
-        patches = np.concatenate(self._patches)
-        rng = np.random.default_rng(settings.seed)
-        if settings.method == 'kmeans':
-            flat = learn_kmeans(patches, settings.num_textons, rng=rng, progress=progress)
-        else:
-            flat = learn_competitive(patches, settings.num_textons, rng=rng, progress=progress)
-        textons = np.clip(flat, 0, 255).reshape(
-            settings.num_textons, settings.patch_size, settings.patch_size, 3
-        )
-        return TextonDictionary(
-            textons=textons,
-            method=settings.method,
-            parameters={
-                'source': 'in_flight',
-                'seconds': settings.seconds,
-                'frames': self.frames,
-                'patches': int(patches.shape[0]),
-                'seed': settings.seed,
-            },
-        )
+        return np.concatenate(self._patches)
+
+    def learn(self, progress: Any = None) -> TextonDictionary:
+        """Learn and freeze the dictionary from the collected patches (seconds of CPU)."""
+        return learn_in_flight(self.patches(), self.settings, self.frames, progress)
+
+
+def learn_in_flight(
+    patches: np.ndarray, settings: InFlightSettings, frames: int, progress: Any = None
+) -> TextonDictionary:
+    """The frozen dictionary of collected patches; deterministic for the settings' seed.
+
+    `progress(text)` is called every learning round; it may raise LearningCancelledError to stop.
+    """
+    rng = np.random.default_rng(settings.seed)
+    if settings.method == 'kmeans':
+        flat = learn_kmeans(patches, settings.num_textons, rng=rng, progress=progress)
+    else:
+        flat = learn_competitive(patches, settings.num_textons, rng=rng, progress=progress)
+    textons = np.clip(flat, 0, 255).reshape(
+        settings.num_textons, settings.patch_size, settings.patch_size, 3
+    )
+    return TextonDictionary(
+        textons=textons,
+        method=settings.method,
+        parameters={
+            'source': 'in_flight',
+            'seconds': settings.seconds,
+            'frames': frames,
+            'patches': int(patches.shape[0]),
+            'patches_per_frame': settings.patches_per_frame,
+            'seed': settings.seed,
+        },
+    )
+
+
+def vehicle_folder(namespace: str) -> str:
+    """The per-vehicle folder name of a ROS namespace: `/delfly1` → `delfly1`, `/` → `default`."""
+    return namespace.strip('/') or 'default'
+
+
+def in_flight_dictionary_path(directory: str | os.PathLike[str], namespace: str) -> Path:
+    """A vehicle's in-flight dictionary: <directory>/<vehicle>/textons_in_flight.json."""
+    return Path(directory).expanduser() / vehicle_folder(namespace) / IN_FLIGHT_FILE
+
+
+def keep_aside(path: Path, tag: str) -> Path:
+    """Rename a file to `<name>.<tag>` (a free name) so nothing overwrites it; returns it."""
+    candidate = path.with_name(f'{path.name}.{tag}')
+    number = 1
+    while candidate.exists():
+        number += 1
+        candidate = path.with_name(f'{path.name}.{tag}-{number}')
+    os.replace(path, candidate)
+    return candidate
+
+
+def save_in_flight_dictionary(dictionary: TextonDictionary, path: Path) -> Path | None:
+    """Save atomically; another dictionary saved there before is kept, not overwritten.
+
+    A model learned with the previous dictionary needs it to be read again, so it moves to
+    `textons_in_flight.json.<its id>` (or `.refused` when unreadable). Returns where it went.
+    """
+    kept = None
+    if path.exists():
+        try:
+            previous: TextonDictionary | None = load_dictionary(path)
+        except DictionaryError:
+            previous = None
+        if previous is None:
+            kept = keep_aside(path, 'refused')
+        elif previous.dictionary_id != dictionary.dictionary_id:
+            kept = keep_aside(path, previous.dictionary_id)
+    save_dictionary(dictionary, path)
+    return kept
 
 
 def find_image_files(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:

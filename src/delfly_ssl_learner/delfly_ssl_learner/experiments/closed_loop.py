@@ -99,6 +99,9 @@ def overrides_for(args: argparse.Namespace, output: Path) -> list[str]:
         f'learner.learner={args.learner}',
         f'learner.model_directory={output / "model"}',
         'learner.autoload=false',
+        # The dictionary is learned in flight (the histogram node's default) and saved beside
+        # the model, in this flight's folder: a new room, a new dictionary.
+        f'histogram.dictionary_directory={output / "model"}',
         f'record.output={output / "flight"}',
     ]
     if not args.paper_defaults:
@@ -250,6 +253,7 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         extra={
             'seed': args.seed,
             'operating_point': 'paper defaults' if args.paper_defaults else sim_room_parameters(),
+            'dictionary': log.dictionary,
             'disturbances': DISTURBANCES if args.disturbances else None,
             'real_time_factor': args.real_time_factor,
             'report_folder': str(output),

@@ -59,6 +59,7 @@ class FlightLog:
     status: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t, samples, nc, r
     wall_contacts: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, count
     learner: str = ''
+    dictionary: dict[str, Any] = field(default_factory=dict)  # the last textons/dictionary
     image_count: int = 0
     truncated: bool = False
     warnings: list[str] = field(default_factory=list)
@@ -146,6 +147,15 @@ class FlightLogReader:
                     (stamp_of(msg), estimate.distance, estimate.distance_filtered)
                 )
 
+        def on_dictionary(msg: Any) -> None:
+            log.dictionary = {
+                'id': msg.dictionary_id,
+                'source': msg.source,
+                'method': msg.method,
+                'num_textons': int(msg.num_textons),
+                'stamp': stamp_of(msg),
+            }
+
         def on_status(msg: Any) -> None:
             rows['status'].append(
                 (stamp_of(msg), msg.training_samples, msg.near_collisions, msg.correlation)
@@ -172,6 +182,7 @@ class FlightLogReader:
             ('near_collision', on_near),
             ('distance/estimates', on_estimates),
             ('learner/status', on_status),
+            ('textons/dictionary', on_dictionary),
         ]
         wanted = {}
         for topic, kind in self.reader.topics.items():

@@ -27,10 +27,10 @@ import yaml
 
 from ..core.avoidance import AvoidanceConfig, AvoidanceController, RegionEstimate
 from ..core.heading import HeadingChangeDetector
-from ..core.histogram import HistogramExtractor
+from ..core.histogram import InFlightHistograms
 from ..core.online import OnlineConfig, OnlineSelfSupervisedLearner
 from ..core.proximity import NearCollisionDetector
-from ..core.textons import load_dictionary
+from ..core.textons import InFlightSettings, load_dictionary
 from .closed_loop import DISTURBANCES
 from .flight_log import FlightLog
 from .operating_point import sim_room_parameters
@@ -47,7 +47,7 @@ class LoopSettings:
     disturbances: bool = False
     autopilot: bool = False  # True: the simulator's data-collection autopilot flies, no controller
     paper_defaults: bool = False  # False: the measured operating point (operating_point.py)
-    dictionary: Path | None = None
+    dictionary: Path | None = None  # None: learned in flight, as the histogram node's default
     sim: dict[str, Any] = field(default_factory=dict)
     avoidance: dict[str, Any] = field(default_factory=dict)
     online: dict[str, Any] = field(default_factory=dict)
@@ -59,18 +59,19 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     from delfly_sim_bridge.sim.config import SimConfig
     from delfly_sim_bridge.sim.simulator import Simulator
 
-    from ..histogram_node import default_dictionary_path
-
     sim_values = dict(DISTURBANCES if settings.disturbances else {})
     sim_values.update(settings.sim)
     sim = Simulator(SimConfig.from_dict(sim_values) if sim_values else None, settings.seed)
     point = {} if settings.paper_defaults else sim_room_parameters()
     histogram = point.get('histogram', {})
-    dictionary = load_dictionary(
-        settings.dictionary or histogram.get('dictionary_file') or default_dictionary_path()
-    )
     grid = (histogram['grid_columns'], histogram['grid_rows']) if histogram else None
-    extractor = HistogramExtractor(dictionary, **({'grid': grid} if grid else {}))
+    # The histogram node's path: the first seconds of images make the dictionary (or a file's
+    # dictionary from the start); frames before it is frozen get no histograms.
+    stream = InFlightHistograms(
+        InFlightSettings.from_parameters(histogram),
+        dictionary=load_dictionary(settings.dictionary) if settings.dictionary else None,
+        **({'grid': grid} if grid else {}),
+    )
     online = OnlineSelfSupervisedLearner(OnlineConfig(**settings.online))
     detector = NearCollisionDetector(**settings.proximity)
     vision = -1.0 if settings.vision_from is None else float(settings.vision_from)
@@ -102,10 +103,15 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
         online.odometry_speed(now, frame.forward_speed)
         if headings.update(frame.yaw, frame.yaw_rate):
             online.heading_changed(now)
-        bins = extractor.compute_bins(frame.image, 'rgb8')
-        result = online.add_histograms(
-            now, dict(zip(extractor.region_names, bins, strict=True)), dictionary.dictionary_id
-        )
+        bins = stream.add(now, frame.image, 'rgb8')
+        result = None
+        if bins is not None:
+            extractor = stream.extractor
+            result = online.add_histograms(
+                now,
+                dict(zip(extractor.region_names, bins, strict=True)),
+                extractor.dictionary.dictionary_id,
+            )
         online.ground_truth(now, frame.ground_truth_range)
         event = detector.feed(
             now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range
@@ -134,6 +140,7 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
             if progress is not None and step % round(30 * config.frame_rate) == 0 and step:
                 progress(now, status)
     log = FlightLog(Path('in-process'), learner=online.config.learner, image_count=steps)
+    log.dictionary = dictionary_summary(stream, settings.dictionary)
     log.ground_truth = np.array(rows['truth'])
     log.trajectory = np.array(rows['trajectory'])
     log.speeds = np.array(rows['speeds'])
@@ -142,6 +149,28 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     log.status = np.array(rows['status']).reshape(-1, 4)
     log.estimates = {region: np.array(v) for region, v in estimates.items()}
     return log
+
+
+def dictionary_summary(stream: InFlightHistograms, file: Path | None) -> dict[str, Any]:
+    """Which dictionary the loop's histograms were made with, and how."""
+    dictionary = stream.dictionary
+    if dictionary is None:
+        return {'made': 'in flight', 'id': None, 'frozen': False}
+    summary: dict[str, Any] = {
+        'id': dictionary.dictionary_id,
+        'num_textons': dictionary.num_textons,
+        'method': dictionary.method,
+    }
+    if file is not None:
+        return {**summary, 'made': 'file', 'file': str(file)}
+    return {
+        **summary,
+        'made': 'in flight',
+        'seconds': stream.settings.seconds,
+        'frames_before_frozen': stream.frames_before_frozen,
+        'frozen_at_stamp': stream.frozen_stamp,
+        'learning_seconds': stream.learning_seconds,
+    }
 
 
 def parse_sets(assignments: list[str]) -> dict[str, dict[str, Any]]:
@@ -179,6 +208,11 @@ def main(argv: list[str] | None = None) -> int:
         help="the simulator's data-collection pattern flies (paper Fig. 4); no controller",
     )
     parser.add_argument('--learner', default='knn_clustered')
+    parser.add_argument(
+        '--dictionary',
+        type=Path,
+        help='texton dictionary file (default: learned in flight from the first seconds)',
+    )
     parser.add_argument('--output', type=Path, required=True)
     parser.add_argument('--set', action='append', default=[], help='group.name=value')
     args = parser.parse_args(argv)
@@ -191,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         disturbances=args.disturbances,
         autopilot=args.autopilot,
         paper_defaults=args.paper_defaults,
+        dictionary=args.dictionary,
         **groups,
     )
 
@@ -210,7 +245,12 @@ def main(argv: list[str] | None = None) -> int:
         log,
         args.output,
         switch_time=settings.vision_from,
-        extra={'in_process': True, 'wall_seconds': time.monotonic() - started, 'set': args.set},
+        extra={
+            'in_process': True,
+            'wall_seconds': time.monotonic() - started,
+            'set': args.set,
+            'dictionary': log.dictionary,
+        },
     )
     keys = (
         'final_correlation',

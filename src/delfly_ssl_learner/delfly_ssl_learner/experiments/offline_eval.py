@@ -8,6 +8,11 @@ trained learner is also scored on another flight without learning from it, and `
 scores a model file (e.g. a learner node's autosave) on the flight. `--tsne` adds the paper's
 Fig. 5: a t-SNE map of the histograms coloured by true distance.
 
+The texton dictionary is learned in flight from the first seconds of the flight's images,
+with the histogram node's default settings, and the frames before it is frozen get no
+histograms, as live (`--dictionary FILE` uses a file instead). A held-out flight is described
+with the training flight's dictionary, as the next flight reuses the vehicle's saved one.
+
     delfly evaluate bags/sim_flight_40s --output /tmp/eval
     delfly evaluate flight_a --held-out flight_b --output /tmp/eval_ab
 """
@@ -15,6 +20,7 @@ Fig. 5: a t-SNE map of the histograms coloured by true distance.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import sys
@@ -25,15 +31,21 @@ from typing import Any
 
 import numpy as np
 
-from ..core.errors import CoreError
+from ..core.errors import CoreError, DictionaryError
 from ..core.evaluation import pearson
-from ..core.histogram import HistogramExtractor
+from ..core.histogram import DEFAULT_GRID, InFlightHistograms, in_flight_histograms
 from ..core.learners import LEARNER_KINDS
 from ..core.model_file import load_model
 from ..core.offline import OfflineRun, run_sequence
 from ..core.online import OnlineConfig
 from ..core.proximity import NearCollisionDetector
-from ..core.textons import load_dictionary
+from ..core.textons import (
+    DEFAULT_IN_FLIGHT_SECONDS,
+    DEFAULT_NUM_TEXTONS,
+    InFlightSettings,
+    TextonDictionary,
+    load_dictionary,
+)
 from .flight_log import (
     FlightLog,
     FlightLogError,
@@ -49,12 +61,6 @@ HISTOGRAM_TYPE = 'delfly_ssl_msgs/msg/TextonHistogramArray'
 
 class EvaluationError(RuntimeError):
     """The flight cannot be evaluated (no frames, no ground truth, bad files)."""
-
-
-def default_dictionary() -> Path:
-    from ..histogram_node import default_dictionary_path
-
-    return Path(default_dictionary_path())
 
 
 def recorded_histograms(reader: FlightLogReader) -> Iterator[tuple[float, dict[str, Any]]]:
@@ -79,40 +85,56 @@ def recorded_dictionary_id(reader: FlightLogReader) -> str | None:
 
 
 class Flight:
-    """One bag prepared for run_sequence: its series and a way to iterate its frames."""
+    """One bag prepared for run_sequence: its series and a way to iterate its frames.
 
-    def __init__(self, path: Path, extractor: HistogramExtractor, use_images: bool) -> None:
+    Histograms from images come from an InFlightHistograms stream: learning the dictionary
+    from the flight's first seconds (in-flight, the default), or frozen from the start with
+    a file's dictionary or another flight's. The first pass over the images learns it; later
+    passes skip the frames it was learned from, so every pass has the same frames.
+    """
+
+    def __init__(
+        self, path: Path, stream: InFlightHistograms | None, use_images: bool = True
+    ) -> None:
         self.reader = FlightLogReader(path)
         self.log: FlightLog = self.reader.read()
-        self.extractor = extractor
-        self.use_images = use_images and self.log.image_count > 0
+        self.stream = stream
+        self.use_images = use_images and stream is not None and self.log.image_count > 0
         if not len(self.log.ground_truth):
             raise EvaluationError(f'{path}: no ground_truth/range to evaluate against')
-        if self.use_images:
-            self.dictionary_id = extractor.dictionary.dictionary_id
-        else:
-            recorded = recorded_dictionary_id(self.reader)
-            if recorded is None:
+        self.recorded_id: str | None = None
+        if not self.use_images:
+            self.recorded_id = recorded_dictionary_id(self.reader)
+            if self.recorded_id is None:
                 raise EvaluationError(f'{path}: neither camera images nor texton histograms')
-            self.dictionary_id = recorded
+
+    @property
+    def dictionary_id(self) -> str | None:
+        """The histograms' dictionary (None while an in-flight one is not learned yet)."""
+        if not self.use_images:
+            return self.recorded_id
+        dictionary = self.stream.dictionary
+        return dictionary.dictionary_id if dictionary is not None else None
 
     def frames(self) -> Iterator[tuple]:
-        """Frames as run_sequence takes them."""
-        if self.use_images:
-            yield from self.reader.images()
-        else:
+        """(stamp, {region: bins}[, dictionary_id]) frames as run_sequence takes them."""
+        if not self.use_images:
             yield from recorded_histograms(self.reader)
+            return
+        images = self.reader.images()
+        if self.stream.dictionary is not None:
+            images = itertools.islice(images, self.stream.frames_before_frozen, None)
+        try:
+            yield from in_flight_histograms(images, self.stream)
+        except DictionaryError as exc:
+            raise EvaluationError(f'{self.reader.path}: {exc}') from exc
 
     def histograms(self, region: str) -> tuple[np.ndarray, np.ndarray]:
-        """(stamps, histograms) of one region over the whole flight."""
+        """(stamps, histograms) of one region over the flight (from the frozen dictionary)."""
         stamps, rows = [], []
         for frame in self.frames():
-            if self.use_images:
-                bins = self.extractor.compute(frame[1], frame[2])[region].bins
-            else:
-                bins = frame[1][region]
             stamps.append(frame[0])
-            rows.append(bins)
+            rows.append(frame[1][region])
         return np.array(stamps), np.array(rows)
 
     def run(self, learners: tuple[str, ...], config: OnlineConfig) -> dict[str, OfflineRun]:
@@ -124,11 +146,37 @@ class Flight:
             speeds=log.speeds,
             heading_changes=log.heading_changes,
             learners=learners,
-            extractor=self.extractor if self.use_images else None,
-            dictionary_id=self.dictionary_id,
+            dictionary_id=self.recorded_id,
             config=config,
             detector=NearCollisionDetector(),
         )
+
+    def dictionary_record(self, file: str | None) -> dict[str, Any]:
+        """Which dictionary the histograms were made with, and how (for the JSON)."""
+        if not self.use_images:
+            return {'id': self.recorded_id, 'made': 'as recorded in the bag'}
+        dictionary = self.stream.dictionary
+        record: dict[str, Any] = {
+            'id': dictionary.dictionary_id if dictionary is not None else None,
+            'num_textons': dictionary.num_textons if dictionary is not None else None,
+            'method': dictionary.method if dictionary is not None else None,
+        }
+        if file:
+            record.update(made='file', file=file)
+        elif self.stream.frozen_stamp is None:
+            record['made'] = 'in flight, on another flight'
+        else:
+            settings = self.stream.settings
+            record.update(
+                made='in flight',
+                seconds=settings.seconds,
+                patches_per_frame=settings.patches_per_frame,
+                seed=settings.seed,
+                frames_before_frozen=self.stream.frames_before_frozen,
+                frozen_at_stamp=self.stream.frozen_stamp,
+                learning_seconds=self.stream.learning_seconds,
+            )
+        return record
 
 
 def learner_figures(run: OfflineRun, region: str, window_s: float) -> dict[str, Any]:
@@ -262,37 +310,76 @@ def plot_tsne(flight: Flight, region: str, path: Path, limit: int = 3000, seed: 
     plt.close(figure)
 
 
-def evaluate(args: argparse.Namespace) -> dict[str, Any]:
-    """Run the evaluation the arguments ask for; returns the JSON document."""
+def histogram_stream(
+    args: argparse.Namespace, dictionary: TextonDictionary | None = None
+) -> InFlightHistograms:
+    """The histograms the arguments ask for: a file's dictionary, a given one, or in flight.
+
+    The in-flight settings are the histogram node's defaults (or the operating point's with
+    --sim-room), so the offline figures are those of the live default.
+    """
     point = sim_room_parameters()['histogram'] if args.sim_room else {}
-    try:
-        dictionary = load_dictionary(
-            args.dictionary or point.get('dictionary_file') or default_dictionary()
-        )
-    except (CoreError, OSError) as exc:
-        raise EvaluationError(f'texton dictionary: {exc}') from exc
     grid = tuple(args.grid) if args.grid else None
     if grid is None and point:
         grid = (point['grid_columns'], point['grid_rows'])
-    extractor = HistogramExtractor(dictionary, **({'grid': grid} if grid else {}))
+    values = dict(point)
+    if args.in_flight_seconds is not None:
+        values['in_flight_seconds'] = args.in_flight_seconds
+    if args.in_flight_textons is not None:
+        values['in_flight_textons'] = args.in_flight_textons
+    try:
+        if dictionary is None and args.dictionary:
+            dictionary = load_dictionary(args.dictionary)
+        return InFlightHistograms(
+            InFlightSettings.from_parameters(values),
+            dictionary=dictionary,
+            **({'grid': grid} if grid else {}),
+        )
+    except (CoreError, OSError) as exc:
+        raise EvaluationError(f'texton dictionary: {exc}') from exc
+
+
+def describe_dictionary(record: dict[str, Any]) -> str:
+    """One line about the dictionary used, for the console."""
+    if record.get('made') == 'in flight':
+        return (
+            f'dictionary {record["id"]} learned in flight from the first {record["seconds"]:g} s '
+            f'({record["frames_before_frozen"]} frames, {record["num_textons"]} textons, '
+            f'{record["method"]}, {record["learning_seconds"]:.1f} s); the frames before it '
+            'have no histograms, as live'
+        )
+    if record.get('made') == 'file':
+        return f'dictionary {record["id"]} from the file {record["file"]}'
+    return f'dictionary {record["id"]} ({record.get("made")})'
+
+
+def evaluate(args: argparse.Namespace) -> dict[str, Any]:
+    """Run the evaluation the arguments ask for; returns the JSON document."""
     use_images = not args.recorded_histograms
-    flight = Flight(Path(args.bag), extractor, use_images)
+    stream = histogram_stream(args)
+    flight = Flight(Path(args.bag), stream, use_images)
     config = OnlineConfig(correlation_window_s=args.window, correlation_region=args.region)
     learners = tuple(args.learners)
+    how = 'as recorded'
+    if flight.use_images:
+        how = 'from a dictionary file' if args.dictionary else 'in flight'
     print(
         f'[evaluate] {args.bag}: {flight.log.duration:.0f} s, {flight.log.image_count} images; '
-        f'histograms {"computed from the images" if flight.use_images else "as recorded"}; '
-        f'learners {list(learners)}',
+        f'histograms {"computed from the images" if flight.use_images else "as recorded"}, '
+        f'dictionary {how}; learners {list(learners)}',
         flush=True,
     )
     started = time.monotonic()
     runs = flight.run(learners, config)
     elapsed = time.monotonic() - started
+    record = flight.dictionary_record(args.dictionary)
+    print(f'[evaluate] {describe_dictionary(record)}', flush=True)
     document: dict[str, Any] = {
         'bag': str(args.bag),
         'duration_s': flight.log.duration,
         'dictionary_id': flight.dictionary_id,
-        'grid': list(extractor.grid),
+        'dictionary': record,
+        'grid': list(stream.extractor_options.get('grid', DEFAULT_GRID)),
         'region': args.region,
         'correlation_window_s': args.window,
         'seconds_for_all_learners': elapsed,
@@ -309,11 +396,16 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         f'Correlation of estimate and ground truth per learner — {Path(args.bag).name}',
     )
     if args.held_out:
-        held_out = Flight(Path(args.held_out), extractor, use_images)
+        # The learners were trained with the training flight's dictionary (a saved in-flight
+        # dictionary is reused at the next start): the held-out flight is described with it.
+        held_out = Flight(
+            Path(args.held_out), histogram_stream(args, stream.dictionary), use_images
+        )
         if held_out.dictionary_id != flight.dictionary_id:
             raise EvaluationError('the held-out flight uses another texton dictionary')
         document['held_out'] = {
             'bag': str(args.held_out),
+            'dictionary_id': held_out.dictionary_id,
             'learners': held_out_figures(runs, held_out, args.region),
         }
     if args.model:
@@ -336,14 +428,29 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument('--held-out', help='another flight to score the trained learners on')
     parser.add_argument('--model', help='a model file to score on the flight')
-    parser.add_argument('--dictionary', help='texton dictionary (default: the shipped one)')
+    parser.add_argument(
+        '--dictionary',
+        help='texton dictionary file (default: learned in flight from the first seconds of '
+        "the flight's images, as the histogram node does)",
+    )
+    parser.add_argument(
+        '--in-flight-seconds',
+        type=float,
+        help=f'seconds of images the in-flight dictionary is learned from '
+        f'({DEFAULT_IN_FLIGHT_SECONDS:g}, the node default)',
+    )
+    parser.add_argument(
+        '--in-flight-textons',
+        type=int,
+        help=f'R of the in-flight dictionary ({DEFAULT_NUM_TEXTONS}; 48 with --sim-room)',
+    )
     parser.add_argument(
         '--grid', type=int, nargs=2, metavar=('COLUMNS', 'ROWS'), help='patch grid (10 7)'
     )
     parser.add_argument(
         '--sim-room',
         action='store_true',
-        help="the simulated room's measured operating point (48 textons, 20 x 14 patches)",
+        help="the simulated room's operating point (48 textons in flight, 20 x 14 patches)",
     )
     parser.add_argument('--region', default='front', help='region to evaluate (front)')
     parser.add_argument('--window', type=float, default=60.0, help='correlation window, s')

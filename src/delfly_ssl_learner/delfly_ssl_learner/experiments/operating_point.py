@@ -7,6 +7,11 @@ values that reach the product's targets: 48 textons (with 24, the low-contrast b
 falls into one texton at every distance), 20 × 14 patches, and avoidance thresholds of
 1.5 m / 1.8 m (with 1.2 m the estimate crosses the threshold too late to turn away). The main
 job (tools/fly) and the in-process loop fly with these unless told `--paper-defaults`.
+
+The 48 textons are learned in flight, from the room's first seconds, like every flight's
+dictionary (the histogram node's default `dictionary_mode: in_flight`): no manual step. The
+figures in docs/results.md were measured with the hand-made `textons_sim_r48.json` (still
+shipped and selectable as a dictionary file); they are to be measured again in-flight.
 """
 
 from __future__ import annotations
@@ -14,11 +19,11 @@ from __future__ import annotations
 import os
 from typing import Any
 
-SIM_ROOM_DICTIONARY = 'textons_sim_r48.json'
+SIM_ROOM_DICTIONARY = 'textons_sim_r48.json'  # the hand-made file the first figures used
 
 
 def sim_room_dictionary() -> str:
-    """Path of the 48-texton dictionary learned in the default simulated room."""
+    """Path of the hand-made 48-texton dictionary of the default simulated room."""
     from ..histogram_node import default_dictionary_path
 
     return os.path.join(os.path.dirname(default_dictionary_path()), SIM_ROOM_DICTIONARY)
@@ -30,7 +35,8 @@ def sim_room_parameters() -> dict[str, dict[str, Any]]:
         'histogram': {
             'grid_columns': 20,
             'grid_rows': 14,
-            'dictionary_file': sim_room_dictionary(),
+            'dictionary_mode': 'in_flight',
+            'in_flight_textons': 48,
         },
         'avoidance': {'front_threshold': 1.5, 'left_threshold': 1.8},
     }

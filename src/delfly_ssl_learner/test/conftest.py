@@ -12,6 +12,7 @@ import pytest
 
 if importlib.util.find_spec('delfly_ssl_learner') is None:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # helper modules (node_harness)
 
 NUM_BINS = 24
 
@@ -32,6 +33,18 @@ class SyntheticScene:
         mixed = (1 - share) * self.near + share * self.far
         mixed = np.clip(mixed + self.rng.normal(0, self.noise, mixed.size), 0, None)
         return mixed / mixed.sum()
+
+
+@pytest.fixture
+def context():
+    """A private rclpy context for node tests (nothing else in the process shares it)."""
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
 
 
 @pytest.fixture

@@ -5,19 +5,16 @@ every topic counted while the nodes keep working."""
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import numpy as np
-import pytest
-import rclpy
 from builtin_interfaces.msg import Time
 from delfly_ssl_learner.histogram_node import HistogramNode
 from delfly_ssl_learner.learner_node import LearnerNode
 from delfly_ssl_learner.qos import RELIABLE, SENSOR_DATA, STATUS
 from nav_msgs.msg import Odometry
+from node_harness import Harness
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, Range
 from std_srvs.srv import Trigger
@@ -30,48 +27,6 @@ from delfly_ssl_msgs.msg import (
     TextonHistogramArray,
 )
 from delfly_ssl_msgs.srv import LoadModel, SaveModel
-
-
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-class Harness:
-    """A node under test plus a probe node, spun together in one executor."""
-
-    def __init__(self, ctx: Context, node: rclpy.node.Node) -> None:
-        self.node = node
-        self.probe = rclpy.create_node('probe', context=ctx)
-        self.executor = SingleThreadedExecutor(context=ctx)
-        self.executor.add_node(node)
-        self.executor.add_node(self.probe)
-
-    def spin_until(self, condition, timeout: float = 10.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not condition():
-            self.executor.spin_once(timeout_sec=0.02)
-        return bool(condition())
-
-    def spin_for(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.02)
-
-    def call(self, service_type, name: str, request):
-        client = self.probe.create_client(service_type, name)
-        assert self.spin_until(client.service_is_ready)
-        future = client.call_async(request)
-        assert self.spin_until(future.done)
-        return future.result()
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.probe.destroy_node()
 
 
 def textured_image(height: int = 96, width: int = 128, seed: int = 0) -> np.ndarray:

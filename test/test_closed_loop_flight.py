@@ -1,8 +1,9 @@
 """The main job, short: a closed-loop simulated flight over real DDS, recorded and reported.
 
 Every node runs as its own process (simulator, histogram, proximity, learner, avoidance,
-recorder); the test checks what a user checks: the flight ends by itself, the learner
-trains from near collisions, estimates appear for the frames, and the report is complete.
+recorder); the test checks what a user checks: the flight ends by itself, the dictionary is
+learned in flight, the learner trains from near collisions, estimates appear for the frames
+after the dictionary was frozen, and the report is complete.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import subprocess
 import sys
 
 import pytest
+from delfly_ssl_learner.core.textons import IN_FLIGHT_FILE, load_dictionary
 from delfly_ssl_learner.experiments.flight_log import FlightLogReader
 
 pytestmark = pytest.mark.integration
@@ -35,6 +37,9 @@ def test_short_closed_loop_flight_learns_and_reports(tmp_path) -> None:
             '10',
             '--output',
             str(output),
+            # 40 s of flight: the in-flight dictionary from the first 2 s, not the default 30.
+            '--set',
+            'histogram.in_flight_seconds=2.0',
         ],
         capture_output=True,
         text=True,
@@ -53,11 +58,24 @@ def test_short_closed_loop_flight_learns_and_reports(tmp_path) -> None:
     assert log.ground_truth[0, 0] < 5.0
     assert summary['near_collisions_total'] >= 3
     assert summary['training_samples'] > 50
-    # Nearly every frame got its estimates (sensor-data QoS may drop a few).
-    assert summary['estimates'] >= 0.95 * summary['images']
+    # The dictionary was learned in flight (48 textons, the operating point), saved beside
+    # the model in the flight's folder, and recorded; the frames before it have no estimates.
+    saved = load_dictionary(output / 'model' / 'default' / IN_FLIGHT_FILE)
+    assert saved.num_textons == 48 and saved.parameters['seconds'] == 2.0
+    assert log.dictionary['id'] == saved.dictionary_id == summary['dictionary']['id']
+    assert log.dictionary['source'] == 'in_flight'
+    # Frozen (sim clock) after 2 s of image stamps, and no estimate before that.
+    first_estimate = log.estimates['front'][0, 0]
+    assert first_estimate >= log.dictionary['stamp'] >= 2.0
+    # From then on nearly every frame got its estimates (sensor-data QoS may drop a few).
+    frames_after = int((log.ground_truth[:, 0] >= first_estimate).sum())
+    assert summary['estimates'] >= 0.95 * frames_after
     assert summary['final_correlation'] is not None
     assert summary['wall_contacts'] >= 0  # the simulator's count, from recorded diagnostics
-    first_collision = log.near_collisions[0, 0]
-    later = log.estimates['front'][log.estimates['front'][:, 0] > first_collision + 1.0]
+    # Once the learner has samples (the first near collision after the freeze: one before it
+    # labels no frames), every estimate is a number.
+    first_trained = log.status[log.status[:, 1] > 0][0, 0]
+    assert log.near_collisions[log.near_collisions[:, 0] <= first_trained].size
+    later = log.estimates['front'][log.estimates['front'][:, 0] > first_trained + 1.0]
     assert later.size and all(math.isfinite(value) for value in later[:, 1])
     assert (output / 'model' / 'model.json').exists()  # the learner autosaved its model

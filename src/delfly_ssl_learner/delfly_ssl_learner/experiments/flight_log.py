@@ -89,9 +89,16 @@ class FlightLogReader:
     def _decode(self, data: bytes, typename: str) -> Any:
         return self.typestore.deserialize_cdr(data, typename)
 
-    def images(self) -> Iterator[tuple[float, np.ndarray, str]]:
-        """(stamp, pixels, encoding) of every camera image, in recorded order."""
-        topics = [t for t, kind in self.reader.topics.items() if kind == IMAGE_TYPE]
+    def images(self, topic: str | None = None) -> Iterator[tuple[float, np.ndarray, str]]:
+        """(stamp, pixels, encoding) of every camera image, in recorded order.
+
+        topic: only this image topic (matched without namespace, as `camera/image_raw`).
+        """
+        topics = [
+            t
+            for t, kind in self.reader.topics.items()
+            if kind == IMAGE_TYPE and (topic is None or topic_suffix(t, topic.strip('/')))
+        ]
         for message in self.reader.messages(topics):
             image = self._decode(message.data, message.typename)
             pixels = image_from_buffer(

@@ -136,3 +136,26 @@ def test_offline_evaluation_of_a_flight_too_short_for_the_in_flight_dictionary(
     error = capsys.readouterr().err
     assert 'before the 30 s the in-flight dictionary is learned from' in error
     assert 'use a dictionary file' in error
+
+
+def test_the_in_process_loop_learns_its_dictionary_in_flight_first() -> None:
+    from delfly_ssl_learner.experiments.inprocess_flight import LoopSettings, fly_in_process
+
+    settings = LoopSettings(
+        duration=12.0, vision_from=None, autopilot=True, histogram={'in_flight_seconds': 3.0}
+    )
+    log = fly_in_process(settings)
+    record = log.dictionary
+    assert record['made'] == 'in flight' and record['num_textons'] == 48  # operating point
+    assert record['seconds'] == 3.0 and record['frames_before_frozen'] == 31
+    first = log.ground_truth[0, 0]
+    assert record['frozen_at_stamp'] == pytest.approx(first + 3.0)
+    # No estimates before the freeze; every frame after it has one.
+    stamps = log.estimates['front'][:, 0]
+    assert stamps[0] > record['frozen_at_stamp']
+    assert stamps.size == log.ground_truth.shape[0] - 31
+    # With a dictionary file, estimates from the first frame.
+    shipped = REPO / 'src/delfly_ssl_learner/config/textons_default.json'
+    log = fly_in_process(LoopSettings(duration=3.0, vision_from=None, dictionary=shipped))
+    assert log.dictionary['made'] == 'file' and log.dictionary['num_textons'] == 24
+    assert log.estimates['front'].shape[0] == log.ground_truth.shape[0]

@@ -27,7 +27,7 @@ import yaml
 
 from ..core.avoidance import AvoidanceConfig, AvoidanceController, RegionEstimate
 from ..core.heading import HeadingChangeDetector
-from ..core.histogram import InFlightHistograms
+from ..core.histogram import DEFAULT_GRID, InFlightHistograms
 from ..core.online import OnlineConfig, OnlineSelfSupervisedLearner
 from ..core.proximity import NearCollisionDetector
 from ..core.textons import InFlightSettings, load_dictionary
@@ -49,6 +49,7 @@ class LoopSettings:
     paper_defaults: bool = False  # False: the measured operating point (operating_point.py)
     dictionary: Path | None = None  # None: learned in flight, as the histogram node's default
     sim: dict[str, Any] = field(default_factory=dict)
+    histogram: dict[str, Any] = field(default_factory=dict)  # histogram node parameter names
     avoidance: dict[str, Any] = field(default_factory=dict)
     online: dict[str, Any] = field(default_factory=dict)
     proximity: dict[str, Any] = field(default_factory=dict)
@@ -63,8 +64,13 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     sim_values.update(settings.sim)
     sim = Simulator(SimConfig.from_dict(sim_values) if sim_values else None, settings.seed)
     point = {} if settings.paper_defaults else sim_room_parameters()
-    histogram = point.get('histogram', {})
-    grid = (histogram['grid_columns'], histogram['grid_rows']) if histogram else None
+    histogram = {**point.get('histogram', {}), **settings.histogram}
+    grid = None
+    if 'grid_columns' in histogram or 'grid_rows' in histogram:
+        grid = (
+            histogram.get('grid_columns', DEFAULT_GRID[0]),
+            histogram.get('grid_rows', DEFAULT_GRID[1]),
+        )
     # The histogram node's path: the first seconds of images make the dictionary (or a file's
     # dictionary from the start); frames before it is frozen get no histograms.
     stream = InFlightHistograms(
@@ -174,9 +180,10 @@ def dictionary_summary(stream: InFlightHistograms, file: Path | None) -> dict[st
 
 
 def parse_sets(assignments: list[str]) -> dict[str, dict[str, Any]]:
-    """`--set group.name=value` (groups: sim, avoidance, online, proximity) as dicts."""
+    """`--set group.name=value` (groups: sim, histogram, avoidance, online, proximity)."""
     groups: dict[str, dict[str, Any]] = {
         'sim': {},
+        'histogram': {},
         'avoidance': {},
         'online': {},
         'proximity': {},

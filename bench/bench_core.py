@@ -36,6 +36,12 @@ from delfly_ssl_learner.core import (  # noqa: E402
     TextonDictionary,
     learn_dictionary,
 )
+from delfly_ssl_learner.core.textons import (  # noqa: E402
+    InFlightPatchCollector,
+    InFlightSettings,
+    learn_in_flight,
+    learn_kmeans,
+)
 
 BUILD = ROOT / 'bench' / '_build'
 SOURCE = ROOT / 'bench' / 'c' / 'firmware_baseline.c'
@@ -287,6 +293,50 @@ def bench_replay(dictionary: TextonDictionary) -> None:
     report('offline_replay_6000_frames_3regions', elapsed, 's', 'budget', 2.0)
 
 
+def plain_kmeans_rounds(samples: np.ndarray, centres: np.ndarray, rounds: int) -> np.ndarray:
+    """Baseline: Lloyd's rounds as first written (one large product, np.add.at sums)."""
+    norms = (samples**2).sum(1)
+    for _ in range(rounds):
+        dists = norms[:, None] - 2 * samples @ centres.T + (centres**2).sum(1)[None]
+        assignment = np.argmin(dists, axis=1)
+        counts = np.bincount(assignment, minlength=len(centres))
+        sums = np.zeros_like(centres)
+        np.add.at(sums, assignment, samples)
+        filled = counts > 0
+        centres = centres.copy()
+        centres[filled] = sums[filled] / counts[filled, None]
+    return centres
+
+
+def bench_in_flight() -> None:
+    """The dictionary made in flight: 30 s at 10 Hz of frames, 100 patches each (the node's
+    defaults), collected per frame, then learned by k-means (R = 24 and the main job's 48)."""
+    frames = flight_frames(301)
+    for num_textons in (24, 48):
+        settings = InFlightSettings(num_textons=num_textons)
+        collector = InFlightPatchCollector(settings)
+        start = time.perf_counter()
+        for index, image in enumerate(frames):
+            collector.add(index * 0.1, image)
+        per_frame = (time.perf_counter() - start) / len(frames)
+        assert collector.complete
+        patches = collector.patches()
+        start = time.perf_counter()
+        rounds: list[str] = []
+        dictionary = learn_in_flight(patches, settings, collector.frames, rounds.append)
+        learned = time.perf_counter() - start
+        iterations = sum(text.startswith('k-means: iteration') for text in rounds)
+        # The same rounds from the same seeding, the way they were first written.
+        seeded = learn_kmeans(patches, num_textons, 0, np.random.default_rng(settings.seed))
+        start = time.perf_counter()
+        plain = plain_kmeans_rounds(patches.astype(np.float64), seeded, iterations)
+        baseline = time.perf_counter() - start
+        assert np.allclose(np.clip(plain, 0, 255).ravel(), dictionary.textons.ravel(), atol=1e-3)
+        name = f'in_flight_kmeans_r{num_textons}_{patches.shape[0]}_patches'
+        report(name, learned, 's', 'plain_lloyd', baseline)
+        report(f'in_flight_collect_r{num_textons}_per_frame', per_frame * 1e3, 'ms', 'frame', 100)
+
+
 def main() -> int:
     os.environ.setdefault('OMP_NUM_THREADS', '1')
     lib = build_baseline()
@@ -310,6 +360,7 @@ def main() -> int:
     report('histogram_plus_estimate', (hist_py + est_py) * 1e6, 'us', 'c', (hist_c + est_c) * 1e6)
     bench_insert(lib, rng)
     bench_replay(dictionary)
+    bench_in_flight()
     return 0
 
 

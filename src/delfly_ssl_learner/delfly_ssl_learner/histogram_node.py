@@ -387,6 +387,8 @@ class HistogramNode(Node):
                     self._state = COLLECTING
             return
         elapsed = time.monotonic() - started
+        if generation != self._generation or self._stopping.is_set():
+            return  # of a collection that restarted meanwhile: not this room's, not saved
         try:
             kept = save_in_flight_dictionary(dictionary, self.dictionary_path)
         except (OSError, DictionaryError) as exc:
@@ -530,7 +532,7 @@ class HistogramNode(Node):
             **{f'rejected_{reason}': count for reason, count in self.rejections.counts.items()},
         }
         if self.mode == 'in_flight':
-            values['dictionary_file'] = str(self.dictionary_path)
+            values['dictionary_path'] = str(self.dictionary_path)
             values['images_before_frozen'] = self.images_before_frozen
             if collector is not None:
                 values['collected_seconds'] = collector.seconds_collected

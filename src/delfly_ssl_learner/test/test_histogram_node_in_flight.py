@@ -310,3 +310,37 @@ def test_the_node_defaults_are_the_core_in_flight_defaults() -> None:
     assert defaults['in_flight_seconds'] == 30.0 and defaults['in_flight_textons'] == 24
     assert defaults['dictionary_directory'] == '~/.local/share/delfly_ssl/models'
     assert json.dumps(defaults)  # every default is a plain typed value
+
+
+def test_time_going_backwards_while_learning_discards_that_learn(context, tmp_path) -> None:
+    # Competitive learning over 30,000 patches takes about a second: time to send an image.
+    harness = Harness(
+        context,
+        in_flight_node(
+            context,
+            tmp_path,
+            in_flight_seconds=0.2,
+            in_flight_method='competitive',
+            in_flight_patches_per_frame=10_000,
+        ),
+    )
+    flight = Flight(harness)
+    node = harness.node
+    try:
+        for index in range(3):  # 50.0 .. 50.2 s: complete, learning starts
+            flight.send(*frame(index, stamp=50 + index / 10))
+        assert node._state == 'learning'
+        flight.send(*frame(0))  # back to 0 s: a new flight's beginning
+        assert node._state == 'collecting' and node._collector.restarts == 1
+        harness.spin_for(2.0)  # the stale learn ends and is thrown away
+        assert node._state == 'collecting' and flight.dictionaries == []
+        assert not (tmp_path / 'default' / IN_FLIGHT_FILE).exists()
+        for index in range(1, 3):
+            flight.send(*frame(index))
+        assert harness.spin_until(lambda: node._state == FROZEN, timeout=60)
+        assert harness.spin_until(lambda: flight.dictionaries)
+        saved = load_dictionary(tmp_path / 'default' / IN_FLIGHT_FILE)
+        assert flight.dictionaries[0].dictionary_id == saved.dictionary_id
+        assert saved.parameters['frames'] == 3 and saved.method == 'competitive'
+    finally:
+        harness.close()

@@ -5,15 +5,17 @@ The learner package ships two, learned here deterministically from a 60 s autopi
 
 - `config/textons_default.json`: R = 24, the paper's; what the histogram node loads when no
   `dictionary_file` is given.
-- `config/textons_sim_r48.json`: R = 48, the simulated room's operating point
-  (experiments/operating_point.py): with 24 textons the low-contrast brick wall of the room
-  falls almost entirely into one texton at every distance, so a quarter of the approaches
-  carry no distance information (docs/results.md).
+- `config/textons_sim_r48.json`: R = 48, with which the simulated room's operating point
+  was first measured (docs/results.md): with 24 textons the low-contrast brick wall of the
+  room falls almost entirely into one texton at every distance, so a quarter of the
+  approaches carry no distance information. The operating point now learns its 48 textons
+  in flight (experiments/operating_point.py); the file stays selectable.
 
     source env.sh && python tools/make_default_dictionary.py
 
-For a real room, learn a dictionary from its own images instead:
-`delfly run delfly_ssl_learner learn_textons IMAGES... -o room.json`.
+For a real room the histogram node learns the dictionary in flight by default; to make a
+file from its images or a recorded flight instead:
+`delfly run delfly_ssl_learner learn_textons IMAGES_OR_BAG... -o room.json`.
 """
 
 from __future__ import annotations

@@ -59,6 +59,7 @@ class FlightLog:
     status: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t, samples, nc, r
     wall_contacts: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, count
     learner: str = ''
+    dictionary: dict[str, Any] = field(default_factory=dict)  # the last textons/dictionary
     image_count: int = 0
     truncated: bool = False
     warnings: list[str] = field(default_factory=list)
@@ -88,9 +89,16 @@ class FlightLogReader:
     def _decode(self, data: bytes, typename: str) -> Any:
         return self.typestore.deserialize_cdr(data, typename)
 
-    def images(self) -> Iterator[tuple[float, np.ndarray, str]]:
-        """(stamp, pixels, encoding) of every camera image, in recorded order."""
-        topics = [t for t, kind in self.reader.topics.items() if kind == IMAGE_TYPE]
+    def images(self, topic: str | None = None) -> Iterator[tuple[float, np.ndarray, str]]:
+        """(stamp, pixels, encoding) of every camera image, in recorded order.
+
+        topic: only this image topic (matched without namespace, as `camera/image_raw`).
+        """
+        topics = [
+            t
+            for t, kind in self.reader.topics.items()
+            if kind == IMAGE_TYPE and (topic is None or topic_suffix(t, topic.strip('/')))
+        ]
         for message in self.reader.messages(topics):
             image = self._decode(message.data, message.typename)
             pixels = image_from_buffer(
@@ -146,6 +154,15 @@ class FlightLogReader:
                     (stamp_of(msg), estimate.distance, estimate.distance_filtered)
                 )
 
+        def on_dictionary(msg: Any) -> None:
+            log.dictionary = {
+                'id': msg.dictionary_id,
+                'source': msg.source,
+                'method': msg.method,
+                'num_textons': int(msg.num_textons),
+                'stamp': stamp_of(msg),
+            }
+
         def on_status(msg: Any) -> None:
             rows['status'].append(
                 (stamp_of(msg), msg.training_samples, msg.near_collisions, msg.correlation)
@@ -172,6 +189,7 @@ class FlightLogReader:
             ('near_collision', on_near),
             ('distance/estimates', on_estimates),
             ('learner/status', on_status),
+            ('textons/dictionary', on_dictionary),
         ]
         wanted = {}
         for topic, kind in self.reader.topics.items():

@@ -19,7 +19,7 @@ def test_the_describer_publishes_nothing_before_the_dictionary_is_frozen():
     flight = fly('workshop', False, 1, 8.0, on_image=describer)
     described = describer.described()
     assert described.stamps[0] > flight.truth[0, 0] + 3.0  # the first 3 s only collected
-    assert len(described.stamps) == len(flight.truth) - describer.collector.frames
+    assert len(described.stamps) == len(flight.truth) - describer.stream.frames_before_frozen
     assert described.bins.shape[1:] == (3, 24)
     np.testing.assert_allclose(described.bins.sum(axis=2), 1.0)
 

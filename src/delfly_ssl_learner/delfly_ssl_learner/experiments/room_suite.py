@@ -43,11 +43,11 @@ import numpy as np
 
 from ..core.evaluation import pearson
 from ..core.heading import HeadingChangeDetector
-from ..core.histogram import DEFAULT_GRID, HistogramExtractor
+from ..core.histogram import DEFAULT_GRID, HistogramExtractor, InFlightHistograms
 from ..core.learners import LEARNER_KINDS
 from ..core.offline import OfflineRun, run_sequence
 from ..core.online import OnlineConfig
-from ..core.textons import InFlightPatchCollector, InFlightSettings, TextonDictionary
+from ..core.textons import InFlightSettings, TextonDictionary
 from .closed_loop import DISTURBANCES
 
 WINDOW_S = 60.0
@@ -144,40 +144,36 @@ def fly(
 
 
 class InFlightDescriber:
-    """What the histogram node does in in-flight mode, frame by frame: collect the first
-    seconds, learn and freeze the dictionary, then describe every later frame."""
+    """Collects a flight's histograms from the core's in-flight stream (what the histogram
+    node publishes in in-flight mode: nothing before the dictionary is frozen)."""
 
     def __init__(self, settings: InFlightSettings, grid: tuple[int, int]) -> None:
-        self.collector = InFlightPatchCollector(settings)
-        self.grid = grid
-        self.extractor: HistogramExtractor | None = None
+        self.stream = InFlightHistograms(settings, grid=grid)
         self.stamps: list[float] = []
         self.rows: list[np.ndarray] = []
 
     def __call__(self, stamp: float, image: np.ndarray) -> None:
-        if self.extractor is None:
-            if self.collector.add(stamp, image):
-                self.extractor = HistogramExtractor(self.collector.learn(), grid=self.grid)
-            return
-        self.stamps.append(stamp)
-        self.rows.append(self.extractor.compute_bins(image, 'rgb8'))
+        bins = self.stream.add(stamp, image, 'rgb8')
+        if bins is not None:
+            self.stamps.append(stamp)
+            self.rows.append(bins)
 
     @property
     def dictionary(self) -> TextonDictionary:
         """The frozen dictionary (ValueError before it is learned)."""
-        if self.extractor is None:
+        if self.stream.dictionary is None:
             raise ValueError('the flight ended before the dictionary was learned')
-        return self.extractor.dictionary
+        return self.stream.dictionary
 
     def described(self) -> DescribedFlight:
         """The histograms of the frames after the freeze."""
-        if self.extractor is None:
-            raise ValueError('the flight ended before the dictionary was learned')
+        dictionary = self.dictionary
+        assert self.stream.extractor is not None  # frozen with the dictionary
         return DescribedFlight(
             np.array(self.stamps),
             np.array(self.rows),
-            self.extractor.region_names,
-            self.extractor.dictionary.dictionary_id,
+            self.stream.extractor.region_names,
+            dictionary.dictionary_id,
         )
 
 

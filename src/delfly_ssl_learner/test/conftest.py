@@ -43,3 +43,15 @@ def scene() -> SyntheticScene:
 def make_scene():
     """Factory for independent synthetic scenes (e.g. one per image region)."""
     return SyntheticScene
+
+
+@pytest.fixture
+def ros_context():
+    """A private rclpy context for one node test (no global init shared between tests)."""
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)

@@ -6,15 +6,21 @@ import base64
 import hashlib
 import json
 import os
+import re
+import stat
 import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-# A model of k-NN with all points after hours of flight stays well below this; anything
-# larger is refused instead of being read into memory.
-MAX_FILE_BYTES = 256 * 1024 * 1024
+# The largest model a flight can make, with margin (bench/bench_files.py measures it):
+# k-NN with all points, R = 48 bins, 3 regions, every frame of one hour at 10 Hz labelled
+# is 55 MB. Anything larger is refused before a byte of it is read into memory.
+MAX_FILE_BYTES = 64 * 1024 * 1024
+# Model and dictionary documents nest 5 deep; a deeper file is refused before parsing, so
+# a crafted `[[[[...` cannot reach the parser's recursion limit.
+MAX_JSON_DEPTH = 32
 
 CHECKSUM_FIELD = 'sha256'
 
@@ -60,9 +66,17 @@ def canonical_bytes(document: dict[str, Any]) -> bytes:
 
 
 def document_checksum(document: dict[str, Any]) -> str:
-    """SHA-256 of a document without its checksum field."""
+    """SHA-256 of a document without its checksum field (the bytes of canonical_bytes).
+
+    Hashed piece by piece as the encoder makes them, so checking a large model does not
+    hold a second serialised copy of it in memory.
+    """
     body = {key: value for key, value in document.items() if key != CHECKSUM_FIELD}
-    return hashlib.sha256(canonical_bytes(body)).hexdigest()
+    encoder = json.JSONEncoder(sort_keys=True, separators=(',', ':'), allow_nan=False)
+    digest = hashlib.sha256()
+    for piece in encoder.iterencode(body):
+        digest.update(piece.encode())
+    return digest.hexdigest()
 
 
 def _current_umask() -> int:
@@ -108,24 +122,112 @@ def write_document_atomically(path: str | os.PathLike[str], document: dict[str, 
         os.close(dir_fd)
 
 
-def read_document(
-    path: str | os.PathLike[str], expected_format: str, error: type[Exception]
-) -> dict[str, Any]:
-    """Read and verify a checksummed JSON document; raise `error` with a clear reason."""
-    target = Path(path)
+def _read_regular_file(target: Path, limit: int, error: type[Exception]) -> bytes:
+    """The bytes of a regular file of at most `limit` bytes, never blocking on a FIFO.
+
+    O_NONBLOCK makes opening a FIFO (or a device that would wait) return at once, and fstat
+    on the opened descriptor refuses anything but a regular file before a byte is read, so
+    the check cannot race with a file swapped in between a stat and the open.
+    """
+    flags = os.O_RDONLY | os.O_NONBLOCK | getattr(os, 'O_CLOEXEC', 0)
     try:
-        size = target.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise error(f'{target}: {size} bytes is larger than the limit of {MAX_FILE_BYTES}')
-        raw = target.read_bytes()
+        fd = os.open(target, flags)
     except OSError as exc:
         raise error(f'{target}: cannot read: {exc.strerror or exc}') from exc
     try:
-        document = json.loads(raw.decode('utf-8'))
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise error(f'{target}: not a regular file ({_file_kind(info.st_mode)}); refused')
+        if info.st_size > limit:
+            raise error(f'{target}: {info.st_size} bytes is larger than the limit of {limit}')
+        parts = []
+        total = 0
+        while True:  # bounded even if the file grows after the fstat
+            part = os.read(fd, min(1 << 20, limit + 1 - total))
+            if not part:
+                break
+            parts.append(part)
+            total += len(part)
+            if total > limit:
+                raise error(f'{target}: grew beyond the limit of {limit} bytes while read')
+        return b''.join(parts)
+    except OSError as exc:
+        raise error(f'{target}: cannot read: {exc.strerror or exc}') from exc
+    finally:
+        os.close(fd)
+
+
+def _file_kind(mode: int) -> str:
+    for test, name in (
+        (stat.S_ISDIR, 'a directory'),
+        (stat.S_ISFIFO, 'a FIFO'),
+        (stat.S_ISCHR, 'a character device'),
+        (stat.S_ISBLK, 'a block device'),
+        (stat.S_ISSOCK, 'a socket'),
+    ):
+        if test(mode):
+            return name
+    return 'not a plain file'
+
+
+# Strings are skipped as a whole (the unrolled form needs no backtracking stack), so only
+# brackets outside strings count towards the depth.
+_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"', re.DOTALL)
+_DEPTH_BLOCK = 1 << 20
+
+
+def json_depth(text: str) -> int:
+    """Deepest nesting of [ and { outside strings (unbalanced input gives a bound too)."""
+    structure = _JSON_STRING.sub('', text).encode('ascii', 'replace')
+    depth = 0
+    deepest = 0
+    for start in range(0, len(structure), _DEPTH_BLOCK):  # bounded memory for any size
+        block = np.frombuffer(
+            structure, np.uint8, min(_DEPTH_BLOCK, len(structure) - start), start
+        )
+        steps = (
+            (block == ord('[')).astype(np.int32)
+            + (block == ord('{'))
+            - (block == ord(']'))
+            - (block == ord('}'))
+        )
+        if not steps.any():
+            continue
+        running = np.cumsum(steps, dtype=np.int64) + depth
+        deepest = max(deepest, int(running.max()))
+        depth = int(running[-1])
+    return deepest
+
+
+def read_document(
+    path: str | os.PathLike[str],
+    expected_format: str,
+    error: type[Exception],
+    max_bytes: int = MAX_FILE_BYTES,
+) -> dict[str, Any]:
+    """Read and verify a checksummed JSON document; raise `error` with a clear reason.
+
+    Every way a file can be wrong (not a regular file, too large, not UTF-8, not JSON,
+    nested deeper than MAX_JSON_DEPTH, wrong format, checksum) raises `error`, never a
+    RecursionError, a MemoryError from an oversized file or a hang on a FIFO.
+    """
+    target = Path(path)
+    raw = _read_regular_file(target, max_bytes, error)
+    try:
+        text = raw.decode('utf-8')
     except UnicodeDecodeError as exc:
         raise error(f'{target}: not a text file ({exc.reason})') from exc
+    del raw  # keep one copy of the file in memory, not two
+    depth = json_depth(text)
+    if depth > MAX_JSON_DEPTH:
+        raise error(f'{target}: nested {depth} deep, more than the limit of {MAX_JSON_DEPTH}')
+    try:
+        document = json.loads(text)
     except json.JSONDecodeError as exc:
         raise error(f'{target}: truncated or not JSON ({exc.msg} at byte {exc.pos})') from exc
+    except RecursionError as exc:  # the depth check bounds it; kept as a last guard
+        raise error(f'{target}: nested too deep to parse') from exc
+    del text
     if not isinstance(document, dict):
         raise error(f'{target}: top level must be an object')
     if document.get('format') != expected_format:

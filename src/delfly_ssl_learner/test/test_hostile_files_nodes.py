@@ -1,0 +1,142 @@
+"""Hostile dictionary and model files at the node and command level: the histogram node's
+`dictionary_file` and `delfly evaluate --model` refuse a 100k-deep JSON file and a FIFO with
+a one-line reason instead of crashing (RecursionError) or hanging (FIFO); a running node
+keeps its dictionary and goes on."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import threading
+import time
+
+import pytest
+from delfly_sim_bridge.bag.sample import write_flight
+from delfly_ssl_learner.bringup.packages import executable_path
+from delfly_ssl_learner.experiments.offline_eval import main as evaluate_main
+from delfly_ssl_learner.histogram_node import HistogramNode
+from delfly_ssl_learner.node_common import ParameterValidationError
+from rclpy.parameter import Parameter
+
+
+@pytest.fixture
+def context(ros_context):
+    return ros_context
+
+
+def deep(tmp_path):
+    path = tmp_path / 'deep.json'
+    path.write_text('[' * 100_000 + ']' * 100_000)
+    return path
+
+
+def fifo(tmp_path):
+    path = tmp_path / 'textons.fifo'
+    os.mkfifo(path)
+    return path
+
+
+HOSTILE = {'deep JSON': (deep, 'nested'), 'FIFO': (fifo, 'FIFO')}
+
+
+def returns_within(call, seconds=20.0):
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(value=call()), daemon=True)
+    thread.start()
+    thread.join(seconds)
+    assert not thread.is_alive(), f'hangs: no answer within {seconds} s'
+    return result['value']
+
+
+@pytest.mark.parametrize('hostile', sorted(HOSTILE))
+def test_histogram_node_refuses_a_hostile_dictionary_at_start(context, tmp_path, hostile):
+    make, reason = HOSTILE[hostile]
+    path = make(tmp_path)
+
+    def construct():
+        try:
+            HistogramNode(
+                context=context,
+                parameter_overrides=[Parameter('dictionary_file', value=str(path))],
+            )
+        except ParameterValidationError as exc:
+            return exc
+        return None
+
+    error = returns_within(construct)
+    assert isinstance(error, ParameterValidationError), 'the node started with a hostile file'
+    assert reason in str(error)
+
+
+@pytest.mark.parametrize('hostile', sorted(HOSTILE))
+def test_histogram_node_refuses_a_hostile_dictionary_at_run_time(context, tmp_path, hostile):
+    make, reason = HOSTILE[hostile]
+    path = make(tmp_path)
+    node = HistogramNode(context=context)
+    try:
+        before = node._extractor
+        results = returns_within(
+            lambda: node.set_parameters([Parameter('dictionary_file', value=str(path))])
+        )
+        assert not results[0].successful and reason in results[0].reason
+        assert node._extractor is before
+        assert node.get_parameter('dictionary_file').value == ''
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('hostile', sorted(HOSTILE))
+def test_histogram_process_ends_with_one_line_for_a_hostile_dictionary(tmp_path, hostile):
+    make, reason = HOSTILE[hostile]
+    path = make(tmp_path)
+    proc = subprocess.Popen(
+        [
+            str(executable_path('delfly_ssl_learner', 'histogram_node')),
+            '--ros-args',
+            '-p',
+            f'dictionary_file:={path}',
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1, out
+    assert 'Traceback' not in out and 'RecursionError' not in out
+    lines = [line for line in out.splitlines() if 'cannot start' in line]
+    assert len(lines) == 1 and reason in lines[0], out
+
+
+@pytest.fixture(scope='module')
+def short_flight(tmp_path_factory):
+    bag = tmp_path_factory.mktemp('flight') / 'short'
+    write_flight(str(bag), duration=8.0, seed=3)
+    return bag
+
+
+@pytest.mark.parametrize('hostile', sorted(HOSTILE))
+def test_evaluate_refuses_a_hostile_model_file(tmp_path, short_flight, capsys, hostile):
+    make, reason = HOSTILE[hostile]
+    model = make(tmp_path)
+    started = time.monotonic()
+    status = returns_within(
+        lambda: evaluate_main(
+            [
+                str(short_flight),
+                '--learners',
+                'knn',
+                '--model',
+                str(model),
+                '--output',
+                str(tmp_path / 'eval'),
+            ]
+        ),
+        seconds=120.0,
+    )
+    assert status == 1, f'{time.monotonic() - started:.1f} s'
+    err = capsys.readouterr().err
+    assert 'Traceback' not in err
+    assert [line for line in err.splitlines() if 'error' in line and reason in line], err

@@ -2,8 +2,10 @@
 
 Publishes the recorded CDR bytes unchanged (types resolved by name with importlib), on
 relative topic names (so a namespace applies), after `remap` ('from:=to' strings). A
-truncated bag plays up to the damage with a warning. With `loop`, /clock jumps back to
-the first stamp at each pass, which use_sim_time nodes see as time going backwards.
+damaged bag plays every intact chunk: each damaged range is one warning at start, and
+`diagnostics` (1 Hz) count the chunks skipped and the messages lost. With `loop`, /clock
+jumps back to the first stamp at each pass, which use_sim_time nodes see as time going
+backwards.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import importlib
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -23,7 +26,7 @@ from delfly_sim_bridge.bag import (
     playback_events,
 )
 from delfly_sim_bridge.process import run_node
-from delfly_sim_bridge.qos import CLOCK_QOS, qos_for_topic
+from delfly_sim_bridge.qos import CLOCK_QOS, RELIABLE_QOS, qos_for_topic
 
 TICK_S = 0.002
 
@@ -84,6 +87,8 @@ class ReplayNode(Node):
         self.pending = next(self.events, None)
         self.start = time.monotonic()
         self.timer = self.create_timer(TICK_S, self._tick)
+        self.pub_diag = self.create_publisher(DiagnosticArray, 'diagnostics', RELIABLE_QOS)
+        self.diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         self.get_logger().info(f'replaying {path} ({sum(self.reader.counts.values())} messages)')
 
     def _publisher(self, topic: str, typename: str):
@@ -117,6 +122,29 @@ class ReplayNode(Node):
         if self.pending is None:
             self.timer.cancel()
             self.get_logger().info(f'replay finished: {self.published} messages published')
+
+    def _publish_diagnostics(self) -> None:
+        reader = self.reader
+        lost = reader.lost_messages
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.WARN if reader.damage else DiagnosticStatus.OK,
+            name=f'{self.get_name()}: replay',
+            message=(
+                f'bag damaged: {reader.skipped_chunks} chunk(s) skipped'
+                if reader.damage
+                else 'bag intact'
+            ),
+        )
+        status.values = [
+            KeyValue(key='published', value=str(self.published)),
+            KeyValue(key='finished', value=str(self.pending is None).lower()),
+            KeyValue(key='skipped_chunks', value=str(reader.skipped_chunks)),
+            KeyValue(key='lost_messages', value='unknown' if lost is None else str(lost)),
+            KeyValue(key='damaged_ranges', value=str(len(reader.damage))),
+        ]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(msg)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,10 +1,11 @@
 """Repair a damaged recording into a complete rosbag2 MCAP directory.
 
 A recorder killed with SIGKILL (or a partial copy) leaves an MCAP file without its
-summary and end magic: `BagReader` streams it up to the damage, but rosbags and the mcap
-library's summary-based reader refuse it. This tool copies every readable message (same
-topics, types, recorded schemas byte for byte, log times) into a new bag written by
-`BagWriter`, which then has a summary and final metadata.yaml:
+summary and end magic, and a damaged disk or copy leaves chunks with bad bytes: `BagReader`
+reads every intact chunk (damaged ones are refused and counted, never copied), but rosbags
+and the mcap library's summary-based reader refuse such a file. This tool copies every
+readable message (same topics, types, recorded schemas byte for byte, log times) into a new
+bag written by `BagWriter`, which then has a summary and final metadata.yaml:
 
     python -m delfly_sim_bridge.bag.repair DAMAGED_BAG OUTPUT_BAG
 
@@ -43,6 +44,8 @@ class RepairReport:
     counts: dict[str, int] = field(default_factory=dict)  # topic -> messages recovered
     types: dict[str, str] = field(default_factory=dict)  # topic -> message type
     damage: list[BagDamage] = field(default_factory=list)
+    skipped_chunks: int = 0  # damaged chunks refused while reading the input
+    lost_messages: int | None = 0  # None: the input had no valid summary to count them
     start_ns: int | None = None
     end_ns: int | None = None
 
@@ -61,17 +64,31 @@ class RepairReport:
             lines.append(f'  log time {self.start_ns} .. {self.end_ns} ns ({span:.3f} s)')
         if not self.damage:
             lines.append('  input was not damaged: copied as is')
-        for item in self.damage:
-            lost = item.size - item.offset
-            last = 'none' if item.last_log_time_ns is None else f'{item.last_log_time_ns} ns'
-            where = (
-                f'{lost} damaged bytes after it'
-                if lost
-                else 'the file ends there: the chunk being filled was never written'
-            )
+        elif self.skipped_chunks or self.lost_messages != 0:
+            lost = 'unknown' if self.lost_messages is None else self.lost_messages
             lines.append(
-                f'  damage in {item.file.name}: readable up to byte {item.offset} of '
-                f'{item.size} ({where}); last message read at {last}; {item.error}'
+                f'  WARNING: {self.skipped_chunks} damaged chunk(s) skipped, messages lost: {lost}'
+            )
+        for item in self.damage:
+            last = 'none' if item.last_log_time_ns is None else f'{item.last_log_time_ns} ns'
+            if item.truncated:
+                lost = item.size - item.offset
+                where = (
+                    f'{lost} damaged bytes after it'
+                    if lost
+                    else 'the file ends there: the chunk being filled was never written'
+                )
+                lines.append(
+                    f'  damage in {item.file.name}: readable up to byte {item.offset} of '
+                    f'{item.size} ({where}); last message read at {last}; {item.error}'
+                )
+                continue
+            end = item.size if item.end is None else item.end
+            after = 'nothing readable after it' if end >= item.size else f'read on from {end}'
+            lines.append(
+                f'  damage in {item.file.name}: bytes {item.offset}..{end} of {item.size} '
+                f'skipped ({item.chunks} chunk(s) refused, {after}); last message before it '
+                f'at {last}; {item.error}'
             )
         return '\n'.join(lines)
 
@@ -100,7 +117,12 @@ def repair(
         raise BagRepairError(f'cannot read {damaged}: {exc}') from exc
     store = make_typestore()
     _register_recorded_types(store, reader.schemas)
-    report = RepairReport(Path(output), damage=list(reader.damage))
+    report = RepairReport(
+        Path(output),
+        damage=list(reader.damage),
+        skipped_chunks=reader.skipped_chunks,
+        lost_messages=reader.lost_messages,
+    )
     expected = sum(reader.counts.values())
     try:
         with BagWriter(output, store, compression=compression) as writer:

@@ -262,6 +262,18 @@ def plot_tsne(flight: Flight, region: str, path: Path, limit: int = 3000, seed: 
     plt.close(figure)
 
 
+def bag_damage(flight: Flight) -> dict[str, Any]:
+    """What the bag reader skipped (printed as warnings and kept in the results)."""
+    reader = flight.reader.reader
+    for warning in reader.warnings:
+        print(f'[evaluate] warning: {warning}', file=sys.stderr, flush=True)
+    return {
+        'skipped_chunks': reader.skipped_chunks,
+        'lost_messages': reader.lost_messages,
+        'warnings': list(reader.warnings),
+    }
+
+
 def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     """Run the evaluation the arguments ask for; returns the JSON document."""
     point = sim_room_parameters()['histogram'] if args.sim_room else {}
@@ -277,6 +289,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     extractor = HistogramExtractor(dictionary, **({'grid': grid} if grid else {}))
     use_images = not args.recorded_histograms
     flight = Flight(Path(args.bag), extractor, use_images)
+    damage = bag_damage(flight)
     config = OnlineConfig(correlation_window_s=args.window, correlation_region=args.region)
     learners = tuple(args.learners)
     print(
@@ -296,6 +309,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         'region': args.region,
         'correlation_window_s': args.window,
         'seconds_for_all_learners': elapsed,
+        'bag_damage': damage,
         'learners': {
             kind: learner_figures(run, args.region, args.window) for kind, run in runs.items()
         },
@@ -314,6 +328,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             raise EvaluationError('the held-out flight uses another texton dictionary')
         document['held_out'] = {
             'bag': str(args.held_out),
+            'bag_damage': bag_damage(held_out),
             'learners': held_out_figures(runs, held_out, args.region),
         }
     if args.model:

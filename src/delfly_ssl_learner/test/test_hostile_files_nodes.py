@@ -5,12 +5,14 @@ keeps its dictionary and goes on."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import threading
 import time
 
 import pytest
+from delfly_sim_bridge.bag.damage import KINDS, damaged_copy
 from delfly_sim_bridge.bag.sample import write_flight
 from delfly_ssl_learner.bringup.packages import executable_path
 from delfly_ssl_learner.experiments.offline_eval import main as evaluate_main
@@ -140,3 +142,14 @@ def test_evaluate_refuses_a_hostile_model_file(tmp_path, short_flight, capsys, h
     err = capsys.readouterr().err
     assert 'Traceback' not in err
     assert [line for line in err.splitlines() if 'error' in line and reason in line], err
+
+
+def test_evaluate_reads_a_damaged_bag_and_says_what_it_skipped(tmp_path, short_flight, capsys):
+    bag, _, _, _ = damaged_copy(short_flight, KINDS['bad byte in a chunk'], tmp_path)
+    out = tmp_path / 'eval'
+    status = evaluate_main([str(bag), '--learners', 'knn', '--output', str(out)])
+    assert status == 0  # was: zstandard.backend_c.ZstdError, 0 messages
+    err = capsys.readouterr().err
+    assert [line for line in err.splitlines() if 'warning' in line and 'skipped' in line], err
+    damage = json.loads((out / 'evaluation.json').read_text())['bag_damage']
+    assert damage['skipped_chunks'] == 1 and damage['lost_messages'] > 0

@@ -195,8 +195,13 @@ class Score:
         return self.recovered / self.intact if self.intact else 1.0
 
 
-def score(bag: Path, damage: Damage, workdir: Path, seed: int = 0) -> Score:
-    """Damage a copy of `bag` (one file) in `workdir` and score `BagReader` on it."""
+def damaged_copy(
+    bag: Path, damage: Damage, workdir: Path, seed: int = 0
+) -> tuple[Path, Layout, int, int]:
+    """A copy of `bag` (one file) in `workdir` with `damage` applied to its MCAP file.
+
+    Returns the copy, the intact file's layout and the damaged byte range [start, end).
+    """
     (source,) = resolve_mcap_files(bag)
     layout = layout_of(source)
     target = workdir / bag.name
@@ -207,6 +212,12 @@ def score(bag: Path, damage: Damage, workdir: Path, seed: int = 0) -> Score:
         bytearray(source.read_bytes()), layout, np.random.default_rng(seed)
     )
     (target / source.name).write_bytes(bytes(damaged))
+    return target, layout, start, end
+
+
+def score(bag: Path, damage: Damage, workdir: Path, seed: int = 0) -> Score:
+    """Damage a copy of `bag` (one file) in `workdir` and score `BagReader` on it."""
+    target, layout, start, end = damaged_copy(bag, damage, workdir, seed)
     touched = [c for c in layout.chunks if c.start < end and start < c.end]
     intact = Counter(k for c in layout.chunks if c not in touched for k in c.messages)
     recorded = Counter(k for c in layout.chunks for k in c.messages)

@@ -161,3 +161,15 @@ def test_streamed_checksum_equals_the_checksum_of_the_canonical_bytes(tmp_path):
     assert document_checksum(document) == hashlib.sha256(canonical_bytes(body)).hexdigest()
     assert document['sha256'] == document_checksum(document)
     assert load_model(path).learners['full'].training_samples == 50
+
+
+@pytest.mark.parametrize('shape', [[2**70], [10**30, 0], [1] * 40, [-1], 'x'])
+def test_forged_array_shapes_are_refused_not_overflowed(tmp_path, shape):
+    path = tmp_path / 'm.json'
+    save_model(path, {'full': make_learner('knn', 24)}, 'd')
+    document = json.loads(path.read_text())
+    document['regions']['full']['labels']['shape'] = shape
+    document['sha256'] = document_checksum(document)
+    path.write_text(json.dumps(document))
+    with pytest.raises(ModelFileError, match='shape'):
+        load_model(path)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
+import math
 import os
 import re
 import stat
@@ -23,6 +24,10 @@ MAX_FILE_BYTES = 64 * 1024 * 1024
 MAX_JSON_DEPTH = 32
 
 CHECKSUM_FIELD = 'sha256'
+# Arrays in these files are 1-4 dimensional; bounds so a forged shape is an error, not an
+# OverflowError in numpy.
+MAX_ARRAY_DIMS = 8
+MAX_ARRAY_DIM = 2**31 - 1
 
 
 def encode_array(array: np.ndarray) -> dict[str, Any]:
@@ -43,10 +48,18 @@ def decode_array(obj: Any, allowed_dtypes: tuple[str, ...], error: type[Exceptio
     dtype_str, shape, data = obj['dtype'], obj['shape'], obj['data']
     if dtype_str not in allowed_dtypes:
         raise error(f'array dtype {dtype_str!r} not allowed (expected one of {allowed_dtypes})')
-    if not isinstance(shape, list) or not all(
-        isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape
+    if (
+        not isinstance(shape, list)
+        or len(shape) > MAX_ARRAY_DIMS
+        or not all(
+            isinstance(n, int) and not isinstance(n, bool) and 0 <= n <= MAX_ARRAY_DIM
+            for n in shape
+        )
     ):
-        raise error('array shape must be a list of non-negative integers')
+        raise error(
+            f'array shape must be a list of at most {MAX_ARRAY_DIMS} integers '
+            f'within 0..{MAX_ARRAY_DIM}'
+        )
     if not isinstance(data, str):
         raise error('array data must be a base64 string')
     try:
@@ -54,7 +67,7 @@ def decode_array(obj: Any, allowed_dtypes: tuple[str, ...], error: type[Exceptio
     except (ValueError, UnicodeEncodeError) as exc:
         raise error(f'array data is not valid base64: {exc}') from exc
     dtype = np.dtype(dtype_str)
-    expected = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    expected = math.prod(shape) * dtype.itemsize  # Python ints: no overflow on a forged shape
     if len(raw) != expected:
         raise error(f'array data has {len(raw)} bytes, shape {shape} needs {expected}')
     return np.frombuffer(raw, dtype=dtype).reshape(shape).astype(dtype.newbyteorder('='))

@@ -53,6 +53,7 @@ COMPRESSIONS = ('', 'lz4', 'zstd')
 MAX_RECORD_BYTES = 512 * 1024 * 1024
 CHUNK_FIXED = 8 + 8 + 8 + 4 + 4 + 8  # start, end, size, crc, compression length, data length
 FOOTER_BYTES = 1 + 8 + 20
+CHUNK_HEAD = 9 + 32 + 4 + 8  # opcode, length, fixed fields and a compression name of 4
 SCAN_BLOCK = 1 << 20
 
 ZSTD_ERRORS: tuple[type[BaseException], ...] = tuple(
@@ -353,9 +354,10 @@ class McapScan:
 
     # --- data section ----------------------------------------------------------------------
 
-    def _chunk_at(self, pos: int, limit: int) -> bool:
+    def _chunk_at(self, pos: int, limit: int, head: bytes | None = None) -> bool:
         """Whether a chunk whose header fields agree starts at `pos` and ends by `limit`."""
-        head = self._read(pos, 9 + 32 + 4 + 8)
+        if head is None or len(head) < CHUNK_HEAD:
+            head = self._read(pos, CHUNK_HEAD)
         if len(head) < 9 or head[0] != CHUNK:
             return False
         length = int.from_bytes(head[1:9], 'little')
@@ -376,7 +378,7 @@ class McapScan:
                 return None
             at = block.find(bytes((CHUNK,)))
             while at >= 0:
-                if self._chunk_at(block_start + at, limit):
+                if self._chunk_at(block_start + at, limit, block[at : at + CHUNK_HEAD]):
                     return block_start + at
                 at = block.find(bytes((CHUNK,)), at + 1)
             block_start += len(block)

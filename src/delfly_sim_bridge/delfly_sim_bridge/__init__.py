@@ -5,8 +5,10 @@ with status 0 on SIGINT/SIGTERM; record_node closes its bag first, see `process.
 and `make_sample_bag`.
 
 Repairing a killed recording: a recorder that died without closing its bag (SIGKILL,
-power loss) leaves an MCAP file without summary; replay_node and `bag.BagReader` read it up
-to the damage, but rosbags, `ros2 bag` and Foxglove need a complete file. Make one with
+power loss) leaves an MCAP file without summary, a bad disk or copy leaves damaged chunks;
+replay_node and `bag.BagReader` read every intact chunk (`bag.mcap_scan`: CRCs checked, a
+damaged chunk skipped and counted), but rosbags, `ros2 bag` and Foxglove need a complete
+file. Make one with
 
     python -m delfly_sim_bridge.bag.repair DAMAGED_BAG OUTPUT_BAG
 

@@ -12,6 +12,7 @@ import threading
 import time
 
 import pytest
+import rclpy
 from delfly_sim_bridge.bag.damage import KINDS, damaged_copy
 from delfly_sim_bridge.bag.sample import write_flight
 from delfly_ssl_learner.bringup.packages import executable_path
@@ -153,3 +154,72 @@ def test_evaluate_reads_a_damaged_bag_and_says_what_it_skipped(tmp_path, short_f
     assert [line for line in err.splitlines() if 'warning' in line and 'skipped' in line], err
     damage = json.loads((out / 'evaluation.json').read_text())['bag_damage']
     assert damage['skipped_chunks'] == 1 and damage['lost_messages'] > 0
+
+
+def spin_call(node, context, service_type, name, request, timeout=20.0):
+    """Call a service of `node` from a probe node in the same private context."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    probe = rclpy.create_node('probe', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe)
+    try:
+        client = probe.create_client(service_type, name)
+        deadline = time.monotonic() + timeout
+        while not client.service_is_ready() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+        future = client.call_async(request)
+        while not future.done() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+        assert future.done(), f'{name}: no answer within {timeout} s (hangs)'
+        return future.result()
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+        probe.destroy_node()
+
+
+def learner(context, model_dir):
+    from delfly_ssl_learner.learner_node import LearnerNode
+
+    return LearnerNode(
+        context=context,
+        parameter_overrides=[
+            Parameter('model_directory', value=str(model_dir)),
+            Parameter('autosave', value=False),
+        ],
+    )
+
+
+@pytest.mark.parametrize('hostile', sorted(HOSTILE))
+def test_learner_autoload_refuses_a_hostile_model_file_and_starts(context, tmp_path, hostile):
+    make, _ = HOSTILE[hostile]
+    make(tmp_path).rename(tmp_path / 'model.json')
+    node = returns_within(lambda: learner(context, tmp_path))  # a FIFO hung it before
+    try:
+        assert not (tmp_path / 'model.json').exists()
+        assert len(list(tmp_path.glob('model.json.refused-*'))) == 1
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('hostile', sorted(HOSTILE))
+def test_learner_load_service_refuses_a_hostile_file_then_saves(context, tmp_path, hostile):
+    from delfly_ssl_msgs.srv import LoadModel, SaveModel
+
+    make, reason = HOSTILE[hostile]
+    path = make(tmp_path)
+    node = learner(context, tmp_path)
+    try:
+        answer = spin_call(
+            node, context, LoadModel, 'learner/load', LoadModel.Request(path=path.name)
+        )
+        assert not answer.success and reason in answer.message, answer.message
+        saved = spin_call(
+            node, context, SaveModel, 'learner/save', SaveModel.Request(path='ok.json')
+        )
+        # answered (it hung behind the FIFO before); an empty learner has nothing to save
+        assert not saved.success and 'nothing to save' in saved.message, saved.message
+    finally:
+        node.destroy_node()

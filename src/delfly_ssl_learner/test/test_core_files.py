@@ -6,7 +6,6 @@ CoreError) with a reason, within seconds: never RecursionError, never a hang on 
 
 import json
 import os
-import threading
 
 import numpy as np
 import pytest
@@ -28,25 +27,6 @@ LOADERS = {
     'model': (load_model, ModelFileError),
     'dictionary': (load_dictionary, DictionaryError),
 }
-
-
-def within_seconds(call, seconds=10.0):
-    """Run `call` in a thread; fail (instead of hanging the suite) if it does not return."""
-    outcome = {}
-
-    def run():
-        try:
-            outcome['value'] = call()
-        except BaseException as exc:  # noqa: BLE001 - handed back to the test
-            outcome['error'] = exc
-
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    thread.join(seconds)
-    assert not thread.is_alive(), f'still reading after {seconds} s (hangs)'
-    if 'error' in outcome:
-        raise outcome['error']
-    return outcome.get('value')
 
 
 def deep_json(tmp_path, depth=100_000):
@@ -110,7 +90,9 @@ HOSTILE = {
 
 @pytest.mark.parametrize('kind', sorted(LOADERS))
 @pytest.mark.parametrize('hostile', sorted(HOSTILE))
-def test_hostile_files_are_refused_with_the_projects_error(tmp_path, kind, hostile):
+def test_hostile_files_are_refused_with_the_projects_error(
+    tmp_path, within_seconds, kind, hostile
+):
     load, error = LOADERS[kind]
     make, reason = HOSTILE[hostile]
     path = make(tmp_path)

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import threading
 import time
 
 import pytest
@@ -42,17 +41,10 @@ def fifo(tmp_path):
 HOSTILE = {'deep JSON': (deep, 'nested'), 'FIFO': (fifo, 'FIFO')}
 
 
-def returns_within(call, seconds=20.0):
-    result = {}
-    thread = threading.Thread(target=lambda: result.update(value=call()), daemon=True)
-    thread.start()
-    thread.join(seconds)
-    assert not thread.is_alive(), f'hangs: no answer within {seconds} s'
-    return result['value']
-
-
 @pytest.mark.parametrize('hostile', sorted(HOSTILE))
-def test_histogram_node_refuses_a_hostile_dictionary_at_start(context, tmp_path, hostile):
+def test_histogram_node_refuses_a_hostile_dictionary_at_start(
+    context, tmp_path, hostile, within_seconds
+):
     make, reason = HOSTILE[hostile]
     path = make(tmp_path)
 
@@ -66,19 +58,21 @@ def test_histogram_node_refuses_a_hostile_dictionary_at_start(context, tmp_path,
             return exc
         return None
 
-    error = returns_within(construct)
+    error = within_seconds(construct)
     assert isinstance(error, ParameterValidationError), 'the node started with a hostile file'
     assert reason in str(error)
 
 
 @pytest.mark.parametrize('hostile', sorted(HOSTILE))
-def test_histogram_node_refuses_a_hostile_dictionary_at_run_time(context, tmp_path, hostile):
+def test_histogram_node_refuses_a_hostile_dictionary_at_run_time(
+    context, tmp_path, hostile, within_seconds
+):
     make, reason = HOSTILE[hostile]
     path = make(tmp_path)
     node = HistogramNode(context=context)
     try:
         before = node._extractor
-        results = returns_within(
+        results = within_seconds(
             lambda: node.set_parameters([Parameter('dictionary_file', value=str(path))])
         )
         assert not results[0].successful and reason in results[0].reason
@@ -121,11 +115,13 @@ def short_flight(tmp_path_factory):
 
 
 @pytest.mark.parametrize('hostile', sorted(HOSTILE))
-def test_evaluate_refuses_a_hostile_model_file(tmp_path, short_flight, capsys, hostile):
+def test_evaluate_refuses_a_hostile_model_file(
+    tmp_path, short_flight, capsys, hostile, within_seconds
+):
     make, reason = HOSTILE[hostile]
     model = make(tmp_path)
     started = time.monotonic()
-    status = returns_within(
+    status = within_seconds(
         lambda: evaluate_main(
             [
                 str(short_flight),
@@ -193,10 +189,12 @@ def learner(context, model_dir):
 
 
 @pytest.mark.parametrize('hostile', sorted(HOSTILE))
-def test_learner_autoload_refuses_a_hostile_model_file_and_starts(context, tmp_path, hostile):
+def test_learner_autoload_refuses_a_hostile_model_file_and_starts(
+    context, tmp_path, hostile, within_seconds
+):
     make, _ = HOSTILE[hostile]
     make(tmp_path).rename(tmp_path / 'model.json')
-    node = returns_within(lambda: learner(context, tmp_path))  # a FIFO hung it before
+    node = within_seconds(lambda: learner(context, tmp_path))  # a FIFO hung it before
     try:
         assert not (tmp_path / 'model.json').exists()
         assert len(list(tmp_path.glob('model.json.refused-*'))) == 1

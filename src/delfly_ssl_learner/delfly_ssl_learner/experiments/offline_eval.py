@@ -310,6 +310,18 @@ def plot_tsne(flight: Flight, region: str, path: Path, limit: int = 3000, seed: 
     plt.close(figure)
 
 
+def bag_damage(flight: Flight) -> dict[str, Any]:
+    """What the bag reader skipped (printed as warnings and kept in the results)."""
+    reader = flight.reader.reader
+    for warning in reader.warnings:
+        print(f'[evaluate] warning: {warning}', file=sys.stderr, flush=True)
+    return {
+        'skipped_chunks': reader.skipped_chunks,
+        'lost_messages': reader.lost_messages,
+        'warnings': list(reader.warnings),
+    }
+
+
 def histogram_stream(
     args: argparse.Namespace, dictionary: TextonDictionary | None = None
 ) -> InFlightHistograms:
@@ -358,6 +370,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     use_images = not args.recorded_histograms
     stream = histogram_stream(args)
     flight = Flight(Path(args.bag), stream, use_images)
+    damage = bag_damage(flight)
     config = OnlineConfig(correlation_window_s=args.window, correlation_region=args.region)
     learners = tuple(args.learners)
     how = 'as recorded'
@@ -383,6 +396,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         'region': args.region,
         'correlation_window_s': args.window,
         'seconds_for_all_learners': elapsed,
+        'bag_damage': damage,
         'learners': {
             kind: learner_figures(run, args.region, args.window) for kind, run in runs.items()
         },
@@ -406,6 +420,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         document['held_out'] = {
             'bag': str(args.held_out),
             'dictionary_id': held_out.dictionary_id,
+            'bag_damage': bag_damage(held_out),
             'learners': held_out_figures(runs, held_out, args.region),
         }
     if args.model:

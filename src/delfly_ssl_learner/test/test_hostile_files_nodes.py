@@ -52,7 +52,10 @@ def test_histogram_node_refuses_a_hostile_dictionary_at_start(
         try:
             HistogramNode(
                 context=context,
-                parameter_overrides=[Parameter('dictionary_file', value=str(path))],
+                parameter_overrides=[
+                    Parameter('dictionary_mode', value='file'),
+                    Parameter('dictionary_file', value=str(path)),
+                ],
             )
         except ParameterValidationError as exc:
             return exc
@@ -69,7 +72,9 @@ def test_histogram_node_refuses_a_hostile_dictionary_at_run_time(
 ):
     make, reason = HOSTILE[hostile]
     path = make(tmp_path)
-    node = HistogramNode(context=context)
+    node = HistogramNode(
+        context=context, parameter_overrides=[Parameter('dictionary_mode', value='file')]
+    )
     try:
         before = node._extractor
         results = within_seconds(
@@ -90,6 +95,8 @@ def test_histogram_process_ends_with_one_line_for_a_hostile_dictionary(tmp_path,
         [
             str(executable_path('delfly_ssl_learner', 'histogram_node')),
             '--ros-args',
+            '-p',
+            'dictionary_mode:=file',
             '-p',
             f'dictionary_file:={path}',
         ],
@@ -127,6 +134,8 @@ def test_evaluate_refuses_a_hostile_model_file(
                 str(short_flight),
                 '--learners',
                 'knn',
+                '--in-flight-seconds',
+                '2',
                 '--model',
                 str(model),
                 '--output',
@@ -144,7 +153,9 @@ def test_evaluate_refuses_a_hostile_model_file(
 def test_evaluate_reads_a_damaged_bag_and_says_what_it_skipped(tmp_path, short_flight, capsys):
     bag, _, _, _ = damaged_copy(short_flight, KINDS['bad byte in a chunk'], tmp_path)
     out = tmp_path / 'eval'
-    status = evaluate_main([str(bag), '--learners', 'knn', '--output', str(out)])
+    status = evaluate_main(
+        [str(bag), '--learners', 'knn', '--in-flight-seconds', '2', '--output', str(out)]
+    )
     assert status == 0  # was: zstandard.backend_c.ZstdError, 0 messages
     err = capsys.readouterr().err
     assert [line for line in err.splitlines() if 'warning' in line and 'skipped' in line], err

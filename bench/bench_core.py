@@ -21,6 +21,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -149,9 +150,9 @@ def bench_histogram(
     return py_time, c_time
 
 
-def full_store(rng: np.random.Generator) -> KnnClusteredLearner:
+def full_store(rng: np.random.Generator, **options: Any) -> KnnClusteredLearner:
     """A clustered store filled to capacity with histogram-like points."""
-    learner = KnnClusteredLearner(NUM_TEXTONS, k=K, capacity=CAPACITY)
+    learner = KnnClusteredLearner(NUM_TEXTONS, k=K, capacity=CAPACITY, **options)
     histograms = rng.dirichlet(np.full(NUM_TEXTONS, 0.5), CAPACITY + 200)
     labels = rng.uniform(0.5, 4.0, CAPACITY + 200)
     learner.learn(histograms, labels)
@@ -206,7 +207,11 @@ def bench_estimate(lib: ctypes.CDLL, rng: np.random.Generator) -> tuple[float, f
 
 
 def bench_insert(lib: ctypes.CDLL, rng: np.random.Generator) -> None:
-    learner = full_store(rng)
+    """The firmware's rule (plain merges of disjoint closest pairs) against the C full pair
+    search, stores compared; then the default rule (Ward with a label term) on the same
+    store and batch, against the same C time."""
+    state = rng.bit_generator.state
+    learner = full_store(rng, merge='plain', label_weight=0.0)
     store = learner.store
     init_points = np.ascontiguousarray(store.points[:CAPACITY].copy())
     init_labels = np.ascontiguousarray(store.labels[:CAPACITY].copy())
@@ -255,6 +260,23 @@ def bench_insert(lib: ctypes.CDLL, rng: np.random.Generator) -> None:
     same = store.count == count.value == CAPACITY and np.allclose(ours, theirs)
     report('insert_batch64_full_store_500', best * 1e3, 'ms', 'c_full_pair_search', c_time * 1e3)
     print(f'# insert: stores after the batch identical to the C full pair search: {same}')
+    rng.bit_generator.state = state
+    default = full_store(rng).store
+    saved = {
+        name: getattr(default, name).copy()
+        for name in ('points', 'labels', 'weights', 'norms', 'nn', 'nn_dist')
+    }
+    best = math.inf
+    for _ in range(ROUNDS * 2):
+        for name, value in saved.items():
+            getattr(default, name)[:] = value
+        default.count = CAPACITY
+        start = time.perf_counter()
+        default.insert_batch(new_points, new_labels)
+        best = min(best, time.perf_counter() - start)
+    report(
+        'insert_batch64_full_store_500_ward', best * 1e3, 'ms', 'c_full_pair_search', c_time * 1e3
+    )
 
 
 def flight_frames(frames: int) -> list[np.ndarray]:

@@ -79,7 +79,7 @@ def test_fifo_keeps_only_the_most_recent():
 
 
 def test_clustered_store_stays_bounded_and_merges_the_closest_pair():
-    store = ClusteredStore(2, capacity=4)
+    store = ClusteredStore(2, capacity=4, label_weight=0.0, merge='plain')  # the paper's rule
     store.insert_batch(
         np.array([[0.0, 0.0], [1.0, 0.0], [1.1, 0.0], [5.0, 0.0]]),
         np.array([1.0, 2.0, 4.0, 8.0]),
@@ -166,7 +166,7 @@ def test_incremental_store_equals_full_pair_search_and_keeps_its_invariant(merge
     ],
 )
 def test_merge_rules_choose_and_average_pairs_as_documented(merge, expected):
-    learner = KnnClusteredLearner(1, k=1, capacity=3, merge=merge)
+    learner = KnnClusteredLearner(1, k=1, capacity=3, label_weight=0.0, merge=merge)
     learner.load_state(
         {
             'points': np.array([[0.0], [0.3], [0.65]]),
@@ -180,7 +180,7 @@ def test_merge_rules_choose_and_average_pairs_as_documented(merge, expected):
 
 
 def test_weighted_merges_average_by_the_samples_each_point_stands_for():
-    store = ClusteredStore(1, capacity=2, merge='weighted')
+    store = ClusteredStore(1, capacity=2, label_weight=0.0, merge='weighted')
     store.insert_batch(np.array([[0.0], [10.0]]), np.array([1.0, 5.0]))
     store.insert(np.array([0.1]), 2.0)  # merges with 0.0: weights 1 and 1
     store.insert(np.array([0.2]), 4.0)  # merges with that cluster: weights 2 and 1

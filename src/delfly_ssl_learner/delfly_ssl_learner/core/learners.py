@@ -3,10 +3,14 @@
 - `widrow_hoff`: ADALINE a = W·p + b trained with the Widrow-Hoff rule (α = 0.05).
 - `knn`: k-NN regression over every labelled histogram.
 - `knn_fifo`: k-NN over the most recent `capacity` histograms.
-- `knn_clustered`: k-NN over at most `capacity` points; to make room, the most similar
-  pair is merged into the average of their histograms and labels. The store keeps every
-  point's nearest neighbour, so an insertion costs O(M·R) plus the points whose neighbour
-  was merged, instead of the firmware's O(M²·R) pair search.
+- `knn_clustered`: k-NN over at most `capacity` points; to make room, pairs are merged into
+  one point. The paper's rule (`merge='plain'`, `label_weight=0`) merges the most similar
+  pair into the plain average of their histograms and labels; the default (Ward's rule) merges
+  the pair whose merge adds the least squared error -- weighted by how many samples each
+  point stands for, with a small term for the distance between their labels -- into the
+  weighted average. The store keeps every point's nearest neighbour, so an insertion costs
+  O(M·R) plus the points whose neighbour was merged, instead of the firmware's O(M²·R) pair
+  search.
 
 Every learner returns an estimate with a spread: the standard deviation of the k
 neighbours' labels for k-NN, and the running RMS training error for Widrow-Hoff.
@@ -30,6 +34,15 @@ DEFAULT_LEARNING_RATE = 0.05
 # 'weighted' (the closest pair, the mean weighted by the samples each point stands for),
 # 'ward' (the pair whose merge adds the least squared error, weighted mean).
 MERGE_RULES = ('plain', 'weighted', 'ward')
+# Which pairs a batch merges: 'disjoint' (the firmware's: one closest pair per new sample,
+# no point twice) or 'sequential' (the closest pair, again and again, merged points too).
+PAIRINGS = ('disjoint', 'sequential')
+# Measured over the simulated rooms chosen for tuning (docs/results.md): Ward's rule with a
+# small label term keeps the clustered memory within 0.03 of k-NN over all points, where the
+# paper's plain rule lost 0.15 (one cluster ended up standing for a fifth of all samples).
+DEFAULT_MERGE = 'ward'
+DEFAULT_LABEL_WEIGHT = 0.1  # per metre, against histogram frequencies
+DEFAULT_PAIRING = 'disjoint'
 LEARNER_KINDS = ('knn_clustered', 'knn', 'knn_fifo', 'widrow_hoff')
 
 
@@ -406,8 +419,9 @@ class ClusteredStore:
         self,
         num_bins: int,
         capacity: int = DEFAULT_CAPACITY,
-        label_weight: float = 0.0,
-        merge: str = 'plain',
+        label_weight: float = DEFAULT_LABEL_WEIGHT,
+        merge: str = DEFAULT_MERGE,
+        pairing: str = DEFAULT_PAIRING,
     ) -> None:
         if capacity < 2:
             raise ConfigurationError(f'capacity must be >= 2, got {capacity}')
@@ -419,6 +433,9 @@ class ClusteredStore:
         self.capacity = int(capacity)
         self.label_weight = float(label_weight)
         self.merge_rule = merge
+        if pairing not in PAIRINGS:
+            raise ConfigurationError(f'pairing must be one of {PAIRINGS}, got {pairing!r}')
+        self.pairing = pairing
         self.clear()
 
     def clear(self) -> None:
@@ -503,7 +520,10 @@ class ClusteredStore:
                 self.nn[closer] = start + dists[:, closer].argmin(axis=0)
                 self.nn_dist[closer] = column_best[closer]
         excess = n - self.capacity
-        if excess > 0:
+        if excess > 0 and self.pairing == 'sequential':
+            for _ in range(excess):  # the closest pair each time, merged points included
+                self._merge([self.closest_pair()], self.count)
+        elif excess > 0:
             self._merge(self._greedy_pairs(n, excess), n)
 
     def _greedy_pairs(self, n: int, wanted: int) -> list[tuple[int, int]]:
@@ -622,11 +642,12 @@ class KnnClusteredLearner(_KnnBase):
         num_bins: int,
         k: int = DEFAULT_K,
         capacity: int = DEFAULT_CAPACITY,
-        label_weight: float = 0.0,
-        merge: str = 'plain',
+        label_weight: float = DEFAULT_LABEL_WEIGHT,
+        merge: str = DEFAULT_MERGE,
+        pairing: str = DEFAULT_PAIRING,
     ):
         super().__init__(num_bins, k)
-        self.store = ClusteredStore(num_bins, capacity, label_weight, merge)
+        self.store = ClusteredStore(num_bins, capacity, label_weight, merge, pairing)
 
     @property
     def capacity(self) -> int:
@@ -648,6 +669,7 @@ class KnnClusteredLearner(_KnnBase):
             'capacity': self.store.capacity,
             'label_weight': self.store.label_weight,
             'merge': self.store.merge_rule,
+            'pairing': self.store.pairing,
         }
 
     def state(self) -> dict[str, np.ndarray]:

@@ -17,7 +17,7 @@ from typing import Any
 
 from ._fileio import decode_array, encode_array, read_document, write_document_atomically
 from .errors import ConfigurationError, DictionaryMismatchError, LearnerError, ModelFileError
-from .learners import LEARNER_KINDS, MERGE_RULES, Learner, make_learner
+from .learners import LEARNER_KINDS, MERGE_RULES, PAIRINGS, Learner, make_learner
 
 MODEL_FORMAT = 'delfly-ssl-model'
 MODEL_FORMAT_VERSION = 1
@@ -30,7 +30,7 @@ ALLOWED_PARAMETERS = {
     'widrow_hoff': {'learning_rate'},
     'knn': {'k'},
     'knn_fifo': {'k', 'capacity'},
-    'knn_clustered': {'k', 'capacity', 'label_weight', 'merge'},
+    'knn_clustered': {'k', 'capacity', 'label_weight', 'merge', 'pairing'},
 }
 
 
@@ -103,9 +103,10 @@ def _checked_parameters(kind: str, parameters: Any) -> dict[str, Any]:
             if not (math.isfinite(value) and 0 <= value <= MAX_LABEL_WEIGHT):
                 raise ModelFileError(f'label_weight {value} outside [0, {MAX_LABEL_WEIGHT}]')
             checked[name] = float(value)
-        elif name == 'merge':
-            if value not in MERGE_RULES:
-                raise ModelFileError(f'merge must be one of {MERGE_RULES}, got {value!r}')
+        elif name in ('merge', 'pairing'):
+            allowed = MERGE_RULES if name == 'merge' else PAIRINGS
+            if value not in allowed:
+                raise ModelFileError(f'{name} must be one of {allowed}, got {value!r}')
             checked[name] = value
         else:
             limit = MAX_K if name == 'k' else MAX_CAPACITY

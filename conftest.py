@@ -7,7 +7,20 @@ on the machine neither see nor disturb the tests.
 
 import os
 
+import pytest
+
 os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 200)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+
+
+@pytest.fixture
+def ros_context():
+    """A private, initialised rclpy context (node tests), shut down afterwards."""
+    import rclpy
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)

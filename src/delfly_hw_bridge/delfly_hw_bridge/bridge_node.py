@@ -7,16 +7,17 @@ node only converts messages and owns publishers, the cmd_vel subscription and pa
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 
-import rclpy
+from delfly_sim_bridge.executor import callback_faults
+from delfly_ssl_learner.node_common import run_node
 from delfly_ssl_learner.qos import RELIABLE, SENSOR_DATA
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import Image, Range
 from std_msgs.msg import Header
@@ -499,6 +500,7 @@ class MavlinkBridgeNode(Node):
             values['safe_stops'] = str(self._shaper.stops)
         values.update({f'published_{k}': str(v) for k, v in self._published.items()})
         values.update({f'rejected_{k}': str(v) for k, v in self._rejected.items()})
+        values.update({k: str(v) for k, v in callback_faults(self).diagnostic_values().items()})
         return values
 
     def _publish_diagnostics(self) -> None:
@@ -525,17 +527,5 @@ class MavlinkBridgeNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    """Entry point `mavlink_bridge_node`."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = MavlinkBridgeNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (SigningKeyError, BridgeConfigError) as exc:
-        print(f'mavlink_bridge_node: {exc}')
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Entry point `mavlink_bridge_node`: a configuration error ends it with status 1."""
+    sys.exit(run_node(MavlinkBridgeNode, args, start_errors=(SigningKeyError, BridgeConfigError)))

@@ -5,7 +5,9 @@ rclpy's own signal handler shuts the context down as soon as SIGINT arrives, bef
 handler; SIGINT and SIGTERM instead ask the spin loop to stop, and cleanup (`before_exit`,
 e.g. closing the bag) runs while the context is still valid. The first signal never
 interrupts a callback (a bag write is never cut in half); a second one raises
-KeyboardInterrupt, so a node stuck in a callback can still be stopped.
+KeyboardInterrupt, so a node stuck in a callback can still be stopped. Callbacks run in
+delfly_sim_bridge.executor's IsolatingExecutor: an exception in one is counted (diagnostics
+read `callback_faults(node)`) and logged, and the node goes on.
 """
 
 from __future__ import annotations
@@ -17,9 +19,11 @@ from typing import TypeVar
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+
+from delfly_sim_bridge.executor import ExecutorChoiceError, make_executor
 
 N = TypeVar('N', bound=Node)
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -41,7 +45,11 @@ class _StopRequest:
 
 # A parameter given with the wrong type (2 for a double) or a refused value: a reason, no
 # traceback.
-PARAMETER_ERRORS = (InvalidParameterTypeException, InvalidParameterValueException)
+PARAMETER_ERRORS = (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ExecutorChoiceError,
+)
 
 
 def run_node(
@@ -65,7 +73,7 @@ def run_node(
     status = 0
     try:
         node = factory()
-        executor = SingleThreadedExecutor()
+        executor = make_executor(node)
         executor.add_node(node)
         while stop.requested is None and rclpy.ok() and not (done is not None and done(node)):
             executor.spin_once(timeout_sec=POLL_S)

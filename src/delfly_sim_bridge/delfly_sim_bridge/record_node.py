@@ -7,7 +7,7 @@ Chunks are flushed as they complete, so a SIGKILLed recording stays readable.
 
 from __future__ import annotations
 
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from delfly_sim_bridge.bag import BagWriteError, BagWriter, make_typestore
@@ -23,16 +23,13 @@ class RecordNode(Node):
         super().__init__('delfly_record', **kwargs)
 
         def param(name, default, text):
-            return self.declare_parameter(
-                name, default, ParameterDescriptor(description=text)
+            return self.declare_parameter(  # read at start only
+                name, default, ParameterDescriptor(description=text, read_only=True)
             ).value
 
         output = param('output', '', 'new bag directory (must not exist)')
         topics = param('topics', [''], 'topics to record (relative names resolve in namespace)')
         compression = param('compression', 'zstd', 'chunk compression: zstd, lz4 or none')
-        self.add_on_set_parameters_callback(
-            lambda _: SetParametersResult(successful=False, reason='recording options are fixed')
-        )
         wanted = [t for t in topics if t]
         if not output or not wanted:
             raise BagWriteError('parameters output and topics are required')

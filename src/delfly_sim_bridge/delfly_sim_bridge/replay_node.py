@@ -11,7 +11,7 @@ from __future__ import annotations
 import importlib
 import time
 
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
@@ -49,8 +49,8 @@ class ReplayNode(Node):
         super().__init__('delfly_replay', **kwargs)
 
         def param(name, default, text):
-            return self.declare_parameter(
-                name, default, ParameterDescriptor(description=text)
+            return self.declare_parameter(  # read at start only
+                name, default, ParameterDescriptor(description=text, read_only=True)
             ).value
 
         path = param('bag', '', 'rosbag2 MCAP directory or .mcap file')
@@ -60,9 +60,6 @@ class ReplayNode(Node):
         topics = param('topics', [''], 'recorded topics to play; empty: all')
         remaps = param('remap', [''], "'from:=to' topic remappings")
         self.publish_clock = param('publish_clock', True, 'publish /clock from bag time')
-        self.add_on_set_parameters_callback(
-            lambda _: SetParametersResult(successful=False, reason='replay options are fixed')
-        )
         try:
             self.reader = BagReader(path)
             self.events = playback_events(

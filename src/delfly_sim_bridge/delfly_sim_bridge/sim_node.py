@@ -18,6 +18,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Range
 
+from delfly_sim_bridge.executor import callback_faults
 from delfly_sim_bridge.process import run_node
 from delfly_sim_bridge.qos import CLOCK_QOS, RELIABLE_QOS, SENSOR_QOS
 from delfly_sim_bridge.sim import SimConfig, SimConfigError, SimFrame, Simulator
@@ -111,6 +112,9 @@ class SimNode(Node):
             self.sim = Simulator(self.config, int(seed))
         except (SimConfigError, ValueError) as exc:
             raise SimConfigError(f'bad simulator parameters: {exc}') from exc
+        # Everything declared so far but the live parameters is read at start only (the node
+        # runtime's own `executor` parameter comes later and is read-only itself).
+        self._start_only = set(self.get_parameters_by_prefix('')) - set(LIVE_PARAMETERS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.pub_image = self.create_publisher(Image, 'camera/image_raw', SENSOR_QOS)
         self.pub_proximity = self.create_publisher(Range, 'proximity', SENSOR_QOS)
@@ -136,15 +140,19 @@ class SimNode(Node):
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         for param in params:
-            if param.name not in LIVE_PARAMETERS:
+            if param.name in self._start_only:
                 return SetParametersResult(
                     successful=False, reason=f'{param.name} is read at start only'
                 )
+            if param.name not in LIVE_PARAMETERS:
+                continue
             if not isinstance(param.value, int | float) or not math.isfinite(param.value):
                 return SetParametersResult(successful=False, reason=f'{param.name}: a number')
             if param.name == 'cmd_vel_timeout' and param.value <= 0:
                 return SetParametersResult(successful=False, reason='cmd_vel_timeout > 0')
         for param in params:
+            if param.name not in LIVE_PARAMETERS:
+                continue
             setattr(self, param.name, float(param.value))
             if param.name == 'real_time_factor':
                 self.timer.cancel()
@@ -243,6 +251,12 @@ class SimNode(Node):
             KeyValue(key='heading_changes', value=str(self.sim.heading_changes)),
             KeyValue(key='rejected_cmd_vel', value=str(self.rejected_commands)),
         ]
+        faults = callback_faults(self)
+        if faults.total:
+            status.level = DiagnosticStatus.WARN
+            status.values += [
+                KeyValue(key=key, value=str(n)) for key, n in faults.diagnostic_values().items()
+            ]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self.pub_diag.publish(msg)

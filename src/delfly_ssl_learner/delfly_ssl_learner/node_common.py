@@ -6,7 +6,9 @@
 - `RejectionCounter`: bad input is counted by reason and logged throttled per reason, so a
   flood of one kind of garbage does not hide another kind, and never stops the node.
 - `diagnostic_status()` / `DiagnosticsReporter`: one DiagnosticStatus per node on
-  `diagnostics`, published on a timer.
+  `diagnostics`, published on a timer, with the node's callback exceptions counted by type.
+- `run_node()`: the process entry point; callbacks run in delfly_sim_bridge.executor's
+  IsolatingExecutor, so an exception in one callback is counted and the node goes on.
 """
 
 from __future__ import annotations
@@ -21,14 +23,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import rclpy
+from delfly_sim_bridge.executor import ExecutorChoiceError, callback_faults, make_executor
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import (
-    ExternalShutdownException,
-    MultiThreadedExecutor,
-    SingleThreadedExecutor,
-)
+from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -229,6 +228,8 @@ class DiagnosticsReporter:
     """Publishes `provide()` as one DiagnosticStatus on `diagnostics` every `period` s.
 
     `provide()` returns (level, message, values); level is DiagnosticStatus.OK/WARN/ERROR.
+    The node's callback exceptions (`callback_errors`, `callback_error_<Type>`) are added,
+    and make an OK status WARN.
     """
 
     def __init__(
@@ -247,6 +248,11 @@ class DiagnosticsReporter:
     def publish(self) -> None:
         """Publish now (also called by the timer)."""
         level, message, values = self._provide()
+        faults = callback_faults(self._node)
+        if faults.total:
+            values = {**values, **faults.diagnostic_values()}
+            if level == OK:
+                level, message = WARN, f'{faults.total} callback errors'
         array = DiagnosticArray()
         array.header.stamp = self._node.get_clock().now().to_msg()
         array.status = [diagnostic_status(self._name, level, message, values)]
@@ -261,19 +267,32 @@ ERROR = int.from_bytes(DiagnosticStatus.ERROR, 'little')
 # -- process entry point --------------------------------------------------------------------------
 
 
+START_ERRORS = (
+    ParameterValidationError,
+    ConfigurationError,
+    ExecutorChoiceError,
+    InvalidParameterTypeException,  # 2 for a double
+    InvalidParameterValueException,
+)
+
+
 def run_node(
     factory: Callable[[], Node],
     args: list[str] | None = None,
-    threads: int = 1,
+    threads: int = 2,
     before_shutdown: Callable[[Any], None] | None = None,
+    start_errors: tuple[type[Exception], ...] = (),
 ) -> int:
     """The `main()` of every node: init, spin until Ctrl-C/SIGTERM/shutdown, clean up.
 
-    The executor spins on its own thread at full speed; the main thread only waits for
-    SIGINT/SIGTERM (Python runs signal handlers there, even when no message arrives), then
-    stops the executor while the context is still valid, so `before_shutdown` (e.g. the
-    learner's last save) can still log. Refused start parameters, or a params file rcl
-    cannot read, end the process with a one-line reason and status 1 or 2.
+    The executor (delfly_sim_bridge.executor.make_executor: the node's `executor` parameter;
+    `threads` is the pool size of `multi_threaded`) spins on its own thread at full speed; a
+    callback's exception is counted and logged there, never ends the node. The main thread
+    only waits for SIGINT/SIGTERM (Python runs signal handlers there, even when no message
+    arrives), then stops the executor while the context is still valid, so `before_shutdown`
+    (e.g. the learner's last save) can still log. Refused start parameters, `start_errors`
+    of the factory, or a params file rcl cannot read, end the process with a one-line reason
+    and status 1 or 2.
     """
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -288,7 +307,7 @@ def run_node(
     failure: list[BaseException] = []
     try:
         node = factory()
-        executor = SingleThreadedExecutor() if threads == 1 else MultiThreadedExecutor(threads)
+        executor = make_executor(node, threads)
         executor.add_node(node)
 
         def spin() -> None:
@@ -296,7 +315,7 @@ def run_node(
                 executor.spin()
             except ExternalShutdownException:
                 pass
-            except Exception as exc:  # a callback raised: end the process, report it below
+            except Exception as exc:  # the executor itself failed: end, report it below
                 failure.append(exc)
             finally:
                 stop.set()
@@ -309,12 +328,7 @@ def run_node(
         spinner.join(timeout=5.0)
         if failure:
             raise failure[0]
-    except (
-        ParameterValidationError,
-        ConfigurationError,
-        InvalidParameterTypeException,  # 2 for a double
-        InvalidParameterValueException,
-    ) as exc:
+    except (*START_ERRORS, *start_errors) as exc:
         rclpy.logging.get_logger('delfly_ssl_learner').error(f'cannot start: {exc}')
         status = 1
     finally:

@@ -1,0 +1,203 @@
+"""IsolatingExecutor over real DDS: a raising callback is counted and logged, the node goes on."""
+
+import os
+import threading
+import time
+
+import pytest
+
+os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+import rclpy  # noqa: E402
+from delfly_sim_bridge.executor import (  # noqa: E402
+    CallbackFaults,
+    ExecutorChoiceError,
+    IsolatingExecutor,
+    IsolatingMultiThreadedExecutor,
+    callback_faults,
+    make_executor,
+)
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from std_msgs.msg import Int32  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+RELIABLE_DEPTH = 50
+
+
+class Logger:
+    def __init__(self):
+        self.lines = []
+
+    def error(self, text):
+        self.lines.append(text)
+
+
+class Clock:
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+def raise_value_error():
+    raise ValueError('bad value')
+
+
+def test_faults_are_counted_by_type_and_logged_throttled_with_one_traceback_per_type():
+    logger, clock = Logger(), Clock()
+    faults = CallbackFaults(logger, throttle=5.0, monotonic=clock)
+    for _ in range(100):
+        try:
+            raise_value_error()
+        except ValueError as error:
+            faults.record(error, 'timer callback t')
+    faults.record(KeyError('k'), 'subscription s callback f')
+    assert faults.counts == {'ValueError': 100, 'KeyError': 1}
+    assert faults.diagnostic_values() == {
+        'callback_errors': 101,
+        'callback_error_KeyError': 1,
+        'callback_error_ValueError': 100,
+    }
+    assert len(logger.lines) == 2  # one per type, not one per exception
+    assert 'Traceback' in logger.lines[0] and 'raise_value_error' in logger.lines[0]
+    clock.now = 5.0
+    try:
+        raise_value_error()
+    except ValueError as error:
+        faults.record(error, 'timer callback t')
+    assert len(logger.lines) == 3
+    assert '101 so far' in logger.lines[-1]
+    assert 'Traceback' not in logger.lines[-1]  # the traceback once per type
+
+
+class Faulty:
+    """A node whose subscription, timer and service raise on demand, and a probe node."""
+
+    def __init__(self, ctx, name):
+        self.node = rclpy.create_node(name, context=ctx)
+        self.probe = rclpy.create_node(f'{name}_probe', context=ctx)
+        self.received = []
+        self.ticks = 0
+        self.io_threads = []
+        self.node.create_subscription(Int32, 'numbers', self._on_number, RELIABLE_DEPTH)
+        self.node.create_timer(0.01, self._on_timer)
+        io_group = MutuallyExclusiveCallbackGroup()
+        self.node.create_service(Trigger, 'fail', self._on_fail, callback_group=io_group)
+        self.pub = self.probe.create_publisher(Int32, 'numbers', RELIABLE_DEPTH)
+        self.client = self.probe.create_client(Trigger, 'fail')
+
+    def _on_number(self, msg):
+        if msg.data < 0:
+            raise ValueError(f'negative {msg.data}')
+        self.received.append(msg.data)
+
+    def _on_timer(self):
+        self.ticks += 1
+        if self.ticks % 10 == 0:
+            raise ZeroDivisionError('tick')
+
+    def _on_fail(self, request, response):
+        self.io_threads.append(threading.current_thread().name)
+        raise RuntimeError('service bug')
+
+    def close(self):
+        self.node.destroy_node()
+        self.probe.destroy_node()
+
+
+def spin_until(executor, condition, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not condition():
+        executor.spin_once(timeout_sec=0.02)
+    return condition()
+
+
+def test_rclpy_executor_ends_spinning_on_a_raising_callback(ros_context):
+    ctx = ros_context
+    """What the nodes ran before: one bad message raises out of spin()."""
+    graph = Faulty(ctx, 'stock')
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(graph.node)
+    executor.add_node(graph.probe)
+    try:
+        assert spin_until(executor, lambda: graph.pub.get_subscription_count() > 0)
+        graph.pub.publish(Int32(data=-1))
+        with pytest.raises((ValueError, ZeroDivisionError)):
+            for _ in range(1000):
+                executor.spin_once(timeout_sec=0.02)
+    finally:
+        executor.shutdown()
+        graph.close()
+
+
+@pytest.mark.parametrize(
+    'make',
+    [
+        lambda ctx: IsolatingExecutor(context=ctx),
+        lambda ctx: IsolatingExecutor(context=ctx, group_threads=False),
+        lambda ctx: IsolatingMultiThreadedExecutor(2, context=ctx),
+    ],
+    ids=['group_threads', 'single_threaded', 'multi_threaded'],
+)
+def test_a_raising_callback_is_counted_and_the_node_goes_on(ros_context, make):
+    ctx = ros_context
+    graph = Faulty(ctx, 'faulty')
+    executor = make(ros_context)
+    executor.add_node(graph.node)
+    executor.add_node(graph.probe)
+    try:
+        assert spin_until(executor, lambda: graph.pub.get_subscription_count() > 0)
+        for value in (1, -1, 2, -2, 3):
+            graph.pub.publish(Int32(data=value))
+        assert spin_until(executor, lambda: len(graph.received) == 3), graph.received
+        assert graph.received == [1, 2, 3]  # the good messages after each bad one arrived
+        ticks = graph.ticks
+        assert spin_until(executor, lambda: graph.ticks > ticks + 20)  # the timer goes on
+        faults = callback_faults(graph.node)
+        if not isinstance(executor, IsolatingMultiThreadedExecutor):
+            assert faults.counts['ValueError'] == 2
+        assert faults.total >= 4  # 2 ValueError, 2 or more ZeroDivisionError (timer)
+        assert spin_until(executor, graph.client.service_is_ready)
+        future = graph.client.call_async(Trigger.Request())
+        assert spin_until(executor, future.done)
+        # answered, with the default (unsuccessful) response
+        assert future.result().success is False
+        assert faults.counts['RuntimeError'] == 1
+        if isinstance(executor, IsolatingExecutor) and executor._group_threads:
+            assert graph.io_threads[0].startswith('callbacks-')  # its group's own thread
+    finally:
+        executor.shutdown()
+        graph.close()
+
+
+def test_make_executor_follows_the_executor_parameter(ros_context):
+    ctx = ros_context
+    for choice, kind in (
+        ('group_threads', IsolatingExecutor),
+        ('single_threaded', IsolatingExecutor),
+        ('multi_threaded', IsolatingMultiThreadedExecutor),
+    ):
+        node = rclpy.create_node(
+            f'choice_{choice}',
+            context=ctx,
+            parameter_overrides=[Parameter('executor', value=choice)],
+        )
+        try:
+            executor = make_executor(node, context=ctx)
+            assert isinstance(executor, kind)
+            assert node.describe_parameter('executor').read_only
+            executor.shutdown()
+        finally:
+            node.destroy_node()
+    node = rclpy.create_node(
+        'choice_bad', context=ctx, parameter_overrides=[Parameter('executor', value='fast')]
+    )
+    try:
+        with pytest.raises(ExecutorChoiceError, match='group_threads'):
+            make_executor(node, context=ctx)
+    finally:
+        node.destroy_node()

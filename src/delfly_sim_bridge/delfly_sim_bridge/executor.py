@@ -18,6 +18,7 @@ delfly_sim_bridge.process) both use it without a new package dependency.
 
 from __future__ import annotations
 
+import collections
 import functools
 import inspect
 import queue
@@ -250,12 +251,17 @@ class IsolatingMultiThreadedExecutor(MultiThreadedExecutor):
     """rclpy's thread pool executor, with callback exceptions counted instead of raised.
 
     The pool reports an exception only after the fact, without its callback, so it is
-    counted for the executor's first node (service callbacks are wrapped before, so they are
-    counted for their node and still answer).
+    counted for the node whose method raised it (service callbacks are wrapped before, so
+    they still answer).
     """
 
+    def __init__(self, num_threads: int | None = None, *, context: Any = None) -> None:
+        super().__init__(num_threads, context=context)
+        # rclpy's pool can hand one task's result back twice (it re-yields pending tasks)
+        self._seen: collections.deque[BaseException] = collections.deque(maxlen=64)
+
     def spin_once(self, timeout_sec: float | None = None) -> None:
-        """rclpy's spin_once; an exception that a callback raised is recorded."""
+        """rclpy's spin_once; an exception that a callback raised is recorded once."""
         for node in self.get_nodes():
             for service in node.services:
                 _answer_always(service, node)
@@ -267,7 +273,22 @@ class IsolatingMultiThreadedExecutor(MultiThreadedExecutor):
             nodes = self.get_nodes()
             if not nodes:
                 raise
-            callback_faults(nodes[0]).record(error, 'a callback')
+            if any(seen is error for seen in self._seen):
+                return
+            self._seen.append(error)
+            callback_faults(_node_of(error, nodes)).record(error, 'a callback')
+
+
+def _node_of(error: BaseException, nodes: list[Node]) -> Node:
+    """The node whose method raised (the innermost `self` that is one of them), else the first."""
+    found = nodes[0]
+    tb = error.__traceback__
+    while tb is not None:
+        owner = tb.tb_frame.f_locals.get('self')
+        if any(owner is node for node in nodes):
+            found = owner
+        tb = tb.tb_next
+    return found
 
 
 def make_executor(node: Node, threads: int = 2, context: Any = None) -> Executor:

@@ -10,6 +10,7 @@ os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 import rclpy  # noqa: E402
+import rclpy.node  # noqa: E402
 from delfly_sim_bridge.executor import (  # noqa: E402
     CallbackFaults,
     ExecutorChoiceError,
@@ -74,21 +75,18 @@ def test_faults_are_counted_by_type_and_logged_throttled_with_one_traceback_per_
     assert 'Traceback' not in logger.lines[-1]  # the traceback once per type
 
 
-class Faulty:
-    """A node whose subscription, timer and service raise on demand, and a probe node."""
+class FaultyNode(rclpy.node.Node):
+    """Its subscription, timer and service raise on demand (methods, as in the nodes)."""
 
-    def __init__(self, ctx, name):
-        self.node = rclpy.create_node(name, context=ctx)
-        self.probe = rclpy.create_node(f'{name}_probe', context=ctx)
+    def __init__(self, name, context):
+        super().__init__(name, context=context)
         self.received = []
         self.ticks = 0
         self.io_threads = []
-        self.node.create_subscription(Int32, 'numbers', self._on_number, RELIABLE_DEPTH)
-        self.node.create_timer(0.01, self._on_timer)
+        self.create_subscription(Int32, 'numbers', self._on_number, RELIABLE_DEPTH)
+        self.create_timer(0.01, self._on_timer)
         io_group = MutuallyExclusiveCallbackGroup()
-        self.node.create_service(Trigger, 'fail', self._on_fail, callback_group=io_group)
-        self.pub = self.probe.create_publisher(Int32, 'numbers', RELIABLE_DEPTH)
-        self.client = self.probe.create_client(Trigger, 'fail')
+        self.create_service(Trigger, 'fail', self._on_fail, callback_group=io_group)
 
     def _on_number(self, msg):
         if msg.data < 0:
@@ -103,6 +101,16 @@ class Faulty:
     def _on_fail(self, request, response):
         self.io_threads.append(threading.current_thread().name)
         raise RuntimeError('service bug')
+
+
+class Faulty:
+    """The faulty node and a probe node that publishes and calls."""
+
+    def __init__(self, ctx, name):
+        self.node = FaultyNode(name, ctx)
+        self.probe = rclpy.create_node(f'{name}_probe', context=ctx)
+        self.pub = self.probe.create_publisher(Int32, 'numbers', RELIABLE_DEPTH)
+        self.client = self.probe.create_client(Trigger, 'fail')
 
     def close(self):
         self.node.destroy_node()
@@ -153,13 +161,12 @@ def test_a_raising_callback_is_counted_and_the_node_goes_on(ros_context, make):
         assert spin_until(executor, lambda: graph.pub.get_subscription_count() > 0)
         for value in (1, -1, 2, -2, 3):
             graph.pub.publish(Int32(data=value))
-        assert spin_until(executor, lambda: len(graph.received) == 3), graph.received
-        assert graph.received == [1, 2, 3]  # the good messages after each bad one arrived
-        ticks = graph.ticks
-        assert spin_until(executor, lambda: graph.ticks > ticks + 20)  # the timer goes on
+        assert spin_until(executor, lambda: len(graph.node.received) == 3), graph.node.received
+        assert graph.node.received == [1, 2, 3]  # the good messages after each bad one arrived
+        ticks = graph.node.ticks
+        assert spin_until(executor, lambda: graph.node.ticks > ticks + 20)  # the timer goes on
         faults = callback_faults(graph.node)
-        if not isinstance(executor, IsolatingMultiThreadedExecutor):
-            assert faults.counts['ValueError'] == 2
+        assert faults.counts['ValueError'] == 2
         assert faults.total >= 4  # 2 ValueError, 2 or more ZeroDivisionError (timer)
         assert spin_until(executor, graph.client.service_is_ready)
         future = graph.client.call_async(Trigger.Request())
@@ -168,7 +175,7 @@ def test_a_raising_callback_is_counted_and_the_node_goes_on(ros_context, make):
         assert future.result().success is False
         assert faults.counts['RuntimeError'] == 1
         if isinstance(executor, IsolatingExecutor) and executor._group_threads:
-            assert graph.io_threads[0].startswith('callbacks-')  # its group's own thread
+            assert graph.node.io_threads[0].startswith('callbacks-')  # its group's own thread
     finally:
         executor.shutdown()
         graph.close()

@@ -6,10 +6,14 @@ angular.z rad/s left positive) every 1/`rate` s of the node clock, so with use_s
 commands follow /clock; and `diagnostics`. All rules live in the core; this node converts
 messages and times (node clock, seconds) and owns parameters. Inputs act when they arrive
 (their header stamps are not used), and estimate staleness is measured on the node clock.
+NaN distances mean an untrained learner (training_samples 0): proximity-only at full speed;
+only NaN for the steering regions from a learner with samples is counted (`no_distance`) and
+is not fresh, so the stale fallback (reduced speed) fires.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import fields
 from typing import Any
@@ -209,10 +213,29 @@ class AvoidanceNode(Node):
             regions[estimate.region] = RegionEstimate(
                 float(estimate.distance), float(estimate.distance_filtered)
             )
+        if msg.training_samples > 0 and not self._carries_a_distance(regions):
+            # NaN is an untrained learner's estimate (DESIGN §4); from a learner that has
+            # samples, only NaN for the regions we steer by is no estimate at all: not fresh,
+            # so the stale-estimate fallback fires when nothing else arrives.
+            self.rejections.reject(
+                'no_distance',
+                f'only NaN distances from a learner with {msg.training_samples} samples',
+            )
+            return
         before = self.controller.counters.rejected_estimates
         self.controller.observe_estimates(self._now(), regions)
         if self.controller.counters.rejected_estimates > before:
             self.rejections.reject('negative_estimate', 'negative distance estimate ignored')
+
+    def _carries_a_distance(self, regions: dict[str, RegionEstimate]) -> bool:
+        filtered = self.params['estimate_source'] == 'filtered'
+        for name in (self.params['front_region'], self.params['left_region']):
+            estimate = regions.get(name)
+            if estimate is not None:
+                value = estimate.distance_filtered if filtered else estimate.distance
+                if not math.isnan(value):
+                    return True
+        return False
 
     def _on_near_collision(self, msg: NearCollision) -> None:
         self.controller.observe_near_collision(self._now())

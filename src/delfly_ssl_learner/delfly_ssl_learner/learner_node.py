@@ -55,6 +55,7 @@ from .node_common import (
     ParamSpec,
     RejectionCounter,
     at_least,
+    checked_stamp,
     non_negative,
     one_of,
     positive,
@@ -147,11 +148,6 @@ def yaw_of(orientation: Any) -> float:
     """Yaw (rad) of a geometry_msgs/Quaternion."""
     q = orientation
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
-def stamp_seconds(stamp: Any) -> float:
-    """builtin_interfaces/Time in seconds."""
-    return stamp.sec + stamp.nanosec * 1e-9
 
 
 class LearnerNode(Node):
@@ -390,12 +386,13 @@ class LearnerNode(Node):
                 self.rejections.reject('duplicate_region', f'region {histogram.region!r} twice')
                 return
             histograms[histogram.region] = histogram.bins
+        stamp = checked_stamp(msg.header.stamp, self.rejections)
+        if stamp is None:
+            return
         with self._lock:
             self._check_time_jump()
             before = self.online.counters.rejected_frames
-            frame = self.online.add_histograms(
-                stamp_seconds(msg.header.stamp), histograms, msg.dictionary_id
-            )
+            frame = self.online.add_histograms(stamp, histograms, msg.dictionary_id)
         if frame is None:
             if self.online.counters.rejected_frames > before:
                 self.rejections.reject('histograms', self._rejection_detail(msg))
@@ -424,11 +421,12 @@ class LearnerNode(Node):
 
     def _on_near_collision(self, msg: NearCollision) -> None:
         speed = msg.speed if self.params['speed_source'] == 'odom' else None
+        stamp = checked_stamp(msg.header.stamp, self.rejections)
+        if stamp is None:
+            return
         with self._lock:
             before = self.online.counters.bad_near_collision
-            labelled = self.online.near_collision(
-                stamp_seconds(msg.header.stamp), msg.trigger_distance, speed
-            )
+            labelled = self.online.near_collision(stamp, msg.trigger_distance, speed)
             rejected = self.online.counters.bad_near_collision > before
             if labelled and self._model_changed_at is None:
                 self._model_changed_at = time.monotonic()
@@ -451,7 +449,9 @@ class LearnerNode(Node):
         twist = msg.twist.twist
         speed = math.hypot(twist.linear.x, twist.linear.y)
         yaw = yaw_of(msg.pose.pose.orientation)
-        stamp = stamp_seconds(msg.header.stamp)
+        stamp = checked_stamp(msg.header.stamp, self.rejections)
+        if stamp is None:
+            return
         usable_speed = math.isfinite(speed) and math.isfinite(stamp)
         usable_yaw = math.isfinite(yaw) and math.isfinite(stamp)
         if not (usable_speed or usable_yaw):
@@ -478,8 +478,11 @@ class LearnerNode(Node):
             if math.isnan(value) or (value < 0 and value != -math.inf):
                 self.rejections.reject('ground_truth', f'range {value}')
             return
+        stamp = checked_stamp(msg.header.stamp, self.rejections)
+        if stamp is None:
+            return
         with self._lock:
-            self.online.ground_truth(stamp_seconds(msg.header.stamp), value)
+            self.online.ground_truth(stamp, value)
 
     # --- outputs ----------------------------------------------------------------------------
     def _publish_status(self) -> None:

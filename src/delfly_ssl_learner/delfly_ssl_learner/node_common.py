@@ -196,6 +196,32 @@ class RejectionCounter:
         return sum(self.counts.values())
 
 
+# -- message fields -------------------------------------------------------------------------------
+
+NANOSECONDS_PER_SECOND = 1_000_000_000
+
+
+def stamp_seconds(stamp: Any) -> float | None:
+    """builtin_interfaces/Time in seconds, or None when it is no time at all.
+
+    `sec` is a signed int32 and `nanosec` an unsigned one on the wire: a negative `sec` (which
+    rclpy's Time.from_msg refuses with a ValueError) or `nanosec` of a second or more is
+    garbage, to be counted and dropped by the caller, never to end the callback.
+    """
+    sec, nanosec = stamp.sec, stamp.nanosec
+    if sec < 0 or not 0 <= nanosec < NANOSECONDS_PER_SECOND:
+        return None
+    return sec + nanosec * 1e-9
+
+
+def checked_stamp(stamp: Any, rejections: RejectionCounter) -> float | None:
+    """`stamp_seconds(stamp)`; a stamp that is no time is counted as `bad_stamp` (None)."""
+    seconds = stamp_seconds(stamp)
+    if seconds is None:
+        rejections.reject('bad_stamp', f'stamp {stamp.sec} s {stamp.nanosec} ns')
+    return seconds
+
+
 # -- diagnostics ----------------------------------------------------------------------------------
 
 

@@ -33,6 +33,7 @@ from .node_common import (
     ParamSpec,
     RejectionCounter,
     at_least,
+    checked_stamp,
     non_negative,
     one_of,
     positive,
@@ -96,6 +97,13 @@ PARAMS = (
 )
 
 
+# No range sensor a MAV carries measures this far: a larger max_range (1e38) is garbage.
+MAX_PLAUSIBLE_RANGE = 1000.0  # m
+# Nor does the vehicle fly this fast: a larger odom speed is garbage, not a label speed.
+MAX_PLAUSIBLE_SPEED = 100.0  # m/s
+RADIATION_TYPES = (Range.ULTRASOUND, Range.INFRARED)  # REP-117 / sensor_msgs/Range
+
+
 def range_rejection(msg: Range) -> str | None:
     """Why a Range reading cannot be used (REP-117 plus the message's own limits), or None."""
     value, low, high = msg.range, msg.min_range, msg.max_range
@@ -107,6 +115,13 @@ def range_rejection(msg: Range) -> str | None:
         return 'bad_limits'
     if math.isfinite(value) and (value < low or value > high):
         return 'out_of_limits'
+    if high > MAX_PLAUSIBLE_RANGE:
+        return 'implausible_limits'
+    if msg.radiation_type not in RADIATION_TYPES:
+        return 'radiation_type'
+    fov = msg.field_of_view
+    if not (math.isfinite(fov) and 0.0 <= fov <= 2.0 * math.pi):
+        return 'field_of_view'
     return None
 
 
@@ -157,6 +172,9 @@ class ProximityNode(Node):
         if not math.isfinite(speed):
             self.rejections.reject('odom_nonfinite', 'odom twist is not finite')
             return
+        if speed > MAX_PLAUSIBLE_SPEED:
+            self.rejections.reject('odom_implausible', f'odom speed {speed:.3g} m/s')
+            return
         self._odom_speed = speed
         self._odom_time = self.get_clock().now()
 
@@ -181,12 +199,12 @@ class ProximityNode(Node):
                 f'range {msg.range} with limits [{msg.min_range}, {msg.max_range}]',
             )
             return
-        stamp = Time.from_msg(msg.header.stamp)
-        if stamp.nanoseconds == 0:  # drivers that do not stamp: use our clock
-            stamp = self.get_clock().now()
-        event = self.detector.feed(
-            stamp.nanoseconds * 1e-9, msg.range, msg.min_range, msg.max_range
-        )
+        stamp = checked_stamp(msg.header.stamp, self.rejections)
+        if stamp is None:
+            return
+        if stamp == 0:  # drivers that do not stamp: use our clock
+            stamp = self.get_clock().now().nanoseconds * 1e-9
+        event = self.detector.feed(stamp, msg.range, msg.min_range, msg.max_range)
         if event is None:
             return
         out = NearCollision()

@@ -148,8 +148,9 @@ def test_vision_rules_near_collision_and_bad_estimates(ctx):
         graph.close()
 
 
-def test_stale_estimates_slow_down_and_are_flagged(ctx):
-    graph = Graph(
+def stale_after_0_3_s(ctx):
+    """Vision on at once, estimates stale after 0.3 s, fast cmd_vel and diagnostics."""
+    return Graph(
         ctx,
         [
             Parameter('vision_start_time', value=0.0),
@@ -158,6 +159,10 @@ def test_stale_estimates_slow_down_and_are_flagged(ctx):
             Parameter('diagnostics_period', value=0.1),
         ],
     )
+
+
+def test_stale_estimates_slow_down_and_are_flagged(ctx):
+    graph = stale_after_0_3_s(ctx)
     try:
         graph.send_estimates(0.8, 3.0)
         assert graph.wait_twist(0.55, 1.0)
@@ -240,3 +245,26 @@ def test_parameter_updates_are_validated_and_applied(ctx):
 def test_bad_initial_parameters_are_refused(ctx):
     with pytest.raises(ValueError, match='left_threshold'):
         AvoidanceNode(context=ctx, parameter_overrides=[Parameter('left_threshold', value=0.0)])
+
+
+def test_only_nan_estimates_from_a_trained_learner_are_stale(ctx):
+    """A NaN estimate is no fresh estimate (issue 10, finding 8): the stale fallback fires."""
+    graph = stale_after_0_3_s(ctx)
+    try:
+        graph.send_estimates(3.0, 3.0)
+        assert graph.wait_twist(0.55, 0.0)
+        nan = estimate_array(math.nan, math.nan)
+        nan.training_samples = 12
+        deadline = time.monotonic() + 1.5  # NaN keeps arriving at 20 Hz, past the timeout
+        while time.monotonic() < deadline:
+            graph.estimates.publish(nan)
+            graph.spin_until(lambda: False, timeout=0.05)
+        assert graph.wait_twist(0.3, 0.0)  # stale: proximity-only at the stale speed
+        assert graph.node.rejections.counts['no_distance'] >= 20
+        graph.diagnostics.clear()
+        assert graph.spin_until(lambda: graph.diagnostics)
+        values = {kv.key: kv.value for kv in graph.diagnostics[-1].status[0].values}
+        assert values['estimates_stale'] == 'true'
+        assert int(values['rejected_no_distance']) >= 20
+    finally:
+        graph.close()

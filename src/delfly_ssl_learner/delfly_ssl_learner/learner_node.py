@@ -61,7 +61,7 @@ from .node_common import (
     positive,
     run_node,
 )
-from .qos import RELIABLE, SENSOR_DATA, STATUS
+from .qos import FRAMES_IN, RELIABLE, SENSOR_DATA, STATUS
 
 PARAMS = (
     ParamSpec(
@@ -174,7 +174,7 @@ class LearnerNode(Node):
         )
         self.status_pub = self.create_publisher(LearnerStatus, 'learner/status', STATUS)
         self.create_subscription(
-            TextonHistogramArray, 'textons/histograms', self._on_histograms, RELIABLE
+            TextonHistogramArray, 'textons/histograms', self._on_histograms, FRAMES_IN
         )
         self.create_subscription(
             NearCollision, 'near_collision', self._on_near_collision, RELIABLE

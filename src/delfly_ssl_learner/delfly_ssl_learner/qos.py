@@ -19,6 +19,13 @@ SENSOR_DATA = QoSProfile(
 RELIABLE = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10
 )
+# textons/histograms as the learner subscribes to it: RELIABLE's policy (so it matches every
+# publisher) with a deeper queue, so a burst, or a flood of refused frames from another
+# publisher, does not push valid frames out before the learner takes them (bench/
+# bench_learner_node.py measures it).
+FRAMES_IN = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100
+)
 # learner/status: a late joiner gets the latest status at once.
 STATUS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
@@ -33,4 +40,4 @@ DIAGNOSTICS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10
 )
 
-__all__ = ['DIAGNOSTICS', 'DICTIONARY', 'RELIABLE', 'SENSOR_DATA', 'STATUS']
+__all__ = ['DIAGNOSTICS', 'DICTIONARY', 'FRAMES_IN', 'RELIABLE', 'SENSOR_DATA', 'STATUS']

@@ -102,6 +102,19 @@ def test_garbage_on_every_input_topic_leaves_every_node_running(tmp_path) -> Non
                 publishers['proximity'].publish(
                     range_msg(value, 0.02, 0.6 if value != 0.3 else -1)
                 )
+            # issue 10: a negative stamp (Time.from_msg's ValueError used to end the node),
+            # radiation types outside REP-117, NaN or negative fields of view, 1e38 limits
+            negative_stamp = range_msg(0.3)
+            negative_stamp.header.stamp.sec = -1
+            fields = (('radiation_type', 7), ('field_of_view', math.nan), ('field_of_view', -1.0))
+            unusual = [negative_stamp, range_msg(1e38, 0.02, 1e38)]
+            for name, value in fields:
+                unusual.append(range_msg(0.3))
+                setattr(unusual[-1], name, value)
+            for _ in range(3):  # best effort: send each more than once
+                for bad in unusual:
+                    publishers['proximity'].publish(bad)
+                probe.spin_for(0.05)
             odom = Odometry()
             odom.twist.twist.linear.x = math.nan
             publishers['odom'].publish(odom)
@@ -119,6 +132,15 @@ def test_garbage_on_every_input_topic_leaves_every_node_running(tmp_path) -> Non
                 ]
             )
             publishers['distance/estimates'].publish(bad_estimates)
+            only_nan = DistanceEstimateArray(training_samples=5)
+            only_nan.estimates = [
+                DistanceEstimate(region=r, distance=math.nan, distance_filtered=math.nan)
+                for r in ('front', 'left')
+            ]
+            publishers['distance/estimates'].publish(only_nan)
+            bad_stamp = TextonHistogramArray(dictionary_id='not-the-dictionary')
+            bad_stamp.header.stamp.sec = -1
+            publishers['textons/histograms'].publish(bad_stamp)
             nan_twist = Twist()
             nan_twist.angular.z = math.nan
             cmd_vel_garbage.publish(nan_twist)
@@ -161,6 +183,22 @@ def test_garbage_on_every_input_topic_leaves_every_node_running(tmp_path) -> Non
             # histograms, near_collision and cmd_vel are reliable: each garbage message counts
             assert probe.spin_until(lambda: rejected('learner') >= 3, timeout=10), counted()
             assert probe.spin_until(lambda: rejected('avoidance') >= 1, timeout=10), counted()
+
+            def reason(node: str, key: str) -> int:
+                for name, values in counted().items():
+                    if name.split(':')[0].strip('/').endswith(node) and key in values:
+                        return int(values[key])
+                return 0
+
+            for key in (
+                'rejected_bad_stamp',
+                'rejected_implausible_limits',
+                'rejected_radiation_type',
+                'rejected_field_of_view',
+            ):
+                assert probe.spin_until(lambda k=key: reason('proximity', k) >= 1), counted()
+            assert reason('avoidance', 'rejected_no_distance') >= 1, counted()
+            assert probe.spin_until(lambda: rejected('learner') >= 4, timeout=10), counted()
             assert all(graph.alive(name) for name in NODES), graph.log()
         assert graph.status == 0, graph.log()
     finally:

@@ -208,3 +208,59 @@ def test_make_executor_follows_the_executor_parameter(ros_context):
             make_executor(node, context=ctx)
     finally:
         node.destroy_node()
+
+
+# -- both node runtimes, as processes ------------------------------------------------------------
+
+FAULTY_PROCESS = """
+import sys
+from rclpy.node import Node
+from {module} import run_node
+
+
+class Faulty(Node):
+    def __init__(self):
+        super().__init__('faulty_process')
+        self.ticks = 0
+        self.create_timer(0.01, self.tick)
+
+    def tick(self):
+        self.ticks += 1
+        if self.ticks % 100 == 0:
+            print('alive', self.ticks, flush=True)
+        raise KeyError('every tick')
+
+
+sys.exit(run_node(Faulty))
+"""
+
+
+@pytest.mark.parametrize('module', ['delfly_ssl_learner.node_common', 'delfly_sim_bridge.process'])
+def test_a_node_process_survives_its_raising_callbacks(tmp_path, module):
+    import signal
+    import subprocess
+    import sys
+
+    log = tmp_path / 'node.log'
+    env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_LOGGING_BUFFERED_STREAM='0')
+    with log.open('w') as out:
+        process = subprocess.Popen(
+            [sys.executable, '-c', FAULTY_PROCESS.format(module=module)],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env=env,
+        )
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and log.read_text().count('alive') < 3:
+            time.sleep(0.1)
+        text = log.read_text()
+        assert text.count('alive') >= 3 and process.poll() is None, text  # 300+ exceptions
+        assert text.count('Traceback') == 1, text  # the traceback once per type
+        assert text.count('raised KeyError') <= 2, text  # throttled: once per 5 s
+        process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=20) == 0, log.read_text()
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()

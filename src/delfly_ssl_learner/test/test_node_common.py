@@ -150,3 +150,41 @@ def test_diagnostics_reporter_publishes(ros):
         executor.shutdown()
         node.destroy_node()
         probe.destroy_node()
+
+
+def test_diagnostics_count_callback_exceptions_by_type(ros):
+    """A raising callback under the runtime's executor shows in the node's diagnostics."""
+    import time
+
+    from delfly_sim_bridge.executor import IsolatingExecutor
+    from delfly_ssl_learner.node_common import OK
+
+    node = rclpy.create_node('faulty_reporter', context=ros)
+    probe = rclpy.create_node('probe', context=ros)
+    received = []
+    probe.create_subscription(DiagnosticArray, 'diagnostics', received.append, DIAGNOSTICS)
+    DiagnosticsReporter(node, lambda: (OK, 'ok', {'count': 3}), period=0.05)
+
+    def bad_timer():
+        raise ZeroDivisionError('tick')
+
+    node.create_timer(0.01, bad_timer)
+    executor = IsolatingExecutor(context=ros)
+    executor.add_node(node)
+    executor.add_node(probe)
+
+    def latest():
+        return {kv.key: kv.value for kv in received[-1].status[0].values} if received else {}
+
+    try:
+        deadline = time.monotonic() + 10.0
+        while int(latest().get('callback_error_ZeroDivisionError', 0)) < 3:
+            assert time.monotonic() < deadline, latest()
+            executor.spin_once(timeout_sec=0.05)
+        status = received[-1].status[0]
+        assert status.level == bytes([WARN]) and 'callback errors' in status.message
+        assert latest()['count'] == '3'  # the node's own values are still there
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        probe.destroy_node()

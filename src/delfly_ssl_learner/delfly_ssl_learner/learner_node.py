@@ -9,8 +9,9 @@ heading changes), `cmd_vel` (commanded turns are heading changes too), `ground_t
 
 The model is loaded from `model_file` at start when it exists (`autoload`), and saved there
 `autosave_period` seconds after it last changed, and at shutdown (`autosave`), atomically,
-so a killed learner restarts from its last autosave. File I/O runs on its own callback group
-of a multi-threaded executor; the learner itself is guarded by one lock.
+so a killed learner restarts from its last autosave. File I/O runs in its own callback group,
+which the node runtime's executor runs on a thread of its own, off the frame path (frames run
+on the spinning thread: bench/bench_learner_node.py); the learner is guarded by one lock.
 """
 
 from __future__ import annotations

@@ -12,9 +12,13 @@ started and a publisher process feeds it, in this order:
 This process subscribes to distance/estimates and prints, per executor and phase,
 
     BENCH learner_<executor>_<phase>_estimated <fraction> of <n> frames p50=<ms> p99=<ms>
+        cpu=<ms>/message
 
-(latency: publish to estimate arrival, both on CLOCK_MONOTONIC). Run from the repository
-root: `source env.sh && python bench/bench_learner_node.py [executor ...]`.
+(latency: publish to estimate arrival, both on CLOCK_MONOTONIC; cpu: the learner process's
+user + system time over the phase and 1 s after it, per message sent to it, valid or
+flood, which a loaded machine disturbs far less than the fractions and latencies).
+Run from the repository root: `source env.sh && python bench/bench_learner_node.py
+[executor ...]`.
 """
 
 from __future__ import annotations
@@ -93,7 +97,9 @@ def publish() -> None:
     flood_odom.pose.pose.orientation.w = 1.0
     flood_odom.twist.twist.linear.x = 0.55
     for name, rate, seconds, flood_rate, flood_topic in PHASES:
+        print(json.dumps({'start': name}), flush=True)
         sent: list[int] = []
+        flooded = 0
         start = time.monotonic()
         next_valid, next_flood = start, start
         while (now := time.monotonic()) < start + seconds:
@@ -110,16 +116,23 @@ def publish() -> None:
                     odom.publish(flood_odom)
                 else:
                     frames.publish(frame(time.monotonic_ns(), refused=True))
+                flooded += 1
                 next_flood += 1.0 / flood_rate
             else:
                 time.sleep(min(next_valid, next_flood if flood_rate else next_valid) - now)
-        print(json.dumps({'phase': name, 'sent': sent}), flush=True)
+        print(json.dumps({'phase': name, 'sent': sent, 'flooded': flooded}), flush=True)
         time.sleep(1.5)  # let the learner drain before the next phase
     node.destroy_node()
     rclpy.try_shutdown()
 
 
 # -- the measuring process -----------------------------------------------------------------------
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far (Linux /proc), s."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rpartition(')')[2].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -181,15 +194,22 @@ def run(executor: str, models: Path) -> None:
         [sys.executable, __file__, '--publish'], stdout=subprocess.PIPE, text=True
     )
     try:
+        cpu = 0.0
         for line in publisher.stdout:
             phase = json.loads(line)
+            if 'start' in phase:
+                cpu = cpu_seconds(learner.pid)
+                continue
             sent = phase['sent']
             time.sleep(1.0)
             latencies = [(arrivals[s] - s) * 1e-6 for s in sent if s in arrivals]
+            used = cpu_seconds(learner.pid) - cpu  # the phase and 1 s of draining
+            per_message = used / (len(sent) + phase['flooded']) * 1e3
             print(
                 f'BENCH learner_{executor}_{phase["phase"]}_estimated '
                 f'{len(latencies) / len(sent):.3f} of {len(sent)} frames '
-                f'p50={percentile(latencies, 0.5):.1f}ms p99={percentile(latencies, 0.99):.1f}ms',
+                f'p50={percentile(latencies, 0.5):.1f}ms p99={percentile(latencies, 0.99):.1f}ms '
+                f'cpu={per_message:.3f}ms/message',
                 flush=True,
             )
         publisher.wait(timeout=30)

@@ -272,8 +272,10 @@ def bench_replay(dictionary: TextonDictionary) -> None:
     """6,000 frames (600 s at 10 Hz) through histograms + the clustered learner, one
     near collision every 6 s (60 frames labelled) as in the paper's room."""
     extractor = HistogramExtractor(dictionary)
-    online = OnlineSelfSupervisedLearner(OnlineConfig(learner='knn_clustered'))
     dictionary_id = dictionary.dictionary_id
+    online = OnlineSelfSupervisedLearner(
+        OnlineConfig(learner='knn_clustered', dictionary_id=dictionary_id)
+    )
     names = extractor.region_names
     frames = flight_frames(6000)
     start = time.perf_counter()

@@ -17,9 +17,17 @@
     heading_change_yaw: 0.2       # rad away from the straight segment = heading change
     heading_change_rate: 0.6      # rad/s (odom or cmd_vel) = heading change; above the
                                   # yaw-rate noise of straight flight (docs/results.md)
-    model_directory: ~/.local/share/delfly_ssl/models   # service paths are confined here
-    model_file: model.json
-    autoload: true
+    # The texton dictionary histograms must be made with: its fingerprint, or a dictionary
+    # file whose fingerprint is read; both empty: the latched textons/dictionary announcement
+    # of the histogram node (or of the MAVLink bridge for on-board histograms). Never the
+    # first histogram that arrives.
+    dictionary_id: ''
+    dictionary_file: ''
+    # Model files (both read-only after start): <model_directory>/<vehicle>/<learner>-<dictionary>.json
+    # by default, vehicle = the namespace (default for /); service paths are confined here.
+    model_directory: ~/.local/share/delfly_ssl/models
+    model_file: '{vehicle}/{learner}-{dictionary}.json'
+    autoload: true                # load the model when the dictionary becomes known
     autosave: true
     autosave_period: 5.0          # s (wall) after a change
     status_period: 1.0            # s

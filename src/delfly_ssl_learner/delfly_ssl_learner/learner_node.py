@@ -1,22 +1,34 @@
 """ROS 2 node: the self-supervised learner (core.OnlineSelfSupervisedLearner) on topics.
 
 In: `textons/histograms` (estimates for every frame, frames buffered for labelling),
-`near_collision` (retrograde labels, one learning iteration), `odom` (speed for labelling and
-heading changes), `cmd_vel` (commanded turns are heading changes too), `ground_truth/range`
+`textons/dictionary` (latched: the dictionary the histograms are made with), `near_collision`
+(retrograde labels, one learning iteration), `odom` (speed for labelling and heading
+changes), `cmd_vel` (commanded turns are heading changes too), `ground_truth/range`
 (optional: running correlation). Out: `distance/estimates` for every accepted frame,
 `learner/status` at 1 Hz (transient local), `diagnostics`. Services `learner/save`,
 `learner/load` (paths confined to `model_directory`) and `learner/reset`.
 
-The model is loaded from `model_file` at start when it exists (`autoload`), and saved there
-`autosave_period` seconds after it last changed, and at shutdown (`autosave`), atomically,
-so a killed learner restarts from its last autosave. File I/O runs on its own callback group
-of a multi-threaded executor; the learner itself is guarded by one lock.
+Which dictionary: `dictionary_id`, or the fingerprint of `dictionary_file`, or else the
+latched `textons/dictionary` announcement; never the first histogram that arrives.
+Histograms before a dictionary is known, or of another one, are refused and counted
+(`no_dictionary`, `wrong_dictionary`) and diagnostics say so. When the announced dictionary
+changes in flight, the current model is saved and the new dictionary's model is loaded
+(or a fresh one started).
+
+Where the model lives (core.ModelStore): `<model_directory>/<vehicle>/<learner>-<dictionary>
+.json` by default, the vehicle being the namespace, so vehicles, learner kinds and
+dictionaries never share a file. It is loaded when the dictionary becomes known
+(`autoload`; a file that does not fit is kept aside and the learner starts fresh with one
+ERROR), and saved `autosave_period` seconds after it last changed, at a dictionary or
+learner change and at shutdown (`autosave`), atomically, so a killed learner restarts from
+its last autosave. `model_directory` and `model_file` are read-only after start. File work
+runs on its own callback group of a multi-threaded executor; the learner itself is guarded
+by one lock, model-file work by another.
 """
 
 from __future__ import annotations
 
 import copy
-import datetime as dt
 import math
 import os
 import sys
@@ -25,6 +37,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import rclpy
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
@@ -38,6 +51,7 @@ from delfly_ssl_msgs.msg import (
     DistanceEstimateArray,
     LearnerStatus,
     NearCollision,
+    TextonDictionary,
     TextonHistogramArray,
 )
 from delfly_ssl_msgs.srv import LoadModel, SaveModel
@@ -45,9 +59,12 @@ from delfly_ssl_msgs.srv import LoadModel, SaveModel
 from .core.errors import ConfigurationError, CoreError, ModelFileError
 from .core.heading import HeadingChangeDetector
 from .core.learners import LEARNER_KINDS
-from .core.model_file import save_model
+from .core.model_store import DEFAULT_MODEL_FILE, AutoloadOutcome, ModelStore, vehicle_name
 from .core.online import FrameEstimates, OnlineConfig, OnlineSelfSupervisedLearner
+from .core.textons import TextonDictionary as CoreTextonDictionary
+from .core.textons import load_dictionary
 from .node_common import (
+    ERROR,
     OK,
     WARN,
     DiagnosticsReporter,
@@ -55,12 +72,13 @@ from .node_common import (
     ParamSpec,
     RejectionCounter,
     at_least,
+    non_empty,
     non_negative,
     one_of,
     positive,
     run_node,
 )
-from .qos import RELIABLE, SENSOR_DATA, STATUS
+from .qos import DICTIONARY, RELIABLE, SENSOR_DATA, STATUS
 
 PARAMS = (
     ParamSpec(
@@ -100,10 +118,39 @@ PARAMS = (
         'yaw rate (rad/s, odom or cmd_vel) that counts as a heading change',
         positive,
     ),
-    ParamSpec('model_directory', '~/.local/share/delfly_ssl/models', 'model files live here'),
-    ParamSpec('model_file', 'model.json', 'model file, relative to model_directory'),
-    ParamSpec('autoload', True, 'load model_file at start when it exists'),
-    ParamSpec('autosave', True, 'save model_file after changes and at shutdown'),
+    ParamSpec(
+        'dictionary_id',
+        '',
+        'fingerprint of the texton dictionary histograms must be made with; empty: the '
+        'fingerprint of dictionary_file, or else the latched textons/dictionary announcement',
+        None,
+        True,
+    ),
+    ParamSpec(
+        'dictionary_file',
+        '',
+        'texton dictionary file whose fingerprint and number of textons are expected; empty: '
+        'dictionary_id or textons/dictionary',
+        None,
+        True,
+    ),
+    ParamSpec(
+        'model_directory',
+        '~/.local/share/delfly_ssl/models',
+        'model files live here; service paths are confined to it (read-only after start)',
+        non_empty,
+        True,
+    ),
+    ParamSpec(
+        'model_file',
+        DEFAULT_MODEL_FILE,
+        'model file relative to model_directory; {vehicle} (the namespace, default for /), '
+        '{learner} and {dictionary} are filled in (read-only after start)',
+        non_empty,
+        True,
+    ),
+    ParamSpec('autoload', True, 'load the model file when the dictionary becomes known'),
+    ParamSpec('autosave', True, 'save the model file after changes and at shutdown'),
     ParamSpec('autosave_period', 5.0, 'seconds (wall) after a change before saving', positive),
     ParamSpec('status_period', 1.0, 'learner/status period, s (node clock)', positive, True),
     ParamSpec('diagnostics_period', 1.0, 'diagnostics publish period, s', positive, True),
@@ -117,10 +164,6 @@ _ONLINE_FIELDS = {
     'correlation_window': 'correlation_window_s',
     'correlation_region': 'correlation_region',
 }
-
-
-class ServicePathError(ValueError):
-    """A service asked for a model path outside the configured model directory."""
 
 
 def online_config(values: dict[str, Any]) -> OnlineConfig:
@@ -143,6 +186,42 @@ def online_config(values: dict[str, Any]) -> OnlineConfig:
     return config
 
 
+def configured_dictionary(values: dict[str, Any]) -> tuple[str | None, int | None, str]:
+    """(dictionary_id, number of textons or None, where from) of the configuration;
+    (None, None, '') when the dictionary is to come from textons/dictionary."""
+    dictionary_id, path = values['dictionary_id'], values['dictionary_file']
+    if not path:
+        return (dictionary_id, None, 'dictionary_id') if dictionary_id else (None, None, '')
+    try:
+        dictionary = load_dictionary(os.path.expanduser(path))
+    except (CoreError, OSError, RecursionError) as exc:
+        raise ConfigurationError(f'dictionary_file {path!r}: {exc}') from exc
+    if dictionary_id and dictionary_id != dictionary.dictionary_id:
+        raise ConfigurationError(
+            f'dictionary_id {dictionary_id} contradicts dictionary_file {path} '
+            f'({dictionary.dictionary_id})'
+        )
+    return dictionary.dictionary_id, dictionary.num_textons, f'dictionary_file {path}'
+
+
+def announcement_problem(msg: TextonDictionary) -> str | None:
+    """Why a textons/dictionary message cannot be used (None: it can): its textons must be
+    there and give the fingerprint it announces."""
+    count, size = msg.num_textons, msg.patch_size
+    if not msg.dictionary_id:
+        return 'no dictionary_id'
+    if count < 1 or size < 1 or len(msg.textons) != count * size * size * 3:
+        return f'{len(msg.textons)} texton values do not make {count} textons of {size}x{size}x3'
+    try:
+        textons = np.asarray(msg.textons, dtype=np.float32).reshape(count, size, size, 3)
+        actual = CoreTextonDictionary(textons).dictionary_id
+    except CoreError as exc:
+        return str(exc)
+    if actual != msg.dictionary_id:
+        return f'announces {msg.dictionary_id} but its textons are dictionary {actual}'
+    return None
+
+
 def yaw_of(orientation: Any) -> float:
     """Yaw (rad) of a geometry_msgs/Quaternion."""
     q = orientation
@@ -160,18 +239,33 @@ class LearnerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('learner', **kwargs)
         self.rejections = RejectionCounter(self.get_logger())
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the learner
+        self._io_lock = threading.Lock()  # model-file work: switches, saves, loads
         self.params = ParameterTable(self, PARAMS, check=self._check, apply=self._apply)
-        self.online = OnlineSelfSupervisedLearner(online_config(self.params.values()))
+        values = self.params.values()
+        self.online = OnlineSelfSupervisedLearner(online_config(values))
+        self.store = ModelStore(
+            values['model_directory'], vehicle_name(self.get_namespace()), values['model_file']
+        )
+        self._configured = configured_dictionary(values)
+        self._dictionary_source = ''
         self._model_changed_at: float | None = None  # time.monotonic() of the first unsaved change
+        self._model_state = 'no dictionary'  # loaded | fresh | refused
+        self._model_problem = ''  # the refused autoload, until the operator acts
+        self._pending_config: OnlineConfig | None = None  # a learner change to carry out
+        self._started = False
+        self._last_wrong_dictionary = ''
         self._headings = HeadingChangeDetector(
             self.params['heading_change_yaw'], self.params['heading_change_rate']
         )
         self._last_clock_ns: int | None = None
         self.saves = 0
         self.save_failures = 0
-        self._autosave_blocked = False
         self.published = 0
+        self.dictionary_changes = 0
+        self.announcements_ignored = 0
+        self.temp_files_removed = 0
+        self.refused_files_removed = 0
 
         self.estimates_pub = self.create_publisher(
             DistanceEstimateArray, 'distance/estimates', RELIABLE
@@ -189,6 +283,13 @@ class LearnerNode(Node):
         self.create_timer(self.params['status_period'], self._publish_status)
 
         io_group = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(
+            TextonDictionary,
+            'textons/dictionary',
+            self._on_dictionary,
+            DICTIONARY,
+            callback_group=io_group,
+        )
         self.create_service(SaveModel, 'learner/save', self._on_save, callback_group=io_group)
         self.create_service(LoadModel, 'learner/load', self._on_load, callback_group=io_group)
         self.create_service(Trigger, 'learner/reset', self._on_reset, callback_group=io_group)
@@ -196,21 +297,20 @@ class LearnerNode(Node):
         self._autosave_timer = self.create_timer(
             0.5, self._autosave_tick, callback_group=io_group, clock=rclpy.clock.Clock()
         )
+        # Cleaning and the autoload of a configured dictionary: file work, not in here.
+        self._start_timer = self.create_timer(
+            0.0, self._start, callback_group=io_group, clock=rclpy.clock.Clock()
+        )
         self.diagnostics = DiagnosticsReporter(
             self, self._diagnostics, self.params['diagnostics_period']
-        )
-        if self.params['autoload']:
-            self._autoload()
-        self.get_logger().info(
-            f'learner {self.online.config.learner}, model file {self.model_path()}'
         )
 
     # --- parameters ----------------------------------------------------------------------
     def _check(self, values: dict[str, Any]) -> str | None:
         try:
             online_config(values)
-            self._resolve(values['model_file'], values)
-        except (ConfigurationError, ServicePathError) as exc:
+            ModelStore(values['model_directory'], 'default', values['model_file'])
+        except ConfigurationError as exc:
             return str(exc)
         return None
 
@@ -218,12 +318,11 @@ class LearnerNode(Node):
         online = getattr(self, 'online', None)
         if online is None:
             return
+        config = online_config(values)
         with self._lock:
-            config = online_config(values)
             if config.learner != online.config.learner:
-                # Another learner is another model: start it empty (the old one was autosaved).
-                self._save_now('learner changed')
-                self.online = OnlineSelfSupervisedLearner(config)
+                # Another learner kind is another model file: switched on the I/O group.
+                self._pending_config = config
             else:
                 online.config.default_speed = config.default_speed
             self._headings = HeadingChangeDetector(
@@ -231,60 +330,146 @@ class LearnerNode(Node):
             )
 
     # --- model files ---------------------------------------------------------------------
-    def model_directory(self, values: dict[str, Any] | None = None) -> Path:
-        """The folder that service paths are confined to."""
-        values = values or self.params.values()
-        return Path(os.path.expanduser(values['model_directory'])).resolve()
+    def model_path(self) -> Path | None:
+        """The current model file (None before a dictionary is known)."""
+        online = self.online
+        if online.dictionary_id is None:
+            return None
+        return self.store.path(online.config.learner, online.dictionary_id)
 
-    def _resolve(self, path: str, values: dict[str, Any] | None = None) -> Path:
-        """A model path inside the model directory (relative paths are taken from it)."""
-        directory = self.model_directory(values)
-        candidate = (directory / os.path.expanduser(path)).resolve()
-        if candidate != directory and directory not in candidate.parents:
-            raise ServicePathError(f'{path!r} lies outside the model directory {directory}')
-        if candidate == directory:
-            raise ServicePathError(f'{path!r} names the model directory, not a file')
-        return candidate
-
-    def model_path(self) -> Path:
-        """The configured model file."""
-        return self._resolve(self.params['model_file'])
-
-    def _autoload(self) -> None:
-        path = self.model_path()
-        if not path.exists():
-            self.get_logger().info(f'no model at {path} yet: starting empty')
+    def _start(self) -> None:
+        """Once, on the I/O group: clean the model folders, then switch to a configured
+        dictionary (which autoloads its model)."""
+        self._start_timer.cancel()
+        if self._started:
             return
-        try:
-            with self._lock:
-                self.online.load(path)
-        except (CoreError, OSError) as exc:
-            # Keep the refused file: the next autosave must not overwrite a trained model.
-            kept = path.with_name(f'{path.name}.refused-{dt.datetime.now():%Y%m%d-%H%M%S}')
-            try:
-                path.rename(kept)
-            except OSError as rename_error:
-                self._autosave_blocked = True
-                self.get_logger().error(
-                    f'autoload of {path} refused ({exc}) and it cannot be moved aside '
-                    f'({rename_error}): autosave is off so it is not overwritten'
-                )
-                return
-            self.get_logger().error(
-                f'autoload of {path} refused, starting empty; the file is kept as {kept}: {exc}'
+        self._started = True
+        report = self.store.clean_at_start()
+        self.temp_files_removed += len(report.temp_files)
+        self.refused_files_removed += len(report.refused_files)
+        if report.temp_files or report.refused_files:
+            self.get_logger().info(
+                f'model directory cleaned: {len(report.temp_files)} temp files of interrupted '
+                f'saves, {len(report.refused_files)} old refused files removed'
+            )
+        dictionary_id, num_bins, source = self._configured
+        if dictionary_id is None:
+            self.get_logger().info(
+                f'learner {self.online.config.learner}, models in {self.store.directory}: '
+                'waiting for textons/dictionary (no dictionary_id or dictionary_file set)'
             )
             return
-        status = self.online.status()
-        self.get_logger().info(
-            f'loaded {path}: {status.training_samples} samples, '
-            f'{status.near_collisions} near collisions so far'
-        )
+        self._switch(dictionary_id, num_bins, source)
 
-    def _snapshot(self) -> tuple[dict, str, dict] | None:
-        """A copy of the model to write outside the lock (None: nothing learned yet)."""
+    def _on_dictionary(self, msg: TextonDictionary) -> None:
+        self._start()
+        problem = announcement_problem(msg)
+        if problem:
+            self.rejections.reject('dictionary_announcement', problem)
+            return
+        configured = self._configured[0]
+        if configured is not None:
+            if msg.dictionary_id != configured:
+                self.announcements_ignored += 1
+                self.rejections.reject(
+                    'dictionary_announcement',
+                    f'textons/dictionary announces {msg.dictionary_id}, but {configured} is '
+                    f'configured ({self._configured[2]}): ignored',
+                )
+            return
+        self._switch(msg.dictionary_id, int(msg.num_textons), 'textons/dictionary')
+
+    def _switch(
+        self,
+        dictionary_id: str | None,
+        num_bins: int | None,
+        source: str,
+        config: OnlineConfig | None = None,
+    ) -> None:
+        """Make `dictionary_id` (and `config`'s learner kind) the model in use: save the
+        current model, then autoload the new one's file or start fresh. Frames that arrive
+        meanwhile are refused as no_dictionary, so nothing is learned into a model that is
+        being replaced."""
+        with self._io_lock:
+            with self._lock:
+                old = self.online
+                old_id, old_kind = old.dictionary_id, old.config.learner
+                kind = config.learner if config is not None else old_kind
+                if (
+                    kind == old_kind
+                    and dictionary_id == old_id
+                    and (num_bins is None or num_bins == old.num_bins)
+                ):
+                    return
+                pending = self._take_unsaved()
+                if kind != old_kind:
+                    self.online = OnlineSelfSupervisedLearner(config)
+                else:
+                    old.expect_dictionary(None)
+            saved = self._write(pending, 'switch') if pending is not None else None
+            outcome: AutoloadOutcome | None = None
+            if dictionary_id is not None and self.params['autoload']:
+                outcome = self.store.autoload(kind, dictionary_id, num_bins)
+            with self._lock:
+                self.online.expect_dictionary(dictionary_id, num_bins)
+                if outcome is not None and outcome.contents is not None:
+                    try:
+                        self.online.adopt_model(outcome.contents, outcome.path)
+                    except CoreError as exc:
+                        outcome = self.store.refuse(outcome.path, kind, dictionary_id, str(exc))
+            self._dictionary_source = source
+            self._report(outcome, dictionary_id, kind)
+            if old_id is not None and dictionary_id != old_id:
+                self.dictionary_changes += 1
+                what = 'saved' if saved else 'nothing unsaved in'
+                now = outcome.message if outcome is not None else 'starting fresh'
+                self.get_logger().warning(
+                    f'texton dictionary changed in flight from {old_id} to {dictionary_id} '
+                    f'({source}): {what} the model of {old_id}; {now}'
+                )
+            elif kind != old_kind:
+                self.get_logger().info(f'learner changed from {old_kind} to {kind}')
+
+    def _report(
+        self, outcome: AutoloadOutcome | None, dictionary_id: str | None, kind: str
+    ) -> None:
+        """Log where the model of the new dictionary/kind came from (one line) and keep it
+        for diagnostics."""
+        if dictionary_id is None:
+            self._model_state, self._model_problem = 'no dictionary', ''
+            return
+        if outcome is None or outcome.state == 'absent':
+            self._model_state, self._model_problem = 'fresh', ''
+            self.get_logger().info(
+                f'learner {kind}, dictionary {dictionary_id} ({self._dictionary_source}): '
+                f'fresh model, file {self.model_path()}'
+            )
+        elif outcome.state == 'loaded':
+            self._model_state, self._model_problem = 'loaded', ''
+            status = self.online.status()
+            self.get_logger().info(
+                f'learner {kind}, dictionary {dictionary_id} ({self._dictionary_source}): '
+                f'loaded {outcome.path}: {status.training_samples} samples, '
+                f'{status.near_collisions} near collisions so far'
+            )
+        else:
+            self._model_state, self._model_problem = 'refused', outcome.message
+            self.get_logger().error(outcome.message)
+
+    def _take_unsaved(self) -> tuple[Path, tuple[dict, str, dict]] | None:
+        """The model's file and a copy of it to write outside the learner lock, when it has
+        unsaved changes (caller holds the lock); None otherwise."""
         online = self.online
-        if not online.learners or online.dictionary_id is None:
+        if self._model_changed_at is None or not online.learners or online.dictionary_id is None:
             return None
+        path = self.store.path(online.config.learner, online.dictionary_id)
+        if self.store.is_blocked(path):
+            return None  # a refused model is still there: never overwrite it
+        self._model_changed_at = None
+        return path, self._snapshot()
+
+    def _snapshot(self) -> tuple[dict, str, dict]:
+        online = self.online
         metadata = {
             'regions': list(online.regions or ()),
             'near_collisions': online.near_collisions,
@@ -292,55 +477,55 @@ class LearnerNode(Node):
         }
         return copy.deepcopy(online.learners), online.dictionary_id, metadata
 
-    def _write(self, path: Path, snapshot: tuple[dict, str, dict]) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        save_model(path, snapshot[0], snapshot[1], metadata=snapshot[2])
-
-    def _save_now(self, why: str) -> bool:
-        """Save the model to model_file now (caller may hold the lock)."""
-        snapshot = self._snapshot()
-        if snapshot is None:
-            return False
-        path = self.model_path()
+    def _write(self, pending: tuple[Path, tuple[dict, str, dict]], why: str) -> bool:
+        """Write a taken snapshot; a failure is counted, logged and retried by autosave."""
+        path, (learners, dictionary_id, metadata) = pending
         try:
-            self._write(path, snapshot)
+            self.store.save(path, learners, dictionary_id, metadata)
         except (CoreError, OSError) as exc:
             self.save_failures += 1
             self.get_logger().error(f'saving {path} ({why}) failed: {exc}')
+            if why != 'switch':
+                with self._lock:
+                    if self._model_changed_at is None:
+                        self._model_changed_at = time.monotonic()
             return False
         self.saves += 1
-        self._model_changed_at = None
         return True
 
     def _autosave_tick(self) -> None:
+        with self._lock:
+            config, self._pending_config = self._pending_config, None
+        if config is not None:
+            online = self.online
+            self._switch(
+                online.dictionary_id, online.expected_num_bins, self._dictionary_source, config
+            )
         changed = self._model_changed_at
-        if not self.params['autosave'] or self._autosave_blocked or changed is None:
+        if not self.params['autosave'] or changed is None:
             return
         if time.monotonic() - changed < self.params['autosave_period']:
             return
-        with self._lock:
-            snapshot = self._snapshot()
-            self._model_changed_at = None
-        if snapshot is None:
-            return
-        path = self.model_path()
-        try:
-            self._write(path, snapshot)
-            self.saves += 1
-        except (CoreError, OSError) as exc:
-            self.save_failures += 1
-            self._model_changed_at = time.monotonic()
-            self.get_logger().error(f'autosave to {path} failed: {exc}')
+        with self._io_lock:
+            with self._lock:
+                pending = self._take_unsaved()
+            if pending is not None:
+                self._write(pending, 'autosave')
 
     def _on_save(self, request: SaveModel.Request, response: SaveModel.Response) -> Any:
         try:
-            path = self._resolve(request.path) if request.path else self.model_path()
-            with self._lock:
-                snapshot = self._snapshot()
-            if snapshot is None:
-                raise ModelFileError('nothing to save yet: no histograms received')
-            self._write(path, snapshot)
-        except (ServicePathError, CoreError, OSError) as exc:
+            with self._io_lock:
+                with self._lock:
+                    online = self.online
+                    path = self.store.service_path(
+                        request.path, online.config.learner, online.dictionary_id
+                    )
+                    if not online.learners:
+                        raise ModelFileError('nothing to save yet: no histograms received')
+                    snapshot = self._snapshot()
+                learners, dictionary_id, metadata = snapshot
+                self.store.save(path, learners, dictionary_id, metadata)
+        except (CoreError, OSError) as exc:
             response.success, response.message = False, f'not saved: {exc}'
             self.get_logger().warning(response.message)
             return response
@@ -351,11 +536,21 @@ class LearnerNode(Node):
 
     def _on_load(self, request: LoadModel.Request, response: LoadModel.Response) -> Any:
         try:
-            path = self._resolve(request.path) if request.path else self.model_path()
-            with self._lock:
-                self.online.load(path)
-                status = self.online.status()
-        except (ServicePathError, CoreError, OSError) as exc:
+            with self._io_lock:
+                with self._lock:
+                    online = self.online
+                    kind, dictionary_id = online.config.learner, online.dictionary_id
+                    num_bins = online.num_bins
+                path = self.store.service_path(request.path, kind, dictionary_id)
+                if dictionary_id is None:
+                    raise ModelFileError('no expected texton dictionary yet')
+                contents = self.store.read(path, kind, dictionary_id, num_bins)
+                with self._lock:
+                    self.online.adopt_model(contents, path)
+                    self._model_changed_at = None
+                    self._model_state, self._model_problem = 'loaded', ''
+                    status = self.online.status()
+        except (CoreError, OSError) as exc:
             response.success = False
             response.message = f'not loaded (the model in memory is unchanged): {exc}'
             self.get_logger().warning(response.message)
@@ -369,6 +564,8 @@ class LearnerNode(Node):
         with self._lock:
             self.online.reset()
             self._model_changed_at = None
+            if self.online.dictionary_id is not None:
+                self._model_state, self._model_problem = 'fresh', ''
         response.success, response.message = True, 'learner reset: no training samples'
         self.get_logger().info(response.message)
         return response
@@ -392,19 +589,42 @@ class LearnerNode(Node):
             histograms[histogram.region] = histogram.bins
         with self._lock:
             self._check_time_jump()
-            before = self.online.counters.rejected_frames
+            counters = self.online.counters
+            before = (counters.no_dictionary, counters.wrong_dictionary, counters.rejected_frames)
             frame = self.online.add_histograms(
                 stamp_seconds(msg.header.stamp), histograms, msg.dictionary_id
             )
+            expected = self.online.dictionary_id
+            after = (counters.no_dictionary, counters.wrong_dictionary, counters.rejected_frames)
         if frame is None:
-            if self.online.counters.rejected_frames > before:
-                self.rejections.reject('histograms', self._rejection_detail(msg))
+            self._count_refused(msg, before, after, expected)
             return
         self._publish_estimates(msg, frame)
 
-    def _rejection_detail(self, msg: TextonHistogramArray) -> str:
-        counters = {k: v for k, v in self.online.counters.as_dict().items() if v}
-        return f'dictionary {msg.dictionary_id!r}; counters {counters}'
+    def _count_refused(
+        self,
+        msg: TextonHistogramArray,
+        before: tuple[int, int, int],
+        after: tuple[int, int, int],
+        expected: str | None,
+    ) -> None:
+        if after[0] > before[0]:
+            self.rejections.reject(
+                'no_dictionary',
+                f'histograms of dictionary {msg.dictionary_id!r} before an expected dictionary '
+                'is known: set dictionary_id or dictionary_file, or publish textons/dictionary',
+            )
+        elif after[1] > before[1]:
+            self._last_wrong_dictionary = msg.dictionary_id
+            self.rejections.reject(
+                'wrong_dictionary',
+                f'histograms of dictionary {msg.dictionary_id!r}, expecting {expected}',
+            )
+        elif after[2] > before[2]:
+            counters = {k: v for k, v in self.online.counters.as_dict().items() if v}
+            self.rejections.reject(
+                'histograms', f'dictionary {msg.dictionary_id!r}; counters {counters}'
+            )
 
     def _publish_estimates(self, msg: TextonHistogramArray, frame: FrameEstimates) -> None:
         out = DistanceEstimateArray(header=msg.header)
@@ -502,8 +722,18 @@ class LearnerNode(Node):
         with self._lock:
             status = self.online.status()
             counters = self.online.counters.as_dict()
+            path = self.model_path()
         values = {
             'learner': status.learner,
+            'expected_dictionary': status.dictionary_id,
+            'dictionary_source': self._dictionary_source,
+            'model_file': str(path or ''),
+            'model_state': self._model_state,
+            'model_problem': self._model_problem,
+            'dictionary_changes': self.dictionary_changes,
+            'dictionary_announcements_ignored': self.announcements_ignored,
+            'temp_files_removed': self.temp_files_removed,
+            'refused_files_removed': self.refused_files_removed,
             'training_samples': status.training_samples,
             'near_collisions': status.near_collisions,
             'labelled_total': status.labelled_total,
@@ -514,17 +744,48 @@ class LearnerNode(Node):
             'rejected': self.rejections.total,
             **{f'input_{name}': value for name, value in counters.items()},
         }
-        if self.save_failures or self.rejections.total:
-            return WARN, f'{self.rejections.total} inputs rejected', values
-        return OK, 'ok', values
+        return self._health(status.dictionary_id, counters) + (values,)
+
+    def _health(self, expected: str, counters: dict[str, int]) -> tuple[int, str]:
+        """Level and message: ERROR for a refused model, WARN for refused histograms (by
+        cause) and other rejected inputs, else OK."""
+        level, messages = OK, []
+        if self._model_problem:
+            level = ERROR
+            messages.append(self._model_problem)
+        if not expected:
+            level = max(level, WARN)
+            messages.append(
+                f'no expected texton dictionary yet: {counters["no_dictionary"]} histograms '
+                'refused (set dictionary_id or dictionary_file, or publish textons/dictionary)'
+            )
+        elif counters['no_dictionary']:
+            level = max(level, WARN)
+            messages.append(
+                f'{counters["no_dictionary"]} histograms refused before the expected '
+                'dictionary was known'
+            )
+        if counters['wrong_dictionary']:
+            level = max(level, WARN)
+            messages.append(
+                f'{counters["wrong_dictionary"]} histograms of another dictionary '
+                f'({self._last_wrong_dictionary}) refused, expecting {expected}'
+            )
+        other = self.rejections.total - counters['no_dictionary'] - counters['wrong_dictionary']
+        if self.save_failures or other > 0:
+            level = max(level, WARN)
+            messages.append(f'{other} inputs rejected, {self.save_failures} saves failed')
+        return level, '; '.join(messages) or 'ok'
 
     def shutdown_save(self) -> None:
         """Save unsaved learning before the process ends."""
-        autosave = self.params['autosave'] and not self._autosave_blocked
-        if autosave and self._model_changed_at is not None:
+        if not self.params['autosave']:
+            return
+        with self._io_lock:
             with self._lock:
-                if self._save_now('shutdown'):
-                    self.get_logger().info(f'saved {self.model_path()} at shutdown')
+                pending = self._take_unsaved()
+            if pending is not None and self._write(pending, 'shutdown'):
+                self.get_logger().info(f'saved {pending[0]} at shutdown')
 
 
 def main(args: list[str] | None = None) -> None:

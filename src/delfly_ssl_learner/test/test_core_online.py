@@ -42,7 +42,7 @@ def approach(learner, start_stamp, start=3.5, stop=0.5, speed=0.55, rate=10.0, t
 
 
 def trained_learner(flights=6, **config):
-    learner = OnlineSelfSupervisedLearner(OnlineConfig(**config))
+    learner = OnlineSelfSupervisedLearner(OnlineConfig(**{'dictionary_id': DICT, **config}))
     stamp = 0.0
     for _ in range(flights):
         stamp, _ = approach(learner, stamp)
@@ -50,7 +50,7 @@ def trained_learner(flights=6, **config):
 
 
 def test_learns_each_region_from_retrograde_labels():
-    learner = OnlineSelfSupervisedLearner()
+    learner = OnlineSelfSupervisedLearner(OnlineConfig(dictionary_id=DICT))
     first = learner.add_histograms(0.0, frame(2.0), DICT)
     assert all(math.isnan(e.distance) for e in first.estimates)
     assert [e.region for e in first.estimates] == ['front', 'left']
@@ -139,7 +139,9 @@ def test_time_jump_back_keeps_the_model_and_drops_buffered_frames():
 
 
 def test_odometry_speed_is_used_for_labels():
-    learner = OnlineSelfSupervisedLearner(OnlineConfig(learner='knn', regions=('front',)))
+    learner = OnlineSelfSupervisedLearner(
+        OnlineConfig(learner='knn', regions=('front',), dictionary_id=DICT)
+    )
     for index in range(11):
         stamp = index * 0.1
         learner.odometry_speed(stamp, 1.0)
@@ -153,6 +155,10 @@ def test_reset_forgets_the_model():
     learner, stamp = trained_learner(flights=2)
     learner.reset()
     assert learner.status().training_samples == 0 and learner.status().near_collisions == 0
+    # The expected dictionary outlives a reset: a frame of another one does not take over.
+    assert learner.add_histograms(stamp, frame(2.0), 'new-dictionary') is None
+    assert learner.counters.wrong_dictionary == 1 and learner.dictionary_id == DICT
+    assert learner.expect_dictionary('new-dictionary')
     out = learner.add_histograms(stamp, frame(2.0), 'new-dictionary')
     assert out is not None and learner.dictionary_id == 'new-dictionary'
 
@@ -161,7 +167,7 @@ def test_save_and_load_round_trip(tmp_path):
     learner, stamp = trained_learner(flights=3)
     path = tmp_path / 'autosave.json'
     learner.save(path)
-    fresh = OnlineSelfSupervisedLearner()
+    fresh = OnlineSelfSupervisedLearner(OnlineConfig(dictionary_id=DICT))
     fresh.load(path)
     assert fresh.status() == learner.status()
     query = frame(1.2)
@@ -173,7 +179,7 @@ def test_save_and_load_round_trip(tmp_path):
 def test_failed_loads_leave_the_model_in_memory_unchanged(tmp_path):
     learner, _ = trained_learner(flights=2)
     before = learner.status()
-    other = OnlineSelfSupervisedLearner()
+    other = OnlineSelfSupervisedLearner(OnlineConfig(dictionary_id='dict-b'))
     other.add_histograms(0.0, frame(2.0), 'dict-b')
     other.save(tmp_path / 'other-dict.json')
     with pytest.raises(DictionaryMismatchError):
@@ -187,7 +193,7 @@ def test_failed_loads_leave_the_model_in_memory_unchanged(tmp_path):
     widrow.save(tmp_path / 'widrow.json')
     with pytest.raises(ModelFileError, match='widrow_hoff'):
         learner.load(tmp_path / 'widrow.json')
-    single = OnlineSelfSupervisedLearner(OnlineConfig(regions=('front',)))
+    single = OnlineSelfSupervisedLearner(OnlineConfig(regions=('front',), dictionary_id=DICT))
     single.add_histograms(0.0, frame(2.0), DICT)
     single.save(tmp_path / 'front-only.json')
     with pytest.raises(ModelFileError, match='regions'):
@@ -195,6 +201,8 @@ def test_failed_loads_leave_the_model_in_memory_unchanged(tmp_path):
     assert learner.status() == before
     with pytest.raises(ModelFileError):
         OnlineSelfSupervisedLearner().save(tmp_path / 'empty.json')
+    with pytest.raises(ModelFileError, match='no expected texton dictionary'):
+        OnlineSelfSupervisedLearner().load(tmp_path / 'good.json')
 
 
 def test_bad_configuration_is_refused():
@@ -204,3 +212,49 @@ def test_bad_configuration_is_refused():
         OnlineSelfSupervisedLearner(OnlineConfig(correlation_window_s=0))
     with pytest.raises(ConfigurationError):
         OnlineSelfSupervisedLearner(OnlineConfig(learner_parameters={'capacity': 1}))
+    with pytest.raises(ConfigurationError):
+        OnlineSelfSupervisedLearner(OnlineConfig(dictionary_id=''))
+    with pytest.raises(ConfigurationError):
+        OnlineSelfSupervisedLearner().expect_dictionary('')
+
+
+def test_frames_are_refused_until_a_dictionary_is_expected_never_adopted():
+    learner = OnlineSelfSupervisedLearner()
+    # No expected dictionary: every frame is refused, whatever it claims.
+    for index in range(3):
+        assert learner.add_histograms(index * 0.1, frame(2.0), DICT) is None
+    assert learner.counters.no_dictionary == 3 and learner.counters.rejected_frames == 3
+    assert learner.dictionary_id is None and learner.status().dictionary_id == ''
+    assert learner.expect_dictionary(DICT) and not learner.expect_dictionary(DICT)
+    # A forged frame of another dictionary, with another bin count and region set, first:
+    forged = {'full': np.full(3, 1 / 3)}
+    assert learner.add_histograms(1.0, forged, 'forged') is None
+    assert learner.counters.wrong_dictionary == 1 and learner.num_bins is None
+    # ... the genuine frames still fix bins and regions and are learned from.
+    stamp, labelled = approach(learner, 2.0)
+    assert labelled == 55 and learner.num_bins == 24 and learner.regions == ('front', 'left')
+    assert learner.status().dictionary_id == DICT
+
+
+def test_an_announced_bin_count_refuses_a_forged_frame_of_the_right_id():
+    learner = OnlineSelfSupervisedLearner()
+    learner.expect_dictionary(DICT, num_bins=24)
+    assert learner.add_histograms(0.0, {'front': np.full(3, 1 / 3)}, DICT) is None
+    assert learner.counters.wrong_length == 1
+    assert learner.add_histograms(0.1, frame(2.0), DICT) is not None
+    assert learner.expected_num_bins == 24 and learner.num_bins == 24
+
+
+def test_another_dictionary_is_another_model(tmp_path):
+    learner, stamp = trained_learner(flights=2)
+    learner.save(tmp_path / 'a.json')
+    assert learner.expect_dictionary('dict-b')
+    status = learner.status()
+    assert status.dictionary_id == 'dict-b' and status.training_samples == 0
+    assert status.near_collisions == 0 and learner.learners == {}
+    assert learner.add_histograms(stamp, frame(2.0), DICT) is None  # the old one is refused
+    with pytest.raises(DictionaryMismatchError):
+        learner.load(tmp_path / 'a.json')
+    assert learner.expect_dictionary(DICT)
+    learner.load(tmp_path / 'a.json')
+    assert learner.status().training_samples == 110

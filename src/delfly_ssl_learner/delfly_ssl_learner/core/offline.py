@@ -79,7 +79,9 @@ def run_sequence(
     per_learner = learner_parameters or {}
     online = {}
     for kind in learners:
-        settings = OnlineConfig(**{**base.__dict__, 'learner': kind})
+        settings = OnlineConfig(
+            **{**base.__dict__, 'learner': kind, 'dictionary_id': dictionary_id}
+        )
         settings.learner_parameters = dict(
             per_learner.get(kind, base.learner_parameters if kind == base.learner else {})
         )

@@ -11,6 +11,13 @@ hard-wiring which halves exist.
 Running correlation vs ground truth uses one region (`correlation_region`, default
 `front`, which looks along the flight direction where the ground-truth range is measured;
 `full` or the first region when there is no `front`).
+
+Which dictionary: the learner is told which texton dictionary to expect (`dictionary_id` in
+the config, or `expect_dictionary()` when it is announced); it never adopts the dictionary
+of whichever frame arrives first, so one forged frame cannot lock the genuine ones out.
+Frames before an expected dictionary is known are refused (`no_dictionary`), frames of
+another dictionary too (`wrong_dictionary`); the first frame OF the expected dictionary
+fixes the bin count (unless the announcement gave it) and the regions.
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ConfigurationError, LearnerError, ModelFileError
+from .errors import ConfigurationError, DictionaryMismatchError, ModelFileError
 from .evaluation import LowPassFilter, SlidingCorrelation
 from .labels import (
     DEFAULT_BUFFER_SIZE,
@@ -32,7 +39,7 @@ from .labels import (
     RetrogradeLabeller,
 )
 from .learners import LEARNER_KINDS, Learner, make_learner
-from .model_file import load_model, save_model
+from .model_file import ModelContents, load_model, save_model
 
 
 @dataclass
@@ -42,7 +49,7 @@ class OnlineConfig:
     learner: str = 'knn_clustered'
     learner_parameters: dict[str, Any] = field(default_factory=dict)
     regions: tuple[str, ...] | None = None  # None: the regions of the first accepted frame
-    dictionary_id: str | None = None  # None: the dictionary of the first accepted frame
+    dictionary_id: str | None = None  # None: refuse frames until expect_dictionary()
     buffer_size: int = DEFAULT_BUFFER_SIZE
     default_speed: float = DEFAULT_SPEED
     max_label_distance: float = DEFAULT_MAX_LABEL_DISTANCE
@@ -62,6 +69,10 @@ class OnlineConfig:
             not self.regions or len(set(self.regions)) != len(self.regions)
         ):
             raise ConfigurationError(f'regions must be unique and non-empty: {self.regions}')
+        if self.dictionary_id is not None and (
+            not isinstance(self.dictionary_id, str) or not self.dictionary_id
+        ):
+            raise ConfigurationError('dictionary_id must be a non-empty string or None')
         for name in ('correlation_window_s', 'default_speed', 'max_label_distance'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -118,6 +129,7 @@ class InputCounters:
     """Accepted and rejected inputs, for diagnostics."""
 
     frames: int = 0
+    no_dictionary: int = 0
     wrong_length: int = 0
     wrong_dictionary: int = 0
     not_finite: int = 0
@@ -136,7 +148,8 @@ class InputCounters:
     def rejected_frames(self) -> int:
         """Frames refused for any reason."""
         return (
-            self.wrong_length
+            self.no_dictionary
+            + self.wrong_length
             + self.wrong_dictionary
             + self.not_finite
             + self.not_normalised
@@ -154,6 +167,7 @@ class OnlineSelfSupervisedLearner:
         self.counters = InputCounters()
         self.regions: tuple[str, ...] | None = self.config.regions
         self.dictionary_id: str | None = self.config.dictionary_id
+        self._expected_bins: int | None = None  # announced with the dictionary, if at all
         self.num_bins: int | None = None
         self.learners: dict[str, Learner] = {}
         self.learner_parameters = dict(self.config.learner_parameters)
@@ -178,10 +192,14 @@ class OnlineSelfSupervisedLearner:
     ) -> FrameEstimates | None:
         """Estimate every region of one frame and buffer it for labelling.
 
-        Returns None (and counts why) for a frame of the wrong dictionary, bin count,
-        region set, or with non-finite or unnormalised bins.
+        Returns None (and counts why) for a frame before an expected dictionary is known,
+        of another dictionary, of the wrong bin count or region set, or with non-finite or
+        unnormalised bins.
         """
-        if self.dictionary_id is not None and dictionary_id != self.dictionary_id:
+        if self.dictionary_id is None:
+            self.counters.no_dictionary += 1
+            return None
+        if dictionary_id != self.dictionary_id:
             self.counters.wrong_dictionary += 1
             return None
         regions = self.regions if self.regions is not None else tuple(histograms)
@@ -213,7 +231,7 @@ class OnlineSelfSupervisedLearner:
         if stamp < self._last_stamp:
             self.time_jumped_back()
         if self.regions is None or self.num_bins is None or not self.learners:
-            self._adopt(regions, rows.shape[1], dictionary_id)
+            self._adopt(regions, rows.shape[1])
         self._last_stamp = stamp
         self.counters.frames += 1
         self._labeller.add(stamp, rows.reshape(-1), self._fresh_speed(stamp))
@@ -229,11 +247,9 @@ class OnlineSelfSupervisedLearner:
             stamp, self.config.learner, primary.training_samples, tuple(estimates)
         )
 
-    def _adopt(self, regions: tuple[str, ...], num_bins: int, dictionary_id: str) -> None:
+    def _adopt(self, regions: tuple[str, ...], num_bins: int) -> None:
         self.regions = tuple(regions)
         self.num_bins = num_bins
-        if self.dictionary_id is None:
-            self.dictionary_id = dictionary_id
         self.learners = {
             region: make_learner(self.config.learner, num_bins, **self.learner_parameters)
             for region in self.regions
@@ -333,19 +349,45 @@ class OnlineSelfSupervisedLearner:
         self._pending_estimate = None
         self._last_truth = None
 
-    def reset(self) -> None:
-        """Forget everything learned (the learner/reset service)."""
+    def expect_dictionary(self, dictionary_id: str | None, num_bins: int | None = None) -> bool:
+        """Expect frames of this dictionary from now on (None: of none, every frame is
+        refused). Another dictionary than before is another model: the learner starts fresh
+        (save the old one first) and the next frame of the new dictionary fixes regions and,
+        unless `num_bins` (the announced number of textons) is given, the bin count.
+        Returns whether the expectation changed."""
+        if dictionary_id is not None and (not isinstance(dictionary_id, str) or not dictionary_id):
+            raise ConfigurationError(
+                f'dictionary_id must be a non-empty string, got {dictionary_id!r}'
+            )
+        if num_bins is not None and num_bins < 1:
+            raise ConfigurationError(f'num_bins must be >= 1, got {num_bins}')
+        if dictionary_id == self.dictionary_id and (num_bins is None or num_bins == self.num_bins):
+            return False
+        self._forget_model()
+        self.dictionary_id = dictionary_id
+        self._expected_bins = num_bins
+        self.num_bins = num_bins
+        return True
+
+    @property
+    def expected_num_bins(self) -> int | None:
+        """The number of textons announced with the expected dictionary (None: not given)."""
+        return self._expected_bins
+
+    def _forget_model(self) -> None:
         self._clear_transient()
-        for learner in self.learners.values():
-            learner.reset()
+        self.learners = {}
+        self._filters = {}
+        self.num_bins = self._expected_bins
+        self.regions = self.config.regions
+        self.learner_parameters = dict(self.config.learner_parameters)
         self.near_collisions = 0
         self.labelled_total = 0
-        if self.config.dictionary_id is None:
-            self.dictionary_id = None
-            self.learners = {}
-            self.num_bins = None
-            if self.config.regions is None:
-                self.regions = None
+
+    def reset(self) -> None:
+        """Forget everything learned (the learner/reset service); the expected dictionary
+        stays, its next frame fixes regions and bins again."""
+        self._forget_model()
 
     # --- status and persistence ---------------------------------------------------------
     @property
@@ -389,7 +431,24 @@ class OnlineSelfSupervisedLearner:
 
     def load(self, path: str | os.PathLike[str]) -> None:
         """Replace the model by a file's; on any error the model in memory is unchanged."""
-        contents = load_model(path, self.dictionary_id, self.num_bins)
+        if self.dictionary_id is None:
+            raise ModelFileError(f'{path}: no expected texton dictionary yet to load a model for')
+        self.adopt_model(load_model(path, self.dictionary_id, self.num_bins), path)
+
+    def adopt_model(self, contents: ModelContents, path: str | os.PathLike[str] = '') -> None:
+        """Replace the model by one read from a file (`path` only names it in errors);
+        refused (ModelFileError, nothing changed) unless it fits this learner: same kind,
+        the expected dictionary, the bins and regions in use."""
+        if contents.dictionary_id != self.dictionary_id:
+            raise DictionaryMismatchError(
+                f'{path}: model was learned with texton dictionary {contents.dictionary_id}, '
+                f'but dictionary {self.dictionary_id} is expected'
+            )
+        if self.num_bins is not None and contents.num_bins != self.num_bins:
+            raise DictionaryMismatchError(
+                f'{path}: model has {contents.num_bins} bins, histograms in use have '
+                f'{self.num_bins}'
+            )
         if contents.learner_kind != self.config.learner:
             raise ModelFileError(
                 f'{path}: model holds a {contents.learner_kind} learner, this learner is '
@@ -406,11 +465,8 @@ class OnlineSelfSupervisedLearner:
             )
         regions = self.regions if self.regions is not None else file_regions
         # Everything validated: switch over in one go.
-        if self.num_bins is not None and self.num_bins != contents.num_bins:
-            raise LearnerError('bin count changed during load')  # guarded by load_model
         self.regions = regions
         self.num_bins = contents.num_bins
-        self.dictionary_id = contents.dictionary_id
         self.learner_parameters = dict(contents.parameters)
         self.learners = {region: contents.learners[region] for region in regions}
         if set(self._filters) != set(regions):

@@ -71,7 +71,9 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     )
     grid = (histogram['grid_columns'], histogram['grid_rows']) if histogram else None
     extractor = HistogramExtractor(dictionary, **({'grid': grid} if grid else {}))
-    online = OnlineSelfSupervisedLearner(OnlineConfig(**settings.online))
+    online = OnlineSelfSupervisedLearner(
+        OnlineConfig(**{**settings.online, 'dictionary_id': dictionary.dictionary_id})
+    )
     detector = NearCollisionDetector(**settings.proximity)
     vision = -1.0 if settings.vision_from is None else float(settings.vision_from)
     controller = AvoidanceController(

@@ -1,0 +1,320 @@
+"""Where a learner's model files live, and what happens to a file that does not fit.
+
+A model belongs to a vehicle (the learner's namespace), a learner kind and a texton
+dictionary, so its default path says all three:
+`<model_directory>/<vehicle>/<learner>-<dictionary>.json` (`default` for the root
+namespace). Two vehicles in one graph, or two learner kinds of one vehicle, never share a
+file, and a model of another dictionary is never even looked at: a new dictionary starts
+its own file. An explicit `model_file` (relative to the directory, may use the same
+`{vehicle}`, `{learner}` and `{dictionary}` placeholders) is still possible; every path,
+the configured one and every service request, stays inside the directory.
+
+An autoload that does not fit (damaged, forged, too deep to parse, another learner kind or
+dictionary, not a regular file, unreadable) never stops the learner: the file is moved
+aside as `<name>.refused-<UTC time>` (never overwriting an earlier one, so the next
+autosave cannot destroy a trained model) and the learner starts fresh; the outcome says
+in one line what happened and what would have fitted. At start, temp files of saves that
+were interrupted (a killed process) are removed and only the newest `keep_refused`
+refused files of each folder are kept, so neither piles up. No ROS in here.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import errno
+import os
+import re
+import stat
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigurationError, CoreError, ModelFileError
+from .learners import Learner
+from .model_file import ModelContents, confined_model_path, load_model, save_model
+
+DEFAULT_MODEL_FILE = '{vehicle}/{learner}-{dictionary}.json'
+DEFAULT_VEHICLE = 'default'
+DEFAULT_KEEP_REFUSED = 5
+# A temp file younger than this may belong to a save running right now (another process
+# writing into the same directory); older ones are left-overs of a killed save.
+DEFAULT_TEMP_MIN_AGE_S = 10.0
+PLACEHOLDERS = ('vehicle', 'learner', 'dictionary')
+REFUSED_MARK = '.refused-'
+# write_document_atomically writes `.<target name>.<mkstemp random>.tmp` beside the target.
+_TEMP_NAME = re.compile(r'^\.(?P<target>.+\.json)\.[A-Za-z0-9_]{6,16}\.tmp$')
+_UNSAFE = re.compile(r'[^A-Za-z0-9_.-]')
+_MAX_PART = 64
+
+
+def safe_part(value: str, fallback: str = '_') -> str:
+    """One path component made of letters, digits, `_`, `.` and `-` only (no `..`, no `/`)."""
+    text = _UNSAFE.sub('_', value)[:_MAX_PART].lstrip('.')
+    return text or fallback
+
+
+def vehicle_name(namespace: str) -> str:
+    """The vehicle a namespace stands for: `/delfly1` -> `delfly1`, `/` -> `default`,
+    `/fleet/delfly2` -> `fleet.delfly2` (ROS names have no dots, so this is unambiguous)."""
+    parts = [part for part in namespace.split('/') if part]
+    return safe_part('.'.join(parts), DEFAULT_VEHICLE) if parts else DEFAULT_VEHICLE
+
+
+@dataclass(frozen=True)
+class AutoloadOutcome:
+    """What an autoload found: `loaded` (contents set), `absent`, or `refused` (moved aside
+    to `kept`, or left in place with `kept` None when it could not be moved)."""
+
+    state: str
+    path: Path
+    reason: str = ''
+    kept: Path | None = None
+    fits: str = ''
+    contents: ModelContents | None = field(default=None, repr=False)
+
+    @property
+    def message(self) -> str:
+        """The one log line that says what happened and what would have fitted."""
+        if self.state == 'loaded':
+            return f'loaded {self.path}'
+        if self.state == 'absent':
+            return f'no model at {self.path} yet: starting fresh'
+        where = (
+            f'kept as {self.kept.name}'
+            if self.kept is not None
+            else 'it could not be moved aside, so it is not overwritten (autosave off for it)'
+        )
+        return (
+            f'autoload of {self.path} refused ({self.reason}); {where}; starting fresh. '
+            f'A model that fits: {self.fits}'
+        )
+
+
+@dataclass
+class CleanupReport:
+    """What `clean_at_start` removed."""
+
+    temp_files: list[Path] = field(default_factory=list)
+    refused_files: list[Path] = field(default_factory=list)
+
+
+class ModelStore:
+    """The model-file policy of one learner: paths, reading, saving, refusing, cleaning."""
+
+    def __init__(
+        self,
+        directory: str | os.PathLike[str],
+        vehicle: str = DEFAULT_VEHICLE,
+        model_file: str = DEFAULT_MODEL_FILE,
+        keep_refused: int = DEFAULT_KEEP_REFUSED,
+        temp_min_age_s: float = DEFAULT_TEMP_MIN_AGE_S,
+    ) -> None:
+        if not str(directory):
+            raise ConfigurationError('model_directory must not be empty')
+        if keep_refused < 1:
+            raise ConfigurationError(f'keep_refused must be >= 1, got {keep_refused}')
+        self.directory = Path(os.path.expanduser(os.fspath(directory))).resolve()
+        self.vehicle = safe_part(vehicle, DEFAULT_VEHICLE)
+        self.model_file = model_file or DEFAULT_MODEL_FILE
+        self.keep_refused = keep_refused
+        self.temp_min_age_s = temp_min_age_s
+        self._blocked: set[Path] = set()  # refused files that could not be moved aside
+        unknown = set(re.findall(r'{([^{}]*)}', self.model_file)) - set(PLACEHOLDERS)
+        if unknown or self.model_file.count('{') != self.model_file.count('}'):
+            raise ConfigurationError(
+                f'model_file {self.model_file!r}: only the placeholders '
+                f'{", ".join("{" + name + "}" for name in PLACEHOLDERS)} are known'
+            )
+        # Refuse a model_file that leaves the directory now, not at the first save.
+        self.path('knn', '0' * 16)
+
+    # --- paths -------------------------------------------------------------------------
+    def path(self, learner_kind: str, dictionary_id: str) -> Path:
+        """The model file of this vehicle, learner kind and dictionary (inside the directory)."""
+        name = self.model_file
+        for key, value in (
+            ('vehicle', self.vehicle),
+            ('learner', safe_part(learner_kind)),
+            ('dictionary', safe_part(dictionary_id)),
+        ):
+            name = name.replace('{' + key + '}', value)
+        try:
+            return confined_model_path(self.directory, name)
+        except ModelFileError as exc:
+            raise ConfigurationError(f'model_file {self.model_file!r}: {exc}') from exc
+
+    def service_path(self, requested: str, learner_kind: str, dictionary_id: str | None) -> Path:
+        """The file a save/load service call means: empty is the current model file, any
+        other path is taken inside the directory; ModelFileError when it would leave it."""
+        if requested:
+            return confined_model_path(self.directory, requested)
+        if not dictionary_id:
+            raise ModelFileError('no expected texton dictionary yet, so no model file either')
+        return self.path(learner_kind, dictionary_id)
+
+    def folders(self) -> list[Path]:
+        """The folders this store writes into (for cleaning): the directory itself and the
+        folder of the configured model file."""
+        own = self.path('knn', '0' * 16).parent
+        return [self.directory] if own == self.directory else [self.directory, own]
+
+    # --- reading -----------------------------------------------------------------------
+    def read(
+        self,
+        path: Path,
+        learner_kind: str,
+        dictionary_id: str,
+        num_bins: int | None = None,
+    ) -> ModelContents:
+        """Read and check a model for this learner; ModelFileError for anything unusable.
+
+        Only a regular file is opened (a FIFO or device would block the reader); every
+        failure of the parser, including a RecursionError of a deeply nested document, is
+        reported as ModelFileError."""
+        try:
+            info = path.stat()
+        except OSError as exc:
+            raise ModelFileError(f'{path}: cannot read: {exc.strerror or exc}') from exc
+        if not stat.S_ISREG(info.st_mode):
+            raise ModelFileError(f'{path}: not a regular file')
+        try:
+            contents = load_model(path, dictionary_id, num_bins)
+        except ModelFileError:
+            raise
+        except (CoreError, OSError, RecursionError, ValueError, MemoryError) as exc:
+            raise ModelFileError(f'{path}: unreadable ({type(exc).__name__}: {exc})') from exc
+        if contents.learner_kind != learner_kind:
+            raise ModelFileError(
+                f'it holds a {contents.learner_kind} model, this learner is {learner_kind}'
+            )
+        return contents
+
+    def autoload(
+        self, learner_kind: str, dictionary_id: str, num_bins: int | None = None
+    ) -> AutoloadOutcome:
+        """Read this learner's model file if there is one; a file that does not fit is
+        moved aside (`refuse`) and the outcome says the learner starts fresh."""
+        path = self.path(learner_kind, dictionary_id)
+        try:
+            os.lstat(path)
+        except FileNotFoundError:
+            return AutoloadOutcome('absent', path)
+        except OSError as exc:
+            return self.refuse(path, learner_kind, dictionary_id, f'cannot stat: {exc}')
+        try:
+            contents = self.read(path, learner_kind, dictionary_id, num_bins)
+        except ModelFileError as exc:
+            return self.refuse(path, learner_kind, dictionary_id, str(exc))
+        return AutoloadOutcome('loaded', path, contents=contents)
+
+    def refuse(
+        self, path: Path, learner_kind: str, dictionary_id: str, reason: str
+    ) -> AutoloadOutcome:
+        """Move a model file that does not fit aside (never over an earlier refused file)
+        and cap the refused files of its folder; the outcome describes it."""
+        fits = f'a {learner_kind} model of texton dictionary {dictionary_id}'
+        reason = reason.replace(f'{path}: ', '')
+        try:
+            kept = self._move_aside(path)
+        except OSError as exc:
+            self._blocked.add(path)
+            return AutoloadOutcome(
+                'refused', path, f'{reason}; move aside failed: {exc}', None, fits
+            )
+        self._blocked.discard(path)
+        self.cap_refused(path.parent)
+        return AutoloadOutcome('refused', path, reason, kept, fits)
+
+    def _move_aside(self, path: Path) -> Path:
+        stamp = dt.datetime.now(dt.UTC).strftime('%Y%m%dT%H%M%S%fZ')
+        for attempt in range(100):
+            suffix = f'{stamp}-{attempt}' if attempt else stamp
+            kept = path.with_name(f'{path.name}{REFUSED_MARK}{suffix}')
+            try:
+                os.link(path, kept, follow_symlinks=False)  # fails if `kept` exists
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK):
+                    raise
+                if kept.exists() or kept.is_symlink():
+                    continue
+                os.rename(path, kept)  # a file system without hard links
+                return kept
+            os.unlink(path)
+            return kept
+        raise FileExistsError(errno.EEXIST, 'no free name to keep the refused model', str(path))
+
+    def is_blocked(self, path: Path) -> bool:
+        """A refused file is still at `path` (could not be moved): do not write there."""
+        return path in self._blocked
+
+    # --- writing -----------------------------------------------------------------------
+    def save(
+        self,
+        path: Path,
+        learners: Mapping[str, Learner],
+        dictionary_id: str,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> None:
+        """Write a model atomically; refuses to overwrite a refused file left in place."""
+        if path in self._blocked:
+            raise ModelFileError(
+                f'{path} holds a refused model that could not be moved aside; not overwritten'
+            )
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_model(path, learners, dictionary_id, metadata=metadata)
+
+    # --- cleaning ----------------------------------------------------------------------
+    def clean_at_start(self) -> CleanupReport:
+        """Remove temp files of interrupted saves and cap the refused files, in every folder
+        this store writes to (other vehicles' folders are theirs to clean)."""
+        report = CleanupReport()
+        for folder in self.folders():
+            report.temp_files += self.remove_interrupted_saves(folder)
+            report.refused_files += self.cap_refused(folder)
+        return report
+
+    def remove_interrupted_saves(self, folder: Path) -> list[Path]:
+        """Delete `.<name>.json.<random>.tmp` files older than `temp_min_age_s`."""
+        removed: list[Path] = []
+        now = time.time()  # compared with file modification times, not a timeout
+        for entry in _entries(folder):
+            if not _TEMP_NAME.match(entry.name) or not entry.is_file(follow_symlinks=False):
+                continue
+            try:
+                if now - entry.stat(follow_symlinks=False).st_mtime < self.temp_min_age_s:
+                    continue
+                os.unlink(entry.path)
+            except FileNotFoundError:
+                continue  # its save finished or another cleaner was first
+            removed.append(Path(entry.path))
+        return removed
+
+    def cap_refused(self, folder: Path) -> list[Path]:
+        """Keep the newest `keep_refused` refused files of a folder, delete the older ones."""
+        refused = [
+            entry
+            for entry in _entries(folder)
+            if REFUSED_MARK in entry.name and entry.is_file(follow_symlinks=False)
+        ]
+        # The UTC time in the name orders them (older `-YYYYmmdd-HHMMSS` names sort first).
+        refused.sort(key=lambda entry: (entry.name.rsplit(REFUSED_MARK, 1)[1], entry.name))
+        removed: list[Path] = []
+        for entry in refused[: max(0, len(refused) - self.keep_refused)]:
+            try:
+                os.unlink(entry.path)
+            except FileNotFoundError:
+                continue
+            removed.append(Path(entry.path))
+        return removed
+
+
+def _entries(folder: Path) -> list[os.DirEntry]:
+    try:
+        with os.scandir(folder) as entries:
+            return list(entries)
+    except (FileNotFoundError, NotADirectoryError):
+        return []

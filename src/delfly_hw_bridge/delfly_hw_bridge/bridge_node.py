@@ -11,7 +11,7 @@ import threading
 import time
 
 import rclpy
-from delfly_ssl_learner.qos import RELIABLE, SENSOR_DATA
+from delfly_ssl_learner.qos import DICTIONARY, RELIABLE, SENSOR_DATA
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
@@ -91,6 +91,33 @@ def histograms_to_msg(sample: HistogramSample, header, dictionary_id: str):  # n
         for r in sample.regions
     ]
     return msg
+
+
+def dictionary_to_msg(path: str, header, expected_id: str):  # noqa: ANN001, ANN201
+    """The latched textons/dictionary announcement of the board's dictionary file, so a
+    learner expects what the on-board histograms are made with (None without the msgs)."""
+    try:
+        from delfly_ssl_learner.core.errors import DictionaryError
+        from delfly_ssl_learner.core.textons import load_dictionary
+
+        from delfly_ssl_msgs.msg import TextonDictionary
+    except ImportError:
+        return None
+    try:
+        dictionary = load_dictionary(path)
+    except (DictionaryError, OSError) as exc:
+        raise BridgeConfigError(f'cannot read texton dictionary {path!r}: {exc}') from exc
+    if dictionary.dictionary_id != expected_id:
+        raise BridgeConfigError(f'{path} changed while the bridge started')
+    return TextonDictionary(
+        header=header,
+        dictionary_id=dictionary.dictionary_id,
+        method=dictionary.method,
+        source=path,
+        num_textons=dictionary.num_textons,
+        patch_size=dictionary.patch_size,
+        textons=dictionary.textons.ravel().tolist(),
+    )
 
 
 class MavlinkBridgeNode(Node):
@@ -218,6 +245,15 @@ class MavlinkBridgeNode(Node):
             )
         self.create_subscription(Twist, 'cmd_vel', self._on_cmd_vel, RELIABLE)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        if p('dictionary_file'):  # announced once, latched: learners expect the board's one
+            announcement = dictionary_to_msg(
+                p('dictionary_file'), self._header(''), self._expected_dictionary
+            )
+            if announcement is not None:
+                self._pub_dictionary = self.create_publisher(
+                    type(announcement), 'textons/dictionary', DICTIONARY
+                )
+                self._pub_dictionary.publish(announcement)
 
         self.link = MavlinkLink(
             LinkConfig(

@@ -6,6 +6,7 @@ import os
 import queue
 import time
 
+import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
@@ -27,8 +28,11 @@ from delfly_hw_bridge.emulator import (  # noqa: E402
 from delfly_hw_bridge.mavlink.dialect import mavlink2  # noqa: E402
 from delfly_hw_bridge.mavlink.link import LinkConfig, MavlinkLink  # noqa: E402
 from delfly_hw_bridge.mavlink.signing import SigningKeyError  # noqa: E402
+from delfly_ssl_learner.core.textons import (  # noqa: E402
+    TextonDictionary as CoreTextonDictionary,
+)
 from delfly_ssl_learner.core.textons import learn_dictionary, save_dictionary  # noqa: E402
-from delfly_ssl_learner.qos import RELIABLE, SENSOR_DATA  # noqa: E402
+from delfly_ssl_learner.qos import DICTIONARY, RELIABLE, SENSOR_DATA  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
@@ -36,7 +40,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import Range  # noqa: E402
 
-from delfly_ssl_msgs.msg import TextonHistogramArray  # noqa: E402
+from delfly_ssl_msgs.msg import TextonDictionary, TextonHistogramArray  # noqa: E402
 
 KEY = bytes(range(40, 72))
 
@@ -152,6 +156,34 @@ def test_onboard_histograms_reach_the_topic_and_odom_falls_back_to_vfr_hud(
     for msg in graph.seen['range'][-3:] + graph.seen['odom'][-3:]:
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         assert now - 5.0 < stamp <= now
+
+
+def test_the_board_dictionary_is_announced_latched(context, dictionary_file):
+    """With dictionary_file the bridge announces it once on textons/dictionary (latched), so
+    a learner started later expects the dictionary of the on-board histograms."""
+    path, dictionary_id = dictionary_file
+    graph = Graph(context, link='udpout:127.0.0.1:9', dictionary_file=path)
+    announced = []
+    graph.probe.create_subscription(
+        TextonDictionary, 'textons/dictionary', announced.append, DICTIONARY
+    )  # joins after the one publish: only a latched message reaches it
+    try:
+        assert graph.spin_until(lambda: announced, 5.0)
+        graph.spin_until(lambda: len(announced) > 1, 0.5)
+    finally:
+        graph.close()
+    (msg,) = announced
+    assert msg.dictionary_id == dictionary_id and msg.source == path
+    assert msg.num_textons == 24 and msg.method == 'kmeans'
+    textons = [msg.num_textons, msg.patch_size, msg.patch_size, 3]
+    rebuilt = CoreTextonDictionary(np.reshape(msg.textons, textons))
+    assert rebuilt.dictionary_id == dictionary_id
+    # Without a dictionary file there are no textons to announce.
+    graph = Graph(context, link='udpout:127.0.0.1:9', dictionary_id=dictionary_id)
+    try:
+        assert graph.bridge.count_publishers('textons/dictionary') == 0
+    finally:
+        graph.close()
 
 
 def test_dictionary_mismatch_is_refused_and_odom_from_attitude_only(context, dictionary_file):

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import pytest
+from delfly_ssl_learner.histogram_node import default_dictionary_path
 from delfly_ssl_learner.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
@@ -48,7 +49,10 @@ def test_garbage_on_every_input_topic_leaves_every_node_running(tmp_path) -> Non
         {'name': name, 'package': 'delfly_ssl_learner', 'executable': f'{name}_node'}
         for name in NODES
     ]
-    processes[2]['parameters'] = {'model_directory': str(tmp_path / 'models')}
+    processes[2]['parameters'] = {
+        'model_directory': str(tmp_path / 'models'),
+        'dictionary_file': default_dictionary_path(),  # what the histogram node uses here
+    }
     processes[3]['parameters'] = {'vision_start_time': 0.0, 'diagnostics_period': 0.5}
     probe = Probe()
     publishers = {

@@ -13,7 +13,9 @@ import subprocess
 import sys
 
 import pytest
+from delfly_ssl_learner.core.textons import load_dictionary
 from delfly_ssl_learner.experiments.flight_log import FlightLogReader
+from delfly_ssl_learner.experiments.operating_point import sim_room_dictionary
 
 pytestmark = pytest.mark.integration
 
@@ -35,6 +37,11 @@ def test_short_closed_loop_flight_learns_and_reports(tmp_path) -> None:
             '10',
             '--output',
             str(output),
+            # The learner expects the dictionary the histogram node uses (it never takes the
+            # first histogram's): told here until the histogram node announces it on
+            # textons/dictionary (the dictionary-in-flight work); then this line goes.
+            '--set',
+            f'learner.dictionary_file={sim_room_dictionary()}',
         ],
         capture_output=True,
         text=True,
@@ -60,4 +67,8 @@ def test_short_closed_loop_flight_learns_and_reports(tmp_path) -> None:
     first_collision = log.near_collisions[0, 0]
     later = log.estimates['front'][log.estimates['front'][:, 0] > first_collision + 1.0]
     assert later.size and all(math.isfinite(value) for value in later[:, 1])
-    assert (output / 'model' / 'model.json').exists()  # the learner autosaved its model
+    # The learner autosaved its model, named after vehicle, learner kind and dictionary.
+    (model,) = (output / 'model' / 'default').glob('knn_clustered-*.json')
+    assert (
+        model.name == f'knn_clustered-{load_dictionary(sim_room_dictionary()).dictionary_id}.json'
+    )

@@ -59,6 +59,7 @@ from delfly_ssl_msgs.srv import LoadModel, SaveModel
 from .core.errors import ConfigurationError, CoreError, ModelFileError
 from .core.heading import HeadingChangeDetector
 from .core.learners import LEARNER_KINDS
+from .core.model_file import ModelContents
 from .core.model_store import DEFAULT_MODEL_FILE, AutoloadOutcome, ModelStore, vehicle_name
 from .core.online import FrameEstimates, OnlineConfig, OnlineSelfSupervisedLearner
 from .core.textons import TextonDictionary as CoreTextonDictionary
@@ -264,6 +265,10 @@ class LearnerNode(Node):
         self.published = 0
         self.dictionary_changes = 0
         self.announcements_ignored = 0
+        # Models of a previous dictionary or learner kind whose save at the switch failed:
+        # kept in memory, retried by autosave, and used again when their dictionary returns.
+        self._unsaved: dict[Path, tuple[dict, str, dict]] = {}
+        self._retry_at = 0.0
         self.temp_files_removed = 0
         self.refused_files_removed = 0
 
@@ -408,8 +413,8 @@ class LearnerNode(Node):
                     old.expect_dictionary(None)
             saved = self._write(pending, 'switch') if pending is not None else None
             outcome: AutoloadOutcome | None = None
-            if dictionary_id is not None and self.params['autoload']:
-                outcome = self.store.autoload(kind, dictionary_id, num_bins)
+            if dictionary_id is not None:
+                outcome = self._model_for(kind, dictionary_id, num_bins)
             with self._lock:
                 self.online.expect_dictionary(dictionary_id, num_bins)
                 if outcome is not None and outcome.contents is not None:
@@ -429,6 +434,26 @@ class LearnerNode(Node):
                 )
             elif kind != old_kind:
                 self.get_logger().info(f'learner changed from {old_kind} to {kind}')
+
+    def _model_for(
+        self, kind: str, dictionary_id: str, num_bins: int | None
+    ) -> AutoloadOutcome | None:
+        """The model to continue with: one still unsaved in memory (newer than its file),
+        else the file's (autoload), else None (fresh)."""
+        path = self.store.path(kind, dictionary_id)
+        snapshot = self._unsaved.pop(path, None)
+        if snapshot is not None:
+            learners, _, metadata = snapshot
+            first = next(iter(learners.values()))
+            contents = ModelContents(
+                kind, first.parameters(), dictionary_id, first.num_bins, learners, metadata
+            )
+            with self._lock:
+                self._model_changed_at = time.monotonic()  # still to be written
+            return AutoloadOutcome('loaded', path, contents=contents)
+        if not self.params['autoload']:
+            return None
+        return self.store.autoload(kind, dictionary_id, num_bins)
 
     def _report(
         self, outcome: AutoloadOutcome | None, dictionary_id: str | None, kind: str
@@ -485,13 +510,26 @@ class LearnerNode(Node):
         except (CoreError, OSError) as exc:
             self.save_failures += 1
             self.get_logger().error(f'saving {path} ({why}) failed: {exc}')
-            if why != 'switch':
+            if why == 'switch':
+                self._unsaved[path] = pending[1]
+            elif why != 'retry':
                 with self._lock:
                     if self._model_changed_at is None:
                         self._model_changed_at = time.monotonic()
             return False
         self.saves += 1
         return True
+
+    def _retry_unsaved(self, force: bool = False) -> None:
+        """Write the models whose save at a switch failed (every autosave_period)."""
+        now = time.monotonic()
+        if not self._unsaved or (not force and now < self._retry_at):
+            return
+        self._retry_at = now + self.params['autosave_period']
+        for path, snapshot in list(self._unsaved.items()):
+            if self._write((path, snapshot), 'retry'):
+                self._unsaved.pop(path, None)
+                self.get_logger().info(f'saved {path} (its save at the switch had failed)')
 
     def _autosave_tick(self) -> None:
         with self._lock:
@@ -501,6 +539,8 @@ class LearnerNode(Node):
             self._switch(
                 online.dictionary_id, online.expected_num_bins, self._dictionary_source, config
             )
+        with self._io_lock:
+            self._retry_unsaved()
         changed = self._model_changed_at
         if not self.params['autosave'] or changed is None:
             return
@@ -731,6 +771,7 @@ class LearnerNode(Node):
             'model_state': self._model_state,
             'model_problem': self._model_problem,
             'dictionary_changes': self.dictionary_changes,
+            'unsaved_models': len(self._unsaved),
             'dictionary_announcements_ignored': self.announcements_ignored,
             'temp_files_removed': self.temp_files_removed,
             'refused_files_removed': self.refused_files_removed,
@@ -771,6 +812,12 @@ class LearnerNode(Node):
                 f'{counters["wrong_dictionary"]} histograms of another dictionary '
                 f'({self._last_wrong_dictionary}) refused, expecting {expected}'
             )
+        if self._unsaved:
+            level = max(level, WARN)
+            messages.append(
+                f'{len(self._unsaved)} models of an earlier dictionary or learner not saved '
+                'yet (kept in memory, retried)'
+            )
         other = self.rejections.total - counters['no_dictionary'] - counters['wrong_dictionary']
         if self.save_failures or other > 0:
             level = max(level, WARN)
@@ -779,9 +826,10 @@ class LearnerNode(Node):
 
     def shutdown_save(self) -> None:
         """Save unsaved learning before the process ends."""
-        if not self.params['autosave']:
-            return
         with self._io_lock:
+            self._retry_unsaved(force=True)  # switches always save, autosave or not
+            if not self.params['autosave']:
+                return
             with self._lock:
                 pending = self._take_unsaved()
             if pending is not None and self._write(pending, 'shutdown'):

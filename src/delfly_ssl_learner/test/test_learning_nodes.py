@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import rclpy
 from builtin_interfaces.msg import Time
+from delfly_ssl_learner.core.model_file import load_model
 from delfly_ssl_learner.core.textons import TextonDictionary as CoreTextonDictionary
 from delfly_ssl_learner.histogram_node import HistogramNode
 from delfly_ssl_learner.learner_node import LearnerNode
@@ -693,5 +694,44 @@ def test_a_configured_dictionary_file_gives_the_expected_dictionary(context, tmp
         assert harness.node.online.dictionary_id == OTHER_DICTIONARY
         harness.fly_approach(0.0, 1.0, dictionary=OTHER_DICTIONARY)
         assert harness.node.online.labelled_total == 30
+    finally:
+        harness.close()
+
+
+def test_a_failed_save_at_a_dictionary_change_loses_no_model(context, tmp_path):
+    """The old dictionary's model cannot be written at the switch (its path is a folder):
+    it stays in memory, comes back with its dictionary, and is written once it can be."""
+    harness = LearnerHarness(context, tmp_path, dictionary_id='', autosave_period=0.3)
+    try:
+        harness.announce(texton_dictionary(1))
+        harness.fly_approach(0.0, 1.0)
+        model_a = harness.model_file()
+        assert harness.spin_until(model_a.exists, timeout=5)
+        harness.fly_approach(0.0, 5.0)  # 60 samples, not autosaved yet ...
+        model_a.unlink()
+        model_a.mkdir()  # ... and its file cannot be replaced now
+        harness.announce(texton_dictionary(2))
+        node = harness.node
+        assert node.save_failures == 1 and len(node._unsaved) == 1
+        status = harness.latest_diagnostics()
+        assert level(status) == 1 and values(status)['unsaved_models'] == '1'
+        assert 'not saved yet' in status.message
+        # Its dictionary returns before the file could be written: the newest model is used.
+        harness.announce(texton_dictionary(1))
+        assert node.online.status().training_samples == 60 and not node._unsaved
+        model_a.rmdir()
+        assert harness.spin_until(model_a.is_file, timeout=5)  # written by autosave now
+        # Kept in memory while on another dictionary: written once the path is writable.
+        harness.announce(texton_dictionary(2))
+        model_b = harness.model_file()
+        model_b.mkdir()
+        harness.fly_approach(0.0, 10.0, dictionary=OTHER_DICTIONARY)
+        harness.announce(texton_dictionary(1))  # the save of the OTHER model fails again
+        assert node._unsaved and model_b.is_dir()
+        assert node.online.status().training_samples == 60
+        model_b.rmdir()
+        assert harness.spin_until(lambda: not node._unsaved, timeout=5)
+        saved = load_model(model_b, OTHER_DICTIONARY)
+        assert saved.learners['front'].training_samples == 30
     finally:
         harness.close()

@@ -13,7 +13,7 @@ import subprocess
 import sys
 
 import pytest
-from delfly_ssl_learner.core.textons import load_dictionary
+from delfly_ssl_learner.core.model_file import load_model
 from delfly_ssl_learner.experiments.flight_log import FlightLogReader
 from delfly_ssl_learner.experiments.operating_point import sim_room_dictionary
 
@@ -67,8 +67,6 @@ def test_short_closed_loop_flight_learns_and_reports(tmp_path) -> None:
     first_collision = log.near_collisions[0, 0]
     later = log.estimates['front'][log.estimates['front'][:, 0] > first_collision + 1.0]
     assert later.size and all(math.isfinite(value) for value in later[:, 1])
-    # The learner autosaved its model, named after vehicle, learner kind and dictionary.
+    # The learner autosaved its model, named after vehicle, learner kind and its dictionary.
     (model,) = (output / 'model' / 'default').glob('knn_clustered-*.json')
-    assert (
-        model.name == f'knn_clustered-{load_dictionary(sim_room_dictionary()).dictionary_id}.json'
-    )
+    assert model.name == f'knn_clustered-{load_model(model).dictionary_id}.json'

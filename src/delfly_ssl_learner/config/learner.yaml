@@ -23,8 +23,9 @@
     # first histogram that arrives.
     dictionary_id: ''
     dictionary_file: ''
-    # Model files (both read-only after start): <model_directory>/<vehicle>/<learner>-<dictionary>.json
-    # by default, vehicle = the namespace (default for /); service paths are confined here.
+    # Model files (both read-only after start), by default
+    # <model_directory>/<vehicle>/<learner>-<dictionary>.json with vehicle = the namespace
+    # (default for /); service paths are confined to model_directory.
     model_directory: ~/.local/share/delfly_ssl/models
     model_file: '{vehicle}/{learner}-{dictionary}.json'
     autoload: true                # load the model when the dictionary becomes known

@@ -460,6 +460,10 @@ def test_histograms_before_a_dictionary_is_announced_are_refused_and_said(contex
         )
         assert harness.node.online.dictionary_id is None
         harness.announce(texton_dictionary(1))
+        # learner/status shows the expected dictionary before any frame of it arrived.
+        assert harness.spin_until(
+            lambda: harness.status and harness.status[-1].dictionary_id == DICTIONARY
+        )
         harness.fly_approach(0.0, 2.0)
         assert harness.node.online.labelled_total == 30
         assert harness.spin_until(

@@ -79,9 +79,7 @@ def run_sequence(
     per_learner = learner_parameters or {}
     online = {}
     for kind in learners:
-        settings = OnlineConfig(
-            **{**base.__dict__, 'learner': kind, 'dictionary_id': dictionary_id}
-        )
+        settings = OnlineConfig(**{**base.__dict__, 'learner': kind})
         settings.learner_parameters = dict(
             per_learner.get(kind, base.learner_parameters if kind == base.learner else {})
         )
@@ -117,6 +115,7 @@ def run_sequence(
                 bins = item[1]
             accepted = False
             for name, learner in online.items():
+                learner.expect_dictionary(dictionary_id)  # told, never taken from the frame
                 frame = learner.add_histograms(stamp, bins, dictionary_id)
                 if frame is None:
                     continue

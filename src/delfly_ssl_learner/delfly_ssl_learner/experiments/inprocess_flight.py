@@ -71,9 +71,7 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     )
     grid = (histogram['grid_columns'], histogram['grid_rows']) if histogram else None
     extractor = HistogramExtractor(dictionary, **({'grid': grid} if grid else {}))
-    online = OnlineSelfSupervisedLearner(
-        OnlineConfig(**{**settings.online, 'dictionary_id': dictionary.dictionary_id})
-    )
+    online = OnlineSelfSupervisedLearner(OnlineConfig(**settings.online))
     detector = NearCollisionDetector(**settings.proximity)
     vision = -1.0 if settings.vision_from is None else float(settings.vision_from)
     controller = AvoidanceController(
@@ -105,6 +103,7 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
         if headings.update(frame.yaw, frame.yaw_rate):
             online.heading_changed(now)
         bins = extractor.compute_bins(frame.image, 'rgb8')
+        online.expect_dictionary(dictionary.dictionary_id)  # told, never taken from the frame
         result = online.add_histograms(
             now, dict(zip(extractor.region_names, bins, strict=True)), dictionary.dictionary_id
         )

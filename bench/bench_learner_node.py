@@ -179,6 +179,8 @@ def run(executor: str, models: Path) -> None:
             '-p',
             f'model_directory:={models / executor}',
             '-p',
+            'dictionary_id:=bench',  # the dictionary the fed histograms are made with
+            '-p',
             'autoload:=false',
             '-p',
             'autosave:=true',

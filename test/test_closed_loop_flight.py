@@ -14,6 +14,7 @@ import subprocess
 import sys
 
 import pytest
+from delfly_ssl_learner.core.model_file import load_model
 from delfly_ssl_learner.core.textons import IN_FLIGHT_FILE, load_dictionary
 from delfly_ssl_learner.experiments.flight_log import FlightLogReader
 
@@ -78,4 +79,7 @@ def test_short_closed_loop_flight_learns_and_reports(tmp_path) -> None:
     assert log.near_collisions[log.near_collisions[:, 0] <= first_trained].size
     later = log.estimates['front'][log.estimates['front'][:, 0] > first_trained + 1.0]
     assert later.size and all(math.isfinite(value) for value in later[:, 1])
-    assert (output / 'model' / 'model.json').exists()  # the learner autosaved its model
+    # The learner autosaved its model, named after vehicle, learner kind and its dictionary.
+    (model,) = (output / 'model' / 'default').glob('knn_clustered-*.json')
+    assert model.name == f'knn_clustered-{load_model(model).dictionary_id}.json'
+    assert load_model(model).dictionary_id == saved.dictionary_id  # the in-flight one

@@ -122,6 +122,7 @@ def run_sequence(
                 )
             accepted = False
             for name, learner in online.items():
+                learner.expect_dictionary(frame_dictionary)  # told, never taken from the frame
                 frame = learner.add_histograms(stamp, bins, frame_dictionary)
                 if frame is None:
                     continue

@@ -113,6 +113,8 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
         result = None
         if bins is not None:
             extractor = stream.extractor
+            # Told the dictionary the histogram stream froze, never taken from the frame.
+            online.expect_dictionary(extractor.dictionary.dictionary_id)
             result = online.add_histograms(
                 now,
                 dict(zip(extractor.region_names, bins, strict=True)),

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from delfly_ssl_learner.core import DictionaryError, ImageError, TextonDictionary, run_sequence
 from delfly_ssl_learner.core.histogram import InFlightHistograms, in_flight_histograms
+from delfly_ssl_learner.core.model_store import vehicle_name
 from delfly_ssl_learner.core.textons import (
     IN_FLIGHT_FILE,
     InFlightPatchCollector,
@@ -16,7 +17,6 @@ from delfly_ssl_learner.core.textons import (
     load_dictionary,
     save_dictionary,
     save_in_flight_dictionary,
-    vehicle_folder,
 )
 
 SMALL = InFlightSettings(num_textons=6, seconds=1.0, patches_per_frame=40, seed=3)
@@ -203,7 +203,8 @@ def test_run_sequence_takes_frames_carrying_their_own_dictionary_id() -> None:
 def test_saving_keeps_a_different_earlier_dictionary_aside(tmp_path) -> None:
     path = in_flight_dictionary_path(tmp_path, '/delfly1')
     assert path == tmp_path / 'delfly1' / IN_FLIGHT_FILE
-    assert vehicle_folder('/') == 'default' and vehicle_folder('') == 'default'
+    assert vehicle_name('/') == 'default' and vehicle_name('') == 'default'
+    assert in_flight_dictionary_path(tmp_path, '/fleet/d2').parent.name == 'fleet.d2'
     first = learned(SMALL, frames(15))
     assert save_in_flight_dictionary(first, path) is None
     assert save_in_flight_dictionary(first, path) is None  # the same one again: nothing kept

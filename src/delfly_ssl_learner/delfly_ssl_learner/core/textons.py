@@ -21,6 +21,7 @@ import numpy as np
 
 from ._fileio import decode_array, encode_array, read_document, write_document_atomically
 from .errors import DictionaryError, ImageError
+from .model_store import vehicle_name
 
 DICTIONARY_FORMAT = 'delfly-ssl-textons'
 DICTIONARY_FORMAT_VERSION = 1
@@ -497,14 +498,10 @@ def learn_in_flight(
     )
 
 
-def vehicle_folder(namespace: str) -> str:
-    """The per-vehicle folder name of a ROS namespace: `/delfly1` → `delfly1`, `/` → `default`."""
-    return namespace.strip('/') or 'default'
-
-
 def in_flight_dictionary_path(directory: str | os.PathLike[str], namespace: str) -> Path:
-    """A vehicle's in-flight dictionary: <directory>/<vehicle>/textons_in_flight.json."""
-    return Path(directory).expanduser() / vehicle_folder(namespace) / IN_FLIGHT_FILE
+    """A vehicle's in-flight dictionary: <directory>/<vehicle>/textons_in_flight.json, in the
+    folder of the vehicle's models (core.model_store.vehicle_name)."""
+    return Path(directory).expanduser() / vehicle_name(namespace) / IN_FLIGHT_FILE
 
 
 def keep_aside(path: Path, tag: str) -> Path:

@@ -6,12 +6,17 @@
     learner: knn_clustered        # knn_clustered | knn | knn_fifo | widrow_hoff
     k: 5                          # neighbours (paper: 5; the firmware later used 3)
     capacity: 500                 # stored points of knn_clustered / knn_fifo
+    merge: ward                   # knn_clustered: ward | weighted | plain (the paper's rule)
+    label_weight: 0.1             # knn_clustered: per metre of label difference in the merge
+                                  # cost; 0: histograms only (docs/results.md)
+    pairing: disjoint             # knn_clustered: disjoint (firmware) | sequential
     learning_rate: 0.05           # Widrow-Hoff alpha
     buffer_size: 64               # frames kept for retrograde labelling (on-board ring)
     default_speed: 0.55           # m/s, labelling speed when odometry is stale
     speed_source: odom            # odom: integrate odometry speeds | constant
     max_label_distance: 5.0       # m, labels beyond are dropped
-    filter_time_constant: 0.3     # s, low-pass filter of estimates (lag v*tau: docs/results.md)
+    filter_time_constant: 0.3     # s, low-pass filter of estimates
+    filter_follows_motion: true   # filtered estimate shrinks at the speed, restarts at turns
     correlation_window: 60.0      # s, running correlation vs ground_truth/range
     correlation_region: front
     heading_change_yaw: 0.2       # rad away from the straight segment = heading change

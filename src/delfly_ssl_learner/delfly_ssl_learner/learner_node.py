@@ -59,7 +59,14 @@ from delfly_ssl_msgs.srv import LoadModel, SaveModel
 
 from .core.errors import ConfigurationError, CoreError, ModelFileError
 from .core.heading import HeadingChangeDetector
-from .core.learners import LEARNER_KINDS
+from .core.learners import (
+    DEFAULT_LABEL_WEIGHT,
+    DEFAULT_MERGE,
+    DEFAULT_PAIRING,
+    LEARNER_KINDS,
+    MERGE_RULES,
+    PAIRINGS,
+)
 from .core.model_file import ModelContents
 from .core.model_store import DEFAULT_MODEL_FILE, AutoloadOutcome, ModelStore, vehicle_name
 from .core.online import FrameEstimates, OnlineConfig, OnlineSelfSupervisedLearner
@@ -89,6 +96,30 @@ PARAMS = (
     ),
     ParamSpec('k', 5, 'neighbours averaged by the k-NN learners', at_least(1), True),
     ParamSpec('capacity', 500, 'stored points of knn_clustered and knn_fifo', at_least(1), True),
+    ParamSpec(
+        'merge',
+        DEFAULT_MERGE,
+        'knn_clustered, how pairs are chosen and merged: ward (least added squared error, means '
+        'weighted by samples), weighted, plain (the paper: closest pair, plain mean)',
+        one_of(*MERGE_RULES),
+        True,
+    ),
+    ParamSpec(
+        'label_weight',
+        DEFAULT_LABEL_WEIGHT,
+        'knn_clustered: weight per metre of the label difference of two points in the merge '
+        'cost (0: histograms only, as the paper)',
+        non_negative,
+        True,
+    ),
+    ParamSpec(
+        'pairing',
+        DEFAULT_PAIRING,
+        'knn_clustered: disjoint (one closest pair per new sample, as the firmware) or '
+        'sequential (the closest pair again and again)',
+        one_of(*PAIRINGS),
+        True,
+    ),
     ParamSpec('learning_rate', 0.05, 'Widrow-Hoff learning rate alpha', positive, True),
     ParamSpec('buffer_size', 64, 'frames kept for retrograde labelling', at_least(1), True),
     ParamSpec('default_speed', 0.55, 'speed for labelling without odometry, m/s', positive),
@@ -105,6 +136,14 @@ PARAMS = (
         0.3,
         'low-pass filter of estimates, s (its lag costs the avoidance controller v * tau)',
         non_negative,
+        True,
+    ),
+    ParamSpec(
+        'filter_follows_motion',
+        True,
+        'the filtered estimate shrinks at the forward speed between frames and restarts at a '
+        'heading change (false: a plain low-pass, which lags every approach)',
+        None,
         True,
     ),
     ParamSpec('correlation_window', 60.0, 'running correlation window, s', positive, True),
@@ -164,6 +203,7 @@ _ONLINE_FIELDS = {
     'default_speed': 'default_speed',
     'max_label_distance': 'max_label_distance',
     'filter_time_constant': 'filter_time_constant_s',
+    'filter_follows_motion': 'filter_follows_motion',
     'correlation_window': 'correlation_window_s',
     'correlation_region': 'correlation_region',
 }
@@ -179,6 +219,9 @@ def online_config(values: dict[str, Any]) -> OnlineConfig:
         learner_parameters['k'] = values['k']
     if kind in ('knn_clustered', 'knn_fifo'):
         learner_parameters['capacity'] = values['capacity']
+    if kind == 'knn_clustered':
+        for name in ('merge', 'label_weight', 'pairing'):
+            learner_parameters[name] = values[name]
     config = OnlineConfig(
         learner=kind,
         learner_parameters=learner_parameters,

@@ -16,6 +16,7 @@ from delfly_ssl_learner.core.model_file import load_model
 from delfly_ssl_learner.core.textons import TextonDictionary as CoreTextonDictionary
 from delfly_ssl_learner.histogram_node import HistogramNode
 from delfly_ssl_learner.learner_node import LearnerNode
+from delfly_ssl_learner.node_common import ParameterValidationError
 from delfly_ssl_learner.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA, STATUS
 from delfly_ssl_learner.qos import DICTIONARY as DICTIONARY_QOS
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -277,6 +278,22 @@ def test_learner_learns_from_near_collisions_and_estimates(context, tmp_path) ->
         assert harness.spin_until(model.exists, timeout=5)
     finally:
         harness.close()
+
+
+def test_learner_merge_rule_reaches_the_clustered_store_and_the_model_file(context, tmp_path):
+    harness = LearnerHarness(context, tmp_path, merge='plain', label_weight=0.0)
+    try:
+        stamp = harness.fly_approach(0.0, 1.0)
+        harness.fly_approach(0.0, stamp + 1.0)
+        store = harness.node.online.learners['front'].store
+        assert (store.merge_rule, store.label_weight, store.pairing) == ('plain', 0.0, 'disjoint')
+        model = tmp_path / 'default' / f'knn_clustered-{DICTIONARY}.json'
+        assert harness.spin_until(model.exists, timeout=5)
+        assert load_model(model).parameters['merge'] == 'plain'
+    finally:
+        harness.close()
+    with pytest.raises(ParameterValidationError):
+        LearnerNode(context=context, parameter_overrides=[Parameter('merge', value='median')])
 
 
 def test_learner_counts_bad_inputs_and_keeps_working(context, tmp_path) -> None:

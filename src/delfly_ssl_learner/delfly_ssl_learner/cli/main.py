@@ -1,6 +1,7 @@
 """Argument parsing of `delfly`; launch and run never import rclpy, so they start fast.
 
-    delfly launch GRAPH.yaml [--set proc.param=value ...] [--duration S] [--log-dir DIR]
+    delfly launch GRAPH.yaml [--set proc.param=value ...] [--duration S] [--log-dir DIR] [--view]
+    delfly view [--port 8765] [--http-port 8080] [--host H] [--markers] [--sim-time] [--ns NS]
     delfly run PACKAGE EXECUTABLE [args...]
     delfly topic list [-t]
     delfly topic echo TOPIC [--type pkg/msg/Type] [--once] [--count N] [--no-arr]
@@ -32,6 +33,7 @@ from delfly_ssl_learner.bringup import (
     load_graph,
     package_executables,
 )
+from delfly_ssl_learner.bringup.graph import Graph, parse_graph
 
 EXIT_USAGE = 2
 
@@ -115,6 +117,20 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument(
         '--print', dest='dry_run', action='store_true', help='print the commands, start nothing'
     )
+    launch.add_argument(
+        '--view',
+        action='store_true',
+        help='add the live view (process "view": Foxglove on ws port 8765, page on 8080)',
+    )
+    view = commands.add_parser(
+        'view', help='live view of a running graph: Foxglove WebSocket + ground-station page'
+    )
+    view.add_argument('--host', default='127.0.0.1', help='bind address (0.0.0.0: all)')
+    view.add_argument('--port', type=int, default=8765, help='Foxglove WebSocket port')
+    view.add_argument('--http-port', type=int, default=8080, help='page port (-1: no page)')
+    view.add_argument('--markers', action='store_true', help='also publish view/markers')
+    view.add_argument('--sim-time', action='store_true', help='use_sim_time (a simulated graph)')
+    view.add_argument('--ns', default='/', help="the graph's namespace (default /)")
     run = commands.add_parser('run', help='run one executable of a package (like ros2 run)')
     run.add_argument('package')
     run.add_argument('executable', nargs='?', help='omit to list the executables')
@@ -148,6 +164,12 @@ def _launch(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     if args.grace:
         graph.grace_period = args.grace
+    if args.view:
+        try:
+            add_view_process(graph)
+        except GraphError as exc:
+            print(f'delfly launch: {exc}', file=sys.stderr)
+            return EXIT_USAGE
     colour = {'auto': None, 'always': True, 'never': False}[args.colour]
     launcher = Launcher(graph, log_dir=args.log_dir, colour=colour, duration=args.duration)
     if args.dry_run:
@@ -156,6 +178,45 @@ def _launch(args: argparse.Namespace) -> int:
             print(f'{spec.name}: {" ".join(argv)}')
         return 0
     return launcher.run()
+
+
+def add_view_process(graph: Graph, parameters: dict | None = None) -> None:
+    """Append the live view to a graph (`delfly launch --view`), in the graph's namespace."""
+    if any(spec.name == 'view' for spec in graph.processes):
+        raise GraphError(str(graph.source), ["--view: the graph has a process named 'view'"])
+    entry = {
+        'name': 'view',
+        'package': 'delfly_ssl_learner',
+        'executable': 'view_node',
+        'required': False,  # a view that cannot serve (port in use) does not stop the flight
+        'parameters': dict(parameters or {}),
+    }
+    data = {'namespace': graph.namespace, 'processes': [entry]}
+    graph.processes.append(parse_graph(data, graph.source).processes[0])
+
+
+def _view(args: argparse.Namespace) -> int:
+    try:
+        path = executable_path('delfly_ssl_learner', 'view_node')
+    except BringupError as exc:
+        print(f'delfly view: {exc}', file=sys.stderr)
+        return EXIT_USAGE
+    parameters = {
+        'host': args.host,
+        'port': args.port,
+        'http_port': args.http_port,
+        'markers': 'true' if args.markers else 'false',
+        'use_sim_time': 'true' if args.sim_time else 'false',
+    }
+    argv = [str(path), '--ros-args', '-r', f'__ns:={args.ns}']
+    for name, value in parameters.items():
+        argv += ['-p', f'{name}:={value}']
+    try:
+        os.execv(path, argv)
+    except OSError as exc:
+        print(f'delfly view: cannot execute {path}: {exc}', file=sys.stderr)
+        return 1
+    return 0  # not reached: execv replaced this process
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -191,6 +252,8 @@ def main(argv: list[str] | None = None) -> int:
         return _launch(args)
     if args.command == 'run':
         return _run(args)
+    if args.command == 'view':
+        return _view(args)
     from delfly_ssl_learner.cli.topic import run_topic_command  # rclpy only here
 
     return run_topic_command(args)

@@ -198,6 +198,8 @@ class ViewNode(Node):
         self.page: PageServer | None = None
         if p['http_port'] >= 0:
             root = Path(p['web_root']) if p['web_root'] else default_web_root()
+            if root is not None and not (root / 'index.html').is_file():
+                root = None
             if root is None:
                 self.get_logger().warning(
                     'the ground-station page is not built (tools/setup builds it with npm)'
@@ -377,6 +379,9 @@ class ViewNode(Node):
         if self.page is not None:
             self.page.close()
         self.server.stop()
+        for channel in (*self._channels.values(), self._annotations, self._scene_channel):
+            channel.close()
+        self._events.close()
 
 
 def main(args: list[str] | None = None) -> None:

@@ -74,7 +74,7 @@ function drawAnnotations(sx, sy) {
     ctx.stroke();
   }
   for (const text of lastAnnotations.texts) {
-    const size = text.fontSize * sy;
+    const size = text.fontSize * sy * 0.5; // a readable size on the enlarged image
     ctx.font = `${size}px system-ui, sans-serif`;
     const width = ctx.measureText(text.text).width;
     const x = text.position.x * sx;
@@ -98,7 +98,7 @@ function plot(canvas, lines, yRange) {
   const all = lines.flatMap((l) => l.points);
   if (!all.length) return;
   const t1 = Math.max(...all.map((p) => p[0]));
-  const t0 = t1 - WINDOW_S;
+  const t0 = Math.min(t1 - 5, Math.max(t1 - WINDOW_S, Math.min(...all.map((p) => p[0]))));
   const finite = all.map((p) => p[1]).filter(Number.isFinite);
   const [y0, y1] = yRange ?? [0, Math.max(1, ...finite) * 1.1];
   const X = (t) => pad.left + ((t - t0) / (t1 - t0)) * (width - pad.left - pad.right);

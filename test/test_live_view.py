@@ -1,0 +1,248 @@
+"""The live view next to a running graph (simulator, histogram, proximity, learner, avoidance
+and view, each its own process over real DDS), seen from outside as a user sees it:
+
+- the protocol's own JavaScript client (@foxglove/ws-protocol, tools/web/probe.mjs) connects
+  over a real WebSocket, subscribes to the camera, its annotations, the estimates and the
+  scene, and decodes them with the schemas the server advertises;
+- headless Chromium opens the view's ground-station page and watches it update.
+
+One graph serves both tests (a module fixture): starting it is most of their time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from graph_helpers import RunningGraph
+
+pytestmark = pytest.mark.integration
+
+REPO = Path(__file__).resolve().parents[1]
+WEB = REPO / 'tools' / 'web'
+SCREENSHOT = REPO / 'docs' / 'ground_station.png'
+CONFIG = '$(find-pkg-share delfly_ssl_learner)/config'
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(('127.0.0.1', 0))
+        return probe.getsockname()[1]
+
+
+def node_client_missing() -> str | None:
+    if shutil.which('node') is None:
+        return 'node is not installed (apt-get install nodejs npm)'
+    if not (WEB / 'node_modules' / '@foxglove' / 'ws-protocol').is_dir():
+        return 'tools/web/node_modules is missing (tools/setup runs npm ci when npm exists)'
+    return None
+
+
+@pytest.fixture(scope='module')
+def live_graph(tmp_path_factory):
+    """The learning graph in the simulator plus the view, on a domain of its own."""
+    tmp = tmp_path_factory.mktemp('live_view')
+    domain = 1 + (int(os.environ.get('ROS_DOMAIN_ID', '1')) + 101) % 200
+    ports = {'port': free_port(), 'http_port': free_port()}
+    processes = [
+        {
+            'name': 'view',
+            'package': 'delfly_ssl_learner',
+            'executable': 'view_node',
+            'parameters': {**ports, 'scene_period': 0.25},
+        },
+        {
+            'name': 'histogram',
+            'package': 'delfly_ssl_learner',
+            'executable': 'histogram_node',
+            'parameters': f'{CONFIG}/histogram.yaml',
+        },
+        {
+            'name': 'proximity',
+            'package': 'delfly_ssl_learner',
+            'executable': 'proximity_node',
+            'parameters': f'{CONFIG}/proximity.yaml',
+        },
+        {
+            'name': 'learner',
+            'package': 'delfly_ssl_learner',
+            'executable': 'learner_node',
+            'parameters': [
+                f'{CONFIG}/learner.yaml',
+                {'model_directory': str(tmp / 'models'), 'autoload': False},
+            ],
+        },
+        {
+            'name': 'avoidance',
+            'package': 'delfly_ssl_learner',
+            'executable': 'avoidance_node',
+            'parameters': [
+                f'{CONFIG}/avoidance.yaml',
+                {'vision_start_time': 15.0, 'vision_start_reference': 'clock'},
+            ],
+        },
+        {
+            'name': 'sim',
+            'package': 'delfly_sim_bridge',
+            'executable': 'sim_node',
+            'parameters': {'use_sim_time': False, 'real_time_factor': 2.0, 'seed': 3},
+        },
+    ]
+    graph = RunningGraph(
+        processes,
+        tmp / 'logs',
+        use_sim_time=True,
+        env={'ROS_DOMAIN_ID': str(domain), 'TMPDIR': str(tmp)},
+    )
+    with graph:
+        yield graph, ports
+
+
+def probe(url: str, topics: list[str], count: int, timeout: float = 40.0) -> dict:
+    """Run the Node.js protocol client; its JSON result (it exits 1 on a timeout)."""
+    result = subprocess.run(
+        ['node', str(WEB / 'probe.mjs'), url, *topics, '--count', str(count)]
+        + ['--timeout', str(timeout)],
+        capture_output=True,
+        text=True,
+        timeout=timeout + 20,
+        check=False,
+        cwd=WEB,
+    )
+    assert result.stdout, result.stderr[-2000:]
+    return {'status': result.returncode, **json.loads(result.stdout)}
+
+
+def test_a_protocol_client_decodes_image_estimates_annotations_and_scene(live_graph) -> None:
+    missing = node_client_missing()
+    if missing:
+        pytest.skip(missing)
+    graph, ports = live_graph
+    url = f'ws://127.0.0.1:{ports["port"]}'
+    topics = ['/camera/image_raw', '/camera/annotations', '/distance/estimates', '/view/scene']
+    deadline = time.monotonic() + 60
+    while True:  # until the simulator flies and the learner answers (processes start slowly)
+        result = probe(url, topics, count=3)
+        if result['status'] == 0 or time.monotonic() > deadline:
+            break
+    assert result['status'] == 0, (json.dumps(result)[:3000], graph.log()[-3000:])
+    assert result['errors'] == []
+    channels = result['topics']
+
+    image = channels['/camera/image_raw']
+    assert (image['schemaName'], image['encoding']) == ('sensor_msgs/msg/Image', 'cdr')
+    frame = image['last']
+    assert (frame['width'], frame['height'], frame['encoding']) == (128, 96, 'rgb8')
+    assert frame['data'] == {'bytes': 128 * 96 * 3} and frame['step'] == 384
+
+    estimates = channels['/distance/estimates']
+    assert estimates['schemaName'] == 'delfly_ssl_msgs/msg/DistanceEstimateArray'
+    message = estimates['last']
+    assert message['learner'] == 'knn_clustered'
+    assert {e['region'] for e in message['estimates']} == {'full', 'front', 'left'}
+    for estimate in message['estimates']:
+        assert set(estimate) == {'region', 'distance', 'distance_filtered', 'spread'}
+
+    annotations = channels['/camera/annotations']
+    assert (annotations['schemaName'], annotations['encoding']) == (
+        'foxglove.ImageAnnotations',
+        'protobuf',
+    )
+    drawn = annotations['last']
+    assert len(drawn['points']) == 5  # the split line, per region an outline and a bar
+    split = drawn['points'][0]
+    assert split['type'] == 'LINE_LIST'
+    assert [p['x'] for p in split['points']] == [64, 64]  # front_split 0.5 of 128 px
+    assert [p['y'] for p in split['points']] == [0, 96]
+    texts = [t['text'] for t in drawn['texts']]
+    assert len(texts) == 2 and texts[0].startswith('front') and texts[1].startswith('left')
+    assert drawn['points'][1]['timestamp']['seconds'] > 0  # the image's own stamp
+
+    scene = channels['/view/scene']
+    assert (scene['schemaName'], scene['encoding']) == ('foxglove.SceneUpdate', 'protobuf')
+    entities = {e['id']: e for e in scene['last']['entities']}
+    assert {'room', 'trajectory', 'rays'} <= set(entities)
+    room = entities['room']['lines'][0]['points']
+    assert len(room) == 24  # 12 edges of the simulator's 4 × 4 × 2.5 m room
+    assert {p['x'] for p in room} == {0, 4} and {p['z'] for p in room} == {0, 2.5}
+    assert len(entities['trajectory']['lines'][0]['points']) >= 2
+    assert entities['trajectory']['frameId'] == 'odom'
+
+
+def chromium_missing() -> str | None:
+    executable = os.environ.get('DELFLY_CHROMIUM') or shutil.which('chromium')
+    if executable is None:
+        return 'no Chromium (apt-get install chromium; or set DELFLY_CHROMIUM)'
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return 'playwright is not installed (tools/setup installs it)'
+    page = REPO / 'install' / 'delfly_ssl_learner' / 'share' / 'delfly_ssl_learner' / 'web'
+    if not (page / 'index.html').is_file():
+        return 'the ground-station page is not built (tools/setup builds it with npm)'
+    return None
+
+
+def test_the_ground_station_page_shows_the_live_flight_in_chromium(live_graph, tmp_path) -> None:
+    missing = chromium_missing()
+    if missing:
+        if os.environ.get('DELFLY_REQUIRE_BROWSER'):
+            pytest.fail(f'the browser test must run here (DELFLY_REQUIRE_BROWSER): {missing}')
+        pytest.skip(missing)
+    from playwright.sync_api import sync_playwright
+
+    _, ports = live_graph
+    executable = os.environ.get('DELFLY_CHROMIUM') or shutil.which('chromium')
+    state = 'window.delflyView'
+    counters = (
+        f'({{frames: {state}.frames, annotations: {state}.annotations, '
+        f'estimates: {state}.estimates.length, truth: {state}.truth.length, '
+        f'correlation: {state}.correlation.length, mode: {state}.mode, '
+        f'connected: {state}.connected}})'
+    )
+    pixels = """() => {
+        const c = document.getElementById('camera');
+        const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+        let sum = 0;
+        for (let i = 0; i < d.length; i += 97) sum += d[i];
+        return sum;
+    }"""
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(
+            executable_path=executable, args=['--no-sandbox', '--disable-gpu']
+        )
+        try:
+            page = browser.new_page(viewport={'width': 1320, 'height': 760})
+            page.goto(f'http://127.0.0.1:{ports["http_port"]}/', timeout=30_000)
+            page.wait_for_function(
+                f'{state}.connected && {state}.frames >= 3 && {state}.estimates.length >= 3 '
+                f'&& {state}.annotations >= 1 && {state}.mode !== null',
+                timeout=90_000,
+            )
+            before, image_before = page.evaluate(counters), page.evaluate(pixels)
+            page.wait_for_timeout(4000)  # 8 s of flight at twice real time
+            after, image_after = page.evaluate(counters), page.evaluate(pixels)
+            page.wait_for_function(f'{state}.correlation.length >= 2', timeout=30_000)
+            shot = tmp_path / 'ground_station.png'
+            page.screenshot(path=str(shot))
+            shown = {
+                name: page.inner_text(f'#{name}') for name in ('frames', 'front', 'mode')
+            }
+        finally:
+            browser.close()
+    assert after['frames'] > before['frames'] + 10, (before, after)  # the image keeps updating
+    assert image_after != image_before and image_after > 0  # and it is drawn, not blank
+    assert after['estimates'] > before['estimates'] and after['truth'] > before['truth']
+    assert after['annotations'] > before['annotations']
+    assert int(shown['frames']) >= after['frames']
+    assert shown['front'] != '–' and shown['mode'] == after['mode']
+    assert shot.stat().st_size > 20_000
+    if os.environ.get('DELFLY_UPDATE_SCREENSHOT'):
+        SCREENSHOT.parent.mkdir(exist_ok=True)
+        shutil.copyfile(shot, SCREENSHOT)

@@ -36,6 +36,15 @@ def free_port() -> int:
         return probe.getsockname()[1]
 
 
+def skip_for(missing: str | None) -> None:
+    """Skip with the reason, visibly; CI (.ci/run sets DELFLY_REQUIRE_BROWSER) fails instead."""
+    if missing is None:
+        return
+    if os.environ.get('DELFLY_REQUIRE_BROWSER'):
+        pytest.fail(f'this test must run here (DELFLY_REQUIRE_BROWSER is set): {missing}')
+    pytest.skip(missing)
+
+
 def node_client_missing() -> str | None:
     if shutil.which('node') is None:
         return 'node is not installed (apt-get install nodejs npm)'
@@ -120,9 +129,7 @@ def probe(url: str, topics: list[str], count: int, timeout: float = 40.0) -> dic
 
 
 def test_a_protocol_client_decodes_image_estimates_annotations_and_scene(live_graph) -> None:
-    missing = node_client_missing()
-    if missing:
-        pytest.skip(missing)
+    skip_for(node_client_missing())
     graph, ports = live_graph
     url = f'ws://127.0.0.1:{ports["port"]}'
     topics = ['/camera/image_raw', '/camera/annotations', '/distance/estimates', '/view/scene']
@@ -190,11 +197,7 @@ def chromium_missing() -> str | None:
 
 
 def test_the_ground_station_page_shows_the_live_flight_in_chromium(live_graph, tmp_path) -> None:
-    missing = chromium_missing()
-    if missing:
-        if os.environ.get('DELFLY_REQUIRE_BROWSER'):
-            pytest.fail(f'the browser test must run here (DELFLY_REQUIRE_BROWSER): {missing}')
-        pytest.skip(missing)
+    skip_for(chromium_missing())
     from playwright.sync_api import sync_playwright
 
     _, ports = live_graph
@@ -231,9 +234,7 @@ def test_the_ground_station_page_shows_the_live_flight_in_chromium(live_graph, t
             page.wait_for_function(f'{state}.correlation.length >= 2', timeout=30_000)
             shot = tmp_path / 'ground_station.png'
             page.screenshot(path=str(shot))
-            shown = {
-                name: page.inner_text(f'#{name}') for name in ('frames', 'front', 'mode')
-            }
+            shown = {name: page.inner_text(f'#{name}') for name in ('frames', 'front', 'mode')}
         finally:
             browser.close()
     assert after['frames'] > before['frames'] + 10, (before, after)  # the image keeps updating

@@ -63,7 +63,6 @@ class Harness:
         self.executor.add_node(self.node)
         self.executor.add_node(self.probe)
         assert self.spin_until(lambda: self.odom.get_subscription_count() > 0)
-        assert self.spin_until(lambda: self.estimates.get_subscription_count() > 0)
 
     def spin_until(self, condition, timeout=10.0) -> bool:
         deadline = time.monotonic() + timeout
@@ -93,21 +92,31 @@ def ctx():
     rclpy.try_shutdown(context=context)
 
 
+LAZY = ('camera/image_raw', 'distance/estimates', 'diagnostics', 'ground_truth/range')
+
+
 def test_markers_only_while_someone_subscribes_and_the_camera_untouched(ctx, tmp_path) -> None:
     harness = Harness(ctx, tmp_path, markers=True)
     try:
         harness.fly(5)
-        harness.estimates.publish(estimates(1.5, 0.7))
-        assert harness.spin_until(lambda: harness.node.counts['estimates'] == 1)
         harness.near.publish(NearCollision(trigger_distance=0.5, speed=0.55))
         assert harness.spin_until(lambda: len(harness.node.scene.near_collisions) == 1)
         harness.spin_until(lambda: False, timeout=0.5)  # five scene periods, nobody listening
         assert harness.node.counts['markers'] == 0
-        # No WebSocket client: the view has not subscribed the camera over DDS.
-        assert harness.probe.count_subscribers('camera/image_raw') == 0
+        # Nobody watches: the view subscribes only what the scene keeps as history.
+        for topic in (*LAZY, 'learner/status'):
+            assert harness.probe.count_subscribers(topic) == 0, topic
         received = []
         harness.probe.create_subscription(MarkerArray, 'view/markers', received.append, RELIABLE)
-        assert harness.spin_until(lambda: len(received) >= 1)
+        # An RViz wants the markers: the estimate rays need the estimates, not the camera.
+        assert harness.spin_until(lambda: harness.estimates.get_subscription_count() > 0)
+        assert harness.probe.count_subscribers('camera/image_raw') == 0
+        harness.spin_until(lambda: False, timeout=0.3)  # the new link matched at both ends
+        harness.estimates.publish(estimates(1.5, 0.7))
+        assert harness.spin_until(lambda: harness.node.counts['estimates'] == 1)
+        assert harness.spin_until(
+            lambda: len(received) >= 1 and len(received[-1].markers[1].points) == 4
+        )
         markers = {m.ns: m for m in received[-1].markers}
         assert len(markers['trajectory'].points) == 5
         assert markers['trajectory'].points[-1].x == pytest.approx(0.9)

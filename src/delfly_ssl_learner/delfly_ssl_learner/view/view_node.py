@@ -12,10 +12,10 @@ and a ground-station page (tools/web, built by tools/setup) on `http_port`. With
 on it also publishes `view/markers` (visualization_msgs/MarkerArray) for RViz, only while
 someone subscribes.
 
-Cheap without a client: the camera image, the one large topic, is subscribed over DDS only
-while a WebSocket client subscribes to it or to its annotations; nothing is serialized or
-built for a channel nobody subscribes to. The small topics stay subscribed so the scene has
-its history when a client connects.
+Cheap without a client: a topic is subscribed over DDS only while a WebSocket client (or,
+for the markers, an RViz) wants it or something drawn from it, except `odom` and
+`near_collision`, which the scene keeps as history for the client that connects later; and
+nothing is serialized or built for a channel nobody subscribes to.
 """
 
 from __future__ import annotations
@@ -110,6 +110,17 @@ FORWARDED = (
     ('diagnostics', DiagnosticArray, DIAGNOSTICS),
 )
 IMAGE_TOPIC = 'camera/image_raw'
+# Besides a client of the topic itself, who needs it subscribed: the view's own channels drawn
+# from it ('markers': an RViz subscribed to view/markers). None: always (the scene's history).
+NEEDED_BY = {
+    IMAGE_TOPIC: ('camera/annotations',),  # the annotations need the image size
+    'distance/estimates': ('camera/annotations', 'view/scene', 'markers'),
+    'diagnostics': ('view/events',),  # controller mode changes
+    'ground_truth/range': (),
+    'learner/status': (),
+    'odom': None,
+    'near_collision': None,
+}
 SIM_GEOMETRY = ('room_width', 'room_depth', 'room_height', 'hfov_deg', 'camera_yaw_offset_deg')
 
 
@@ -164,7 +175,7 @@ class ViewNode(Node):
         self.scene.camera = CameraGeometry(front_split=p['front_split'])
         self.modes = ModeTracker()
         self.image_size: tuple[int, int] | None = None
-        self._image_sub = None
+        self._input_subs: dict[str, Any] = {}
         self.sim_geometry: dict[str, float] | None = None
 
         typestore = make_typestore()
@@ -178,9 +189,7 @@ class ViewNode(Node):
                 message_encoding='cdr',
                 schema=foxglove.Schema(name=typename, encoding='ros2msg', data=msgdef.encode()),
             )
-        self.annotations_topic = self.resolve_topic_name('camera/annotations')
-        self.image_topic = self.resolve_topic_name(IMAGE_TOPIC)
-        self._annotations = ImageAnnotationsChannel(self.annotations_topic)
+        self._annotations = ImageAnnotationsChannel(self.resolve_topic_name('camera/annotations'))
         self._scene_channel = SceneUpdateChannel(self.resolve_topic_name('view/scene'))
         self._events = LogChannel(self.resolve_topic_name('view/events'))
 
@@ -218,17 +227,29 @@ class ViewNode(Node):
             'near_collision': self._on_near_collision,
             'diagnostics': self._on_diagnostics,
         }
+        # relative name: (a function making its DDS subscription, the topics that want it)
+        self._inputs: dict[str, tuple[Any, tuple[str, ...] | None]] = {}
         for relative, message_class, qos in FORWARDED:
             handler = handlers.get(relative)
-            self.create_subscription(
-                message_class, relative, lambda m, r=relative, h=handler: self._on(r, m, h), qos
+            self._inputs[relative] = (
+                lambda c=message_class, r=relative, h=handler, q=qos: self.create_subscription(
+                    c, r, lambda m: self._on(r, m, h), q
+                ),
+                self._wanting(relative),
             )
+        self._inputs[IMAGE_TOPIC] = (
+            lambda: self.create_subscription(
+                Image, IMAGE_TOPIC, self._on_image, SENSOR_DATA, raw=True
+            ),
+            self._wanting(IMAGE_TOPIC),
+        )
         self.marker_pub = None
         if p['markers']:
             from visualization_msgs.msg import MarkerArray
 
             self.marker_pub = self.create_publisher(MarkerArray, 'view/markers', RELIABLE)
-        self.create_timer(0.2, self._reconcile_image_subscription)
+        self._reconcile_subscriptions()
+        self.create_timer(0.2, self._reconcile_subscriptions)
         self.create_timer(p['scene_period'], self._publish_scene)
         self._geometry_client = None
         if p['sim_node']:
@@ -308,16 +329,29 @@ class ViewNode(Node):
 
     # -- timers ---------------------------------------------------------------------------------
 
-    def _reconcile_image_subscription(self) -> None:
-        """Subscribe the camera only while a client wants the image or its annotations."""
-        wanted = self.listener.wanted(self.image_topic, self.annotations_topic)
-        if wanted and self._image_sub is None:
-            self._image_sub = self.create_subscription(
-                Image, IMAGE_TOPIC, self._on_image, SENSOR_DATA, raw=True
-            )
-        elif not wanted and self._image_sub is not None:
-            self.destroy_subscription(self._image_sub)
-            self._image_sub = None
+    def _wanting(self, relative: str) -> tuple[str, ...] | None:
+        """The resolved topics whose clients want this input (None: always subscribed)."""
+        needers = NEEDED_BY[relative]
+        if needers is None:
+            return None
+        return tuple(
+            n if n == 'markers' else self.resolve_topic_name(n) for n in (relative, *needers)
+        )
+
+    def _markers_wanted(self) -> bool:
+        return self.marker_pub is not None and self.marker_pub.get_subscription_count() > 0
+
+    def _reconcile_subscriptions(self) -> None:
+        """Subscribe each input while someone wants it, unsubscribe when nobody does."""
+        for relative, (subscribe, wanting) in self._inputs.items():
+            wanted = wanting is None or self.listener.wanted(*wanting)
+            if not wanted and wanting is not None and 'markers' in wanting:
+                wanted = self._markers_wanted()
+            subscription = self._input_subs.get(relative)
+            if wanted and subscription is None:
+                self._input_subs[relative] = subscribe()
+            elif not wanted and subscription is not None:
+                self.destroy_subscription(self._input_subs.pop(relative))
 
     def _publish_scene(self) -> None:
         stamp = self._now_ns()
@@ -325,7 +359,7 @@ class ViewNode(Node):
         if self._scene_channel.has_sinks():
             self._scene_channel.log(scene_update(self.scene, stamp, frame), log_time=stamp)
             self.counts['scene_updates'] += 1
-        if self.marker_pub is not None and self.marker_pub.get_subscription_count() > 0:
+        if self._markers_wanted():
             from .markers import scene_markers
 
             self.marker_pub.publish(scene_markers(self.scene, stamp, frame))
@@ -365,7 +399,7 @@ class ViewNode(Node):
             'port': self.server.port,
             'http_port': self.page.port if self.page else -1,
             'channels_subscribed': subscribed,
-            'camera_subscribed': self._image_sub is not None,
+            'inputs_subscribed': ' '.join(sorted(self._input_subs)),
             'room_known': self.scene.room is not None,
             **self.counts,
         }

@@ -101,3 +101,52 @@ class Probe:
 def diagnostic_values(array: Any) -> dict[str, dict[str, str]]:
     """{status name: {key: value}} of a DiagnosticArray."""
     return {status.name: {kv.key: kv.value for kv in status.values} for status in array.status}
+
+
+CONFIG = '$(find-pkg-share delfly_ssl_learner)/config'
+
+
+def learning_processes(
+    model_dir: Path,
+    sim: dict[str, Any],
+    view: dict[str, Any] | None = None,
+    avoidance: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """The simulated learning graph (histogram, proximity, learner, avoidance, then the sim),
+    with the installed configs, the learner saving into `model_dir` and nothing autoloaded;
+    `view` (its parameters) adds the live view first."""
+
+    def node(name: str, executable: str, extra: dict[str, Any] | None = None) -> dict:
+        parameters: Any = f'{CONFIG}/{name}.yaml'
+        if extra:
+            parameters = [parameters, extra]
+        return {
+            'name': name,
+            'package': 'delfly_ssl_learner',
+            'executable': executable,
+            'parameters': parameters,
+        }
+
+    processes = [
+        node('histogram', 'histogram_node'),
+        node('proximity', 'proximity_node'),
+        node('learner', 'learner_node', {'model_directory': str(model_dir), 'autoload': False}),
+        node('avoidance', 'avoidance_node', avoidance),
+        {
+            'name': 'sim',
+            'package': 'delfly_sim_bridge',
+            'executable': 'sim_node',
+            'parameters': {'use_sim_time': False, **sim},
+        },
+    ]
+    if view is not None:
+        processes.insert(
+            0,
+            {
+                'name': 'view',
+                'package': 'delfly_ssl_learner',
+                'executable': 'view_node',
+                'parameters': view,
+            },
+        )
+    return processes

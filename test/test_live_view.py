@@ -20,14 +20,13 @@ import time
 from pathlib import Path
 
 import pytest
-from graph_helpers import RunningGraph
+from graph_helpers import RunningGraph, learning_processes
 
 pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[1]
 WEB = REPO / 'tools' / 'web'
 SCREENSHOT = REPO / 'docs' / 'ground_station.png'
-CONFIG = '$(find-pkg-share delfly_ssl_learner)/config'
 
 
 def free_port() -> int:
@@ -59,50 +58,12 @@ def live_graph(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('live_view')
     domain = 1 + (int(os.environ.get('ROS_DOMAIN_ID', '1')) + 101) % 200
     ports = {'port': free_port(), 'http_port': free_port()}
-    processes = [
-        {
-            'name': 'view',
-            'package': 'delfly_ssl_learner',
-            'executable': 'view_node',
-            'parameters': {**ports, 'scene_period': 0.25},
-        },
-        {
-            'name': 'histogram',
-            'package': 'delfly_ssl_learner',
-            'executable': 'histogram_node',
-            'parameters': f'{CONFIG}/histogram.yaml',
-        },
-        {
-            'name': 'proximity',
-            'package': 'delfly_ssl_learner',
-            'executable': 'proximity_node',
-            'parameters': f'{CONFIG}/proximity.yaml',
-        },
-        {
-            'name': 'learner',
-            'package': 'delfly_ssl_learner',
-            'executable': 'learner_node',
-            'parameters': [
-                f'{CONFIG}/learner.yaml',
-                {'model_directory': str(tmp / 'models'), 'autoload': False},
-            ],
-        },
-        {
-            'name': 'avoidance',
-            'package': 'delfly_ssl_learner',
-            'executable': 'avoidance_node',
-            'parameters': [
-                f'{CONFIG}/avoidance.yaml',
-                {'vision_start_time': 15.0, 'vision_start_reference': 'clock'},
-            ],
-        },
-        {
-            'name': 'sim',
-            'package': 'delfly_sim_bridge',
-            'executable': 'sim_node',
-            'parameters': {'use_sim_time': False, 'real_time_factor': 2.0, 'seed': 3},
-        },
-    ]
+    processes = learning_processes(
+        tmp / 'models',
+        sim={'real_time_factor': 2.0, 'seed': 3},
+        view={**ports, 'scene_period': 0.25},
+        avoidance={'vision_start_time': 15.0, 'vision_start_reference': 'clock'},
+    )
     graph = RunningGraph(
         processes,
         tmp / 'logs',

@@ -1,5 +1,5 @@
-"""The `delfly` command: run, the wrapper script, message text, rate statistics, and the
-topic tools against a real sim node (DDS isolated by domain id)."""
+"""The `delfly` command: run, the wrapper script, message text, rate statistics, the topic
+tools against a real sim node (DDS isolated by domain id), and `delfly view` / `launch --view`."""
 
 from __future__ import annotations
 
@@ -7,13 +7,21 @@ import math
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
-from delfly_ssl_learner.bringup import BringupError, executable_path
-from delfly_ssl_learner.cli.main import build_parser
+from delfly_ssl_learner.bringup import (
+    BringupError,
+    GraphError,
+    executable_path,
+    find_graph,
+    load_graph,
+)
+from delfly_ssl_learner.cli.main import add_view_process, build_parser
 from delfly_ssl_learner.cli.rate import RateWindow
 
 SOURCE = Path(__file__).resolve().parents[1]
@@ -226,3 +234,72 @@ def test_topic_echo_gets_a_latched_message_with_adapted_qos():
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+# -- delfly view and delfly launch --view ---------------------------------------------------
+
+
+def test_launch_view_adds_the_view_process_to_the_graph() -> None:
+    result = delfly('launch', 'sim_learning', '--view', '--print')
+    assert result.returncode == 0, result.stderr
+    lines = {line.split(':', 1)[0]: line for line in result.stdout.splitlines()}
+    assert set(lines) == {'sim', 'histogram', 'proximity', 'learner', 'avoidance', 'view'}
+    assert '/view_node --ros-args -r __node:=view -r __ns:=/ ' in lines['view']
+    without = delfly('launch', 'sim_learning', '--print')
+    assert 'view' not in {line.split(':', 1)[0] for line in without.stdout.splitlines()}
+
+
+def test_the_view_joins_the_graphs_namespace_once() -> None:
+    graph = load_graph(find_graph('sim_learning'))
+    graph.namespace = '/delfly1'
+    add_view_process(graph, {'port': 9000})
+    view = graph.process('view')
+    assert view.namespace == '/delfly1'
+    assert view.parameters['port'] == 9000 and view.required is False
+    with pytest.raises(GraphError, match="a process named 'view'"):
+        add_view_process(graph)
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(('127.0.0.1', 0))
+        return probe.getsockname()[1]
+
+
+def test_delfly_view_serves_until_ctrl_c() -> None:
+    port = free_port()
+    process = subprocess.Popen(
+        [sys.executable, '-m', 'delfly_ssl_learner.cli', 'view', '--port', str(port)]
+        + ['--http-port', '-1'],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=cli_env(),
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            try:
+                socket.create_connection(('127.0.0.1', port), timeout=1).close()
+                break
+            except OSError:
+                time.sleep(0.2)
+        else:
+            pytest.fail('delfly view never listened')
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=20)
+    finally:
+        process.kill()
+    assert process.returncode == 0, output
+    assert f'live view on ws://127.0.0.1:{port} (Foxglove' in output
+
+
+def test_delfly_view_refuses_a_port_in_use_with_the_reason() -> None:
+    with socket.socket() as taken:
+        taken.bind(('127.0.0.1', 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        result = delfly('view', '--port', str(port), '--http-port', '-1')
+    assert result.returncode == 1
+    assert f'cannot start: cannot serve on 127.0.0.1:{port}' in result.stderr + result.stdout
+    assert 'Traceback' not in result.stderr

@@ -86,17 +86,17 @@ def _port(value: Any) -> str | None:
 
 
 PARAMS = (
-    ParamSpec('host', '127.0.0.1', 'address the WebSocket and HTTP servers bind to', non_empty),
+    ParamSpec('host', '127.0.0.1', 'address the servers bind to (0.0.0.0: all)', non_empty, True),
     ParamSpec('port', 8765, 'Foxglove WebSocket port (0: any free port)', _port, True),
     ParamSpec('http_port', 8080, 'ground-station page port (0: any free, -1: off)', _port, True),
     ParamSpec('web_root', '', 'folder of the built page; empty: share/.../web', None, True),
-    ParamSpec('front_split', 0.5, 'where left ends and front begins (histogram.yaml)', _split),
+    ParamSpec('front_split', 0.5, 'where left ends, front begins (histogram.yaml)', _split, True),
     ParamSpec('full_scale', 3.0, 'estimate shown as a full bar on the image, m', positive),
-    ParamSpec('scene_period', 0.5, 'scene and marker update period, s', positive),
+    ParamSpec('scene_period', 0.5, 'scene and marker update period, s', positive, True),
     ParamSpec('scene_frame', 'odom', 'frame of the scene and markers (the odometry frame)'),
     ParamSpec('max_trajectory', 5000, 'trajectory points kept', at_least(2), True),
     ParamSpec('markers', False, 'publish view/markers (MarkerArray) for RViz', None, True),
-    ParamSpec('sim_node', 'sim', 'simulator node (graph name) asked for the room; empty: none'),
+    ParamSpec('sim_node', 'sim', 'simulator node asked for the room; empty: none', None, True),
     ParamSpec('diagnostics_period', 1.0, 'diagnostics publish period, s', positive, True),
 )
 
@@ -146,12 +146,10 @@ class _Listener:
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.subscribers: dict[str, int] = {}
-        self.clients: set[int] = set()
 
     def on_subscribe(self, client: Any, channel: Any) -> None:
         with self.lock:
             self.subscribers[channel.topic] = self.subscribers.get(channel.topic, 0) + 1
-            self.clients.add(client.id)
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:
         with self.lock:
@@ -203,6 +201,7 @@ class ViewNode(Node):
                 supported_encodings=['cdr', 'protobuf'],
             )
         except RuntimeError as exc:  # address in use, bad host
+            self._close_channels()
             raise ViewStartError(f'cannot serve on {p["host"]}:{p["port"]}: {exc}') from exc
         self.page: PageServer | None = None
         if p['http_port'] >= 0:
@@ -219,6 +218,7 @@ class ViewNode(Node):
                 )
             except OSError as exc:
                 self.server.stop()
+                self._close_channels()
                 raise ViewStartError(f'cannot serve the page: {exc}') from exc
 
         handlers = {
@@ -413,6 +413,10 @@ class ViewNode(Node):
         if self.page is not None:
             self.page.close()
         self.server.stop()
+        self._close_channels()
+
+    def _close_channels(self) -> None:
+        """Unadvertise: the channels live in foxglove-sdk's process-wide context."""
         for channel in (*self._channels.values(), self._annotations, self._scene_channel):
             channel.close()
         self._events.close()

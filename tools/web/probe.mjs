@@ -39,7 +39,10 @@ const client = new FoxgloveClient({
   ws: new WebSocket(url, SUBPROTOCOLS),
 });
 
+let finished = false;
 function done(status) {
+  if (finished) return; // messages still arrive while stdout drains
+  finished = true;
   client.close();
   // exit only once the pipe took everything (a large result outgrows one pipe buffer)
   process.stdout.write(`${JSON.stringify(result)}\n`, () => process.exit(status));

@@ -168,7 +168,7 @@ def test_the_ground_station_page_shows_the_live_flight_in_chromium(live_graph, t
         f'({{frames: {state}.frames, annotations: {state}.annotations, '
         f'estimates: {state}.estimates.length, truth: {state}.truth.length, '
         f'correlation: {state}.correlation.length, mode: {state}.mode, '
-        f'connected: {state}.connected}})'
+        f'connected: {state}.connected, rejected: {state}.rejected ?? 0}})'
     )
     pixels = """() => {
         const c = document.getElementById('camera');
@@ -195,15 +195,22 @@ def test_the_ground_station_page_shows_the_live_flight_in_chromium(live_graph, t
             page.wait_for_function(f'{state}.correlation.length >= 2', timeout=30_000)
             shot = tmp_path / 'ground_station.png'
             page.screenshot(path=str(shot))
-            shown = {name: page.inner_text(f'#{name}') for name in ('frames', 'front', 'mode')}
+            # what the page shows and what it counted, read in one go (the flight goes on)
+            shown = page.evaluate(
+                "() => ({frames: Number(document.getElementById('frames').textContent), "
+                "front: document.getElementById('front').textContent, "
+                "mode: document.getElementById('mode').textContent, "
+                f'counted_frames: {state}.frames, counted_mode: {state}.mode}})'
+            )
         finally:
             browser.close()
     assert after['frames'] > before['frames'] + 10, (before, after)  # the image keeps updating
     assert image_after != image_before and image_after > 0  # and it is drawn, not blank
     assert after['estimates'] > before['estimates'] and after['truth'] > before['truth']
     assert after['annotations'] > before['annotations']
-    assert int(shown['frames']) >= after['frames']
-    assert shown['front'] != '–' and shown['mode'] == after['mode']
+    assert after['rejected'] == 0  # every message decoded with its advertised schema
+    assert shown['frames'] == shown['counted_frames'] >= after['frames']
+    assert shown['front'] != '–' and shown['mode'] == shown['counted_mode']
     assert shot.stat().st_size > 20_000
     if os.environ.get('DELFLY_UPDATE_SCREENSHOT'):
         SCREENSHOT.parent.mkdir(exist_ok=True)

@@ -228,7 +228,11 @@ function connect(url) {
       const handler = handlerFor(channel.topic);
       if (!handler) continue;
       try {
-        subscriptions.set(client.subscribe(channel.id), { decode: makeDecoder(channel), handler });
+        subscriptions.set(client.subscribe(channel.id), {
+          decode: makeDecoder(channel),
+          handler,
+          topic: channel.topic,
+        });
       } catch (error) {
         addEvent(`${channel.topic}: ${error.message}`, true);
       }
@@ -236,7 +240,15 @@ function connect(url) {
   });
   client.on('message', ({ subscriptionId, data }) => {
     const subscription = subscriptions.get(subscriptionId);
-    if (subscription) subscription.handler(subscription.decode(data));
+    if (!subscription) return;
+    try {
+      subscription.handler(subscription.decode(data));
+    } catch (error) {
+      // a message that does not decode is counted and shown once per topic; the page goes on
+      state.rejected = (state.rejected ?? 0) + 1;
+      if (!subscription.failed) addEvent(`${subscription.topic}: ${error.message}`, true);
+      subscription.failed = true;
+    }
   });
 }
 

@@ -130,7 +130,10 @@ def test_a_protocol_client_decodes_image_estimates_annotations_and_scene(live_gr
     assert [p['y'] for p in split['points']] == [0, 96]
     texts = [t['text'] for t in drawn['texts']]
     assert len(texts) == 2 and texts[0].startswith('front') and texts[1].startswith('left')
-    assert drawn['points'][1]['timestamp']['seconds'] > 0  # the image's own stamp
+    stamp = drawn['points'][1]['timestamp']
+    frame_time = stamp['seconds'] + stamp['nanos'] * 1e-9
+    # the image's own stamp (sim time, a frame every 0.1 s), not the time it was drawn
+    assert frame_time > 0 and abs(frame_time * 10 - round(frame_time * 10)) < 1e-6
 
     scene = channels['/view/scene']
     assert (scene['schemaName'], scene['encoding']) == ('foxglove.SceneUpdate', 'protobuf')
@@ -141,6 +144,19 @@ def test_a_protocol_client_decodes_image_estimates_annotations_and_scene(live_gr
     assert {p['x'] for p in room} == {0, 4} and {p['z'] for p in room} == {0, 2.5}
     assert len(entities['trajectory']['lines'][0]['points']) >= 2
     assert entities['trajectory']['frameId'] == 'odom'
+
+    # Events (near collisions, controller mode changes) and the latched learner status.
+    result = probe(url, ['/view/events', '/learner/status'], count=1, timeout=60.0)
+    assert result['status'] == 0 and result['errors'] == [], json.dumps(result)[:3000]
+    events = result['topics']['/view/events']
+    assert (events['schemaName'], events['encoding']) == ('foxglove.Log', 'protobuf')
+    event = events['first']
+    assert event['name'] in ('near_collision', 'avoidance')
+    assert event['message'].startswith(('near collision at t = ', 'controller mode: '))
+    assert event['level'] == ('WARNING' if event['name'] == 'near_collision' else 'INFO')
+    status = result['topics']['/learner/status']
+    assert status['schemaName'] == 'delfly_ssl_msgs/msg/LearnerStatus'
+    assert status['first']['learner'] == 'knn_clustered' and status['first']['capacity'] == 500
 
 
 def chromium_missing() -> str | None:

@@ -18,6 +18,7 @@ from delfly_ssl_learner.view.geometry import (
     controller_mode,
     image_header_from_cdr,
     image_plan,
+    odom_pose_from_cdr,
     ray_end,
     room_edges,
     yaw_from_quaternion,
@@ -90,6 +91,52 @@ def test_image_header_is_read_from_cdr_at_every_frame_id_alignment(frame_id) -> 
 def test_image_header_refuses_what_is_not_a_serialized_image(data) -> None:
     with pytest.raises(ViewInputError, match='sensor_msgs/Image|CDR'):
         image_header_from_cdr(data)
+
+
+def _odom_cdr(frame_id: str, child: str, x: float, y: float, yaw: float) -> bytes:
+    types = STORE.types
+    odometry = types['nav_msgs/msg/Odometry']
+    header = types['std_msgs/msg/Header'](
+        stamp=types['builtin_interfaces/msg/Time'](sec=3, nanosec=0), frame_id=frame_id
+    )
+    pose = types['geometry_msgs/msg/Pose'](
+        position=types['geometry_msgs/msg/Point'](x=x, y=y, z=1.25),
+        orientation=types['geometry_msgs/msg/Quaternion'](
+            x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
+        ),
+    )
+    twist = types['geometry_msgs/msg/Twist'](
+        linear=types['geometry_msgs/msg/Vector3'](x=0.55, y=0.0, z=0.0),
+        angular=types['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=0.1),
+    )
+    message = odometry(
+        header=header,
+        child_frame_id=child,
+        pose=types['geometry_msgs/msg/PoseWithCovariance'](
+            pose=pose, covariance=np.arange(36, dtype=np.float64)
+        ),
+        twist=types['geometry_msgs/msg/TwistWithCovariance'](
+            twist=twist, covariance=np.zeros(36, dtype=np.float64)
+        ),
+    )
+    return bytes(STORE.serialize_cdr(message, 'nav_msgs/msg/Odometry'))
+
+
+@pytest.mark.parametrize(
+    ('frame_id', 'child'), [('', ''), ('odom', 'base_link'), ('map', 'b'), ('abc', 'abcdefgh')]
+)
+def test_odometry_pose_is_read_from_cdr_at_every_alignment(frame_id, child) -> None:
+    pose = odom_pose_from_cdr(_odom_cdr(frame_id, child, 1.5, -2.25, 2.0))
+    assert (pose.x, pose.y, pose.z) == (1.5, -2.25, 1.25)
+    assert pose.yaw == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize(
+    'data', [b'', b'\x00\x01\x00\x00', _odom_cdr('odom', 'base_link', 1, 2, 0)[:40], b'\x09' * 80]
+)
+def test_odometry_reader_refuses_what_is_not_odometry(data) -> None:
+    with pytest.raises(ViewInputError, match='nav_msgs/Odometry'):
+        odom_pose_from_cdr(data)
 
 
 # -- scene ---------------------------------------------------------------------------------------

@@ -120,6 +120,37 @@ def image_header_from_cdr(data: bytes | memoryview) -> tuple[int, int, int, str]
     return sec * 1_000_000_000 + nanosec, int(width), int(height), encoding
 
 
+def _cdr_string_end(buffer: memoryview, offset: int, order: str) -> int:
+    """Offset after a CDR string that starts (aligned to 4) at `offset`."""
+    offset += -(offset - 4) % 4
+    (length,) = struct.unpack_from(f'{order}I', buffer, offset)
+    end = offset + 4 + length
+    if end > len(buffer):
+        raise ViewInputError('truncated string')
+    return end
+
+
+def odom_pose_from_cdr(data: bytes | memoryview) -> Pose2D:
+    """The pose of a serialized nav_msgs/Odometry, read from its CDR layout.
+
+    The scene needs only the position and yaw of each odometry message, and reading them
+    from the bytes DDS delivered avoids deserializing two 36-element covariances per message
+    in Python, which is most of what the idle view costs.
+    """
+    buffer = memoryview(data)
+    try:
+        if bytes(buffer[:2]) not in (b'\x00\x01', b'\x00\x00'):
+            raise ViewInputError('not little- or big-endian plain CDR')
+        order = '<' if buffer[1] == 1 else '>'
+        offset = _cdr_string_end(buffer, 12, order)  # after stamp: header.frame_id
+        offset = _cdr_string_end(buffer, offset, order)  # child_frame_id
+        offset += -(offset - 4) % 8  # doubles align to 8 from the end of the encapsulation
+        x, y, z, qx, qy, qz, qw = struct.unpack_from(f'{order}7d', buffer, offset)
+    except (struct.error, IndexError, ViewInputError) as exc:
+        raise ViewInputError(f'not a serialized nav_msgs/Odometry: {exc}') from exc
+    return Pose2D(x, y, z, yaw_from_quaternion(qz, qw, qx, qy))
+
+
 # -- the 3D scene --------------------------------------------------------------------------------
 
 

@@ -57,14 +57,13 @@ from .foxglove_messages import event_log, image_annotations, scene_update
 from .geometry import (
     CameraGeometry,
     ModeTracker,
-    Pose2D,
     SceneModel,
     ViewInputError,
     controller_mode,
     image_header_from_cdr,
     image_plan,
     near_collision_text,
-    yaw_from_quaternion,
+    odom_pose_from_cdr,
 )
 from .web import PageServer
 
@@ -100,7 +99,8 @@ PARAMS = (
     ParamSpec('diagnostics_period', 1.0, 'diagnostics publish period, s', positive, True),
 )
 
-# ROS topics forwarded as they are (relative name, message class, QoS).
+# ROS topics forwarded as they are (relative name, message class, QoS). The camera and the
+# odometry arrive as the bytes DDS delivered (raw): the view reads what it needs from them.
 FORWARDED = (
     ('distance/estimates', DistanceEstimateArray, RELIABLE),
     ('ground_truth/range', Range, SENSOR_DATA),
@@ -110,6 +110,7 @@ FORWARDED = (
     ('diagnostics', DiagnosticArray, DIAGNOSTICS),
 )
 IMAGE_TOPIC = 'camera/image_raw'
+RAW_INPUTS = ('odom',)
 # Besides a client of the topic itself, who needs it subscribed: the view's own channels drawn
 # from it ('markers': an RViz subscribed to view/markers). None: always (the scene's history).
 NEEDED_BY = {
@@ -233,7 +234,7 @@ class ViewNode(Node):
             handler = handlers.get(relative)
             self._inputs[relative] = (
                 lambda c=message_class, r=relative, h=handler, q=qos: self.create_subscription(
-                    c, r, lambda m: self._on(r, m, h), q
+                    c, r, lambda m: self._on(r, m, h), q, raw=r in RAW_INPUTS
                 ),
                 self._wanting(relative),
             )
@@ -271,7 +272,8 @@ class ViewNode(Node):
     def _on(self, relative: str, msg: Any, handler: Any) -> None:
         channel = self._channels[relative]
         if channel.has_sinks():
-            channel.log(serialize_message(msg), log_time=self._now_ns())
+            data = bytes(msg) if isinstance(msg, bytes | memoryview) else serialize_message(msg)
+            channel.log(data, log_time=self._now_ns())
         if handler is not None:
             try:
                 handler(msg)
@@ -304,12 +306,8 @@ class ViewNode(Node):
             )
             self._annotations.log(image_annotations(plan, stamp), log_time=self._now_ns())
 
-    def _on_odom(self, msg: Odometry) -> None:
-        q = msg.pose.pose.orientation
-        position = msg.pose.pose.position
-        self.scene.add_pose(
-            Pose2D(position.x, position.y, position.z, yaw_from_quaternion(q.z, q.w, q.x, q.y))
-        )
+    def _on_odom(self, data: bytes) -> None:
+        self.scene.add_pose(odom_pose_from_cdr(data))
 
     def _on_near_collision(self, msg: NearCollision) -> None:
         self.scene.add_near_collision()

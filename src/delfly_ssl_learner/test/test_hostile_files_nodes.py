@@ -188,15 +188,34 @@ def spin_call(node, context, service_type, name, request, timeout=20.0):
 
 
 def learner(context, model_dir):
+    """A learner told its dictionary (it autoloads once that is known) with one model file."""
     from delfly_ssl_learner.learner_node import LearnerNode
 
     return LearnerNode(
         context=context,
         parameter_overrides=[
             Parameter('model_directory', value=str(model_dir)),
+            Parameter('model_file', value='model.json'),
+            Parameter('dictionary_id', value='0123456789abcdef'),
             Parameter('autosave', value=False),
         ],
     )
+
+
+def spin_until(node, context, condition, timeout=10.0):
+    """Spin the node (its autoload runs on its I/O callback group) until condition()."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    deadline = time.monotonic() + timeout
+    try:
+        while not condition() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+    return condition()
 
 
 @pytest.mark.parametrize('hostile', sorted(HOSTILE))
@@ -207,7 +226,7 @@ def test_learner_autoload_refuses_a_hostile_model_file_and_starts(
     make(tmp_path).rename(tmp_path / 'model.json')
     node = within_seconds(lambda: learner(context, tmp_path))  # a FIFO hung it before
     try:
-        assert not (tmp_path / 'model.json').exists()
+        assert spin_until(node, context, lambda: not (tmp_path / 'model.json').exists())
         assert len(list(tmp_path.glob('model.json.refused-*'))) == 1
     finally:
         node.destroy_node()

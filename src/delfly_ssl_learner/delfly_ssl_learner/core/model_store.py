@@ -24,7 +24,6 @@ import datetime as dt
 import errno
 import os
 import re
-import stat
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -170,15 +169,9 @@ class ModelStore:
     ) -> ModelContents:
         """Read and check a model for this learner; ModelFileError for anything unusable.
 
-        Only a regular file is opened (a FIFO or device would block the reader); every
-        failure of the parser, including a RecursionError of a deeply nested document, is
-        reported as ModelFileError."""
-        try:
-            info = path.stat()
-        except OSError as exc:
-            raise ModelFileError(f'{path}: cannot read: {exc.strerror or exc}') from exc
-        if not stat.S_ISREG(info.st_mode):
-            raise ModelFileError(f'{path}: not a regular file')
+        The reader (core._fileio) opens only a regular file (a FIFO or device would block),
+        bounds size and nesting, and reports every failure as ModelFileError; anything else
+        that escapes it still becomes one here, so an autoload can always move the file aside."""
         try:
             contents = load_model(path, dictionary_id, num_bins)
         except ModelFileError:

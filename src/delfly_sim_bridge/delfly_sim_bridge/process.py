@@ -22,6 +22,9 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 N = TypeVar('N', bound=Node)
+# A refused start (bad parameters): sysexits' EX_CONFIG, which the delfly launcher does not
+# respawn (the same value as delfly_ssl_learner.bringup.errors.EXIT_CONFIG).
+EXIT_CONFIG = 78
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 POLL_S = 0.1  # how long one spin waits; bounds the reaction time to a stop signal
 
@@ -54,8 +57,9 @@ def run_node(
 ) -> int:
     """Init rclpy, spin `factory()` until a stop signal, `done(node)` or shutdown; clean up.
 
-    Returns the process exit status: 0 for a normal or signalled end, 1 when the factory
-    raises one of `start_errors` (the node's refusal to start, logged with the reason).
+    Returns the process exit status: 0 for a normal or signalled end, EXIT_CONFIG when the
+    factory raises one of `start_errors` (the node's refusal to start, logged with the
+    reason).
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = _StopRequest()
@@ -75,7 +79,7 @@ def run_node(
         pass
     except (*start_errors, *PARAMETER_ERRORS) as exc:
         logger.error(f'cannot start: {exc}')
-        status = 1
+        status = EXIT_CONFIG
     finally:
         for sig in STOP_SIGNALS:  # cleanup runs to the end even if the user keeps pressing ^C
             signal.signal(sig, signal.SIG_IGN)

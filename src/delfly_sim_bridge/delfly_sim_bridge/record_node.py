@@ -1,11 +1,17 @@
-"""Record selected topics to a rosbag2 MCAP directory (raw CDR, custom types included).
+"""Record topics to a rosbag2 MCAP directory (raw CDR, custom types included).
 
-Subscriptions are made with raw=True as soon as a wanted topic shows up in the graph (its
-type found by discovery); every message is stored with the node clock's receive time.
-Chunks are flushed as they complete, so a SIGKILLed recording stays readable.
+Which topics: the `topics` list, every topic (`all_topics`, like ros2 bag record -a; hidden
+topics are left out), or those whose name matches `regex`;
+`exclude_regex` then takes some away. Subscriptions are made with raw=True as soon as a
+wanted topic shows up in the graph (its type found by discovery); every message is stored
+with the node clock's receive time. Chunks are flushed as they complete, so a SIGKILLed
+recording stays readable. `max_bag_size` (bytes) / `max_bag_duration` (s) split the bag
+into numbered files as rosbag2 does.
 """
 
 from __future__ import annotations
+
+import re
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
@@ -29,25 +35,60 @@ class RecordNode(Node):
 
         output = param('output', '', 'new bag directory (must not exist)')
         topics = param('topics', [''], 'topics to record (relative names resolve in namespace)')
+        every = param('all_topics', False, 'record every topic (hidden ones excepted)')
+        regex = param('regex', '', 'record the topics whose name matches this regex')
+        exclude = param('exclude_regex', '', 'leave out the topics whose name matches')
         compression = param('compression', 'zstd', 'chunk compression: zstd, lz4 or none')
+        max_size = param('max_bag_size', 0, 'split after this many bytes per file (0: never)')
+        max_duration = param('max_bag_duration', 0.0, 'split after this many s (0: never)')
         self.add_on_set_parameters_callback(
             lambda _: SetParametersResult(successful=False, reason='recording options are fixed')
         )
         wanted = [t for t in topics if t]
-        if not output or not wanted:
-            raise BagWriteError('parameters output and topics are required')
+        try:
+            self.regex = re.compile(regex) if regex else None
+            self.exclude = re.compile(exclude) if exclude else None
+        except re.error as exc:
+            raise BagWriteError(f'invalid regex: {exc}') from exc
+        if not output or not (wanted or every or self.regex):
+            raise BagWriteError('parameters output and topics (or all_topics, regex) are required')
+        if max_size < 0 or max_duration < 0:
+            raise BagWriteError('max_bag_size and max_bag_duration must be >= 0')
+        self.every = every
         self.wanted = {self.resolve_topic_name(t) for t in wanted}
-        self.writer = BagWriter(output, make_typestore(), compression=compression)
+        self.writer = BagWriter(
+            output,
+            make_typestore(),
+            compression=compression,
+            max_bytes=max_size,
+            max_duration_ns=int(max_duration * 1e9),
+        )
         self.subscriptions_by_topic = {}
         self.received = 0
         self.rejected = 0
         self.create_timer(0.5, self._discover)
         self._discover()
-        self.get_logger().info(f'recording {sorted(self.wanted)} to {output}')
+        chosen = [str(sorted(self.wanted))] if self.wanted else []
+        if every:
+            chosen.append('all topics')
+        if self.regex is not None:
+            chosen.append(f'topics matching {regex!r}')
+        self.get_logger().info(f'recording {" and ".join(chosen)} to {output}')
+
+    def is_wanted(self, topic: str) -> bool:
+        """Whether `topic` (absolute name) is to be recorded."""
+        if self.exclude is not None and self.exclude.search(topic):
+            return False
+        if topic in self.wanted:
+            return True
+        hidden = any(part.startswith('_') for part in topic.split('/'))
+        if self.every and not hidden:
+            return True
+        return self.regex is not None and bool(self.regex.search(topic)) and not hidden
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if topic not in self.wanted or topic in self.subscriptions_by_topic or not types:
+            if topic in self.subscriptions_by_topic or not types or not self.is_wanted(topic):
                 continue
             typename = types[0]
             try:

@@ -15,6 +15,7 @@ import yaml
 
 ament_index = pytest.importorskip('ament_index_python.packages')
 from delfly_sim_bridge.bag import BagReader  # noqa: E402
+from delfly_sim_bridge.process import EXIT_CONFIG  # noqa: E402
 from rosbags.rosbag2 import Reader  # noqa: E402
 
 SAMPLE = Path(__file__).resolve().parents[3] / 'bags' / 'sim_flight_40s'
@@ -162,8 +163,8 @@ def test_sim_node_stops_at_max_sim_time(ended):
     assert 'flight ended at sim time 1.0 s (max_sim_time)' in text, text
 
 
-def test_refused_start_exits_1_without_traceback(ended):
+def test_refused_start_exits_ex_config_without_traceback(ended):
     proc, status = ended[1]['replay_refused']
     text = proc.text()
-    assert status == 1 and 'Traceback' not in text, text
+    assert status == EXIT_CONFIG and 'Traceback' not in text, text
     assert 'cannot start' in text, text

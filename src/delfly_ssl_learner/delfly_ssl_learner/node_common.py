@@ -33,6 +33,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from .bringup.errors import EXIT_CONFIG
 from .core.errors import ConfigurationError
 from .qos import DIAGNOSTICS
 
@@ -273,7 +274,7 @@ def run_node(
     SIGINT/SIGTERM (Python runs signal handlers there, even when no message arrives), then
     stops the executor while the context is still valid, so `before_shutdown` (e.g. the
     learner's last save) can still log. Refused start parameters, or a params file rcl
-    cannot read, end the process with a one-line reason and status 1 or 2.
+    cannot read, end the process with a one-line reason and status EXIT_CONFIG (78) or 2.
     """
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -316,7 +317,7 @@ def run_node(
         InvalidParameterValueException,
     ) as exc:
         rclpy.logging.get_logger('delfly_ssl_learner').error(f'cannot start: {exc}')
-        status = 1
+        status = EXIT_CONFIG  # the launcher does not respawn it
     finally:
         if node is not None:
             if before_shutdown is not None:

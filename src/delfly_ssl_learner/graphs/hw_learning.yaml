@@ -1,6 +1,12 @@
 # Learning on the real DelFly: the MAVLink bridge is the source of images and ranges.
-#   delfly launch hw_learning.yaml --set mavlink_bridge.link=udpin:0.0.0.0:14550
+#   delfly launch hw_learning.yaml link:=udpin:0.0.0.0:14550 [namespace:=delfly1]
 description: MAVLink bridge + histogram + proximity + learner + avoidance
+arguments:
+  namespace: {default: '', description: 'namespace of every node (empty: none)'}
+  link:
+    default: 'udpin:0.0.0.0:14550'
+    description: "the radio's address, or serial:/dev/ttyUSB0:921600"
+namespace: $(var namespace)
 use_sim_time: false
 processes:
   - name: mavlink_bridge       # the node name bridge.yaml is written for
@@ -8,7 +14,7 @@ processes:
     executable: mavlink_bridge_node
     parameters:
       - $(find-pkg-share delfly_hw_bridge)/config/bridge.yaml
-      - link: udpin:0.0.0.0:14550   # the radio's address, or serial:/dev/ttyUSB0:921600
+      - link: $(var link)
   - name: histogram
     package: delfly_ssl_learner
     executable: histogram_node

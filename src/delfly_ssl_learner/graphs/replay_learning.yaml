@@ -1,7 +1,10 @@
 # Learning from a recorded flight: replay an MCAP bag instead of the simulator.
-#   delfly launch replay_learning.yaml --set replay.bag=/path/to/bag [--set replay.rate=4.0]
+#   delfly launch replay_learning.yaml bag:=/path/to/bag [rate:=4.0]
 # The replay ends the graph when the bag ends (unless replay.loop is true).
 description: bag replay + histogram + proximity + learner
+arguments:
+  bag: {default: '$(env DELFLY_REPO .)/bags/sim_flight_40s', description: 'the bag to learn from'}
+  rate: {default: '1.0', description: 'playback speed factor (a number)'}
 use_sim_time: true
 processes:
   - name: replay
@@ -10,8 +13,8 @@ processes:
     shutdown_on_exit: true
     parameters:
       use_sim_time: false   # the replay publishes /clock from bag time
-      bag: $(env DELFLY_REPO .)/bags/sim_flight_40s
-      rate: 1.0
+      bag: $(var bag)
+      rate: $(var rate)
       loop: false
   - name: histogram
     package: delfly_ssl_learner

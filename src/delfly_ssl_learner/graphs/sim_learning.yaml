@@ -1,8 +1,14 @@
 # Simulated learning flight: textured-room simulator -> histograms -> learner -> avoidance.
-#   delfly launch sim_learning.yaml [--set sim.real_time_factor=2.0] [--duration 600]
+#   delfly launch sim_learning.yaml [namespace:=delfly1] [rate:=2.0] [--duration 600]
+#   delfly launch sim_learning.yaml --show-args
 # The simulator publishes /clock and drives time; every other node runs on sim time.
 # Parameter values: use the type the node declares (1.0 for a double, not 1).
 description: simulator + histogram + proximity + learner + avoidance
+arguments:
+  namespace: {default: '', description: 'namespace of every node (empty: none)'}
+  rate: {default: '1.0', description: 'simulator real-time factor (a number, e.g. 2.0)'}
+  seed: {default: '1', description: 'seed of the simulated flight (an integer)'}
+namespace: $(var namespace)
 use_sim_time: true
 processes:
   - name: sim
@@ -10,8 +16,8 @@ processes:
     executable: sim_node
     parameters:
       use_sim_time: false   # the simulator is the clock
-      real_time_factor: 1.0
-      seed: 1
+      real_time_factor: $(var rate)
+      seed: $(var seed)
   - name: histogram
     package: delfly_ssl_learner
     executable: histogram_node

@@ -1,11 +1,13 @@
 """The nodes' process entry point (node_common.run_node): refused start parameters end the
-process with status 1 and a reason; SIGTERM and SIGINT end it cleanly with status 0."""
+process with status EXIT_CONFIG (78, not respawned by the launcher) and a reason; SIGTERM
+and SIGINT end it cleanly with status 0."""
 
 import signal
 import subprocess
 import time
 
 import pytest
+from delfly_ssl_learner.bringup.errors import EXIT_CONFIG
 from delfly_ssl_learner.bringup.packages import executable_path
 
 
@@ -29,14 +31,14 @@ def test_a_missing_params_file_is_a_one_line_error(tmp_path) -> None:
 def test_a_refused_start_parameter_ends_the_process_with_a_reason(tmp_path) -> None:
     node = start('learner_node', '-p', 'learner:=bogus', '-p', f'model_directory:={tmp_path}')
     out, _ = node.communicate(timeout=30)
-    assert node.returncode == 1, out
+    assert node.returncode == EXIT_CONFIG, out
     assert 'cannot start' in out and 'bogus' in out
 
 
 def test_a_whole_number_for_a_double_parameter_is_a_one_line_error(tmp_path) -> None:
     node = start('proximity_node', '-p', 'trigger_distance:=1')
     out, _ = node.communicate(timeout=30)
-    assert node.returncode == 1, out
+    assert node.returncode == EXIT_CONFIG, out
     assert 'cannot start' in out and 'Traceback' not in out
 
 

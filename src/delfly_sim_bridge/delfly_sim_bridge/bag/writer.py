@@ -35,12 +35,14 @@ class BagWriter:
         typestore: Typestore | None = None,
         compression: str = 'zstd',
         chunk_size: int = DEFAULT_CHUNK_SIZE,
+        max_bytes: int = 0,
+        max_duration_ns: int = 0,
     ) -> None:
         self.path = Path(path)
         if self.path.exists():
             raise BagWriteError(f'{self.path} already exists; refusing to overwrite a bag')
         try:
-            comp = {
+            self._compression = {
                 'zstd': CompressionType.ZSTD,
                 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE,
@@ -49,25 +51,81 @@ class BagWriter:
             raise BagWriteError(
                 f'compression must be zstd, lz4 or none, not {compression!r}'
             ) from exc
+        if max_bytes < 0 or max_duration_ns < 0:
+            raise BagWriteError('max_bytes and max_duration_ns must be >= 0 (0: no split)')
         self.compression = compression
+        self.chunk_size = chunk_size
+        # Split like rosbag2 (-b/--max-bag-size, -d/--max-bag-duration): a new <name>_<i>.mcap
+        # once the current file reached the size (checked as chunks reach the disk, so a file
+        # overshoots by up to one chunk) or spans the duration. Without a limit: <name>.mcap.
+        self.max_bytes = max_bytes
+        self.max_duration_ns = max_duration_ns
         self.typestore = typestore or make_typestore()
         try:
             self.path.mkdir(parents=True)
         except OSError as exc:
             raise BagWriteError(f'cannot create {self.path}: {exc}') from exc
-        self.mcap_name = f'{self.path.name}.mcap'
-        self._file = (self.path / self.mcap_name).open('wb')
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
-        self._writer.start(profile='ros2', library='delfly_sim_bridge')
-        self._channels: dict[str, int] = {}
         self._types: dict[str, str] = {}
-        self._schemas: dict[str, int] = {}
+        self._schema_data: dict[str, tuple[str, bytes]] = {}
         self._counts: dict[str, int] = {}
+        self._files: list[dict] = []  # per file: name, start_ns, end_ns, count
         self._start_ns: int | None = None
         self._end_ns = 0
-        self._flushed_at = 0
         self._closed = False
+        self._open_file()
         self._write_metadata()
+
+    @property
+    def splitting(self) -> bool:
+        """True when the bag is split into numbered files."""
+        return bool(self.max_bytes or self.max_duration_ns)
+
+    @property
+    def mcap_name(self) -> str:
+        """The file being written now."""
+        return self._files[-1]['name']
+
+    def _open_file(self) -> None:
+        """Start the next .mcap file, with every schema and channel declared again."""
+        index = len(self._files)
+        name = f'{self.path.name}_{index}.mcap' if self.splitting else f'{self.path.name}.mcap'
+        try:
+            self._file = (self.path / name).open('wb')
+        except OSError as exc:
+            raise BagWriteError(f'cannot create {self.path / name}: {exc}') from exc
+        self._writer = Writer(
+            self._file, chunk_size=self.chunk_size, compression=self._compression
+        )
+        self._writer.start(profile='ros2', library='delfly_sim_bridge')
+        self._files.append({'name': name, 'start_ns': None, 'end_ns': 0, 'count': 0})
+        self._flushed_at = 0
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        for topic, typename in self._types.items():
+            self._register(topic, typename)
+
+    def _register(self, topic: str, typename: str) -> None:
+        if typename not in self._schemas:
+            encoding, data = self._schema_data[typename]
+            self._schemas[typename] = self._writer.register_schema(
+                name=typename, encoding=encoding, data=bytes(data)
+            )
+        self._channels[topic] = self._writer.register_channel(
+            topic=topic, message_encoding='cdr', schema_id=self._schemas[typename]
+        )
+
+    def _finish_file(self) -> None:
+        self._writer.finish()
+        self._file.flush()
+        self._file.close()
+
+    def _split_due(self, stamp: int) -> bool:
+        current = self._files[-1]
+        if not self.splitting or current['count'] == 0:
+            return False
+        if self.max_bytes and self._file.tell() >= self.max_bytes:
+            return True
+        return bool(self.max_duration_ns and stamp - current['start_ns'] >= self.max_duration_ns)
 
     @property
     def topics(self) -> dict[str, str]:
@@ -88,7 +146,7 @@ class BagWriter:
             if self._types[topic] != typename:
                 raise BagWriteError(f'{topic} already has type {self._types[topic]}')
             return
-        if typename not in self._schemas:
+        if typename not in self._schema_data:
             try:
                 if typename not in self.typestore.types:
                     raise KeyError(typename)
@@ -97,15 +155,10 @@ class BagWriter:
                     schema = ('ros2msg', msgdef.encode())
             except (KeyError, ValueError) as exc:
                 raise BagWriteError(f'unknown message type {typename!r}') from exc
-            encoding, data = schema
-            self._schemas[typename] = self._writer.register_schema(
-                name=typename, encoding=encoding, data=bytes(data)
-            )
-        self._channels[topic] = self._writer.register_channel(
-            topic=topic, message_encoding='cdr', schema_id=self._schemas[typename]
-        )
+            self._schema_data[typename] = schema
         self._types[topic] = typename
         self._counts[topic] = 0
+        self._register(topic, typename)
         self._write_metadata()
 
     def write(self, topic: str, log_time_ns: int, data: bytes | memoryview) -> None:
@@ -118,6 +171,11 @@ class BagWriter:
         stamp = int(log_time_ns)
         if stamp < 0:
             raise BagWriteError(f'negative log time {stamp}')
+        if self._split_due(stamp):
+            self._finish_file()
+            self._open_file()
+            self._write_metadata()
+            channel = self._channels[topic]
         sequence = self._counts[topic]
         self._writer.add_message(
             channel_id=channel,
@@ -129,6 +187,11 @@ class BagWriter:
         self._counts[topic] = sequence + 1
         self._start_ns = stamp if self._start_ns is None else min(self._start_ns, stamp)
         self._end_ns = max(self._end_ns, stamp)
+        current = self._files[-1]
+        first = current['start_ns']
+        current['start_ns'] = stamp if first is None else min(first, stamp)
+        current['end_ns'] = max(current['end_ns'], stamp)
+        current['count'] += 1
         position = self._file.tell()
         if position != self._flushed_at:  # a chunk was just written: put it on disk
             self._file.flush()
@@ -147,7 +210,7 @@ class BagWriter:
             'rosbag2_bagfile_information': {
                 'version': 9,
                 'storage_identifier': 'mcap',
-                'relative_file_paths': [self.mcap_name],
+                'relative_file_paths': [file['name'] for file in self._files],
                 'duration': {'nanoseconds': duration},
                 'starting_time': {'nanoseconds_since_epoch': start},
                 'message_count': count,
@@ -168,11 +231,14 @@ class BagWriter:
                 'compression_mode': '',
                 'files': [
                     {
-                        'path': self.mcap_name,
-                        'starting_time': {'nanoseconds_since_epoch': start},
-                        'duration': {'nanoseconds': duration},
-                        'message_count': count,
+                        'path': file['name'],
+                        'starting_time': {'nanoseconds_since_epoch': file['start_ns'] or 0},
+                        'duration': {
+                            'nanoseconds': max(0, file['end_ns'] - (file['start_ns'] or 0))
+                        },
+                        'message_count': file['count'],
                     }
+                    for file in self._files
                 ],
                 'custom_data': None,
                 'ros_distro': 'jazzy',
@@ -193,9 +259,7 @@ class BagWriter:
         if self._closed:
             return
         self._closed = True
-        self._writer.finish()
-        self._file.flush()
-        self._file.close()
+        self._finish_file()
         self._write_metadata()
 
     def __enter__(self) -> BagWriter:

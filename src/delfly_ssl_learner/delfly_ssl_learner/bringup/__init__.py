@@ -13,12 +13,15 @@ from delfly_ssl_learner.bringup.errors import (
 )
 from delfly_ssl_learner.bringup.graph import (
     Graph,
+    LaunchArgument,
     ProcessSpec,
     apply_overrides,
     find_graph,
     installed_graphs,
     load_graph,
     parse_graph,
+    parse_launch_arguments,
+    show_arguments,
 )
 from delfly_ssl_learner.bringup.launcher import Launcher, build_command
 from delfly_ssl_learner.bringup.packages import (
@@ -33,6 +36,7 @@ __all__ = [
     'ExecutableNotFoundError',
     'Graph',
     'GraphError',
+    'LaunchArgument',
     'Launcher',
     'PackageNotFoundError',
     'ProcessSpec',
@@ -47,4 +51,6 @@ __all__ = [
     'package_prefix',
     'package_share',
     'parse_graph',
+    'parse_launch_arguments',
+    'show_arguments',
 ]

@@ -27,9 +27,20 @@ Layout (every key except `processes` is optional)::
         command: ['$(exec delfly_hw_bridge delfly_emulator)', '--rate', '10']
 
 Substitutions, in any string: `$(find-pkg-share PKG)`, `$(find-pkg-prefix PKG)`,
-`$(exec PKG EXECUTABLE)`, `$(env NAME)`, `$(env NAME DEFAULT)`, `$(graph-dir)`. Relative
-params file paths and `cwd` are resolved against the graph file's folder. Nothing else is
-substituted: no expressions, no conditions (keep graphs readable).
+`$(exec PKG EXECUTABLE)`, `$(env NAME)`, `$(env NAME DEFAULT)`, `$(graph-dir)`,
+`$(var NAME)`. Relative params file paths and `cwd` are resolved against the graph file's
+folder. Nothing else is substituted: no expressions, no conditions (keep graphs readable).
+
+Launch arguments, as ros2 launch files declare them (set as `name:=value` on the command
+line, listed by `delfly launch GRAPH --show-args`, used as `$(var name)`)::
+
+    arguments:
+      namespace: {default: '', description: namespace of every node}
+      rate: {default: '1.0', description: simulator real-time factor}
+    namespace: $(var namespace)
+
+A parameter value that uses `$(var ...)` is read as YAML after substitution, as launch_ros
+does, so `real_time_factor: $(var rate)` is the double 1.0, not the string '1.0'.
 """
 
 from __future__ import annotations
@@ -50,7 +61,15 @@ from delfly_ssl_learner.bringup.errors import (
 )
 from delfly_ssl_learner.bringup.packages import executable_path, package_prefix, package_share
 
-GRAPH_KEYS = {'namespace', 'use_sim_time', 'grace_period', 'env', 'processes', 'description'}
+GRAPH_KEYS = {
+    'namespace',
+    'use_sim_time',
+    'grace_period',
+    'env',
+    'processes',
+    'description',
+    'arguments',
+}
 COMMON_KEYS = {
     'name',
     'required',
@@ -74,6 +93,16 @@ COMMAND_KEYS = COMMON_KEYS | {'command'}
 _NAME = re.compile(r'^[A-Za-z_][A-Za-z0-9_]*$')
 _NAMESPACE_PART = re.compile(r'^[A-Za-z_][A-Za-z0-9_]*$')
 _SUBSTITUTION = re.compile(r'\$\(([^()]*)\)')
+_VARIABLE = re.compile(r'\$\(\s*var\s')
+
+
+@dataclass(frozen=True)
+class LaunchArgument:
+    """A declared launch argument: its default (None: it must be given) and what it is for."""
+
+    name: str
+    default: str | None
+    description: str
 
 
 @dataclass
@@ -108,6 +137,8 @@ class Graph:
     use_sim_time: bool | None = None
     grace_period: float = 5.0
     env: dict[str, str] = field(default_factory=dict)
+    arguments: list[LaunchArgument] = field(default_factory=list)
+    argument_values: dict[str, str] = field(default_factory=dict)
 
     def process(self, name: str) -> ProcessSpec:
         """The process called `name` (KeyError if there is none)."""
@@ -117,8 +148,9 @@ class Graph:
         raise KeyError(name)
 
 
-def substitute(text: str, graph_dir: Path) -> str:
-    """Replace every `$(...)` of `text`; unknown or unresolvable ones raise SubstitutionError."""
+def substitute(text: str, graph_dir: Path, variables: dict[str, str] | None = None) -> str:
+    """Replace every `$(...)` of `text`; unknown or unresolvable ones raise SubstitutionError.
+    `variables` are the launch arguments' values, for `$(var NAME)`."""
 
     def replace(match: re.Match) -> str:
         words = match.group(1).split()
@@ -136,6 +168,11 @@ def substitute(text: str, graph_dir: Path) -> str:
                 return str(graph_dir)
         except BringupError as exc:
             raise SubstitutionError(f'$({match.group(1)}): {exc}') from exc
+        if kind == 'var' and len(args) == 1:
+            if variables is None or args[0] not in variables:
+                known = ', '.join(sorted(variables or {})) or 'none declared'
+                raise SubstitutionError(f'$(var {args[0]}): no such argument (arguments: {known})')
+            return variables[args[0]]
         if kind == 'env' and len(args) in (1, 2):
             value = os.environ.get(args[0], args[1] if len(args) == 2 else None)
             if value is None:
@@ -143,7 +180,7 @@ def substitute(text: str, graph_dir: Path) -> str:
             return value
         raise SubstitutionError(
             f'unknown substitution $({match.group(1)}) (known: find-pkg-share PKG, '
-            'find-pkg-prefix PKG, exec PKG EXE, env NAME [DEFAULT], graph-dir)'
+            'find-pkg-prefix PKG, exec PKG EXE, env NAME [DEFAULT], graph-dir, var NAME)'
         )
 
     return _SUBSTITUTION.sub(replace, text)
@@ -172,11 +209,12 @@ class _Checker:
 
     def __init__(self, graph_dir: Path) -> None:
         self.graph_dir = graph_dir
+        self.variables: dict[str, str] = {}
         self.problems: list[str] = []
 
     def sub(self, value: str, where: str) -> str:
         try:
-            return substitute(value, self.graph_dir)
+            return substitute(value, self.graph_dir, self.variables)
         except SubstitutionError as exc:
             self.problems.append(f'{where}: {exc}')
             return value
@@ -258,9 +296,70 @@ def _parse_parameters(check: _Checker, value: Any, where: str, spec: ProcessSpec
                 elif param is None:
                     check.problems.append(f'{at}.{key}: a parameter needs a value')
                 else:
-                    spec.parameters[key] = check.sub_tree(param, f'{at}.{key}')
+                    spec.parameters[key] = _typed_parameter(
+                        check, param, check.sub_tree(param, f'{at}.{key}'), f'{at}.{key}'
+                    )
         elif item is not None:
             check.problems.append(f'{at}: expected a mapping of parameters or a params file path')
+
+
+def _typed_parameter(check: _Checker, raw: Any, value: Any, where: str) -> Any:
+    """A string that used $(var ...) read as YAML (launch_ros does the same)."""
+    if not (isinstance(raw, str) and _VARIABLE.search(raw) and isinstance(value, str)):
+        return value
+    try:
+        parsed = yaml.safe_load(value) if value else ''
+    except yaml.YAMLError as exc:
+        check.problems.append(f'{where}: {value!r} is not a valid value ({exc})')
+        return value
+    if isinstance(parsed, dict) or parsed is None:
+        return value
+    return parsed
+
+
+def _parse_arguments(check: _Checker, value: Any) -> list[LaunchArgument]:
+    if value is None:
+        return []
+    if not isinstance(value, dict):
+        check.problems.append('arguments: expected a mapping of name: {default, description}')
+        return []
+    declared = []
+    for name, entry in value.items():
+        where = f'arguments.{name}'
+        if not isinstance(name, str) or not _NAME.match(name):
+            check.problems.append(f'{where}: names are letters, digits and _')
+            continue
+        if not isinstance(entry, dict):
+            entry = {'default': entry}
+        unknown = set(entry) - {'default', 'description'}
+        if unknown:
+            check.problems.append(f'{where}: unknown key(s) {", ".join(sorted(unknown))}')
+        default = entry.get('default')
+        if isinstance(default, (dict, list)):
+            check.problems.append(f'{where}.default: expected a string or number')
+            default = None
+        elif isinstance(default, bool):
+            default = str(default).lower()
+        elif default is not None:
+            default = str(default)
+        description = entry.get('description') or 'no description given'
+        declared.append(LaunchArgument(name, default, str(description)))
+    return declared
+
+
+def parse_launch_arguments(words: list[str]) -> dict[str, str]:
+    """`name:=value` words of the command line to a mapping (GraphError on other words)."""
+    values: dict[str, str] = {}
+    problems = []
+    for word in words:
+        name, sep, value = word.partition(':=')
+        if not sep or not _NAME.match(name):
+            problems.append(f'{word!r}: launch arguments are name:=value')
+            continue
+        values[name] = value
+    if problems:
+        raise GraphError('command line', problems)
+    return values
 
 
 def _parse_remappings(check: _Checker, value: Any, where: str) -> list[tuple[str, str]]:
@@ -347,6 +446,7 @@ def _parse_process(check: _Checker, entry: Any, index: int, namespace: str) -> P
     if is_ros:
         node_ns = check.typed(entry, 'namespace', str, None, where)
         if node_ns is not None:
+            node_ns = check.sub(node_ns, f'{where}.namespace')
             _check_namespace(node_ns, f'{where}.namespace', check.problems)
         spec.namespace = join_namespace(namespace, node_ns)
         if 'parameters' in entry:
@@ -359,8 +459,9 @@ def _parse_process(check: _Checker, entry: Any, index: int, namespace: str) -> P
     return spec
 
 
-def parse_graph(data: Any, source: Path) -> Graph:
-    """Validate already-loaded YAML data; every problem is reported in one GraphError."""
+def parse_graph(data: Any, source: Path, arguments: dict[str, str] | None = None) -> Graph:
+    """Validate already-loaded YAML data; every problem is reported in one GraphError.
+    `arguments` are the launch arguments given (`name:=value` on the command line)."""
     source = Path(source).resolve()
     check = _Checker(source.parent)
     if not isinstance(data, dict):
@@ -370,10 +471,31 @@ def parse_graph(data: Any, source: Path) -> Graph:
             check.problems.append(
                 f'unknown top-level key {key!r} (allowed: {", ".join(sorted(GRAPH_KEYS))})'
             )
+    declared = _parse_arguments(check, data.get('arguments'))
+    given = dict(arguments or {})
+    names = {a.name for a in declared}
+    for name in sorted(set(given) - names):
+        check.problems.append(
+            f'launch argument {name!r} is not declared '
+            f'(the graph has: {", ".join(sorted(names)) or "none"}; see --show-args)'
+        )
+    for argument in declared:
+        if argument.name in given:
+            check.variables[argument.name] = given[argument.name]
+        elif argument.default is not None:  # a default may use $(env ...) and the like
+            check.variables[argument.name] = check.sub(
+                argument.default, f'arguments.{argument.name}.default'
+            )
+        else:
+            check.problems.append(
+                f'launch argument {argument.name!r} has no default: give {argument.name}:=VALUE'
+            )
     namespace = check.typed(data, 'namespace', str, '', 'graph') or ''
+    namespace = check.sub(namespace, 'graph.namespace')
     _check_namespace(namespace, 'graph.namespace', check.problems)
     namespace = join_namespace('/', namespace)
-    graph = Graph(source=source, processes=[], namespace=namespace)
+    graph = Graph(source=source, processes=[], namespace=namespace, arguments=declared)
+    graph.argument_values = dict(check.variables)
     graph.use_sim_time = check.typed(data, 'use_sim_time', bool, None, 'graph')
     graph.grace_period = float(check.typed(data, 'grace_period', (int, float), 5.0, 'graph'))
     if graph.grace_period <= 0:
@@ -397,8 +519,9 @@ def parse_graph(data: Any, source: Path) -> Graph:
     return graph
 
 
-def load_graph(path: str | Path) -> Graph:
-    """Read and validate a graph file (see the module docstring for the layout)."""
+def load_graph(path: str | Path, arguments: dict[str, str] | None = None) -> Graph:
+    """Read and validate a graph file (see the module docstring for the layout), with the
+    launch arguments given on the command line."""
     path = Path(path)
     try:
         text = path.read_text(encoding='utf-8')
@@ -408,7 +531,27 @@ def load_graph(path: str | Path) -> Graph:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise GraphError(str(path), [f'not valid YAML: {exc}']) from exc
-    return parse_graph(data, path)
+    return parse_graph(data, path, arguments)
+
+
+def show_arguments(graph: Graph) -> str:
+    """The text of `--show-args`, in ros2 launch's layout."""
+    lines = ["Arguments (pass arguments as '<name>:=<value>'):", '']
+    if not graph.arguments:
+        lines.append('  No arguments.')
+    for argument in graph.arguments:
+        default = (
+            '(required: no default)'
+            if argument.default is None
+            else f"(default: '{argument.default}')"
+        )
+        lines += [
+            f"    '{argument.name}':",
+            f'        {argument.description}',
+            f'        {default}',
+            '',
+        ]
+    return '\n'.join(lines).rstrip('\n') + '\n'
 
 
 def find_graph(name: str) -> Path:

@@ -5,9 +5,16 @@ launcher, which then stops the children in a fixed order of escalation: SIGINT t
 group (rclpy nodes shut down cleanly on it), SIGTERM after the graph's grace period,
 SIGKILL after `term_timeout` more. A second Ctrl-C skips the waiting.
 
+A ROS node starts with SIGINT ignored (Python then installs no KeyboardInterrupt handler),
+so a stop during its imports prints no traceback; it gets the SIGINT as soon as its own
+handler is installed (run_node; seen in /proc/<pid>/status), or SIGTERM, which ends a
+still-importing Python silently, after the grace period. A node that exits with EXIT_CONFIG
+refused its parameters: it is not respawned, and a required one fails the graph.
+
 Exit status of `run()`: 0 after a requested stop (signal, --duration) or when every process
-ended with status 0; 1 when a required process exited, a shutdown_on_exit process failed, or
-a process could not be started.
+ended with status 0; 1 when a required process exited or was not running when the graph was
+stopped (waiting for a respawn), a shutdown_on_exit process failed, or a process could not
+be started.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ from typing import IO
 
 import yaml
 
+from delfly_ssl_learner.bringup.errors import EXIT_CONFIG
 from delfly_ssl_learner.bringup.graph import Graph, ProcessSpec
 
 COLOURS = ('\033[32m', '\033[36m', '\033[33m', '\033[35m', '\033[34m', '\033[91m', '\033[92m')
@@ -34,29 +42,52 @@ RESET = '\033[0m'
 POLL_INTERVAL = 0.05
 
 
-def _parent_death_signal() -> Callable[[], None] | None:
+def _parent_death_signal(ignore_sigint: bool) -> Callable[[], None] | None:
     """A preexec function that makes Linux send SIGTERM to a child when the launcher dies
-    (SIGKILL, crash), so no node outlives it unsupervised; None elsewhere.
+    (SIGKILL, crash), so no node outlives it unsupervised, and (`ignore_sigint`) starts
+    the child with SIGINT ignored (see the module doc); None elsewhere.
 
-    prctl is resolved here, in the parent, so the child only makes one foreign call
-    between fork and exec (no imports, no allocation that could meet a held lock).
+    prctl and signal are resolved here, in the parent, so the child only makes foreign
+    calls between fork and exec (no imports, no allocation that could meet a held lock).
     """
     if not sys.platform.startswith('linux'):
         return None
     try:
-        prctl = ctypes.CDLL(None, use_errno=True).prctl
+        libc = ctypes.CDLL(None, use_errno=True)
+        prctl = libc.prctl
+        set_disposition = libc.signal
     except (OSError, AttributeError):
         return None
+    set_disposition.restype = ctypes.c_void_p
+    set_disposition.argtypes = (ctypes.c_int, ctypes.c_void_p)
     pr_set_pdeathsig = 1
     signum = int(signal.SIGTERM)
+    sigint = int(signal.SIGINT)
+    sig_ign = ctypes.c_void_p(1)
 
     def set_parent_death_signal() -> None:
         prctl(pr_set_pdeathsig, signum, 0, 0, 0)
+        if ignore_sigint:
+            set_disposition(sigint, sig_ign)
 
     return set_parent_death_signal
 
 
-PARENT_DEATH_SIGNAL = _parent_death_signal()
+PARENT_DEATH_SIGNAL = _parent_death_signal(ignore_sigint=False)
+NODE_START = _parent_death_signal(ignore_sigint=True)
+
+
+def catches_sigint(pid: int) -> bool:
+    """Whether the process has a SIGINT handler installed (SigCgt in /proc/<pid>/status);
+    True when that cannot be read (then a SIGINT is sent at once, as before)."""
+    try:
+        with open(f'/proc/{pid}/status', encoding='ascii') as status:
+            for line in status:
+                if line.startswith('SigCgt:'):
+                    return bool(int(line.split()[1], 16) >> (int(signal.SIGINT) - 1) & 1)
+    except (OSError, ValueError, IndexError):
+        return True
+    return True
 
 
 def default_log_dir() -> Path:
@@ -133,6 +164,7 @@ class _Child:
     starts: int = 0
     restart_at: float | None = None
     last_status: int | None = None
+    sigint_pending: bool = False  # asked to stop while SIGINT was still ignored
 
 
 class Launcher:
@@ -146,6 +178,7 @@ class Launcher:
         colour: bool | None = None,
         duration: float | None = None,
         term_timeout: float = 2.0,
+        progress: float | None = None,
     ) -> None:
         self.graph = graph
         self.log_dir = Path(log_dir) if log_dir else default_log_dir()
@@ -155,6 +188,7 @@ class Launcher:
         self.colour = colour
         self.duration = duration
         self.term_timeout = term_timeout
+        self.progress = progress  # s between progress lines while --duration runs
         self.children: list[_Child] = []
         self._lock = threading.Lock()
         self._stop_requests = 0
@@ -214,7 +248,7 @@ class Launcher:
                 env=self._environment(child.spec),
                 cwd=child.spec.cwd,
                 start_new_session=True,
-                preexec_fn=PARENT_DEATH_SIGNAL,  # noqa: PLW1509 (see _parent_death_signal)
+                preexec_fn=NODE_START if child.spec.is_ros_node else PARENT_DEATH_SIGNAL,  # noqa: PLW1509 (see _parent_death_signal)
             )
         except OSError as exc:
             self.say(f"cannot start '{child.spec.name}': {exc}")
@@ -235,6 +269,11 @@ class Launcher:
     def _signal(self, child: _Child, signum: int) -> None:
         if child.popen is None or child.popen.poll() is not None:
             return
+        if signum == signal.SIGINT and child.spec.is_ros_node:
+            if not catches_sigint(child.popen.pid):
+                child.sigint_pending = True  # still importing: sent once it listens
+                return
+            child.sigint_pending = False
         try:
             os.killpg(child.popen.pid, signum)
         except ProcessLookupError:
@@ -248,6 +287,9 @@ class Launcher:
         while self._running() and time.monotonic() < deadline:
             if self._stop_requests > requests_at_start:
                 return False
+            for child in self._running():
+                if child.sigint_pending:
+                    self._signal(child, signal.SIGINT)
             time.sleep(POLL_INTERVAL)
         return not self._running()
 
@@ -292,6 +334,15 @@ class Launcher:
         child.last_status = status
         self._finish_output(child)
         spec = child.spec
+        if status == EXIT_CONFIG:
+            what = f"'{spec.name}' refused its configuration (exit {status})"
+            if spec.respawn:
+                what += '; not respawned (the same parameters would be refused again)'
+            if spec.required or spec.shutdown_on_exit:
+                self.say(f'{what}: stopping the graph')
+                return 1
+            self.say(f'{what} (not required)')
+            return None
         if spec.respawn and child.starts <= spec.respawn_max:
             self.say(
                 f"'{spec.name}' exited with {describe_status(status)}; "
@@ -312,16 +363,43 @@ class Launcher:
         self.say(f"'{spec.name}' exited with {describe_status(status)} (not required)")
         return None
 
+    def _required_down(self) -> int:
+        """1 (and why) when a required process is not running as the graph is stopped (it
+        is waiting for a respawn: it never came up, or keeps failing), else 0."""
+        down = [
+            c
+            for c in self.children
+            if c.spec.required and not c.spec.shutdown_on_exit and c.restart_at is not None
+        ]
+        for child in down:
+            self.say(
+                f"required process '{child.spec.name}' was not running "
+                f'(last exit: {describe_status(child.last_status or 0)}, '
+                f'{child.starts} start(s)): the graph failed'
+            )
+        return 1 if down else 0
+
+    def _progress_line(self, started: float, now: float, last: float) -> float:
+        if self.progress is None or self.duration is None or now - last < self.progress:
+            return last
+        elapsed = now - started
+        share = 100.0 * elapsed / self.duration
+        self.say(f'{elapsed:.0f}/{self.duration:g} s ({share:.0f}%)')
+        return last + self.progress
+
     def _supervise(self) -> int:
-        deadline = None if self.duration is None else time.monotonic() + self.duration
+        started = time.monotonic()
+        last_progress = started
+        deadline = None if self.duration is None else started + self.duration
         while True:
             if self._stop_requests:
                 self.say(f'{self._stop_reason}: stopping the graph')
-                return 0
+                return self._required_down()
             now = time.monotonic()
             if deadline is not None and now >= deadline:
                 self.say(f'duration of {self.duration:g} s reached: stopping the graph')
-                return 0
+                return self._required_down()
+            last_progress = self._progress_line(started, now, last_progress)
             waiting = False
             for child in self.children:
                 if child.restart_at is not None:

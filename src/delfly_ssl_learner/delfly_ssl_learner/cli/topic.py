@@ -1,6 +1,6 @@
-"""`delfly topic list|echo|hz|info`: topic inspection with rclpy (ros2cli is not installable).
+"""`delfly topic list|echo|hz|info|pub`: topics with rclpy (ros2cli is not installable).
 
-There is no ros2 daemon, so each call waits `--spin-time` seconds for discovery. Types come
+There is no ros2 daemon, so each call waits for discovery (cli/ros_tool.py). Types come
 from the graph (get_topic_names_and_types) unless --type is given, and are imported with
 importlib. The subscription QoS adapts to the publishers by default: reliable only when
 every publisher is reliable, transient local only when every publisher offers it (so a
@@ -11,92 +11,36 @@ publisher.
 from __future__ import annotations
 
 import argparse
-import importlib
-import os
 import sys
 import time
 
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from delfly_ssl_learner.cli.message_fields import (
+    MessageFieldError,
+    parse_values,
+    set_message_fields,
+)
 from delfly_ssl_learner.cli.message_text import format_message
 from delfly_ssl_learner.cli.rate import RateWindow
-
-EXIT_FAILED = 1
-SETTLE_TIME = 0.5  # s without news after which discovery counts as settled
+from delfly_ssl_learner.cli.ros_tool import RosTool, RosToolError, interface_class, run_tool
 
 
-class TopicToolError(Exception):
+class TopicToolError(RosToolError):
     """A topic command cannot do its job (unknown topic or type, timeout)."""
 
 
 def message_class(type_name: str) -> type:
     """`pkg/msg/Type` (or `pkg/Type`) to its Python class."""
-    parts = type_name.split('/')
-    if len(parts) == 2:
-        parts = [parts[0], 'msg', parts[1]]
-    if len(parts) != 3 or not all(parts):
-        raise TopicToolError(f'{type_name!r} is not a message type (pkg/msg/Type)')
-    try:
-        module = importlib.import_module(f'{parts[0]}.{parts[1]}')
-        return getattr(module, parts[2])
-    except (ImportError, AttributeError) as exc:
-        raise TopicToolError(
-            f'cannot import {type_name} ({exc}); is its package built and sourced?'
-        ) from exc
+    return interface_class(type_name, 'msg')
 
 
-class TopicTool:
-    """One short-lived node in a private context that answers one command."""
-
-    def __init__(self, spin_time: float) -> None:
-        self.context = Context()
-        rclpy.init(context=self.context, args=[])
-        self.node = Node(
-            f'delfly_topic_{os.getpid()}',
-            context=self.context,
-            start_parameter_services=False,
-            enable_rosout=False,
-        )
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.spin_time = spin_time
-
-    def close(self) -> None:
-        """Destroy the node and shut the private context down."""
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-    def spin_for(self, seconds: float) -> None:
-        """Process callbacks (and discovery) for `seconds`."""
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
-
-    def settle(self) -> None:
-        """Wait spin_time for discovery, longer while new topics keep appearing (at most
-        three times spin_time): without a daemon, a busy machine discovers slowly."""
-        deadline = time.monotonic() + 3 * self.spin_time
-        self.spin_for(self.spin_time)
-        known = set(self.topics())
-        while time.monotonic() < deadline:
-            self.spin_for(SETTLE_TIME)
-            now = set(self.topics())
-            if now == known:
-                return
-            known = now
+class TopicTool(RosTool):
+    """The shared CLI node, with what the topic verbs need on top."""
 
     def resolve(self, topic: str) -> str:
         """Absolute topic name (relative names resolve against /)."""
         return self.node.resolve_topic_name(topic)
-
-    def topics(self) -> dict[str, list[str]]:
-        """Topic name -> types, as discovered now."""
-        return dict(self.node.get_topic_names_and_types())
 
     def wait_for_type(self, topic: str, timeout: float | None) -> str:
         """The type of `topic` once it has a publisher, waiting for discovery."""
@@ -211,15 +155,15 @@ def cmd_hz(tool: TopicTool, args: argparse.Namespace) -> int:
 
 
 def cmd_info(tool: TopicTool, args: argparse.Namespace) -> int:
-    """Type and endpoint counts of one topic (-v: each endpoint with its QoS)."""
+    """Type and endpoint counts of one topic (-v: each endpoint with its QoS).
+
+    Uses the shared discovery wait: the topic must show up and the graph (endpoint counts
+    included) stop changing, so a just-started graph is not reported half discovered."""
     topic = tool.resolve(args.topic)
-    deadline = time.monotonic() + tool.spin_time
-    while not tool.topics().get(topic) and time.monotonic() < deadline:
-        tool.spin_for(0.1)
+    tool.settle(lambda: bool(tool.topics().get(topic)))
     types = tool.topics().get(topic)
     if not types:
         raise TopicToolError(f'unknown topic {topic} (after {tool.spin_time:g} s of discovery)')
-    tool.spin_for(SETTLE_TIME)  # the other endpoints of a just-found topic
     publishers = tool.node.get_publishers_info_by_topic(topic)
     subscriptions = tool.node.get_subscriptions_info_by_topic(topic)
     print(f'Type: {", ".join(types)}')
@@ -242,21 +186,67 @@ def _print_endpoints(endpoints: list) -> None:
         )
 
 
-COMMANDS = {'list': cmd_list, 'echo': cmd_echo, 'hz': cmd_hz, 'info': cmd_info}
+def _pub_qos(args: argparse.Namespace) -> QoSProfile:
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=args.qos_depth,
+        reliability=ReliabilityPolicy.BEST_EFFORT
+        if args.qos_reliability == 'best_effort'
+        else ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL
+        if args.qos_durability == 'transient_local'
+        else DurabilityPolicy.VOLATILE,
+    )
+
+
+def cmd_pub(tool: TopicTool, args: argparse.Namespace) -> int:
+    """Publish a message made from YAML, like ros2 topic pub (1 Hz by default)."""
+    cls = message_class(args.message_type)
+    try:
+        message = set_message_fields(cls(), parse_values(args.values))
+    except MessageFieldError as exc:
+        raise TopicToolError(f'{args.message_type}: {exc}') from exc
+    topic = tool.resolve(args.topic)
+    publisher = tool.node.create_publisher(cls, topic, _pub_qos(args))
+    times = 1 if args.once else args.times
+    wait = args.wait_matching_subscriptions
+    if wait is None:
+        wait = 1 if times else 0
+    if wait and publisher.get_subscription_count() < wait:
+        print(f'Waiting for at least {wait} matching subscription(s)...', flush=True)
+        matched = tool.spin_until(
+            lambda: publisher.get_subscription_count() >= wait, args.max_wait_time_secs
+        )
+        if not matched:
+            print(
+                f'Timed out waiting for {wait} matching subscription(s) on {topic}',
+                file=sys.stderr,
+            )
+    print('publisher: beginning loop', flush=True)
+    period = 1.0 / args.rate
+    count = 0
+    next_at = time.monotonic()
+    while times is None or count < times:
+        publisher.publish(message)
+        count += 1
+        if args.print_nth and count % args.print_nth == 0:
+            print(f'publishing #{count}: {message!r}\n', flush=True)
+        if times is not None and count >= times:
+            break
+        next_at += period
+        tool.spin_for(max(0.0, next_at - time.monotonic()))
+    tool.spin_for(args.keep_alive)  # let reliable subscribers take the last message
+    return 0
+
+
+COMMANDS = {'list': cmd_list, 'echo': cmd_echo, 'hz': cmd_hz, 'info': cmd_info, 'pub': cmd_pub}
 
 
 def run_topic_command(args: argparse.Namespace) -> int:
     """Run one `delfly topic` verb; errors are one line on stderr and status 1."""
-    tool = TopicTool(args.spin_time)
-    try:
-        return COMMANDS[args.verb](tool, args)
-    except TopicToolError as exc:
-        print(f'delfly topic {args.verb}: {exc}', file=sys.stderr)
-        return EXIT_FAILED
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    except BrokenPipeError:  # `delfly topic echo ... | head`: the reader has gone
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
-    finally:
-        tool.close()
+    return run_tool(
+        f'topic {args.verb}',
+        args.spin_time,
+        lambda tool: COMMANDS[args.verb](tool, args),
+        tool_class=TopicTool,
+    )

@@ -1,0 +1,174 @@
+"""The node every rclpy-based `delfly` verb uses, and the discovery wait they all share.
+
+There is no ros2 daemon that has watched the graph for a while, so each call discovers it
+afresh. `settle()` waits `spin_time` seconds, then until the graph (nodes, topics with their
+endpoint counts, services) stays the same for SETTLE_TIME, at most 3 x spin_time: a busy
+machine discovers slowly, and a verb that looks too early sees half a graph (the issue:
+`topic info` right after start found no topic, or 0 subscriptions). The node is hidden
+(its name starts with `_`), as ros2cli's are, so `node list` does not show it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import time
+from collections.abc import Callable
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+SETTLE_TIME = 0.5  # s without news after which discovery counts as settled
+EXIT_FAILED = 1
+
+
+class RosToolError(Exception):
+    """A verb cannot do its job (unknown node, topic, service or type, timeout, refusal)."""
+
+
+def interface_class(type_name: str, kind: str = 'msg') -> type:
+    """`pkg/msg/Type` (or `pkg/Type`, kind then filled in) to its Python class."""
+    parts = type_name.split('/')
+    if len(parts) == 2:
+        parts = [parts[0], kind, parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise RosToolError(f'{type_name!r} is not a {kind} type (pkg/{kind}/Type)')
+    try:
+        module = importlib.import_module(f'{parts[0]}.{parts[1]}')
+        return getattr(module, parts[2])
+    except (ImportError, AttributeError) as exc:
+        raise RosToolError(
+            f'cannot import {type_name} ({exc}); is its package built and sourced?'
+        ) from exc
+
+
+def node_display_name(namespace: str, name: str) -> str:
+    """'/ns' + 'learner' -> '/ns/learner' (no double slash in the root namespace)."""
+    return f'{namespace.rstrip("/")}/{name}'
+
+
+class RosTool:
+    """One short-lived hidden node in a private context that answers one command."""
+
+    def __init__(self, spin_time: float) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context, args=[])
+        self.node = Node(
+            f'_delfly_cli_{os.getpid()}',
+            context=self.context,
+            start_parameter_services=False,
+            enable_rosout=False,
+        )
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.spin_time = spin_time
+
+    def close(self) -> None:
+        """Destroy the node and shut the private context down."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+    def spin_for(self, seconds: float) -> None:
+        """Process callbacks (and discovery) for `seconds`."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
+
+    def spin_until(self, condition: Callable[[], bool], timeout: float | None) -> bool:
+        """Spin until `condition()` (True) or `timeout` s (None: forever) pass (False)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not condition():
+            if deadline is not None and time.monotonic() >= deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.05)
+        return True
+
+    # -- the graph as discovered now --------------------------------------------------------------
+
+    def topics(self) -> dict[str, list[str]]:
+        """Topic name -> types."""
+        return dict(self.node.get_topic_names_and_types())
+
+    def services(self) -> dict[str, list[str]]:
+        """Service name -> types."""
+        return dict(self.node.get_service_names_and_types())
+
+    def nodes(self, include_hidden: bool = False) -> list[tuple[str, str]]:
+        """(namespace, name) of every node, hidden ones (name starts with _) only on request."""
+        found = self.node.get_node_names_and_namespaces()
+        return sorted(
+            {(ns, name) for name, ns in found if include_hidden or not name.startswith('_')}
+        )
+
+    def fingerprint(self) -> tuple:
+        """Everything discovery can still change: nodes, topics with their endpoint counts,
+        services; two equal fingerprints SETTLE_TIME apart count as a settled graph."""
+        node = self.node
+        topics = tuple(
+            (name, tuple(types), node.count_publishers(name), node.count_subscribers(name))
+            for name, types in sorted(self.topics().items())
+        )
+        services = tuple(sorted((n, tuple(t)) for n, t in self.services().items()))
+        return tuple(self.nodes(include_hidden=True)), topics, services
+
+    def settle(self, done: Callable[[], bool] | None = None) -> None:
+        """The shared discovery wait (see the module doc); `done()` true ends it early, once
+        the graph has also stopped changing (e.g. the one topic a verb wants has shown up)."""
+        deadline = time.monotonic() + 3 * self.spin_time
+        if done is None:
+            self.spin_for(self.spin_time)
+        else:
+            self.spin_until(done, self.spin_time)
+        known = self.fingerprint()
+        while time.monotonic() < deadline:
+            self.spin_for(SETTLE_TIME)
+            now = self.fingerprint()
+            if now == known and (done is None or done() or time.monotonic() >= deadline):
+                return
+            known = now
+
+    def find_node(self, name: str) -> tuple[str, str]:
+        """(namespace, name) of a node given as '/ns/name' or 'name' (after `settle`)."""
+        wanted = name if name.startswith('/') else '/' + name
+        nodes = self.nodes(include_hidden=True)
+        for namespace, node in nodes:
+            if node_display_name(namespace, node) == wanted:
+                return namespace, node
+        self.settle(lambda: any(node_display_name(*n) == wanted for n in self.nodes(True)))
+        for namespace, node in self.nodes(include_hidden=True):
+            if node_display_name(namespace, node) == wanted:
+                return namespace, node
+        raise RosToolError(
+            f'node {wanted} not found (after {self.spin_time:g} s of discovery; '
+            'see delfly node list)'
+        )
+
+
+def run_tool(
+    command: str,
+    spin_time: float,
+    action: Callable[[RosTool], int],
+    tool_class: type[RosTool] | None = None,
+) -> int:
+    """Run one verb on a RosTool; errors are one line on stderr and status 1, Ctrl-C is 0."""
+    from rclpy.executors import ExternalShutdownException
+
+    tool = None
+    try:
+        tool = (tool_class or RosTool)(spin_time)
+        return action(tool)
+    except RosToolError as exc:
+        print(f'delfly {command}: {exc}', file=sys.stderr)
+        return EXIT_FAILED
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    except BrokenPipeError:  # `delfly topic echo ... | head`: the reader has gone
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    finally:
+        if tool is not None:
+            tool.close()

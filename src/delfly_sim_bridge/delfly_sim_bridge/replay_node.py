@@ -57,6 +57,7 @@ class ReplayNode(Node):
         rate = param('rate', 1.0, 'playback speed factor (> 0)')
         loop = param('loop', False, 'start over at the end (clock jumps back)')
         offset = param('start_offset', 0.0, 'seconds of the bag to skip')
+        delay = param('delay', 0.0, 'wall seconds to wait before playing (subscribers match)')
         topics = param('topics', [''], 'recorded topics to play; empty: all')
         remaps = param('remap', [''], "'from:=to' topic remappings")
         self.publish_clock = param('publish_clock', True, 'publish /clock from bag time')
@@ -82,7 +83,7 @@ class ReplayNode(Node):
         self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK_QOS)
         self.published = 0
         self.pending = next(self.events, None)
-        self.start = time.monotonic()
+        self.start = time.monotonic() + max(0.0, delay)
         self.timer = self.create_timer(TICK_S, self._tick)
         self.get_logger().info(f'replaying {path} ({sum(self.reader.counts.values())} messages)')
 

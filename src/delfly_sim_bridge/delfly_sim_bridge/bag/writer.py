@@ -54,10 +54,13 @@ class BagWriter:
         if max_bytes < 0 or max_duration_ns < 0:
             raise BagWriteError('max_bytes and max_duration_ns must be >= 0 (0: no split)')
         self.compression = compression
-        self.chunk_size = chunk_size
         # Split like rosbag2 (-b/--max-bag-size, -d/--max-bag-duration): a new <name>_<i>.mcap
-        # once the current file reached the size (checked as chunks reach the disk, so a file
-        # overshoots by up to one chunk) or spans the duration. Without a limit: <name>.mcap.
+        # once the current file reached the size or spans the duration. The size on disk grows
+        # a chunk at a time, so with a size limit chunks are at most 1/8 of it: a file
+        # overshoots the limit by at most that. Without a limit: one <name>.mcap.
+        if max_bytes:
+            chunk_size = min(chunk_size, max(4096, max_bytes // 8))
+        self.chunk_size = chunk_size
         self.max_bytes = max_bytes
         self.max_duration_ns = max_duration_ns
         self.typestore = typestore or make_typestore()

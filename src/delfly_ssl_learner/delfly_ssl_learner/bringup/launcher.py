@@ -382,10 +382,10 @@ class Launcher:
     def _progress_line(self, started: float, now: float, last: float) -> float:
         if self.progress is None or self.duration is None or now - last < self.progress:
             return last
-        elapsed = now - started
-        share = 100.0 * elapsed / self.duration
-        self.say(f'{elapsed:.0f}/{self.duration:g} s ({share:.0f}%)')
-        return last + self.progress
+        tick = last + self.progress  # the scheduled moment, so the lines read 10, 20, 30 s
+        share = 100.0 * (tick - started) / self.duration
+        self.say(f'{tick - started:g}/{self.duration:g} s ({share:.0f}%)')
+        return tick
 
     def _supervise(self) -> int:
         started = time.monotonic()

@@ -104,6 +104,7 @@ def bag_play(args: argparse.Namespace) -> int:
         'rate': float(args.rate),
         'loop': bool(args.loop),
         'start_offset': float(args.start_offset),
+        'delay': float(args.delay),
         'publish_clock': args.clock is not None,
     }
     if args.topics:
@@ -181,6 +182,9 @@ def add_bag_parsers(bag: argparse.ArgumentParser) -> None:
     play.add_argument('--topics', nargs='+', metavar='TOPIC', help='play only these topics')
     play.add_argument('--remap', '-m', nargs='+', metavar='FROM:=TO', help='rename topics')
     play.add_argument('--start-offset', type=float, default=0.0, help='seconds of the bag to skip')
+    play.add_argument(
+        '-d', '--delay', type=float, default=0.0, help='wall seconds to wait before playing'
+    )
     play.add_argument(
         '--clock',
         nargs='?',

@@ -86,7 +86,9 @@ def _scalar(value: Any, element: str, where: str) -> Any:
             raise MessageFieldError(f'{where}: expected true or false, got {value!r}')
         return value
     if base in ('string', 'wstring'):
-        return value if isinstance(value, str) else str(value)
+        if not isinstance(value, str):  # ros2 refuses 12 or [1] for a string too
+            raise MessageFieldError(f"{where}: expected a string, got {value!r} (quote it: '12')")
+        return value
     raise MessageFieldError(f'{where}: unsupported field type {element}')
 
 

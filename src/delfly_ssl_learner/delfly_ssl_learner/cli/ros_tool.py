@@ -21,7 +21,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-SETTLE_TIME = 0.5  # s without news after which discovery counts as settled
+SETTLE_TIME = 1.0  # s without news after which discovery counts as settled
 EXIT_FAILED = 1
 
 

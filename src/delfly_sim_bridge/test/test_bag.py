@@ -9,9 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from delfly_sim_bridge.bag import (
     BagReader,
     BagReadError,
+    BagWriteError,
     BagWriter,
     ReplayConfigError,
     make_typestore,
@@ -194,3 +196,43 @@ def test_sigkilled_recording_is_readable_up_to_last_chunk(tmp_path):
     assert len(messages) >= 150  # everything but the open chunk (~7 messages)
     assert [m.log_time_ns for m in messages] == [i * 1000 for i in range(len(messages))]
     shutil.rmtree(bag)
+
+
+def _strings(writer: BagWriter, count: int, step_ns: int) -> None:
+    string = writer.typestore.types['std_msgs/msg/String']
+    writer.add_topic('/blob', 'std_msgs/msg/String')
+    for i in range(count):
+        writer.write_message('/blob', 10**9 + i * step_ns, string(data=f'{i:05d}' + 'x' * 500))
+
+
+@pytest.mark.parametrize(
+    ('limits', 'files'),
+    [({'max_bytes': 20_000}, 5), ({'max_duration_ns': 10**9}, 4)],
+    ids=['size', 'duration'],
+)
+def test_a_split_bag_reads_back_whole_in_order(tmp_path, limits, files):
+    bag = tmp_path / 'split'
+    with BagWriter(bag, compression='none', **limits) as writer:
+        _strings(writer, 200, 2 * 10**7)  # 200 messages of ~0.5 kB over 4 s
+    names = sorted(p.name for p in bag.glob('*.mcap'))
+    assert len(names) >= files and names[0] == 'split_0.mcap', names
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info['relative_file_paths'] == [f'split_{i}.mcap' for i in range(len(names))]
+    assert sum(f['message_count'] for f in info['files']) == 200 == info['message_count']
+    if 'max_bytes' in limits:  # each file near the limit: at most one 1/8-size chunk over
+        assert all((bag / n).stat().st_size < 20_000 * 1.25 + 2000 for n in names)
+    else:  # each file spans less than the duration
+        assert all(f['duration']['nanoseconds'] < 10**9 for f in info['files'])
+    reader = BagReader(bag)
+    store = make_typestore()
+    datas = [
+        store.deserialize_cdr(m.data, m.typename).data[:5] for m in reader.messages(['/blob'])
+    ]
+    assert datas == [f'{i:05d}' for i in range(200)]
+    with AnyReader([bag], default_typestore=store) as second:  # rosbags reads it too
+        assert sum(1 for _ in second.messages()) == 200
+
+
+def test_split_limits_must_not_be_negative(tmp_path):
+    with pytest.raises(BagWriteError):
+        BagWriter(tmp_path / 'x', max_bytes=-1)

@@ -534,12 +534,26 @@ def load_graph(path: str | Path, arguments: dict[str, str] | None = None) -> Gra
     return parse_graph(data, path, arguments)
 
 
-def show_arguments(graph: Graph) -> str:
+def graph_arguments(path: str | Path) -> list[LaunchArgument]:
+    """The launch arguments a graph file declares (read even when some lack a value)."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    except (OSError, yaml.YAMLError) as exc:
+        raise GraphError(str(path), [f'cannot read: {exc}']) from exc
+    check = _Checker(path.resolve().parent)
+    declared = _parse_arguments(check, data.get('arguments') if isinstance(data, dict) else None)
+    if check.problems:
+        raise GraphError(str(path), check.problems)
+    return declared
+
+
+def show_arguments(arguments: list[LaunchArgument]) -> str:
     """The text of `--show-args`, in ros2 launch's layout."""
     lines = ["Arguments (pass arguments as '<name>:=<value>'):", '']
-    if not graph.arguments:
+    if not arguments:
         lines.append('  No arguments.')
-    for argument in graph.arguments:
+    for argument in arguments:
         default = (
             '(required: no default)'
             if argument.default is None

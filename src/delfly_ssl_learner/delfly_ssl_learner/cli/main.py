@@ -28,6 +28,7 @@ from delfly_ssl_learner.bringup import (
     build_command,
     executable_path,
     find_graph,
+    graph_arguments,
     installed_graphs,
     load_graph,
     package_executables,
@@ -259,7 +260,7 @@ def _launch(args: argparse.Namespace) -> int:
         path = find_graph(args.graph)
         given = parse_launch_arguments(args.launch_arguments)
         if args.show_args:
-            print(show_arguments(load_graph(path, given)), end='')
+            print(show_arguments(graph_arguments(path)), end='')
             return 0
         if args.ros_args is not None:
             given = _ros_args_namespace(path, given, args.ros_args)

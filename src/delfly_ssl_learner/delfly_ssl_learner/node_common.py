@@ -294,11 +294,13 @@ def run_node(
 
         def spin() -> None:
             try:
-                executor.spin()
+                if not stop.is_set():  # a stop asked for during start-up: nothing to spin
+                    executor.spin()
             except ExternalShutdownException:
                 pass
             except Exception as exc:  # a callback raised: end the process, report it below
-                failure.append(exc)
+                if not stop.is_set():  # not the executor torn down under a requested stop
+                    failure.append(exc)
             finally:
                 stop.set()
 

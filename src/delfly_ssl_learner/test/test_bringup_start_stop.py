@@ -124,10 +124,12 @@ def test_a_required_process_waiting_for_a_respawn_at_the_end_fails_the_graph(tmp
 
 
 def test_no_progress_line_without_duration_and_its_format(tmp_path):
-    graph = write_graph(tmp_path, [{'name': 'quick', 'command': ['sh', '-c', 'sleep 1.5']}])
+    quick = {'name': 'quick', 'command': ['sh', '-c', 'sleep 1.5'], 'required': False}
+    graph = write_graph(tmp_path, [quick])
     run = LaunchRun(graph, '--progress', '0.5', '--log-dir', str(tmp_path / 'l'))
     assert run.finish(timeout=30) == 0, run.text
     assert not any(line.endswith('%)') for line in run.lines), run.text
+    graph = write_graph(tmp_path, [{'name': 'slow', 'command': ['sleep', '30']}])
     run = LaunchRun(graph, '--duration', '3', '--progress', '1', '--log-dir', str(tmp_path / 'm'))
     assert run.finish(timeout=30) == 0, run.text
     progress = [line for line in run.lines if line.endswith('%)')]

@@ -1,11 +1,16 @@
-"""Argument parsing of `delfly`; launch and run never import rclpy, so they start fast.
+"""Argument parsing of `delfly`; launch, run, interface and bag never import rclpy, so they
+start fast.
 
-    delfly launch GRAPH.yaml [--set proc.param=value ...] [--duration S] [--log-dir DIR]
+    delfly launch GRAPH.yaml [NAME:=VALUE ...] [--set proc.param=value ...] [--duration S]
+                  [--show-args] [--ros-args -r __ns:=/NS] [--log-dir DIR]
     delfly run PACKAGE EXECUTABLE [args...]
-    delfly topic list [-t]
-    delfly topic echo TOPIC [--type pkg/msg/Type] [--once] [--count N] [--no-arr]
-    delfly topic hz TOPIC [--window N]
-    delfly topic info TOPIC [-v]
+    delfly topic list [-t] | echo TOPIC [--once] | hz TOPIC | info TOPIC [-v]
+    delfly topic pub TOPIC TYPE 'YAML' [--once | -r HZ | -t N]
+    delfly node list | info NODE
+    delfly param list [NODE] | get NODE NAME | set NODE NAME VALUE | dump NODE
+    delfly service list [-t] | type NAME | call NAME TYPE 'YAML'
+    delfly interface show TYPE | list | package PKG
+    delfly bag info BAG | play BAG | record -a | TOPICS | -e REGEX
     delfly fly [--duration S] [--vision-from S] [--output DIR] ...   (the main job; --help)
     delfly evaluate BAG [--held-out BAG2] [--model FILE] [--output DIR] ...   (--help)
     delfly fly-in-process --output DIR [--autopilot] [--set group.name=value] ...

@@ -239,6 +239,7 @@ class Launcher:
         if child.log is None:
             child.log = open(self.log_dir / f'{child.spec.name}.log', 'a', encoding='utf-8')  # noqa: SIM115
         child.log.write(f'# start {child.starts}: {" ".join(child.argv)}\n')
+        preexec = NODE_START if child.spec.is_ros_node else PARENT_DEATH_SIGNAL
         try:
             child.popen = subprocess.Popen(
                 child.argv,
@@ -248,7 +249,7 @@ class Launcher:
                 env=self._environment(child.spec),
                 cwd=child.spec.cwd,
                 start_new_session=True,
-                preexec_fn=NODE_START if child.spec.is_ros_node else PARENT_DEATH_SIGNAL,  # noqa: PLW1509 (see _parent_death_signal)
+                preexec_fn=preexec,  # noqa: PLW1509 (see _parent_death_signal)
             )
         except OSError as exc:
             self.say(f"cannot start '{child.spec.name}': {exc}")

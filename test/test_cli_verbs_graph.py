@@ -80,7 +80,9 @@ def test_topic_info_right_after_start_sees_both_ends(graph):
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
     assert lines[0] == 'Type: delfly_ssl_msgs/msg/NearCollision'
-    assert 'Publisher count: 1' in lines and 'Subscription count: 1' in lines, done.stdout
+    assert 'Publisher count: 1' in lines and 'Subscription count: 1' in lines, (
+        done.stdout + graph.log()
+    )
     assert any(line.startswith('  /learner: delfly_ssl_msgs/msg/NearCollision') for line in lines)
 
 
@@ -88,7 +90,7 @@ def test_node_list_and_info(graph):
     done = delfly('node', 'list')
     assert done.returncode == 0, done.stderr
     nodes = done.stdout.splitlines()
-    assert {'/learner', '/proximity'} <= set(nodes) and nodes == sorted(nodes)
+    assert {'/learner', '/proximity'} <= set(nodes) and nodes == sorted(nodes), graph.log()
     assert not any(name.rsplit('/', 1)[-1].startswith('_') for name in nodes)  # hidden ones
     done = delfly('node', 'info', '/learner')
     assert done.returncode == 0, done.stderr
@@ -161,7 +163,8 @@ def test_service_list_and_call_save_reset_load(graph):
         'service', 'call', '/learner/save', 'delfly_ssl_msgs/srv/SaveModel', '{path: c.json}'
     )
     assert done.returncode == 0, done.stderr
-    assert done.stdout.startswith(
+    # ros2's wait line comes first when the service is not discovered yet
+    assert done.stdout.removeprefix('waiting for service to become available...\n').startswith(
         "requester: making request: delfly_ssl_msgs.srv.SaveModel_Request(path='c.json')\n\n"
         'response:\ndelfly_ssl_msgs.srv.SaveModel_Response(success=True'
     ), done.stdout
@@ -193,7 +196,8 @@ def test_topic_pub_reaches_the_learner_and_a_subscriber(graph):
             '{header: {stamp: {sec: 4}}, trigger_distance: 0.5, speed: 0.55}',
         )
         assert done.returncode == 0, done.stderr
-        assert done.stdout.startswith('publisher: beginning loop\npublishing #1: ')
+        out = done.stdout.removeprefix('Waiting for at least 1 matching subscription(s)...\n')
+        assert out.startswith('publisher: beginning loop\npublishing #1: '), out
         assert probe.spin_until(lambda: statuses[-1].near_collisions == before + 1, timeout=20), (
             statuses[-1]
         )

@@ -58,9 +58,9 @@ def _discovery_options() -> argparse.ArgumentParser:
     discovery.add_argument(
         '--spin-time',
         type=_positive,
-        default=2.0,
+        default=3.5,
         help='seconds to wait for discovery, longer while the graph still changes '
-        '(default 2; there is no daemon to ask)',
+        '(default 3.5, more than one DDS announcement period; there is no daemon to ask)',
     )
     discovery.add_argument(
         '--no-daemon', action='store_true', help='accepted for ros2 compatibility (no daemon)'

@@ -4,8 +4,11 @@ There is no ros2 daemon that has watched the graph for a while, so each call dis
 afresh. `settle()` waits `spin_time` seconds, then until the graph (nodes, topics with their
 endpoint counts, services) stays the same for SETTLE_TIME, at most 3 x spin_time: a busy
 machine discovers slowly, and a verb that looks too early sees half a graph (the issue:
-`topic info` right after start found no topic, or 0 subscriptions). The node is hidden
-(its name starts with `_`), as ros2cli's are, so `node list` does not show it.
+`topic info` right after start found no topic, or 0 subscriptions). The default spin time
+(DEFAULT_SPIN_TIME) is longer than Fast DDS's participant announcement period (3 s): a
+participant whose first announcements were missed on a busy machine shows up with its next
+one, measured here 0.1-2.6 s after the verb started at load 6. The node is hidden (its name
+starts with `_`), as ros2cli's are, so `node list` does not show it.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 SETTLE_TIME = 1.0  # s without news after which discovery counts as settled
+DEFAULT_SPIN_TIME = 3.5  # s, see the module doc
 EXIT_FAILED = 1
 
 
@@ -116,13 +120,11 @@ class RosTool:
         return tuple(self.nodes(include_hidden=True)), topics, services
 
     def settle(self, done: Callable[[], bool] | None = None) -> None:
-        """The shared discovery wait (see the module doc); `done()` true ends it early, once
-        the graph has also stopped changing (e.g. the one topic a verb wants has shown up)."""
+        """The shared discovery wait (see the module doc); while `done()` is false (e.g. the
+        one topic a verb wants has not shown up) it goes on to the deadline. It never ends
+        before spin_time: a topic seen through one endpoint may not show the others yet."""
         deadline = time.monotonic() + 3 * self.spin_time
-        if done is None:
-            self.spin_for(self.spin_time)
-        else:
-            self.spin_until(done, self.spin_time)
+        self.spin_for(self.spin_time)
         known = self.fingerprint()
         while time.monotonic() < deadline:
             self.spin_for(SETTLE_TIME)
@@ -132,18 +134,18 @@ class RosTool:
             known = now
 
     def find_node(self, name: str) -> tuple[str, str]:
-        """(namespace, name) of a node given as '/ns/name' or 'name' (after `settle`)."""
+        """(namespace, name) of a node given as '/ns/name' or 'name', as soon as it is seen
+        (within 3 x spin_time: the parameter verbs need only that node's services)."""
         wanted = name if name.startswith('/') else '/' + name
-        nodes = self.nodes(include_hidden=True)
-        for namespace, node in nodes:
-            if node_display_name(namespace, node) == wanted:
-                return namespace, node
-        self.settle(lambda: any(node_display_name(*n) == wanted for n in self.nodes(True)))
+        self.spin_until(
+            lambda: any(node_display_name(*n) == wanted for n in self.nodes(True)),
+            3 * self.spin_time,
+        )
         for namespace, node in self.nodes(include_hidden=True):
             if node_display_name(namespace, node) == wanted:
                 return namespace, node
         raise RosToolError(
-            f'node {wanted} not found (after {self.spin_time:g} s of discovery; '
+            f'node {wanted} not found (after {3 * self.spin_time:g} s of discovery; '
             'see delfly node list)'
         )
 

@@ -32,6 +32,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from .bringup.errors import EXIT_CONFIG
 from .core.errors import ConfigurationError
 from .qos import DIAGNOSTICS
 
@@ -318,7 +319,7 @@ def run_node(
     arrives), then stops the executor while the context is still valid, so `before_shutdown`
     (e.g. the learner's last save) can still log. Refused start parameters, `start_errors`
     of the factory, or a params file rcl cannot read, end the process with a one-line reason
-    and status 1 or 2.
+    and status EXIT_CONFIG (78) or 2, which the launcher does not respawn.
     """
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -338,11 +339,13 @@ def run_node(
 
         def spin() -> None:
             try:
-                executor.spin()
+                if not stop.is_set():  # a stop asked for during start-up: nothing to spin
+                    executor.spin()
             except ExternalShutdownException:
                 pass
             except Exception as exc:  # the executor itself failed: end, report it below
-                failure.append(exc)
+                if not stop.is_set():  # not the executor torn down under a requested stop
+                    failure.append(exc)
             finally:
                 stop.set()
 
@@ -356,7 +359,7 @@ def run_node(
             raise failure[0]
     except (*START_ERRORS, *start_errors) as exc:
         rclpy.logging.get_logger('delfly_ssl_learner').error(f'cannot start: {exc}')
-        status = 1
+        status = EXIT_CONFIG  # the launcher does not respawn it
     finally:
         if node is not None:
             if before_shutdown is not None:

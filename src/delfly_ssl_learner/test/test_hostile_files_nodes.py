@@ -14,6 +14,7 @@ import pytest
 import rclpy
 from delfly_sim_bridge.bag.damage import KINDS, damaged_copy
 from delfly_sim_bridge.bag.sample import write_flight
+from delfly_ssl_learner.bringup.errors import EXIT_CONFIG
 from delfly_ssl_learner.bringup.packages import executable_path
 from delfly_ssl_learner.experiments.offline_eval import main as evaluate_main
 from delfly_ssl_learner.histogram_node import HistogramNode
@@ -108,7 +109,7 @@ def test_histogram_process_ends_with_one_line_for_a_hostile_dictionary(tmp_path,
         out, _ = proc.communicate(timeout=30)
     finally:
         proc.kill()
-    assert proc.returncode == 1, out
+    assert proc.returncode == EXIT_CONFIG, out  # a configuration error, not respawned
     assert 'Traceback' not in out and 'RecursionError' not in out
     lines = [line for line in out.splitlines() if 'cannot start' in line]
     assert len(lines) == 1 and reason in lines[0], out

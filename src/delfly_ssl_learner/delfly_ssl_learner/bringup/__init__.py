@@ -13,12 +13,16 @@ from delfly_ssl_learner.bringup.errors import (
 )
 from delfly_ssl_learner.bringup.graph import (
     Graph,
+    LaunchArgument,
     ProcessSpec,
     apply_overrides,
     find_graph,
+    graph_arguments,
     installed_graphs,
     load_graph,
     parse_graph,
+    parse_launch_arguments,
+    show_arguments,
 )
 from delfly_ssl_learner.bringup.launcher import Launcher, build_command
 from delfly_ssl_learner.bringup.packages import (
@@ -33,6 +37,7 @@ __all__ = [
     'ExecutableNotFoundError',
     'Graph',
     'GraphError',
+    'LaunchArgument',
     'Launcher',
     'PackageNotFoundError',
     'ProcessSpec',
@@ -41,10 +46,13 @@ __all__ = [
     'build_command',
     'executable_path',
     'find_graph',
+    'graph_arguments',
     'installed_graphs',
     'load_graph',
     'package_executables',
     'package_prefix',
     'package_share',
     'parse_graph',
+    'parse_launch_arguments',
+    'show_arguments',
 ]

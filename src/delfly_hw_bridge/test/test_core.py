@@ -393,3 +393,24 @@ def test_serial_transport_over_a_pty():
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_a_flood_of_frames_the_handler_rejects_is_counted_and_logged_once_a_period(caplog):
+    import logging
+
+    from delfly_hw_bridge.mavlink.link import LinkConfig, MavlinkLink
+
+    def reject(frame):  # noqa: ANN001, ANN202
+        raise ValueError('bad attitude')
+
+    link = MavlinkLink(LinkConfig('udpin:127.0.0.1:0', target_system=1), reject)
+    encoder = FrameEncoder(1, 1)
+    message = encoder.codec.attitude_encode(0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+    frames = FrameParser().feed(encoder.pack(message) * 500)
+    assert len(frames) == 500
+    with caplog.at_level(logging.WARNING, logger='delfly_hw_bridge.link'):
+        for frame in frames:
+            link._dispatch(frame)
+    assert link.stats().handler_errors == 500
+    lines = [r for r in caplog.records if 'frame handler rejected' in r.getMessage()]
+    assert len(lines) == 1 and 'bad attitude' in lines[0].getMessage()

@@ -655,7 +655,10 @@ class LearnerNode(Node):
         """Time going backwards (a bag loop, a restarted sim) invalidates buffers, not models."""
         now = self.get_clock().now().nanoseconds
         if self._last_clock_ns is not None and now < self._last_clock_ns:
-            self.get_logger().warning('time jumped back: clearing buffers, keeping the model')
+            self.get_logger().warning(
+                'time jumped back: clearing buffers, keeping the model (counted: time_jumps)',
+                throttle_duration_sec=5.0,
+            )
             self.online.time_jumped_back()
             self._headings.reset()
         self._last_clock_ns = now

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -36,6 +37,7 @@ from .transport import (
 )
 
 _LOG = logging.getLogger('delfly_hw_bridge.link')
+HANDLER_LOG_PERIOD_S = 5.0  # a flood of rejected frames logs one line per period
 # Errors a frame handler may raise on odd but well-formed input; they are counted, not fatal.
 HANDLER_ERRORS = (ValueError, TypeError, KeyError, IndexError, ArithmeticError)
 
@@ -170,6 +172,7 @@ class MavlinkLink:
         self._reopens = 0
         self._transport_errors = 0
         self._handler_errors = 0
+        self._handler_logged_at = -math.inf
         self._sent = 0
         self._send_failures = 0
         self._last_loss_detection: float | None = None
@@ -368,7 +371,16 @@ class MavlinkLink:
             self._on_frame(frame)
         except HANDLER_ERRORS as exc:
             self._handler_errors += 1
-            _LOG.warning('frame handler rejected %s: %s', frame.message.get_type(), exc)
+            now = time.monotonic()
+            if now - self._handler_logged_at >= HANDLER_LOG_PERIOD_S:  # one line per period
+                self._handler_logged_at = now
+                _LOG.warning(
+                    'frame handler rejected %s: %s (%d rejected so far; counted as '
+                    'handler_errors)',
+                    frame.message.get_type(),
+                    exc,
+                    self._handler_errors,
+                )
 
     def _supervise(self, now: float) -> None:
         event = self._supervisor.poll(now)

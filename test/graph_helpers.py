@@ -113,7 +113,8 @@ def learning_processes(
     avoidance: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """The simulated learning graph (histogram, proximity, learner, avoidance, then the sim),
-    with the installed configs, the learner saving into `model_dir` and nothing autoloaded;
+    with the installed configs, the learner and the histogram node's in-flight dictionary
+    saving into `model_dir` and nothing autoloaded;
     `view` (its parameters) adds the live view first."""
 
     def node(name: str, executable: str, extra: dict[str, Any] | None = None) -> dict:
@@ -128,7 +129,8 @@ def learning_processes(
         }
 
     processes = [
-        node('histogram', 'histogram_node'),
+        # The in-flight dictionary is saved beside the model, in the test's folder.
+        node('histogram', 'histogram_node', {'dictionary_directory': str(model_dir)}),
         node('proximity', 'proximity_node'),
         node('learner', 'learner_node', {'model_directory': str(model_dir), 'autoload': False}),
         node('avoidance', 'avoidance_node', avoidance),

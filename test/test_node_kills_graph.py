@@ -37,7 +37,12 @@ def processes(tmp_path) -> list[dict]:
             'executable': 'sim_node',
             'parameters': {'use_sim_time': False, 'real_time_factor': 1.0, 'seed': 1},
         },
-        {'name': 'histogram', 'package': 'delfly_ssl_learner', 'executable': 'histogram_node'},
+        {
+            'name': 'histogram',
+            'package': 'delfly_ssl_learner',
+            'executable': 'histogram_node',
+            'parameters': {'dictionary_directory': str(tmp_path / 'models')},
+        },
         {'name': 'proximity', 'package': 'delfly_ssl_learner', 'executable': 'proximity_node'},
         {
             'name': 'learner',

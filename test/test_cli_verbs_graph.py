@@ -51,7 +51,11 @@ def graph(tmp_path_factory):
             'name': 'learner',
             'package': 'delfly_ssl_learner',
             'executable': 'learner_node',
-            'parameters': {'model_directory': str(tmp / 'models'), 'status_period': 0.2},
+            'parameters': {
+                'model_directory': str(tmp / 'models'),
+                'status_period': 0.2,
+                'dictionary_id': 'cli-test',  # the dictionary of the frame published below
+            },
         },
         {'name': 'proximity', 'package': 'delfly_ssl_learner', 'executable': 'proximity_node'},
     ]

@@ -21,6 +21,7 @@ from delfly_ssl_learner.bringup import (
     find_graph,
     load_graph,
 )
+from delfly_ssl_learner.bringup.errors import EXIT_CONFIG
 from delfly_ssl_learner.cli.main import add_view_process, build_parser
 from delfly_ssl_learner.cli.rate import RateWindow
 
@@ -300,6 +301,6 @@ def test_delfly_view_refuses_a_port_in_use_with_the_reason() -> None:
         taken.listen()
         port = taken.getsockname()[1]
         result = delfly('view', '--port', str(port), '--http-port', '-1')
-    assert result.returncode == 1
+    assert result.returncode == EXIT_CONFIG  # a start-up error: one line, never respawned
     assert f'cannot start: cannot serve on 127.0.0.1:{port}' in result.stderr + result.stdout
     assert 'Traceback' not in result.stderr

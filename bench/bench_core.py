@@ -206,6 +206,24 @@ def bench_estimate(lib: ctypes.CDLL, rng: np.random.Generator) -> tuple[float, f
     return py_time, c_time
 
 
+def best_insert_time(store: Any, new_points: np.ndarray, new_labels: np.ndarray) -> float:
+    """Best of 2·ROUNDS inserts of one batch into the same full store (restored each time);
+    the store is left as after the last insert."""
+    saved = {
+        name: getattr(store, name).copy()
+        for name in ('points', 'labels', 'weights', 'norms', 'nn', 'nn_dist')
+    }
+    best = math.inf
+    for _ in range(ROUNDS * 2):
+        for name, value in saved.items():
+            getattr(store, name)[:] = value
+        store.count = CAPACITY
+        start = time.perf_counter()
+        store.insert_batch(new_points, new_labels)
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
 def bench_insert(lib: ctypes.CDLL, rng: np.random.Generator) -> None:
     """The firmware's rule (plain merges of disjoint closest pairs) against the C full pair
     search, stores compared; then the default rule (Ward with a label term) on the same
@@ -243,37 +261,14 @@ def bench_insert(lib: ctypes.CDLL, rng: np.random.Generator) -> None:
         )
         for _ in range(3)
     )
-    saved = {
-        name: getattr(store, name).copy()
-        for name in ('points', 'labels', 'weights', 'norms', 'nn', 'nn_dist')
-    }
-    best = math.inf
-    for _ in range(ROUNDS * 2):
-        for name, value in saved.items():
-            getattr(store, name)[:] = value
-        store.count = CAPACITY
-        start = time.perf_counter()
-        store.insert_batch(new_points, new_labels)
-        best = min(best, time.perf_counter() - start)
+    best = best_insert_time(store, new_points, new_labels)
     ours = np.column_stack([store.points[:CAPACITY], store.labels[:CAPACITY]])
     theirs = np.column_stack([work_points[:CAPACITY], work_labels[:CAPACITY]])
     same = store.count == count.value == CAPACITY and np.allclose(ours, theirs)
     report('insert_batch64_full_store_500', best * 1e3, 'ms', 'c_full_pair_search', c_time * 1e3)
     print(f'# insert: stores after the batch identical to the C full pair search: {same}')
     rng.bit_generator.state = state
-    default = full_store(rng).store
-    saved = {
-        name: getattr(default, name).copy()
-        for name in ('points', 'labels', 'weights', 'norms', 'nn', 'nn_dist')
-    }
-    best = math.inf
-    for _ in range(ROUNDS * 2):
-        for name, value in saved.items():
-            getattr(default, name)[:] = value
-        default.count = CAPACITY
-        start = time.perf_counter()
-        default.insert_batch(new_points, new_labels)
-        best = min(best, time.perf_counter() - start)
+    best = best_insert_time(full_store(rng).store, new_points, new_labels)
     report(
         'insert_batch64_full_store_500_ward', best * 1e3, 'ms', 'c_full_pair_search', c_time * 1e3
     )

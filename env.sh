@@ -19,6 +19,12 @@ export CMAKE_PREFIX_PATH="$DELFLY_REPO/.venv${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_
 # shellcheck disable=SC1091
 . "$DELFLY_REPO/install/local_setup.bash"
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
+# numpy's BLAS in one thread per process: the nodes multiply small matrices, and a threaded
+# product waits for cores the other nodes hold. Measured on this 2-core machine under load: a
+# 64-sample insert into the clustered store took 48-55 ms with threaded BLAS and 1.5 ms with
+# one thread, as on an idle machine. Set them yourself to override.
+export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}"
+export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 case ":$PATH:" in *":$DELFLY_REPO/tools/bin:"*) ;; *) export PATH="$DELFLY_REPO/tools/bin:$PATH" ;; esac
 if [ -n "$_delfly_nounset" ]; then set -u; fi
 unset _delfly_nounset

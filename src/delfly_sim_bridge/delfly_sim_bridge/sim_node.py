@@ -23,6 +23,7 @@ from delfly_sim_bridge.process import run_node
 from delfly_sim_bridge.qos import CLOCK_QOS, RELIABLE_QOS, SENSOR_QOS
 from delfly_sim_bridge.sim import SimConfig, SimConfigError, SimFrame, Simulator
 from delfly_sim_bridge.sim.config import SURFACES
+from delfly_sim_bridge.sim.rooms import ROOMS, room
 
 SIM_PARAMETERS = (
     ('room_width', 4.0, 'room x extent, m'),
@@ -43,6 +44,24 @@ SIM_PARAMETERS = (
     ('image_noise_std', 0.0, 'image noise std, grey levels'),
 )
 LIVE_PARAMETERS = ('real_time_factor', 'cmd_vel_timeout')
+ROOM_SIZE = ('room_width', 'room_depth', 'room_height')
+
+
+def room_values(name: str, values: dict) -> dict:
+    """The simulator values with the named room's size and textures (sim/rooms.py); a
+    texture_* parameter still wins for its surface. A size set beside a room is refused, so
+    neither silently loses."""
+    chosen = room(name)
+    defaults = {key: default for key, default, _ in SIM_PARAMETERS}
+    clashing = [key for key in ROOM_SIZE if values[key] != defaults[key]]
+    if clashing:
+        raise SimConfigError(f'room {name!r} sets the size: leave {", ".join(clashing)} unset')
+    config = chosen.config()
+    result = {key: value for key, value in values.items() if key != 'textures'}
+    result.update({key: getattr(config, key) for key in ROOM_SIZE})
+    result['wall_texture_scale_m'] = config.wall_texture_scale_m
+    result['textures'] = {**config.textures, **values.get('textures', {})}
+    return result
 
 
 def stamp_msg(seconds: float) -> Time:
@@ -69,6 +88,14 @@ class SimNode(Node):
             ).value
             if source:
                 values.setdefault('textures', {})[surface] = source
+        room_name = self.declare_parameter(
+            'room',
+            '',
+            ParameterDescriptor(
+                description=f'a named room ({", ".join(ROOMS)}): its size and textures; '
+                'empty: room_width/depth/height and the texture_* parameters'
+            ),
+        ).value
         seed = self.declare_parameter(
             'seed', 1, ParameterDescriptor(description='random seed (deterministic runs)')
         ).value
@@ -104,10 +131,11 @@ class SimNode(Node):
             self.frames[key] = self.declare_parameter(
                 key, default, ParameterDescriptor(description=f'frame id: {key}')
             ).value
-        if values.get('textures'):
-            defaults = SimConfig().textures
-            values['textures'] = {**defaults, **values['textures']}
         try:
+            if room_name:
+                values = room_values(room_name, values)
+            elif values.get('textures'):
+                values['textures'] = {**SimConfig().textures, **values['textures']}
             self.config = SimConfig.from_dict(values)
             self.sim = Simulator(self.config, int(seed))
         except (SimConfigError, ValueError) as exc:

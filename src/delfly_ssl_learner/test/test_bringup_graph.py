@@ -24,6 +24,7 @@ from delfly_ssl_learner.bringup import (
 )
 from delfly_ssl_learner.bringup.errors import ExecutableNotFoundError, PackageNotFoundError
 from delfly_ssl_learner.bringup.graph import substitute
+from delfly_ssl_learner.bringup.launcher import node_fqn
 
 SOURCES = Path(__file__).resolve().parents[2]
 GRAPHS = SOURCES / 'delfly_ssl_learner' / 'graphs'
@@ -240,7 +241,7 @@ def test_substitutions(prefix, tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize(
-    'name', ['sim_learning', 'replay_learning', 'hw_learning', 'emulated_flight']
+    'name', ['sim_learning', 'replay_learning', 'hw_learning', 'emulated_flight', 'multi_vehicle']
 )
 def test_the_project_graphs_are_valid(prefix, name):
     graph = load_graph(GRAPHS / f'{name}.yaml')
@@ -254,6 +255,7 @@ def test_the_project_graphs_are_valid(prefix, name):
         'replay_learning': ('delfly_sim_bridge', 'replay_node'),
         'hw_learning': ('delfly_hw_bridge', 'mavlink_bridge_node'),
         'emulated_flight': ('delfly_hw_bridge', 'delfly_emulator'),
+        'multi_vehicle': ('delfly_sim_bridge', 'sim_node'),
     }[name]
     assert source in packages
     if name == 'emulated_flight':
@@ -261,6 +263,59 @@ def test_the_project_graphs_are_valid(prefix, name):
         assert graph.process('mavlink_bridge').is_ros_node
     if name == 'replay_learning':
         assert 'bag' in graph.process('replay').parameters
+
+
+def test_the_multi_vehicle_graph_keeps_each_vehicle_in_its_namespace_and_clock(prefix, tmp_path):
+    graph = load_graph(
+        GRAPHS / 'multi_vehicle.yaml', {'model_directory': '/m', 'in_flight_seconds': '2.0'}
+    )
+    vehicles = ('delfly1', 'delfly2', 'delfly3')
+    nodes = ('histogram', 'proximity', 'learner', 'avoidance', 'sim')
+    assert sorted(node_fqn(p) for p in graph.processes) == sorted(
+        f'/{v}/{n}' for v in vehicles for n in nodes
+    )
+    for spec in graph.processes:
+        vehicle = spec.namespace.strip('/')
+        assert spec.name == f'{vehicle}_{spec.ros_name}'
+        # each vehicle's nodes (the simulator too) use that vehicle's clock only
+        assert spec.remappings == [('/clock', f'/{vehicle}/clock')]
+    assert {graph.process(f'{v}_sim').parameters['room'] for v in vehicles} == {
+        'paper',
+        'studio',
+        'workshop',
+    }
+    learner = graph.process('delfly2_learner')
+    assert learner.parameters['model_directory'] == '/m'
+    assert graph.process('delfly3_histogram').parameters['in_flight_seconds'] == 2.0
+    apply_overrides(graph, ['delfly2_learner.k=3'])
+    argv = build_command(learner, graph, tmp_path / 'out')
+    ros = argv[argv.index('--ros-args') + 1 :]
+    assert ros[:4] == ['-r', '__node:=learner', '-r', '__ns:=/delfly2']
+    assert ros[-2:] == ['-r', '/clock:=/delfly2/clock']
+    written = yaml.safe_load((tmp_path / 'out' / 'delfly2_learner.yaml').read_text())
+    assert written == {'/delfly2/learner': {'ros__parameters': {'model_directory': '/m', 'k': 3}}}
+    assert 'k' not in graph.process('delfly1_learner').overrides
+
+
+def test_node_names_are_checked_and_two_processes_cannot_be_one_node(prefix, tmp_path):
+    node = {'package': 'delfly_sim_bridge', 'executable': 'sim_node'}
+    path = write_graph(
+        tmp_path,
+        {
+            'processes': [
+                {'name': 'a', 'node_name': 'sim', 'namespace': 'v1', **node},
+                {'name': 'b', 'node_name': 'sim', 'namespace': 'v2', **node},  # fine: v2
+                {'name': 'c', 'node_name': 'sim', 'namespace': 'v1', **node},
+                {'name': 'd', 'node_name': '9lives', **node},
+            ]
+        },
+    )
+    with pytest.raises(GraphError) as error:
+        load_graph(path)
+    problems = error.value.problems
+    assert 'processes[2]: a second ROS node /v1/sim' in problems
+    assert any('processes[3] (d).node_name: letters, digits and _' in p for p in problems)
+    assert len(problems) == 2
 
 
 def test_installed_graphs_are_found_by_name(prefix):

@@ -8,6 +8,8 @@ Layout (every key except `processes` is optional)::
     env: {KEY: value}           # extra environment of every process
     processes:
       - name: sim               # unique; also the ROS node name (-r __node:=sim)
+        node_name: sim          # the ROS node name when it differs from `name` (several
+                                # vehicles: delfly1_sim and delfly2_sim are both `sim`)
         package: delfly_sim_bridge
         executable: sim_node    # <prefix>/lib/<package>/<executable>
         namespace: sub          # relative: below the graph namespace; absolute: as is
@@ -81,6 +83,7 @@ COMMON_KEYS = {
     'cwd',
 }
 NODE_KEYS = COMMON_KEYS | {
+    'node_name',
     'package',
     'executable',
     'namespace',
@@ -125,6 +128,12 @@ class ProcessSpec:
     shutdown_on_exit: bool = False
     env: dict[str, str] = field(default_factory=dict)
     cwd: Path | None = None
+    node_name: str = ''  # the ROS node name; empty: `name`
+
+    @property
+    def ros_name(self) -> str:
+        """The ROS node name (-r __node:=...): node_name, or the process name."""
+        return self.node_name or self.name
 
 
 @dataclass
@@ -449,6 +458,13 @@ def _parse_process(check: _Checker, entry: Any, index: int, namespace: str) -> P
             node_ns = check.sub(node_ns, f'{where}.namespace')
             _check_namespace(node_ns, f'{where}.namespace', check.problems)
         spec.namespace = join_namespace(namespace, node_ns)
+        node_name = check.typed(entry, 'node_name', str, None, where)
+        if node_name is not None:
+            if not _NAME.match(node_name):
+                check.problems.append(
+                    f'{where}.node_name: letters, digits and _ (not starting with a digit)'
+                )
+            spec.node_name = node_name
         if 'parameters' in entry:
             _parse_parameters(check, entry['parameters'], f'{where}.parameters', spec)
         if 'remappings' in entry:
@@ -506,6 +522,7 @@ def parse_graph(data: Any, source: Path, arguments: dict[str, str] | None = None
         check.problems.append('processes: a non-empty list is required')
         processes = []
     seen: set[str] = set()
+    nodes: set[str] = set()
     for index, entry in enumerate(processes):
         spec = _parse_process(check, entry, index, namespace)
         if spec is None:
@@ -513,6 +530,11 @@ def parse_graph(data: Any, source: Path, arguments: dict[str, str] | None = None
         if spec.name in seen:
             check.problems.append(f'processes[{index}]: duplicate name {spec.name!r}')
         seen.add(spec.name)
+        if spec.is_ros_node:
+            fqn = f'{spec.namespace.rstrip("/")}/{spec.ros_name}'
+            if fqn in nodes:
+                check.problems.append(f'processes[{index}]: a second ROS node {fqn}')
+            nodes.add(fqn)
         graph.processes.append(spec)
     if check.problems:
         raise GraphError(str(source), check.problems)

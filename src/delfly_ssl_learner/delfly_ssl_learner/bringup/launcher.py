@@ -109,8 +109,8 @@ def _write_params_file(path: Path, node_key: str, parameters: dict) -> Path:
 
 
 def node_fqn(spec: ProcessSpec) -> str:
-    """Fully qualified node name of a ROS process: /namespace/name."""
-    return f'{spec.namespace.rstrip("/")}/{spec.name}'
+    """Fully qualified node name of a ROS process: /namespace/node name."""
+    return f'{spec.namespace.rstrip("/")}/{spec.ros_name}'
 
 
 def build_command(spec: ProcessSpec, graph: Graph, params_dir: Path) -> list[str]:
@@ -127,7 +127,7 @@ def build_command(spec: ProcessSpec, graph: Graph, params_dir: Path) -> list[str
     command = list(spec.command)
     if not spec.is_ros_node:
         return command
-    command += ['--ros-args', '-r', f'__node:={spec.name}', '-r', f'__ns:={spec.namespace}']
+    command += ['--ros-args', '-r', f'__node:={spec.ros_name}', '-r', f'__ns:={spec.namespace}']
     if graph.use_sim_time is not None:
         path = params_dir / f'{spec.name}.graph.yaml'
         _write_params_file(path, '/**', {'use_sim_time': graph.use_sim_time})

@@ -11,17 +11,23 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from delfly_ssl_learner.bringup.graph import parse_graph
+from delfly_ssl_learner.bringup.graph import Graph, parse_graph
 from delfly_ssl_learner.bringup.launcher import Launcher
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
 
 class RunningGraph:
-    """A graph (as the YAML layout, in a dict) started in a background launcher thread."""
+    """A graph (its processes as the YAML layout, or a loaded graph file) started in a
+    background launcher thread."""
 
-    def __init__(self, processes: list[dict[str, Any]], log_dir: Path, **graph: Any) -> None:
-        self.spec = parse_graph({'processes': processes, **graph}, log_dir / 'graph.yaml')
+    def __init__(
+        self, processes: list[dict[str, Any]] | Graph, log_dir: Path, **graph: Any
+    ) -> None:
+        if isinstance(processes, Graph):
+            self.spec = processes
+        else:
+            self.spec = parse_graph({'processes': processes, **graph}, log_dir / 'graph.yaml')
         self.output = io.StringIO()
         self.launcher = Launcher(self.spec, log_dir=log_dir, output=self.output, colour=False)
         self.status: int | None = None

@@ -1,0 +1,243 @@
+"""How many simulated DelFlies does this ground station carry at 10 Hz, every frame estimated?
+
+For N = 1, 2, 3, ... the script runs the multi-vehicle graph's layout with N vehicles
+(graphs/multi_vehicle.yaml: per vehicle a simulator in its own room on its own clock, the
+histogram, proximity, learner and avoidance nodes, the installed executables, one process
+each, started by the project's launcher), lets it warm up, and then for `--window` seconds
+receives every vehicle's images and estimates in this process. Per N it prints
+
+    BENCH vehicles_<N>_estimated <fraction> of <frames> frames rate=<Hz> p50=<ms> p99=<ms>
+        load=<1-min load average before the run>
+
+fraction: estimates received for the frames the simulators published in the window (every
+frame has a sim stamp k/10 s, so the frames published between two stamps are known exactly);
+rate: frames per wall second per vehicle (10 when the simulators keep real time);
+latency: an image's arrival here to its estimate's arrival here (both on CLOCK_MONOTONIC;
+histogram + learner + two DDS hops). It stops after the first N whose fraction is below 0.99
+or whose rate is below 9.5 Hz, and prints `BENCH vehicles_carried <N>`.
+
+The histograms use the shipped dictionary (dictionary_mode file): the steady state of a
+flight, not the 30 s of in-flight dictionary learning at its start. Everything runs in a ROS
+domain of its own (--domain, localhost discovery) with temporary model, dictionary and log
+folders. Run from the repository root: `source env.sh && python bench/bench_vehicles.py`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+ROOMS = ('paper', 'studio', 'workshop', 'gallery', 'tiled', 'hall')
+CONFIG = '$(find-pkg-share delfly_ssl_learner)/config'
+FRAME_PERIOD = 0.1  # s of sim time between frames (the simulator's 10 Hz)
+
+
+def vehicle_processes(vehicle: str, index: int, folder: Path) -> list[dict]:
+    """The processes of one vehicle, as graphs/multi_vehicle.yaml lays them out."""
+    common = {'namespace': vehicle, 'remappings': {'/clock': f'/{vehicle}/clock'}}
+
+    def node(name: str, package: str, parameters: object) -> dict:
+        return {
+            'name': f'{vehicle}_{name}',
+            'node_name': name,
+            'package': package,
+            'executable': f'{name}_node',
+            'parameters': parameters,
+            **common,
+        }
+
+    return [
+        node(
+            'histogram',
+            'delfly_ssl_learner',
+            [f'{CONFIG}/histogram.yaml', {'dictionary_mode': 'file'}],
+        ),
+        node('proximity', 'delfly_ssl_learner', f'{CONFIG}/proximity.yaml'),
+        node(
+            'learner',
+            'delfly_ssl_learner',
+            [f'{CONFIG}/learner.yaml', {'model_directory': str(folder / 'models')}],
+        ),
+        node('avoidance', 'delfly_ssl_learner', f'{CONFIG}/avoidance.yaml'),
+        node(
+            'sim',
+            'delfly_sim_bridge',
+            {
+                'use_sim_time': False,
+                'real_time_factor': 1.0,
+                'room': ROOMS[index % len(ROOMS)],
+                'seed': index + 1,
+            },
+        ),
+    ]
+
+
+def percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else float('nan')
+
+
+def stamp_ticks(stamp: object) -> int:
+    """A sim stamp as a frame number (stamps are multiples of FRAME_PERIOD)."""
+    return round((stamp.sec + stamp.nanosec * 1e-9) / FRAME_PERIOD)
+
+
+class Receiver:
+    """This process's node: image and estimate arrival times per vehicle, keyed by frame."""
+
+    def __init__(self, vehicles: list[str]) -> None:
+        import rclpy
+        from delfly_ssl_learner.qos import RELIABLE, SENSOR_DATA
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile
+        from sensor_msgs.msg import Image
+
+        from delfly_ssl_msgs.msg import DistanceEstimateArray
+
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('bench_vehicles', context=self.context)
+        self.images: dict[str, dict[int, int]] = {v: {} for v in vehicles}
+        self.estimates: dict[str, dict[int, int]] = {v: {} for v in vehicles}
+        deep = QoSProfile(depth=1000, reliability=RELIABLE.reliability)  # never the bottleneck
+        for vehicle in vehicles:
+            self.node.create_subscription(
+                Image,
+                f'/{vehicle}/camera/image_raw',
+                self._keeper(self.images[vehicle]),
+                SENSOR_DATA,
+            )
+            self.node.create_subscription(
+                DistanceEstimateArray,
+                f'/{vehicle}/distance/estimates',
+                self._keeper(self.estimates[vehicle]),
+                deep,
+            )
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    @staticmethod
+    def _keeper(arrivals: dict[int, int]):
+        def keep(msg: object) -> None:
+            arrivals.setdefault(stamp_ticks(msg.header.stamp), time.monotonic_ns())
+
+        return keep
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        import rclpy
+
+        self._stop.set()
+        self._thread.join(5.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def measure(count: int, warmup: float, window: float) -> dict:
+    """Run N vehicles; the figures of the window after every vehicle's first estimate."""
+    from delfly_ssl_learner.bringup.graph import parse_graph
+    from delfly_ssl_learner.bringup.launcher import Launcher
+
+    vehicles = [f'delfly{i + 1}' for i in range(count)]
+    load = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory(prefix='bench_vehicles_') as tmp:
+        folder = Path(tmp)
+        processes = [p for i, v in enumerate(vehicles) for p in vehicle_processes(v, i, folder)]
+        graph = parse_graph(
+            {'use_sim_time': True, 'processes': processes}, folder / 'multi_vehicle.yaml'
+        )
+        output = io.StringIO()
+        launcher = Launcher(graph, log_dir=folder / 'logs', output=output, colour=False)
+        thread = threading.Thread(
+            target=launcher.run, kwargs={'install_signal_handlers': False}, daemon=True
+        )
+        receiver = Receiver(vehicles)
+        thread.start()
+        try:
+            deadline = time.monotonic() + 120.0
+            while not all(receiver.estimates[v] for v in vehicles):
+                if time.monotonic() > deadline or not thread.is_alive():
+                    raise SystemExit(
+                        f'N={count}: no estimates from every vehicle\n' + output.getvalue()[-3000:]
+                    )
+                time.sleep(0.2)
+            time.sleep(warmup)
+            first = {v: max(receiver.images[v], default=0) for v in vehicles}
+            start = time.monotonic()
+            time.sleep(window)
+            wall = time.monotonic() - start
+            last = {v: max(receiver.images[v], default=0) for v in vehicles}
+            time.sleep(1.0)  # the last frames' estimates are on their way
+        finally:
+            launcher.request_stop('benchmark done')
+            thread.join(30.0)
+            receiver.close()
+    frames = estimated = 0
+    latencies: list[float] = []
+    for v in vehicles:
+        span = range(first[v] + 1, last[v] + 1)  # every frame the simulator published
+        frames += len(span)
+        for tick in span:
+            if tick in receiver.estimates[v]:
+                estimated += 1
+                if tick in receiver.images[v]:
+                    latencies.append(
+                        (receiver.estimates[v][tick] - receiver.images[v][tick]) * 1e-6
+                    )
+    rate = frames / count / wall
+    return {
+        'fraction': estimated / frames if frames else 0.0,
+        'frames': frames,
+        'rate': rate,
+        'p50': percentile(latencies, 0.5),
+        'p99': percentile(latencies, 0.99),
+        'load': load,
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--max', type=int, default=8, help='most vehicles tried')
+    parser.add_argument('--window', type=float, default=20.0, help='measured wall seconds')
+    parser.add_argument('--warmup', type=float, default=5.0, help='s after the first estimates')
+    parser.add_argument('--domain', type=int, default=187, help='ROS domain of the run')
+    args = parser.parse_args()
+    os.environ['ROS_DOMAIN_ID'] = str(args.domain)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.pop('ROS_STATIC_PEERS', None)
+    carried = 0
+    for count in range(1, args.max + 1):
+        result = measure(count, args.warmup, args.window)
+        print(
+            f'BENCH vehicles_{count}_estimated {result["fraction"]:.4f} of {result["frames"]} '
+            f'frames rate={result["rate"]:.2f}Hz p50={result["p50"]:.1f}ms '
+            f'p99={result["p99"]:.1f}ms load={result["load"]:.2f}',
+            flush=True,
+        )
+        if result['fraction'] < 0.99 or result['rate'] < 9.5:
+            break
+        carried = count
+    print(
+        f'BENCH vehicles_carried {carried} at 10 Hz, every frame estimated ({os.cpu_count()} '
+        'cores)',
+        flush=True,
+    )
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -7,14 +7,16 @@ each, started by the project's launcher), lets it warm up, and then for `--windo
 receives every vehicle's images and estimates in this process. Per N it prints
 
     BENCH vehicles_<N>_estimated <fraction> of <frames> frames rate=<Hz> p50=<ms> p99=<ms>
-        load=<1-min load average before the run>
+        cpu=<cores> load=<1-min load average before the run>
 
 fraction: estimates received for the frames the simulators published in the window (every
 frame has a sim stamp k/10 s, so the frames published between two stamps are known exactly);
 rate: frames per wall second per vehicle (10 when the simulators keep real time);
 latency: an image's arrival here to its estimate's arrival here (both on CLOCK_MONOTONIC;
-histogram + learner + two DDS hops). It stops after the first N whose fraction is below 0.99
-or whose rate is below 9.5 Hz, and prints `BENCH vehicles_carried <N>`.
+histogram + learner + two DDS hops); cpu: the user + system time of the graph's processes
+over the window per wall second (cores busy; what other load disturbs least). It stops
+after the first N whose fraction is below 0.99 or whose rate is below 9.5 Hz, and prints
+`BENCH vehicles_carried <N>`.
 
 The histograms use the shipped dictionary (dictionary_mode file): the steady state of a
 flight, not the 30 s of in-flight dictionary learning at its start. Everything runs in a ROS
@@ -81,6 +83,18 @@ def vehicle_processes(vehicle: str, index: int, folder: Path) -> list[dict]:
 def percentile(values: list[float], q: float) -> float:
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else float('nan')
+
+
+def cpu_seconds(pids: list[int]) -> float:
+    """User + system CPU time of processes so far (Linux /proc), s; a vanished one counts 0."""
+    total = 0
+    for pid in pids:
+        try:
+            fields = Path(f'/proc/{pid}/stat').read_text().rpartition(')')[2].split()
+        except OSError:
+            continue
+        total += int(fields[11]) + int(fields[12])
+    return total / os.sysconf('SC_CLK_TCK')
 
 
 def stamp_ticks(stamp: object) -> int:
@@ -176,10 +190,12 @@ def measure(count: int, warmup: float, window: float) -> dict:
                     )
                 time.sleep(0.2)
             time.sleep(warmup)
+            pids = [c.popen.pid for c in launcher.children if c.popen is not None]
             first = {v: max(receiver.images[v], default=0) for v in vehicles}
-            start = time.monotonic()
+            start, cpu = time.monotonic(), cpu_seconds(pids)
             time.sleep(window)
             wall = time.monotonic() - start
+            cpu = cpu_seconds(pids) - cpu
             last = {v: max(receiver.images[v], default=0) for v in vehicles}
             time.sleep(1.0)  # the last frames' estimates are on their way
         finally:
@@ -206,12 +222,15 @@ def measure(count: int, warmup: float, window: float) -> dict:
         'p50': percentile(latencies, 0.5),
         'p99': percentile(latencies, 0.99),
         'load': load,
+        'cores': cpu / wall,
     }
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    parser.add_argument('--max', type=int, default=8, help='most vehicles tried')
+    parser.add_argument('--start', type=int, default=1, help='fewest vehicles tried')
+    parser.add_argument('--step', type=int, default=1, help='vehicles added per run')
+    parser.add_argument('--max', type=int, default=16, help='most vehicles tried')
     parser.add_argument('--window', type=float, default=20.0, help='measured wall seconds')
     parser.add_argument('--warmup', type=float, default=5.0, help='s after the first estimates')
     parser.add_argument('--domain', type=int, default=187, help='ROS domain of the run')
@@ -220,12 +239,13 @@ def main() -> int:
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.pop('ROS_STATIC_PEERS', None)
     carried = 0
-    for count in range(1, args.max + 1):
+    for count in range(args.start, args.max + 1, args.step):
         result = measure(count, args.warmup, args.window)
         print(
             f'BENCH vehicles_{count}_estimated {result["fraction"]:.4f} of {result["frames"]} '
             f'frames rate={result["rate"]:.2f}Hz p50={result["p50"]:.1f}ms '
-            f'p99={result["p99"]:.1f}ms load={result["load"]:.2f}',
+            f'p99={result["p99"]:.1f}ms cpu={result["cores"]:.2f}cores '
+            f'load={result["load"]:.2f}',
             flush=True,
         )
         if result['fraction'] < 0.99 or result['rate'] < 9.5:
@@ -233,7 +253,7 @@ def main() -> int:
         carried = count
     print(
         f'BENCH vehicles_carried {carried} at 10 Hz, every frame estimated ({os.cpu_count()} '
-        'cores)',
+        f'cores; tried N = {args.start}..{count} step {args.step})',
         flush=True,
     )
     return 0

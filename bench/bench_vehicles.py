@@ -182,11 +182,18 @@ def measure(count: int, warmup: float, window: float) -> dict:
         receiver = Receiver(vehicles)
         thread.start()
         try:
-            deadline = time.monotonic() + 120.0
+            deadline = time.monotonic() + 60.0 + 15.0 * count  # start-up under load
             while not all(receiver.estimates[v] for v in vehicles):
                 if time.monotonic() > deadline or not thread.is_alive():
+                    silent = [v for v in vehicles if not receiver.estimates[v]]
+                    lines = [
+                        line
+                        for line in output.getvalue().splitlines()
+                        if any(f'{v}_' in line for v in silent) or '[launch]' in line
+                    ]
                     raise SystemExit(
-                        f'N={count}: no estimates from every vehicle\n' + output.getvalue()[-3000:]
+                        f'N={count}: no estimates from {", ".join(silent)}\n'
+                        + '\n'.join(lines[-40:])
                     )
                 time.sleep(0.2)
             time.sleep(warmup)
@@ -233,7 +240,9 @@ def main() -> int:
     parser.add_argument('--max', type=int, default=16, help='most vehicles tried')
     parser.add_argument('--window', type=float, default=20.0, help='measured wall seconds')
     parser.add_argument('--warmup', type=float, default=5.0, help='s after the first estimates')
-    parser.add_argument('--domain', type=int, default=187, help='ROS domain of the run')
+    parser.add_argument(  # <= 101: its DDS ports stay below Linux's ephemeral range
+        '--domain', type=int, default=87, help='ROS domain of the run'
+    )
     args = parser.parse_args()
     os.environ['ROS_DOMAIN_ID'] = str(args.domain)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'

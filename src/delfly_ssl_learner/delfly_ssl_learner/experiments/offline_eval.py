@@ -30,8 +30,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
-from ..core.errors import CoreError, DictionaryError
+from ..core.errors import CoreError, DictionaryError, DictionaryMismatchError
 from ..core.evaluation import pearson
 from ..core.histogram import DEFAULT_GRID, InFlightHistograms, in_flight_histograms
 from ..core.learners import LEARNER_KINDS
@@ -42,6 +43,7 @@ from ..core.proximity import NearCollisionDetector
 from ..core.textons import (
     DEFAULT_IN_FLIGHT_SECONDS,
     DEFAULT_NUM_TEXTONS,
+    IN_FLIGHT_FILE,
     InFlightSettings,
     TextonDictionary,
     load_dictionary,
@@ -84,6 +86,42 @@ def recorded_dictionary_id(reader: FlightLogReader) -> str | None:
     return None
 
 
+class Progress:
+    """A line every `every_s` seconds of wall time while frames go through the learners.
+
+    A long flight takes minutes; the line says how far it is (frames done of the bag's
+    total) and which learners run. every_s <= 0: no lines.
+    """
+
+    def __init__(self, total: int, learners: tuple[str, ...], every_s: float) -> None:
+        self.total = total
+        self.learners = learners
+        self.every_s = every_s
+        self.done = 0
+        self.lines = 0
+        self._started = time.monotonic()
+        self._last = self._started
+
+    def counted(self, items: Iterator) -> Iterator:
+        """The items, unchanged, counted and reported on the way."""
+        for item in items:
+            yield item
+            self.done += 1
+            now = time.monotonic()
+            if self.every_s > 0 and now - self._last >= self.every_s:
+                self._last = now
+                self.report(now)
+
+    def report(self, now: float) -> None:
+        share = f' ({100.0 * self.done / self.total:.0f} %)' if self.total else ''
+        self.lines += 1
+        print(
+            f'[evaluate] frame {self.done}/{self.total}{share}, '
+            f'{now - self._started:.1f} s; learners {", ".join(self.learners)}',
+            flush=True,
+        )
+
+
 class Flight:
     """One bag prepared for run_sequence: its series and a way to iterate its frames.
 
@@ -116,12 +154,26 @@ class Flight:
         dictionary = self.stream.dictionary
         return dictionary.dictionary_id if dictionary is not None else None
 
-    def frames(self) -> Iterator[tuple]:
+    @property
+    def frame_count(self) -> int:
+        """Frames the bag holds: its images, or its recorded histogram messages."""
+        if self.use_images:
+            return self.log.image_count
+        return sum(
+            count
+            for topic, count in self.reader.reader.counts.items()
+            if self.reader.reader.topics.get(topic) == HISTOGRAM_TYPE
+        )
+
+    def frames(self, progress: Progress | None = None) -> Iterator[tuple]:
         """(stamp, {region: bins}[, dictionary_id]) frames as run_sequence takes them."""
         if not self.use_images:
-            yield from recorded_histograms(self.reader)
+            source = recorded_histograms(self.reader)
+            yield from progress.counted(source) if progress else source
             return
-        images = self.reader.images()
+        images: Iterator = self.reader.images()
+        if progress is not None:
+            images = progress.counted(images)
         if self.stream.dictionary is not None:
             images = itertools.islice(images, self.stream.frames_before_frozen, None)
         try:
@@ -137,10 +189,15 @@ class Flight:
             rows.append(frame[1][region])
         return np.array(stamps), np.array(rows)
 
-    def run(self, learners: tuple[str, ...], config: OnlineConfig) -> dict[str, OfflineRun]:
+    def run(
+        self,
+        learners: tuple[str, ...],
+        config: OnlineConfig,
+        progress: Progress | None = None,
+    ) -> dict[str, OfflineRun]:
         log = self.log
         return run_sequence(
-            self.frames(),
+            self.frames(progress),
             proximity=log.proximity,
             ground_truth=log.ground_truth,
             speeds=log.speeds,
@@ -186,8 +243,11 @@ def learner_figures(run: OfflineRun, region: str, window_s: float) -> dict[str, 
     curve = run.correlation
     finite = curve[np.isfinite(curve)]
     last = run.stamps >= (run.stamps[-1] - window_s) if run.stamps.size else np.empty(0, bool)
+    span = float(run.stamps[-1] - run.stamps[0]) if run.stamps.size else 0.0
     return {
         'final_correlation': float(curve[-1]) if curve.size and np.isfinite(curve[-1]) else None,
+        # A flight (with histograms) shorter than the window is correlated over all of it.
+        'final_window_s': min(window_s, span),
         'mean_correlation_last_window': (
             _finite(pearson(estimates[last], truth[last])) if estimates.size else None
         ),
@@ -230,10 +290,64 @@ def _rmse(estimates: np.ndarray, truth: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean((estimates[finite] - truth[finite]) ** 2)))
 
 
-def model_figures(model: Path, flight: Flight, region: str) -> dict[str, Any]:
+def dictionaries_beside(model: Path) -> dict[str, Path]:
+    """{dictionary_id: file} of the in-flight dictionaries saved beside a model.
+
+    The histogram node saves textons_in_flight.json beside the learner's models, and keeps
+    a replaced one as textons_in_flight.json.<its id>.
+    """
+    found: dict[str, Path] = {}
+    for candidate in sorted(model.parent.glob(f'{IN_FLIGHT_FILE}*')):
+        try:
+            found.setdefault(load_dictionary(candidate).dictionary_id, candidate)
+        except (CoreError, OSError):
+            continue
+    return found
+
+
+def dictionary_mismatch_hint(
+    model: Path, model_id: str, flight_id: str | None, record: dict[str, Any]
+) -> str:
+    """Which dictionaries differ, and the option that evaluates this model."""
+    made = record.get('made')
+    if made == 'in flight':
+        used = (
+            f'dictionary {flight_id}, learned in flight from the first '
+            f'{record["seconds"]:g} s of this flight (each flight learns its own)'
+        )
+    elif made == 'file':
+        used = f'dictionary {flight_id} from --dictionary {record["file"]}'
+    else:
+        used = f'dictionary {flight_id} ({made})'
+    beside = dictionaries_beside(model).get(model_id)
+    if beside is not None:
+        fix = f'evaluate with --dictionary {beside} (dictionary {model_id}, beside the model)'
+    else:
+        fix = (
+            f'evaluate with --dictionary FILE, FILE being dictionary {model_id} (the vehicle '
+            f'saves it beside its models as {IN_FLIGHT_FILE}; none with that id is in '
+            f'{model.parent})'
+        )
+    return (
+        f'{model}: the model was learned with texton dictionary {model_id}, but the '
+        f'histograms of this evaluation use {used}; {fix}'
+    )
+
+
+def model_figures(
+    model: Path, flight: Flight, region: str, record: dict[str, Any]
+) -> dict[str, Any]:
     """A model file (e.g. the learner node's autosave) scored on the flight."""
     try:
         contents = load_model(model, expected_dictionary_id=flight.dictionary_id)
+    except DictionaryMismatchError as exc:
+        try:
+            model_id = load_model(model).dictionary_id
+        except CoreError:
+            raise EvaluationError(str(exc)) from exc
+        raise EvaluationError(
+            dictionary_mismatch_hint(model, model_id, flight.dictionary_id, record)
+        ) from exc
     except CoreError as exc:
         raise EvaluationError(str(exc)) from exc
     learner = contents.learners.get(region)
@@ -245,46 +359,111 @@ def model_figures(model: Path, flight: Flight, region: str) -> dict[str, Any]:
     return {
         'model': str(model),
         'learner': contents.learner_kind,
+        'dictionary_id': contents.dictionary_id,
         'training_samples': learner.training_samples,
         'correlation': _finite(pearson(estimates, truth)),
         'rmse_m': _rmse(estimates, truth),
     }
 
 
-def plot_learners(runs: dict[str, OfflineRun], path: Path, window_s: float, title: str) -> None:
-    """Fig. 4: correlation over time of every learner."""
+LEARNER_LABELS = {
+    'knn_clustered': 'k-NN, 500 clustered points',
+    'knn': 'k-NN, all points',
+    'knn_fifo': 'k-NN, 500 most recent points',
+    'widrow_hoff': 'Widrow-Hoff (α = 0.05)',
+}
+# Distinct style, marker and width per learner: curves that coincide (the k-NN variants
+# before their memory fills) stay visible under one another.
+LEARNER_STYLES = {
+    'knn_clustered': {'linestyle': '-', 'linewidth': 3.2, 'marker': 'o', 'alpha': 0.55},
+    'knn': {'linestyle': '--', 'linewidth': 2.0, 'marker': 's'},
+    'knn_fifo': {'linestyle': ':', 'linewidth': 1.6, 'marker': '^'},
+    'widrow_hoff': {'linestyle': '-.', 'linewidth': 1.2, 'marker': 'D'},
+}
+
+
+def correlation_limits(curves: list[np.ndarray], margin: float = 0.05) -> tuple[float, float]:
+    """y range of correlation plots: the data's (and the paper band's), never clipped."""
+    values = np.concatenate([c[np.isfinite(c)] for c in curves] + [np.array([0.0, 1.0])])
+    return max(-1.05, float(values.min()) - margin), min(1.05, float(values.max()) + margin)
+
+
+def plot_learners(
+    runs: dict[str, OfflineRun],
+    path: Path,
+    window_s: float,
+    title: str,
+    held_out: dict[str, dict[str, Any]] | None = None,
+    model: dict[str, Any] | None = None,
+    held_out_title: str = 'held out (no learning)',
+) -> None:
+    """Fig. 4: correlation over time of every learner; a second panel for held-out scores.
+
+    The held-out panel has one bar per learner (r on the other flight, without learning
+    from it) and one for a scored model file.
+    """
     import matplotlib
 
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    labels = {
-        'knn_clustered': 'k-NN, 500 clustered points',
-        'knn': 'k-NN, all points',
-        'knn_fifo': 'k-NN, 500 most recent points',
-        'widrow_hoff': 'Widrow-Hoff (α = 0.05)',
-    }
-    figure, axes = plt.subplots(figsize=(8, 4.5))
-    for kind, run in runs.items():
-        axes.plot(run.correlation_times, run.correlation, label=labels.get(kind, kind))
+    scores = {LEARNER_LABELS.get(k, k): v['correlation'] for k, v in (held_out or {}).items()}
+    if model is not None:
+        scores[f'model {Path(model["model"]).name}'] = model['correlation']
+    panels = 2 if scores else 1
+    figure, axes_list = plt.subplots(
+        1,
+        panels,
+        figsize=(8 + 4 * (panels - 1), 5.5),
+        squeeze=False,
+        gridspec_kw={'width_ratios': [2, 1][:panels]},
+    )
+    axes = axes_list[0][0]
+    curves = []
+    for number, (kind, run) in enumerate(runs.items()):
+        style = dict(LEARNER_STYLES.get(kind, {}))
+        step = max(1, run.correlation.size // (12 * len(runs)))
+        axes.plot(
+            run.correlation_times,
+            run.correlation,
+            label=LEARNER_LABELS.get(kind, kind),
+            # Markers shifted per learner: on coinciding curves each one's still shows.
+            markevery=(number * step, step * len(runs)),
+            markersize=5,
+            **style,
+        )
+        curves.append(run.correlation)
     axes.axhspan(0.6, 0.7, color='grey', alpha=0.15, label='paper, 600 s (simulation)')
     axes.set_xlabel('time [s]')
     axes.set_ylabel(f'Pearson r ({window_s:g} s window)')
-    axes.set_ylim(-0.2, 1.0)
-    axes.set_title(title)
+    axes.set_ylim(*correlation_limits(curves))
+    axes.set_title(title, fontsize='medium')
     axes.grid(alpha=0.3)
-    axes.legend(loc='lower right', fontsize='small')
+    # Below the axes, so the legend covers no curve.
+    axes.legend(loc='upper center', bbox_to_anchor=(0.5, -0.14), fontsize='small', ncol=2)
+    if scores:
+        bars = axes_list[0][1]
+        names = list(scores)
+        values = [np.nan if v is None else v for v in scores.values()]
+        bars.barh(names, np.nan_to_num(values), color='tab:purple', alpha=0.7)
+        for y, value in enumerate(values):
+            text = 'n/a' if not np.isfinite(value) else f'{value:.2f}'
+            bars.annotate(text, (0, y), xytext=(3, 0), textcoords='offset points', va='center')
+        bars.set_xlim(*correlation_limits([np.array(values, dtype=float)]))
+        bars.axvline(0.0, color='black', lw=0.8)
+        bars.set_xlabel('Pearson r, whole flight')
+        bars.set_title(held_out_title, fontsize='medium')
+        bars.invert_yaxis()
+        bars.grid(alpha=0.3, axis='x')
     figure.tight_layout()
-    figure.savefig(path, dpi=120)
+    figure.savefig(path, dpi=120, bbox_inches='tight')
     plt.close(figure)
 
 
-def plot_tsne(flight: Flight, region: str, path: Path, limit: int = 3000, seed: int = 0) -> None:
-    """Fig. 5: t-SNE map of the histograms, coloured by the true distance."""
-    import matplotlib
-
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+def tsne_points(
+    flight: Flight, region: str, limit: int = 3000, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """(2-D t-SNE points, true distance) of the flight's histograms, for Fig. 5."""
     from sklearn.manifold import TSNE
 
     stamps, rows = flight.histograms(region)
@@ -299,15 +478,83 @@ def plot_tsne(flight: Flight, region: str, path: Path, limit: int = 3000, seed: 
     points = TSNE(
         n_components=2, perplexity=min(30, rows.shape[0] // 4), random_state=seed
     ).fit_transform(rows)
+    return points, truth
+
+
+def plot_tsne(points: np.ndarray, truth: np.ndarray, region: str, path: Path) -> None:
+    """Fig. 5: t-SNE map of the histograms, coloured by the true distance."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
     figure, axes = plt.subplots(figsize=(6, 5.5))
     scatter = axes.scatter(points[:, 0], points[:, 1], c=truth, s=4, cmap='viridis')
     figure.colorbar(scatter, label='true distance [m]')
-    axes.set_title(f't-SNE of {rows.shape[0]} {region} histograms')
+    axes.set_title(f't-SNE of {points.shape[0]} {region} histograms')
     axes.set_xticks([])
     axes.set_yticks([])
     figure.tight_layout()
     figure.savefig(path, dpi=120)
     plt.close(figure)
+
+
+def recorded_duration(path: Path) -> float | None:
+    """The duration metadata.yaml says the recorder wrote (None without metadata)."""
+    metadata = path / 'metadata.yaml' if path.is_dir() else path.parent / 'metadata.yaml'
+    if not metadata.is_file():
+        return None
+    try:
+        info = yaml.safe_load(metadata.read_text())['rosbag2_bagfile_information']
+        return float(info['duration']['nanoseconds']) * 1e-9
+    except (yaml.YAMLError, KeyError, TypeError, ValueError):
+        return None
+
+
+def coverage(flight: Flight) -> dict[str, Any]:
+    """How much of the recorded flight was evaluated, and whether the file was damaged.
+
+    A truncated or damaged bag is read up to (and around) the damage; the recorded
+    duration (metadata.yaml) says how much of the flight that was.
+    """
+    reader = flight.reader.reader
+    recorded = recorded_duration(flight.reader.path)
+    read = (
+        (reader.end_ns - reader.start_ns) * 1e-9
+        if reader.start_ns is not None and reader.end_ns is not None
+        else 0.0
+    )
+    evaluated = flight.log.duration
+    truncated = any(d.truncated for d in reader.damage)
+    result: dict[str, Any] = {
+        'recorded_duration_s': recorded,
+        'read_duration_s': read,
+        'evaluated_duration_s': evaluated,
+        'evaluated_fraction': (
+            min(1.0, evaluated / recorded) if recorded and recorded > 0 else None
+        ),
+        'truncated': truncated,
+        'damaged': bool(reader.damage) and not truncated,
+        'damaged_ranges': len(reader.damage),
+    }
+    short = recorded is not None and recorded - read > 1.0
+    result['complete'] = not (reader.damage or short)
+    return result
+
+
+def describe_coverage(covered: dict[str, Any]) -> str:
+    """One line on a bag that was not read whole."""
+    what = 'truncated' if covered['truncated'] else 'damaged' if covered['damaged'] else 'short'
+    recorded = covered['recorded_duration_s']
+    of = (
+        f' of the {recorded:.0f} s recorded ({100 * covered["evaluated_fraction"]:.0f} %)'
+        if recorded
+        else ' (the recorded duration is unknown: no metadata.yaml)'
+    )
+    return (
+        f'the bag is {what}: {covered["evaluated_duration_s"]:.0f} s evaluated{of}, '
+        f'{covered["damaged_ranges"]} damaged range(s)'
+    )
 
 
 def bag_damage(flight: Flight) -> dict[str, Any]:
@@ -366,11 +613,16 @@ def describe_dictionary(record: dict[str, Any]) -> str:
 
 
 def evaluate(args: argparse.Namespace) -> dict[str, Any]:
-    """Run the evaluation the arguments ask for; returns the JSON document."""
+    """Run the evaluation the arguments ask for; returns the JSON document.
+
+    Every figure is computed before any file is written: an evaluation that fails (a model
+    of another dictionary, a held-out flight that cannot be read) leaves no output behind.
+    """
     use_images = not args.recorded_histograms
     stream = histogram_stream(args)
     flight = Flight(Path(args.bag), stream, use_images)
     damage = bag_damage(flight)
+    covered = coverage(flight)
     config = OnlineConfig(correlation_window_s=args.window, correlation_region=args.region)
     learners = tuple(args.learners)
     how = 'as recorded'
@@ -382,14 +634,18 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         f'dictionary {how}; learners {list(learners)}',
         flush=True,
     )
+    if covered['complete'] is False:
+        print(f'[evaluate] warning: {describe_coverage(covered)}', file=sys.stderr, flush=True)
     started = time.monotonic()
-    runs = flight.run(learners, config)
+    progress = Progress(flight.frame_count, learners, args.progress_seconds)
+    runs = flight.run(learners, config, progress)
     elapsed = time.monotonic() - started
     record = flight.dictionary_record(args.dictionary)
     print(f'[evaluate] {describe_dictionary(record)}', flush=True)
     document: dict[str, Any] = {
         'bag': str(args.bag),
         'duration_s': flight.log.duration,
+        'coverage': covered,
         'dictionary_id': flight.dictionary_id,
         'dictionary': record,
         'grid': list(stream.extractor_options.get('grid', DEFAULT_GRID)),
@@ -401,14 +657,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             kind: learner_figures(run, args.region, args.window) for kind, run in runs.items()
         },
     }
-    output = Path(args.output)
-    output.mkdir(parents=True, exist_ok=True)
-    plot_learners(
-        runs,
-        output / 'correlation_per_learner.png',
-        args.window,
-        f'Correlation of estimate and ground truth per learner — {Path(args.bag).name}',
-    )
+    if args.model:
+        document['model'] = model_figures(Path(args.model), flight, args.region, record)
     if args.held_out:
         # The learners were trained with the training flight's dictionary (a saved in-flight
         # dictionary is reused at the next start): the held-out flight is described with it.
@@ -416,17 +666,36 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             Path(args.held_out), histogram_stream(args, stream.dictionary), use_images
         )
         if held_out.dictionary_id != flight.dictionary_id:
-            raise EvaluationError('the held-out flight uses another texton dictionary')
+            raise EvaluationError(
+                f'the held-out flight uses texton dictionary {held_out.dictionary_id}, the '
+                f'training flight {flight.dictionary_id}: evaluate it from its images (without '
+                '--recorded-histograms), so it is described with the training dictionary'
+            )
         document['held_out'] = {
             'bag': str(args.held_out),
             'dictionary_id': held_out.dictionary_id,
+            'coverage': coverage(held_out),
             'bag_damage': bag_damage(held_out),
             'learners': held_out_figures(runs, held_out, args.region),
         }
-    if args.model:
-        document['model'] = model_figures(Path(args.model), flight, args.region)
-    if args.tsne:
-        plot_tsne(flight, args.region, output / 'tsne_histograms.png')
+    tsne = tsne_points(flight, args.region) if args.tsne else None
+    output = Path(args.output)
+    output.mkdir(parents=True, exist_ok=True)
+    plot_learners(
+        runs,
+        output / 'correlation_per_learner.png',
+        args.window,
+        f'Correlation of estimate and ground truth per learner — {Path(args.bag).name}',
+        held_out=document.get('held_out', {}).get('learners'),
+        model=document.get('model'),
+        held_out_title=(
+            f'held out: {Path(args.held_out).name} (no learning)'
+            if args.held_out
+            else 'model file (no learning)'
+        ),
+    )
+    if tsne is not None:
+        plot_tsne(*tsne, args.region, output / 'tsne_histograms.png')
     (output / 'evaluation.json').write_text(json.dumps(document, indent=2) + '\n')
     return document
 
@@ -475,6 +744,12 @@ def main(argv: list[str] | None = None) -> int:
         help="use the bag's textons/histograms instead of computing them from its images",
     )
     parser.add_argument('--tsne', action='store_true', help='also draw the t-SNE map (Fig. 5)')
+    parser.add_argument(
+        '--progress-seconds',
+        type=float,
+        default=10.0,
+        help='a progress line every so many seconds of wall time (10; 0: none)',
+    )
     args = parser.parse_args(argv)
     try:
         document = evaluate(args)
@@ -484,7 +759,7 @@ def main(argv: list[str] | None = None) -> int:
     for kind, figures in document['learners'].items():
         r = figures['final_correlation']
         print(
-            f'[evaluate] {kind:14s} r(final {args.window:g} s) = '
+            f'[evaluate] {kind:14s} r(final {figures["final_window_s"]:.0f} s) = '
             f'{"n/a" if r is None else f"{r:.3f}"}  labelled {figures["labelled_total"]}'
         )
     for kind, figures in document.get('held_out', {}).get('learners', {}).items():

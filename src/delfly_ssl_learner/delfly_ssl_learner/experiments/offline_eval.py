@@ -397,10 +397,26 @@ def plot_learners(
     model: dict[str, Any] | None = None,
     held_out_title: str = 'held out (no learning)',
 ) -> None:
+    """Fig. 4 (learner_figure) as a PNG."""
+    import matplotlib.pyplot as plt
+
+    figure = learner_figure(runs, window_s, title, held_out, model, held_out_title)
+    figure.savefig(path, dpi=120, bbox_inches='tight')
+    plt.close(figure)
+
+
+def learner_figure(
+    runs: dict[str, OfflineRun],
+    window_s: float,
+    title: str,
+    held_out: dict[str, dict[str, Any]] | None = None,
+    model: dict[str, Any] | None = None,
+    held_out_title: str = 'held out (no learning)',
+) -> Any:
     """Fig. 4: correlation over time of every learner; a second panel for held-out scores.
 
     The held-out panel has one bar per learner (r on the other flight, without learning
-    from it) and one for a scored model file.
+    from it) and one for a scored model file. Returns the matplotlib figure.
     """
     import matplotlib
 
@@ -456,8 +472,7 @@ def plot_learners(
         bars.invert_yaxis()
         bars.grid(alpha=0.3, axis='x')
     figure.tight_layout()
-    figure.savefig(path, dpi=120, bbox_inches='tight')
-    plt.close(figure)
+    return figure
 
 
 def tsne_points(
@@ -499,16 +514,19 @@ def plot_tsne(points: np.ndarray, truth: np.ndarray, region: str, path: Path) ->
     plt.close(figure)
 
 
-def recorded_duration(path: Path) -> float | None:
-    """The duration metadata.yaml says the recorder wrote (None without metadata)."""
+def recorded_metadata(path: Path) -> dict[str, float | None]:
+    """Duration and message count metadata.yaml says the recorder wrote (None without)."""
     metadata = path / 'metadata.yaml' if path.is_dir() else path.parent / 'metadata.yaml'
+    result: dict[str, float | None] = {'duration_s': None, 'messages': None}
     if not metadata.is_file():
-        return None
+        return result
     try:
         info = yaml.safe_load(metadata.read_text())['rosbag2_bagfile_information']
-        return float(info['duration']['nanoseconds']) * 1e-9
+        result['duration_s'] = float(info['duration']['nanoseconds']) * 1e-9
+        result['messages'] = int(info['message_count'])
     except (yaml.YAMLError, KeyError, TypeError, ValueError):
-        return None
+        pass
+    return result
 
 
 def coverage(flight: Flight) -> dict[str, Any]:
@@ -518,7 +536,8 @@ def coverage(flight: Flight) -> dict[str, Any]:
     duration (metadata.yaml) says how much of the flight that was.
     """
     reader = flight.reader.reader
-    recorded = recorded_duration(flight.reader.path)
+    metadata = recorded_metadata(flight.reader.path)
+    recorded = metadata['duration_s']
     read = (
         (reader.end_ns - reader.start_ns) * 1e-9
         if reader.start_ns is not None and reader.end_ns is not None
@@ -533,6 +552,8 @@ def coverage(flight: Flight) -> dict[str, Any]:
         'evaluated_fraction': (
             min(1.0, evaluated / recorded) if recorded and recorded > 0 else None
         ),
+        'recorded_messages': metadata['messages'],
+        'read_messages': sum(reader.counts.values()),
         'truncated': truncated,
         'damaged': bool(reader.damage) and not truncated,
         'damaged_ranges': len(reader.damage),
@@ -551,9 +572,14 @@ def describe_coverage(covered: dict[str, Any]) -> str:
         if recorded
         else ' (the recorded duration is unknown: no metadata.yaml)'
     )
+    messages = (
+        f', {covered["read_messages"]} of {covered["recorded_messages"]} messages read'
+        if covered['recorded_messages'] is not None
+        else ''
+    )
     return (
         f'the bag is {what}: {covered["evaluated_duration_s"]:.0f} s evaluated{of}, '
-        f'{covered["damaged_ranges"]} damaged range(s)'
+        f'{covered["damaged_ranges"]} damaged range(s){messages}'
     )
 
 

@@ -250,6 +250,9 @@ class SimNode(Node):
             KeyValue(key='collisions', value=str(self.sim.collisions)),
             KeyValue(key='heading_changes', value=str(self.sim.heading_changes)),
             KeyValue(key='rejected_cmd_vel', value=str(self.rejected_commands)),
+            # The room's size, so a recorded flight's report can draw its walls.
+            KeyValue(key='room_width', value=f'{self.config.room_width:g}'),
+            KeyValue(key='room_depth', value=f'{self.config.room_depth:g}'),
         ]
         faults = callback_faults(self)
         if faults.total:

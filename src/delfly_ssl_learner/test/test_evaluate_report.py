@@ -190,3 +190,116 @@ def test_a_long_evaluation_prints_progress_lines(tmp_path, capsys) -> None:
     assert 'learners knn_clustered, knn, knn_fifo, widrow_hoff' in lines[0]
     _evaluate(tmp_path, '--progress-seconds', '0', name='quiet')
     assert 'frame ' not in capsys.readouterr().out
+
+
+def _flight_with_diagnostics(folder: Path, contacts: dict[int, int], room=(3.0, 2.5)) -> Path:
+    """A simulated flight bag with the sim node's diagnostics every 10 frames: sim time,
+    the cumulative wall contacts (`contacts`: frame -> count from then on) and the room."""
+    from delfly_sim_bridge.bag.sample import TOPICS, frame_messages
+    from delfly_sim_bridge.bag.typestore import make_typestore
+    from delfly_sim_bridge.bag.writer import BagWriter
+    from delfly_sim_bridge.sim import SimConfig, Simulator
+
+    config = SimConfig(room_width=room[0], room_depth=room[1])
+    sim = Simulator(config, 3)
+    store = make_typestore()
+    t = store.types
+    path = folder / 'flight'
+    count = 0
+    with BagWriter(str(path), store) as writer:
+        for topic, typename in TOPICS.items():
+            writer.add_topic(topic, typename)
+        writer.add_topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray')
+        for number in range(200):
+            frame = sim.step()
+            stamp_ns = round(frame.stamp * 1e9)
+            for topic, message in frame_messages(frame, config, store):
+                writer.write_message(topic, stamp_ns, message)
+            count = contacts.get(number, count)
+            if number % 10 == 9:
+                values = {
+                    'sim_time': f'{frame.stamp:.2f}',
+                    'collisions': str(count),
+                    'room_width': f'{room[0]:g}',
+                    'room_depth': f'{room[1]:g}',
+                }
+                status = t['diagnostic_msgs/msg/DiagnosticStatus'](
+                    level=0,
+                    name='sim: simulator',
+                    message='autopilot',
+                    hardware_id='',
+                    values=[
+                        t['diagnostic_msgs/msg/KeyValue'](key=k, value=v)
+                        for k, v in values.items()
+                    ],
+                )
+                stamp = t['builtin_interfaces/msg/Time'](
+                    sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9
+                )
+                header = t['std_msgs/msg/Header'](stamp=stamp, frame_id='')
+                writer.write_message(
+                    '/diagnostics',
+                    stamp_ns,
+                    t['diagnostic_msgs/msg/DiagnosticArray'](header=header, status=[status]),
+                )
+    return path
+
+
+def test_the_trajectory_has_walls_start_end_direction_and_wall_contacts(tmp_path) -> None:
+    from delfly_ssl_learner.experiments.flight_log import FlightLogReader
+    from delfly_ssl_learner.experiments.report import trajectory_figure, write_report
+    from matplotlib.patches import Rectangle
+    from matplotlib.quiver import Quiver
+
+    bag = _flight_with_diagnostics(tmp_path, {45: 1, 120: 3})  # 1, then 2 more contacts
+    log = FlightLogReader(bag).read()
+    assert log.room == (3.0, 2.5)
+    figure = trajectory_figure(log, switch_time=10.0)
+    before, after = figure.axes
+    walls = [p for p in before.patches if isinstance(p, Rectangle)]
+    assert len(walls) == 1 and (walls[0].get_width(), walls[0].get_height()) == (3.0, 2.5)
+    assert before.get_xlim() == pytest.approx((-0.2, 3.2))
+    assert after.get_ylim() == pytest.approx((-0.2, 2.7))
+    for axes, part in (
+        (before, log.trajectory[log.trajectory[:, 0] < 10.0]),
+        (after, log.trajectory[log.trajectory[:, 0] >= 10.0]),
+    ):
+        lines = {line.get_label(): line for line in axes.get_lines()}
+        assert lines['start'].get_xydata()[0] == pytest.approx(part[0, 1:3])
+        assert lines['end'].get_xydata()[0] == pytest.approx(part[-1, 1:3])
+        arrows = [c for c in axes.collections if isinstance(c, Quiver)]
+        assert len(arrows) == 1 and arrows[0].N >= 5
+        # Each arrow points where the path went next.
+        index = [int(np.argmin(np.hypot(*(part[:, 1:3] - xy).T))) for xy in arrows[0].XY]
+        steps = part[np.array(index) + 1, 1:3] - part[index, 1:3]
+        assert np.all(np.sum(steps * np.column_stack([arrows[0].U, arrows[0].V]), axis=1) > 0)
+        figure.canvas.draw()
+        assert not axes.get_legend().get_window_extent().overlaps(axes.get_window_extent())
+    first = {line.get_label(): line for line in before.get_lines()}
+    second = {line.get_label(): line for line in after.get_lines()}
+    assert len(first['1 wall contact'].get_xydata()) == 1  # the rise in frames 40..49
+    assert len(second['2 wall contacts'].get_xydata()) == 1  # one marker for the two
+    x, y = second['2 wall contacts'].get_xydata()[0]
+    interval = log.trajectory[(log.trajectory[:, 0] > 12.0) & (log.trajectory[:, 0] <= 13.0)]
+    gaps = np.minimum.reduce(
+        [interval[:, 1], 3.0 - interval[:, 1], interval[:, 2], 2.5 - interval[:, 2]]
+    )
+    assert min(x, 3.0 - x, y, 2.5 - y) == pytest.approx(gaps.min())  # nearest the wall
+    summary = write_report(log, tmp_path / 'report', switch_time=10.0)
+    assert summary['room_m'] == [3.0, 2.5] and summary['wall_contacts'] == 3
+    assert (tmp_path / 'report' / 'trajectory.png').stat().st_size > 10_000
+
+
+def test_a_trajectory_without_a_known_room_has_no_walls(tmp_path) -> None:
+    from delfly_ssl_learner.experiments.flight_log import FlightLogReader
+    from delfly_ssl_learner.experiments.report import trajectory_figure
+    from matplotlib.patches import Rectangle
+
+    log = FlightLogReader(BAG).read()
+    assert log.room is None
+    (axes,) = trajectory_figure(log, switch_time=None).axes
+    assert not [p for p in axes.patches if isinstance(p, Rectangle)]
+    labels = {line.get_label() for line in axes.get_lines()}
+    assert {'start', 'end', 'path'} <= labels
+    (walls,) = trajectory_figure(log, None, room=(4.0, 4.0)).axes[0:1]
+    assert [p for p in walls.patches if isinstance(p, Rectangle)]

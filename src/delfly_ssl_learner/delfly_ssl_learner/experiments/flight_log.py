@@ -58,6 +58,7 @@ class FlightLog:
     estimates: dict[str, np.ndarray] = field(default_factory=dict)  # region: t, raw, filtered
     status: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t, samples, nc, r
     wall_contacts: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, count
+    room: tuple[float, float] | None = None  # width, depth (m): the simulator's diagnostics
     learner: str = ''
     dictionary: dict[str, Any] = field(default_factory=dict)  # the last textons/dictionary
     image_count: int = 0
@@ -172,6 +173,11 @@ class FlightLogReader:
             # The simulator's cumulative count of wall contacts (diagnostics 'collisions').
             for status in msg.status:
                 values = {kv.key: kv.value for kv in status.values}
+                if 'room_width' in values and 'room_depth' in values:
+                    try:
+                        log.room = (float(values['room_width']), float(values['room_depth']))
+                    except ValueError:
+                        pass
                 if 'collisions' in values and 'sim_time' in values:
                     try:
                         rows['contacts'].append(

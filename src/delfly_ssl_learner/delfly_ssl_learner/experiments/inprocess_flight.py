@@ -92,7 +92,7 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     headings = HeadingChangeDetector()
     config = sim.config
     rows: dict[str, list] = {
-        k: [] for k in ('truth', 'trajectory', 'near', 'proximity', 'speeds', 'status')
+        k: [] for k in ('truth', 'trajectory', 'near', 'proximity', 'speeds', 'status', 'contacts')
     }
     estimates: dict[str, list] = {}
     command = (config.speed, 0.0)
@@ -102,6 +102,7 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
         now = frame.stamp
         rows['truth'].append((now, frame.ground_truth_range))
         rows['trajectory'].append((now, frame.x, frame.y, frame.yaw))
+        rows['contacts'].append((now, frame.collisions))  # as the sim node's diagnostics
         rows['speeds'].append((now, frame.forward_speed))
         rows['proximity'].append(
             (now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range)
@@ -155,6 +156,8 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     log.proximity = np.array(rows['proximity'])
     log.near_collisions = np.array(rows['near']).reshape(-1, 2)
     log.status = np.array(rows['status']).reshape(-1, 4)
+    log.wall_contacts = np.array(rows['contacts'], dtype=np.float64).reshape(-1, 2)
+    log.room = (config.room_width, config.room_depth)
     log.estimates = {region: np.array(v) for region, v in estimates.items()}
     return log
 

@@ -4,8 +4,9 @@
   ground truth over a sliding window, with the vision switch marked (the paper's Fig. 4).
 - `estimates_vs_truth.png`: estimated and true distance over the whole flight and over its
   last minute (Fig. 3).
-- `trajectory.png`: the flight path before and after the switch with near collisions
-  marked (Fig. 6).
+- `trajectory.png`: the flight path before and after the switch (Fig. 6): the room's walls
+  (when the log or the caller knows them), start and end, direction arrows, near collisions
+  and the simulator's wall contacts.
 - `summary.json`: final correlation, near collisions per minute before and after the switch,
   training samples, and what the log held.
 """
@@ -180,30 +181,120 @@ def plot_estimates(log: FlightLog, path: Path, region: str, switch_time: float |
     plt.close(figure)
 
 
-def plot_trajectory(log: FlightLog, path: Path, switch_time: float | None) -> None:
-    """Flight path with near collisions, before and after the vision switch (Fig. 6)."""
-    import matplotlib.pyplot as plt
+def contact_points(log: FlightLog, room: tuple[float, float] | None) -> np.ndarray:
+    """(t, x, y, contacts) where the simulator counted new wall contacts.
 
+    The diagnostics give a cumulative count now and then; a rise between two of them is
+    put where the path came closest to a wall in that interval (when the room is known),
+    else at the later diagnostics' stamp.
+    """
+    contacts, trajectory = log.wall_contacts, log.trajectory
+    if not len(contacts) or not len(trajectory):
+        return np.empty((0, 4))
+    points = []
+    previous_t, previous_n = -math.inf, 0.0
+    for t, n in contacts:
+        if n > previous_n:
+            inside = trajectory[(trajectory[:, 0] > previous_t) & (trajectory[:, 0] <= t)]
+            if room is not None and len(inside):
+                gap = np.minimum.reduce(
+                    [inside[:, 1], room[0] - inside[:, 1], inside[:, 2], room[1] - inside[:, 2]]
+                )
+                row = inside[int(np.argmin(gap))]
+                points.append((row[0], row[1], row[2], n - previous_n))
+            else:
+                x = np.interp(t, trajectory[:, 0], trajectory[:, 1])
+                y = np.interp(t, trajectory[:, 0], trajectory[:, 2])
+                points.append((t, x, y, n - previous_n))
+        previous_t, previous_n = t, max(previous_n, n)
+    return np.array(points).reshape(-1, 4)
+
+
+def _direction_arrows(axes: Any, part: np.ndarray, count: int = 12) -> None:
+    """Arrows along the path, every len/count samples, pointing where it went next."""
+    if len(part) < 3:
+        return
+    index = np.unique(np.linspace(0, len(part) - 2, count + 2).astype(int)[1:-1])
+    dx = part[index + 1, 1] - part[index, 1]
+    dy = part[index + 1, 2] - part[index, 2]
+    norm = np.hypot(dx, dy)
+    keep = norm > 0
+    if not keep.any():
+        return
+    axes.quiver(
+        part[index[keep], 1],
+        part[index[keep], 2],
+        dx[keep] / norm[keep],
+        dy[keep] / norm[keep],
+        angles='xy',
+        scale_units='xy',
+        scale=5.0,  # 0.2 m long
+        width=0.006,
+        color='tab:blue',
+        label='direction of flight',
+    )
+
+
+def trajectory_figure(
+    log: FlightLog, switch_time: float | None, room: tuple[float, float] | None = None
+) -> Any:
+    """Flight path before and after the vision switch (Fig. 6): the room's walls (when
+    known), start and end, direction arrows, near collisions and wall contacts."""
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    room = room or log.room
     trajectory = log.trajectory
     near = log.near_collisions
+    contacts = contact_points(log, room)
     phases = [('whole flight', -math.inf, math.inf)]
     if switch_time is not None:
         phases = [('before vision', -math.inf, switch_time), ('vision on', switch_time, math.inf)]
-    figure, panels = plt.subplots(1, len(phases), figsize=(5 * len(phases), 5), squeeze=False)
+    figure, panels = plt.subplots(1, len(phases), figsize=(5 * len(phases), 6), squeeze=False)
     for axes, (title, start, end) in zip(panels[0], phases, strict=True):
+        if room is not None:
+            axes.add_patch(
+                Rectangle(
+                    (0.0, 0.0),
+                    room[0],
+                    room[1],
+                    fill=False,
+                    edgecolor='black',
+                    linewidth=2.0,
+                    label=f'walls ({room[0]:g} × {room[1]:g} m)',
+                )
+            )
         if len(trajectory):
             part = trajectory[(trajectory[:, 0] >= start) & (trajectory[:, 0] < end)]
-            axes.plot(part[:, 1], part[:, 2], lw=0.6, color='tab:blue')
+            axes.plot(part[:, 1], part[:, 2], lw=0.6, color='tab:blue', label='path')
+            if len(part):
+                _direction_arrows(axes, part)
+                axes.plot(*part[0, 1:3], 'o', color='tab:green', ms=8, label='start')
+                axes.plot(*part[-1, 1:3], 's', color='black', ms=7, label='end')
             hits = near[(near[:, 0] >= start) & (near[:, 0] < end)] if len(near) else near
             if len(hits):
                 xs = np.interp(hits[:, 0], trajectory[:, 0], trajectory[:, 1])
                 ys = np.interp(hits[:, 0], trajectory[:, 0], trajectory[:, 2])
                 axes.plot(xs, ys, 'x', color='tab:red', label=f'{len(hits)} near collisions')
-                axes.legend(loc='upper right', fontsize='small')
+            touched = contacts[(contacts[:, 0] >= start) & (contacts[:, 0] < end)]
+            if len(touched):
+                total = int(touched[:, 3].sum())
+                axes.plot(
+                    touched[:, 1],
+                    touched[:, 2],
+                    '*',
+                    color='tab:orange',
+                    ms=11,
+                    markeredgecolor='black',
+                    label=f'{total} wall contact{"" if total == 1 else "s"}',
+                )
             minutes = (min(end, trajectory[-1, 0]) - max(start, trajectory[0, 0])) / 60.0
             title = f'{title} ({minutes:.1f} min)'
-        if len(trajectory):
-            # The same extent in every panel: the whole flight's, so phases compare.
+        # The same extent in every panel (the room, or the whole flight's), so phases compare.
+        if room is not None:
+            axes.set_xlim(-0.2, room[0] + 0.2)
+            axes.set_ylim(-0.2, room[1] + 0.2)
+        elif len(trajectory):
             axes.set_xlim(trajectory[:, 1].min() - 0.2, trajectory[:, 1].max() + 0.2)
             axes.set_ylim(trajectory[:, 2].min() - 0.2, trajectory[:, 2].max() + 0.2)
         axes.set_title(title)
@@ -211,8 +302,21 @@ def plot_trajectory(log: FlightLog, path: Path, switch_time: float | None) -> No
         axes.set_xlabel('x [m]')
         axes.set_ylabel('y [m]')
         axes.grid(alpha=0.3)
+        if axes.get_legend_handles_labels()[0]:
+            # Below the axes: the legend covers no part of the path.
+            axes.legend(loc='upper center', bbox_to_anchor=(0.5, -0.12), fontsize='small', ncol=2)
     figure.tight_layout()
-    figure.savefig(path, dpi=120)
+    return figure
+
+
+def plot_trajectory(
+    log: FlightLog, path: Path, switch_time: float | None, room: tuple[float, float] | None = None
+) -> None:
+    """The trajectory figure (trajectory_figure) as a PNG."""
+    import matplotlib.pyplot as plt
+
+    figure = trajectory_figure(log, switch_time, room)
+    figure.savefig(path, dpi=120, bbox_inches='tight')
     plt.close(figure)
 
 
@@ -223,8 +327,12 @@ def write_report(
     window_s: float = 60.0,
     switch_time: float | None = None,
     extra: dict[str, Any] | None = None,
+    room: tuple[float, float] | None = None,
 ) -> dict[str, Any]:
-    """Write the figures and summary.json into out_dir; returns the summary."""
+    """Write the figures and summary.json into out_dir; returns the summary.
+
+    room: (width, depth) of the simulated room, m, when the log does not say it.
+    """
     import matplotlib
 
     matplotlib.use('Agg')
@@ -233,6 +341,9 @@ def write_report(
     summary.update(extra or {})
     plot_correlation(log, out_dir / 'correlation_over_time.png', region, window_s, switch_time)
     plot_estimates(log, out_dir / 'estimates_vs_truth.png', region, switch_time)
-    plot_trajectory(log, out_dir / 'trajectory.png', switch_time)
+    room = room or log.room
+    if room is not None:
+        summary['room_m'] = list(room)
+    plot_trajectory(log, out_dir / 'trajectory.png', switch_time, room)
     (out_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     return summary

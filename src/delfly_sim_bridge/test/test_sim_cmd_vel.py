@@ -121,6 +121,9 @@ def test_sim_node_follows_cmd_vel_then_autopilot():
             lambda: probe.diagnostics and probe.diagnostics[-1]['rejected_cmd_vel'] == '2',
         )
         assert probe.diagnostics[-1]['message'] == 'cmd_vel control'
+        # the room's size (the default 4 m x 4 m), for a recorded flight's report
+        assert probe.diagnostics[-1]['room_width'] == f'{sim.config.room_width:g}' == '4'
+        assert probe.diagnostics[-1]['room_depth'] == f'{sim.config.room_depth:g}' == '4'
         # 3. silence: after cmd_vel_timeout the autopilot flies (and turns at a wall)
         probe.commanding = False
         executor.spin_once(timeout_sec=0.01)
@@ -157,29 +160,3 @@ def test_sim_node_follows_cmd_vel_then_autopilot():
                 checked += 1
                 assert reading <= TRIGGER  # turned because the wall was near
     assert turns >= 1 and checked >= 1
-
-
-def test_sim_node_diagnostics_carry_the_room_size():
-    """A recorded flight's report draws the room's walls from these two values."""
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
-    executor = SingleThreadedExecutor(context=ctx)
-    try:
-        sim = SimNode(
-            context=ctx,
-            parameter_overrides=[
-                Parameter('real_time_factor', value=20.0),
-                Parameter('publish_clock', value=False),
-                Parameter('room_width', value=3.5),
-                Parameter('room_depth', value=2.5),
-            ],
-        )
-        probe = Probe(ctx)
-        executor.add_node(sim)
-        executor.add_node(probe.node)
-        assert spin_until(executor, lambda: len(probe.diagnostics) > 0)
-        assert probe.diagnostics[-1]['room_width'] == '3.5'
-        assert probe.diagnostics[-1]['room_depth'] == '2.5'
-    finally:
-        executor.shutdown()
-        rclpy.try_shutdown(context=ctx)

@@ -113,6 +113,7 @@ class Progress:
                 self.report(now)
 
     def report(self, now: float) -> None:
+        """One progress line (frames done of the total, wall seconds, learners)."""
         share = f' ({100.0 * self.done / self.total:.0f} %)' if self.total else ''
         self.lines += 1
         print(

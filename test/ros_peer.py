@@ -4,6 +4,8 @@
         prints each received message as one JSON line, exits after 3
     python ros_peer.py serve delfly_ssl_msgs/srv/SaveModel learner/save 1
         answers requests with success=True and message='served:<path>', exits after 1
+    python ros_peer.py echo ... 3 60
+        the same with 60 s instead of the default timeout (a slow start-up)
 
 It prints 'READY' once its subscription or service exists, and exits non-zero after a
 timeout, so a test never hangs on it.
@@ -46,13 +48,15 @@ def main() -> int:
     from rclpy.executors import SingleThreadedExecutor
 
     mode, interface, name, count = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+    timeout = float(sys.argv[5]) if len(sys.argv) > 5 else TIMEOUT_S
     rclpy.init()
     node = rclpy.create_node('ros_peer')
     handled = []
     if mode == 'echo':
 
         def on_message(message: Any) -> None:
-            print(json.dumps(message_to_dict(message)), flush=True)
+            # default=list: byte fields (e.g. DiagnosticStatus.level) as lists of ints.
+            print(json.dumps(message_to_dict(message), default=list), flush=True)
             handled.append(1)
 
         node.create_subscription(import_interface(interface), name, on_message, 10)
@@ -70,7 +74,7 @@ def main() -> int:
     print('READY', flush=True)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    deadline = time.monotonic() + TIMEOUT_S
+    deadline = time.monotonic() + timeout
     while len(handled) < count and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.1)
     # Let a service response leave before the process goes away.

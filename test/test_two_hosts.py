@@ -18,6 +18,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -48,6 +49,10 @@ class Host:
         """Bytes its end of the link has received (the kernel's counter)."""
         result = ip('-n', self.netns, '-s', '-j', 'link', 'show', 'dev', self.link)
         return int(json.loads(result.stdout)[0]['stats64']['rx']['bytes'])
+
+    def link_up(self) -> bool:
+        result = ip('-n', self.netns, '-j', 'link', 'show', 'dev', self.link)
+        return json.loads(result.stdout)[0]['operstate'] == 'UP'
 
 
 def ip(*args: str) -> subprocess.CompletedProcess:
@@ -107,6 +112,11 @@ def two_hosts() -> Iterator[tuple[Host, Host]]:
                 ip('-n', host.netns, 'link', 'set', host.link, 'up')
         except subprocess.CalledProcessError as exc:
             skip_for(f'cannot make network namespaces here: {exc.stderr.strip()}')
+        # The veth comes up asynchronously; a participant created before that may miss it.
+        deadline = time.monotonic() + 10.0
+        while not (vehicle.link_up() and ground.link_up()):
+            assert time.monotonic() < deadline, 'the veth pair never came up'
+            time.sleep(0.05)
         yield vehicle, ground
     finally:
         for netns in made:

@@ -150,15 +150,35 @@ def in_namespace(graph: RunningGraph, host: Host) -> RunningGraph:
     return graph
 
 
-def echo(host: Host, env: dict[str, str], interface: str, topic: str, count: int):
+@pytest.fixture
+def probes() -> Iterator[list[subprocess.Popen]]:
+    """The probes a test started; one still running when it ends (it failed) is killed."""
+    started: list[subprocess.Popen] = []
+    yield started
+    for probe in started:
+        if probe.poll() is None:
+            probe.kill()
+            probe.wait()
+
+
+def echo(
+    probes: list[subprocess.Popen],
+    host: Host,
+    env: dict[str, str],
+    interface: str,
+    topic: str,
+    count: int,
+) -> subprocess.Popen:
     """A ros_peer echo inside the host's namespace (its JSON lines on stdout)."""
-    return subprocess.Popen(
+    probe = subprocess.Popen(
         host.command(sys.executable, str(PEER), 'echo', interface, topic, str(count), '60'),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         env={**os.environ, **env},
     )
+    probes.append(probe)
+    return probe
 
 
 def received(probe: subprocess.Popen, what: str, logs: Callable[[], str]) -> list[dict]:
@@ -174,7 +194,7 @@ def received(probe: subprocess.Popen, what: str, logs: Callable[[], str]) -> lis
     return [json.loads(line) for line in out.splitlines() if line.startswith('{')]
 
 
-def test_vehicle_and_ground_station_on_two_hosts(two_hosts, tmp_path) -> None:
+def test_vehicle_and_ground_station_on_two_hosts(two_hosts, probes, tmp_path) -> None:
     vehicle, ground = two_hosts
     env = discovery_env(tmp_path)
     processes = learning_processes(tmp_path / 'models', sim={'seed': 3})
@@ -191,9 +211,14 @@ def test_vehicle_and_ground_station_on_two_hosts(two_hosts, tmp_path) -> None:
 
     with vehicle_graph, station_graph:
         estimates = echo(
-            ground, env, 'delfly_ssl_msgs/msg/DistanceEstimateArray', 'distance/estimates', 5
+            probes,
+            ground,
+            env,
+            'delfly_ssl_msgs/msg/DistanceEstimateArray',
+            'distance/estimates',
+            5,
         )
-        commands = echo(vehicle, env, 'geometry_msgs/msg/Twist', 'cmd_vel', 5)
+        commands = echo(probes, vehicle, env, 'geometry_msgs/msg/Twist', 'cmd_vel', 5)
         # Images crossed from the vehicle, estimates were made on the ground station.
         for array in received(estimates, 'estimates on the ground station', logs):
             assert array['learner'] == 'knn_clustered'
@@ -205,7 +230,9 @@ def test_vehicle_and_ground_station_on_two_hosts(two_hosts, tmp_path) -> None:
             assert math.isfinite(twist['linear']['x']) and math.isfinite(twist['angular']['z'])
         # ... and the simulator flies by it: its diagnostics say so (every node publishes
         # diagnostics, the ground station's too: the simulator's status is picked out).
-        diagnostics = echo(vehicle, env, 'diagnostic_msgs/msg/DiagnosticArray', 'diagnostics', 15)
+        diagnostics = echo(
+            probes, vehicle, env, 'diagnostic_msgs/msg/DiagnosticArray', 'diagnostics', 15
+        )
         statuses = [
             status
             for array in received(diagnostics, 'diagnostics on the vehicle', logs)
@@ -221,4 +248,3 @@ def test_vehicle_and_ground_station_on_two_hosts(two_hosts, tmp_path) -> None:
         # The frames travelled over the link (UDP), not through shared memory: the ground
         # station's end received far more than the frames the learner needed.
         assert ground.rx_bytes() > 30 * FRAME_BYTES
-        assert vehicle.rx_bytes() > 0

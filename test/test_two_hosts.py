@@ -124,11 +124,14 @@ def two_hosts() -> Iterator[tuple[Host, Host]]:
             subprocess.run(['ip', 'netns', 'delete', netns], capture_output=True, check=False)
 
 
-def discovery_env(tmp: Path) -> dict[str, str]:
+def discovery_env(tmp: Path, discovery: str, peer: Host) -> dict[str, str]:
     """What each machine sets for discovery on a real network (the README says the same).
 
-    The test's own domain; SUBNET, not the LOCALHOST that the root conftest sets for every
-    other test, so participants find each other by multicast over the link.
+    The test's own domain, and either SUBNET (not the LOCALHOST that the root conftest sets
+    for every other test): participants find each other by multicast over the link; or
+    LOCALHOST with the other machine in ROS_STATIC_PEERS: no multicast leaves the machine, the
+    peer is asked directly (measured here: LOCALHOST alone, 0 frames crossed in 12 s; with the
+    peer, 117).
 
     Fast DDS's default transports (UDPv4 and shared memory) are kept, as on two machines,
     although both namespaces share one /dev/shm: measured here (Fast DDS 2.14, the sim in one
@@ -136,11 +139,11 @@ def discovery_env(tmp: Path) -> dict[str, str]:
     4.3-4.5 MB crossed the veth, so shared memory is not used between the namespaces. If a
     Fast DDS release starts to, the byte count at the end of the test fails; then
     FASTDDS_BUILTIN_TRANSPORTS=UDPv4 is the fix."""
-    return {
-        'ROS_DOMAIN_ID': os.environ['ROS_DOMAIN_ID'],
-        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
-        'TMPDIR': str(tmp),
-    }
+    env = {'ROS_DOMAIN_ID': os.environ['ROS_DOMAIN_ID'], 'TMPDIR': str(tmp)}
+    if discovery == 'multicast':
+        return {**env, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
+    assert discovery == 'static peers'
+    return {**env, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_STATIC_PEERS': peer.address}
 
 
 def in_namespace(graph: RunningGraph, host: Host) -> RunningGraph:
@@ -194,17 +197,23 @@ def received(probe: subprocess.Popen, what: str, logs: Callable[[], str]) -> lis
     return [json.loads(line) for line in out.splitlines() if line.startswith('{')]
 
 
-def test_vehicle_and_ground_station_on_two_hosts(two_hosts, probes, tmp_path) -> None:
+@pytest.mark.parametrize('discovery', ['multicast', 'static peers'])
+def test_vehicle_and_ground_station_on_two_hosts(two_hosts, probes, tmp_path, discovery) -> None:
     vehicle, ground = two_hosts
-    env = discovery_env(tmp_path)
+    vehicle_env = discovery_env(tmp_path, discovery, peer=ground)
+    station_env = discovery_env(tmp_path, discovery, peer=vehicle)
     processes = learning_processes(tmp_path / 'models', sim={'seed': 3})
     station_nodes, (sim,) = processes[:-1], processes[-1:]
     histogram = station_nodes[0]
     assert (histogram['name'], sim['name']) == ('histogram', 'sim')
     # 2 s, not the 30 s default: the learner estimates once the dictionary is frozen.
     histogram['parameters'][-1]['in_flight_seconds'] = 2.0
-    vehicle_graph = in_namespace(RunningGraph([sim], tmp_path / 'vehicle', env=env), vehicle)
-    station_graph = in_namespace(RunningGraph(station_nodes, tmp_path / 'ground', env=env), ground)
+    vehicle_graph = in_namespace(
+        RunningGraph([sim], tmp_path / 'vehicle', env=vehicle_env), vehicle
+    )
+    station_graph = in_namespace(
+        RunningGraph(station_nodes, tmp_path / 'ground', env=station_env), ground
+    )
 
     def logs() -> str:
         return vehicle_graph.log() + station_graph.log()
@@ -213,12 +222,12 @@ def test_vehicle_and_ground_station_on_two_hosts(two_hosts, probes, tmp_path) ->
         estimates = echo(
             probes,
             ground,
-            env,
+            station_env,
             'delfly_ssl_msgs/msg/DistanceEstimateArray',
             'distance/estimates',
             5,
         )
-        commands = echo(probes, vehicle, env, 'geometry_msgs/msg/Twist', 'cmd_vel', 5)
+        commands = echo(probes, vehicle, vehicle_env, 'geometry_msgs/msg/Twist', 'cmd_vel', 5)
         # Images crossed from the vehicle, estimates were made on the ground station.
         for array in received(estimates, 'estimates on the ground station', logs):
             assert array['learner'] == 'knn_clustered'
@@ -231,7 +240,7 @@ def test_vehicle_and_ground_station_on_two_hosts(two_hosts, probes, tmp_path) ->
         # ... and the simulator flies by it: its diagnostics say so (every node publishes
         # diagnostics, the ground station's too: the simulator's status is picked out).
         diagnostics = echo(
-            probes, vehicle, env, 'diagnostic_msgs/msg/DiagnosticArray', 'diagnostics', 15
+            probes, vehicle, vehicle_env, 'diagnostic_msgs/msg/DiagnosticArray', 'diagnostics', 15
         )
         statuses = [
             status

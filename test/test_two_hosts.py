@@ -112,12 +112,15 @@ def two_hosts() -> Iterator[tuple[Host, Host]]:
                 ip('-n', host.netns, 'link', 'set', host.link, 'up')
         except subprocess.CalledProcessError as exc:
             skip_for(f'cannot make network namespaces here: {exc.stderr.strip()}')
-        # The veth comes up asynchronously; a participant created before that loses the link
-        # (measured: 0 of 110 frames crossed in 12 s, discovery traffic only).
+        # A participant made while the link is young loses it for good: by hand here,
+        # processes started right after `link set up` got no frame across in 9 of 12 trials
+        # (discovery traffic only), 0.5 s later 3 of 3 did, 1-2 s later 8 of 8. The cause is
+        # not pinned down (operstate says UP at once); the graphs start 1 s after it does.
         deadline = time.monotonic() + 10.0
         while not (vehicle.link_up() and ground.link_up()):
             assert time.monotonic() < deadline, 'the veth pair never came up'
             time.sleep(0.05)
+        time.sleep(1.0)
         yield vehicle, ground
     finally:
         for netns in made:

@@ -58,18 +58,6 @@ def make_scene():
     return SyntheticScene
 
 
-@pytest.fixture
-def ros_context():
-    """A private rclpy context for one node test (no global init shared between tests)."""
-    import rclpy
-    from rclpy.context import Context
-
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def _within_seconds(call, seconds: float = 20.0):
     """Run `call` in a thread and return (or raise) its outcome; fail instead of hanging."""
     import threading

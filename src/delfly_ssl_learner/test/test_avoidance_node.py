@@ -43,11 +43,11 @@ PAPER_VALUES = {'front_threshold': 1.2, 'left_threshold': 1.5, 'vision_turn_rate
 
 
 class Graph:
-    def __init__(self, ctx, overrides=()):
+    def __init__(self, context, overrides=()):
         given = {p.name for p in overrides}
         paper = [Parameter(k, value=v) for k, v in PAPER_VALUES.items() if k not in given]
-        self.node = AvoidanceNode(context=ctx, parameter_overrides=paper + list(overrides))
-        self.probe = rclpy.create_node('probe', context=ctx)
+        self.node = AvoidanceNode(context=context, parameter_overrides=paper + list(overrides))
+        self.probe = rclpy.create_node('probe', context=context)
         self.twists, self.diagnostics = [], []
         self.probe.create_subscription(Twist, 'cmd_vel', self.twists.append, RELIABLE)
         self.probe.create_subscription(
@@ -58,7 +58,7 @@ class Graph:
         )
         self.near = self.probe.create_publisher(NearCollision, 'near_collision', RELIABLE)
         self.clock = self.probe.create_publisher(Clock, '/clock', CLOCK_QOS)
-        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.executor.add_node(self.probe)
         assert self.spin_until(
@@ -104,17 +104,9 @@ class Graph:
         self.probe.destroy_node()
 
 
-@pytest.fixture
-def ctx():
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
-def test_vision_rules_near_collision_and_bad_estimates(ctx):
+def test_vision_rules_near_collision_and_bad_estimates(context):
     graph = Graph(
-        ctx,
+        context,
         [
             Parameter('vision_start_time', value=0.0),
             Parameter('rate', value=50.0),
@@ -148,10 +140,10 @@ def test_vision_rules_near_collision_and_bad_estimates(ctx):
         graph.close()
 
 
-def stale_after_0_3_s(ctx):
+def stale_after_0_3_s(context):
     """Vision on at once, estimates stale after 0.3 s, fast cmd_vel and diagnostics."""
     return Graph(
-        ctx,
+        context,
         [
             Parameter('vision_start_time', value=0.0),
             Parameter('rate', value=50.0),
@@ -161,8 +153,8 @@ def stale_after_0_3_s(ctx):
     )
 
 
-def test_stale_estimates_slow_down_and_are_flagged(ctx):
-    graph = stale_after_0_3_s(ctx)
+def test_stale_estimates_slow_down_and_are_flagged(context):
+    graph = stale_after_0_3_s(context)
     try:
         graph.send_estimates(0.8, 3.0)
         assert graph.wait_twist(0.55, 1.0)
@@ -178,9 +170,9 @@ def test_stale_estimates_slow_down_and_are_flagged(ctx):
         graph.close()
 
 
-def test_sim_time_drives_the_timer_and_the_vision_switch(ctx):
+def test_sim_time_drives_the_timer_and_the_vision_switch(context):
     graph = Graph(
-        ctx,
+        context,
         [
             Parameter('use_sim_time', value=True),
             Parameter('vision_start_time', value=5.0),
@@ -215,8 +207,8 @@ def test_sim_time_drives_the_timer_and_the_vision_switch(ctx):
         graph.close()
 
 
-def test_parameter_updates_are_validated_and_applied(ctx):
-    graph = Graph(ctx)
+def test_parameter_updates_are_validated_and_applied(context):
+    graph = Graph(context)
     node = graph.node
     try:
         bad = [
@@ -242,14 +234,16 @@ def test_parameter_updates_are_validated_and_applied(ctx):
         graph.close()
 
 
-def test_bad_initial_parameters_are_refused(ctx):
+def test_bad_initial_parameters_are_refused(context):
     with pytest.raises(ValueError, match='left_threshold'):
-        AvoidanceNode(context=ctx, parameter_overrides=[Parameter('left_threshold', value=0.0)])
+        AvoidanceNode(
+            context=context, parameter_overrides=[Parameter('left_threshold', value=0.0)]
+        )
 
 
-def test_only_nan_estimates_from_a_trained_learner_are_stale(ctx):
+def test_only_nan_estimates_from_a_trained_learner_are_stale(context):
     """A NaN estimate is no fresh estimate (issue 10, finding 8): the stale fallback fires."""
-    graph = stale_after_0_3_s(ctx)
+    graph = stale_after_0_3_s(context)
     try:
         graph.send_estimates(3.0, 3.0)
         assert graph.wait_twist(0.55, 0.0)

@@ -4,7 +4,6 @@ matches a namespaced node through the real --params-file path (one value changed
 from pathlib import Path
 
 import pytest
-import rclpy
 import yaml
 
 from delfly_ssl_learner import avoidance_node, histogram_node, learner_node, proximity_node
@@ -20,17 +19,9 @@ CASES = [
 ]
 
 
-@pytest.fixture
-def ctx():
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
 @pytest.mark.parametrize(('module', 'cls', 'name', 'param', 'shipped', 'changed'), CASES)
 def test_config_file_lists_every_parameter_and_loads_under_a_namespace(
-    ctx, tmp_path, module, cls, name, param, shipped, changed
+    context, tmp_path, module, cls, name, param, shipped, changed
 ):
     text = (CONFIG / f'{name}.yaml').read_text()
     listed = yaml.safe_load(text)[f'/**/{name}']['ros__parameters']
@@ -43,7 +34,7 @@ def test_config_file_lists_every_parameter_and_loads_under_a_namespace(
         args += ['-p', f'model_directory:={tmp_path}']
     if name == 'histogram':  # and its in-flight dictionaries
         args += ['-p', f'dictionary_directory:={tmp_path}']
-    node = getattr(module, cls)(context=ctx, namespace='/delfly1', cli_args=args)
+    node = getattr(module, cls)(context=context, namespace='/delfly1', cli_args=args)
     try:
         assert node.get_parameter(param).value == float(changed)
     finally:

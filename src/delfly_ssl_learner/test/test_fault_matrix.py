@@ -216,13 +216,13 @@ def rejected_in_diagnostics(arrays: list, reason: str) -> int:
 
 
 @pytest.mark.parametrize('case', CASES.values(), ids=CASES.keys())
-def test_bad_input_is_counted_and_the_node_goes_on(ros_context, tmp_path, case: Case) -> None:
-    node = make_node(case.node, ros_context, tmp_path)
-    probe = rclpy.create_node('matrix_probe', context=ros_context)
+def test_bad_input_is_counted_and_the_node_goes_on(context, tmp_path, case: Case) -> None:
+    node = make_node(case.node, context, tmp_path)
+    probe = rclpy.create_node('matrix_probe', context=context)
     diagnostics: list = []
     probe.create_subscription(DiagnosticArray, 'diagnostics', diagnostics.append, DIAGNOSTICS)
     publisher = probe.create_publisher(case.kind, case.topic, case.qos)
-    executor = SingleThreadedExecutor(context=ros_context)  # a raising callback fails the test
+    executor = SingleThreadedExecutor(context=context)  # a raising callback fails the test
     executor.add_node(node)
     executor.add_node(probe)
 

@@ -23,8 +23,8 @@ from rclpy.parameter import Parameter
 
 
 @pytest.fixture
-def context(ros_context):
-    return ros_context
+def context(context):
+    return context
 
 
 def deep(tmp_path):

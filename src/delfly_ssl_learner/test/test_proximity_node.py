@@ -33,11 +33,12 @@ def make_range(value, t, low=0.05, high=2.0):
 class Graph:
     """Node under test + a probe node with publishers and recording subscriptions."""
 
-    def __init__(self, ctx, overrides=(), debounce=2):
+    def __init__(self, context, overrides=(), debounce=2):
         self.node = ProximityNode(
-            context=ctx, parameter_overrides=[Parameter('debounce', value=debounce), *overrides]
+            context=context,
+            parameter_overrides=[Parameter('debounce', value=debounce), *overrides],
         )
-        self.probe = rclpy.create_node('probe', context=ctx)
+        self.probe = rclpy.create_node('probe', context=context)
         self.events, self.diagnostics = [], []
         self.probe.create_subscription(
             NearCollision, 'near_collision', self.events.append, RELIABLE
@@ -47,7 +48,7 @@ class Graph:
         )
         self.ranges = self.probe.create_publisher(Range, 'proximity', SENSOR_DATA)
         self.odom = self.probe.create_publisher(Odometry, 'odom', SENSOR_DATA)
-        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.executor.add_node(self.probe)
         assert self.spin_until(lambda: self.ranges.get_subscription_count() > 0)
@@ -81,14 +82,6 @@ class Graph:
         self.probe.destroy_node()
 
 
-@pytest.fixture
-def ctx():
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
 def test_range_rejection_rules():
     assert range_rejection(make_range(math.nan, 0)) == 'nan'
     assert range_rejection(make_range(-0.2, 0)) == 'negative'
@@ -101,8 +94,8 @@ def test_range_rejection_rules():
     assert range_rejection(make_range(0.4, 0)) is None
 
 
-def test_debounced_trigger_rearm_and_message_fields(ctx):
-    graph = Graph(ctx)
+def test_debounced_trigger_rearm_and_message_fields(context):
+    graph = Graph(context)
     try:
         # Approach: 1.0, 0.8, 0.45 (run starts), 0.4 (debounce 2: fires), then hovering near.
         graph.feed([1.0, 0.8, 0.45, 0.4, 0.3, 0.45, 0.55])
@@ -125,8 +118,8 @@ def test_debounced_trigger_rearm_and_message_fields(ctx):
         graph.close()
 
 
-def test_default_fires_on_the_first_near_reading(ctx):
-    graph = Graph(ctx, debounce=1)
+def test_default_fires_on_the_first_near_reading(context):
+    graph = Graph(context, debounce=1)
     try:
         graph.feed([1.0, 0.45, 1.0])
         assert graph.spin_until(lambda: graph.events)
@@ -135,8 +128,8 @@ def test_default_fires_on_the_first_near_reading(ctx):
         graph.close()
 
 
-def test_bad_readings_are_counted_never_fire_and_reported(ctx):
-    graph = Graph(ctx, [Parameter('diagnostics_period', value=0.1)])
+def test_bad_readings_are_counted_never_fire_and_reported(context):
+    graph = Graph(context, [Parameter('diagnostics_period', value=0.1)])
     try:
         # Rejected readings neither count towards nor break a debounce run: every near
         # reading here is followed by a valid far one.
@@ -163,8 +156,10 @@ def test_bad_readings_are_counted_never_fire_and_reported(ctx):
         graph.close()
 
 
-def test_speed_from_odom_with_fallback_and_parameter_updates(ctx):
-    graph = Graph(ctx, [Parameter('speed_source', value='odom'), Parameter('speed', value=0.4)])
+def test_speed_from_odom_with_fallback_and_parameter_updates(context):
+    graph = Graph(
+        context, [Parameter('speed_source', value='odom'), Parameter('speed', value=0.4)]
+    )
     try:
         graph.feed([0.3, 0.3], t0=10.0)  # no odom yet: falls back to the parameter
         assert graph.spin_until(lambda: len(graph.events) == 1)

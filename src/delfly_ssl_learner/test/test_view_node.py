@@ -48,18 +48,18 @@ def estimates(front: float, left: float) -> DistanceEstimateArray:
 
 
 class Harness:
-    def __init__(self, ctx, tmp_path, **parameters) -> None:
+    def __init__(self, context, tmp_path, **parameters) -> None:
         values = {'port': 0, 'http_port': 0, 'sim_node': '', 'scene_period': 0.1, **parameters}
         self.node = ViewNode(
-            context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in values.items()]
+            context=context, parameter_overrides=[Parameter(k, value=v) for k, v in values.items()]
         )
-        self.probe = rclpy.create_node('probe', context=ctx)
+        self.probe = rclpy.create_node('probe', context=context)
         self.odom = self.probe.create_publisher(Odometry, 'odom', SENSOR_DATA)
         self.estimates = self.probe.create_publisher(
             DistanceEstimateArray, 'distance/estimates', RELIABLE
         )
         self.near = self.probe.create_publisher(NearCollision, 'near_collision', RELIABLE)
-        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.executor.add_node(self.probe)
         assert self.spin_until(lambda: self.odom.get_subscription_count() > 0)
@@ -84,19 +84,11 @@ class Harness:
         self.probe.destroy_node()
 
 
-@pytest.fixture
-def ctx():
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
 LAZY = ('camera/image_raw', 'distance/estimates', 'diagnostics', 'ground_truth/range')
 
 
-def test_markers_only_while_someone_subscribes_and_the_camera_untouched(ctx, tmp_path) -> None:
-    harness = Harness(ctx, tmp_path, markers=True)
+def test_markers_only_while_someone_subscribes_and_the_camera_untouched(context, tmp_path) -> None:
+    harness = Harness(context, tmp_path, markers=True)
     try:
         harness.fly(5)
         harness.near.publish(NearCollision(trigger_distance=0.5, speed=0.55))
@@ -127,16 +119,16 @@ def test_markers_only_while_someone_subscribes_and_the_camera_untouched(ctx, tmp
         harness.close()
 
 
-def test_markers_are_off_by_default(ctx, tmp_path) -> None:
-    harness = Harness(ctx, tmp_path)
+def test_markers_are_off_by_default(context, tmp_path) -> None:
+    harness = Harness(context, tmp_path)
     try:
         assert harness.probe.count_publishers('view/markers') == 0
     finally:
         harness.close()
 
 
-def test_bad_poses_are_counted_and_the_view_keeps_drawing(ctx, tmp_path) -> None:
-    harness = Harness(ctx, tmp_path)
+def test_bad_poses_are_counted_and_the_view_keeps_drawing(context, tmp_path) -> None:
+    harness = Harness(context, tmp_path)
     try:
         harness.fly(2)
         harness.odom.publish(odom(math.nan, 2.0))
@@ -148,9 +140,9 @@ def test_bad_poses_are_counted_and_the_view_keeps_drawing(ctx, tmp_path) -> None
         harness.close()
 
 
-def test_page_and_config_are_served_over_http(ctx, tmp_path) -> None:
+def test_page_and_config_are_served_over_http(context, tmp_path) -> None:
     (tmp_path / 'index.html').write_text('<title>ground station</title>')
-    harness = Harness(ctx, tmp_path, web_root=str(tmp_path))
+    harness = Harness(context, tmp_path, web_root=str(tmp_path))
     try:
         base = f'http://127.0.0.1:{harness.node.page.port}'
         with urllib.request.urlopen(f'{base}/config.json', timeout=5) as reply:
@@ -165,8 +157,8 @@ def test_page_and_config_are_served_over_http(ctx, tmp_path) -> None:
         harness.close()
 
 
-def test_unbuilt_page_says_how_to_build_it(ctx, tmp_path) -> None:
-    harness = Harness(ctx, tmp_path, web_root=str(tmp_path / 'absent'))
+def test_unbuilt_page_says_how_to_build_it(context, tmp_path) -> None:
+    harness = Harness(context, tmp_path, web_root=str(tmp_path / 'absent'))
     try:
         with pytest.raises(urllib.error.HTTPError) as reply:
             urllib.request.urlopen(f'http://127.0.0.1:{harness.node.page.port}/', timeout=5)
@@ -176,13 +168,13 @@ def test_unbuilt_page_says_how_to_build_it(ctx, tmp_path) -> None:
         harness.close()
 
 
-def test_a_port_in_use_is_refused_with_the_reason(ctx, tmp_path) -> None:
-    harness = Harness(ctx, tmp_path)
+def test_a_port_in_use_is_refused_with_the_reason(context, tmp_path) -> None:
+    harness = Harness(context, tmp_path)
     try:
         taken = harness.node.server.port
         with pytest.raises(ViewStartError, match=f'cannot serve on 127.0.0.1:{taken}'):
             ViewNode(
-                context=ctx,
+                context=context,
                 parameter_overrides=[
                     Parameter('port', value=taken),
                     Parameter('sim_node', value=''),

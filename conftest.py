@@ -24,3 +24,36 @@ def ros_context():
     rclpy.init(context=context)
     yield context
     rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def context(ros_context):
+    """The same private context under the name the node tests use."""
+    return ros_context
+
+
+def _within_seconds(call, seconds: float = 20.0):
+    """Run `call` in a thread and return (or raise) its outcome; fail instead of hanging."""
+    import threading
+
+    outcome = {}
+
+    def run():
+        try:
+            outcome['value'] = call()
+        except BaseException as exc:  # noqa: BLE001 - handed back to the test
+            outcome['error'] = exc
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(seconds)
+    assert not thread.is_alive(), f'no answer within {seconds} s (hangs)'
+    if 'error' in outcome:
+        raise outcome['error']
+    return outcome.get('value')
+
+
+@pytest.fixture
+def within_seconds():
+    """`within_seconds(call, seconds)`: a hang (a FIFO read, a deadlock) fails the test."""
+    return _within_seconds

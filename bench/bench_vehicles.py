@@ -163,8 +163,8 @@ class Receiver:
 
 def measure(count: int, warmup: float, window: float) -> dict:
     """Run N vehicles; the figures of the window after every vehicle's first estimate."""
-    from delfly_ssl_learner.bringup.graph import parse_graph
-    from delfly_ssl_learner.bringup.launcher import Launcher
+    from delfly_bringup.graph import parse_graph
+    from delfly_bringup.launcher import Launcher
 
     vehicles = [f'delfly{i + 1}' for i in range(count)]
     load = os.getloadavg()[0]

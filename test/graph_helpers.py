@@ -11,8 +11,8 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from delfly_ssl_learner.bringup.graph import Graph, parse_graph
-from delfly_ssl_learner.bringup.launcher import Launcher
+from delfly_bringup.graph import Graph, parse_graph
+from delfly_bringup.launcher import Launcher
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
@@ -152,7 +152,7 @@ def learning_processes(
             0,
             {
                 'name': 'view',
-                'package': 'delfly_ssl_learner',
+                'package': 'delfly_bringup',
                 'executable': 'view_node',
                 'parameters': view,
             },

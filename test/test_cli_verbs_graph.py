@@ -27,7 +27,7 @@ DOMAIN = str(1 + (int(os.environ.get('ROS_DOMAIN_ID', '1')) + 101) % 200)
 
 def delfly(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, '-m', 'delfly_ssl_learner.cli', *args],
+        [sys.executable, '-m', 'delfly_bringup.cli', *args],
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -223,7 +223,7 @@ def test_bag_record_all_then_info_and_play(graph, tmp_path):
     probe = Probe('bag_probe')
     bag = tmp_path / 'bag'
     recorder = subprocess.Popen(
-        [sys.executable, '-m', 'delfly_ssl_learner.cli', 'bag', 'record', '-a', '-x', 'rosout',
+        [sys.executable, '-m', 'delfly_bringup.cli', 'bag', 'record', '-a', '-x', 'rosout',
          '-o', str(bag), '-b', '20000', '--compression-mode', 'none'],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -251,7 +251,7 @@ def test_bag_record_all_then_info_and_play(graph, tmp_path):
         assert len(files) > 1 and files[0].name == 'bag_0.mcap', files  # split at 20 kB
         received = probe.collect(String, 'bagged', RELIABLE)
         player = subprocess.Popen(
-            [sys.executable, '-m', 'delfly_ssl_learner.cli', 'bag', 'play', str(bag),
+            [sys.executable, '-m', 'delfly_bringup.cli', 'bag', 'play', str(bag),
              '--topics', '/bagged', '--delay', '3'],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,

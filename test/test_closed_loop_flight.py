@@ -14,9 +14,9 @@ import subprocess
 import sys
 
 import pytest
+from delfly_bringup.experiments.flight_log import FlightLogReader
 from delfly_ssl_learner.core.model_file import load_model
 from delfly_ssl_learner.core.textons import IN_FLIGHT_FILE, load_dictionary
-from delfly_ssl_learner.experiments.flight_log import FlightLogReader
 
 pytestmark = pytest.mark.integration
 
@@ -27,7 +27,7 @@ def test_short_closed_loop_flight_learns_and_reports(tmp_path) -> None:
         [
             sys.executable,
             '-m',
-            'delfly_ssl_learner.experiments.closed_loop',
+            'delfly_bringup.experiments.closed_loop',
             '--duration',
             '40',
             '--vision-from',

@@ -9,7 +9,7 @@ import re
 from pathlib import Path
 
 import yaml
-from delfly_ssl_learner.view.view_node import FORWARDED, IMAGE_TOPIC
+from delfly_bringup.view.view_node import FORWARDED, IMAGE_TOPIC
 
 REPO = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location(
@@ -46,7 +46,7 @@ def test_the_layout_reads_served_and_recorded_topics_only() -> None:
     served = {f'/{name}' for name, _, _ in FORWARDED} | {f'/{IMAGE_TOPIC}'} | VIEW_OWN
     assert used <= served
     graph = yaml.safe_load(
-        (REPO / 'src/delfly_ssl_learner/graphs/closed_loop_flight.yaml').read_text()
+        (REPO / 'src/delfly_bringup/graphs/closed_loop_flight.yaml').read_text()
     )
     record = next(p for p in graph['processes'] if p['name'] == 'record')
     recorded = {f'/{topic}' for topic in record['parameters']['topics']}

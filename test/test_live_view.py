@@ -167,7 +167,7 @@ def chromium_missing() -> str | None:
         import playwright.sync_api  # noqa: F401
     except ImportError:
         return 'playwright is not installed (tools/setup installs it)'
-    page = REPO / 'install' / 'delfly_ssl_learner' / 'share' / 'delfly_ssl_learner' / 'web'
+    page = REPO / 'install' / 'delfly_bringup' / 'share' / 'delfly_bringup' / 'web'
     if not (page / 'index.html').is_file():
         return 'the ground-station page is not built (tools/setup builds it with npm)'
     return None

@@ -12,8 +12,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from delfly_bringup.graph import find_graph, load_graph
 from delfly_sim_bridge.qos import CLOCK_QOS
-from delfly_ssl_learner.bringup.graph import find_graph, load_graph
 from delfly_ssl_learner.core.model_file import load_model
 from delfly_ssl_learner.core.textons import IN_FLIGHT_FILE, load_dictionary
 from delfly_ssl_learner.qos import DICTIONARY, RELIABLE, STATUS

@@ -15,7 +15,7 @@ The learner package ships two, learned here deterministically from a 60 s autopi
 
 For a real room the histogram node learns the dictionary in flight by default; to make a
 file from its images or a recorded flight instead:
-`delfly run delfly_ssl_learner learn_textons IMAGES_OR_BAG... -o room.json`.
+`delfly run delfly_bringup learn_textons IMAGES_OR_BAG... -o room.json`.
 """
 
 from __future__ import annotations

@@ -20,6 +20,7 @@
   <exec_depend>delfly_sim_bridge</exec_depend>
   <exec_depend>delfly_ssl_learner</exec_depend>
 
+  <exec_depend>rcl_interfaces</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

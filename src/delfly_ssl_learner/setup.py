@@ -14,9 +14,6 @@ setup(
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/config', glob('config/*.yaml') + glob('config/*.json')),
-        (f'share/{PACKAGE}/graphs', glob('graphs/*.yaml')),
-        # the ground-station page of the live view, built by tools/setup (tools/web)
-        (f'share/{PACKAGE}/web', glob('web/*.html') + glob('web/*.js')),
     ],
     install_requires=['setuptools'],
     zip_safe=False,
@@ -31,10 +28,6 @@ setup(
             'proximity_node = delfly_ssl_learner.proximity_node:main',
             'learner_node = delfly_ssl_learner.learner_node:main',
             'avoidance_node = delfly_ssl_learner.avoidance_node:main',
-            'view_node = delfly_ssl_learner.view.view_node:main',
-            'learn_textons = delfly_ssl_learner.core.textons:main',
-            'fly = delfly_ssl_learner.experiments.closed_loop:main',
-            'evaluate = delfly_ssl_learner.experiments.offline_eval:main',
         ],
     },
 )

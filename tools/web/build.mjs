@@ -1,5 +1,5 @@
 // Builds the ground-station page: src/app.js bundled (esbuild) with src/index.html into the
-// folder given as the first argument (tools/setup: src/delfly_ssl_learner/web).
+// folder given as the first argument (tools/setup: src/delfly_bringup/web).
 import { build } from 'esbuild';
 import { copyFileSync, mkdirSync } from 'node:fs';
 import { dirname, join, resolve } from 'node:path';

@@ -27,7 +27,7 @@ from delfly_sim_bridge.executor import ExecutorChoiceError, make_executor
 
 N = TypeVar('N', bound=Node)
 # A refused start (bad parameters): sysexits' EX_CONFIG, which the delfly launcher does not
-# respawn (the same value as delfly_ssl_learner.bringup.errors.EXIT_CONFIG).
+# respawn (the same value as delfly_bringup.errors.EXIT_CONFIG).
 EXIT_CONFIG = 78
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 POLL_S = 0.1  # how long one spin waits; bounds the reaction time to a stop signal

@@ -32,9 +32,12 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from .bringup.errors import EXIT_CONFIG
 from .core.errors import ConfigurationError
 from .qos import DIAGNOSTICS
+
+# Exit status of a node that refuses its configuration (sysexits' EX_CONFIG): the launcher
+# does not respawn it, since the same parameters would be refused again.
+EXIT_CONFIG = 78
 
 Validator = Callable[[Any], 'str | None']  # returns an error text, or None when valid
 

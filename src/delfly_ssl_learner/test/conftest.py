@@ -36,18 +36,6 @@ class SyntheticScene:
 
 
 @pytest.fixture
-def context():
-    """A private rclpy context for node tests (nothing else in the process shares it)."""
-    import rclpy
-    from rclpy.context import Context
-
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture
 def scene() -> SyntheticScene:
     return SyntheticScene()
 
@@ -56,30 +44,3 @@ def scene() -> SyntheticScene:
 def make_scene():
     """Factory for independent synthetic scenes (e.g. one per image region)."""
     return SyntheticScene
-
-
-def _within_seconds(call, seconds: float = 20.0):
-    """Run `call` in a thread and return (or raise) its outcome; fail instead of hanging."""
-    import threading
-
-    outcome = {}
-
-    def run():
-        try:
-            outcome['value'] = call()
-        except BaseException as exc:  # noqa: BLE001 - handed back to the test
-            outcome['error'] = exc
-
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    thread.join(seconds)
-    assert not thread.is_alive(), f'no answer within {seconds} s (hangs)'
-    if 'error' in outcome:
-        raise outcome['error']
-    return outcome.get('value')
-
-
-@pytest.fixture
-def within_seconds():
-    """`within_seconds(call, seconds)`: a hang (a FIFO read, a deadlock) fails the test."""
-    return _within_seconds

@@ -1,0 +1,291 @@
+"""The main job: a closed-loop simulated flight with learning throughout, then a report.
+
+The graph `closed_loop_flight.yaml` runs as separate processes over DDS: the textured-room
+simulator (it drives /clock), histogram, proximity, learner and avoidance nodes, and a
+recorder. Vision-based avoidance switches on at `--vision-from` seconds of sim time; before
+that the controller only turns away at near collisions, as the paper's Fig. 6 flight.
+Progress is printed every `--progress-every` sim seconds from `learner/status`. When the
+simulator ends the flight, the graph stops and the recorded MCAP becomes the report:
+
+    tools/fly                         # 600 s, vision from 300 s, reports/flight-<time>/
+    tools/fly --duration 120 --vision-from 60 --disturbances --output /tmp/f1
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import math
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from delfly_ssl_learner.core.learners import LEARNER_KINDS
+
+from delfly_bringup.errors import BringupError
+from delfly_bringup.experiments.flight_log import FlightLogError, FlightLogReader
+from delfly_bringup.experiments.operating_point import sim_room_parameters
+from delfly_bringup.experiments.report import write_report
+from delfly_bringup.graph import apply_overrides, find_graph, load_graph
+from delfly_bringup.launcher import Launcher
+
+# The real flights' disturbances (paper §VI): altitude variation, heading disturbances,
+# platform vibration; plus sensor noise on the images.
+DISTURBANCES = {
+    'altitude_std': 0.15,
+    'heading_noise_std': 0.05,
+    'vibration_std_deg': 2.0,
+    'image_noise_std': 6.0,
+}
+
+
+class FlightError(RuntimeError):
+    """The flight could not be flown or reported."""
+
+
+def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog='tools/fly', description=__doc__.split('\n\n')[0].replace('\n', ' ')
+    )
+    parser.add_argument('--duration', type=float, default=600.0, help='sim seconds (600)')
+    parser.add_argument(
+        '--vision-from',
+        type=float,
+        default=None,
+        help='sim s; -1: proximity only (default: half the duration, 300 of 600)',
+    )
+    parser.add_argument('--learner', default='knn_clustered', choices=LEARNER_KINDS)
+    parser.add_argument('--seed', type=int, default=1, help='simulator seed (1)')
+    parser.add_argument('--disturbances', action='store_true', help='real-flight disturbances')
+    parser.add_argument(
+        '--real-time-factor', type=float, default=4.0, help='sim speed vs wall clock (4)'
+    )
+    parser.add_argument('--output', type=Path, default=None, help='report folder (new)')
+    parser.add_argument('--graph', default='closed_loop_flight.yaml', help='graph file')
+    parser.add_argument('--progress-every', type=float, default=30.0, help='sim s (30)')
+    parser.add_argument('--set', action='append', default=[], help='extra process.param=value')
+    parser.add_argument(
+        '--paper-defaults',
+        action='store_true',
+        help="the paper's R=24, N=70 and 1.2 m threshold instead of the measured operating point",
+    )
+    args = parser.parse_args(argv)
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        parser.error('--duration must be > 0')
+    if args.vision_from is None:
+        args.vision_from = args.duration / 2
+    if args.vision_from >= args.duration:
+        parser.error('--vision-from must be below --duration (or -1 for never)')
+    if args.real_time_factor <= 0:
+        parser.error('--real-time-factor must be > 0 (the loop needs a paced clock)')
+    return args
+
+
+def default_output() -> Path:
+    stamp = dt.datetime.now(dt.UTC).strftime('%Y%m%d-%H%M%S')
+    return Path('reports') / f'flight-{stamp}'
+
+
+def overrides_for(args: argparse.Namespace, output: Path) -> list[str]:
+    """--set assignments that turn the graph into this flight."""
+    assignments = [
+        f'sim.max_sim_time={float(args.duration)}',
+        f'sim.real_time_factor={float(args.real_time_factor)}',
+        f'sim.seed={int(args.seed)}',
+        f'avoidance.vision_start_time={float(args.vision_from)}',
+        'avoidance.vision_start_reference=clock',
+        f'learner.learner={args.learner}',
+        f'learner.model_directory={output / "model"}',
+        'learner.autoload=false',
+        # The dictionary is learned in flight (the histogram node's default) and saved beside
+        # the model, in this flight's folder: a new room, a new dictionary.
+        f'histogram.dictionary_directory={output / "model"}',
+        f'record.output={output / "flight"}',
+    ]
+    if not args.paper_defaults:
+        for process, values in sim_room_parameters().items():
+            assignments += [f'{process}.{name}={value}' for name, value in values.items()]
+    if args.disturbances:
+        assignments += [f'sim.{name}={value}' for name, value in DISTURBANCES.items()]
+    return assignments + list(args.set)
+
+
+class ProgressMonitor:
+    """Watches /clock and learner/status in this process and prints a line now and then."""
+
+    def __init__(self, namespace: str, every: float, duration: float) -> None:
+        import rclpy
+        from delfly_ssl_learner.qos import STATUS
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
+        from rosgraph_msgs.msg import Clock
+
+        from delfly_ssl_msgs.msg import LearnerStatus
+
+        self.context = Context()
+        # Ctrl-C belongs to the flight (stop the graph, then report), not to rclpy.
+        rclpy.init(context=self.context, args=[], signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(
+            'fly_progress',
+            namespace=namespace,
+            context=self.context,
+            start_parameter_services=False,
+        )
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.sim_time = 0.0
+        self.status: Any = None
+        self.every = every
+        self.duration = duration
+        self._next = every
+        self._started = time.monotonic()
+
+        self.node.create_subscription(
+            Clock,
+            '/clock',
+            self._on_clock,
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT),
+        )
+        self.node.create_subscription(LearnerStatus, 'learner/status', self._on_status, STATUS)
+
+    def _on_clock(self, msg: Any) -> None:
+        self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
+        if self.sim_time >= self._next:
+            self._next += self.every
+            self.report()
+
+    def _on_status(self, msg: Any) -> None:
+        self.status = msg
+
+    def report(self) -> None:
+        wall = time.monotonic() - self._started
+        line = f'[fly] t = {self.sim_time:6.1f} / {self.duration:g} s sim ({wall:5.1f} s wall)'
+        if self.status is not None:
+            r = self.status.correlation
+            line += (
+                f'  samples {self.status.training_samples:4d}/{self.status.capacity}'
+                f'  near collisions {self.status.near_collisions:3d}'
+            )
+            line += f'  r = {r:.2f}' if math.isfinite(r) else '  r = n/a'
+        print(line, flush=True)
+
+    def spin_once(self) -> None:
+        self.executor.spin_once(timeout_sec=0.1)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        import rclpy
+
+        rclpy.try_shutdown(context=self.context)
+
+
+def fly(args: argparse.Namespace) -> dict[str, Any]:
+    """Fly, record and report; returns the summary."""
+    output = (args.output or default_output()).resolve()
+    if output.exists() and any(output.iterdir()):
+        raise FlightError(f'{output} exists and is not empty: choose another --output')
+    output.mkdir(parents=True, exist_ok=True)
+    try:
+        graph = load_graph(find_graph(args.graph))
+        apply_overrides(graph, overrides_for(args, output))
+    except BringupError as exc:
+        raise FlightError(str(exc)) from exc
+    vision = args.vision_from if args.vision_from >= 0 else None
+    switch = f'from {vision:g} s' if vision is not None else 'off'
+    print(
+        f'[fly] {args.duration:g} s simulated flight, {args.learner}, vision avoidance {switch}'
+        f'{", real-flight disturbances" if args.disturbances else ""}; '
+        f'about {args.duration / args.real_time_factor:.0f} s of wall time',
+        flush=True,
+    )
+    print(f'[fly] node logs: {output / "logs"}', flush=True)
+    (output / 'logs').mkdir(exist_ok=True)
+    with open(output / 'logs' / 'graph.log', 'w', encoding='utf-8') as graph_log:
+        # Generous: the flight ends itself; this only guards against a stalled clock.
+        launcher = Launcher(
+            graph,
+            log_dir=output / 'logs',
+            output=graph_log,
+            colour=False,
+            duration=args.duration / args.real_time_factor * 3 + 120,
+        )
+        result: dict[str, int] = {}
+        thread = threading.Thread(
+            target=lambda: result.setdefault('status', launcher.run(False)), daemon=True
+        )
+        monitor = ProgressMonitor(graph.namespace, args.progress_every, args.duration)
+        thread.start()
+        try:
+            while thread.is_alive():
+                monitor.spin_once()
+        except KeyboardInterrupt:
+            print('[fly] interrupted: stopping the graph (the report covers what was flown)')
+            launcher.request_stop('interrupted')
+            thread.join()
+        finally:
+            monitor.close()
+    status = result.get('status', 1)
+    if status != 0:
+        tail = (output / 'logs' / 'graph.log').read_text(errors='replace').splitlines()[-15:]
+        print('\n'.join(tail), file=sys.stderr)
+        raise FlightError(f'the graph ended with status {status}; logs in {output / "logs"}')
+    print('[fly] flight over; writing the report', flush=True)
+    try:
+        log = FlightLogReader(output / 'flight').read()
+    except FlightLogError as exc:
+        raise FlightError(f'the recorded flight cannot be read: {exc}') from exc
+    if not len(log.ground_truth):
+        raise FlightError(f'{output / "flight"} holds no ground truth: nothing to report')
+    if not log.estimates:
+        raise FlightError(
+            f'the learner published no estimates: see {output / "logs" / "learner.log"}'
+        )
+    return write_report(
+        log,
+        output,
+        switch_time=vision,
+        extra={
+            'seed': args.seed,
+            'operating_point': 'paper defaults' if args.paper_defaults else sim_room_parameters(),
+            'dictionary': log.dictionary,
+            'disturbances': DISTURBANCES if args.disturbances else None,
+            'real_time_factor': args.real_time_factor,
+            'report_folder': str(output),
+        },
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line of the main job."""
+    args = parse_arguments(argv)
+    try:
+        summary = fly(args)
+    except FlightError as exc:
+        print(f'[fly] error: {exc}', file=sys.stderr)
+        return 1
+    keys = (
+        'final_correlation',
+        'final_correlation_filtered',
+        'training_samples',
+        'near_collisions_per_minute_before',
+        'near_collisions_per_minute_after',
+        'near_collision_reduction',
+        'near_collisions_per_minute',
+        'wall_contacts',
+        'wall_contacts_before_switch',
+    )
+    print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2))
+    if summary.get('near_collisions_after_switch') == 0:
+        print('[fly] no near collisions at all after the vision switch')
+    print(f'[fly] report: {summary["report_folder"]}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,245 @@
+"""A recorded flight (rosbag2 MCAP) as arrays, for reports and offline evaluation.
+
+No rclpy: messages are decoded with rosbags' typestore (delfly_ssl_msgs registered from
+their .msg files by delfly_sim_bridge.bag), so a ground station without a ROS graph, or a
+CI job, can read flight logs. Topic names are matched without their namespace, so a log
+recorded under `/delfly1` reads the same as one recorded at the root.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from delfly_sim_bridge.bag.reader import BagReader, BagReadError
+from delfly_sim_bridge.bag.typestore import make_typestore
+from delfly_ssl_learner.core.heading import HeadingChangeDetector
+from delfly_ssl_learner.core.histogram import image_from_buffer
+
+IMAGE_TYPE = 'sensor_msgs/msg/Image'
+
+
+class FlightLogError(RuntimeError):
+    """The file is not a readable flight log."""
+
+
+def stamp_of(message: Any) -> float:
+    """Header stamp in seconds."""
+    return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
+
+
+def yaw_of(orientation: Any) -> float:
+    """Yaw (rad) of a quaternion."""
+    q = orientation
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def topic_suffix(topic: str, suffix: str) -> bool:
+    """`/delfly1/ground_truth/range` matches `ground_truth/range`."""
+    return topic.rstrip('/') == '/' + suffix or topic.endswith('/' + suffix)
+
+
+@dataclass
+class FlightLog:
+    """The series a report or an offline evaluation needs, each sorted by stamp."""
+
+    path: Path
+    proximity: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t, r, min, max
+    ground_truth: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, range
+    trajectory: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t, x, y, yaw
+    speeds: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, m/s (odom)
+    heading_changes: np.ndarray = field(default_factory=lambda: np.empty(0))
+    near_collisions: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, d
+    estimates: dict[str, np.ndarray] = field(default_factory=dict)  # region: t, raw, filtered
+    status: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t, samples, nc, r
+    wall_contacts: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, count
+    room: tuple[float, float] | None = None  # width, depth (m): the simulator's diagnostics
+    learner: str = ''
+    dictionary: dict[str, Any] = field(default_factory=dict)  # the last textons/dictionary
+    image_count: int = 0
+    truncated: bool = False
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def duration(self) -> float:
+        """Seconds covered by ground truth or trajectory (0 when neither was recorded)."""
+        for series in (self.ground_truth, self.trajectory, self.proximity):
+            if len(series):
+                return float(series[-1, 0] - series[0, 0])
+        return 0.0
+
+
+class FlightLogReader:
+    """Reads a bag once into a FlightLog; images can be streamed on demand."""
+
+    def __init__(self, path: str | Path, headings: HeadingChangeDetector | None = None) -> None:
+        self.path = Path(path)
+        try:
+            self.reader = BagReader(self.path)
+        except BagReadError as exc:
+            raise FlightLogError(str(exc)) from exc
+        self.typestore = make_typestore()
+        # The learner node's rule (and defaults), so offline labels match live ones.
+        self.headings = headings or HeadingChangeDetector()
+
+    def _decode(self, data: bytes, typename: str) -> Any:
+        return self.typestore.deserialize_cdr(data, typename)
+
+    def images(self, topic: str | None = None) -> Iterator[tuple[float, np.ndarray, str]]:
+        """(stamp, pixels, encoding) of every camera image, in recorded order.
+
+        topic: only this image topic (matched without namespace, as `camera/image_raw`).
+        """
+        topics = [
+            t
+            for t, kind in self.reader.topics.items()
+            if kind == IMAGE_TYPE and (topic is None or topic_suffix(t, topic.strip('/')))
+        ]
+        for message in self.reader.messages(topics):
+            image = self._decode(message.data, message.typename)
+            pixels = image_from_buffer(
+                image.data, image.height, image.width, image.step, image.encoding
+            )
+            yield stamp_of(image), pixels, image.encoding
+
+    def read(self) -> FlightLog:
+        """Every non-image series of the log."""
+        log = FlightLog(self.path, truncated=self.reader.truncated)
+        log.warnings = list(self.reader.warnings)
+        rows: dict[str, list] = {
+            name: []
+            for name in (
+                'proximity',
+                'truth',
+                'trajectory',
+                'speeds',
+                'near',
+                'status',
+                'turns',
+                'contacts',
+            )
+        }
+        estimates: dict[str, list] = {}
+        handlers: list[tuple[str, Callable[[Any], None]]] = []
+
+        def on_proximity(msg: Any) -> None:
+            rows['proximity'].append((stamp_of(msg), msg.range, msg.min_range, msg.max_range))
+
+        def on_truth(msg: Any) -> None:
+            rows['truth'].append((stamp_of(msg), msg.range))
+
+        def on_truth_odom(msg: Any) -> None:
+            pose = msg.pose.pose
+            rows['trajectory'].append(
+                (stamp_of(msg), pose.position.x, pose.position.y, yaw_of(pose.orientation))
+            )
+
+        def on_odom(msg: Any) -> None:
+            twist = msg.twist.twist
+            rows['speeds'].append((stamp_of(msg), math.hypot(twist.linear.x, twist.linear.y)))
+            if self.headings.update(yaw_of(msg.pose.pose.orientation), twist.angular.z):
+                rows['turns'].append(stamp_of(msg))
+
+        def on_near(msg: Any) -> None:
+            rows['near'].append((stamp_of(msg), msg.trigger_distance))
+
+        def on_estimates(msg: Any) -> None:
+            log.learner = msg.learner
+            for estimate in msg.estimates:
+                estimates.setdefault(estimate.region, []).append(
+                    (stamp_of(msg), estimate.distance, estimate.distance_filtered)
+                )
+
+        def on_dictionary(msg: Any) -> None:
+            log.dictionary = {
+                'id': msg.dictionary_id,
+                'source': msg.source,
+                'method': msg.method,
+                'num_textons': int(msg.num_textons),
+                'stamp': stamp_of(msg),
+            }
+
+        def on_status(msg: Any) -> None:
+            rows['status'].append(
+                (stamp_of(msg), msg.training_samples, msg.near_collisions, msg.correlation)
+            )
+
+        def on_diagnostics(msg: Any) -> None:
+            # The simulator's cumulative count of wall contacts (diagnostics 'collisions').
+            for status in msg.status:
+                values = {kv.key: kv.value for kv in status.values}
+                if 'room_width' in values and 'room_depth' in values:
+                    try:
+                        log.room = (float(values['room_width']), float(values['room_depth']))
+                    except ValueError:
+                        pass
+                if 'collisions' in values and 'sim_time' in values:
+                    try:
+                        rows['contacts'].append(
+                            (float(values['sim_time']), float(values['collisions']))
+                        )
+                    except ValueError:
+                        continue
+
+        handlers = [
+            ('diagnostics', on_diagnostics),
+            ('ground_truth/range', on_truth),
+            ('ground_truth/odom', on_truth_odom),
+            ('proximity', on_proximity),
+            ('odom', on_odom),
+            ('near_collision', on_near),
+            ('distance/estimates', on_estimates),
+            ('learner/status', on_status),
+            ('textons/dictionary', on_dictionary),
+        ]
+        wanted = {}
+        for topic, kind in self.reader.topics.items():
+            if kind == IMAGE_TYPE:
+                continue
+            for suffix, handler in handlers:
+                if topic_suffix(topic, suffix):
+                    wanted[topic] = handler
+                    break
+        log.image_count = sum(
+            count
+            for topic, count in self.reader.counts.items()
+            if self.reader.topics.get(topic) == IMAGE_TYPE
+        )
+        for message in self.reader.messages(list(wanted)):
+            wanted[message.topic](self._decode(message.data, message.typename))
+
+        def sorted_array(values: list, width: int) -> np.ndarray:
+            array = np.array(values, dtype=np.float64).reshape(-1, width)
+            return array[np.argsort(array[:, 0], kind='stable')] if len(array) else array
+
+        log.proximity = sorted_array(rows['proximity'], 4)
+        log.ground_truth = sorted_array(rows['truth'], 2)
+        log.trajectory = sorted_array(rows['trajectory'], 4)
+        log.speeds = sorted_array(rows['speeds'], 2)
+        log.near_collisions = sorted_array(rows['near'], 2)
+        log.status = sorted_array(rows['status'], 4)
+        log.wall_contacts = sorted_array(rows['contacts'], 2)
+        log.heading_changes = np.sort(np.array(rows['turns'], dtype=np.float64))
+        log.estimates = {region: sorted_array(v, 3) for region, v in estimates.items()}
+        return log
+
+
+def truth_at(log: FlightLog, stamps: np.ndarray, tolerance: float = 0.15) -> np.ndarray:
+    """Ground-truth range nearest in time to each stamp (NaN when none within tolerance)."""
+    truth = log.ground_truth
+    result = np.full(len(stamps), np.nan)
+    if not len(truth) or not len(stamps):
+        return result
+    index = np.clip(np.searchsorted(truth[:, 0], stamps), 1, len(truth) - 1)
+    earlier = np.abs(stamps - truth[index - 1, 0])
+    later = np.abs(truth[index, 0] - stamps)
+    nearest = np.where(earlier <= later, index - 1, index)
+    close = np.abs(truth[nearest, 0] - stamps) <= tolerance
+    result[close] = truth[nearest[close], 1]
+    # REP-117: +inf ground truth carries no number to correlate with.
+    result[~np.isfinite(result)] = np.nan
+    return result

@@ -1,0 +1,281 @@
+"""The closed loop in one process: simulator, histograms, learner, proximity trigger and
+avoidance controller stepped together, with no DDS in between.
+
+The same core objects the nodes wrap, wired the way the graph wires them, one frame at a
+time: it flies a 600 s experiment in well under a minute, deterministically, so learners and
+controller parameters can be compared and tuned quickly. The live graph (tools/fly) differs
+only in message latency and scheduling. Results are written like the main job's report.
+
+    python -m delfly_bringup.experiments.inprocess_flight --output /tmp/f --vision-from 300
+    python -m delfly_bringup.experiments.inprocess_flight --vision-from -1 \
+        --set avoidance.evasive_turn_rate=3.0 --output /tmp/g
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from delfly_ssl_learner.core.avoidance import AvoidanceConfig, AvoidanceController, RegionEstimate
+from delfly_ssl_learner.core.heading import HeadingChangeDetector
+from delfly_ssl_learner.core.histogram import DEFAULT_GRID, InFlightHistograms
+from delfly_ssl_learner.core.online import OnlineConfig, OnlineSelfSupervisedLearner
+from delfly_ssl_learner.core.proximity import NearCollisionDetector
+from delfly_ssl_learner.core.textons import InFlightSettings, load_dictionary
+
+from delfly_bringup.experiments.closed_loop import DISTURBANCES
+from delfly_bringup.experiments.flight_log import FlightLog
+from delfly_bringup.experiments.operating_point import sim_room_parameters
+from delfly_bringup.experiments.report import write_report
+
+
+@dataclass
+class LoopSettings:
+    """Everything one in-process flight needs."""
+
+    duration: float = 600.0
+    vision_from: float | None = 300.0
+    seed: int = 1
+    disturbances: bool = False
+    autopilot: bool = False  # True: the simulator's data-collection autopilot flies, no controller
+    paper_defaults: bool = False  # False: the measured operating point (operating_point.py)
+    dictionary: Path | None = None  # None: learned in flight, as the histogram node's default
+    sim: dict[str, Any] = field(default_factory=dict)
+    histogram: dict[str, Any] = field(default_factory=dict)  # histogram node parameter names
+    avoidance: dict[str, Any] = field(default_factory=dict)
+    online: dict[str, Any] = field(default_factory=dict)
+    proximity: dict[str, Any] = field(default_factory=dict)
+
+
+def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
+    """Fly the closed loop; returns the flight as a FlightLog (as if read from a bag)."""
+    from delfly_sim_bridge.sim.config import SimConfig
+    from delfly_sim_bridge.sim.simulator import Simulator
+
+    sim_values = dict(DISTURBANCES if settings.disturbances else {})
+    sim_values.update(settings.sim)
+    sim = Simulator(SimConfig.from_dict(sim_values) if sim_values else None, settings.seed)
+    point = {} if settings.paper_defaults else sim_room_parameters()
+    histogram = {**point.get('histogram', {}), **settings.histogram}
+    grid = None
+    if 'grid_columns' in histogram or 'grid_rows' in histogram:
+        grid = (
+            histogram.get('grid_columns', DEFAULT_GRID[0]),
+            histogram.get('grid_rows', DEFAULT_GRID[1]),
+        )
+    # The histogram node's path: the first seconds of images make the dictionary (or a file's
+    # dictionary from the start); frames before it is frozen get no histograms.
+    stream = InFlightHistograms(
+        InFlightSettings.from_parameters(histogram),
+        dictionary=load_dictionary(settings.dictionary) if settings.dictionary else None,
+        **({'grid': grid} if grid else {}),
+    )
+    online = OnlineSelfSupervisedLearner(OnlineConfig(**settings.online))
+    detector = NearCollisionDetector(**settings.proximity)
+    vision = -1.0 if settings.vision_from is None else float(settings.vision_from)
+    controller = AvoidanceController(
+        replace(
+            AvoidanceConfig(),
+            vision_start_time=vision,
+            vision_start_reference='clock',
+            **{'seed': settings.seed, **point.get('avoidance', {}), **settings.avoidance},
+        ).validate()
+    )
+    headings = HeadingChangeDetector()
+    config = sim.config
+    rows: dict[str, list] = {
+        k: [] for k in ('truth', 'trajectory', 'near', 'proximity', 'speeds', 'status', 'contacts')
+    }
+    estimates: dict[str, list] = {}
+    command = (config.speed, 0.0)
+    steps = round(settings.duration * config.frame_rate)
+    for step in range(steps):
+        frame = sim.step(command=None if settings.autopilot else command)
+        now = frame.stamp
+        rows['truth'].append((now, frame.ground_truth_range))
+        rows['trajectory'].append((now, frame.x, frame.y, frame.yaw))
+        rows['contacts'].append((now, frame.collisions))  # as the sim node's diagnostics
+        rows['speeds'].append((now, frame.forward_speed))
+        rows['proximity'].append(
+            (now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range)
+        )
+        online.odometry_speed(now, frame.forward_speed)
+        if headings.update(frame.yaw, frame.yaw_rate):
+            online.heading_changed(now)
+        bins = stream.add(now, frame.image, 'rgb8')
+        result = None
+        if bins is not None:
+            extractor = stream.extractor
+            # Told the dictionary the histogram stream froze, never taken from the frame.
+            online.expect_dictionary(extractor.dictionary.dictionary_id)
+            result = online.add_histograms(
+                now,
+                dict(zip(extractor.region_names, bins, strict=True)),
+                extractor.dictionary.dictionary_id,
+            )
+        online.ground_truth(now, frame.ground_truth_range)
+        event = detector.feed(
+            now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range
+        )
+        if event is not None:
+            rows['near'].append((event.stamp, event.distance))
+            online.near_collision(event.stamp, event.distance, frame.forward_speed)
+            controller.observe_near_collision(now)
+        if result is not None:
+            regions = {}
+            for estimate in result.estimates:
+                estimates.setdefault(estimate.region, []).append(
+                    (now, estimate.distance, estimate.distance_filtered)
+                )
+                regions[estimate.region] = RegionEstimate(
+                    estimate.distance, estimate.distance_filtered
+                )
+            controller.observe_estimates(now, regions)
+        decided = controller.update(now)
+        command = (decided.linear_x, decided.angular_z)
+        if step % round(config.frame_rate) == 0:
+            status = online.status()
+            rows['status'].append(
+                (now, status.training_samples, status.near_collisions, status.correlation)
+            )
+            if progress is not None and step % round(30 * config.frame_rate) == 0 and step:
+                progress(now, status)
+    log = FlightLog(Path('in-process'), learner=online.config.learner, image_count=steps)
+    log.dictionary = dictionary_summary(stream, settings.dictionary)
+    log.ground_truth = np.array(rows['truth'])
+    log.trajectory = np.array(rows['trajectory'])
+    log.speeds = np.array(rows['speeds'])
+    log.proximity = np.array(rows['proximity'])
+    log.near_collisions = np.array(rows['near']).reshape(-1, 2)
+    log.status = np.array(rows['status']).reshape(-1, 4)
+    log.wall_contacts = np.array(rows['contacts'], dtype=np.float64).reshape(-1, 2)
+    log.room = (config.room_width, config.room_depth)
+    log.estimates = {region: np.array(v) for region, v in estimates.items()}
+    return log
+
+
+def dictionary_summary(stream: InFlightHistograms, file: Path | None) -> dict[str, Any]:
+    """Which dictionary the loop's histograms were made with, and how."""
+    dictionary = stream.dictionary
+    if dictionary is None:
+        return {'made': 'in flight', 'id': None, 'frozen': False}
+    summary: dict[str, Any] = {
+        'id': dictionary.dictionary_id,
+        'num_textons': dictionary.num_textons,
+        'method': dictionary.method,
+    }
+    if file is not None:
+        return {**summary, 'made': 'file', 'file': str(file)}
+    return {
+        **summary,
+        'made': 'in flight',
+        'seconds': stream.settings.seconds,
+        'frames_before_frozen': stream.frames_before_frozen,
+        'frozen_at_stamp': stream.frozen_stamp,
+        'learning_seconds': stream.learning_seconds,
+    }
+
+
+def parse_sets(assignments: list[str]) -> dict[str, dict[str, Any]]:
+    """`--set group.name=value` (groups: sim, histogram, avoidance, online, proximity)."""
+    groups: dict[str, dict[str, Any]] = {
+        'sim': {},
+        'histogram': {},
+        'avoidance': {},
+        'online': {},
+        'proximity': {},
+    }
+    for assignment in assignments:
+        target, sep, text = assignment.partition('=')
+        group, dot, name = target.partition('.')
+        if not sep or not dot or group not in groups:
+            raise SystemExit(f'--set {assignment!r}: expected {"|".join(groups)}.name=value')
+        groups[group][name] = yaml.safe_load(text)
+    return groups
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: fly once in-process and write a report."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].replace('\n', ' '))
+    parser.add_argument('--duration', type=float, default=600.0)
+    parser.add_argument('--vision-from', type=float, default=300.0, help='-1: never')
+    parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument('--disturbances', action='store_true')
+    parser.add_argument(
+        '--paper-defaults',
+        action='store_true',
+        help="the paper's R=24, N=70 and 1.2 m threshold instead of the measured operating point",
+    )
+    parser.add_argument(
+        '--autopilot',
+        action='store_true',
+        help="the simulator's data-collection pattern flies (paper Fig. 4); no controller",
+    )
+    parser.add_argument('--learner', default='knn_clustered')
+    parser.add_argument(
+        '--dictionary',
+        type=Path,
+        help='texton dictionary file (default: learned in flight from the first seconds)',
+    )
+    parser.add_argument('--output', type=Path, required=True)
+    parser.add_argument('--set', action='append', default=[], help='group.name=value')
+    args = parser.parse_args(argv)
+    groups = parse_sets(args.set)
+    groups['online'].setdefault('learner', args.learner)
+    settings = LoopSettings(
+        duration=args.duration,
+        vision_from=args.vision_from if args.vision_from >= 0 else None,
+        seed=args.seed,
+        disturbances=args.disturbances,
+        autopilot=args.autopilot,
+        paper_defaults=args.paper_defaults,
+        dictionary=args.dictionary,
+        **groups,
+    )
+
+    def progress(now: float, status: Any) -> None:
+        r = status.correlation
+        print(
+            f'[in-process] t = {now:5.0f} s  samples {status.training_samples}  near '
+            f'collisions {status.near_collisions}  r = {r:.2f}'
+            if math.isfinite(r)
+            else f'[in-process] t = {now:5.0f} s',
+            flush=True,
+        )
+
+    started = time.monotonic()
+    log = fly_in_process(settings, progress)
+    summary = write_report(
+        log,
+        args.output,
+        switch_time=settings.vision_from,
+        extra={
+            'in_process': True,
+            'wall_seconds': time.monotonic() - started,
+            'set': args.set,
+            'dictionary': log.dictionary,
+        },
+    )
+    keys = (
+        'final_correlation',
+        'correlation_whole_flight',
+        'near_collisions_per_minute_before',
+        'near_collisions_per_minute_after',
+        'near_collision_reduction',
+        'near_collisions_per_minute',
+        'wall_seconds',
+    )
+    print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,428 @@
+"""ROS 2 node: the live view of a running graph over the Foxglove WebSocket protocol.
+
+Serves (foxglove-sdk) the graph's own topics by their ROS names with their ROS message
+definitions (ros2msg schemas, CDR data, as in the recorded MCAP), plus what is made for
+looking at, in Foxglove schemas (protobuf):
+
+    <ns>/camera/annotations   foxglove.ImageAnnotations  region split + each region's estimate
+    <ns>/view/scene           foxglove.SceneUpdate       room, trajectory, estimate rays, NCs
+    <ns>/view/events          foxglove.Log               near collisions, controller mode
+
+and a ground-station page (tools/web, built by tools/setup) on `http_port`. With `markers`
+on it also publishes `view/markers` (visualization_msgs/MarkerArray) for RViz, only while
+someone subscribes.
+
+Cheap without a client: a topic is subscribed over DDS only while a WebSocket client (or,
+for the markers, an RViz) wants it or something drawn from it, except `odom` and
+`near_collision`, which the scene keeps as history for the client that connects later; and
+nothing is serialized or built for a channel nobody subscribes to.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+import foxglove
+from delfly_sim_bridge.bag.typestore import make_typestore
+from delfly_ssl_learner.core.errors import ConfigurationError
+from delfly_ssl_learner.node_common import (
+    OK,
+    WARN,
+    DiagnosticsReporter,
+    ParameterTable,
+    ParamSpec,
+    RejectionCounter,
+    at_least,
+    non_empty,
+    positive,
+    run_node,
+)
+from delfly_ssl_learner.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA, STATUS
+from diagnostic_msgs.msg import DiagnosticArray
+from foxglove.channels import ImageAnnotationsChannel, LogChannel, SceneUpdateChannel
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.srv import GetParameters
+from rclpy.node import Node
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import Image, Range
+
+from delfly_bringup.view.foxglove_messages import event_log, image_annotations, scene_update
+from delfly_bringup.view.geometry import (
+    CameraGeometry,
+    ModeTracker,
+    SceneModel,
+    ViewInputError,
+    controller_mode,
+    image_header_from_cdr,
+    image_plan,
+    near_collision_text,
+    odom_pose_from_cdr,
+)
+from delfly_bringup.view.web import PageServer
+from delfly_ssl_msgs.msg import DistanceEstimateArray, LearnerStatus, NearCollision
+
+
+class ViewStartError(ConfigurationError):
+    """The view cannot serve (port in use, bad address): the node ends with this reason."""
+
+
+def _split(value: Any) -> str | None:
+    if isinstance(value, float) and 0.0 < value < 1.0:
+        return None
+    return f'must be within (0, 1), got {value}'
+
+
+def _port(value: Any) -> str | None:
+    if isinstance(value, int) and -1 <= value <= 65535:
+        return None
+    return f'must be a port 0..65535 (0: any free port; -1: off for http_port), got {value}'
+
+
+PARAMS = (
+    ParamSpec('host', '127.0.0.1', 'address the servers bind to (0.0.0.0: all)', non_empty, True),
+    ParamSpec('port', 8765, 'Foxglove WebSocket port (0: any free port)', _port, True),
+    ParamSpec('http_port', 8080, 'ground-station page port (0: any free, -1: off)', _port, True),
+    ParamSpec('web_root', '', 'folder of the built page; empty: share/.../web', None, True),
+    ParamSpec('front_split', 0.5, 'where left ends, front begins (histogram.yaml)', _split, True),
+    ParamSpec('full_scale', 3.0, 'estimate shown as a full bar on the image, m', positive),
+    ParamSpec('scene_period', 0.5, 'scene and marker update period, s', positive, True),
+    ParamSpec('scene_frame', 'odom', 'frame of the scene and markers (the odometry frame)'),
+    ParamSpec('max_trajectory', 5000, 'trajectory points kept', at_least(2), True),
+    ParamSpec('markers', False, 'publish view/markers (MarkerArray) for RViz', None, True),
+    ParamSpec('sim_node', 'sim', 'simulator node asked for the room; empty: none', None, True),
+    ParamSpec('diagnostics_period', 1.0, 'diagnostics publish period, s', positive, True),
+)
+
+# ROS topics forwarded as they are (relative name, message class, QoS). The camera and the
+# odometry arrive as the bytes DDS delivered (raw): the view reads what it needs from them.
+FORWARDED = (
+    ('distance/estimates', DistanceEstimateArray, RELIABLE),
+    ('ground_truth/range', Range, SENSOR_DATA),
+    ('odom', Odometry, SENSOR_DATA),
+    ('near_collision', NearCollision, RELIABLE),
+    ('learner/status', LearnerStatus, STATUS),
+    ('diagnostics', DiagnosticArray, DIAGNOSTICS),
+)
+IMAGE_TOPIC = 'camera/image_raw'
+RAW_INPUTS = ('odom',)
+# Besides a client of the topic itself, who needs it subscribed: the view's own channels drawn
+# from it ('markers': an RViz subscribed to view/markers). None: always (the scene's history).
+NEEDED_BY = {
+    IMAGE_TOPIC: ('camera/annotations',),  # the annotations need the image size
+    'distance/estimates': ('camera/annotations', 'view/scene', 'markers'),
+    'diagnostics': ('view/events',),  # controller mode changes
+    'ground_truth/range': (),
+    'learner/status': (),
+    'odom': None,
+    'near_collision': None,
+}
+SIM_GEOMETRY = ('room_width', 'room_depth', 'room_height', 'hfov_deg', 'camera_yaw_offset_deg')
+
+
+def _typename(message_class: type) -> str:
+    module = message_class.__module__.split('.')[0]
+    return f'{module}/msg/{message_class.__name__}'
+
+
+def default_web_root() -> Path | None:
+    """The installed page (share/delfly_bringup/web), or None when it was not built."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+    try:
+        root = Path(get_package_share_directory('delfly_bringup')) / 'web'
+    except PackageNotFoundError:
+        return None
+    return root if (root / 'index.html').is_file() else None
+
+
+class _Listener:
+    """foxglove-sdk server listener: counts subscribers per channel (called on its threads)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.subscribers: dict[str, int] = {}
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        with self.lock:
+            self.subscribers[channel.topic] = self.subscribers.get(channel.topic, 0) + 1
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        with self.lock:
+            self.subscribers[channel.topic] = max(self.subscribers.get(channel.topic, 0) - 1, 0)
+
+    def wanted(self, *topics: str) -> bool:
+        with self.lock:
+            return any(self.subscribers.get(topic, 0) > 0 for topic in topics)
+
+
+class ViewNode(Node):
+    """Subscribes the graph's topics, serves them and the view's own over Foxglove WebSocket."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('view', **kwargs)
+        self.params = ParameterTable(self, PARAMS)
+        p = self.params
+        self.rejections = RejectionCounter(self.get_logger())
+        self.counts = {'images': 0, 'estimates': 0, 'scene_updates': 0, 'markers': 0}
+        self.scene = SceneModel(max_trajectory=p['max_trajectory'])
+        self.scene.camera = CameraGeometry(front_split=p['front_split'])
+        self.modes = ModeTracker()
+        self.image_size: tuple[int, int] | None = None
+        self._input_subs: dict[str, Any] = {}
+        self.sim_geometry: dict[str, float] | None = None
+
+        typestore = make_typestore()
+        self._channels: dict[str, foxglove.Channel] = {}
+        for relative, message_class, _ in (*FORWARDED, (IMAGE_TOPIC, Image, None)):
+            topic = self.resolve_topic_name(relative)
+            typename = _typename(message_class)
+            msgdef, _ = typestore.generate_msgdef(typename, ros_version=2)
+            self._channels[relative] = foxglove.Channel(
+                topic,
+                message_encoding='cdr',
+                schema=foxglove.Schema(name=typename, encoding='ros2msg', data=msgdef.encode()),
+            )
+        self._annotations = ImageAnnotationsChannel(self.resolve_topic_name('camera/annotations'))
+        self._scene_channel = SceneUpdateChannel(self.resolve_topic_name('view/scene'))
+        self._events = LogChannel(self.resolve_topic_name('view/events'))
+
+        self.listener = _Listener()
+        try:
+            self.server = foxglove.start_server(
+                name=f'delfly view {self.get_namespace()}',
+                host=p['host'],
+                port=p['port'],
+                server_listener=self.listener,
+                supported_encodings=['cdr', 'protobuf'],
+            )
+        except RuntimeError as exc:  # address in use, bad host
+            self._close_channels()
+            raise ViewStartError(f'cannot serve on {p["host"]}:{p["port"]}: {exc}') from exc
+        self.page: PageServer | None = None
+        if p['http_port'] >= 0:
+            root = Path(p['web_root']) if p['web_root'] else default_web_root()
+            if root is not None and not (root / 'index.html').is_file():
+                root = None
+            if root is None:
+                self.get_logger().warning(
+                    'the ground-station page is not built (tools/setup builds it with npm)'
+                )
+            try:
+                self.page = PageServer(
+                    p['host'], p['http_port'], root, {'host': p['host'], 'port': self.server.port}
+                )
+            except OSError as exc:
+                self.server.stop()
+                self._close_channels()
+                raise ViewStartError(f'cannot serve the page: {exc}') from exc
+
+        handlers = {
+            'distance/estimates': self._on_estimates,
+            'odom': self._on_odom,
+            'near_collision': self._on_near_collision,
+            'diagnostics': self._on_diagnostics,
+        }
+        # relative name: (a function making its DDS subscription, the topics that want it)
+        self._inputs: dict[str, tuple[Any, tuple[str, ...] | None]] = {}
+        for relative, message_class, qos in FORWARDED:
+            handler = handlers.get(relative)
+            self._inputs[relative] = (
+                lambda c=message_class, r=relative, h=handler, q=qos: self.create_subscription(
+                    c, r, lambda m: self._on(r, m, h), q, raw=r in RAW_INPUTS
+                ),
+                self._wanting(relative),
+            )
+        self._inputs[IMAGE_TOPIC] = (
+            lambda: self.create_subscription(
+                Image, IMAGE_TOPIC, self._on_image, SENSOR_DATA, raw=True
+            ),
+            self._wanting(IMAGE_TOPIC),
+        )
+        self.marker_pub = None
+        if p['markers']:
+            from visualization_msgs.msg import MarkerArray
+
+            self.marker_pub = self.create_publisher(MarkerArray, 'view/markers', RELIABLE)
+        self._reconcile_subscriptions()
+        self.create_timer(0.2, self._reconcile_subscriptions)
+        self.create_timer(p['scene_period'], self._publish_scene)
+        self._geometry_client = None
+        if p['sim_node']:
+            self._geometry_client = self.create_client(
+                GetParameters, f'{p["sim_node"]}/get_parameters'
+            )
+            self._geometry_timer = self.create_timer(1.0, self._ask_sim_geometry)
+        self.diagnostics = DiagnosticsReporter(self, self._diagnostics, p['diagnostics_period'])
+        page = f', page http://{p["host"]}:{self.page.port}/' if self.page else ''
+        self.get_logger().info(
+            f'live view on ws://{p["host"]}:{self.server.port}{page} (Foxglove: open connection)'
+        )
+
+    # -- inputs ---------------------------------------------------------------------------------
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _on(self, relative: str, msg: Any, handler: Any) -> None:
+        channel = self._channels[relative]
+        if channel.has_sinks():
+            data = bytes(msg) if isinstance(msg, bytes | memoryview) else serialize_message(msg)
+            channel.log(data, log_time=self._now_ns())
+        if handler is not None:
+            try:
+                handler(msg)
+            except ViewInputError as exc:
+                self.rejections.reject(relative, str(exc))
+
+    def _on_image(self, data: bytes) -> None:
+        try:
+            _, width, height, _ = image_header_from_cdr(data)
+        except ViewInputError as exc:
+            self.rejections.reject(IMAGE_TOPIC, str(exc))
+            return
+        self.counts['images'] += 1
+        self.image_size = (width, height)
+        channel = self._channels[IMAGE_TOPIC]
+        if channel.has_sinks():
+            channel.log(bytes(data), log_time=self._now_ns())
+
+    def _on_estimates(self, msg: DistanceEstimateArray) -> None:
+        self.counts['estimates'] += 1
+        estimates = {e.region: float(e.distance_filtered) for e in msg.estimates}
+        self.scene.set_estimates(estimates)
+        if self.image_size is not None and self._annotations.has_sinks():
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            plan = image_plan(
+                *self.image_size,
+                estimates,
+                front_split=self.params['front_split'],
+                full_scale=self.params['full_scale'],
+            )
+            self._annotations.log(image_annotations(plan, stamp), log_time=self._now_ns())
+
+    def _on_odom(self, data: bytes) -> None:
+        self.scene.add_pose(odom_pose_from_cdr(data))
+
+    def _on_near_collision(self, msg: NearCollision) -> None:
+        self.scene.add_near_collision()
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        text = near_collision_text(stamp * 1e-9, msg.trigger_distance, msg.speed)
+        self._log_event(text, stamp, 'near_collision', warning=True)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        statuses = [(s.name, {kv.key: kv.value for kv in s.values}) for s in msg.status]
+        change = self.modes.update(controller_mode(statuses))
+        if change is not None:
+            self._log_event(change, self._now_ns(), 'avoidance')
+
+    def _log_event(self, text: str, stamp_ns: int, name: str, warning: bool = False) -> None:
+        if self._events.has_sinks():
+            self._events.log(event_log(text, stamp_ns, name, warning), log_time=self._now_ns())
+
+    # -- timers ---------------------------------------------------------------------------------
+
+    def _wanting(self, relative: str) -> tuple[str, ...] | None:
+        """The resolved topics whose clients want this input (None: always subscribed)."""
+        needers = NEEDED_BY[relative]
+        if needers is None:
+            return None
+        return tuple(
+            n if n == 'markers' else self.resolve_topic_name(n) for n in (relative, *needers)
+        )
+
+    def _markers_wanted(self) -> bool:
+        return self.marker_pub is not None and self.marker_pub.get_subscription_count() > 0
+
+    def _reconcile_subscriptions(self) -> None:
+        """Subscribe each input while someone wants it, unsubscribe when nobody does."""
+        for relative, (subscribe, wanting) in self._inputs.items():
+            wanted = wanting is None or self.listener.wanted(*wanting)
+            if not wanted and wanting is not None and 'markers' in wanting:
+                wanted = self._markers_wanted()
+            subscription = self._input_subs.get(relative)
+            if wanted and subscription is None:
+                self._input_subs[relative] = subscribe()
+            elif not wanted and subscription is not None:
+                self.destroy_subscription(self._input_subs.pop(relative))
+
+    def _publish_scene(self) -> None:
+        stamp = self._now_ns()
+        frame = self.params['scene_frame']
+        if self._scene_channel.has_sinks():
+            self._scene_channel.log(scene_update(self.scene, stamp, frame), log_time=stamp)
+            self.counts['scene_updates'] += 1
+        if self._markers_wanted():
+            from delfly_bringup.view.markers import scene_markers
+
+            self.marker_pub.publish(scene_markers(self.scene, stamp, frame))
+            self.counts['markers'] += 1
+
+    def _ask_sim_geometry(self) -> None:
+        """The room and camera from the simulator's parameters, once it answers (never blocks)."""
+        if self.sim_geometry is not None or not self._geometry_client.service_is_ready():
+            return
+        self._geometry_timer.cancel()
+        future = self._geometry_client.call_async(GetParameters.Request(names=list(SIM_GEOMETRY)))
+        future.add_done_callback(self._on_sim_geometry)
+
+    def _on_sim_geometry(self, future: Any) -> None:
+        response = future.result()
+        values = {}
+        for name, value in zip(SIM_GEOMETRY, response.values if response else [], strict=False):
+            if value.type == ParameterType.PARAMETER_DOUBLE and math.isfinite(value.double_value):
+                values[name] = value.double_value
+        if len(values) != len(SIM_GEOMETRY):
+            self.get_logger().warning(f'the simulator did not give its room size: {values}')
+            return
+        self.sim_geometry = values
+        try:
+            self.scene.room = (values['room_width'], values['room_depth'], values['room_height'])
+        except ViewInputError as exc:
+            self.rejections.reject('sim_geometry', str(exc))
+        self.scene.camera = CameraGeometry(
+            values['hfov_deg'], values['camera_yaw_offset_deg'], self.params['front_split']
+        )
+        self.get_logger().info(f'room from the simulator: {self.scene.room}')
+
+    def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
+        with self.listener.lock:
+            subscribed = sum(1 for n in self.listener.subscribers.values() if n)
+        values: dict[str, Any] = {
+            'port': self.server.port,
+            'http_port': self.page.port if self.page else -1,
+            'channels_subscribed': subscribed,
+            'inputs_subscribed': ' '.join(sorted(self._input_subs)),
+            'room_known': self.scene.room is not None,
+            **self.counts,
+        }
+        values.update({f'rejected_{k}': v for k, v in self.rejections.counts.items()})
+        if self.rejections.total:
+            return WARN, f'{self.rejections.total} inputs rejected', values
+        return OK, f'serving ws://{self.params["host"]}:{self.server.port}', values
+
+    def close(self) -> None:
+        """Stop the servers (before the node is destroyed)."""
+        if self.page is not None:
+            self.page.close()
+        self.server.stop()
+        self._close_channels()
+
+    def _close_channels(self) -> None:
+        """Unadvertise: the channels live in foxglove-sdk's process-wide context."""
+        for channel in (*self._channels.values(), self._annotations, self._scene_channel):
+            channel.close()
+        self._events.close()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the view until Ctrl-C or shutdown."""
+    sys.exit(run_node(ViewNode, args, before_shutdown=lambda node: node.close()))
+
+
+if __name__ == '__main__':
+    main()

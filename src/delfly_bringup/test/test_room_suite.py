@@ -1,0 +1,67 @@
+"""The room suite: flights in named rooms, the in-flight dictionary, every learner scored."""
+
+import json
+
+import numpy as np
+import pytest
+from delfly_bringup.experiments import room_suite
+from delfly_bringup.experiments.room_suite import InFlightDescriber, fly
+from delfly_ssl_learner.core.textons import InFlightSettings
+
+SHORT = [
+    '--duration', '40', '--held-out-duration', '20', '--set', 'in_flight.seconds=5',
+    '--jobs', '1',
+]  # fmt: skip
+
+
+def test_the_describer_publishes_nothing_before_the_dictionary_is_frozen():
+    describer = InFlightDescriber(InFlightSettings(seconds=3.0), (10, 7))
+    flight = fly('workshop', False, 1, 8.0, on_image=describer)
+    described = describer.described()
+    assert described.stamps[0] > flight.truth[0, 0] + 3.0  # the first 3 s only collected
+    assert len(described.stamps) == len(flight.truth) - describer.stream.frames_before_frozen
+    assert described.bins.shape[1:] == (3, 24)
+    np.testing.assert_allclose(described.bins.sum(axis=2), 1.0)
+
+
+def test_a_flight_too_short_for_the_dictionary_is_an_error():
+    describer = InFlightDescriber(InFlightSettings(seconds=30.0), (10, 7))
+    fly('workshop', False, 1, 2.0, on_image=describer)
+    with pytest.raises(ValueError, match='before the dictionary'):
+        describer.described()
+
+
+def test_suite_scores_every_learner_online_and_held_out_and_reuses_its_cache(tmp_path, capsys):
+    cache, output = tmp_path / 'cache', tmp_path / 'out'
+    args = ['--rooms', 'workshop', *SHORT, '--cache', str(cache), '--output', str(output)]
+    assert room_suite.main(args) == 0
+    first = json.loads((output / 'rooms.json').read_text())
+    conditions = first['rooms'][0]['conditions']
+    assert set(conditions) == {'plain', 'disturbed'}
+    assert conditions['plain']['dictionary_id'] != conditions['disturbed']['dictionary_id']
+    for condition in conditions.values():
+        assert set(condition['learners']) == {'knn_clustered', 'knn', 'knn_fifo', 'widrow_hoff'}
+        knn = condition['learners']['knn']
+        assert knn['labelled_total'] > 0 and knn['near_collisions'] > 0
+        assert knn['r_held_out'] is not None and -1 <= knn['r_held_out'] <= 1
+    assert len(list(cache.glob('workshop-*.npz'))) == 2
+    table = (output / 'table.md').read_text()
+    assert table.count('| workshop |') == 4
+    assert 'workshop: done' in capsys.readouterr().out
+    # Same flights from the cache give the same figures; other learner settings differ.
+    assert room_suite.main(args) == 0
+    assert json.loads((output / 'rooms.json').read_text())['rooms'][0]['conditions'] == conditions
+    assert room_suite.main([*args, '--set', 'knn_clustered.k=1']) == 0
+    again = json.loads((output / 'rooms.json').read_text())['rooms'][0]['conditions']
+    assert again['plain']['learners']['knn'] == conditions['plain']['learners']['knn']
+    assert (
+        again['plain']['learners']['knn_clustered']
+        != conditions['plain']['learners']['knn_clustered']
+    )
+
+
+def test_suite_refuses_settings_it_does_not_know():
+    with pytest.raises(SystemExit):
+        room_suite.main(['--rooms', 'workshop', '--set', 'bogus.k=3'])
+    with pytest.raises(SystemExit):
+        room_suite.main(['--rooms', 'attic'])

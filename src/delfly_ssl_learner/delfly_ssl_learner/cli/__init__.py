@@ -1,5 +1,0 @@
-"""The `delfly` command: launch a graph, run one executable, inspect topics (no ros2cli here)."""
-
-from delfly_ssl_learner.cli.main import main
-
-__all__ = ['main']

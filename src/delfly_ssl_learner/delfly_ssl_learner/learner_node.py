@@ -70,6 +70,16 @@ from .core.learners import (
 from .core.model_file import ModelContents
 from .core.model_store import DEFAULT_MODEL_FILE, AutoloadOutcome, ModelStore, vehicle_name
 from .core.online import FrameEstimates, OnlineConfig, OnlineSelfSupervisedLearner
+from .core.pipeline import (
+    GroundTruth,
+    HeadingChange,
+    HistogramFrame,
+    Pipeline,
+    Refusal,
+    TimeJump,
+)
+from .core.pipeline import NearCollision as NearCollisionEvent
+from .core.pipeline import Odometry as OdometryEvent
 from .core.textons import TextonDictionary as CoreTextonDictionary
 from .core.textons import load_dictionary
 from .node_common import (
@@ -284,7 +294,12 @@ class LearnerNode(Node):
         self._io_lock = threading.Lock()  # model-file work: switches, saves, loads
         self.params = ParameterTable(self, PARAMS, check=self._check, apply=self._apply)
         values = self.params.values()
-        self.online = OnlineSelfSupervisedLearner(online_config(values))
+        self.pipeline = Pipeline(
+            OnlineSelfSupervisedLearner(online_config(values)),
+            headings=HeadingChangeDetector(
+                values['heading_change_yaw'], values['heading_change_rate']
+            ),
+        )
         self.store = ModelStore(
             values['model_directory'], vehicle_name(self.get_namespace()), values['model_file']
         )
@@ -296,9 +311,6 @@ class LearnerNode(Node):
         self._pending_config: OnlineConfig | None = None  # a learner change to carry out
         self._started = False
         self._last_wrong_dictionary = ''
-        self._headings = HeadingChangeDetector(
-            self.params['heading_change_yaw'], self.params['heading_change_rate']
-        )
         self._last_clock_ns: int | None = None
         self.saves = 0
         self.save_failures = 0
@@ -360,17 +372,18 @@ class LearnerNode(Node):
         return None
 
     def _apply(self, values: dict[str, Any]) -> None:
-        online = getattr(self, 'online', None)
-        if online is None:
+        pipeline = getattr(self, 'pipeline', None)
+        if pipeline is None:
             return
         config = online_config(values)
+        online = pipeline.online
         with self._lock:
             if config.learner != online.config.learner:
                 # Another learner kind is another model file: switched on the I/O group.
                 self._pending_config = config
             else:
                 online.config.default_speed = config.default_speed
-            self._headings = HeadingChangeDetector(
+            self.pipeline.headings = HeadingChangeDetector(
                 values['heading_change_yaw'], values['heading_change_rate']
             )
 
@@ -651,6 +664,15 @@ class LearnerNode(Node):
         return response
 
     # --- inputs ---------------------------------------------------------------------------
+    @property
+    def online(self) -> OnlineSelfSupervisedLearner:
+        """The learner the pipeline feeds (replaced at a learner-kind switch)."""
+        return self.pipeline.online
+
+    @online.setter
+    def online(self, online: OnlineSelfSupervisedLearner) -> None:
+        self.pipeline.online = online
+
     def _check_time_jump(self) -> None:
         """Time going backwards (a bag loop, a restarted sim) invalidates buffers, not models."""
         now = self.get_clock().now().nanoseconds
@@ -659,8 +681,7 @@ class LearnerNode(Node):
                 'time jumped back: clearing buffers, keeping the model (counted: time_jumps)',
                 throttle_duration_sec=5.0,
             )
-            self.online.time_jumped_back()
-            self._headings.reset()
+            self.pipeline.feed(TimeJump(now * 1e-9))
         self._last_clock_ns = now
 
     def _on_histograms(self, msg: TextonHistogramArray) -> None:
@@ -675,39 +696,32 @@ class LearnerNode(Node):
             return
         with self._lock:
             self._check_time_jump()
-            counters = self.online.counters
-            before = (counters.no_dictionary, counters.wrong_dictionary, counters.rejected_frames)
-            frame = self.online.add_histograms(stamp, histograms, msg.dictionary_id)
+            outcome = self.pipeline.feed(HistogramFrame(stamp, histograms, msg.dictionary_id))
             expected = self.online.dictionary_id
-            after = (counters.no_dictionary, counters.wrong_dictionary, counters.rejected_frames)
-        if frame is None:
-            self._count_refused(msg, before, after, expected)
+        if outcome.refused is not None:
+            self._count_refused(msg, outcome.refused, expected)
             return
-        self._publish_estimates(msg, frame)
+        assert outcome.estimates is not None  # an accepted frame has its estimates
+        self._publish_estimates(msg, outcome.estimates)
 
     def _count_refused(
-        self,
-        msg: TextonHistogramArray,
-        before: tuple[int, int, int],
-        after: tuple[int, int, int],
-        expected: str | None,
+        self, msg: TextonHistogramArray, reason: Refusal, expected: str | None
     ) -> None:
-        if after[0] > before[0]:
+        if reason is Refusal.NO_DICTIONARY:
             self.rejections.reject(
                 'no_dictionary',
                 f'histograms of dictionary {msg.dictionary_id!r} before an expected dictionary '
                 'is known: set dictionary_id or dictionary_file, or publish textons/dictionary',
             )
-        elif after[1] > before[1]:
+        elif reason is Refusal.WRONG_DICTIONARY:
             self._last_wrong_dictionary = msg.dictionary_id
             self.rejections.reject(
                 'wrong_dictionary',
                 f'histograms of dictionary {msg.dictionary_id!r}, expecting {expected}',
             )
-        elif after[2] > before[2]:
-            counters = {k: v for k, v in self.online.counters.as_dict().items() if v}
+        else:
             self.rejections.reject(
-                'histograms', f'dictionary {msg.dictionary_id!r}; counters {counters}'
+                'histograms', f'dictionary {msg.dictionary_id!r}: refused ({reason.value})'
             )
 
     def _publish_estimates(self, msg: TextonHistogramArray, frame: FrameEstimates) -> None:
@@ -732,64 +746,53 @@ class LearnerNode(Node):
         if stamp is None:
             return
         with self._lock:
-            before = self.online.counters.bad_near_collision
-            labelled = self.online.near_collision(stamp, msg.trigger_distance, speed)
-            rejected = self.online.counters.bad_near_collision > before
-            if labelled and self._model_changed_at is None:
+            outcome = self.pipeline.feed(NearCollisionEvent(stamp, msg.trigger_distance, speed))
+            if outcome.labelled and self._model_changed_at is None:
                 self._model_changed_at = time.monotonic()
             samples = self.online.status().training_samples
-        if rejected:
+        if outcome.refused is not None:
             self.rejections.reject('near_collision', f'trigger_distance {msg.trigger_distance}')
             return
         self.get_logger().info(
-            f'near collision at {msg.trigger_distance:.2f} m: {labelled} frames labelled, '
-            f'{samples} training samples'
+            f'near collision at {msg.trigger_distance:.2f} m: {outcome.labelled} frames '
+            f'labelled, {samples} training samples'
         )
 
-    def _heading_changed(self, stamp: float) -> None:
-        with self._lock:
-            self.online.heading_changed(stamp)
-
     def _on_odom(self, msg: Odometry) -> None:
-        # Each part is used when it is finite: an autopilot that reports attitude but no
-        # velocity (NaN) still tells heading changes.
-        twist = msg.twist.twist
-        speed = math.hypot(twist.linear.x, twist.linear.y)
-        yaw = yaw_of(msg.pose.pose.orientation)
         stamp = checked_stamp(msg.header.stamp, self.rejections)
         if stamp is None:
             return
-        usable_speed = math.isfinite(speed) and math.isfinite(stamp)
-        usable_yaw = math.isfinite(yaw) and math.isfinite(stamp)
-        if not (usable_speed or usable_yaw):
+        twist = msg.twist.twist
+        event = OdometryEvent(
+            stamp,
+            speed=math.hypot(twist.linear.x, twist.linear.y),
+            yaw=yaw_of(msg.pose.pose.orientation),
+            yaw_rate=twist.angular.z,
+        )
+        with self._lock:
+            outcome = self.pipeline.feed(event)
+        if outcome.refused is Refusal.BAD_ODOMETRY:
             self.rejections.reject('odom', 'neither a finite speed nor a finite yaw')
-            return
-        if usable_speed:
-            with self._lock:
-                self.online.odometry_speed(stamp, speed)
-        yaw_rate = twist.angular.z if math.isfinite(twist.angular.z) else 0.0
-        if usable_yaw and self._headings.update(yaw, yaw_rate):
-            self._heading_changed(stamp)
 
     def _on_cmd_vel(self, msg: Twist) -> None:
         if not math.isfinite(msg.angular.z):
             self.rejections.reject('cmd_vel', 'non-finite angular.z')
             return
         if abs(msg.angular.z) >= self.params['heading_change_rate']:
-            self._heading_changed(self.get_clock().now().nanoseconds * 1e-9)
+            with self._lock:
+                self.pipeline.feed(HeadingChange(self.get_clock().now().nanoseconds * 1e-9))
 
     def _on_ground_truth(self, msg: Range) -> None:
         value = msg.range
-        if not math.isfinite(value) or value < 0:
-            # +inf is a valid REP-117 reading but carries no number to correlate with.
-            if math.isnan(value) or (value < 0 and value != -math.inf):
-                self.rejections.reject('ground_truth', f'range {value}')
-            return
+        if math.isinf(value):
+            return  # valid REP-117 readings (out of range), but no number to correlate with
         stamp = checked_stamp(msg.header.stamp, self.rejections)
         if stamp is None:
             return
         with self._lock:
-            self.online.ground_truth(stamp, value)
+            outcome = self.pipeline.feed(GroundTruth(stamp, value))
+        if outcome.refused is not None:
+            self.rejections.reject('ground_truth', f'range {value}')
 
     # --- outputs ----------------------------------------------------------------------------
     def _publish_status(self) -> None:

@@ -35,7 +35,9 @@ from .learners import (
 from .model_file import ModelContents, confined_model_path, load_model, save_model
 from .offline import OfflineRun, run_sequence
 from .online import FrameEstimates, OnlineConfig, OnlineSelfSupervisedLearner
+from .pipeline import Outcome, Pipeline
 from .proximity import NearCollisionDetector, NearCollisionEvent
+from .refusal import Refusal
 from .textons import TextonDictionary, learn_dictionary, load_dictionary, save_dictionary
 
 __all__ = [
@@ -66,6 +68,9 @@ __all__ = [
     'OfflineRun',
     'OnlineConfig',
     'OnlineSelfSupervisedLearner',
+    'Outcome',
+    'Pipeline',
+    'Refusal',
     'RegionSpec',
     'RetrogradeLabeller',
     'SlidingCorrelation',

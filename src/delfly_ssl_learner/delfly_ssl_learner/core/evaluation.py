@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -138,6 +139,43 @@ class SlidingCorrelation:
             return math.nan
         data = np.array(self._pairs)
         return pearson(data[:, 1], data[:, 2])
+
+
+class NearestTruth:
+    """Pairs estimates with the ground-truth reading nearest in time, within `tolerance_s`.
+
+    Readings and frames come from different sensors in either order: a frame takes the last
+    reading when it is close enough, else it waits (the latest frame only) for the next one.
+    """
+
+    def __init__(self, tolerance_s: float) -> None:
+        self.tolerance_s = float(tolerance_s)
+        self._last: tuple[float, float] | None = None
+        self._pending: tuple[float, Any] | None = None
+
+    def clear(self) -> None:
+        """Forget the last reading and the waiting frame (time jump, reset)."""
+        self._last = None
+        self._pending = None
+
+    def frame(self, stamp: float, payload: Any) -> float | None:
+        """The true range for a frame at `stamp`, or None (then the frame waits with
+        `payload` for the next reading)."""
+        last = self._last
+        if last is not None and abs(last[0] - stamp) <= self.tolerance_s:
+            self._pending = None
+            return last[1]
+        self._pending = (stamp, payload)
+        return None
+
+    def reading(self, stamp: float, range_m: float) -> tuple[float, Any] | None:
+        """Remember a reading; returns (stamp, payload) of the waiting frame it pairs with."""
+        self._last = (stamp, range_m)
+        pending = self._pending
+        if pending is not None and abs(pending[0] - stamp) <= self.tolerance_s:
+            self._pending = None
+            return pending
+        return None
 
 
 @dataclass(frozen=True)

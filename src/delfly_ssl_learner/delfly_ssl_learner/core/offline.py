@@ -2,15 +2,15 @@
 
 Used to compare learners on one flight (the paper's Fig. 4) and to evaluate on held-out
 flights; the replay tools only have to turn a bag into the iterables taken here. Each
-stream must be in time order; the streams are merged by stamp. Histograms are computed
-once per frame and shared by all learners.
+stream must be in time order; the streams become typed events (core.pipeline), merged by
+stamp, and every learner's Pipeline, the object the learner node drives, gets each event.
+Histograms are computed once per frame and shared by all learners.
 """
 
 from __future__ import annotations
 
-import heapq
-import math
-from collections.abc import Iterable, Mapping, Sequence
+import copy
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,11 +21,19 @@ from .evaluation import correlation_over_time
 from .histogram import HistogramExtractor
 from .learners import LEARNER_KINDS
 from .online import OnlineConfig, OnlineSelfSupervisedLearner
+from .pipeline import (
+    DictionaryExpected,
+    GroundTruth,
+    HeadingChange,
+    HistogramFrame,
+    ImageFrame,
+    Odometry,
+    Outcome,
+    Pipeline,
+    RangeReading,
+    merge_events,
+)
 from .proximity import NearCollisionDetector
-
-# Order of simultaneous events: a frame taken at the trigger instant is still labelled, and
-# a frame taken at the instant of a heading change already belongs to the new heading.
-_SPEED, _TRUTH, _HEADING, _FRAME, _RANGE = range(5)
 
 
 @dataclass
@@ -45,13 +53,108 @@ class OfflineRun:
     online: OnlineSelfSupervisedLearner = field(repr=False)
 
 
-def _stream(items: Iterable[Any], kind: int) -> Iterable[tuple[float, int, Any]]:
-    for item in items:
-        yield float(item[0]), kind, item
+def frame_events(
+    frames: Iterable[Any],
+    extractor: HistogramExtractor | None = None,
+    dictionary_id: str | None = None,
+) -> Iterator[HistogramFrame]:
+    """HistogramFrames of `frames`: HistogramFrame or ImageFrame events, or the tuples
+    (stamp, image[, encoding]) with an extractor, (stamp, {region: bins}) with a
+    dictionary_id, (stamp, {region: bins}, dictionary_id). Images are described once here,
+    so every learner of a run shares the histograms."""
+    for item in frames:
+        if isinstance(item, HistogramFrame):
+            yield item
+            continue
+        if not isinstance(item, ImageFrame) and extractor is not None:
+            item = ImageFrame(float(item[0]), item[1], *item[2:3])
+        if isinstance(item, ImageFrame):
+            if extractor is None:
+                raise ConfigurationError('image frames need an extractor')
+            bins = extractor.compute_bins(item.image, item.encoding)
+            histograms = dict(zip(extractor.region_names, bins, strict=True))
+            yield HistogramFrame(item.stamp, histograms, extractor.dictionary.dictionary_id)
+            continue
+        frame_dictionary = item[2] if len(item) > 2 else dictionary_id
+        if frame_dictionary is None:
+            raise ConfigurationError('histogram frames need the dictionary_id they were made with')
+        yield HistogramFrame(float(item[0]), item[1], frame_dictionary)
+
+
+def series_events(
+    proximity: Iterable[Sequence[float]] = (),
+    ground_truth: Iterable[Sequence[float]] = (),
+    speeds: Iterable[Sequence[float]] = (),
+    heading_changes: Iterable[float] = (),
+    odometry: Iterable[Sequence[float]] = (),
+) -> list[Iterator[Any]]:
+    """Event streams of recorded series (rows of arrays, each in time order)."""
+    return [
+        (Odometry(float(row[0]), float(row[1])) for row in speeds),
+        (Odometry(*(float(value) for value in row[:4])) for row in odometry),
+        (HeadingChange(float(stamp)) for stamp in heading_changes),
+        (GroundTruth(float(row[0]), float(row[1])) for row in ground_truth),
+        (RangeReading(*(float(value) for value in row[:4])) for row in proximity),
+    ]
+
+
+class _Recorder:
+    """Collects one learner's per-frame outcomes into arrays."""
+
+    def __init__(self) -> None:
+        self.stamps: list[float] = []
+        self.truths: list[float] = []
+        self.rows: dict[str, list[list[float]]] = {'estimates': [], 'filtered': [], 'spreads': []}
+        self.regions: tuple[str, ...] = ()
+
+    def record(self, outcome: Outcome) -> None:
+        frame = outcome.estimates
+        if frame is not None:
+            self.regions = tuple(e.region for e in frame.estimates)
+            self.stamps.append(frame.stamp)
+            self.truths.append(outcome.truth)
+            self.rows['estimates'].append([e.distance for e in frame.estimates])
+            self.rows['filtered'].append([e.distance_filtered for e in frame.estimates])
+            self.rows['spreads'].append([e.spread for e in frame.estimates])
+        elif outcome.paired is not None and self.stamps and self.stamps[-1] == outcome.paired[0]:
+            self.truths[-1] = outcome.paired[1]
+
+    def run(
+        self, name: str, online: OnlineSelfSupervisedLearner, window_s: float, step_s: float
+    ) -> OfflineRun:
+        stamps, truths, names = np.array(self.stamps), np.array(self.truths), self.regions
+        by_region = {
+            key: {
+                region: column
+                for region, column in zip(
+                    names, np.array(values).reshape(len(values), len(names)).T, strict=True
+                )
+            }
+            for key, values in self.rows.items()
+        }
+        if names:
+            times, curve = correlation_over_time(
+                stamps, by_region['estimates'][online.correlation_region], truths, window_s, step_s
+            )
+        else:
+            times, curve = np.empty(0), np.empty(0)
+        return OfflineRun(
+            learner=name,
+            stamps=stamps,
+            estimates=by_region['estimates'],
+            filtered=by_region['filtered'],
+            spreads=by_region['spreads'],
+            ground_truth=truths,
+            correlation_times=times,
+            correlation=curve,
+            near_collisions=online.near_collisions,
+            labelled_total=online.labelled_total,
+            online=online,
+        )
 
 
 def run_sequence(
-    frames: Iterable[Sequence[Any]],
+    frames: Iterable[Any],
     proximity: Iterable[Sequence[float]] = (),
     ground_truth: Iterable[Sequence[float]] = (),
     speeds: Iterable[Sequence[float]] = (),
@@ -64,137 +167,39 @@ def run_sequence(
     detector: NearCollisionDetector | None = None,
     curve_window_s: float = 60.0,
     curve_step_s: float = 1.0,
+    odometry: Iterable[Sequence[float]] = (),
 ) -> dict[str, OfflineRun]:
-    """Replay a sequence through one online learner per entry of `learners`.
+    """Replay a sequence through one Pipeline (and online learner) per entry of `learners`.
 
-    frames: (stamp, image, encoding) with an extractor, or (stamp, {region: bins}) with a
-    dictionary_id, or (stamp, {region: bins}, dictionary_id) carrying their own (histograms
-    made with a dictionary learned in flight, core.histogram.in_flight_histograms).
-    proximity: (stamp, range, min_range, max_range) REP-117 readings fed to a
-    NearCollisionDetector. ground_truth: (stamp, range). speeds: (stamp, speed) from
-    odometry. heading_changes: stamps at which the heading changed.
+    frames: as frame_events takes them. proximity: (stamp, range, min_range, max_range)
+    REP-117 readings for the near-collision trigger. ground_truth: (stamp, range). speeds:
+    (stamp, speed) from odometry; odometry: (stamp, speed, yaw, yaw_rate), whose heading
+    changes the pipeline detects as the learner node does. heading_changes: stamps at which
+    the heading changed (detected elsewhere).
     """
-    if extractor is not None:
-        dictionary_id = extractor.dictionary.dictionary_id
     base = config or OnlineConfig()
     per_learner = learner_parameters or {}
-    online = {}
+    pipelines = {}
     for kind in learners:
         settings = OnlineConfig(**{**base.__dict__, 'learner': kind})
         settings.learner_parameters = dict(
             per_learner.get(kind, base.learner_parameters if kind == base.learner else {})
         )
-        online[kind] = OnlineSelfSupervisedLearner(settings)
-    detector = detector or NearCollisionDetector()
-    tolerance = base.ground_truth_tolerance_s
-
-    stamps: list[float] = []
-    truths: list[float] = []
-    results: dict[str, dict[str, list[list[float]]]] = {
-        kind: {'estimates': [], 'filtered': [], 'spreads': []} for kind in learners
-    }
-    regions: dict[str, tuple[str, ...]] = {}
-    last_truth: tuple[float, float] | None = None
-    pending_frame: int | None = None
-    latest_speed: float | None = None
-
-    merged = heapq.merge(
-        _stream(frames, _FRAME),
-        _stream(proximity, _RANGE),
-        _stream(ground_truth, _TRUTH),
-        _stream(speeds, _SPEED),
-        _stream(((stamp,) for stamp in heading_changes), _HEADING),
-        key=lambda event: (event[0], event[1]),
-    )
-    for stamp, kind, item in merged:
-        if kind == _FRAME:
-            if extractor is not None:
-                encoding = item[2] if len(item) > 2 else 'rgb8'
-                hist = extractor.compute_bins(item[1], encoding)
-                bins = dict(zip(extractor.region_names, hist, strict=True))
-                frame_dictionary = dictionary_id
-            else:
-                bins = item[1]
-                frame_dictionary = item[2] if len(item) > 2 else dictionary_id
-            if frame_dictionary is None:
-                raise ConfigurationError(
-                    'histogram frames need the dictionary_id they were made with'
-                )
-            accepted = False
-            for name, learner in online.items():
-                learner.expect_dictionary(frame_dictionary)  # told, never taken from the frame
-                frame = learner.add_histograms(stamp, bins, frame_dictionary)
-                if frame is None:
-                    continue
-                accepted = True
-                regions[name] = tuple(e.region for e in frame.estimates)
-                results[name]['estimates'].append([e.distance for e in frame.estimates])
-                results[name]['filtered'].append([e.distance_filtered for e in frame.estimates])
-                results[name]['spreads'].append([e.spread for e in frame.estimates])
-            if accepted:
-                stamps.append(stamp)
-                if last_truth is not None and abs(last_truth[0] - stamp) <= tolerance:
-                    truths.append(last_truth[1])
-                    pending_frame = None
-                else:
-                    truths.append(math.nan)
-                    pending_frame = len(truths) - 1
-        elif kind == _TRUTH:
-            for learner in online.values():
-                learner.ground_truth(stamp, float(item[1]))
-            last_truth = (stamp, float(item[1]))
-            if pending_frame is not None and abs(stamps[pending_frame] - stamp) <= tolerance:
-                truths[pending_frame] = float(item[1])
-                pending_frame = None
-        elif kind == _SPEED:
-            latest_speed = float(item[1])
-            for learner in online.values():
-                learner.odometry_speed(stamp, latest_speed)
-        elif kind == _RANGE:
-            min_range = float(item[2]) if len(item) > 2 else 0.0
-            max_range = float(item[3]) if len(item) > 3 else math.inf
-            event = detector.feed(stamp, float(item[1]), min_range, max_range)
-            if event is not None:
-                for learner in online.values():
-                    learner.near_collision(event.stamp, event.distance, latest_speed)
-        else:
-            for learner in online.values():
-                learner.heading_changed(stamp)
-
-    stamp_array = np.array(stamps)
-    truth_array = np.array(truths)
-    runs = {}
-    for name, learner in online.items():
-        names = regions.get(name, ())
-        data = {
-            key: np.array(values).reshape(len(values), len(names))
-            for key, values in results[name].items()
-        }
-        by_region = {
-            key: {region: data[key][:, i] for i, region in enumerate(names)} for key in data
-        }
-        if names:
-            primary = learner._correlation_region
-            times, curve = correlation_over_time(
-                stamp_array,
-                by_region['estimates'][primary],
-                truth_array,
-                curve_window_s,
-                curve_step_s,
-            )
-        else:
-            times, curve = np.empty(0), np.empty(0)
-        runs[name] = OfflineRun(
-            learner=name,
-            stamps=stamp_array,
-            estimates=by_region['estimates'],
-            filtered=by_region['filtered'],
-            spreads=by_region['spreads'],
-            ground_truth=truth_array,
-            correlation_times=times,
-            correlation=curve,
-            near_collisions=learner.near_collisions,
-            labelled_total=learner.labelled_total,
-            online=learner,
+        pipelines[kind] = Pipeline(
+            OnlineSelfSupervisedLearner(settings), copy.deepcopy(detector) if detector else None
         )
-    return runs
+    recorders = {kind: _Recorder() for kind in learners}
+    events = merge_events(
+        frame_events(frames, extractor, dictionary_id),
+        *series_events(proximity, ground_truth, speeds, heading_changes, odometry),
+    )
+    for event in events:
+        for kind, pipeline in pipelines.items():
+            if isinstance(event, HistogramFrame):
+                # Told the dictionary the caller made the frames with, never taken from them.
+                pipeline.feed(DictionaryExpected(event.dictionary_id))
+            recorders[kind].record(pipeline.feed(event))
+    return {
+        kind: recorders[kind].run(kind, pipeline.online, curve_window_s, curve_step_s)
+        for kind, pipeline in pipelines.items()
+    }

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigurationError, DictionaryMismatchError, ModelFileError
-from .evaluation import LowPassFilter, SlidingCorrelation
+from .evaluation import LowPassFilter, NearestTruth, SlidingCorrelation
 from .labels import (
     DEFAULT_BUFFER_SIZE,
     DEFAULT_MAX_LABEL_DISTANCE,
@@ -40,6 +40,7 @@ from .labels import (
 )
 from .learners import LEARNER_KINDS, Learner, make_learner
 from .model_file import ModelContents, load_model, save_model
+from .refusal import Refusal
 
 
 @dataclass
@@ -187,52 +188,31 @@ class OnlineSelfSupervisedLearner:
         self._correlation = SlidingCorrelation(self.config.correlation_window_s)
         self._last_stamp = -math.inf
         self._speed: tuple[float, float] | None = None
-        self._pending_estimate: tuple[float, float] | None = None
-        self._last_truth: tuple[float, float] | None = None
+        self._truth = NearestTruth(self.config.ground_truth_tolerance_s)
         self._filter_restart_at: float | None = None
 
     # --- frames ------------------------------------------------------------------------
     def add_histograms(
         self, stamp: float, histograms: Mapping[str, Sequence[float]], dictionary_id: str
     ) -> FrameEstimates | None:
+        """Estimate every region of one frame and buffer it for labelling; None (counted)
+        for a refused frame (`offer_histograms` says why)."""
+        result = self.offer_histograms(stamp, histograms, dictionary_id)
+        return None if isinstance(result, Refusal) else result
+
+    def offer_histograms(
+        self, stamp: float, histograms: Mapping[str, Sequence[float]], dictionary_id: str
+    ) -> FrameEstimates | Refusal:
         """Estimate every region of one frame and buffer it for labelling.
 
-        Returns None (and counts why) for a frame before an expected dictionary is known,
+        Returns (and counts) the reason for a frame before an expected dictionary is known,
         of another dictionary, of the wrong bin count or region set, or with non-finite or
         unnormalised bins.
         """
-        if self.dictionary_id is None:
-            self.counters.no_dictionary += 1
-            return None
-        if dictionary_id != self.dictionary_id:
-            self.counters.wrong_dictionary += 1
-            return None
-        regions = self.regions if self.regions is not None else tuple(histograms)
-        if not regions or any(region not in histograms for region in regions):
-            self.counters.missing_region += 1
-            return None
-        try:
-            rows = np.array([histograms[region] for region in regions], dtype=np.float64)
-        except (ValueError, TypeError):
-            self.counters.wrong_length += 1
-            return None
-        if (
-            rows.ndim != 2
-            or rows.shape[1] == 0
-            or (self.num_bins is not None and rows.shape[1] != self.num_bins)
-        ):
-            self.counters.wrong_length += 1
-            return None
-        if not np.all(np.isfinite(rows)):
-            self.counters.not_finite += 1
-            return None
-        sums = rows.sum(axis=1)
-        if np.any(rows < 0) or np.any(np.abs(sums - 1.0) > self.config.histogram_sum_tolerance):
-            self.counters.not_normalised += 1
-            return None
-        if not math.isfinite(stamp):
-            self.counters.not_finite += 1
-            return None
+        checked = self._check_frame(stamp, histograms, dictionary_id)
+        if isinstance(checked, Refusal):
+            return self._refuse(checked)
+        regions, rows = checked
         if stamp < self._last_stamp:
             self.time_jumped_back()
         if self.regions is None or self.num_bins is None or not self.learners:
@@ -253,12 +233,47 @@ class OnlineSelfSupervisedLearner:
             result = self.learners[region].estimate(rows[index])
             filtered = self._filters[region].update(stamp, result.distance, rate)
             estimates.append(RegionEstimate(region, result.distance, filtered, result.spread))
-            if region == self._correlation_region:
+            if region == self.correlation_region:
                 self._pair_estimate(stamp, result.distance)
-        primary = self.learners[self._correlation_region]
+        primary = self.learners[self.correlation_region]
         return FrameEstimates(
             stamp, self.config.learner, primary.training_samples, tuple(estimates)
         )
+
+    def _check_frame(
+        self, stamp: float, histograms: Mapping[str, Sequence[float]], dictionary_id: str
+    ) -> tuple[tuple[str, ...], np.ndarray] | Refusal:
+        """(regions, rows) of a usable frame, else why it is not."""
+        if self.dictionary_id is None:
+            return Refusal.NO_DICTIONARY
+        if dictionary_id != self.dictionary_id:
+            return Refusal.WRONG_DICTIONARY
+        regions = self.regions if self.regions is not None else tuple(histograms)
+        if not regions or any(region not in histograms for region in regions):
+            return Refusal.MISSING_REGION
+        try:
+            rows = np.array([histograms[region] for region in regions], dtype=np.float64)
+        except (ValueError, TypeError):
+            return Refusal.WRONG_LENGTH
+        if (
+            rows.ndim != 2
+            or rows.shape[1] == 0
+            or (self.num_bins is not None and rows.shape[1] != self.num_bins)
+        ):
+            return Refusal.WRONG_LENGTH
+        if not np.all(np.isfinite(rows)):
+            return Refusal.NOT_FINITE
+        sums = rows.sum(axis=1)
+        if np.any(rows < 0) or np.any(np.abs(sums - 1.0) > self.config.histogram_sum_tolerance):
+            return Refusal.NOT_NORMALISED
+        if not math.isfinite(stamp):
+            return Refusal.NOT_FINITE
+        return regions, rows
+
+    def _refuse(self, reason: Refusal) -> Refusal:
+        """Count a refusal under its reason and return it."""
+        setattr(self.counters, reason.value, getattr(self.counters, reason.value) + 1)
+        return reason
 
     def _adopt(self, regions: tuple[str, ...], num_bins: int) -> None:
         self.regions = tuple(regions)
@@ -273,7 +288,8 @@ class OnlineSelfSupervisedLearner:
         self._labeller.clear()
 
     @property
-    def _correlation_region(self) -> str:
+    def correlation_region(self) -> str:
+        """The region whose estimates are compared with ground truth."""
         regions = self.regions or ()
         for candidate in (self.config.correlation_region, 'front', 'full'):
             if candidate in regions:
@@ -281,12 +297,13 @@ class OnlineSelfSupervisedLearner:
         return regions[0]
 
     # --- events ------------------------------------------------------------------------
-    def odometry_speed(self, stamp: float, speed: float) -> None:
-        """Latest forward speed from odometry; frames carry it for retrograde labelling."""
+    def odometry_speed(self, stamp: float, speed: float) -> Refusal | None:
+        """Latest forward speed from odometry; frames carry it for retrograde labelling.
+        Returns (and counts) the reason when the speed is not usable."""
         if not (math.isfinite(speed) and speed >= 0 and math.isfinite(stamp)):
-            self.counters.bad_speed += 1
-            return
+            return self._refuse(Refusal.BAD_SPEED)
         self._speed = (stamp, speed)
+        return None
 
     def _fresh_speed(self, stamp: float) -> float | None:
         if self._speed is None or abs(stamp - self._speed[0]) > self.config.odometry_max_age_s:
@@ -296,7 +313,16 @@ class OnlineSelfSupervisedLearner:
     def near_collision(
         self, stamp: float, trigger_distance: float, speed: float | None = None
     ) -> int:
-        """Label the buffered frames up to `stamp` and learn from them; returns how many.
+        """Label the buffered frames up to `stamp` and learn from them; returns how many
+        (0 for a refused trigger: `offer_near_collision` says why)."""
+        result = self.offer_near_collision(stamp, trigger_distance, speed)
+        return 0 if isinstance(result, Refusal) else result
+
+    def offer_near_collision(
+        self, stamp: float, trigger_distance: float, speed: float | None = None
+    ) -> int | Refusal:
+        """Label the buffered frames up to `stamp` and learn from them; returns how many,
+        or (counted) why the trigger is refused.
 
         A speed that is missing, NaN or not positive means "use the default speed".
         Frames that carried odometry speeds are labelled by integrating those instead.
@@ -304,8 +330,7 @@ class OnlineSelfSupervisedLearner:
         if not (
             math.isfinite(stamp) and math.isfinite(trigger_distance) and trigger_distance >= 0
         ):
-            self.counters.bad_near_collision += 1
-            return 0
+            return self._refuse(Refusal.BAD_NEAR_COLLISION)
         usable_speed = speed if speed is not None and math.isfinite(speed) and speed > 0 else None
         batch = self._labeller.label(stamp, trigger_distance, usable_speed)
         self.near_collisions += 1
@@ -329,26 +354,22 @@ class OnlineSelfSupervisedLearner:
             # either order), the filters start again.
             self._filter_restart_at = -math.inf if stamp is None else stamp
 
-    def ground_truth(self, stamp: float, range_m: float) -> None:
-        """True distance along the flight direction, paired with estimates for correlation."""
+    def ground_truth(self, stamp: float, range_m: float) -> Refusal | None:
+        """True distance along the flight direction, paired with estimates for correlation.
+        Returns (and counts) the reason when the reading carries no usable range."""
         if not (math.isfinite(stamp) and math.isfinite(range_m) and range_m >= 0):
-            self.counters.bad_ground_truth += 1
-            return
-        self._last_truth = (stamp, range_m)
-        pending = self._pending_estimate
-        if pending is not None and abs(pending[0] - stamp) <= self.config.ground_truth_tolerance_s:
-            self._correlation.add(pending[0], pending[1], range_m)
-            self._pending_estimate = None
+            return self._refuse(Refusal.BAD_GROUND_TRUTH)
+        paired = self._truth.reading(stamp, range_m)
+        if paired is not None:
+            self._correlation.add(paired[0], paired[1], range_m)
+        return None
 
     def _pair_estimate(self, stamp: float, distance: float) -> None:
         if not math.isfinite(distance):
             return
-        truth = self._last_truth
-        if truth is not None and abs(truth[0] - stamp) <= self.config.ground_truth_tolerance_s:
-            self._correlation.add(stamp, distance, truth[1])
-            self._pending_estimate = None
-        else:
-            self._pending_estimate = (stamp, distance)
+        truth = self._truth.frame(stamp, distance)
+        if truth is not None:
+            self._correlation.add(stamp, distance, truth)
 
     def time_jumped_back(self) -> None:
         """Time went backwards (bag loop): drop buffers, filters and the correlation window,
@@ -363,8 +384,7 @@ class OnlineSelfSupervisedLearner:
         self._correlation.clear()
         self._last_stamp = -math.inf
         self._speed = None
-        self._pending_estimate = None
-        self._last_truth = None
+        self._truth.clear()
         self._filter_restart_at = None
 
     def expect_dictionary(self, dictionary_id: str | None, num_bins: int | None = None) -> bool:
@@ -416,7 +436,7 @@ class OnlineSelfSupervisedLearner:
     def status(self) -> LearnerStatusSnapshot:
         """The numbers LearnerStatus.msg publishes."""
         if self.learners:
-            primary = self.learners[self._correlation_region]
+            primary = self.learners[self.correlation_region]
             samples, capacity = primary.training_samples, primary.capacity
         else:
             probe = make_learner(self.config.learner, 1, **self.learner_parameters)

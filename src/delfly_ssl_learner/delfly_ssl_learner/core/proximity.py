@@ -20,6 +20,16 @@ from .errors import ConfigurationError
 DEFAULT_TRIGGER_DISTANCE = 0.5  # m, the IR sensor of the paper
 
 
+def reading_problem(stamp: float, range_m: float) -> str:
+    """Why a reading is invalid under REP-117 ('nan' or 'negative', the counter it goes
+    to), or '' for a valid one (+-inf included)."""
+    if math.isnan(range_m) or math.isnan(stamp):
+        return 'nan'
+    if range_m < 0 and range_m != -math.inf:
+        return 'negative'
+    return ''
+
+
 @dataclass(frozen=True)
 class NearCollisionEvent:
     """The sensor saw an obstacle: when it first came within the trigger, and how close."""
@@ -83,11 +93,9 @@ class NearCollisionDetector:
         self, stamp: float, range_m: float, min_range: float = 0.0, max_range: float = math.inf
     ) -> NearCollisionEvent | None:
         """Process one reading; returns an event the moment a near collision is confirmed."""
-        if math.isnan(range_m) or math.isnan(stamp):
-            self.counters.nan += 1
-            return None
-        if range_m < 0 and range_m != -math.inf:
-            self.counters.negative += 1
+        problem = reading_problem(stamp, range_m)
+        if problem:
+            setattr(self.counters, problem, getattr(self.counters, problem) + 1)
             return None
         if stamp < self._last_stamp:
             # Time went backwards (bag loop, restarted sim): start over, do not mix runs.

@@ -18,6 +18,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -26,9 +27,16 @@ import numpy as np
 import yaml
 
 from ..core.avoidance import AvoidanceConfig, AvoidanceController, RegionEstimate
-from ..core.heading import HeadingChangeDetector
 from ..core.histogram import DEFAULT_GRID, InFlightHistograms
 from ..core.online import OnlineConfig, OnlineSelfSupervisedLearner
+from ..core.pipeline import (
+    GroundTruth,
+    HistogramFrame,
+    ImageFrame,
+    Odometry,
+    Pipeline,
+    RangeReading,
+)
 from ..core.proximity import NearCollisionDetector
 from ..core.textons import InFlightSettings, load_dictionary
 from .closed_loop import DISTURBANCES
@@ -79,7 +87,9 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
         **({'grid': grid} if grid else {}),
     )
     online = OnlineSelfSupervisedLearner(OnlineConfig(**settings.online))
-    detector = NearCollisionDetector(**settings.proximity)
+    pipeline = Pipeline(
+        online, NearCollisionDetector(**settings.proximity), describer=in_flight_describer(stream)
+    )
     vision = -1.0 if settings.vision_from is None else float(settings.vision_from)
     controller = AvoidanceController(
         replace(
@@ -89,7 +99,6 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
             **{'seed': settings.seed, **point.get('avoidance', {}), **settings.avoidance},
         ).validate()
     )
-    headings = HeadingChangeDetector()
     config = sim.config
     rows: dict[str, list] = {
         k: [] for k in ('truth', 'trajectory', 'near', 'proximity', 'speeds', 'status', 'contacts')
@@ -107,27 +116,15 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
         rows['proximity'].append(
             (now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range)
         )
-        online.odometry_speed(now, frame.forward_speed)
-        if headings.update(frame.yaw, frame.yaw_rate):
-            online.heading_changed(now)
-        bins = stream.add(now, frame.image, 'rgb8')
-        result = None
-        if bins is not None:
-            extractor = stream.extractor
-            # Told the dictionary the histogram stream froze, never taken from the frame.
-            online.expect_dictionary(extractor.dictionary.dictionary_id)
-            result = online.add_histograms(
-                now,
-                dict(zip(extractor.region_names, bins, strict=True)),
-                extractor.dictionary.dictionary_id,
-            )
-        online.ground_truth(now, frame.ground_truth_range)
-        event = detector.feed(
+        pipeline.feed(Odometry(now, frame.forward_speed, frame.yaw, frame.yaw_rate))
+        result = pipeline.feed(ImageFrame(now, frame.image, 'rgb8')).estimates
+        pipeline.feed(GroundTruth(now, frame.ground_truth_range))
+        reading = RangeReading(
             now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range
         )
-        if event is not None:
-            rows['near'].append((event.stamp, event.distance))
-            online.near_collision(event.stamp, event.distance, frame.forward_speed)
+        trigger = pipeline.feed(reading).near_collision
+        if trigger is not None:
+            rows['near'].append((trigger.stamp, trigger.distance))
             controller.observe_near_collision(now)
         if result is not None:
             regions = {}
@@ -160,6 +157,23 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     log.room = (config.room_width, config.room_depth)
     log.estimates = {region: np.array(v) for region, v in estimates.items()}
     return log
+
+
+def in_flight_describer(
+    stream: InFlightHistograms,
+) -> Callable[[float, np.ndarray, str], HistogramFrame | None]:
+    """The histogram node's in-flight path as a pipeline describer: no histograms before
+    the stream's dictionary is frozen."""
+
+    def describe(stamp: float, image: np.ndarray, encoding: str) -> HistogramFrame | None:
+        bins = stream.add(stamp, image, encoding)
+        extractor = stream.extractor
+        if bins is None or extractor is None:
+            return None
+        histograms = dict(zip(extractor.region_names, bins, strict=True))
+        return HistogramFrame(stamp, histograms, extractor.dictionary.dictionary_id)
+
+    return describe
 
 
 def dictionary_summary(stream: InFlightHistograms, file: Path | None) -> dict[str, Any]:

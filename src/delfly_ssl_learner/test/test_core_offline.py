@@ -11,6 +11,7 @@ from delfly_ssl_learner.core import (
     TextonDictionary,
     run_sequence,
 )
+from delfly_ssl_learner.core.pipeline import heading_changes
 
 DICT = 'corridor'
 
@@ -96,3 +97,30 @@ def test_image_frames_go_through_the_extractor():
 def test_histogram_frames_need_a_dictionary_id():
     with pytest.raises(Exception, match='dictionary_id'):
         run_sequence([(0.0, {'full': np.ones(3) / 3})])
+
+
+def test_odometry_rows_give_the_runs_of_their_speeds_and_heading_changes(make_scene):
+    frames, ranges, truths, turns = corridor_flight(make_scene, duration_s=60.0)
+    # Odometry of the flight: a yaw that turns round where the corridor flight turns.
+    yaw, odometry = 0.0, []
+    for stamp, _ in truths:
+        if turns and any(abs(stamp - t) < 1e-9 for t in turns):
+            yaw += math.pi
+        odometry.append((stamp, 0.55, yaw, 0.0))
+    detected = heading_changes(odometry)
+    assert detected.size == len(turns)
+    common = {'proximity': ranges, 'ground_truth': truths, 'dictionary_id': DICT}
+    common['learners'] = ('knn', 'widrow_hoff')
+    by_rows = run_sequence(frames, odometry=odometry, **common)
+    by_series = run_sequence(
+        frames,
+        speeds=[row[:2] for row in odometry],
+        heading_changes=detected,
+        **common,
+    )
+    for kind in common['learners']:
+        assert by_rows[kind].labelled_total == by_series[kind].labelled_total > 0
+        for region in ('front', 'left'):
+            np.testing.assert_array_equal(
+                by_rows[kind].estimates[region], by_series[kind].estimates[region]
+            )

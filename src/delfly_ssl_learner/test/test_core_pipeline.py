@@ -19,6 +19,7 @@ from delfly_ssl_learner.core.pipeline import (
     RangeReading,
     Refusal,
     TimeJump,
+    heading_changes,
     merge_events,
 )
 
@@ -199,3 +200,18 @@ def test_a_replaced_learner_keeps_the_detectors():
     p.online = OnlineSelfSupervisedLearner(OnlineConfig(learner='knn', dictionary_id=DICT))
     assert p.feed(Odometry(0.1, 0.55, 0.15, 0.0)).heading_changed  # the same segment
     assert p.feed(HistogramFrame(0.2, bins(2.0), DICT)).estimates.learner == 'knn'
+
+
+def test_heading_changes_of_recorded_odometry_are_the_ones_the_pipeline_sees():
+    rng = np.random.default_rng(3)
+    yaw = np.cumsum(rng.normal(0, 0.03, 300))
+    rate = rng.normal(0, 0.15, 300)
+    rate[[50, 120, 121]] = 1.5  # commanded turns
+    rate[200] = math.nan  # no rate: the yaw still counts
+    yaw[200:] += 0.5  # an instant turn between two samples
+    rows = [(0.1 * i, 0.55, yaw[i], rate[i]) for i in range(300)]
+    rows[10] = (1.0, 0.55, math.nan, 5.0)  # no yaw: skipped
+    p = pipeline()
+    seen = [row[0] for row in rows if p.feed(Odometry(*row)).heading_changed]
+    np.testing.assert_array_equal(heading_changes(rows), seen)
+    assert {5.0, 12.0, 12.1, 20.0} <= set(np.round(seen, 6)) and 1.0 not in seen

@@ -46,7 +46,9 @@ __all__ = [
     'RangeReading',
     'Refusal',
     'TimeJump',
+    'heading_changes',
     'merge_events',
+    'turned',
 ]
 
 
@@ -181,6 +183,26 @@ class Outcome:
 
 USED = Outcome()
 
+
+def turned(headings: HeadingChangeDetector, event: Odometry) -> bool:
+    """Whether this odometry sample ends the straight segment: the pipeline's rule (a yaw
+    rate that is not finite counts as none, a sample without a finite yaw is skipped)."""
+    if not (math.isfinite(event.yaw) and math.isfinite(event.stamp)):
+        return False
+    rate = event.yaw_rate if math.isfinite(event.yaw_rate) else 0.0
+    return headings.update(event.yaw, rate)
+
+
+def heading_changes(
+    odometry: Iterable[Sequence[float]], headings: HeadingChangeDetector | None = None
+) -> np.ndarray:
+    """Stamps at which a Pipeline sees the heading change in time-ordered odometry rows
+    (stamp, speed, yaw, yaw_rate), e.g. for a flight report."""
+    detector = headings or HeadingChangeDetector()
+    events = (Odometry(*(float(value) for value in row[:4])) for row in odometry)
+    return np.array([event.stamp for event in events if turned(detector, event)], dtype=float)
+
+
 Describer = Callable[[float, np.ndarray, str], HistogramFrame | None]
 
 
@@ -265,11 +287,10 @@ class Pipeline:
         if usable_speed:
             self.latest_speed = event.speed
             refused = self.online.odometry_speed(event.stamp, event.speed)
-        rate = event.yaw_rate if math.isfinite(event.yaw_rate) else 0.0
-        turned = usable_yaw and self.headings.update(event.yaw, rate)
-        if turned:
+        changed = turned(self.headings, event)
+        if changed:
             self.online.heading_changed(event.stamp)
-        return Outcome(refused=refused, heading_changed=turned)
+        return Outcome(refused=refused, heading_changed=changed)
 
     def _heading(self, event: HeadingChange) -> Outcome:
         self.online.heading_changed(event.stamp)

@@ -20,6 +20,7 @@ from delfly_sim_bridge.bag.typestore import make_typestore
 
 from ..core.heading import HeadingChangeDetector
 from ..core.histogram import image_from_buffer
+from ..core.pipeline import heading_changes
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 
@@ -53,7 +54,8 @@ class FlightLog:
     ground_truth: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, range
     trajectory: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t, x, y, yaw
     speeds: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, m/s (odom)
-    heading_changes: np.ndarray = field(default_factory=lambda: np.empty(0))
+    odometry: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t, m/s, yaw, rate
+    heading_changes: np.ndarray = field(default_factory=lambda: np.empty(0))  # as the pipeline
     near_collisions: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, d
     estimates: dict[str, np.ndarray] = field(default_factory=dict)  # region: t, raw, filtered
     status: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t, samples, nc, r
@@ -84,7 +86,7 @@ class FlightLogReader:
         except BagReadError as exc:
             raise FlightLogError(str(exc)) from exc
         self.typestore = make_typestore()
-        # The learner node's rule (and defaults), so offline labels match live ones.
+        # The learner node's rule (the pipeline's, and its defaults) for heading_changes.
         self.headings = headings or HeadingChangeDetector()
 
     def _decode(self, data: bytes, typename: str) -> Any:
@@ -117,10 +119,9 @@ class FlightLogReader:
                 'proximity',
                 'truth',
                 'trajectory',
-                'speeds',
+                'odometry',
                 'near',
                 'status',
-                'turns',
                 'contacts',
             )
         }
@@ -141,9 +142,9 @@ class FlightLogReader:
 
         def on_odom(msg: Any) -> None:
             twist = msg.twist.twist
-            rows['speeds'].append((stamp_of(msg), math.hypot(twist.linear.x, twist.linear.y)))
-            if self.headings.update(yaw_of(msg.pose.pose.orientation), twist.angular.z):
-                rows['turns'].append(stamp_of(msg))
+            speed = math.hypot(twist.linear.x, twist.linear.y)
+            yaw = yaw_of(msg.pose.pose.orientation)
+            rows['odometry'].append((stamp_of(msg), speed, yaw, twist.angular.z))
 
         def on_near(msg: Any) -> None:
             rows['near'].append((stamp_of(msg), msg.trigger_distance))
@@ -220,11 +221,12 @@ class FlightLogReader:
         log.proximity = sorted_array(rows['proximity'], 4)
         log.ground_truth = sorted_array(rows['truth'], 2)
         log.trajectory = sorted_array(rows['trajectory'], 4)
-        log.speeds = sorted_array(rows['speeds'], 2)
+        log.odometry = sorted_array(rows['odometry'], 4)
+        log.speeds = log.odometry[:, :2]
         log.near_collisions = sorted_array(rows['near'], 2)
         log.status = sorted_array(rows['status'], 4)
         log.wall_contacts = sorted_array(rows['contacts'], 2)
-        log.heading_changes = np.sort(np.array(rows['turns'], dtype=np.float64))
+        log.heading_changes = heading_changes(log.odometry, self.headings)
         log.estimates = {region: sorted_array(v, 3) for region, v in estimates.items()}
         return log
 

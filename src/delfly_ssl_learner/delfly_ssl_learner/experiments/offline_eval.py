@@ -201,8 +201,7 @@ class Flight:
             self.frames(progress),
             proximity=log.proximity,
             ground_truth=log.ground_truth,
-            speeds=log.speeds,
-            heading_changes=log.heading_changes,
+            odometry=log.odometry,  # speeds, and heading changes as the learner node sees them
             learners=learners,
             dictionary_id=self.recorded_id,
             config=config,

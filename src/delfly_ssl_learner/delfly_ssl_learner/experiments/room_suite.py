@@ -42,7 +42,6 @@ from typing import Any
 import numpy as np
 
 from ..core.evaluation import pearson
-from ..core.heading import HeadingChangeDetector
 from ..core.histogram import DEFAULT_GRID, HistogramExtractor, InFlightHistograms
 from ..core.learners import LEARNER_KINDS
 from ..core.offline import OfflineRun, run_sequence
@@ -51,7 +50,7 @@ from ..core.textons import InFlightSettings, TextonDictionary
 from .closed_loop import DISTURBANCES
 
 WINDOW_S = 60.0
-CACHE_VERSION = 1  # raise when what a cached flight holds changes
+CACHE_VERSION = 2  # raise when what a cached flight holds changes
 ROLES = ('reporting', 'choosing', 'all')
 
 
@@ -75,8 +74,7 @@ class SimulatedFlight:
 
     truth: np.ndarray  # (n, 2) stamp, range
     proximity: np.ndarray  # (n, 4) stamp, range, min, max
-    speeds: np.ndarray  # (n, 2)
-    heading_changes: np.ndarray  # stamps
+    odometry: np.ndarray  # (n, 4) stamp, forward speed, yaw, yaw rate
     images: list[np.ndarray] | None = None
 
 
@@ -118,8 +116,7 @@ def fly(
     """Fly the data-collection autopilot once; `on_image(stamp, image)` sees every frame."""
     simulator = _simulator(room_name, disturbed, seed)
     config = simulator.config
-    headings = HeadingChangeDetector()
-    truth, proximity, speeds, turns, images = [], [], [], [], []
+    truth, proximity, odometry, images = [], [], [], []
     for _ in range(round(duration * config.frame_rate)):
         frame = simulator.step()
         now = frame.stamp
@@ -127,9 +124,7 @@ def fly(
         proximity.append(
             (now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range)
         )
-        speeds.append((now, frame.forward_speed))
-        if headings.update(frame.yaw, frame.yaw_rate):
-            turns.append(now)
+        odometry.append((now, frame.forward_speed, frame.yaw, frame.yaw_rate))
         if keep_images:
             images.append(frame.image)
         if on_image is not None:
@@ -137,8 +132,7 @@ def fly(
     return SimulatedFlight(
         np.array(truth),
         np.array(proximity),
-        np.array(speeds),
-        np.array(turns),
+        np.array(odometry).reshape(-1, 4),
         images if keep_images else None,
     )
 
@@ -196,8 +190,7 @@ def learn_online(
         described.frames(),
         proximity=flight.proximity,
         ground_truth=flight.truth,
-        speeds=flight.speeds,
-        heading_changes=flight.heading_changes,
+        odometry=flight.odometry,  # speeds, and heading changes as the learner node sees them
         learners=settings.learners,
         dictionary_id=described.dictionary_id,
         config=config,
@@ -266,9 +259,7 @@ def described_flights(
         with np.load(path) as data:
             regions = tuple(str(name) for name in data['regions'])
             dictionary_id = str(data['dictionary_id'])
-            flight = SimulatedFlight(
-                data['truth'], data['proximity'], data['speeds'], data['heading_changes']
-            )
+            flight = SimulatedFlight(data['truth'], data['proximity'], data['odometry'])
             return (
                 flight,
                 DescribedFlight(data['stamps'], data['bins'], regions, dictionary_id),
@@ -293,8 +284,7 @@ def described_flights(
             temporary,
             truth=flight.truth,
             proximity=flight.proximity,
-            speeds=flight.speeds,
-            heading_changes=flight.heading_changes,
+            odometry=flight.odometry,
             stamps=described.stamps,
             bins=described.bins,
             regions=np.array(described.regions),

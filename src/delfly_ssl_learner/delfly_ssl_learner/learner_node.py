@@ -1,4 +1,6 @@
-"""ROS 2 node: the self-supervised learner (core.OnlineSelfSupervisedLearner) on topics.
+"""ROS 2 node: the self-supervised learner (core.Pipeline and core.OnlineSelfSupervisedLearner)
+on topics. The data callbacks turn messages into pipeline events and its outcomes into
+messages; a refused input is counted under the reason the pipeline returns.
 
 In: `textons/histograms` (estimates for every frame, frames buffered for labelling),
 `textons/dictionary` (latched: the dictionary the histograms are made with), `near_collision`
@@ -719,9 +721,9 @@ class LearnerNode(Node):
                 'wrong_dictionary',
                 f'histograms of dictionary {msg.dictionary_id!r}, expecting {expected}',
             )
-        else:
+        else:  # counted by the pipeline's reason: wrong_length, not_finite, ...
             self.rejections.reject(
-                'histograms', f'dictionary {msg.dictionary_id!r}: refused ({reason.value})'
+                reason.value, f'histograms of dictionary {msg.dictionary_id!r}: {reason.value}'
             )
 
     def _publish_estimates(self, msg: TextonHistogramArray, frame: FrameEstimates) -> None:

@@ -8,7 +8,13 @@ import math
 import numpy as np
 from delfly_ssl_learner.core.offline import run_sequence
 from sensor_msgs.msg import Range
-from test_learning_nodes import DICTIONARY, LearnerHarness, histogram_array, scene_bins
+from test_learning_nodes import (
+    DICTIONARY,
+    NUM_BINS,
+    LearnerHarness,
+    histogram_array,
+    scene_bins,
+)
 
 from delfly_ssl_msgs.msg import NearCollision
 
@@ -81,3 +87,26 @@ def test_the_node_and_the_offline_path_give_the_same_estimates(context, tmp_path
             # Untrained frames are NaN in both; the trained ones agree to float32.
             np.testing.assert_allclose(node_values, offline[region], rtol=1e-6, atol=1e-6)
     assert np.isfinite(run.estimates['front'][-10:]).all()  # the last look was estimated
+
+
+def test_the_node_counts_every_refused_frame_under_the_pipelines_reason(context, tmp_path):
+    harness = LearnerHarness(context, tmp_path, autosave=False)
+    try:
+        harness.fly_approach(0.0, 1.0)
+        bad = {
+            'wrong_length': {'front': [0.5] * 2, 'left': [0.5] * 2},
+            'not_finite': {**scene_bins(1.0), 'front': [math.nan] * NUM_BINS},
+            'not_normalised': {**scene_bins(1.0), 'left': [1.0] * NUM_BINS},
+            'missing_region': {'left': scene_bins(1.0)['left']},
+        }
+        for index, bins in enumerate(bad.values()):
+            harness.histograms.publish(histogram_array(10.0 + 0.1 * index, bins))
+        harness.histograms.publish(histogram_array(10.5, scene_bins(1.0), 'another'))
+        node = harness.node
+        assert harness.spin_until(lambda: node.rejections.total >= 5)
+        harness.spin_for(0.1)
+        assert node.rejections.counts == {**dict.fromkeys(bad, 1), 'wrong_dictionary': 1}
+        counters = node.online.counters
+        assert [getattr(counters, name) for name in bad] == [1, 1, 1, 1]
+    finally:
+        harness.close()

@@ -59,6 +59,7 @@ from delfly_ssl_msgs.msg import (
 )
 from delfly_ssl_msgs.srv import LoadModel, SaveModel
 
+from .core import pipeline as events
 from .core.errors import ConfigurationError, CoreError, ModelFileError
 from .core.heading import HeadingChangeDetector
 from .core.learners import (
@@ -72,16 +73,6 @@ from .core.learners import (
 from .core.model_file import ModelContents
 from .core.model_store import DEFAULT_MODEL_FILE, AutoloadOutcome, ModelStore, vehicle_name
 from .core.online import FrameEstimates, OnlineConfig, OnlineSelfSupervisedLearner
-from .core.pipeline import (
-    GroundTruth,
-    HeadingChange,
-    HistogramFrame,
-    Pipeline,
-    Refusal,
-    TimeJump,
-)
-from .core.pipeline import NearCollision as NearCollisionEvent
-from .core.pipeline import Odometry as OdometryEvent
 from .core.textons import TextonDictionary as CoreTextonDictionary
 from .core.textons import load_dictionary
 from .node_common import (
@@ -296,7 +287,7 @@ class LearnerNode(Node):
         self._io_lock = threading.Lock()  # model-file work: switches, saves, loads
         self.params = ParameterTable(self, PARAMS, check=self._check, apply=self._apply)
         values = self.params.values()
-        self.pipeline = Pipeline(
+        self.pipeline = events.Pipeline(
             OnlineSelfSupervisedLearner(online_config(values)),
             headings=HeadingChangeDetector(
                 values['heading_change_yaw'], values['heading_change_rate']
@@ -683,7 +674,7 @@ class LearnerNode(Node):
                 'time jumped back: clearing buffers, keeping the model (counted: time_jumps)',
                 throttle_duration_sec=5.0,
             )
-            self.pipeline.feed(TimeJump(now * 1e-9))
+            self.pipeline.feed(events.TimeJump(now * 1e-9))
         self._last_clock_ns = now
 
     def _on_histograms(self, msg: TextonHistogramArray) -> None:
@@ -698,24 +689,25 @@ class LearnerNode(Node):
             return
         with self._lock:
             self._check_time_jump()
-            outcome = self.pipeline.feed(HistogramFrame(stamp, histograms, msg.dictionary_id))
+            outcome = self.pipeline.feed(
+                events.HistogramFrame(stamp, histograms, msg.dictionary_id)
+            )
             expected = self.online.dictionary_id
-        if outcome.refused is not None:
+        if outcome.estimates is not None:
+            self._publish_estimates(msg, outcome.estimates)
+        elif outcome.refused is not None:
             self._count_refused(msg, outcome.refused, expected)
-            return
-        assert outcome.estimates is not None  # an accepted frame has its estimates
-        self._publish_estimates(msg, outcome.estimates)
 
     def _count_refused(
-        self, msg: TextonHistogramArray, reason: Refusal, expected: str | None
+        self, msg: TextonHistogramArray, reason: events.Refusal, expected: str | None
     ) -> None:
-        if reason is Refusal.NO_DICTIONARY:
+        if reason is events.Refusal.NO_DICTIONARY:
             self.rejections.reject(
                 'no_dictionary',
                 f'histograms of dictionary {msg.dictionary_id!r} before an expected dictionary '
                 'is known: set dictionary_id or dictionary_file, or publish textons/dictionary',
             )
-        elif reason is Refusal.WRONG_DICTIONARY:
+        elif reason is events.Refusal.WRONG_DICTIONARY:
             self._last_wrong_dictionary = msg.dictionary_id
             self.rejections.reject(
                 'wrong_dictionary',
@@ -748,7 +740,7 @@ class LearnerNode(Node):
         if stamp is None:
             return
         with self._lock:
-            outcome = self.pipeline.feed(NearCollisionEvent(stamp, msg.trigger_distance, speed))
+            outcome = self.pipeline.feed(events.NearCollision(stamp, msg.trigger_distance, speed))
             if outcome.labelled and self._model_changed_at is None:
                 self._model_changed_at = time.monotonic()
             samples = self.online.status().training_samples
@@ -765,7 +757,7 @@ class LearnerNode(Node):
         if stamp is None:
             return
         twist = msg.twist.twist
-        event = OdometryEvent(
+        event = events.Odometry(
             stamp,
             speed=math.hypot(twist.linear.x, twist.linear.y),
             yaw=yaw_of(msg.pose.pose.orientation),
@@ -773,7 +765,7 @@ class LearnerNode(Node):
         )
         with self._lock:
             outcome = self.pipeline.feed(event)
-        if outcome.refused is Refusal.BAD_ODOMETRY:
+        if outcome.refused is events.Refusal.BAD_ODOMETRY:
             self.rejections.reject('odom', 'neither a finite speed nor a finite yaw')
 
     def _on_cmd_vel(self, msg: Twist) -> None:
@@ -782,7 +774,7 @@ class LearnerNode(Node):
             return
         if abs(msg.angular.z) >= self.params['heading_change_rate']:
             with self._lock:
-                self.pipeline.feed(HeadingChange(self.get_clock().now().nanoseconds * 1e-9))
+                self.pipeline.feed(events.HeadingChange(self.get_clock().now().nanoseconds * 1e-9))
 
     def _on_ground_truth(self, msg: Range) -> None:
         value = msg.range
@@ -792,7 +784,7 @@ class LearnerNode(Node):
         if stamp is None:
             return
         with self._lock:
-            outcome = self.pipeline.feed(GroundTruth(stamp, value))
+            outcome = self.pipeline.feed(events.GroundTruth(stamp, value))
         if outcome.refused is not None:
             self.rejections.reject('ground_truth', f'range {value}')
 

@@ -101,8 +101,9 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     )
     config = sim.config
     rows: dict[str, list] = {
-        k: [] for k in ('truth', 'trajectory', 'near', 'proximity', 'speeds', 'status', 'contacts')
+        k: [] for k in ('truth', 'trajectory', 'near', 'proximity', 'odometry', 'turns', 'status')
     }
+    rows['contacts'] = []
     estimates: dict[str, list] = {}
     command = (config.speed, 0.0)
     steps = round(settings.duration * config.frame_rate)
@@ -112,17 +113,15 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
         rows['truth'].append((now, frame.ground_truth_range))
         rows['trajectory'].append((now, frame.x, frame.y, frame.yaw))
         rows['contacts'].append((now, frame.collisions))  # as the sim node's diagnostics
-        rows['speeds'].append((now, frame.forward_speed))
+        rows['odometry'].append((now, frame.forward_speed, frame.yaw, frame.yaw_rate))
         rows['proximity'].append(
             (now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range)
         )
-        pipeline.feed(Odometry(now, frame.forward_speed, frame.yaw, frame.yaw_rate))
+        if pipeline.feed(Odometry(*rows['odometry'][-1])).heading_changed:
+            rows['turns'].append(now)
         result = pipeline.feed(ImageFrame(now, frame.image, 'rgb8')).estimates
         pipeline.feed(GroundTruth(now, frame.ground_truth_range))
-        reading = RangeReading(
-            now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range
-        )
-        trigger = pipeline.feed(reading).near_collision
+        trigger = pipeline.feed(RangeReading(*rows['proximity'][-1])).near_collision
         if trigger is not None:
             rows['near'].append((trigger.stamp, trigger.distance))
             controller.observe_near_collision(now)
@@ -149,7 +148,9 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     log.dictionary = dictionary_summary(stream, settings.dictionary)
     log.ground_truth = np.array(rows['truth'])
     log.trajectory = np.array(rows['trajectory'])
-    log.speeds = np.array(rows['speeds'])
+    log.odometry = np.array(rows['odometry']).reshape(-1, 4)
+    log.speeds = log.odometry[:, :2]
+    log.heading_changes = np.array(rows['turns'], dtype=np.float64)
     log.proximity = np.array(rows['proximity'])
     log.near_collisions = np.array(rows['near']).reshape(-1, 2)
     log.status = np.array(rows['status']).reshape(-1, 4)

@@ -11,7 +11,7 @@ from delfly_ssl_learner.core import (
     TextonDictionary,
     run_sequence,
 )
-from delfly_ssl_learner.core.pipeline import heading_changes
+from delfly_ssl_learner.core.pipeline import HistogramFrame, heading_changes
 
 DICT = 'corridor'
 
@@ -124,3 +124,15 @@ def test_odometry_rows_give_the_runs_of_their_speeds_and_heading_changes(make_sc
             np.testing.assert_array_equal(
                 by_rows[kind].estimates[region], by_series[kind].estimates[region]
             )
+
+
+def test_typed_frame_events_replay_like_the_tuples_they_replace(make_scene):
+    frames, ranges, truths, turns = corridor_flight(make_scene, duration_s=40.0)
+    common = {'proximity': ranges, 'ground_truth': truths, 'heading_changes': turns}
+    common['learners'] = ('knn',)
+    by_tuples = run_sequence(frames, dictionary_id=DICT, **common)['knn']
+    events = [HistogramFrame(stamp, bins, DICT) for stamp, bins in frames]
+    by_events = run_sequence(events, **common)['knn']
+    assert by_events.labelled_total == by_tuples.labelled_total > 0
+    np.testing.assert_array_equal(by_events.estimates['front'], by_tuples.estimates['front'])
+    np.testing.assert_array_equal(by_events.ground_truth, by_tuples.ground_truth)

@@ -1,4 +1,6 @@
-"""ROS 2 node: the self-supervised learner (core.OnlineSelfSupervisedLearner) on topics.
+"""ROS 2 node: the self-supervised learner (core.Pipeline and core.OnlineSelfSupervisedLearner)
+on topics. The data callbacks turn messages into pipeline events and its outcomes into
+messages; a refused input is counted under the reason the pipeline returns.
 
 In: `textons/histograms` (estimates for every frame, frames buffered for labelling),
 `textons/dictionary` (latched: the dictionary the histograms are made with), `near_collision`
@@ -57,6 +59,7 @@ from delfly_ssl_msgs.msg import (
 )
 from delfly_ssl_msgs.srv import LoadModel, SaveModel
 
+from .core import pipeline as events
 from .core.errors import ConfigurationError, CoreError, ModelFileError
 from .core.heading import HeadingChangeDetector
 from .core.learners import (
@@ -284,7 +287,12 @@ class LearnerNode(Node):
         self._io_lock = threading.Lock()  # model-file work: switches, saves, loads
         self.params = ParameterTable(self, PARAMS, check=self._check, apply=self._apply)
         values = self.params.values()
-        self.online = OnlineSelfSupervisedLearner(online_config(values))
+        self.pipeline = events.Pipeline(
+            OnlineSelfSupervisedLearner(online_config(values)),
+            headings=HeadingChangeDetector(
+                values['heading_change_yaw'], values['heading_change_rate']
+            ),
+        )
         self.store = ModelStore(
             values['model_directory'], vehicle_name(self.get_namespace()), values['model_file']
         )
@@ -296,9 +304,6 @@ class LearnerNode(Node):
         self._pending_config: OnlineConfig | None = None  # a learner change to carry out
         self._started = False
         self._last_wrong_dictionary = ''
-        self._headings = HeadingChangeDetector(
-            self.params['heading_change_yaw'], self.params['heading_change_rate']
-        )
         self._last_clock_ns: int | None = None
         self.saves = 0
         self.save_failures = 0
@@ -360,17 +365,18 @@ class LearnerNode(Node):
         return None
 
     def _apply(self, values: dict[str, Any]) -> None:
-        online = getattr(self, 'online', None)
-        if online is None:
+        pipeline = getattr(self, 'pipeline', None)
+        if pipeline is None:
             return
         config = online_config(values)
+        online = pipeline.online
         with self._lock:
             if config.learner != online.config.learner:
                 # Another learner kind is another model file: switched on the I/O group.
                 self._pending_config = config
             else:
                 online.config.default_speed = config.default_speed
-            self._headings = HeadingChangeDetector(
+            self.pipeline.headings = HeadingChangeDetector(
                 values['heading_change_yaw'], values['heading_change_rate']
             )
 
@@ -651,6 +657,15 @@ class LearnerNode(Node):
         return response
 
     # --- inputs ---------------------------------------------------------------------------
+    @property
+    def online(self) -> OnlineSelfSupervisedLearner:
+        """The learner the pipeline feeds (replaced at a learner-kind switch)."""
+        return self.pipeline.online
+
+    @online.setter
+    def online(self, online: OnlineSelfSupervisedLearner) -> None:
+        self.pipeline.online = online
+
     def _check_time_jump(self) -> None:
         """Time going backwards (a bag loop, a restarted sim) invalidates buffers, not models."""
         now = self.get_clock().now().nanoseconds
@@ -659,8 +674,7 @@ class LearnerNode(Node):
                 'time jumped back: clearing buffers, keeping the model (counted: time_jumps)',
                 throttle_duration_sec=5.0,
             )
-            self.online.time_jumped_back()
-            self._headings.reset()
+            self.pipeline.feed(events.TimeJump(now * 1e-9))
         self._last_clock_ns = now
 
     def _on_histograms(self, msg: TextonHistogramArray) -> None:
@@ -675,39 +689,33 @@ class LearnerNode(Node):
             return
         with self._lock:
             self._check_time_jump()
-            counters = self.online.counters
-            before = (counters.no_dictionary, counters.wrong_dictionary, counters.rejected_frames)
-            frame = self.online.add_histograms(stamp, histograms, msg.dictionary_id)
+            outcome = self.pipeline.feed(
+                events.HistogramFrame(stamp, histograms, msg.dictionary_id)
+            )
             expected = self.online.dictionary_id
-            after = (counters.no_dictionary, counters.wrong_dictionary, counters.rejected_frames)
-        if frame is None:
-            self._count_refused(msg, before, after, expected)
-            return
-        self._publish_estimates(msg, frame)
+        if outcome.estimates is not None:
+            self._publish_estimates(msg, outcome.estimates)
+        elif outcome.refused is not None:
+            self._count_refused(msg, outcome.refused, expected)
 
     def _count_refused(
-        self,
-        msg: TextonHistogramArray,
-        before: tuple[int, int, int],
-        after: tuple[int, int, int],
-        expected: str | None,
+        self, msg: TextonHistogramArray, reason: events.Refusal, expected: str | None
     ) -> None:
-        if after[0] > before[0]:
+        if reason is events.Refusal.NO_DICTIONARY:
             self.rejections.reject(
                 'no_dictionary',
                 f'histograms of dictionary {msg.dictionary_id!r} before an expected dictionary '
                 'is known: set dictionary_id or dictionary_file, or publish textons/dictionary',
             )
-        elif after[1] > before[1]:
+        elif reason is events.Refusal.WRONG_DICTIONARY:
             self._last_wrong_dictionary = msg.dictionary_id
             self.rejections.reject(
                 'wrong_dictionary',
                 f'histograms of dictionary {msg.dictionary_id!r}, expecting {expected}',
             )
-        elif after[2] > before[2]:
-            counters = {k: v for k, v in self.online.counters.as_dict().items() if v}
+        else:  # counted by the pipeline's reason: wrong_length, not_finite, ...
             self.rejections.reject(
-                'histograms', f'dictionary {msg.dictionary_id!r}; counters {counters}'
+                reason.value, f'histograms of dictionary {msg.dictionary_id!r}: {reason.value}'
             )
 
     def _publish_estimates(self, msg: TextonHistogramArray, frame: FrameEstimates) -> None:
@@ -732,64 +740,53 @@ class LearnerNode(Node):
         if stamp is None:
             return
         with self._lock:
-            before = self.online.counters.bad_near_collision
-            labelled = self.online.near_collision(stamp, msg.trigger_distance, speed)
-            rejected = self.online.counters.bad_near_collision > before
-            if labelled and self._model_changed_at is None:
+            outcome = self.pipeline.feed(events.NearCollision(stamp, msg.trigger_distance, speed))
+            if outcome.labelled and self._model_changed_at is None:
                 self._model_changed_at = time.monotonic()
             samples = self.online.status().training_samples
-        if rejected:
+        if outcome.refused is not None:
             self.rejections.reject('near_collision', f'trigger_distance {msg.trigger_distance}')
             return
         self.get_logger().info(
-            f'near collision at {msg.trigger_distance:.2f} m: {labelled} frames labelled, '
-            f'{samples} training samples'
+            f'near collision at {msg.trigger_distance:.2f} m: {outcome.labelled} frames '
+            f'labelled, {samples} training samples'
         )
 
-    def _heading_changed(self, stamp: float) -> None:
-        with self._lock:
-            self.online.heading_changed(stamp)
-
     def _on_odom(self, msg: Odometry) -> None:
-        # Each part is used when it is finite: an autopilot that reports attitude but no
-        # velocity (NaN) still tells heading changes.
-        twist = msg.twist.twist
-        speed = math.hypot(twist.linear.x, twist.linear.y)
-        yaw = yaw_of(msg.pose.pose.orientation)
         stamp = checked_stamp(msg.header.stamp, self.rejections)
         if stamp is None:
             return
-        usable_speed = math.isfinite(speed) and math.isfinite(stamp)
-        usable_yaw = math.isfinite(yaw) and math.isfinite(stamp)
-        if not (usable_speed or usable_yaw):
+        twist = msg.twist.twist
+        event = events.Odometry(
+            stamp,
+            speed=math.hypot(twist.linear.x, twist.linear.y),
+            yaw=yaw_of(msg.pose.pose.orientation),
+            yaw_rate=twist.angular.z,
+        )
+        with self._lock:
+            outcome = self.pipeline.feed(event)
+        if outcome.refused is events.Refusal.BAD_ODOMETRY:
             self.rejections.reject('odom', 'neither a finite speed nor a finite yaw')
-            return
-        if usable_speed:
-            with self._lock:
-                self.online.odometry_speed(stamp, speed)
-        yaw_rate = twist.angular.z if math.isfinite(twist.angular.z) else 0.0
-        if usable_yaw and self._headings.update(yaw, yaw_rate):
-            self._heading_changed(stamp)
 
     def _on_cmd_vel(self, msg: Twist) -> None:
         if not math.isfinite(msg.angular.z):
             self.rejections.reject('cmd_vel', 'non-finite angular.z')
             return
         if abs(msg.angular.z) >= self.params['heading_change_rate']:
-            self._heading_changed(self.get_clock().now().nanoseconds * 1e-9)
+            with self._lock:
+                self.pipeline.feed(events.HeadingChange(self.get_clock().now().nanoseconds * 1e-9))
 
     def _on_ground_truth(self, msg: Range) -> None:
         value = msg.range
-        if not math.isfinite(value) or value < 0:
-            # +inf is a valid REP-117 reading but carries no number to correlate with.
-            if math.isnan(value) or (value < 0 and value != -math.inf):
-                self.rejections.reject('ground_truth', f'range {value}')
-            return
+        if math.isinf(value):
+            return  # valid REP-117 readings (out of range), but no number to correlate with
         stamp = checked_stamp(msg.header.stamp, self.rejections)
         if stamp is None:
             return
         with self._lock:
-            self.online.ground_truth(stamp, value)
+            outcome = self.pipeline.feed(events.GroundTruth(stamp, value))
+        if outcome.refused is not None:
+            self.rejections.reject('ground_truth', f'range {value}')
 
     # --- outputs ----------------------------------------------------------------------------
     def _publish_status(self) -> None:

@@ -18,6 +18,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -25,9 +26,16 @@ from typing import Any
 import numpy as np
 import yaml
 from delfly_ssl_learner.core.avoidance import AvoidanceConfig, AvoidanceController, RegionEstimate
-from delfly_ssl_learner.core.heading import HeadingChangeDetector
 from delfly_ssl_learner.core.histogram import DEFAULT_GRID, InFlightHistograms
 from delfly_ssl_learner.core.online import OnlineConfig, OnlineSelfSupervisedLearner
+from delfly_ssl_learner.core.pipeline import (
+    GroundTruth,
+    HistogramFrame,
+    ImageFrame,
+    Odometry,
+    Pipeline,
+    RangeReading,
+)
 from delfly_ssl_learner.core.proximity import NearCollisionDetector
 from delfly_ssl_learner.core.textons import InFlightSettings, load_dictionary
 
@@ -79,7 +87,9 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
         **({'grid': grid} if grid else {}),
     )
     online = OnlineSelfSupervisedLearner(OnlineConfig(**settings.online))
-    detector = NearCollisionDetector(**settings.proximity)
+    pipeline = Pipeline(
+        online, NearCollisionDetector(**settings.proximity), describer=in_flight_describer(stream)
+    )
     vision = -1.0 if settings.vision_from is None else float(settings.vision_from)
     controller = AvoidanceController(
         replace(
@@ -89,11 +99,11 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
             **{'seed': settings.seed, **point.get('avoidance', {}), **settings.avoidance},
         ).validate()
     )
-    headings = HeadingChangeDetector()
     config = sim.config
     rows: dict[str, list] = {
-        k: [] for k in ('truth', 'trajectory', 'near', 'proximity', 'speeds', 'status', 'contacts')
+        k: [] for k in ('truth', 'trajectory', 'near', 'proximity', 'odometry', 'turns', 'status')
     }
+    rows['contacts'] = []
     estimates: dict[str, list] = {}
     command = (config.speed, 0.0)
     steps = round(settings.duration * config.frame_rate)
@@ -103,31 +113,17 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
         rows['truth'].append((now, frame.ground_truth_range))
         rows['trajectory'].append((now, frame.x, frame.y, frame.yaw))
         rows['contacts'].append((now, frame.collisions))  # as the sim node's diagnostics
-        rows['speeds'].append((now, frame.forward_speed))
+        rows['odometry'].append((now, frame.forward_speed, frame.yaw, frame.yaw_rate))
         rows['proximity'].append(
             (now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range)
         )
-        online.odometry_speed(now, frame.forward_speed)
-        if headings.update(frame.yaw, frame.yaw_rate):
-            online.heading_changed(now)
-        bins = stream.add(now, frame.image, 'rgb8')
-        result = None
-        if bins is not None:
-            extractor = stream.extractor
-            # Told the dictionary the histogram stream froze, never taken from the frame.
-            online.expect_dictionary(extractor.dictionary.dictionary_id)
-            result = online.add_histograms(
-                now,
-                dict(zip(extractor.region_names, bins, strict=True)),
-                extractor.dictionary.dictionary_id,
-            )
-        online.ground_truth(now, frame.ground_truth_range)
-        event = detector.feed(
-            now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range
-        )
-        if event is not None:
-            rows['near'].append((event.stamp, event.distance))
-            online.near_collision(event.stamp, event.distance, frame.forward_speed)
+        if pipeline.feed(Odometry(*rows['odometry'][-1])).heading_changed:
+            rows['turns'].append(now)
+        result = pipeline.feed(ImageFrame(now, frame.image, 'rgb8')).estimates
+        pipeline.feed(GroundTruth(now, frame.ground_truth_range))
+        trigger = pipeline.feed(RangeReading(*rows['proximity'][-1])).near_collision
+        if trigger is not None:
+            rows['near'].append((trigger.stamp, trigger.distance))
             controller.observe_near_collision(now)
         if result is not None:
             regions = {}
@@ -152,7 +148,9 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     log.dictionary = dictionary_summary(stream, settings.dictionary)
     log.ground_truth = np.array(rows['truth'])
     log.trajectory = np.array(rows['trajectory'])
-    log.speeds = np.array(rows['speeds'])
+    log.odometry = np.array(rows['odometry']).reshape(-1, 4)
+    log.speeds = log.odometry[:, :2]
+    log.heading_changes = np.array(rows['turns'], dtype=np.float64)
     log.proximity = np.array(rows['proximity'])
     log.near_collisions = np.array(rows['near']).reshape(-1, 2)
     log.status = np.array(rows['status']).reshape(-1, 4)
@@ -160,6 +158,23 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     log.room = (config.room_width, config.room_depth)
     log.estimates = {region: np.array(v) for region, v in estimates.items()}
     return log
+
+
+def in_flight_describer(
+    stream: InFlightHistograms,
+) -> Callable[[float, np.ndarray, str], HistogramFrame | None]:
+    """The histogram node's in-flight path as a pipeline describer: no histograms before
+    the stream's dictionary is frozen."""
+
+    def describe(stamp: float, image: np.ndarray, encoding: str) -> HistogramFrame | None:
+        bins = stream.add(stamp, image, encoding)
+        extractor = stream.extractor
+        if bins is None or extractor is None:
+            return None
+        histograms = dict(zip(extractor.region_names, bins, strict=True))
+        return HistogramFrame(stamp, histograms, extractor.dictionary.dictionary_id)
+
+    return describe
 
 
 def dictionary_summary(stream: InFlightHistograms, file: Path | None) -> dict[str, Any]:

@@ -107,7 +107,7 @@ class Receiver:
 
     def __init__(self, vehicles: list[str]) -> None:
         import rclpy
-        from delfly_ssl_learner.qos import RELIABLE, SENSOR_DATA
+        from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile

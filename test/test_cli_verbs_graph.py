@@ -15,7 +15,7 @@ import time
 
 import pytest
 import yaml
-from delfly_ssl_learner.qos import RELIABLE, STATUS
+from delfly_ssl_learner.runtime.qos import RELIABLE, STATUS
 from graph_helpers import Probe, RunningGraph
 from std_msgs.msg import String
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import pytest
 from delfly_ssl_learner.core.textons import IN_FLIGHT_FILE, load_dictionary
-from delfly_ssl_learner.qos import DICTIONARY, STATUS
+from delfly_ssl_learner.runtime.qos import DICTIONARY, STATUS
 from graph_helpers import Probe, RunningGraph
 
 from delfly_ssl_msgs.msg import LearnerStatus, TextonDictionary

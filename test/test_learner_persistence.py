@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 from delfly_ssl_learner.core.textons import TextonDictionary as CoreTextonDictionary
-from delfly_ssl_learner.qos import DICTIONARY, RELIABLE, STATUS
+from delfly_ssl_learner.runtime.qos import DICTIONARY, RELIABLE, STATUS
 from graph_helpers import Probe, RunningGraph
 from std_srvs.srv import Trigger
 

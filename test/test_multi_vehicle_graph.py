@@ -12,11 +12,10 @@ from __future__ import annotations
 import math
 
 import pytest
-from delfly_sim_bridge.qos import CLOCK_QOS
 from delfly_ssl_learner.bringup.graph import find_graph, load_graph
 from delfly_ssl_learner.core.model_file import load_model
 from delfly_ssl_learner.core.textons import IN_FLIGHT_FILE, load_dictionary
-from delfly_ssl_learner.qos import DICTIONARY, RELIABLE, STATUS
+from delfly_ssl_learner.runtime.qos import CLOCK, DICTIONARY, RELIABLE, STATUS
 from graph_helpers import Probe, RunningGraph
 from rosgraph_msgs.msg import Clock
 
@@ -48,8 +47,8 @@ def test_three_vehicles_learn_estimate_and_save_each_on_their_own(tmp_path) -> N
         v: probe.collect(TextonDictionary, f'/{v}/textons/dictionary', DICTIONARY)
         for v in VEHICLES
     }
-    clocks = {v: probe.collect(Clock, f'/{v}/clock', CLOCK_QOS) for v in VEHICLES}
-    shared_clock = probe.collect(Clock, '/clock', CLOCK_QOS)
+    clocks = {v: probe.collect(Clock, f'/{v}/clock', CLOCK) for v in VEHICLES}
+    shared_clock = probe.collect(Clock, '/clock', CLOCK)
 
     def trained(vehicle: str) -> bool:
         return bool(

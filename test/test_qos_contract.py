@@ -1,17 +1,57 @@
-"""The QoS of DESIGN §4 is defined in delfly_ssl_learner.qos for the learning graph and the
-hardware bridge; delfly_sim_bridge sits below the learner in the package order (the learner
-reads its bags), so it keeps its own definitions. They must not drift apart: a best-effort
-publisher never reaches a reliable subscriber."""
+"""The QoS of DESIGN §4 is defined once, in delfly_ssl_learner.runtime.qos, for every node of
+every package: a best-effort publisher never reaches a reliable subscriber, so no node may
+define a profile of its own or pass a bare history depth (rclpy's `10`: reliable, volatile)
+where a named profile belongs."""
 
-from delfly_sim_bridge import qos as sim
-from delfly_ssl_learner import qos as learner
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / 'src'
+NODE_MODULES = sorted(SRC.glob('delfly_*/delfly_*/**/*_node.py'))
+CREATE = {'create_publisher': 2, 'create_subscription': 3}  # index of the qos argument
 
 
-def profile(qos) -> tuple:
-    return (qos.reliability, qos.durability, qos.history, qos.depth)
+def test_every_node_of_every_package_is_checked() -> None:
+    names = {path.stem for path in NODE_MODULES}
+    assert {'sim_node', 'replay_node', 'record_node', 'bridge_node', 'view_node'} <= names
+    assert {'histogram_node', 'proximity_node', 'learner_node', 'avoidance_node'} <= names
 
 
-def test_the_simulator_and_the_learner_use_the_same_profiles() -> None:
-    assert profile(sim.SENSOR_QOS) == profile(learner.SENSOR_DATA)
-    assert profile(sim.RELIABLE_QOS) == profile(learner.RELIABLE)
-    assert profile(sim.STATUS_QOS) == profile(learner.STATUS)
+@pytest.mark.parametrize('path', NODE_MODULES, ids=lambda p: p.stem)
+def test_a_node_uses_the_named_profiles_only(path: Path) -> None:
+    tree = ast.parse(path.read_text())
+    problems = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Call):
+            continue
+        name = getattr(node.func, 'attr', getattr(node.func, 'id', ''))
+        if name == 'QoSProfile':
+            problems.append(f'line {node.lineno}: a QoSProfile of its own')
+        index = CREATE.get(name)
+        if index is None:
+            continue
+        qos = node.args[index] if len(node.args) > index else None
+        qos = next((k.value for k in node.keywords if k.arg == 'qos_profile'), qos)
+        if isinstance(qos, ast.Constant):
+            problems.append(f'line {node.lineno}: {name} with the bare QoS {qos.value!r}')
+    assert not problems, f'{path.name}: {problems}'
+
+
+def test_the_profiles_of_the_contract() -> None:
+    rclpy_qos = pytest.importorskip('rclpy.qos')
+    from delfly_ssl_learner.runtime import qos
+
+    reliable, best_effort = (
+        rclpy_qos.ReliabilityPolicy.RELIABLE,
+        rclpy_qos.ReliabilityPolicy.BEST_EFFORT,
+    )
+    latched = rclpy_qos.DurabilityPolicy.TRANSIENT_LOCAL
+    assert qos.SENSOR_DATA.reliability == best_effort
+    for profile in (qos.RELIABLE, qos.FRAMES_IN, qos.STATUS, qos.DIAGNOSTICS, qos.CLOCK):
+        assert profile.reliability == reliable
+    assert qos.STATUS.durability == latched and qos.DICTIONARY is qos.STATUS
+    assert qos.qos_for_topic('/delfly1/camera/image_raw') is qos.SENSOR_DATA
+    assert qos.qos_for_topic('learner/status') is qos.STATUS
+    assert qos.qos_for_topic('cmd_vel') is qos.RELIABLE

@@ -11,9 +11,9 @@ import sys
 import threading
 import time
 
-from delfly_sim_bridge.executor import callback_faults
-from delfly_ssl_learner.node_common import run_node
-from delfly_ssl_learner.qos import DICTIONARY, RELIABLE, SENSOR_DATA
+from delfly_ssl_learner.runtime.entry import run_node
+from delfly_ssl_learner.runtime.executor import callback_faults
+from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, DICTIONARY, RELIABLE, SENSOR_DATA
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
@@ -232,7 +232,7 @@ class MavlinkBridgeNode(Node):
         self._pub_image = self.create_publisher(Image, 'camera/image_raw', SENSOR_DATA)
         self._pub_range = self.create_publisher(Range, 'proximity', SENSOR_DATA)
         self._pub_odom = self.create_publisher(Odometry, 'odom', SENSOR_DATA)
-        self._pub_diag = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self._pub_diag = self.create_publisher(DiagnosticArray, 'diagnostics', DIAGNOSTICS)
         self._pub_hist = None
         try:
             from delfly_ssl_msgs.msg import TextonHistogramArray

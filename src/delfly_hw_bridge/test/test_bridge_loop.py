@@ -11,7 +11,7 @@ pytest.importorskip('delfly_sim_bridge.sim')
 
 from delfly_hw_bridge.bridge_node import MavlinkBridgeNode  # noqa: E402
 from delfly_hw_bridge.emulator import DelflyEmulator, EmulatorConfig, SimulatorVehicle  # noqa: E402
-from delfly_ssl_learner.qos import RELIABLE, SENSOR_DATA  # noqa: E402
+from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402

@@ -32,7 +32,7 @@ from delfly_ssl_learner.core.textons import (  # noqa: E402
     TextonDictionary as CoreTextonDictionary,
 )
 from delfly_ssl_learner.core.textons import learn_dictionary, save_dictionary  # noqa: E402
-from delfly_ssl_learner.qos import DICTIONARY, RELIABLE, SENSOR_DATA  # noqa: E402
+from delfly_ssl_learner.runtime.qos import DICTIONARY, RELIABLE, SENSOR_DATA  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402

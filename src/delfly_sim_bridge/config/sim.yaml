@@ -1,4 +1,6 @@
-# Parameters of the textured-room simulator (delfly_sim_bridge sim_node), with their defaults.
+# Parameters of the textured-room simulator (delfly_sim_bridge sim_node), with their defaults:
+# every parameter the node declares (test/test_config_files.py keeps this file equal to the
+# node's table; the room and camera ones are SimConfig's fields, sim/config.py).
 # Use: sim_node --ros-args --params-file sim.yaml   (or `parameters:` of a graph entry)
 # Types are part of the contract: write floats with a decimal point (4.0, not 4).
 /**:
@@ -12,8 +14,13 @@
     hfov_deg: 60.0                # horizontal field of view
     camera_yaw_offset_deg: 15.0   # camera yawed left of the flight direction (paper IV)
     camera_height: 1.0            # m above the floor
-    texture_north: ''             # '' = default photo; skimage:NAME[#rrggbb], a file, #rrggbb
-                                  # (also texture_south, _east, _west, _floor, _ceiling)
+    room: ''                      # a named room (sim/rooms.py) instead of the size above
+    texture_west: ''              # '' = default photo; skimage:NAME[#rrggbb], a file, #rrggbb
+    texture_east: ''
+    texture_south: ''
+    texture_north: ''
+    texture_floor: ''
+    texture_ceiling: ''
     # flight
     speed: 0.55                   # m/s, autopilot forward speed
     frame_rate: 10.0              # frames per sim second
@@ -30,3 +37,9 @@
     real_time_factor: 1.0         # sim speed vs wall clock; <= 0: as fast as possible
     max_sim_time: 0.0             # s; end the flight (and the node) here; 0: never
     publish_clock: true
+    # frame ids
+    camera_frame: camera
+    proximity_frame: proximity
+    base_frame: base_link
+    odom_frame: odom
+    map_frame: map

@@ -12,14 +12,31 @@ into numbered files as rosbag2 does.
 from __future__ import annotations
 
 import re
+import sys
 
-from rcl_interfaces.msg import ParameterDescriptor
+from delfly_ssl_learner.runtime.entry import run_node
+from delfly_ssl_learner.runtime.params import ParameterTable, ParamSpec, non_negative
+from delfly_ssl_learner.runtime.qos import qos_for_topic
 from rclpy.node import Node
 
 from delfly_sim_bridge.bag import BagWriteError, BagWriter, make_typestore
-from delfly_sim_bridge.process import run_node
-from delfly_sim_bridge.qos import SENSOR_QOS, qos_for_topic
 from delfly_sim_bridge.replay_node import MessageTypeError, message_class
+
+# Every parameter is read at start only.
+PARAMS = (
+    ParamSpec('output', '', 'new bag directory (must not exist)', None, True),
+    ParamSpec(
+        'topics', [''], 'topics to record (relative names resolve in namespace)', None, True
+    ),
+    ParamSpec('all_topics', False, 'record every topic (hidden ones excepted)', None, True),
+    ParamSpec('regex', '', 'record the topics whose name matches this regex', None, True),
+    ParamSpec('exclude_regex', '', 'leave out the topics whose name matches', None, True),
+    ParamSpec('compression', 'zstd', 'chunk compression: zstd, lz4 or none', None, True),
+    ParamSpec(
+        'max_bag_size', 0, 'split after this many bytes per file (0: never)', non_negative, True
+    ),
+    ParamSpec('max_bag_duration', 0.0, 'split after this many s (0: never)', non_negative, True),
+)
 
 
 class RecordNode(Node):
@@ -28,19 +45,10 @@ class RecordNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('delfly_record', **kwargs)
 
-        def param(name, default, text):
-            return self.declare_parameter(  # read at start only
-                name, default, ParameterDescriptor(description=text, read_only=True)
-            ).value
-
-        output = param('output', '', 'new bag directory (must not exist)')
-        topics = param('topics', [''], 'topics to record (relative names resolve in namespace)')
-        every = param('all_topics', False, 'record every topic (hidden ones excepted)')
-        regex = param('regex', '', 'record the topics whose name matches this regex')
-        exclude = param('exclude_regex', '', 'leave out the topics whose name matches')
-        compression = param('compression', 'zstd', 'chunk compression: zstd, lz4 or none')
-        max_size = param('max_bag_size', 0, 'split after this many bytes per file (0: never)')
-        max_duration = param('max_bag_duration', 0.0, 'split after this many s (0: never)')
+        p = ParameterTable(self, PARAMS)
+        output, topics, every = p['output'], p['topics'], p['all_topics']
+        regex, exclude, compression = p['regex'], p['exclude_regex'], p['compression']
+        max_size, max_duration = p['max_bag_size'], p['max_bag_duration']
         wanted = [t for t in topics if t]
         try:
             self.regex = re.compile(regex) if regex else None
@@ -49,8 +57,6 @@ class RecordNode(Node):
             raise BagWriteError(f'invalid regex: {exc}') from exc
         if not output or not (wanted or every or self.regex):
             raise BagWriteError('parameters output and topics (or all_topics, regex) are required')
-        if max_size < 0 or max_duration < 0:
-            raise BagWriteError('max_bag_size and max_bag_duration must be >= 0')
         self.every = every
         self.wanted = {self.resolve_topic_name(t) for t in wanted}
         self.writer = BagWriter(
@@ -95,7 +101,7 @@ class RecordNode(Node):
                 self.get_logger().warning(f'{topic}: cannot record: {exc}')
                 self.subscriptions_by_topic[topic] = None
                 continue
-            qos = SENSOR_QOS if qos_for_topic(topic) is SENSOR_QOS else qos_for_topic(topic)
+            qos = qos_for_topic(topic)
             self.subscriptions_by_topic[topic] = self.create_subscription(
                 cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True
             )
@@ -113,6 +119,8 @@ class RecordNode(Node):
         self.writer.close()
 
 
-def main(args: list[str] | None = None) -> int:
+def main(args: list[str] | None = None) -> None:
     """Record until SIGINT/SIGTERM; the bag is closed (summary, metadata) before exit."""
-    return run_node(RecordNode, args, before_exit=RecordNode.close, start_errors=(BagWriteError,))
+    sys.exit(
+        run_node(RecordNode, args, before_exit=RecordNode.close, start_errors=(BagWriteError,))
+    )

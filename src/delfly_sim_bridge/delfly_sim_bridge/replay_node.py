@@ -11,10 +11,14 @@ backwards.
 from __future__ import annotations
 
 import importlib
+import sys
 import time
+from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor
+from delfly_ssl_learner.runtime.diagnostics import OK, WARN, DiagnosticsReporter
+from delfly_ssl_learner.runtime.entry import run_node
+from delfly_ssl_learner.runtime.params import ParameterTable, ParamSpec
+from delfly_ssl_learner.runtime.qos import CLOCK, qos_for_topic
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
@@ -25,8 +29,18 @@ from delfly_sim_bridge.bag import (
     parse_remaps,
     playback_events,
 )
-from delfly_sim_bridge.process import run_node
-from delfly_sim_bridge.qos import CLOCK_QOS, RELIABLE_QOS, qos_for_topic
+
+# Every parameter is read at start only.
+PARAMS = (
+    ParamSpec('bag', '', 'rosbag2 MCAP directory or .mcap file', None, True),
+    ParamSpec('rate', 1.0, 'playback speed factor (> 0)', None, True),
+    ParamSpec('loop', False, 'start over at the end (clock jumps back)', None, True),
+    ParamSpec('start_offset', 0.0, 'seconds of the bag to skip', None, True),
+    ParamSpec('delay', 0.0, 'wall seconds to wait before playing (subscribers match)', None, True),
+    ParamSpec('topics', [''], 'recorded topics to play; empty: all', None, True),
+    ParamSpec('remap', [''], "'from:=to' topic remappings", None, True),
+    ParamSpec('publish_clock', True, 'publish /clock from bag time', None, True),
+)
 
 TICK_S = 0.002
 
@@ -50,20 +64,10 @@ class ReplayNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('delfly_replay', **kwargs)
-
-        def param(name, default, text):
-            return self.declare_parameter(  # read at start only
-                name, default, ParameterDescriptor(description=text, read_only=True)
-            ).value
-
-        path = param('bag', '', 'rosbag2 MCAP directory or .mcap file')
-        rate = param('rate', 1.0, 'playback speed factor (> 0)')
-        loop = param('loop', False, 'start over at the end (clock jumps back)')
-        offset = param('start_offset', 0.0, 'seconds of the bag to skip')
-        delay = param('delay', 0.0, 'wall seconds to wait before playing (subscribers match)')
-        topics = param('topics', [''], 'recorded topics to play; empty: all')
-        remaps = param('remap', [''], "'from:=to' topic remappings")
-        self.publish_clock = param('publish_clock', True, 'publish /clock from bag time')
+        p = self.params = ParameterTable(self, PARAMS)
+        path, rate, loop, offset = p['bag'], p['rate'], p['loop'], p['start_offset']
+        delay, topics, remaps = p['delay'], p['topics'], p['remap']
+        self.publish_clock = p['publish_clock']
         try:
             self.reader = BagReader(path)
             self.events = playback_events(
@@ -80,14 +84,17 @@ class ReplayNode(Node):
             self.get_logger().warning(warning)
         self.publishers_by_topic = {}
         self.skipped_types: set[str] = set()
-        self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK_QOS)
+        self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK)
         self.published = 0
         self.pending = next(self.events, None)
         self.start = time.monotonic() + max(0.0, delay)
         self.timer = self.create_timer(TICK_S, self._tick)
-        self.pub_diag = self.create_publisher(DiagnosticArray, 'diagnostics', RELIABLE_QOS)
-        self.diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self.diagnostics = DiagnosticsReporter(self, self._diagnostics, 1.0, label='replay')
         self.get_logger().info(f'replaying {path} ({sum(self.reader.counts.values())} messages)')
+
+    def finished(self) -> bool:
+        """Whether every message is published (never with loop)."""
+        return self.pending is None
 
     def _publisher(self, topic: str, typename: str):
         if topic not in self.publishers_by_topic:
@@ -121,32 +128,22 @@ class ReplayNode(Node):
             self.timer.cancel()
             self.get_logger().info(f'replay finished: {self.published} messages published')
 
-    def _publish_diagnostics(self) -> None:
+    def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
         reader = self.reader
         lost = reader.lost_messages
-        status = DiagnosticStatus(
-            level=DiagnosticStatus.WARN if reader.damage else DiagnosticStatus.OK,
-            name=f'{self.get_name()}: replay',
-            message=(
-                f'bag damaged: {reader.skipped_chunks} chunk(s) skipped'
-                if reader.damage
-                else 'bag intact'
-            ),
-        )
-        status.values = [
-            KeyValue(key='published', value=str(self.published)),
-            KeyValue(key='finished', value=str(self.pending is None).lower()),
-            KeyValue(key='skipped_chunks', value=str(reader.skipped_chunks)),
-            KeyValue(key='lost_messages', value='unknown' if lost is None else str(lost)),
-            KeyValue(key='damaged_ranges', value=str(len(reader.damage))),
-        ]
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(msg)
+        values = {
+            'published': self.published,
+            'finished': self.pending is None,
+            'skipped_chunks': reader.skipped_chunks,
+            'lost_messages': 'unknown' if lost is None else lost,
+            'damaged_ranges': len(reader.damage),
+        }
+        if reader.damage:
+            return WARN, f'bag damaged: {reader.skipped_chunks} chunk(s) skipped', values
+        return OK, 'bag intact', values
 
 
-def main(args: list[str] | None = None) -> int:
+def main(args: list[str] | None = None) -> None:
     """Replay until the bag ends (never with loop) or SIGINT/SIGTERM."""
-    return run_node(
-        ReplayNode, args, done=lambda node: node.pending is None, start_errors=(ReplayConfigError,)
-    )
+    errors = (ReplayConfigError,)
+    sys.exit(run_node(ReplayNode, args, done=ReplayNode.finished, start_errors=errors))

@@ -8,40 +8,87 @@ flies the paper's data-collection pattern; the switch is logged and in diagnosti
 from __future__ import annotations
 
 import math
+import sys
+from typing import Any
 
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from delfly_ssl_learner.runtime.diagnostics import OK, DiagnosticsReporter
+from delfly_ssl_learner.runtime.entry import run_node
+from delfly_ssl_learner.runtime.params import (
+    ParameterTable,
+    ParamSpec,
+    config_specs,
+    defaults,
+    finite,
+    non_negative,
+    positive,
+)
+from delfly_ssl_learner.runtime.qos import CLOCK, RELIABLE, SENSOR_DATA
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Range
 
-from delfly_sim_bridge.executor import callback_faults
-from delfly_sim_bridge.process import run_node
-from delfly_sim_bridge.qos import CLOCK_QOS, RELIABLE_QOS, SENSOR_QOS
 from delfly_sim_bridge.sim import SimConfig, SimConfigError, SimFrame, Simulator
 from delfly_sim_bridge.sim.config import SURFACES
 from delfly_sim_bridge.sim.rooms import ROOMS, room
 
-SIM_PARAMETERS = (
-    ('room_width', 4.0, 'room x extent, m'),
-    ('room_depth', 4.0, 'room y extent, m'),
-    ('room_height', 2.5, 'room height, m'),
-    ('image_width', 128, 'camera image width, px'),
-    ('image_height', 96, 'camera image height, px'),
-    ('hfov_deg', 60.0, 'horizontal field of view, degrees'),
-    ('camera_yaw_offset_deg', 15.0, 'camera yaw left of the flight direction, degrees'),
-    ('camera_height', 1.0, 'camera height above the floor, m'),
-    ('speed', 0.55, 'autopilot forward speed, m/s'),
-    ('frame_rate', 10.0, 'frames per sim second'),
-    ('proximity_max_range', 0.6, 'IR sensor max range, m (+inf beyond)'),
-    ('autopilot_trigger_range', 0.5, 'autopilot turns when proximity <= this, m'),
-    ('altitude_std', 0.0, 'altitude variation std, m'),
-    ('heading_noise_std', 0.0, 'heading random walk, rad/sqrt(s)'),
-    ('vibration_std_deg', 0.0, 'per-frame camera jitter std, degrees'),
-    ('image_noise_std', 0.0, 'image noise std, grey levels'),
+# The SimConfig fields the node exposes as parameters: default, type and description are the
+# dataclass's own (sim/config.py), so the node and the simulator cannot drift apart.
+SIM_FIELDS = (
+    'room_width',
+    'room_depth',
+    'room_height',
+    'image_width',
+    'image_height',
+    'hfov_deg',
+    'camera_yaw_offset_deg',
+    'camera_height',
+    'speed',
+    'frame_rate',
+    'proximity_max_range',
+    'autopilot_trigger_range',
+    'altitude_std',
+    'heading_noise_std',
+    'vibration_std_deg',
+    'image_noise_std',
+)
+SIM_SPECS = config_specs(SimConfig, SIM_FIELDS)
+FRAMES = (
+    ('camera_frame', 'camera'),
+    ('proximity_frame', 'proximity'),
+    ('base_frame', 'base_link'),
+    ('odom_frame', 'odom'),
+    ('map_frame', 'map'),
+)
+PARAMS = (
+    *SIM_SPECS,
+    *(
+        ParamSpec(f'texture_{surface}', '', f'{surface} texture source; empty: default')
+        for surface in SURFACES
+    ),
+    ParamSpec(
+        'room',
+        '',
+        f'a named room ({", ".join(ROOMS)}): its size and textures; '
+        'empty: room_width/depth/height and the texture_* parameters',
+    ),
+    ParamSpec('seed', 1, 'random seed (deterministic runs)'),
+    ParamSpec(
+        'real_time_factor', 1.0, 'sim speed vs wall clock; <= 0: as fast as possible', finite
+    ),
+    ParamSpec(
+        'cmd_vel_timeout', 0.5, 'sim seconds without cmd_vel before the autopilot', positive
+    ),
+    ParamSpec('publish_clock', True, 'publish /clock'),
+    ParamSpec(
+        'max_sim_time',
+        0.0,
+        'end the flight (and the node) at this sim time, s; 0: never',
+        non_negative,
+    ),
+    *(ParamSpec(key, default, f'frame id: {key}') for key, default in FRAMES),
 )
 LIVE_PARAMETERS = ('real_time_factor', 'cmd_vel_timeout')
 ROOM_SIZE = ('room_width', 'room_depth', 'room_height')
@@ -52,8 +99,8 @@ def room_values(name: str, values: dict) -> dict:
     texture_* parameter still wins for its surface. A size set beside a room is refused, so
     neither silently loses."""
     chosen = room(name)
-    defaults = {key: default for key, default, _ in SIM_PARAMETERS}
-    clashing = [key for key in ROOM_SIZE if values[key] != defaults[key]]
+    default = defaults(SIM_SPECS)
+    clashing = [key for key in ROOM_SIZE if values[key] != default[key]]
     if clashing:
         raise SimConfigError(f'room {name!r} sets the size: leave {", ".join(clashing)} unset')
     config = chosen.config()
@@ -75,90 +122,44 @@ class SimNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('delfly_sim', **kwargs)
-        values = {}
-        for name, default, text in SIM_PARAMETERS:
-            values[name] = self.declare_parameter(
-                name, default, ParameterDescriptor(description=text)
-            ).value
+        # Everything but the live parameters is read at start only (the node runtime's own
+        # `executor` parameter comes later and is read-only itself).
+        start_only = {spec.name for spec in PARAMS} - set(LIVE_PARAMETERS) | {'use_sim_time'}
+        self.params = ParameterTable(self, PARAMS, apply=self._apply, start_only=start_only)
+        p = self.params
+        values = {name: p[name] for name in SIM_FIELDS}
         for surface in SURFACES:
-            source = self.declare_parameter(
-                f'texture_{surface}',
-                '',
-                ParameterDescriptor(description=f'{surface} texture source; empty: default'),
-            ).value
-            if source:
+            if source := p[f'texture_{surface}']:
                 values.setdefault('textures', {})[surface] = source
-        room_name = self.declare_parameter(
-            'room',
-            '',
-            ParameterDescriptor(
-                description=f'a named room ({", ".join(ROOMS)}): its size and textures; '
-                'empty: room_width/depth/height and the texture_* parameters'
-            ),
-        ).value
-        seed = self.declare_parameter(
-            'seed', 1, ParameterDescriptor(description='random seed (deterministic runs)')
-        ).value
-        self.real_time_factor = self.declare_parameter(
-            'real_time_factor',
-            1.0,
-            ParameterDescriptor(description='sim speed vs wall clock; <= 0: as fast as possible'),
-        ).value
-        self.cmd_vel_timeout = self.declare_parameter(
-            'cmd_vel_timeout',
-            0.5,
-            ParameterDescriptor(description='sim seconds without cmd_vel before the autopilot'),
-        ).value
-        self.publish_clock = self.declare_parameter(
-            'publish_clock', True, ParameterDescriptor(description='publish /clock')
-        ).value
-        self.max_sim_time = self.declare_parameter(
-            'max_sim_time',
-            0.0,
-            ParameterDescriptor(
-                description='end the flight (and the node) at this sim time, s; 0: never'
-            ),
-        ).value
+        self.real_time_factor = p['real_time_factor']
+        self.cmd_vel_timeout = p['cmd_vel_timeout']
+        self.publish_clock = p['publish_clock']
+        self.max_sim_time = p['max_sim_time']
         self.finished = False
-        self.frames = {}
-        for key, default in (
-            ('camera_frame', 'camera'),
-            ('proximity_frame', 'proximity'),
-            ('base_frame', 'base_link'),
-            ('odom_frame', 'odom'),
-            ('map_frame', 'map'),
-        ):
-            self.frames[key] = self.declare_parameter(
-                key, default, ParameterDescriptor(description=f'frame id: {key}')
-            ).value
+        self.frames = {key: p[key] for key, _ in FRAMES}
         try:
-            if room_name:
-                values = room_values(room_name, values)
+            if p['room']:
+                values = room_values(p['room'], values)
             elif values.get('textures'):
                 values['textures'] = {**SimConfig().textures, **values['textures']}
             self.config = SimConfig.from_dict(values)
-            self.sim = Simulator(self.config, int(seed))
+            self.sim = Simulator(self.config, int(p['seed']))
         except (SimConfigError, ValueError) as exc:
             raise SimConfigError(f'bad simulator parameters: {exc}') from exc
-        # Everything declared so far but the live parameters is read at start only (the node
-        # runtime's own `executor` parameter comes later and is read-only itself).
-        self._start_only = set(self.get_parameters_by_prefix('')) - set(LIVE_PARAMETERS)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.pub_image = self.create_publisher(Image, 'camera/image_raw', SENSOR_QOS)
-        self.pub_proximity = self.create_publisher(Range, 'proximity', SENSOR_QOS)
-        self.pub_odom = self.create_publisher(Odometry, 'odom', SENSOR_QOS)
-        self.pub_gt_range = self.create_publisher(Range, 'ground_truth/range', SENSOR_QOS)
-        self.pub_gt_odom = self.create_publisher(Odometry, 'ground_truth/odom', SENSOR_QOS)
-        self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK_QOS)
-        self.pub_diag = self.create_publisher(DiagnosticArray, 'diagnostics', RELIABLE_QOS)
-        self.create_subscription(Twist, 'cmd_vel', self._on_cmd_vel, RELIABLE_QOS)
+        self.pub_image = self.create_publisher(Image, 'camera/image_raw', SENSOR_DATA)
+        self.pub_proximity = self.create_publisher(Range, 'proximity', SENSOR_DATA)
+        self.pub_odom = self.create_publisher(Odometry, 'odom', SENSOR_DATA)
+        self.pub_gt_range = self.create_publisher(Range, 'ground_truth/range', SENSOR_DATA)
+        self.pub_gt_odom = self.create_publisher(Odometry, 'ground_truth/odom', SENSOR_DATA)
+        self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK)
+        self.create_subscription(Twist, 'cmd_vel', self._on_cmd_vel, RELIABLE)
         self.command: tuple[float, float] | None = None
         self.command_time = -math.inf
         self.rejected_commands = 0
         self.autopilot_active = True
         self.frame_count = 0
         self.timer = self.create_timer(self._period(), self._tick)
-        self.diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self.diagnostics = DiagnosticsReporter(self, self._diagnostics, 1.0, label='simulator')
         self.get_logger().info('simulator running; autopilot flies until cmd_vel arrives')
 
     def _period(self) -> float:
@@ -166,26 +167,13 @@ class SimNode(Node):
             return 0.0
         return 1.0 / (self.config.frame_rate * self.real_time_factor)
 
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        for param in params:
-            if param.name in self._start_only:
-                return SetParametersResult(
-                    successful=False, reason=f'{param.name} is read at start only'
-                )
-            if param.name not in LIVE_PARAMETERS:
-                continue
-            if not isinstance(param.value, int | float) or not math.isfinite(param.value):
-                return SetParametersResult(successful=False, reason=f'{param.name}: a number')
-            if param.name == 'cmd_vel_timeout' and param.value <= 0:
-                return SetParametersResult(successful=False, reason='cmd_vel_timeout > 0')
-        for param in params:
-            if param.name not in LIVE_PARAMETERS:
-                continue
-            setattr(self, param.name, float(param.value))
-            if param.name == 'real_time_factor':
-                self.timer.cancel()
-                self.timer = self.create_timer(self._period(), self._tick)
-        return SetParametersResult(successful=True)
+    def _apply(self, values: dict[str, Any]) -> None:
+        self.cmd_vel_timeout = values['cmd_vel_timeout']
+        if values['real_time_factor'] != self.real_time_factor:
+            self.real_time_factor = values['real_time_factor']
+            self.timer.cancel()
+            self.destroy_timer(self.timer)
+            self.timer = self.create_timer(self._period(), self._tick)
 
     def _on_cmd_vel(self, msg: Twist) -> None:
         speed, yaw_rate = msg.linear.x, msg.angular.z
@@ -266,33 +254,22 @@ class SimNode(Node):
         )
         self.pub_gt_odom.publish(self._odom(frame, stamp, self.frames['map_frame']))
 
-    def _publish_diagnostics(self) -> None:
-        status = DiagnosticStatus(
-            level=DiagnosticStatus.OK,
-            name=f'{self.get_name()}: simulator',
-            message='autopilot' if self.autopilot_active else 'cmd_vel control',
-        )
-        status.values = [
-            KeyValue(key='sim_time', value=f'{self.sim.time:.2f}'),
-            KeyValue(key='frames', value=str(self.frame_count)),
-            KeyValue(key='collisions', value=str(self.sim.collisions)),
-            KeyValue(key='heading_changes', value=str(self.sim.heading_changes)),
-            KeyValue(key='rejected_cmd_vel', value=str(self.rejected_commands)),
+    def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
+        values = {
+            'sim_time': f'{self.sim.time:.2f}',
+            'frames': self.frame_count,
+            'collisions': self.sim.collisions,
+            'heading_changes': self.sim.heading_changes,
+            'rejected_cmd_vel': self.rejected_commands,
             # The room's size, so a recorded flight's report can draw its walls.
-            KeyValue(key='room_width', value=f'{self.config.room_width:g}'),
-            KeyValue(key='room_depth', value=f'{self.config.room_depth:g}'),
-        ]
-        faults = callback_faults(self)
-        if faults.total:
-            status.level = DiagnosticStatus.WARN
-            status.values += [
-                KeyValue(key=key, value=str(n)) for key, n in faults.diagnostic_values().items()
-            ]
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(msg)
+            'room_width': f'{self.config.room_width:g}',
+            'room_depth': f'{self.config.room_depth:g}',
+        }
+        return OK, 'autopilot' if self.autopilot_active else 'cmd_vel control', values
 
 
-def main(args: list[str] | None = None) -> int:
+def main(args: list[str] | None = None) -> None:
     """Fly until max_sim_time (if set) or SIGINT/SIGTERM."""
-    return run_node(SimNode, args, done=lambda node: node.finished, start_errors=(SimConfigError,))
+    sys.exit(
+        run_node(SimNode, args, done=lambda node: node.finished, start_errors=(SimConfigError,))
+    )

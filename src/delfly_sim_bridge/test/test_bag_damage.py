@@ -96,8 +96,8 @@ def test_repair_copies_every_intact_message_and_says_what_it_skipped(bags, tmp_p
 def test_replay_node_plays_a_damaged_bag_and_counts_it_in_diagnostics(bags, tmp_path):
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     rclpy = pytest.importorskip('rclpy')
-    from delfly_sim_bridge.qos import RELIABLE_QOS
     from delfly_sim_bridge.replay_node import ReplayNode
+    from delfly_ssl_learner.runtime.qos import RELIABLE
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
@@ -116,7 +116,7 @@ def test_replay_node_plays_a_damaged_bag_and_counts_it_in_diagnostics(bags, tmp_
         )
         probe = rclpy.create_node('probe', context=ctx)
         diagnostics = []
-        probe.create_subscription(DiagnosticArray, 'diagnostics', diagnostics.append, RELIABLE_QOS)
+        probe.create_subscription(DiagnosticArray, 'diagnostics', diagnostics.append, RELIABLE)
         executor.add_node(replay)
         executor.add_node(probe)
         deadline = time.monotonic() + 20.0

@@ -11,10 +11,10 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 rclpy = pytest.importorskip('rclpy')
 from delfly_sim_bridge.bag import BagReader  # noqa: E402
-from delfly_sim_bridge.qos import CLOCK_QOS, SENSOR_QOS  # noqa: E402
 from delfly_sim_bridge.record_node import RecordNode  # noqa: E402
 from delfly_sim_bridge.replay_node import ReplayNode  # noqa: E402
 from delfly_sim_bridge.sim_node import SimNode  # noqa: E402
+from delfly_ssl_learner.runtime.qos import CLOCK, SENSOR_DATA  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
@@ -41,9 +41,9 @@ def test_sim_replay_and_record_nodes(tmp_path):
         )
         probe = rclpy.create_node('probe', context=ctx)
         images, ranges, clocks = [], [], []
-        probe.create_subscription(Image, 'camera/image_raw', images.append, SENSOR_QOS)
-        probe.create_subscription(Range, 'proximity', ranges.append, SENSOR_QOS)
-        probe.create_subscription(Clock, '/clock', clocks.append, CLOCK_QOS)
+        probe.create_subscription(Image, 'camera/image_raw', images.append, SENSOR_DATA)
+        probe.create_subscription(Range, 'proximity', ranges.append, SENSOR_DATA)
+        probe.create_subscription(Clock, '/clock', clocks.append, CLOCK)
         recorder = RecordNode(
             context=ctx,
             parameter_overrides=[

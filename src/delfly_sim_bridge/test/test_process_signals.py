@@ -15,7 +15,7 @@ import yaml
 
 ament_index = pytest.importorskip('ament_index_python.packages')
 from delfly_sim_bridge.bag import BagReader  # noqa: E402
-from delfly_sim_bridge.process import EXIT_CONFIG  # noqa: E402
+from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG  # noqa: E402
 from rosbags.rosbag2 import Reader  # noqa: E402
 
 SAMPLE = Path(__file__).resolve().parents[3] / 'bags' / 'sim_flight_40s'

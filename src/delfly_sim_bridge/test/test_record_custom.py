@@ -13,8 +13,8 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 from delfly_sim_bridge.bag import BagReader, make_typestore  # noqa: E402
-from delfly_sim_bridge.qos import RELIABLE_QOS, SENSOR_QOS, STATUS_QOS  # noqa: E402
 from delfly_sim_bridge.record_node import RecordNode  # noqa: E402
+from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA, STATUS  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosbags.rosbag2 import Reader  # noqa: E402
@@ -91,11 +91,11 @@ def make(topic: str, i: int):
 
 
 TOPICS = {
-    'textons/histograms': (TextonHistogramArray, RELIABLE_QOS),
-    'near_collision': (NearCollision, RELIABLE_QOS),
-    'distance/estimates': (DistanceEstimateArray, RELIABLE_QOS),
-    'learner/status': (LearnerStatus, STATUS_QOS),
-    'proximity': (Range, SENSOR_QOS),
+    'textons/histograms': (TextonHistogramArray, RELIABLE),
+    'near_collision': (NearCollision, RELIABLE),
+    'distance/estimates': (DistanceEstimateArray, RELIABLE),
+    'learner/status': (LearnerStatus, STATUS),
+    'proximity': (Range, SENSOR_DATA),
 }
 
 

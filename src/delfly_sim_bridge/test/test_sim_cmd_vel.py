@@ -10,8 +10,8 @@ import time
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-from delfly_sim_bridge.qos import RELIABLE_QOS, SENSOR_QOS  # noqa: E402
 from delfly_sim_bridge.sim_node import SimNode  # noqa: E402
+from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
@@ -55,19 +55,19 @@ class Probe:
 
     def __init__(self, ctx) -> None:
         self.node = rclpy.create_node('cmd_probe', context=ctx)
-        self.pub = self.node.create_publisher(Twist, 'cmd_vel', RELIABLE_QOS)
+        self.pub = self.node.create_publisher(Twist, 'cmd_vel', RELIABLE)
         self.odom: list[Odometry] = []
         self.proximity: dict[float, float] = {}
         self.diagnostics: list[dict[str, str]] = []
         self.commanding = False
-        self.node.create_subscription(Odometry, 'odom', self._on_odom, SENSOR_QOS)
+        self.node.create_subscription(Odometry, 'odom', self._on_odom, SENSOR_DATA)
         self.node.create_subscription(
             Range,
             'proximity',
             lambda m: self.proximity.update({round(seconds(m.header.stamp), 6): m.range}),
-            SENSOR_QOS,
+            SENSOR_DATA,
         )
-        self.node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, RELIABLE_QOS)
+        self.node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, RELIABLE)
 
     def command(self, speed: float, yaw_rate: float) -> None:
         msg = Twist()

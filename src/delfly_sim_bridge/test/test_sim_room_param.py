@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-from delfly_sim_bridge.qos import SENSOR_QOS  # noqa: E402
 from delfly_sim_bridge.sim import SimConfigError, Simulator  # noqa: E402
 from delfly_sim_bridge.sim.rooms import room  # noqa: E402
 from delfly_sim_bridge.sim_node import SimNode  # noqa: E402
+from delfly_ssl_learner.runtime.qos import SENSOR_DATA  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -34,8 +34,8 @@ def test_a_named_room_is_flown_with_its_size_and_textures(ros_context):
     probe = rclpy.create_node('room_probe', context=ros_context)
     images: list[Image] = []
     odoms: list[Odometry] = []
-    probe.create_subscription(Image, 'camera/image_raw', images.append, SENSOR_QOS)
-    probe.create_subscription(Odometry, 'ground_truth/odom', odoms.append, SENSOR_QOS)
+    probe.create_subscription(Image, 'camera/image_raw', images.append, SENSOR_DATA)
+    probe.create_subscription(Odometry, 'ground_truth/odom', odoms.append, SENSOR_DATA)
     executor = SingleThreadedExecutor(context=ros_context)
     for node in (sim, probe):
         executor.add_node(node)

@@ -32,20 +32,11 @@ from .core.avoidance import (
     AvoidanceController,
     RegionEstimate,
 )
-from .node_common import (
-    OK,
-    WARN,
-    DiagnosticsReporter,
-    ParameterTable,
-    ParamSpec,
-    RejectionCounter,
-    non_empty,
-    non_negative,
-    one_of,
-    positive,
-    run_node,
-)
-from .qos import RELIABLE
+from .runtime.diagnostics import OK, WARN, DiagnosticsReporter
+from .runtime.entry import run_node
+from .runtime.params import ParameterTable, ParamSpec, non_empty, non_negative, one_of, positive
+from .runtime.qos import RELIABLE
+from .runtime.rejections import RejectionCounter
 
 
 def _vision_start(value: Any) -> str | None:

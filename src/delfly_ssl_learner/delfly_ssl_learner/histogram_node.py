@@ -61,22 +61,19 @@ from .core.textons import (
     load_dictionary,
     save_in_flight_dictionary,
 )
-from .node_common import (
-    ERROR,
-    OK,
-    WARN,
-    DiagnosticsReporter,
+from .runtime.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
+from .runtime.entry import run_node
+from .runtime.params import (
     ParameterTable,
     ParamSpec,
-    RejectionCounter,
     at_least,
     non_empty,
     non_negative,
     one_of,
     positive,
-    run_node,
 )
-from .qos import DICTIONARY, RELIABLE, SENSOR_DATA
+from .runtime.qos import DICTIONARY, RELIABLE, SENSOR_DATA
+from .runtime.rejections import RejectionCounter
 
 PACKAGE = 'delfly_ssl_learner'
 DEFAULT_DICTIONARY = 'textons_default.json'

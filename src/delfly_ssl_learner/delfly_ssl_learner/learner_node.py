@@ -72,23 +72,19 @@ from .core.model_store import DEFAULT_MODEL_FILE, AutoloadOutcome, ModelStore, v
 from .core.online import FrameEstimates, OnlineConfig, OnlineSelfSupervisedLearner
 from .core.textons import TextonDictionary as CoreTextonDictionary
 from .core.textons import load_dictionary
-from .node_common import (
-    ERROR,
-    OK,
-    WARN,
-    DiagnosticsReporter,
+from .runtime.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
+from .runtime.entry import run_node
+from .runtime.params import (
     ParameterTable,
     ParamSpec,
-    RejectionCounter,
     at_least,
-    checked_stamp,
     non_empty,
     non_negative,
     one_of,
     positive,
-    run_node,
 )
-from .qos import DICTIONARY, FRAMES_IN, RELIABLE, SENSOR_DATA, STATUS
+from .runtime.qos import DICTIONARY, FRAMES_IN, RELIABLE, SENSOR_DATA, STATUS
+from .runtime.rejections import RejectionCounter, checked_stamp
 
 PARAMS = (
     ParamSpec(
@@ -888,7 +884,7 @@ class LearnerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the learner node until Ctrl-C or shutdown."""
-    sys.exit(run_node(LearnerNode, args, threads=2, before_shutdown=LearnerNode.shutdown_save))
+    sys.exit(run_node(LearnerNode, args, threads=2, before_exit=LearnerNode.shutdown_save))
 
 
 if __name__ == '__main__':

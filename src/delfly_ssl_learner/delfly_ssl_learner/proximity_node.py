@@ -25,21 +25,11 @@ from delfly_ssl_msgs.msg import NearCollision
 
 from .core.errors import ConfigurationError
 from .core.proximity import NearCollisionDetector
-from .node_common import (
-    OK,
-    WARN,
-    DiagnosticsReporter,
-    ParameterTable,
-    ParamSpec,
-    RejectionCounter,
-    at_least,
-    checked_stamp,
-    non_negative,
-    one_of,
-    positive,
-    run_node,
-)
-from .qos import RELIABLE, SENSOR_DATA
+from .runtime.diagnostics import OK, WARN, DiagnosticsReporter
+from .runtime.entry import run_node
+from .runtime.params import ParameterTable, ParamSpec, at_least, non_negative, one_of, positive
+from .runtime.qos import RELIABLE, SENSOR_DATA
+from .runtime.rejections import RejectionCounter, checked_stamp
 
 DETECTOR_PARAMS = (
     'trigger_distance',

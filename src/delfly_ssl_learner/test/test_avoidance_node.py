@@ -12,7 +12,7 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 import rclpy  # noqa: E402
 from delfly_ssl_learner.avoidance_node import AvoidanceNode  # noqa: E402
-from delfly_ssl_learner.qos import DIAGNOSTICS, RELIABLE  # noqa: E402
+from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, RELIABLE  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402

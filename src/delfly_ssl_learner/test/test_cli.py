@@ -21,9 +21,9 @@ from delfly_ssl_learner.bringup import (
     find_graph,
     load_graph,
 )
-from delfly_ssl_learner.bringup.errors import EXIT_CONFIG
 from delfly_ssl_learner.cli.main import add_view_process, build_parser
 from delfly_ssl_learner.cli.rate import RateWindow
+from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG
 
 SOURCE = Path(__file__).resolve().parents[1]
 REPO = SOURCE.parents[1]

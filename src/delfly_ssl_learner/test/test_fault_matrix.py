@@ -17,11 +17,11 @@ from typing import Any
 
 import pytest
 import rclpy
-from delfly_sim_bridge.executor import callback_faults
 from delfly_ssl_learner.avoidance_node import AvoidanceNode
 from delfly_ssl_learner.learner_node import LearnerNode
 from delfly_ssl_learner.proximity_node import ProximityNode
-from delfly_ssl_learner.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA
+from delfly_ssl_learner.runtime.executor import callback_faults
+from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor

@@ -12,8 +12,8 @@ from builtin_interfaces.msg import Time
 from delfly_ssl_learner.core.histogram import InFlightHistograms, in_flight_histograms
 from delfly_ssl_learner.core.textons import IN_FLIGHT_FILE, InFlightSettings, load_dictionary
 from delfly_ssl_learner.histogram_node import FROZEN, PARAMS, HistogramNode
-from delfly_ssl_learner.node_common import ParameterValidationError
-from delfly_ssl_learner.qos import DIAGNOSTICS, DICTIONARY, RELIABLE, SENSOR_DATA
+from delfly_ssl_learner.runtime.params import ParameterValidationError
+from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, DICTIONARY, RELIABLE, SENSOR_DATA
 from diagnostic_msgs.msg import DiagnosticArray
 from node_harness import Harness
 from rclpy.parameter import Parameter

@@ -14,11 +14,11 @@ import pytest
 import rclpy
 from delfly_sim_bridge.bag.damage import KINDS, damaged_copy
 from delfly_sim_bridge.bag.sample import write_flight
-from delfly_ssl_learner.bringup.errors import EXIT_CONFIG
 from delfly_ssl_learner.bringup.packages import executable_path
 from delfly_ssl_learner.experiments.offline_eval import main as evaluate_main
 from delfly_ssl_learner.histogram_node import HistogramNode
-from delfly_ssl_learner.node_common import ParameterValidationError
+from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG
+from delfly_ssl_learner.runtime.params import ParameterValidationError
 from rclpy.parameter import Parameter
 
 

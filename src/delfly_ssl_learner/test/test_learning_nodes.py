@@ -16,9 +16,9 @@ from delfly_ssl_learner.core.model_file import load_model
 from delfly_ssl_learner.core.textons import TextonDictionary as CoreTextonDictionary
 from delfly_ssl_learner.histogram_node import HistogramNode
 from delfly_ssl_learner.learner_node import LearnerNode
-from delfly_ssl_learner.node_common import ParameterValidationError
-from delfly_ssl_learner.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA, STATUS
-from delfly_ssl_learner.qos import DICTIONARY as DICTIONARY_QOS
+from delfly_ssl_learner.runtime.params import ParameterValidationError
+from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA, STATUS
+from delfly_ssl_learner.runtime.qos import DICTIONARY as DICTIONARY_QOS
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from node_harness import Harness

@@ -1,4 +1,4 @@
-"""The nodes' process entry point (node_common.run_node): refused start parameters end the
+"""The nodes' process entry point (runtime.entry.run_node): refused start parameters end the
 process with status EXIT_CONFIG (78, not respawned by the launcher) and a reason; SIGTERM
 and SIGINT end it cleanly with status 0."""
 
@@ -7,8 +7,8 @@ import subprocess
 import time
 
 import pytest
-from delfly_ssl_learner.bringup.errors import EXIT_CONFIG
 from delfly_ssl_learner.bringup.packages import executable_path
+from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG
 
 
 def start(executable: str, *ros_args: str) -> subprocess.Popen:

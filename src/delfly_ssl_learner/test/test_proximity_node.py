@@ -11,7 +11,7 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 import rclpy  # noqa: E402
 from delfly_ssl_learner.proximity_node import ProximityNode, range_rejection  # noqa: E402
-from delfly_ssl_learner.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA  # noqa: E402
+from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402

@@ -15,7 +15,7 @@ os.environ['ROS_DOMAIN_ID'] = str(100 + (os.getpid() + 37) % 100)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 import rclpy  # noqa: E402
-from delfly_ssl_learner.qos import RELIABLE, SENSOR_DATA  # noqa: E402
+from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA  # noqa: E402
 from delfly_ssl_learner.view.view_node import ViewNode, ViewStartError  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 SURFACES = ('west', 'east', 'south', 'north', 'floor', 'ceiling')
 """Surface order used everywhere: index = 2 * axis + (1 if the upper bound else 0)."""
@@ -28,42 +29,50 @@ class SimConfigError(ValueError):
     """A simulator parameter is out of its valid range."""
 
 
+def _field(default: Any, description: str) -> Any:
+    """A field whose metadata says what it is: the sim node's parameter table (the runtime's
+    config_specs) takes default, type and description from here."""
+    return field(default=default, metadata={'description': description})
+
+
 @dataclass
 class SimConfig:
     """All simulator parameters, with the paper's setup (section IV-V) as defaults."""
 
-    room_width: float = 4.0  # x extent, m
-    room_depth: float = 4.0  # y extent, m
-    room_height: float = 2.5  # m
-    image_width: int = 128
-    image_height: int = 96
-    hfov_deg: float = 60.0
-    camera_yaw_offset_deg: float = 15.0  # camera looks this far left of the flight direction
-    camera_height: float = 1.0  # m above the floor
-    speed: float = 0.55  # m/s, autopilot forward speed
-    frame_rate: float = 10.0  # Hz, default step
-    max_speed: float = 2.0  # commands are clamped to [0, max_speed]
-    max_yaw_rate: float = 3.0  # rad/s, commands are clamped to +-max_yaw_rate
-    collision_radius: float = 0.1  # m; the vehicle stops this far from a wall (contact)
-    proximity_max_range: float = 0.6  # m; IR sees ~0.5 m, +inf reported beyond this
-    proximity_min_range: float = 0.02  # m; -inf reported below this (REP-117)
-    proximity_fov_deg: float = 10.0
-    proximity_noise_std: float = 0.0  # m, gaussian
-    autopilot_trigger_range: float = 0.5  # m; autopilot turns when proximity <= this
-    autopilot_min_clearance: float = 1.0  # m; a new heading must have this much free space
-    start_x: float = math.nan  # NaN: room centre
-    start_y: float = math.nan
-    start_yaw: float = 0.0
+    room_width: float = _field(4.0, 'room x extent, m')
+    room_depth: float = _field(4.0, 'room y extent, m')
+    room_height: float = _field(2.5, 'room height, m')
+    image_width: int = _field(128, 'camera image width, px')
+    image_height: int = _field(96, 'camera image height, px')
+    hfov_deg: float = _field(60.0, 'horizontal field of view, degrees')
+    camera_yaw_offset_deg: float = _field(15.0, 'camera yaw left of the flight direction, degrees')
+    camera_height: float = _field(1.0, 'camera height above the floor, m')
+    speed: float = _field(0.55, 'autopilot forward speed, m/s')
+    frame_rate: float = _field(10.0, 'frames per sim second (the default step)')
+    max_speed: float = _field(2.0, 'commands are clamped to [0, max_speed], m/s')
+    max_yaw_rate: float = _field(3.0, 'commands are clamped to +-max_yaw_rate, rad/s')
+    collision_radius: float = _field(0.1, 'the vehicle stops this far from a wall (contact), m')
+    proximity_max_range: float = _field(0.6, 'IR sensor max range, m (+inf beyond)')
+    proximity_min_range: float = _field(0.02, 'IR sensor min range, m (-inf below, REP-117)')
+    proximity_fov_deg: float = _field(10.0, 'IR sensor field of view, degrees')
+    proximity_noise_std: float = _field(0.0, 'IR sensor gaussian noise std, m')
+    autopilot_trigger_range: float = _field(0.5, 'autopilot turns when proximity <= this, m')
+    autopilot_min_clearance: float = _field(
+        1.0, 'a new autopilot heading must have this much free space, m'
+    )
+    start_x: float = _field(math.nan, 'start x, m; NaN: room centre')
+    start_y: float = _field(math.nan, 'start y, m; NaN: room centre')
+    start_yaw: float = _field(0.0, 'start heading from +x, rad')
     textures: dict[str, str] = field(default_factory=lambda: dict(DEFAULT_TEXTURES))
-    wall_texture_scale_m: float = 1.25  # metres covered by one texture image (its width)
-    floor_texture_scale_m: float = 0.8
-    ceiling_texture_scale_m: float = 1.0
+    wall_texture_scale_m: float = _field(1.25, 'metres covered by one wall texture image')
+    floor_texture_scale_m: float = _field(0.8, 'metres covered by one floor texture image')
+    ceiling_texture_scale_m: float = _field(1.0, 'metres covered by one ceiling texture image')
     # disturbances (all off by default)
-    altitude_std: float = 0.0  # m, stationary std of the altitude deviation
-    altitude_tau: float = 3.0  # s, correlation time of the altitude deviation
-    heading_noise_std: float = 0.0  # rad/sqrt(s), random walk of the true heading
-    vibration_std_deg: float = 0.0  # per-frame camera roll/pitch/yaw jitter
-    image_noise_std: float = 0.0  # grey levels, gaussian per pixel and channel
+    altitude_std: float = _field(0.0, 'altitude variation std, m')
+    altitude_tau: float = _field(3.0, 'correlation time of the altitude variation, s')
+    heading_noise_std: float = _field(0.0, 'heading random walk, rad/sqrt(s)')
+    vibration_std_deg: float = _field(0.0, 'per-frame camera jitter std, degrees')
+    image_noise_std: float = _field(0.0, 'image noise std, grey levels')
 
     def __post_init__(self) -> None:
         self.validate()

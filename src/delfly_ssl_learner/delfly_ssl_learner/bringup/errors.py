@@ -1,9 +1,5 @@
 """Exception classes of the bringup, so the CLI can tell a bad graph from a failed run."""
 
-# Exit status of a node that refuses its configuration (sysexits' EX_CONFIG): the launcher
-# does not respawn it, since the same parameters would be refused again.
-EXIT_CONFIG = 78
-
 
 class BringupError(Exception):
     """Base class of every error raised on purpose by the bringup."""

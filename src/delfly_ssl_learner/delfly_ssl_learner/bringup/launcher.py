@@ -34,8 +34,8 @@ from typing import IO
 
 import yaml
 
-from delfly_ssl_learner.bringup.errors import EXIT_CONFIG
 from delfly_ssl_learner.bringup.graph import Graph, ProcessSpec
+from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG
 
 COLOURS = ('\033[32m', '\033[36m', '\033[33m', '\033[35m', '\033[34m', '\033[91m', '\033[92m')
 RESET = '\033[0m'

@@ -125,7 +125,7 @@ class ProgressMonitor:
 
         from delfly_ssl_msgs.msg import LearnerStatus
 
-        from ..qos import STATUS
+        from ..runtime.qos import STATUS
 
         self.context = Context()
         # Ctrl-C belongs to the flight (stop the graph, then report), not to rclpy.

@@ -16,10 +16,19 @@ shipped and selectable as a dictionary file); they are to be measured again in-f
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from typing import Any
 
+from ..core.avoidance import AvoidanceConfig
+from ..core.histogram import DENSE_GRID
+
 SIM_ROOM_DICTIONARY = 'textons_sim_r48.json'  # the hand-made file the first figures used
+SIM_ROOM_TEXTONS = 48  # R of the operating point (the core's and the node's default: 24)
+# The controller of the operating point: the core's config with the measured thresholds.
+SIM_ROOM_AVOIDANCE = dataclasses.replace(
+    AvoidanceConfig(), front_threshold=1.5, left_threshold=1.8
+)
 
 
 def sim_room_dictionary() -> str:
@@ -29,14 +38,28 @@ def sim_room_dictionary() -> str:
     return os.path.join(os.path.dirname(default_dictionary_path()), SIM_ROOM_DICTIONARY)
 
 
+def changed_fields(config: Any, baseline: Any) -> dict[str, Any]:
+    """The fields of a core config that differ from the baseline's (the node parameters of
+    the same names: the node tables take those names from the same dataclasses)."""
+    return {
+        f.name: getattr(config, f.name)
+        for f in dataclasses.fields(config)
+        if getattr(config, f.name) != getattr(baseline, f.name)
+    }
+
+
 def sim_room_parameters() -> dict[str, dict[str, Any]]:
-    """Node parameters of the operating point, by graph process name."""
+    """Node parameters of the operating point, by graph process name.
+
+    Only what differs from the nodes' defaults, taken from the core: a name or type that is
+    not the node table's fails test/test_config_files.py, not a flight.
+    """
     return {
         'histogram': {
-            'grid_columns': 20,
-            'grid_rows': 14,
+            'grid_columns': DENSE_GRID[0],
+            'grid_rows': DENSE_GRID[1],
             'dictionary_mode': 'in_flight',
-            'in_flight_textons': 48,
+            'in_flight_textons': SIM_ROOM_TEXTONS,
         },
-        'avoidance': {'front_threshold': 1.5, 'left_threshold': 1.8},
+        'avoidance': changed_fields(SIM_ROOM_AVOIDANCE, AvoidanceConfig()),
     }

@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 import foxglove
-from delfly_sim_bridge.bag.typestore import make_typestore
 from diagnostic_msgs.msg import DiagnosticArray
 from foxglove.channels import ImageAnnotationsChannel, LogChannel, SceneUpdateChannel
 from nav_msgs.msg import Odometry
@@ -40,19 +39,11 @@ from sensor_msgs.msg import Image, Range
 from delfly_ssl_msgs.msg import DistanceEstimateArray, LearnerStatus, NearCollision
 
 from ..core.errors import ConfigurationError
-from ..node_common import (
-    OK,
-    WARN,
-    DiagnosticsReporter,
-    ParameterTable,
-    ParamSpec,
-    RejectionCounter,
-    at_least,
-    non_empty,
-    positive,
-    run_node,
-)
-from ..qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA, STATUS
+from ..runtime.diagnostics import OK, WARN, DiagnosticsReporter
+from ..runtime.entry import run_node
+from ..runtime.params import ParameterTable, ParamSpec, at_least, non_empty, positive
+from ..runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA, STATUS
+from ..runtime.rejections import RejectionCounter
 from .foxglove_messages import event_log, image_annotations, scene_update
 from .geometry import (
     CameraGeometry,
@@ -65,6 +56,7 @@ from .geometry import (
     near_collision_text,
     odom_pose_from_cdr,
 )
+from .schemas import ros2msg_schema
 from .web import PageServer
 
 
@@ -177,12 +169,11 @@ class ViewNode(Node):
         self._input_subs: dict[str, Any] = {}
         self.sim_geometry: dict[str, float] | None = None
 
-        typestore = make_typestore()
         self._channels: dict[str, foxglove.Channel] = {}
         for relative, message_class, _ in (*FORWARDED, (IMAGE_TOPIC, Image, None)):
             topic = self.resolve_topic_name(relative)
             typename = _typename(message_class)
-            msgdef, _ = typestore.generate_msgdef(typename, ros_version=2)
+            msgdef = ros2msg_schema(typename)
             self._channels[relative] = foxglove.Channel(
                 topic,
                 message_encoding='cdr',
@@ -422,7 +413,7 @@ class ViewNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the view until Ctrl-C or shutdown."""
-    sys.exit(run_node(ViewNode, args, before_shutdown=lambda node: node.close()))
+    sys.exit(run_node(ViewNode, args, before_exit=lambda node: node.close()))
 
 
 if __name__ == '__main__':

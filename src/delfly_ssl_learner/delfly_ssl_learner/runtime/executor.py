@@ -12,8 +12,7 @@ the learner's file I/O group) gets one thread of its own, so blocking work there
 the frame path. `make_executor()` builds the executor a node's `executor` parameter names,
 which is how the benchmark compares it with rclpy's MultiThreadedExecutor.
 
-This module uses rclpy only, so the shared node runtimes (delfly_ssl_learner.node_common and
-delfly_sim_bridge.process) both use it without a new package dependency.
+Part of the node runtime: `runtime.entry.run_node` spins every node of delfly-ssl in it.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 import rclpy  # noqa: E402
 import rclpy.node  # noqa: E402
-from delfly_sim_bridge.executor import (  # noqa: E402
+from delfly_ssl_learner.runtime.executor import (  # noqa: E402
     CallbackFaults,
     ExecutorChoiceError,
     IsolatingExecutor,
@@ -210,12 +210,12 @@ def test_make_executor_follows_the_executor_parameter(ros_context):
         node.destroy_node()
 
 
-# -- both node runtimes, as processes ------------------------------------------------------------
+# -- the node runtime, as a process ------------------------------------------------------------
 
 FAULTY_PROCESS = """
 import sys
 from rclpy.node import Node
-from {module} import run_node
+from delfly_ssl_learner.runtime.entry import run_node
 
 
 class Faulty(Node):
@@ -235,8 +235,7 @@ sys.exit(run_node(Faulty))
 """
 
 
-@pytest.mark.parametrize('module', ['delfly_ssl_learner.node_common', 'delfly_sim_bridge.process'])
-def test_a_node_process_survives_its_raising_callbacks(tmp_path, module):
+def test_a_node_process_survives_its_raising_callbacks(tmp_path):
     import signal
     import subprocess
     import sys
@@ -245,7 +244,7 @@ def test_a_node_process_survives_its_raising_callbacks(tmp_path, module):
     env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_LOGGING_BUFFERED_STREAM='0')
     with log.open('w') as out:
         process = subprocess.Popen(
-            [sys.executable, '-c', FAULTY_PROCESS.format(module=module)],
+            [sys.executable, '-c', FAULTY_PROCESS],
             stdout=out,
             stderr=subprocess.STDOUT,
             env=env,

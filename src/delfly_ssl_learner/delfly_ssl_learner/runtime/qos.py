@@ -1,7 +1,8 @@
-"""QoS profiles of DESIGN section 4, defined once for every node of delfly_ssl_learner.
+"""QoS profiles of DESIGN section 4, defined once for every node of delfly-ssl.
 
 Publishers and subscribers of one topic must agree (a best-effort publisher never reaches a
-reliable subscriber), so the profiles live here and nodes import them by name.
+reliable subscriber), so the profiles live here and every node (the learner package's, the
+simulator's, the bridges') imports them by name.
 """
 
 from rclpy.qos import (
@@ -39,5 +40,42 @@ DICTIONARY = STATUS
 DIAGNOSTICS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10
 )
+# /clock: as rclpy's own time source subscribes to it (reliable, depth 10).
+CLOCK = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10
+)
 
-__all__ = ['DIAGNOSTICS', 'DICTIONARY', 'FRAMES_IN', 'RELIABLE', 'SENSOR_DATA', 'STATUS']
+# Which profile a topic of the contract has, for nodes that publish or record topics by name
+# (the replay and record nodes).
+SENSOR_TOPICS = (
+    'camera/image_raw',
+    'proximity',
+    'odom',
+    'ground_truth/range',
+    'ground_truth/odom',
+)
+LATCHED_TOPICS = ('learner/status', 'textons/dictionary')
+
+
+def qos_for_topic(name: str) -> QoSProfile:
+    """Contract QoS for a (relative or absolute) topic name: sensor data, latched or reliable."""
+    relative = name.lstrip('/')
+    if relative.endswith(LATCHED_TOPICS):
+        return STATUS
+    if relative.endswith(SENSOR_TOPICS):
+        return SENSOR_DATA
+    return RELIABLE
+
+
+__all__ = [
+    'CLOCK',
+    'DIAGNOSTICS',
+    'DICTIONARY',
+    'FRAMES_IN',
+    'LATCHED_TOPICS',
+    'RELIABLE',
+    'SENSOR_DATA',
+    'SENSOR_TOPICS',
+    'STATUS',
+    'qos_for_topic',
+]

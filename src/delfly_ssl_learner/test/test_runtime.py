@@ -1,5 +1,7 @@
-"""node_common: parameter table validation, throttled rejection counting, diagnostics."""
+"""The node runtime: parameter tables (also from a dataclass), throttled rejection counting,
+diagnostics."""
 
+import dataclasses
 import os
 
 import pytest
@@ -8,21 +10,21 @@ os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 import rclpy  # noqa: E402
-from delfly_ssl_learner.node_common import (  # noqa: E402
-    WARN,
-    DiagnosticsReporter,
+from delfly_ssl_learner.runtime.diagnostics import OK, WARN, DiagnosticsReporter, diagnostic_status
+from delfly_ssl_learner.runtime.params import (
     ParameterTable,
     ParameterValidationError,
     ParamSpec,
-    RejectionCounter,
     at_least,
-    diagnostic_status,
+    config_specs,
+    defaults,
     non_empty,
     non_negative,
     one_of,
     positive,
 )
-from delfly_ssl_learner.qos import DIAGNOSTICS  # noqa: E402
+from delfly_ssl_learner.runtime.qos import DIAGNOSTICS  # noqa: E402
+from delfly_ssl_learner.runtime.rejections import RejectionCounter
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -72,14 +74,6 @@ def test_diagnostic_status_stringifies_values():
     assert {kv.key: kv.value for kv in status.values} == {'flag': 'true', 'x': '0.1235', 'k': '3'}
 
 
-@pytest.fixture
-def ros():
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 SPECS = (
     ParamSpec('gain', 1.0, 'a gain', positive),
     ParamSpec('low', 0.0, 'lower bound', non_negative),
@@ -92,8 +86,8 @@ def check_order(values):
     return None if values['low'] <= values['high'] else 'low must not exceed high'
 
 
-def test_parameter_table_declares_validates_and_applies(ros):
-    node = rclpy.create_node('table', context=ros)
+def test_parameter_table_declares_validates_and_applies(ros_context):
+    node = rclpy.create_node('table', context=ros_context)
     applied = []
     try:
         table = ParameterTable(node, SPECS, check=check_order, apply=applied.append)
@@ -115,9 +109,9 @@ def test_parameter_table_declares_validates_and_applies(ros):
         node.destroy_node()
 
 
-def test_parameter_table_refuses_bad_initial_values(ros):
+def test_parameter_table_refuses_bad_initial_values(ros_context):
     node = rclpy.create_node(
-        'table_bad', context=ros, parameter_overrides=[Parameter('gain', value=0.0)]
+        'table_bad', context=ros_context, parameter_overrides=[Parameter('gain', value=0.0)]
     )
     try:
         with pytest.raises(ParameterValidationError, match='gain'):
@@ -126,13 +120,13 @@ def test_parameter_table_refuses_bad_initial_values(ros):
         node.destroy_node()
 
 
-def test_diagnostics_reporter_publishes(ros):
-    node = rclpy.create_node('reporter', context=ros)
-    probe = rclpy.create_node('probe', context=ros)
+def test_diagnostics_reporter_publishes(ros_context):
+    node = rclpy.create_node('reporter', context=ros_context)
+    probe = rclpy.create_node('probe', context=ros_context)
     received = []
     probe.create_subscription(DiagnosticArray, 'diagnostics', received.append, DIAGNOSTICS)
     DiagnosticsReporter(node, lambda: (WARN, 'hello', {'count': 3}), period=0.05)
-    executor = SingleThreadedExecutor(context=ros)
+    executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     executor.add_node(probe)
     try:
@@ -152,15 +146,14 @@ def test_diagnostics_reporter_publishes(ros):
         probe.destroy_node()
 
 
-def test_diagnostics_count_callback_exceptions_by_type(ros):
+def test_diagnostics_count_callback_exceptions_by_type(ros_context):
     """A raising callback under the runtime's executor shows in the node's diagnostics."""
     import time
 
-    from delfly_sim_bridge.executor import IsolatingExecutor
-    from delfly_ssl_learner.node_common import OK
+    from delfly_ssl_learner.runtime.executor import IsolatingExecutor
 
-    node = rclpy.create_node('faulty_reporter', context=ros)
-    probe = rclpy.create_node('probe', context=ros)
+    node = rclpy.create_node('faulty_reporter', context=ros_context)
+    probe = rclpy.create_node('probe', context=ros_context)
     received = []
     probe.create_subscription(DiagnosticArray, 'diagnostics', received.append, DIAGNOSTICS)
     DiagnosticsReporter(node, lambda: (OK, 'ok', {'count': 3}), period=0.05)
@@ -169,7 +162,7 @@ def test_diagnostics_count_callback_exceptions_by_type(ros):
         raise ZeroDivisionError('tick')
 
     node.create_timer(0.01, bad_timer)
-    executor = IsolatingExecutor(context=ros)
+    executor = IsolatingExecutor(context=ros_context)
     executor.add_node(node)
     executor.add_node(probe)
 
@@ -188,3 +181,83 @@ def test_diagnostics_count_callback_exceptions_by_type(ros):
         executor.shutdown()
         node.destroy_node()
         probe.destroy_node()
+
+
+# -- parameter tables from a core config dataclass ------------------------------------------------
+
+
+@dataclasses.dataclass
+class Settings:
+    """A core config as the cores write them: the metadata says what each field is."""
+
+    gain: float = dataclasses.field(default=2, metadata={'description': 'a gain, 1/s'})
+    count: int = dataclasses.field(
+        default=3, metadata={'description': 'how many', 'validate': at_least(1)}
+    )
+    name: str = dataclasses.field(
+        default='a', metadata={'description': 'a name', 'read_only': True}
+    )
+    flag: bool = dataclasses.field(default=False, metadata={'description': 'a flag'})
+    hidden: float = 0.0  # no description: no parameter
+    items: list = dataclasses.field(default_factory=list, metadata={'description': 'no type'})
+
+
+def test_config_specs_take_default_type_description_and_validator_from_the_fields():
+    specs = {spec.name: spec for spec in config_specs(Settings, ['gain', 'count', 'name', 'flag'])}
+    assert list(specs) == ['gain', 'count', 'name', 'flag']
+    assert specs['gain'].default == 2.0 and type(specs['gain'].default) is float  # a double
+    assert specs['gain'].description == 'a gain, 1/s' and specs['gain'].validate is None
+    assert specs['count'].default == 3 and type(specs['count'].default) is int
+    assert specs['count'].validate(0) and specs['count'].validate(1) is None
+    assert specs['name'].read_only and not specs['gain'].read_only
+    assert specs['flag'].default is False
+    assert defaults(specs.values()) == {'gain': 2.0, 'count': 3, 'name': 'a', 'flag': False}
+    assert all(spec.read_only for spec in config_specs(Settings, ['gain'], read_only=True))
+
+
+def test_config_specs_refuse_a_field_that_cannot_be_a_parameter():
+    with pytest.raises(TypeError, match='no description'):
+        config_specs(Settings, ['hidden'])
+    with pytest.raises(TypeError, match='no parameter type'):
+        config_specs(Settings, ['items'])
+    with pytest.raises(TypeError, match='no field'):
+        config_specs(Settings, ['missing'])
+    with pytest.raises(TypeError, match='no description'):
+        config_specs(Settings)  # all fields: `hidden` among them
+
+
+def test_a_table_from_a_dataclass_declares_typed_parameters(ros_context):
+    node = rclpy.create_node('from_dataclass', context=ros_context)
+    try:
+        table = ParameterTable(node, config_specs(Settings, ['gain', 'count']))
+        assert table.values() == {'gain': 2.0, 'count': 3}
+        assert node.describe_parameter('gain').description == 'a gain, 1/s'
+        assert not node.set_parameters([Parameter('gain', value=1)])[0].successful  # int
+        assert not node.set_parameters([Parameter('count', value=0)])[0].successful
+        assert node.set_parameters([Parameter('count', value=4)])[0].successful
+    finally:
+        node.destroy_node()
+
+
+def test_start_only_parameters_are_refused_with_a_reason(ros_context):
+    node = rclpy.create_node('start_only', context=ros_context)
+    try:
+        ParameterTable(node, SPECS, start_only=('gain',))
+        result = node.set_parameters([Parameter('gain', value=3.0)])[0]
+        assert not result.successful and result.reason == 'gain is read at start only'
+        assert node.set_parameters([Parameter('low', value=1.0)])[0].successful
+    finally:
+        node.destroy_node()
+
+
+def test_a_status_label_and_a_preformatted_value(ros_context):
+    node = rclpy.create_node('labelled', context=ros_context)
+    try:
+        reporter = DiagnosticsReporter(
+            node, lambda: (OK, 'fine', {'t': '12.50', 'x': 0.5}), period=60.0, label='sim'
+        )
+        assert reporter._name == 'labelled: sim'
+        status = diagnostic_status('n', OK, 'm', {'t': '12.50', 'x': 12.5})
+        assert {kv.key: kv.value for kv in status.values} == {'t': '12.50', 'x': '12.5'}
+    finally:
+        node.destroy_node()

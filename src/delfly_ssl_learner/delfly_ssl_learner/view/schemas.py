@@ -1,0 +1,76 @@
+"""ros2msg schemas (the message definition text Foxglove and MCAP expect) from the installed
+.msg files, so the view needs no bag library for them.
+
+A schema is the type's own definition followed by one `MSG: pkg/Type` section per nested
+type, depth first, each once; comments and blank lines are left out and every nested type is
+written with its package (`std_msgs/Header`), as rosbag2 writes them.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+from ..core.errors import ConfigurationError
+
+SEPARATOR = '=' * 80
+PRIMITIVES = frozenset(
+    'bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 '
+    'string wstring'.split()
+)
+
+
+class SchemaError(ConfigurationError):
+    """A message definition cannot be found or read."""
+
+
+def _definition_lines(package: str, name: str) -> list[str]:
+    try:
+        share = Path(get_package_share_directory(package))
+    except PackageNotFoundError as exc:
+        raise SchemaError(f'no package {package!r} for the schema of {package}/{name}') from exc
+    path = share / 'msg' / f'{name}.msg'
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SchemaError(f'cannot read the definition of {package}/{name}: {exc}') from exc
+    lines = []
+    for raw in text.splitlines():
+        line = raw.split('#', 1)[0].strip()
+        if line:
+            lines.append(line)
+    return lines
+
+
+def _base_type(token: str) -> str:
+    """'std_msgs/Header[]' -> 'std_msgs/Header'; 'string<=8' -> 'string'."""
+    return re.split(r'[\[<]', token, maxsplit=1)[0]
+
+
+def ros2msg_schema(typename: str) -> str:
+    """The ros2msg schema of `typename` ('pkg/msg/Type' or 'pkg/Type')."""
+    package, _, name = typename.replace('/msg/', '/').partition('/')
+    sections: dict[str, list[str]] = {}
+
+    def add(pkg: str, type_name: str) -> list[str]:
+        lines = []
+        for line in _definition_lines(pkg, type_name):
+            token, _, rest = line.partition(' ')
+            base = _base_type(token)
+            if base not in PRIMITIVES:
+                nested_pkg, _, nested = base.rpartition('/')
+                nested_pkg = nested_pkg or pkg  # a type of the same package
+                full = f'{nested_pkg}/{nested}'
+                token = full + token[len(base) :]
+                if full not in sections and full != f'{package}/{name}':
+                    sections[full] = []  # claimed before recursing: each type once
+                    sections[full] = add(nested_pkg, nested)
+            lines.append(f'{token} {" ".join(rest.split())}'.replace(' = ', '='))
+        return lines
+
+    main = add(package, name)
+    parts = ['\n'.join(main)]
+    parts += [f'{SEPARATOR}\nMSG: {full}\n' + '\n'.join(lines) for full, lines in sections.items()]
+    return '\n'.join(parts) + '\n'

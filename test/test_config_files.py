@@ -1,0 +1,94 @@
+"""Each shipped config file of every node holds exactly the node's parameter table (names,
+defaults and their types), and its node key matches a namespaced node through the real
+--params-file path (one value changed)."""
+
+from pathlib import Path
+
+import pytest
+import yaml
+from delfly_ssl_learner.view import view_node
+
+from delfly_sim_bridge import record_node, replay_node, sim_node
+from delfly_ssl_learner import avoidance_node, histogram_node, learner_node, proximity_node
+
+SRC = Path(__file__).resolve().parents[1] / 'src'
+LEARNER = SRC / 'delfly_ssl_learner' / 'config'
+SIM = SRC / 'delfly_sim_bridge' / 'config'
+SAMPLE_BAG = Path(__file__).resolve().parents[1] / 'bags' / 'sim_flight_40s'
+
+CASES = [
+    # (node module, node class, config file, parameter, shipped text, changed text)
+    (avoidance_node, 'AvoidanceNode', LEARNER / 'avoidance.yaml', 'front_threshold', '1.2', '1.3'),
+    (
+        proximity_node,
+        'ProximityNode',
+        LEARNER / 'proximity.yaml',
+        'trigger_distance',
+        '0.5',
+        '0.6',
+    ),
+    (histogram_node, 'HistogramNode', LEARNER / 'histogram.yaml', 'front_split', '0.5', '0.4'),
+    (learner_node, 'LearnerNode', LEARNER / 'learner.yaml', 'default_speed', '0.55', '0.6'),
+    (view_node, 'ViewNode', LEARNER / 'view.yaml', 'full_scale', '3.0', '3.5'),
+    (sim_node, 'SimNode', SIM / 'sim.yaml', 'speed', '0.55', '0.5'),
+    (replay_node, 'ReplayNode', SIM / 'replay.yaml', 'rate', '1.0', '2.0'),
+    (record_node, 'RecordNode', SIM / 'record.yaml', 'max_bag_duration', '0.0', '1.5'),
+]
+
+
+def start_arguments(cls: str, tmp_path: Path) -> list[str]:
+    """What a node needs besides its file to start here: its files in tmp_path, no fixed ports."""
+    return {
+        # keep the test's model files and in-flight dictionaries out of the home folder
+        'LearnerNode': ['-p', f'model_directory:={tmp_path}'],
+        'HistogramNode': ['-p', f'dictionary_directory:={tmp_path}'],
+        'ViewNode': ['-p', 'port:=0', '-p', 'http_port:=-1', '-p', "sim_node:=''"],
+        'ReplayNode': ['-p', f'bag:={SAMPLE_BAG}'],
+        'RecordNode': ['-p', f'output:={tmp_path / "bag"}', '-p', 'topics:=[odom]'],
+    }.get(cls, [])
+
+
+@pytest.mark.parametrize(
+    ('module', 'cls', 'path', 'param', 'shipped', 'changed'),
+    CASES,
+    ids=[case[2].stem for case in CASES],
+)
+def test_config_file_lists_every_parameter_and_loads_under_a_namespace(
+    ros_context, tmp_path, module, cls, path, param, shipped, changed
+):
+    text = path.read_text()
+    (key,) = yaml.safe_load(text)  # one node key: /**/<node name> or /** (any name)
+    listed = yaml.safe_load(text)[key]['ros__parameters']
+    table = {p.name: p.default for p in module.PARAMS}
+    assert listed == table
+    assert {k: type(v) for k, v in listed.items()} == {k: type(v) for k, v in table.items()}
+    assert f'{param}: {shipped}' in text
+    edited = tmp_path / path.name
+    edited.write_text(text.replace(f'{param}: {shipped}', f'{param}: {changed}'))
+    args = ['--ros-args', '--params-file', str(edited), *start_arguments(cls, tmp_path)]
+    node = getattr(module, cls)(context=ros_context, namespace='/delfly1', cli_args=args)
+    try:
+        if key != '/**':
+            assert key == f'/**/{node.get_name()}'
+        assert node.get_parameter(param).value == float(changed)
+    finally:
+        if cls in ('RecordNode', 'ViewNode'):
+            node.close()  # the bag's summary; the view's servers
+        node.destroy_node()
+
+
+def test_the_operating_point_names_table_parameters_with_their_types():
+    """experiments/operating_point.py holds no parameters of its own: each of its values is a
+    parameter of the node's table, of the table's type, and passes the table's validator."""
+    from delfly_ssl_learner.experiments.operating_point import sim_room_parameters
+
+    tables = {'histogram': histogram_node.PARAMS, 'avoidance': avoidance_node.PARAMS}
+    point = sim_room_parameters()
+    assert set(point) <= set(tables)
+    assert point['avoidance'] == {'front_threshold': 1.5, 'left_threshold': 1.8}
+    for process, values in point.items():
+        specs = {spec.name: spec for spec in tables[process]}
+        for name, value in values.items():
+            spec = specs[name]  # KeyError: not a parameter of the node
+            assert type(value) is type(spec.default), (process, name, value)
+            assert spec.validate is None or spec.validate(value) is None, (process, name)

@@ -2,10 +2,14 @@
 defaults and their types), and its node key matches a namespaced node through the real
 --params-file path (one value changed)."""
 
+import dataclasses
 from pathlib import Path
 
 import pytest
 import yaml
+from delfly_sim_bridge.sim import SimConfig
+from delfly_ssl_learner.core.avoidance import AvoidanceConfig
+from delfly_ssl_learner.core.proximity import NearCollisionDetector
 from delfly_ssl_learner.view import view_node
 
 from delfly_sim_bridge import record_node, replay_node, sim_node
@@ -92,3 +96,26 @@ def test_the_operating_point_names_table_parameters_with_their_types():
             spec = specs[name]  # KeyError: not a parameter of the node
             assert type(value) is type(spec.default), (process, name, value)
             assert spec.validate is None or spec.validate(value) is None, (process, name)
+
+
+CORE_TABLES = [
+    # (node module, core config dataclass, the fields the node exposes)
+    (avoidance_node, AvoidanceConfig, [f.name for f in dataclasses.fields(AvoidanceConfig)]),
+    (proximity_node, NearCollisionDetector, proximity_node.DETECTOR_PARAMS),
+    (sim_node, SimConfig, sim_node.SIM_FIELDS),
+]
+
+
+@pytest.mark.parametrize(
+    ('module', 'config', 'names'), CORE_TABLES, ids=[c[1].__name__ for c in CORE_TABLES]
+)
+def test_a_node_table_takes_defaults_types_and_descriptions_from_its_core_config(
+    module, config, names
+):
+    fields = {f.name: f for f in dataclasses.fields(config)}
+    specs = {spec.name: spec for spec in module.PARAMS}
+    core = config()
+    for name in names:
+        spec, default = specs[name], getattr(core, name)
+        assert spec.default == default and type(spec.default) is type(default), name
+        assert spec.description == fields[name].metadata['description'], name

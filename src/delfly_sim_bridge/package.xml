@@ -9,6 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>delfly_ssl_msgs</exec_depend>
+  <exec_depend>delfly_ssl_learner</exec_depend>  <!-- the node runtime -->
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>

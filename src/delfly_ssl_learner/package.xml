@@ -19,7 +19,9 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
-  <exec_depend>delfly_sim_bridge</exec_depend>
+  <!-- The simulator and the bridges depend on this package (its node runtime), not the other
+       way: cli/ and experiments/, which read bags and fly the simulator, move to the bringup
+       package (issue #12), which depends on delfly_sim_bridge. -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-opencv</exec_depend>

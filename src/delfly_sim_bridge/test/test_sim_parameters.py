@@ -1,8 +1,8 @@
-"""The sim node's parameter table is SimConfig's own (defaults, types, descriptions), and a
-bad parameter ends the installed sim_node through the node runtime: one line on stderr and
-status EXIT_CONFIG (78), which the launcher does not respawn."""
+"""The sim node describes its parameters as SimConfig does (test/test_config_files.py checks
+the table's defaults and types against it), and a bad parameter ends the installed sim_node
+through the node runtime: one line on stderr and status EXIT_CONFIG (78), which the launcher
+does not respawn."""
 
-import dataclasses
 import subprocess
 from pathlib import Path
 
@@ -10,19 +10,8 @@ import pytest
 
 ament_index = pytest.importorskip('ament_index_python.packages')
 from delfly_sim_bridge.sim import SimConfig  # noqa: E402
-from delfly_sim_bridge.sim_node import PARAMS, SIM_FIELDS, SimNode  # noqa: E402
+from delfly_sim_bridge.sim_node import SIM_FIELDS, SimNode  # noqa: E402
 from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG  # noqa: E402
-
-
-def test_the_sim_table_takes_defaults_types_and_descriptions_from_simconfig():
-    fields = {f.name: f for f in dataclasses.fields(SimConfig)}
-    specs = {spec.name: spec for spec in PARAMS}
-    defaults = SimConfig()
-    for name in SIM_FIELDS:
-        spec = specs[name]
-        assert spec.default == getattr(defaults, name), name
-        assert type(spec.default) is type(getattr(defaults, name)), name
-        assert spec.description == fields[name].metadata['description'], name
 
 
 def test_the_running_node_describes_its_parameters_as_simconfig_does(ros_context):

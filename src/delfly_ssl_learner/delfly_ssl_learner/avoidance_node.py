@@ -24,9 +24,6 @@ from rclpy.node import Node
 from delfly_ssl_msgs.msg import DistanceEstimateArray, NearCollision
 
 from .core.avoidance import (
-    DIRECTIONS,
-    ESTIMATE_SOURCES,
-    VISION_START_REFERENCES,
     AvoidanceConfig,
     AvoidanceConfigError,
     AvoidanceController,
@@ -34,111 +31,15 @@ from .core.avoidance import (
 )
 from .runtime.diagnostics import OK, WARN, DiagnosticsReporter
 from .runtime.entry import run_node
-from .runtime.params import ParameterTable, ParamSpec, non_empty, non_negative, one_of, positive
+from .runtime.params import ParameterTable, ParamSpec, config_specs, positive
 from .runtime.qos import RELIABLE
 from .runtime.rejections import RejectionCounter
 
-
-def _vision_start(value: Any) -> str | None:
-    if isinstance(value, float) and (value == -1.0 or value >= 0.0):
-        return None
-    return f'must be -1 (never) or >= 0 s, got {value}'
-
-
-_DEFAULTS = AvoidanceConfig()
-
+# The controller's parameters are AvoidanceConfig's fields (defaults, types, descriptions);
+# AvoidanceConfig.validate checks their values (the table's `check`).
 PARAMS = (
     ParamSpec('rate', 10.0, 'cmd_vel publish rate on the node clock, Hz', positive),
-    ParamSpec(
-        'forward_speed', _DEFAULTS.forward_speed, 'straight flight speed, m/s', non_negative
-    ),
-    ParamSpec(
-        'vision_turn_rate',
-        _DEFAULTS.vision_turn_rate,
-        'left turn rate while an estimate is below its threshold, rad/s',
-        positive,
-    ),
-    ParamSpec(
-        'front_threshold',
-        _DEFAULTS.front_threshold,
-        'turn left while the front estimate is below this, m (paper: 1.2)',
-        positive,
-    ),
-    ParamSpec(
-        'left_threshold',
-        _DEFAULTS.left_threshold,
-        'turn left while the left estimate is below this, m (more conservative than front)',
-        positive,
-    ),
-    ParamSpec(
-        'threshold_hysteresis',
-        _DEFAULTS.threshold_hysteresis,
-        'once turning, keep turning until estimates exceed threshold + this, m (0: paper)',
-        non_negative,
-    ),
-    ParamSpec(
-        'vision_start_time',
-        _DEFAULTS.vision_start_time,
-        'switch from proximity-only to vision control at this time, s; -1 never, 0 at once',
-        _vision_start,
-    ),
-    ParamSpec(
-        'vision_start_reference',
-        _DEFAULTS.vision_start_reference,
-        'elapsed: s since this node started; clock: the node clock value (e.g. sim time)',
-        one_of(*VISION_START_REFERENCES),
-    ),
-    ParamSpec(
-        'estimate_source',
-        _DEFAULTS.estimate_source,
-        'filtered: distance_filtered; raw: distance',
-        one_of(*ESTIMATE_SOURCES),
-    ),
-    ParamSpec(
-        'estimate_timeout',
-        _DEFAULTS.estimate_timeout,
-        'no estimates for this long (s): proximity-only at stale_speed, flagged stale',
-        positive,
-    ),
-    ParamSpec(
-        'stale_speed',
-        _DEFAULTS.stale_speed,
-        'forward speed while estimates are stale, m/s',
-        non_negative,
-    ),
-    ParamSpec('front_region', _DEFAULTS.front_region, 'estimate region looking ahead', non_empty),
-    ParamSpec('left_region', _DEFAULTS.left_region, 'estimate region looking left', non_empty),
-    ParamSpec(
-        'evasive_turn_rate',
-        _DEFAULTS.evasive_turn_rate,
-        'turn rate of the evasive turn after a near collision, rad/s',
-        positive,
-    ),
-    ParamSpec(
-        'evasive_speed',
-        _DEFAULTS.evasive_speed,
-        'forward speed during the evasive turn, m/s',
-        non_negative,
-    ),
-    ParamSpec(
-        'evasive_angle_min',
-        _DEFAULTS.evasive_angle_min,
-        'smallest evasive turn, degrees',
-        non_negative,
-    ),
-    ParamSpec(
-        'evasive_angle_max',
-        _DEFAULTS.evasive_angle_max,
-        'largest evasive turn, degrees (the angle is uniform in [min, max])',
-        positive,
-    ),
-    ParamSpec(
-        'evasive_direction',
-        _DEFAULTS.evasive_direction,
-        'random (seeded) | alternate | left | right',
-        one_of(*DIRECTIONS),
-    ),
-    ParamSpec('seed', _DEFAULTS.seed, 'seed of the evasive turn random choices', None, True),
+    *config_specs(AvoidanceConfig),
     ParamSpec('diagnostics_period', 1.0, 'diagnostics publish period, s', positive, True),
 )
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import fields
 from typing import Any
 
 from nav_msgs.msg import Odometry
@@ -27,7 +26,7 @@ from .core.errors import ConfigurationError
 from .core.proximity import NearCollisionDetector
 from .runtime.diagnostics import OK, WARN, DiagnosticsReporter
 from .runtime.entry import run_node
-from .runtime.params import ParameterTable, ParamSpec, at_least, non_negative, one_of, positive
+from .runtime.params import ParameterTable, ParamSpec, config_specs, non_negative, one_of, positive
 from .runtime.qos import RELIABLE, SENSOR_DATA
 from .runtime.rejections import RejectionCounter, checked_stamp
 
@@ -39,42 +38,10 @@ DETECTOR_PARAMS = (
     'repeat_interval',
 )
 
-# The trigger's defaults are the detector's own: the node and the core cannot drift apart.
-_DETECTOR_DEFAULTS = {
-    f.name: f.default for f in fields(NearCollisionDetector) if f.name in DETECTOR_PARAMS
-}
-
+# The trigger's parameters are the detector's own fields (defaults, types, descriptions): the
+# node and the core cannot drift apart. The detector validates them (the table's `check`).
 PARAMS = (
-    ParamSpec(
-        'trigger_distance',
-        float(_DETECTOR_DEFAULTS['trigger_distance']),
-        'near collision at or below this range, m',
-        positive,
-    ),
-    ParamSpec(
-        'debounce',
-        int(_DETECTOR_DEFAULTS['debounce']),
-        'consecutive valid readings at or below trigger to fire (1: the first one)',
-        at_least(1),
-    ),
-    ParamSpec(
-        'hysteresis',
-        float(_DETECTOR_DEFAULTS['hysteresis']),
-        're-arm only beyond trigger_distance + this, m',
-        non_negative,
-    ),
-    ParamSpec(
-        'rearm_samples',
-        int(_DETECTOR_DEFAULTS['rearm_samples']),
-        'consecutive readings beyond the hysteresis to re-arm',
-        at_least(1),
-    ),
-    ParamSpec(
-        'repeat_interval',
-        float(_DETECTOR_DEFAULTS['repeat_interval']),
-        'fire again every this many s while the obstacle stays within the trigger; 0: never',
-        non_negative,
-    ),
+    *config_specs(NearCollisionDetector, DETECTOR_PARAMS),
     ParamSpec('speed', 0.55, 'forward speed put in NearCollision.speed, m/s', non_negative),
     ParamSpec(
         'speed_source',

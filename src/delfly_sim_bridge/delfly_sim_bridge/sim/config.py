@@ -29,50 +29,56 @@ class SimConfigError(ValueError):
     """A simulator parameter is out of its valid range."""
 
 
-def _field(default: Any, description: str) -> Any:
-    """A field whose metadata says what it is: the sim node's parameter table (the runtime's
-    config_specs) takes default, type and description from here."""
+def described(default: Any, description: str) -> Any:
+    """A field whose metadata says what it is, as delfly_ssl_learner.core.fields.described
+    writes it (that package's cores are not imported here): the sim node's parameter table
+    (runtime.params.config_specs) takes default, type and description from it."""
     return field(default=default, metadata={'description': description})
 
 
 @dataclass
 class SimConfig:
-    """All simulator parameters, with the paper's setup (section IV-V) as defaults."""
+    """All simulator parameters, with the paper's setup (section IV-V) as defaults.
 
-    room_width: float = _field(4.0, 'room x extent, m')
-    room_depth: float = _field(4.0, 'room y extent, m')
-    room_height: float = _field(2.5, 'room height, m')
-    image_width: int = _field(128, 'camera image width, px')
-    image_height: int = _field(96, 'camera image height, px')
-    hfov_deg: float = _field(60.0, 'horizontal field of view, degrees')
-    camera_yaw_offset_deg: float = _field(15.0, 'camera yaw left of the flight direction, degrees')
-    camera_height: float = _field(1.0, 'camera height above the floor, m')
-    speed: float = _field(0.55, 'autopilot forward speed, m/s')
-    frame_rate: float = _field(10.0, 'frames per sim second (the default step)')
-    max_speed: float = _field(2.0, 'commands are clamped to [0, max_speed], m/s')
-    max_yaw_rate: float = _field(3.0, 'commands are clamped to +-max_yaw_rate, rad/s')
-    collision_radius: float = _field(0.1, 'the vehicle stops this far from a wall (contact), m')
-    proximity_max_range: float = _field(0.6, 'IR sensor max range, m (+inf beyond)')
-    proximity_min_range: float = _field(0.02, 'IR sensor min range, m (-inf below, REP-117)')
-    proximity_fov_deg: float = _field(10.0, 'IR sensor field of view, degrees')
-    proximity_noise_std: float = _field(0.0, 'IR sensor gaussian noise std, m')
-    autopilot_trigger_range: float = _field(0.5, 'autopilot turns when proximity <= this, m')
-    autopilot_min_clearance: float = _field(
+    Each field says what it is (`described`): the sim node's parameter table is made from them.
+    """
+
+    room_width: float = described(4.0, 'room x extent, m')
+    room_depth: float = described(4.0, 'room y extent, m')
+    room_height: float = described(2.5, 'room height, m')
+    image_width: int = described(128, 'camera image width, px')
+    image_height: int = described(96, 'camera image height, px')
+    hfov_deg: float = described(60.0, 'horizontal field of view, degrees')
+    camera_yaw_offset_deg: float = described(
+        15.0, 'camera yaw left of the flight direction, degrees'
+    )
+    camera_height: float = described(1.0, 'camera height above the floor, m')
+    speed: float = described(0.55, 'autopilot forward speed, m/s')
+    frame_rate: float = described(10.0, 'frames per sim second (the default step)')
+    max_speed: float = described(2.0, 'commands are clamped to [0, max_speed], m/s')
+    max_yaw_rate: float = described(3.0, 'commands are clamped to +-max_yaw_rate, rad/s')
+    collision_radius: float = described(0.1, 'the vehicle stops this far from a wall (contact), m')
+    proximity_max_range: float = described(0.6, 'IR sensor max range, m (+inf beyond)')
+    proximity_min_range: float = described(0.02, 'IR sensor min range, m (-inf below, REP-117)')
+    proximity_fov_deg: float = described(10.0, 'IR sensor field of view, degrees')
+    proximity_noise_std: float = described(0.0, 'IR sensor gaussian noise std, m')
+    autopilot_trigger_range: float = described(0.5, 'autopilot turns when proximity <= this, m')
+    autopilot_min_clearance: float = described(
         1.0, 'a new autopilot heading must have this much free space, m'
     )
-    start_x: float = _field(math.nan, 'start x, m; NaN: room centre')
-    start_y: float = _field(math.nan, 'start y, m; NaN: room centre')
-    start_yaw: float = _field(0.0, 'start heading from +x, rad')
+    start_x: float = described(math.nan, 'start x, m; NaN: room centre')
+    start_y: float = described(math.nan, 'start y, m; NaN: room centre')
+    start_yaw: float = described(0.0, 'start heading from +x, rad')
     textures: dict[str, str] = field(default_factory=lambda: dict(DEFAULT_TEXTURES))
-    wall_texture_scale_m: float = _field(1.25, 'metres covered by one wall texture image')
-    floor_texture_scale_m: float = _field(0.8, 'metres covered by one floor texture image')
-    ceiling_texture_scale_m: float = _field(1.0, 'metres covered by one ceiling texture image')
+    wall_texture_scale_m: float = described(1.25, 'metres covered by one wall texture image')
+    floor_texture_scale_m: float = described(0.8, 'metres covered by one floor texture image')
+    ceiling_texture_scale_m: float = described(1.0, 'metres covered by one ceiling texture image')
     # disturbances (all off by default)
-    altitude_std: float = _field(0.0, 'altitude variation std, m')
-    altitude_tau: float = _field(3.0, 'correlation time of the altitude variation, s')
-    heading_noise_std: float = _field(0.0, 'heading random walk, rad/sqrt(s)')
-    vibration_std_deg: float = _field(0.0, 'per-frame camera jitter std, degrees')
-    image_noise_std: float = _field(0.0, 'image noise std, grey levels')
+    altitude_std: float = described(0.0, 'altitude variation std, m')
+    altitude_tau: float = described(3.0, 'correlation time of the altitude variation, s')
+    heading_noise_std: float = described(0.0, 'heading random walk, rad/sqrt(s)')
+    vibration_std_deg: float = described(0.0, 'per-frame camera jitter std, degrees')
+    image_noise_std: float = described(0.0, 'image noise std, grey levels')
 
     def __post_init__(self) -> None:
         self.validate()

@@ -33,6 +33,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 
 from .errors import ConfigurationError
+from .fields import described
 
 DIRECTIONS = ('random', 'alternate', 'left', 'right')
 ESTIMATE_SOURCES = ('filtered', 'raw')
@@ -58,26 +59,49 @@ class AvoidanceConfig:
     the simulated 4 m room the main job flies with 1.5 m / 1.8 m thresholds
     (experiments/operating_point.py, docs/results.md): with 1.2 m the estimate crosses the
     threshold too late (k-NN averages pull short distances up) to turn away in time.
+    Each field says what it is (`described`): the avoidance node's parameter table is made
+    from them.
     """
 
-    forward_speed: float = 0.55  # m/s, the paper's constant forward speed
-    vision_turn_rate: float = 1.5  # rad/s, left positive; the "constant input" of the paper
-    front_threshold: float = 1.2  # m, the paper's flight value
-    left_threshold: float = 1.5  # m, more conservative than front
-    threshold_hysteresis: float = 0.0  # m, keep turning until estimates exceed threshold + this
-    vision_start_time: float = -1.0  # s; -1: never, 0: from the start
-    vision_start_reference: str = 'elapsed'  # elapsed | clock
-    estimate_source: str = 'filtered'  # filtered | raw
-    estimate_timeout: float = 1.0  # s without estimates -> stale
-    stale_speed: float = 0.3  # m/s forward speed while estimates are stale
-    front_region: str = 'front'
-    left_region: str = 'left'
-    evasive_turn_rate: float = 1.5  # rad/s magnitude
-    evasive_speed: float = 0.2  # m/s during the evasive turn (turn radius 0.13 m)
-    evasive_angle_min: float = 90.0  # degrees
-    evasive_angle_max: float = 180.0  # degrees
-    evasive_direction: str = 'random'  # random | alternate | left | right
-    seed: int = 0
+    forward_speed: float = described(0.55, 'straight flight speed, m/s')
+    vision_turn_rate: float = described(
+        1.5, 'left turn rate while an estimate is below its threshold, rad/s'
+    )
+    front_threshold: float = described(
+        1.2, 'turn left while the front estimate is below this, m (paper: 1.2)'
+    )
+    left_threshold: float = described(
+        1.5, 'turn left while the left estimate is below this, m (more conservative than front)'
+    )
+    threshold_hysteresis: float = described(
+        0.0, 'once turning, keep turning until estimates exceed threshold + this, m (0: paper)'
+    )
+    vision_start_time: float = described(
+        -1.0, 'switch from proximity-only to vision control at this time, s; -1 never, 0 at once'
+    )
+    vision_start_reference: str = described(
+        'elapsed',
+        'elapsed: s since this node started; clock: the node clock value (e.g. sim time)',
+    )
+    estimate_source: str = described('filtered', 'filtered: distance_filtered; raw: distance')
+    estimate_timeout: float = described(
+        1.0, 'no estimates for this long (s): proximity-only at stale_speed, flagged stale'
+    )
+    stale_speed: float = described(0.3, 'forward speed while estimates are stale, m/s')
+    front_region: str = described('front', 'estimate region looking ahead')
+    left_region: str = described('left', 'estimate region looking left')
+    evasive_turn_rate: float = described(
+        1.5, 'turn rate of the evasive turn after a near collision, rad/s'
+    )
+    evasive_speed: float = described(
+        0.2, 'forward speed during the evasive turn, m/s (turn radius 0.13 m)'
+    )
+    evasive_angle_min: float = described(90.0, 'smallest evasive turn, degrees')
+    evasive_angle_max: float = described(
+        180.0, 'largest evasive turn, degrees (the angle is uniform in [min, max])'
+    )
+    evasive_direction: str = described('random', 'random (seeded) | alternate | left | right')
+    seed: int = described(0, 'seed of the evasive turn random choices', read_only=True)
 
     def validate(self) -> AvoidanceConfig:
         """Raise AvoidanceConfigError naming the first bad value; returns self for chaining."""

@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass, field
 
 from .errors import ConfigurationError
+from .fields import described
 
 DEFAULT_TRIGGER_DISTANCE = 0.5  # m, the IR sensor of the paper
 
@@ -48,15 +49,24 @@ class ProximityCounters:
 
 @dataclass
 class NearCollisionDetector:
-    """Debounced, hysteretic near-collision trigger on REP-117 range readings."""
+    """Debounced, hysteretic near-collision trigger on REP-117 range readings.
 
-    trigger_distance: float = DEFAULT_TRIGGER_DISTANCE
+    Each setting says what it is (`described`): the proximity node's table is made from them.
+    """
+
+    trigger_distance: float = described(
+        DEFAULT_TRIGGER_DISTANCE, 'near collision at or below this range, m'
+    )
     # 1 = fire on the first reading at or below the trigger: a vehicle (or the simulator's
     # autopilot) that turns at that reading gives no second one. Raise it for noisy sensors.
-    debounce: int = 1
-    hysteresis: float = 0.1
-    rearm_samples: int = 3
-    repeat_interval: float = 1.0  # s; 0: never fire again before re-arming
+    debounce: int = described(
+        1, 'consecutive valid readings at or below trigger to fire (1: the first one)'
+    )
+    hysteresis: float = described(0.1, 're-arm only beyond trigger_distance + this, m')
+    rearm_samples: int = described(3, 'consecutive readings beyond the hysteresis to re-arm')
+    repeat_interval: float = described(
+        1.0, 'fire again every this many s while the obstacle stays within the trigger; 0: never'
+    )
     counters: ProximityCounters = field(default_factory=ProximityCounters)
 
     def __post_init__(self) -> None:

@@ -19,13 +19,13 @@ from typing import Any
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
+from ..core.fields import DESCRIPTION, READ_ONLY
+
 Validator = Callable[[Any], 'str | None']  # returns an error text, or None when valid
 
-# Keys of a core config field's `metadata` that config_specs() reads (plain strings, so a core
-# module describes its fields without importing the runtime).
-DESCRIPTION = 'description'
+# Keys of a core config field's `metadata` that config_specs() reads (core.fields.described
+# writes the first two; a validator is for configs that do not validate themselves).
 VALIDATE = 'validate'
-READ_ONLY = 'read_only'
 
 
 class ParameterValidationError(ValueError):

@@ -1,0 +1,20 @@
+"""Config dataclass fields that say what they are, so a node's parameter table can be made
+from the core's config (runtime.params.config_specs) instead of copying it.
+
+`described(default, 'why, unit')` is a dataclass field whose metadata carries the parameter's
+description (and whether it is read at start only); the field's type and default are the
+parameter's. Plain data: the cores stay free of ROS.
+"""
+
+from __future__ import annotations
+
+from dataclasses import field
+from typing import Any
+
+DESCRIPTION = 'description'
+READ_ONLY = 'read_only'
+
+
+def described(default: Any, description: str, *, read_only: bool = False) -> Any:
+    """A dataclass field with this default and a description (and read-only flag) attached."""
+    return field(default=default, metadata={DESCRIPTION: description, READ_ONLY: read_only})

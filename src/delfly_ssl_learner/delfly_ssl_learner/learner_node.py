@@ -60,7 +60,10 @@ from delfly_ssl_msgs.srv import LoadModel, SaveModel
 from .core.errors import ConfigurationError, CoreError, ModelFileError
 from .core.heading import HeadingChangeDetector
 from .core.learners import (
+    DEFAULT_CAPACITY,
+    DEFAULT_K,
     DEFAULT_LABEL_WEIGHT,
+    DEFAULT_LEARNING_RATE,
     DEFAULT_MERGE,
     DEFAULT_PAIRING,
     LEARNER_KINDS,
@@ -86,12 +89,22 @@ from .runtime.params import (
 from .runtime.qos import DICTIONARY, FRAMES_IN, RELIABLE, SENSOR_DATA, STATUS
 from .runtime.rejections import RejectionCounter, checked_stamp
 
+# Defaults are the core's (OnlineConfig, the learners, the heading detector), never copies.
+_ONLINE = OnlineConfig()
+_HEADING = HeadingChangeDetector()
+
 PARAMS = (
     ParamSpec(
-        'learner', 'knn_clustered', f'one of {", ".join(LEARNER_KINDS)}', one_of(*LEARNER_KINDS)
+        'learner', _ONLINE.learner, f'one of {", ".join(LEARNER_KINDS)}', one_of(*LEARNER_KINDS)
     ),
-    ParamSpec('k', 5, 'neighbours averaged by the k-NN learners', at_least(1), True),
-    ParamSpec('capacity', 500, 'stored points of knn_clustered and knn_fifo', at_least(1), True),
+    ParamSpec('k', DEFAULT_K, 'neighbours averaged by the k-NN learners', at_least(1), True),
+    ParamSpec(
+        'capacity',
+        DEFAULT_CAPACITY,
+        'stored points of knn_clustered and knn_fifo',
+        at_least(1),
+        True,
+    ),
     ParamSpec(
         'merge',
         DEFAULT_MERGE,
@@ -116,43 +129,74 @@ PARAMS = (
         one_of(*PAIRINGS),
         True,
     ),
-    ParamSpec('learning_rate', 0.05, 'Widrow-Hoff learning rate alpha', positive, True),
-    ParamSpec('buffer_size', 64, 'frames kept for retrograde labelling', at_least(1), True),
-    ParamSpec('default_speed', 0.55, 'speed for labelling without odometry, m/s', positive),
+    ParamSpec(
+        'learning_rate', DEFAULT_LEARNING_RATE, 'Widrow-Hoff learning rate alpha', positive, True
+    ),
+    ParamSpec(
+        'buffer_size',
+        _ONLINE.buffer_size,
+        'frames kept for retrograde labelling',
+        at_least(1),
+        True,
+    ),
+    ParamSpec(
+        'default_speed',
+        _ONLINE.default_speed,
+        'speed for labelling without odometry, m/s',
+        positive,
+    ),
     ParamSpec(
         'speed_source',
-        'odom',
+        'odom' if _ONLINE.use_odometry_speed else 'constant',
         'odom: integrate odometry speeds when fresh (else default_speed); constant',
         one_of('odom', 'constant'),
         True,
     ),
-    ParamSpec('max_label_distance', 5.0, 'labels beyond this are dropped, m', positive, True),
+    ParamSpec(
+        'max_label_distance',
+        _ONLINE.max_label_distance,
+        'labels beyond this are dropped, m',
+        positive,
+        True,
+    ),
     ParamSpec(
         'filter_time_constant',
-        0.3,
+        _ONLINE.filter_time_constant_s,
         'low-pass filter of estimates, s (its lag costs the avoidance controller v * tau)',
         non_negative,
         True,
     ),
     ParamSpec(
         'filter_follows_motion',
-        True,
+        _ONLINE.filter_follows_motion,
         'the filtered estimate shrinks at the forward speed between frames and restarts at a '
         'heading change (false: a plain low-pass, which lags every approach)',
         None,
         True,
     ),
-    ParamSpec('correlation_window', 60.0, 'running correlation window, s', positive, True),
-    ParamSpec('correlation_region', 'front', 'region compared with ground truth', None, True),
+    ParamSpec(
+        'correlation_window',
+        _ONLINE.correlation_window_s,
+        'running correlation window, s',
+        positive,
+        True,
+    ),
+    ParamSpec(
+        'correlation_region',
+        _ONLINE.correlation_region,
+        'region compared with ground truth',
+        None,
+        True,
+    ),
     ParamSpec(
         'heading_change_yaw',
-        0.2,
+        _HEADING.yaw_threshold,
         'yaw (rad) away from the straight segment that counts as a heading change',
         positive,
     ),
     ParamSpec(
         'heading_change_rate',
-        0.6,
+        _HEADING.rate_threshold,
         'yaw rate (rad/s, odom or cmd_vel) that counts as a heading change',
         positive,
     ),

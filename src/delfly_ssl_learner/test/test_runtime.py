@@ -3,6 +3,7 @@ diagnostics."""
 
 import dataclasses
 import os
+import time
 
 import pytest
 
@@ -120,67 +121,74 @@ def test_parameter_table_refuses_bad_initial_values(ros_context):
         node.destroy_node()
 
 
-def test_diagnostics_reporter_publishes(ros_context):
-    node = rclpy.create_node('reporter', context=ros_context)
-    probe = rclpy.create_node('probe', context=ros_context)
-    received = []
-    probe.create_subscription(DiagnosticArray, 'diagnostics', received.append, DIAGNOSTICS)
-    DiagnosticsReporter(node, lambda: (WARN, 'hello', {'count': 3}), period=0.05)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    executor.add_node(probe)
-    try:
-        import time
+class Reporting:
+    """A node with a DiagnosticsReporter and a probe that collects what it publishes."""
 
-        deadline = time.monotonic() + 10.0
-        while not received and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-        assert received
-        status = received[0].status[0]
+    def __init__(self, context, name, provide, executor) -> None:
+        self.node = rclpy.create_node(name, context=context)
+        self.probe = rclpy.create_node('probe', context=context)
+        self.received = []
+        self.probe.create_subscription(
+            DiagnosticArray, 'diagnostics', self.received.append, DIAGNOSTICS
+        )
+        DiagnosticsReporter(self.node, provide, period=0.05)
+        self.executor = executor
+        executor.add_node(self.node)
+        executor.add_node(self.probe)
+
+    def latest(self) -> dict:
+        """{key: value} of the latest status received ({} before the first)."""
+        return (
+            {kv.key: kv.value for kv in self.received[-1].status[0].values}
+            if self.received
+            else {}
+        )
+
+    def spin_until(self, condition, timeout: float = 10.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < deadline, self.latest()
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.probe.destroy_node()
+
+
+def test_diagnostics_reporter_publishes(ros_context):
+    executor = SingleThreadedExecutor(context=ros_context)
+    graph = Reporting(ros_context, 'reporter', lambda: (WARN, 'hello', {'count': 3}), executor)
+    try:
+        graph.spin_until(lambda: graph.received)
+        status = graph.received[0].status[0]
         assert status.name == 'reporter' and status.message == 'hello'
         assert status.level == bytes([WARN])
         assert status.values[0].key == 'count' and status.values[0].value == '3'
     finally:
-        executor.shutdown()
-        node.destroy_node()
-        probe.destroy_node()
+        graph.close()
 
 
 def test_diagnostics_count_callback_exceptions_by_type(ros_context):
     """A raising callback under the runtime's executor shows in the node's diagnostics."""
-    import time
-
     from delfly_ssl_learner.runtime.executor import IsolatingExecutor
 
-    node = rclpy.create_node('faulty_reporter', context=ros_context)
-    probe = rclpy.create_node('probe', context=ros_context)
-    received = []
-    probe.create_subscription(DiagnosticArray, 'diagnostics', received.append, DIAGNOSTICS)
-    DiagnosticsReporter(node, lambda: (OK, 'ok', {'count': 3}), period=0.05)
+    executor = IsolatingExecutor(context=ros_context)
+    graph = Reporting(ros_context, 'faulty_reporter', lambda: (OK, 'ok', {'count': 3}), executor)
 
     def bad_timer():
         raise ZeroDivisionError('tick')
 
-    node.create_timer(0.01, bad_timer)
-    executor = IsolatingExecutor(context=ros_context)
-    executor.add_node(node)
-    executor.add_node(probe)
-
-    def latest():
-        return {kv.key: kv.value for kv in received[-1].status[0].values} if received else {}
-
+    graph.node.create_timer(0.01, bad_timer)
     try:
-        deadline = time.monotonic() + 10.0
-        while int(latest().get('callback_error_ZeroDivisionError', 0)) < 3:
-            assert time.monotonic() < deadline, latest()
-            executor.spin_once(timeout_sec=0.05)
-        status = received[-1].status[0]
+        graph.spin_until(
+            lambda: int(graph.latest().get('callback_error_ZeroDivisionError', 0)) >= 3
+        )
+        status = graph.received[-1].status[0]
         assert status.level == bytes([WARN]) and 'callback errors' in status.message
-        assert latest()['count'] == '3'  # the node's own values are still there
+        assert graph.latest()['count'] == '3'  # the node's own values are still there
     finally:
-        executor.shutdown()
-        node.destroy_node()
-        probe.destroy_node()
+        graph.close()
 
 
 # -- parameter tables from a core config dataclass ------------------------------------------------

@@ -43,6 +43,7 @@ from .core.histogram import (
     DEFAULT_GRID,
     HistogramExtractor,
     RegionSpec,
+    default_regions,
     image_from_buffer,
     placeholder_dictionary,
 )
@@ -92,16 +93,13 @@ def default_dictionary_path() -> str:
 
 
 def regions_from_parameters(names: list[str], front_split: float) -> tuple[RegionSpec, ...]:
-    """Region specs for the names `full`, `front` and `left` (the camera's two halves)."""
-    known = {
-        'full': (0.0, 1.0),
-        'front': (front_split, 1.0),
-        'left': (0.0, front_split),
-    }
+    """Region specs for the names `full`, `front` and `left` (the core's default regions: the
+    whole image and the camera's two halves)."""
+    known = {spec.name: spec for spec in default_regions(front_split)}
     unknown = [name for name in names if name not in known]
     if unknown or not names:
         raise ConfigurationError(f'regions must be a non-empty subset of {sorted(known)}')
-    return tuple(RegionSpec(name, *known[name]) for name in names)
+    return tuple(known[name] for name in names)
 
 
 PARAMS = (
@@ -163,7 +161,11 @@ PARAMS = (
         at_least(1),
         True,
     ),
-    ParamSpec('regions', ['full', 'front', 'left'], 'image regions to describe (full/front/left)'),
+    ParamSpec(
+        'regions',
+        [spec.name for spec in default_regions()],
+        'image regions to describe (full/front/left)',
+    ),
     ParamSpec(
         'front_split',
         0.5,

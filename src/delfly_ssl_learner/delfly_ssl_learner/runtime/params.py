@@ -18,6 +18,7 @@ from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from ..core.fields import DESCRIPTION, READ_ONLY
 
@@ -204,7 +205,7 @@ class ParameterTable:
             return self._check(dict(values))
         return None
 
-    def _on_set(self, params: list) -> SetParametersResult:  # rclpy Parameter list
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         for param in params:
             if param.name in self._start_only:
                 reason = f'{param.name} is read at start only'
@@ -219,6 +220,6 @@ class ParameterTable:
             return SetParametersResult(successful=False, reason=error)
         return SetParametersResult(successful=True)
 
-    def _on_post_set(self, params: list) -> None:
+    def _on_post_set(self, params: list[Parameter]) -> None:
         if self._apply is not None and any(p.name in self._specs for p in params):
             self._apply(self.values())

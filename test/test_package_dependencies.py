@@ -134,3 +134,10 @@ def test_dependencies_point_down_the_layers(package: str) -> None:
 def test_every_package_is_in_the_layers() -> None:
     on_disk = sorted(p.parent.name for p in SRC.glob('*/package.xml'))
     assert on_disk == sorted(LAYERS)
+
+
+def test_the_launchers_exit_statuses_need_no_rclpy() -> None:
+    # The launcher (bringup) reads the node runtime's exit statuses without starting ROS.
+    path = SRC / 'delfly_ssl_learner/delfly_ssl_learner/runtime/exit_status.py'
+    tree = ast.parse(path.read_text())
+    assert not [n for n in ast.walk(tree) if isinstance(n, ast.Import | ast.ImportFrom)]

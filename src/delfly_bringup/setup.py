@@ -13,6 +13,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
+        (f'share/{PACKAGE}/config', glob('config/*.yaml')),
         (f'share/{PACKAGE}/graphs', glob('graphs/*.yaml')),
         # the ground-station page of the live view, built by tools/setup (tools/web)
         (f'share/{PACKAGE}/web', glob('web/*.html') + glob('web/*.js')),

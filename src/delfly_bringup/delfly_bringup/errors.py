@@ -1,7 +1,5 @@
 """Exception classes of the bringup, so the CLI can tell a bad graph from a failed run."""
 
-from delfly_ssl_learner.node_common import EXIT_CONFIG  # noqa: F401  (the launcher's contract)
-
 
 class BringupError(Exception):
     """Base class of every error raised on purpose by the bringup."""

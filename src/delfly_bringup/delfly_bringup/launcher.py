@@ -33,8 +33,8 @@ from pathlib import Path
 from typing import IO
 
 import yaml
+from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG
 
-from delfly_bringup.errors import EXIT_CONFIG
 from delfly_bringup.graph import Graph, ProcessSpec
 
 COLOURS = ('\033[32m', '\033[36m', '\033[33m', '\033[35m', '\033[34m', '\033[91m', '\033[92m')

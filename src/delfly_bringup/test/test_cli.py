@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from delfly_bringup.cli.main import add_view_process, build_parser
 from delfly_bringup.cli.rate import RateWindow
-from delfly_bringup.errors import EXIT_CONFIG
+from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG
 
 from delfly_bringup import (
     BringupError,

@@ -118,7 +118,7 @@ class ProgressMonitor:
 
     def __init__(self, namespace: str, every: float, duration: float) -> None:
         import rclpy
-        from delfly_ssl_learner.qos import STATUS
+        from delfly_ssl_learner.runtime.qos import STATUS
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy

@@ -27,21 +27,18 @@ from pathlib import Path
 from typing import Any
 
 import foxglove
-from delfly_sim_bridge.bag.typestore import make_typestore
 from delfly_ssl_learner.core.errors import ConfigurationError
-from delfly_ssl_learner.node_common import (
-    OK,
-    WARN,
-    DiagnosticsReporter,
+from delfly_ssl_learner.runtime.diagnostics import OK, WARN, DiagnosticsReporter
+from delfly_ssl_learner.runtime.entry import run_node
+from delfly_ssl_learner.runtime.params import (
     ParameterTable,
     ParamSpec,
-    RejectionCounter,
     at_least,
     non_empty,
     positive,
-    run_node,
 )
-from delfly_ssl_learner.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA, STATUS
+from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA, STATUS
+from delfly_ssl_learner.runtime.rejections import RejectionCounter
 from diagnostic_msgs.msg import DiagnosticArray
 from foxglove.channels import ImageAnnotationsChannel, LogChannel, SceneUpdateChannel
 from nav_msgs.msg import Odometry
@@ -63,6 +60,7 @@ from delfly_bringup.view.geometry import (
     near_collision_text,
     odom_pose_from_cdr,
 )
+from delfly_bringup.view.schemas import ros2msg_schema
 from delfly_bringup.view.web import PageServer
 from delfly_ssl_msgs.msg import DistanceEstimateArray, LearnerStatus, NearCollision
 
@@ -176,12 +174,11 @@ class ViewNode(Node):
         self._input_subs: dict[str, Any] = {}
         self.sim_geometry: dict[str, float] | None = None
 
-        typestore = make_typestore()
         self._channels: dict[str, foxglove.Channel] = {}
         for relative, message_class, _ in (*FORWARDED, (IMAGE_TOPIC, Image, None)):
             topic = self.resolve_topic_name(relative)
             typename = _typename(message_class)
-            msgdef, _ = typestore.generate_msgdef(typename, ros_version=2)
+            msgdef = ros2msg_schema(typename)
             self._channels[relative] = foxglove.Channel(
                 topic,
                 message_encoding='cdr',
@@ -421,7 +418,7 @@ class ViewNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the view until Ctrl-C or shutdown."""
-    sys.exit(run_node(ViewNode, args, before_shutdown=lambda node: node.close()))
+    sys.exit(run_node(ViewNode, args, before_exit=lambda node: node.close()))
 
 
 if __name__ == '__main__':

@@ -262,18 +262,7 @@ class DelflyEmulator:
             except ImageDecodeError as exc:
                 _LOG.warning('image not sent: %s', exc)
                 return
-            self.link.send(
-                lambda c: c.data_transmission_handshake_encode(
-                    transfer.kind,
-                    transfer.size,
-                    transfer.width,
-                    transfer.height,
-                    len(transfer.chunks),
-                    253,
-                    transfer.quality,
-                ),
-                component_id=COMP_ID_CAMERA,
-            )
+            self.link.send(transfer.handshake_message, component_id=COMP_ID_CAMERA)
             for seqnr, chunk in enumerate(transfer.chunks):
                 self.link.send(
                     lambda c, s=seqnr, d=chunk: c.encapsulated_data_encode(s, d),

@@ -10,13 +10,38 @@ UDP and TCP, come back on the same port.
 from __future__ import annotations
 
 import os
+import queue
 import select
 import socket
 import threading
 import time
 import tty
+from collections.abc import Callable
+from typing import Any
 
 from delfly_hw_bridge.mavlink.framing import Frame, FrameEncoder, FrameParser
+
+
+def first_wanted(
+    items: queue.Queue,
+    wanted: Callable[[Any], bool],
+    timeout: float,
+    poll: float,
+    before_each: Callable[[], None] | None = None,
+) -> tuple[Any, float] | None:
+    """The first item taken from `items` within timeout that is `wanted`, and the
+    time.monotonic() it was taken at; None when none came. before_each runs before each get."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if before_each is not None:
+            before_each()
+        try:
+            item = items.get(timeout=poll)
+        except queue.Empty:
+            continue
+        if wanted(item):
+            return item, time.monotonic()
+    return None
 
 
 class Peer:
@@ -302,18 +327,8 @@ class LossRun:
 
     def wait(self, state, timeout: float):  # noqa: ANN001, ANN201
         """The first event of `state` within timeout and when it was seen, else (None, None)."""
-        import queue
-
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            self.sample()
-            try:
-                event = self.events.get(timeout=0.02)
-            except queue.Empty:
-                continue
-            if event.state is state:
-                return event, time.monotonic()
-        return None, None
+        found = first_wanted(self.events, lambda e: e.state is state, timeout, 0.02, self.sample)
+        return (None, None) if found is None else found
 
     def sample(self) -> None:
         """What diagnostics would say right now."""

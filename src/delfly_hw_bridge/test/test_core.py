@@ -52,17 +52,24 @@ def corrupt_crc(frame: bytes) -> bytes:
     return bytes(data)
 
 
-def test_valid_frames_survive_garbage_and_crc_errors():
+def garbled_stream(valid: int, *, with_bad_crc: bool) -> bytearray:
+    """`valid` ATTITUDE frames (time_boot_ms 0, 1, ...), each followed by 20 bytes of garbage
+    biased towards start markers and, with_bad_crc, a CRC-corrupted copy of the frame."""
     rng = random.Random(7)
     encoder = FrameEncoder(1, 1)
-    valid = 400
     stream = bytearray()
     for i in range(valid):
         msg = encoder.codec.attitude_encode(i, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
         stream += encoder.pack(msg)
-        # Garbage biased towards start markers and a CRC-corrupted frame after each valid one.
         stream += bytes(rng.choice([0xFD, 0xFE, rng.randrange(256)]) for _ in range(20))
-        stream += corrupt_crc(encoder.pack(msg))
+        if with_bad_crc:
+            stream += corrupt_crc(encoder.pack(msg))
+    return stream
+
+
+def test_valid_frames_survive_garbage_and_crc_errors():
+    valid = 400
+    stream = garbled_stream(valid, with_bad_crc=True)
     stream += bytes(300)  # the line keeps going; a garbage 'frame' at the end waits for it
     parser = FrameParser()
     frames = []
@@ -78,14 +85,8 @@ def test_valid_frames_survive_garbage_and_crc_errors():
 
 def test_pymavlink_parser_baseline_loses_frames_under_the_same_garbage():
     # Context for the measured figure: pymavlink's own parser on the same kind of stream.
-    rng = random.Random(7)
-    encoder = FrameEncoder(1, 1)
     valid = 200
-    stream = bytearray()
-    for i in range(valid):
-        msg = encoder.codec.attitude_encode(i, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
-        stream += encoder.pack(msg)
-        stream += bytes(rng.choice([0xFD, 0xFE, rng.randrange(256)]) for _ in range(20))
+    stream = garbled_stream(valid, with_bad_crc=False)
     codec = new_codec(0, 0)
     ok = 0
     for start in range(0, len(stream), 61):
@@ -304,15 +305,7 @@ def test_histograms_group_by_frame_and_reject_bad_payloads():
 
 def image_messages(transfer):
     codec = new_codec(1, 100)
-    hs = codec.data_transmission_handshake_encode(
-        transfer.kind,
-        transfer.size,
-        transfer.width,
-        transfer.height,
-        len(transfer.chunks),
-        253,
-        transfer.quality,
-    )
+    hs = transfer.handshake_message(codec)
     chunks = [codec.encapsulated_data_encode(i, c) for i, c in enumerate(transfer.chunks)]
     return hs, chunks
 

@@ -11,6 +11,7 @@ from delfly_hw_bridge.mavlink.framing import FrameEncoder
 from delfly_hw_bridge.mavlink.link import LinkConfig, MavlinkLink
 from delfly_hw_bridge.mavlink.mapping import distance_sensor_to_range
 from delfly_hw_bridge.mavlink.supervision import LinkState
+from link_peers import first_wanted
 
 KEY = bytes(range(100, 132))
 
@@ -54,26 +55,18 @@ class Pair:
         self.vehicle.stop()
 
     def wait_gcs(self, msg_type, timeout=3.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                frame = self.gcs_frames.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            if frame.message.get_type() == msg_type:
-                return frame
-        raise AssertionError(f'no {msg_type} within {timeout} s')
+        found = first_wanted(
+            self.gcs_frames, lambda frame: frame.message.get_type() == msg_type, timeout, 0.1
+        )
+        if found is None:
+            raise AssertionError(f'no {msg_type} within {timeout} s')
+        return found[0]
 
     def wait_event(self, state, timeout):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                event = self.events.get(timeout=0.05)
-            except queue.Empty:
-                continue
-            if event.state is state:
-                return event, time.monotonic()
-        raise AssertionError(f'no {state} within {timeout} s')
+        found = first_wanted(self.events, lambda event: event.state is state, timeout, 0.05)
+        if found is None:
+            raise AssertionError(f'no {state} within {timeout} s')
+        return found
 
 
 @pytest.fixture

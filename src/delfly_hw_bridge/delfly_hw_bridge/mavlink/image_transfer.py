@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dialect import ENCAPSULATED_CHUNK, MAVLinkMessage, mavlink2
+from .dialect import ENCAPSULATED_CHUNK, MAVLink, MAVLinkMessage, mavlink2
 
 JPEG = mavlink2.MAVLINK_DATA_STREAM_IMG_JPEG
 RAW8U = mavlink2.MAVLINK_DATA_STREAM_IMG_RAW8U
@@ -158,6 +158,20 @@ class ImageTransfer:
     height: int
     quality: int
     chunks: tuple[bytes, ...]
+
+    def handshake_message(
+        self, codec: MAVLink
+    ) -> mavlink2.MAVLink_data_transmission_handshake_message:
+        """The DATA_TRANSMISSION_HANDSHAKE that announces this transfer (chunks follow it)."""
+        return codec.data_transmission_handshake_encode(
+            self.kind,
+            self.size,
+            self.width,
+            self.height,
+            len(self.chunks),
+            ENCAPSULATED_CHUNK,
+            self.quality,
+        )
 
 
 def encode_image(pixels: np.ndarray, kind: int = JPEG, quality: int = 85) -> ImageTransfer:

@@ -14,24 +14,9 @@ import re
 import sys
 from pathlib import Path
 
+from delfly_bringup.msg_types import PRIMITIVES
+
 KINDS = ('msg', 'srv', 'action')
-PRIMITIVES = {
-    'bool',
-    'byte',
-    'char',
-    'float32',
-    'float64',
-    'int8',
-    'uint8',
-    'int16',
-    'uint16',
-    'int32',
-    'uint32',
-    'int64',
-    'uint64',
-    'string',
-    'wstring',
-}
 _FIELD = re.compile(r'^\s*([A-Za-z0-9_/]+)(?:<=\d+)?(\[[^\]]*\])?\s+[A-Za-z_]')
 
 

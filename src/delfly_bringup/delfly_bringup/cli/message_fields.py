@@ -13,21 +13,12 @@ from typing import Any
 
 import yaml
 
+from delfly_bringup.msg_types import FLOAT_TYPES, INTEGER_TYPES
+
 _SEQUENCE = re.compile(r'^sequence<([^,>]+)(?:, ?\d+)?>$|^([^\[]+)\[\d*\]$')
-_FLOATS = {'float', 'double', 'float32', 'float64'}
-_INTEGERS = {
-    'int8',
-    'uint8',
-    'int16',
-    'uint16',
-    'int32',
-    'uint32',
-    'int64',
-    'uint64',
-    'octet',
-    'char',
-    'byte',
-}
+# The names rosidl's field tables use besides the .msg ones (IDL: double, octet).
+_FLOATS = FLOAT_TYPES | {'float', 'double'}
+_INTEGERS = INTEGER_TYPES | {'octet', 'char', 'byte'}
 
 
 class MessageFieldError(ValueError):

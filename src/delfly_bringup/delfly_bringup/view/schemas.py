@@ -14,11 +14,9 @@ from pathlib import Path
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 from delfly_ssl_learner.core.errors import ConfigurationError
 
+from delfly_bringup.msg_types import PRIMITIVES
+
 SEPARATOR = '=' * 80
-PRIMITIVES = frozenset(
-    'bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 '
-    'string wstring'.split()
-)
 
 
 class SchemaError(ConfigurationError):

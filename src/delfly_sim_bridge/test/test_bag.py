@@ -1,10 +1,6 @@
 """Sample bag replay, loop time jumps, truncation, SIGKILL and record->read round trips."""
 
 import shutil
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -175,20 +171,8 @@ while True:
 """
 
 
-def test_sigkilled_recording_is_readable_up_to_last_chunk(tmp_path):
-    bag = tmp_path / 'killed'
-    src = str(Path(__file__).resolve().parents[1])
-    proc = subprocess.Popen(
-        [sys.executable, '-c', KILL_SCRIPT.format(src=src, path=str(bag))],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert proc.stdout.readline().strip() == 'ready'
-        time.sleep(0.2)
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
+def test_sigkilled_recording_is_readable_up_to_last_chunk(tmp_path, killed_writer):
+    bag = killed_writer(KILL_SCRIPT, tmp_path / 'killed', linger=0.2)
     assert (bag / 'metadata.yaml').is_file()
     reader = BagReader(bag)
     assert reader.truncated

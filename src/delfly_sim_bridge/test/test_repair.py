@@ -1,10 +1,5 @@
 """Repair tool: a SIGKILLed recording becomes a bag rosbags and the mcap reader accept."""
 
-import signal
-import subprocess
-import sys
-from pathlib import Path
-
 import pytest
 from delfly_sim_bridge.bag import BagReader, BagWriter, make_typestore
 from delfly_sim_bridge.bag.repair import main, repair
@@ -12,8 +7,6 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
-
-SRC = str(Path(__file__).resolve().parents[1])
 
 # Writes two topics (one custom type) without pause until killed; small chunks so that many
 # are complete and one is open at the kill.
@@ -43,19 +36,9 @@ while True:
 
 
 @pytest.fixture(scope='module')
-def killed_bag(tmp_path_factory):
-    bag = tmp_path_factory.mktemp('kill') / 'killed'
-    proc = subprocess.Popen(
-        [sys.executable, '-c', KILL_SCRIPT.format(src=SRC, path=str(bag))],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert proc.stdout.readline().strip() == 'ready'
-    finally:
-        proc.send_signal(signal.SIGKILL)  # mid-way: the writer never pauses
-        proc.wait(timeout=10)
-    return bag
+def killed_bag(tmp_path_factory, killed_writer):
+    # Killed mid-way: the writer never pauses.
+    return killed_writer(KILL_SCRIPT, tmp_path_factory.mktemp('kill') / 'killed')
 
 
 def test_killed_bag_needs_repair(killed_bag):

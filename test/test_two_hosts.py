@@ -133,15 +133,14 @@ def discovery_env(tmp: Path, discovery: str, peer: Host) -> dict[str, str]:
     The test's own domain, and either SUBNET (not the LOCALHOST that the root conftest sets
     for every other test): participants find each other by multicast over the link; or
     LOCALHOST with the other machine in ROS_STATIC_PEERS: no multicast leaves the machine, the
-    peer is asked directly (measured here: LOCALHOST alone, 0 frames crossed in 12 s; with the
-    peer, 117).
+    peer is asked directly (LOCALHOST alone lets no frame cross; the measured counts are in
+    docs/results.md, "Figures the code points to").
 
     Fast DDS's default transports (UDPv4 and shared memory) are kept, as on two machines,
-    although both namespaces share one /dev/shm: measured here (Fast DDS 2.14, the sim in one
-    namespace, an image subscriber in the other, 12 s, 2 runs) 113-118 frames arrived and
-    4.3-4.5 MB crossed the veth, so shared memory is not used between the namespaces. If a
-    Fast DDS release starts to, the byte count at the end of the test fails; then
-    FASTDDS_BUILTIN_TRANSPORTS=UDPv4 is the fix."""
+    although both namespaces share one /dev/shm: the frames that arrived came over the veth
+    (their bytes crossed it: docs/results.md), so shared memory is not used between the
+    namespaces. If a Fast DDS release starts to, the byte count at the end of the test fails;
+    then FASTDDS_BUILTIN_TRANSPORTS=UDPv4 is the fix."""
     env = {'ROS_DOMAIN_ID': os.environ['ROS_DOMAIN_ID'], 'TMPDIR': str(tmp)}
     if discovery == 'multicast':
         return {**env, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}

@@ -7,8 +7,9 @@ machine discovers slowly, and a verb that looks too early sees half a graph (the
 `topic info` right after start found no topic, or 0 subscriptions). The default spin time
 (DEFAULT_SPIN_TIME) is longer than Fast DDS's participant announcement period (3 s): a
 participant whose first announcements were missed on a busy machine shows up with its next
-one, measured here 0.1-2.6 s after the verb started at load 6. The node is hidden (its name
-starts with `_`), as ros2cli's are, so `node list` does not show it.
+one (how late that was on the development machine: docs/results.md, "Figures the code points
+to"). The node is hidden (its name starts with `_`), as ros2cli's are, so `node list` does
+not show it.
 """
 
 from __future__ import annotations

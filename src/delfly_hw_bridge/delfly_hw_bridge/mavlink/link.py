@@ -63,7 +63,7 @@ class LinkConfig:
     # Time per I/O turn for handing frames on; what is left waits in the backlog.
     receive_budget: float = 0.01
     # Received bytes waiting to be handed on; beyond this the oldest are shed (heartbeats
-    # still found). At the bridge's ~150 kB/s of handling this is ~0.4 s of delay at most.
+    # still found): a fraction of a second of the bridge's handling (docs/results.md).
     max_backlog_bytes: int = 1 << 16
     # UDP SO_RCVBUF asked for (the kernel caps it at net.core.rmem_max); 0: OS default.
     receive_buffer: int = 4 << 20

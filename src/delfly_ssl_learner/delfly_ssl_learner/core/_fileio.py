@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-# The largest model a flight can make, with margin (bench/bench_files.py measures it):
-# k-NN with all points, R = 48 bins, 3 regions, every frame of one hour at 10 Hz labelled
-# is 55 MB. Anything larger is refused before a byte of it is read into memory.
+# The largest model a flight can make, with margin (bench/bench_files.py measures it, the
+# sizes are in bench/README.md): k-NN with all points, R = 48 bins, 3 regions, every frame
+# of one hour at 10 Hz labelled. Anything larger is refused before a byte of it is read.
 MAX_FILE_BYTES = 64 * 1024 * 1024
 # Model and dictionary documents nest 5 deep; a deeper file is refused before parsing, so
 # a crafted `[[[[...` cannot reach the parser's recursion limit.

@@ -8,8 +8,9 @@ turn between two samples, or slow drift that accumulated).
 The rate threshold sits well above the yaw-rate noise of straight flight and well below the
 slowest commanded turn (the vision turn, 1 rad/s): with the real-flight heading disturbance
 of the simulator (a 0.05 rad/√s random walk, 0.16 rad/s of yaw-rate noise per 10 Hz frame) a
-0.3 rad/s threshold ended a "straight" segment every ~2 s, so only the last second or two of
-each approach got labels; at 0.6 rad/s (3.8 σ) that happens about once in 10 minutes.
+0.3 rad/s threshold (under 2 σ) ended "straight" segments so often that only the end of each
+approach got labels; 0.6 rad/s is 3.8 σ. What that did to the labels and the correlation is
+in docs/results.md ("What was changed, and why").
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ from delfly_ssl_learner.avoidance_node import AvoidanceNode  # noqa: E402
 from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, RELIABLE  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from node_harness import Harness  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
@@ -42,12 +42,12 @@ def estimate_array(front, left, extra=()):
 PAPER_VALUES = {'front_threshold': 1.2, 'left_threshold': 1.5, 'vision_turn_rate': 1.0}
 
 
-class Graph:
+class Graph(Harness):
     def __init__(self, context, overrides=()):
         given = {p.name for p in overrides}
         paper = [Parameter(k, value=v) for k, v in PAPER_VALUES.items() if k not in given]
-        self.node = AvoidanceNode(context=context, parameter_overrides=paper + list(overrides))
-        self.probe = rclpy.create_node('probe', context=context)
+        node = AvoidanceNode(context=context, parameter_overrides=paper + list(overrides))
+        super().__init__(context, node)
         self.twists, self.diagnostics = [], []
         self.probe.create_subscription(Twist, 'cmd_vel', self.twists.append, RELIABLE)
         self.probe.create_subscription(
@@ -58,9 +58,6 @@ class Graph:
         )
         self.near = self.probe.create_publisher(NearCollision, 'near_collision', RELIABLE)
         self.clock = self.probe.create_publisher(Clock, '/clock', CLOCK_QOS)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.probe)
         assert self.spin_until(
             lambda: (
                 self.estimates.get_subscription_count() > 0
@@ -68,12 +65,6 @@ class Graph:
                 and self.probe.count_publishers('cmd_vel') > 0
             )
         )
-
-    def spin_until(self, condition, timeout=10.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not condition():
-            self.executor.spin_once(timeout_sec=0.02)
-        return condition()
 
     def send_estimates(self, front, left, extra=()):
         count = self.node.controller.counters.estimate_messages
@@ -97,11 +88,6 @@ class Graph:
             )
 
         return self.spin_until(latest_matches, timeout)
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.probe.destroy_node()
 
 
 def test_vision_rules_near_collision_and_bad_estimates(context):

@@ -2,19 +2,17 @@
 
 import math
 import os
-import time
 
 import pytest
 
 os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-import rclpy  # noqa: E402
 from delfly_ssl_learner.proximity_node import ProximityNode, range_rejection  # noqa: E402
 from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from node_harness import Harness  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import Range  # noqa: E402
 
@@ -30,15 +28,15 @@ def make_range(value, t, low=0.05, high=2.0):
     return msg
 
 
-class Graph:
+class Graph(Harness):
     """Node under test + a probe node with publishers and recording subscriptions."""
 
     def __init__(self, context, overrides=(), debounce=2):
-        self.node = ProximityNode(
+        node = ProximityNode(
             context=context,
             parameter_overrides=[Parameter('debounce', value=debounce), *overrides],
         )
-        self.probe = rclpy.create_node('probe', context=context)
+        super().__init__(context, node)
         self.events, self.diagnostics = [], []
         self.probe.create_subscription(
             NearCollision, 'near_collision', self.events.append, RELIABLE
@@ -48,9 +46,6 @@ class Graph:
         )
         self.ranges = self.probe.create_publisher(Range, 'proximity', SENSOR_DATA)
         self.odom = self.probe.create_publisher(Odometry, 'odom', SENSOR_DATA)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.probe)
         assert self.spin_until(lambda: self.ranges.get_subscription_count() > 0)
         assert self.spin_until(
             lambda: (
@@ -58,12 +53,6 @@ class Graph:
                 and self.probe.count_subscribers('near_collision') > 0
             )
         )
-
-    def spin_until(self, condition, timeout=10.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not condition():
-            self.executor.spin_once(timeout_sec=0.02)
-        return condition()
 
     def feed(self, values, t0=100.0, dt=0.1, **limits):
         """Publish readings one by one (best effort: wait until each one has arrived)."""
@@ -75,11 +64,6 @@ class Graph:
     def seen(self):
         counters = self.node.detector.counters
         return counters.accepted + self.node.rejections.total
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.probe.destroy_node()
 
 
 def test_range_rejection_rules():

@@ -1,4 +1,4 @@
-# Every parameter of mavlink_bridge_node with its default (delfly_hw_bridge/bridge_node.py).
+# Every parameter of mavlink_bridge_node with its default (delfly_hw_bridge/parameters.py).
 #   delfly run delfly_hw_bridge mavlink_bridge_node --ros-args --params-file config/bridge.yaml
 # The top-level key matches the node name under any namespace (/**).
 /**:

@@ -2,6 +2,8 @@
 
 All socket/serial I/O runs on the link's own thread (delfly_hw_bridge.mavlink.link); this
 node only converts messages and owns publishers, the cmd_vel subscription and parameters.
+Parameters come from one table (`parameters.BRIDGE_PARAMETERS`), received frames go through
+another (message id -> handler, `_handlers`), so a new message is one entry, not a branch.
 """
 
 from __future__ import annotations
@@ -10,18 +12,24 @@ import math
 import sys
 import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 from delfly_sim_bridge.executor import callback_faults
-from delfly_ssl_learner.node_common import run_node
-from delfly_ssl_learner.qos import DICTIONARY, RELIABLE, SENSOR_DATA
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from delfly_ssl_learner.node_common import (
+    ParameterTable,
+    diagnostic_status,
+    run_node,
+)
+from delfly_ssl_learner.qos import DIAGNOSTICS, DICTIONARY, RELIABLE, SENSOR_DATA
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import Image, Range
 from std_msgs.msg import Header
 
+from .errors import BridgeConfigError, HwBridgeError
 from .mavlink.command import (
     ATTITUDE_TYPE_MASK,
     CommandLimits,
@@ -32,207 +40,116 @@ from .mavlink.command import (
 )
 from .mavlink.dialect import mavlink2
 from .mavlink.framing import Frame
-from .mavlink.image_transfer import DecodedImage, ImageDecodeError, ImageReassembler
-from .mavlink.link import LinkConfig, MavlinkLink
+from .mavlink.image_transfer import DecodedImage, ImageReassembler
+from .mavlink.link import MavlinkLink
 from .mavlink.mapping import (
     BootTimeMapper,
     HistogramAssembler,
     HistogramSample,
-    MappingError,
     OdometryAssembler,
     OdometrySample,
     distance_sensor_to_range,
 )
-from .mavlink.signing import SigningKeyError, key_is_private, load_signing_key
+from .mavlink.signing import key_is_private, load_signing_key
 from .mavlink.supervision import LinkEvent, LinkState
+from .messages import dictionary_to_msg, histograms_to_msg, read_dictionary_fingerprint
+from .parameters import BRIDGE_PARAMETERS, check_parameters, command_limits, link_config
 
-_LIMIT_PARAMS = {
-    'min_linear_x': (0.0, 'lowest forward speed commanded, m/s (the DelFly cannot reverse)'),
-    'max_linear_x': (1.0, 'cmd_vel linear.x is clamped to this, m/s; full stick/pitch here'),
-    'max_angular_z': (1.5, 'cmd_vel angular.z is clamped to +-this, rad/s; full yaw stick'),
-    'max_linear_accel': (2.0, 'slew limit of the forward speed setpoint, m/s^2'),
-    'max_angular_accel': (6.0, 'slew limit of the yaw rate setpoint, rad/s^2'),
-    'cmd_timeout': (0.5, 'cmd_vel older than this (s) is stale: safe stop, then silence'),
-    'hover_thrust': (0.5, 'thrust 0..1 sent with every setpoint and the safe stop'),
-    'max_pitch': (0.35, 'nose-down pitch (rad) at max_linear_x in attitude_target mode'),
-}
-
-
-class BridgeConfigError(Exception):
-    """A parameter combination the bridge cannot start with (e.g. an unreadable dictionary)."""
+__all__ = ['NOT_MEASURED', 'BridgeConfigError', 'MavlinkBridgeNode', 'main']
 
 
 # Covariance diagonal entry for a quantity the source does not measure (sensor_msgs style).
 NOT_MEASURED = -1.0
 
 
-def read_dictionary_fingerprint(path: str) -> tuple[str, int]:
-    """(dictionary_id, number of bins) of a delfly_ssl_learner texton dictionary file."""
-    try:
-        from delfly_ssl_learner.core.errors import DictionaryError
-        from delfly_ssl_learner.core.textons import load_dictionary
-    except ImportError as exc:
-        raise BridgeConfigError('dictionary_file needs delfly_ssl_learner installed') from exc
-    try:
-        dictionary = load_dictionary(path)
-    except (DictionaryError, OSError) as exc:
-        raise BridgeConfigError(f'cannot read texton dictionary {path!r}: {exc}') from exc
-    return dictionary.dictionary_id, dictionary.num_textons
+def _not_measured(covariance: Any) -> list[float]:
+    """A 6x6 covariance with the x, y, z diagonal marked as not measured."""
+    values = list(covariance)
+    for i in (0, 7, 14):
+        values[i] = NOT_MEASURED
+    return values
 
 
-def histograms_to_msg(sample: HistogramSample, header, dictionary_id: str):  # noqa: ANN001, ANN201
-    """The one place that needs delfly_ssl_msgs; imported lazily so the rest runs without it."""
-    from delfly_ssl_msgs.msg import TextonHistogram, TextonHistogramArray
-
-    msg = TextonHistogramArray()
-    msg.header = header
-    msg.dictionary_id = dictionary_id
-    msg.histograms = [
-        TextonHistogram(region=r.region, num_patches=r.num_patches, bins=list(r.bins))
-        for r in sample.regions
-    ]
-    return msg
-
-
-def dictionary_to_msg(path: str, header, expected_id: str):  # noqa: ANN001, ANN201
-    """The latched textons/dictionary announcement of the board's dictionary file, so a
-    learner expects what the on-board histograms are made with (None without the msgs)."""
-    try:
-        from delfly_ssl_learner.core.errors import DictionaryError
-        from delfly_ssl_learner.core.textons import load_dictionary
-
-        from delfly_ssl_msgs.msg import TextonDictionary
-    except ImportError:
-        return None
-    try:
-        dictionary = load_dictionary(path)
-    except (DictionaryError, OSError) as exc:
-        raise BridgeConfigError(f'cannot read texton dictionary {path!r}: {exc}') from exc
-    if dictionary.dictionary_id != expected_id:
-        raise BridgeConfigError(f'{path} changed while the bridge started')
-    return TextonDictionary(
-        header=header,
-        dictionary_id=dictionary.dictionary_id,
-        method=dictionary.method,
-        source=path,
-        num_textons=dictionary.num_textons,
-        patch_size=dictionary.patch_size,
-        textons=dictionary.textons.ravel().tolist(),
-    )
+_LINK_STATS = (
+    'foreign_system',
+    'reopens',
+    'transport_errors',
+    'handler_errors',
+    'packets_sent',
+    'send_failures',
+    'losses',
+    'recoveries',
+    'shed_reads',
+)
+_IMAGE_COUNTERS = ('completed', 'incomplete', 'decode_failed', 'orphan_packets', 'bad_handshakes')
+_LEVELS = {
+    'connected': DiagnosticStatus.OK,
+    'waiting': DiagnosticStatus.WARN,
+    'reconnecting': DiagnosticStatus.WARN,
+}
 
 
 class MavlinkBridgeNode(Node):
     """Publishes camera/image_raw, proximity, odom, textons/histograms; commands from cmd_vel."""
 
-    def __init__(self, **kwargs) -> None:  # noqa: ANN003 - forwarded to rclpy Node
+    def __init__(self, **kwargs: Any) -> None:  # forwarded to rclpy Node
         super().__init__('mavlink_bridge', **kwargs)
-        ro = {'read_only': True}
-        self._declare(
-            'link',
-            'udpin:0.0.0.0:14550',
-            'udpin:H:P, udpout:H:P, tcp:H:P, serial:DEVICE:BAUD',
-            **ro,
+        self.params = ParameterTable(
+            self, BRIDGE_PARAMETERS, check=check_parameters, apply=self._apply_limits
         )
-        self._declare('system_id', 255, 'our MAVLink system id', **ro)
-        self._declare('component_id', 190, 'our MAVLink component id', **ro)
-        self._declare('target_system', 1, 'vehicle system id; other systems are ignored', **ro)
-        self._declare(
-            'heartbeat_component',
-            1,
-            'component whose heartbeat supervises the link (0: any component of the vehicle)',
-            **ro,
-        )
-        self._declare(
-            'heartbeat_timeout', 2.0, 'link is lost after this long without a heartbeat, s', **ro
-        )
-        self._declare('reconnect_interval', 1.0, 're-open/re-bind period while lost, s', **ro)
-        self._declare(
-            'signing_key_file',
-            '',
-            'file with the 32-byte MAVLink 2 signing key (raw or hex); empty: no signing',
-            **ro,
-        )
-        self._declare('signing_link_id', 0, 'link id used in outbound signatures', **ro)
-        self._declare('command_mode', 'manual_control', 'manual_control | attitude_target', **ro)
-        self._declare('command_rate_hz', 20.0, 'setpoint send rate, Hz', **ro)
-        for name, (default, text) in _LIMIT_PARAMS.items():
-            self._declare(name, default, text)
-        self._declare('stop_repeats', 5, 'neutral setpoints sent on a safe stop')
-        self._declare('camera_frame_id', 'camera', 'frame of camera/image_raw')
-        self._declare('proximity_frame_id', 'proximity', 'frame of proximity')
-        self._declare('odom_frame_id', 'odom', 'odom header frame (ENU)')
-        self._declare('base_frame_id', 'base_link', 'odom child frame (FLU)')
-        self._declare('proximity_fov', 0.17, 'field of view when the sensor reports none, rad')
-        self._declare(
-            'dictionary_file',
-            '',
-            'texton dictionary file the camera board uses; its fingerprint and bin count are '
-            'read at start and every histogram is checked against them',
-            **ro,
-        )
-        self._declare(
-            'dictionary_id',
-            '',
-            'expected dictionary fingerprint when no dictionary_file is given; empty: take '
-            'the fingerprint the camera board sends',
-            **ro,
-        )
-        self._declare(
-            'odom_fallback_after',
-            1.0,
-            'no LOCAL_POSITION_NED for this long (s): odom from VFR_HUD, then ATTITUDE only',
-            **ro,
-        )
-        self._declare(
-            'stamp_source',
-            'vehicle',
-            'vehicle: odom/proximity stamped from time_boot_ms mapped to ROS time; '
-            'arrival: stamped on arrival',
-            **ro,
-        )
-        self._declare(
-            'histogram_regions',
-            ['full', 'front', 'left'],
-            'regions the camera board sends per frame',
-            **ro,
-        )
-        self._declare(
-            'image_timeout', 1.0, 'an image transfer older than this is dropped, s', **ro
-        )
-
-        p = self._p
-        if p('command_mode') not in ('manual_control', 'attitude_target'):
-            raise BridgeConfigError('command_mode must be manual_control or attitude_target')
-        if p('stamp_source') not in ('vehicle', 'arrival'):
-            raise BridgeConfigError('stamp_source must be vehicle or arrival')
-        self._expected_dictionary = str(p('dictionary_id'))
-        self._expected_bins: int | None = None
-        if p('dictionary_file'):
-            file_id, self._expected_bins = read_dictionary_fingerprint(p('dictionary_file'))
-            if self._expected_dictionary and self._expected_dictionary != file_id:
-                raise BridgeConfigError(
-                    f'dictionary_id {self._expected_dictionary} contradicts dictionary_file '
-                    f'{p("dictionary_file")} ({file_id})'
-                )
-            self._expected_dictionary = file_id
-        key = None
-        if p('signing_key_file'):
-            key = load_signing_key(p('signing_key_file'))
-            if not key_is_private(p('signing_key_file')):
-                self.get_logger().warning('signing key file is readable by group or others')
+        p = self.params
+        self._expected_dictionary, self._expected_bins = self._expected_fingerprint()
+        key = self._signing_key()
         self._shaper_lock = threading.Lock()
-        self._shaper = CommandShaper(self._limits_from({}))
-        self._images = ImageReassembler(timeout=p('image_timeout'))
-        self._odometry = OdometryAssembler(fallback_after=p('odom_fallback_after'))
+        self._shaper = CommandShaper(command_limits(p.values()))
+        self._images = ImageReassembler(timeout=p['image_timeout'])
+        self._odometry = OdometryAssembler(fallback_after=p['odom_fallback_after'])
         self._boot_time = BootTimeMapper()
-        self._histograms = HistogramAssembler(list(p('histogram_regions')))
+        self._histograms = HistogramAssembler(list(p['histogram_regions']))
+        self._handlers = self._message_handlers()
         self._rejected: dict[str, int] = {}
         self._published: dict[str, int] = {}
+        self._create_publishers()
+        self.create_subscription(Twist, 'cmd_vel', self._on_cmd_vel, RELIABLE)
+        self.link = MavlinkLink(
+            link_config(p.values(), key), on_frame=self._on_frame, on_event=self._on_link_event
+        )
+        self.link.add_periodic(1.0 / p['command_rate_hz'], self._send_command)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.link.start()
+        self.get_logger().info(
+            f'MAVLink bridge on {p["link"]}, vehicle {p["target_system"]}, '
+            f'signing {"on" if key else "off"}, commands as {p["command_mode"]}'
+        )
 
+    # -- start ----------------------------------------------------------------------------------
+
+    def _expected_fingerprint(self) -> tuple[str, int | None]:
+        """(dictionary id every histogram must carry or '', its bin count or None)."""
+        expected, path = str(self.params['dictionary_id']), self.params['dictionary_file']
+        if not path:
+            return expected, None
+        file_id, bins = read_dictionary_fingerprint(path)
+        if expected and expected != file_id:
+            raise BridgeConfigError(
+                f'dictionary_id {expected} contradicts dictionary_file {path} ({file_id})'
+            )
+        return file_id, bins
+
+    def _signing_key(self) -> bytes | None:
+        path = self.params['signing_key_file']
+        if not path:
+            return None
+        key = load_signing_key(path)
+        if not key_is_private(path):
+            self.get_logger().warning('signing key file is readable by group or others')
+        return key
+
+    def _create_publishers(self) -> None:
         self._pub_image = self.create_publisher(Image, 'camera/image_raw', SENSOR_DATA)
         self._pub_range = self.create_publisher(Range, 'proximity', SENSOR_DATA)
         self._pub_odom = self.create_publisher(Odometry, 'odom', SENSOR_DATA)
-        self._pub_diag = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self._pub_diag = self.create_publisher(DiagnosticArray, 'diagnostics', DIAGNOSTICS)
         self._pub_hist = None
         try:
             from delfly_ssl_msgs.msg import TextonHistogramArray
@@ -244,75 +161,45 @@ class MavlinkBridgeNode(Node):
             self.get_logger().warning(
                 'delfly_ssl_msgs not found: on-board histograms are not published'
             )
-        self.create_subscription(Twist, 'cmd_vel', self._on_cmd_vel, RELIABLE)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        if p('dictionary_file'):  # announced once, latched: learners expect the board's one
-            announcement = dictionary_to_msg(
-                p('dictionary_file'), self._header(''), self._expected_dictionary
-            )
+        path = self.params['dictionary_file']
+        if path:  # announced once, latched: learners expect the board's one
+            announcement = dictionary_to_msg(path, self._header(''), self._expected_dictionary)
             if announcement is not None:
                 self._pub_dictionary = self.create_publisher(
                     type(announcement), 'textons/dictionary', DICTIONARY
                 )
                 self._pub_dictionary.publish(announcement)
 
-        self.link = MavlinkLink(
-            LinkConfig(
-                url=p('link'),
-                system_id=p('system_id'),
-                component_id=p('component_id'),
-                target_system=p('target_system'),
-                heartbeat_component=p('heartbeat_component'),
-                heartbeat_timeout=p('heartbeat_timeout'),
-                reconnect_interval=p('reconnect_interval'),
-                signing_key=key,
-                signing_link_id=p('signing_link_id'),
+    def _message_handlers(self) -> dict[int, Callable[[Any], None]]:
+        """MAVLink message id -> what the node does with it (other ids are ignored)."""
+        odometry, images, clock = self._odometry, self._images, self.link_clock
+        return {
+            mavlink2.MAVLINK_MSG_ID_DISTANCE_SENSOR: self._publish_range,
+            mavlink2.MAVLINK_MSG_ID_ATTITUDE: lambda m: self._publish_odom(
+                odometry.attitude(m, clock())
             ),
-            on_frame=self._on_frame,
-            on_event=self._on_link_event,
-        )
-        self.link.add_periodic(1.0 / p('command_rate_hz'), self._send_command)
-        self.create_timer(1.0, self._publish_diagnostics)
-        self.link.start()
-        self.get_logger().info(
-            f'MAVLink bridge on {p("link")}, vehicle {p("target_system")}, '
-            f'signing {"on" if key else "off"}, commands as {p("command_mode")}'
-        )
+            mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: lambda m: self._publish_odom(
+                odometry.local_position(m, clock())
+            ),
+            mavlink2.MAVLINK_MSG_ID_VFR_HUD: lambda m: self._publish_odom(
+                odometry.vfr_hud(m, clock())
+            ),
+            mavlink2.MAVLINK_MSG_ID_DATA_TRANSMISSION_HANDSHAKE: lambda m: images.handshake(
+                m, clock()
+            ),
+            mavlink2.MAVLINK_MSG_ID_ENCAPSULATED_DATA: lambda m: self._publish_image(
+                images.chunk(m, clock())
+            ),
+            mavlink2.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: self._publish_histogram_samples,
+        }
 
     # -- parameters -----------------------------------------------------------------------------
 
-    def _declare(self, name: str, default, description: str, read_only: bool = False) -> None:  # noqa: ANN001
-        self.declare_parameter(
-            name, default, ParameterDescriptor(description=description, read_only=read_only)
-        )
-
-    def _p(self, name: str):  # noqa: ANN202
-        return self.get_parameter(name).value
-
-    def _limits_from(self, overrides: dict) -> CommandLimits:
-        values = {name: float(self._p(name)) for name in _LIMIT_PARAMS}
-        values['stop_repeats'] = int(self._p('stop_repeats'))
-        values.update(overrides)
-        limits = CommandLimits(**values)
-        limits.validate()
-        return limits
-
-    def _on_set_parameters(self, params) -> SetParametersResult:  # noqa: ANN001
-        overrides = {}
-        for param in params:
-            if param.name in _LIMIT_PARAMS:
-                overrides[param.name] = float(param.value)
-            elif param.name == 'stop_repeats':
-                overrides[param.name] = int(param.value)
-        if not overrides:
-            return SetParametersResult(successful=True)
-        try:
-            limits = self._limits_from(overrides)
-        except (ValueError, TypeError) as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
+    def _apply_limits(self, values: dict[str, Any]) -> None:
+        """New command limits take effect at the next setpoint (validated by the table)."""
+        limits = command_limits(values)
         with self._shaper_lock:
             self._shaper.limits = limits
-        return SetParametersResult(successful=True)
 
     # -- outbound -------------------------------------------------------------------------------
 
@@ -339,8 +226,8 @@ class MavlinkBridgeNode(Node):
         self._transmit(setpoint, limits)
 
     def _transmit(self, setpoint: Setpoint, limits: CommandLimits) -> None:
-        target = self._p('target_system')
-        if self._p('command_mode') == 'manual_control':
+        target = self.params['target_system']
+        if self.params['command_mode'] == 'manual_control':
             x, y, z, r = to_manual_control(setpoint, limits)
             sent = self.link.send(lambda c: c.manual_control_encode(target, x, y, z, r, 0))
         else:
@@ -368,26 +255,12 @@ class MavlinkBridgeNode(Node):
 
     def _on_frame(self, frame: Frame) -> None:
         message = frame.message
-        msg_id = message.get_msgId()
+        handler = self._handlers.get(message.get_msgId())
+        if handler is None:
+            return
         try:
-            if msg_id == mavlink2.MAVLINK_MSG_ID_DISTANCE_SENSOR:
-                self._publish_range(message)
-            elif msg_id == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
-                self._publish_odom(self._odometry.attitude(message, self.link_clock()))
-            elif msg_id == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-                self._publish_odom(self._odometry.local_position(message, self.link_clock()))
-            elif msg_id == mavlink2.MAVLINK_MSG_ID_VFR_HUD:
-                self._publish_odom(self._odometry.vfr_hud(message, self.link_clock()))
-            elif msg_id == mavlink2.MAVLINK_MSG_ID_DATA_TRANSMISSION_HANDSHAKE:
-                self._images.handshake(message, self.link_clock())
-            elif msg_id == mavlink2.MAVLINK_MSG_ID_ENCAPSULATED_DATA:
-                image = self._images.chunk(message, self.link_clock())
-                if image is not None:
-                    self._publish_image(image)
-            elif msg_id == mavlink2.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY:
-                for sample in self._histograms.add(message):
-                    self._publish_histograms(sample)
-        except (MappingError, ImageDecodeError) as exc:
+            handler(message)
+        except HwBridgeError as exc:  # a message the mapping or image decoder refuses
             self._count_rejected(type(exc).__name__ + ':' + message.get_type())
             self.get_logger().warning(
                 f'rejected {message.get_type()}: {exc}', throttle_duration_sec=5.0
@@ -396,7 +269,7 @@ class MavlinkBridgeNode(Node):
     def _header(self, frame_id: str, time_boot_ms: int | None = None) -> Header:
         """Arrival time, or the vehicle's time_boot_ms mapped to ROS time (stamp_source)."""
         now = self.get_clock().now()
-        if time_boot_ms is None or self._p('stamp_source') == 'arrival':
+        if time_boot_ms is None or self.params['stamp_source'] == 'arrival':
             return Header(stamp=now.to_msg(), frame_id=frame_id)
         host = self._boot_time.to_host(time_boot_ms, now.nanoseconds * 1e-9)
         seconds = math.floor(host)
@@ -405,10 +278,10 @@ class MavlinkBridgeNode(Node):
         header.stamp.nanosec = min(int((host - seconds) * 1e9), 999_999_999)
         return header
 
-    def _publish_range(self, message) -> None:  # noqa: ANN001
-        sample = distance_sensor_to_range(message, self._p('proximity_fov'))
+    def _publish_range(self, message: Any) -> None:
+        sample = distance_sensor_to_range(message, self.params['proximity_fov'])
         msg = Range()
-        msg.header = self._header(self._p('proximity_frame_id'), sample.time_boot_ms)
+        msg.header = self._header(self.params['proximity_frame_id'], sample.time_boot_ms)
         msg.radiation_type = sample.radiation_type
         msg.field_of_view = float(sample.field_of_view)
         msg.min_range = float(sample.min_range)
@@ -421,8 +294,8 @@ class MavlinkBridgeNode(Node):
         if sample is None:
             return  # another, better source drives odom now
         msg = Odometry()
-        msg.header = self._header(self._p('odom_frame_id'), sample.time_boot_ms)
-        msg.child_frame_id = self._p('base_frame_id')
+        msg.header = self._header(self.params['odom_frame_id'], sample.time_boot_ms)
+        msg.child_frame_id = self.params['base_frame_id']
         pose = msg.pose.pose
         pose.position.x, pose.position.y, pose.position.z = sample.position
         o = pose.orientation
@@ -431,22 +304,18 @@ class MavlinkBridgeNode(Node):
         t.linear.x, t.linear.y, t.linear.z = sample.linear
         t.angular.x, t.angular.y, t.angular.z = sample.angular
         if not sample.position_known:
-            pose_cov = list(msg.pose.covariance)
-            for i in (0, 7, 14):
-                pose_cov[i] = NOT_MEASURED
-            msg.pose.covariance = pose_cov
+            msg.pose.covariance = _not_measured(msg.pose.covariance)
         if not sample.linear_known:
-            twist_cov = list(msg.twist.covariance)
-            for i in (0, 7, 14):
-                twist_cov[i] = NOT_MEASURED
-            msg.twist.covariance = twist_cov
+            msg.twist.covariance = _not_measured(msg.twist.covariance)
         self._pub_odom.publish(msg)
         self._count('odom')
         self._count('odom_' + sample.source)
 
-    def _publish_image(self, image: DecodedImage) -> None:
+    def _publish_image(self, image: DecodedImage | None) -> None:
+        if image is None:
+            return  # the transfer is not complete yet
         msg = Image()
-        msg.header = self._header(self._p('camera_frame_id'))
+        msg.header = self._header(self.params['camera_frame_id'])
         msg.height, msg.width = int(image.pixels.shape[0]), int(image.pixels.shape[1])
         msg.encoding = image.encoding
         msg.is_bigendian = 0
@@ -456,6 +325,10 @@ class MavlinkBridgeNode(Node):
         self._pub_image.publish(msg)
         self._count('images')
 
+    def _publish_histogram_samples(self, message: Any) -> None:
+        for sample in self._histograms.add(message):
+            self._publish_histograms(sample)
+
     def _publish_histograms(self, sample: HistogramSample) -> None:
         if self._pub_hist is None:
             self._count_rejected('histograms_without_msgs')
@@ -463,8 +336,8 @@ class MavlinkBridgeNode(Node):
         dictionary_id = self._check_dictionary(sample)
         if dictionary_id is None:
             return
-        msg = histograms_to_msg(sample, self._header(self._p('camera_frame_id')), dictionary_id)
-        self._pub_hist.publish(msg)
+        header = self._header(self.params['camera_frame_id'])
+        self._pub_hist.publish(histograms_to_msg(sample, header, dictionary_id))
         self._count('histograms')
 
     def _check_dictionary(self, sample: HistogramSample) -> str | None:
@@ -510,32 +383,14 @@ class MavlinkBridgeNode(Node):
         since = stats.since_heartbeat
         values['since_heartbeat_s'] = 'never' if since is None else f'{since:.3f}'
         values.update({k: str(v) for k, v in stats.counters.items()})
-        for name in (
-            'foreign_system',
-            'reopens',
-            'transport_errors',
-            'handler_errors',
-            'packets_sent',
-            'send_failures',
-            'losses',
-            'recoveries',
-            'shed_reads',
-        ):
-            values[name] = str(getattr(stats, name))
+        values.update({name: str(getattr(stats, name)) for name in _LINK_STATS})
         # UDP: datagrams the kernel dropped (SO_RXQ_OVFL); TCP and serial cannot tell.
         drops = stats.receive_drops
         values['receive_drops'] = 'not measurable' if drops is None else str(drops)
         if stats.last_loss_detection is not None:
             values['last_loss_detection_s'] = f'{stats.last_loss_detection:.3f}'
         images = self._images.counters
-        for name in (
-            'completed',
-            'incomplete',
-            'decode_failed',
-            'orphan_packets',
-            'bad_handshakes',
-        ):
-            values[f'images_{name}'] = str(getattr(images, name))
+        values.update({f'images_{n}': str(getattr(images, n)) for n in _IMAGE_COUNTERS})
         values['histograms_incomplete'] = str(self._histograms.incomplete)
         values['dictionary_id'] = self._expected_dictionary or '(from the camera board)'
         values['odom_source'] = self._odometry.active_source(self.link_clock())
@@ -551,19 +406,13 @@ class MavlinkBridgeNode(Node):
     def _publish_diagnostics(self) -> None:
         values = self.diagnostic_values()
         state = values['link_state']
-        status = DiagnosticStatus()
-        status.name = f'{self.get_name()}: mavlink link'
-        status.hardware_id = self._p('link')
-        status.level = {
-            'connected': DiagnosticStatus.OK,
-            'waiting': DiagnosticStatus.WARN,
-            'reconnecting': DiagnosticStatus.WARN,
-        }.get(state, DiagnosticStatus.ERROR)
-        status.message = f'link {state}'
-        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        level = _LEVELS.get(state, DiagnosticStatus.ERROR)
+        name = f'{self.get_name()}: mavlink link'
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [status]
+        array.status = [
+            diagnostic_status(name, level, f'link {state}', values, self.params['link'])
+        ]
         self._pub_diag.publish(array)
 
     def destroy_node(self) -> None:
@@ -573,5 +422,6 @@ class MavlinkBridgeNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    """Entry point `mavlink_bridge_node`: a configuration error ends it with status 1."""
-    sys.exit(run_node(MavlinkBridgeNode, args, start_errors=(SigningKeyError, BridgeConfigError)))
+    """Entry point `mavlink_bridge_node`: a configuration error ends it with one line and
+    status EXIT_CONFIG (78), which the launcher does not respawn."""
+    sys.exit(run_node(MavlinkBridgeNode, args, start_errors=(HwBridgeError,)))

@@ -32,6 +32,7 @@ from delfly_ssl_learner.core.textons import (  # noqa: E402
     TextonDictionary as CoreTextonDictionary,
 )
 from delfly_ssl_learner.core.textons import learn_dictionary, save_dictionary  # noqa: E402
+from delfly_ssl_learner.node_common import ParameterValidationError  # noqa: E402
 from delfly_ssl_learner.qos import DICTIONARY, RELIABLE, SENSOR_DATA  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
@@ -573,3 +574,44 @@ def test_udp_flood_of_20000_frames_per_second_causes_no_false_loss(context):
     # The marker sent 0.2 s after the flood arrived and was published: nothing left behind.
     assert graph.seen['range'][-1].range == pytest.approx(0.42)
     assert int(values['receive_drops']) >= 0
+
+
+def test_limit_updates_are_validated_together_and_applied(context):
+    """The parameter table refuses a contradictory limit set and applies a valid one."""
+    node = MavlinkBridgeNode(
+        context=context, parameter_overrides=[Parameter('link', value='udpin:127.0.0.1:0')]
+    )
+    try:
+        refused = node.set_parameters([Parameter('min_linear_x', value=2.0)])[0]
+        assert not refused.successful and 'min_linear_x' in refused.reason
+        assert node.get_parameter('min_linear_x').value == 0.0
+        assert node._shaper.limits.min_linear_x == 0.0
+        refused = node.set_parameters([Parameter('hover_thrust', value=1.5)])[0]
+        assert not refused.successful and 'hover_thrust' in refused.reason
+        accepted = node.set_parameters([Parameter('max_linear_x', value=0.8)])[0]
+        assert accepted.successful
+        assert node._shaper.limits.max_linear_x == 0.8
+        read_only = node.set_parameters([Parameter('command_mode', value='attitude_target')])[0]
+        assert not read_only.successful
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize(
+    'name, value, words',
+    [
+        ('command_rate_hz', 0.0, 'command_rate_hz'),
+        ('command_mode', 'rc_override', 'command_mode'),
+        ('link', 'carrier-pigeon:1', 'carrier-pigeon'),
+        ('system_id', 0, 'system_id'),
+        ('max_angular_z', -1.0, 'max_angular_z'),
+    ],
+)
+def test_bad_start_parameters_are_refused_before_the_link_opens(context, name, value, words):
+    """Each is a configuration error (EXIT_CONFIG from main), named in the reason."""
+    overrides = {'link': 'udpin:127.0.0.1:0', name: value}
+    with pytest.raises(ParameterValidationError, match=words):
+        MavlinkBridgeNode(
+            context=context,
+            parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()],
+        )

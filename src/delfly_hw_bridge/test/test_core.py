@@ -414,3 +414,24 @@ def test_a_flood_of_frames_the_handler_rejects_is_counted_and_logged_once_a_peri
     assert link.stats().handler_errors == 500
     lines = [r for r in caplog.records if 'frame handler rejected' in r.getMessage()]
     assert len(lines) == 1 and 'bad attitude' in lines[0].getMessage()
+
+
+def test_every_error_of_the_package_derives_from_its_one_base(tmp_path):
+    """One `except HwBridgeError` catches what the bridge raises on purpose; the value errors
+    stay ValueErrors for callers that expect the built-in kind."""
+    from delfly_hw_bridge.errors import BridgeConfigError, HwBridgeError
+    from delfly_hw_bridge.mavlink.image_transfer import ImageDecodeError
+    from delfly_hw_bridge.mavlink.mapping import MappingError
+    from delfly_hw_bridge.mavlink.signing import SigningKeyError
+    from delfly_hw_bridge.mavlink.transport import TransportError
+
+    for error in (BridgeConfigError, ImageDecodeError, MappingError, SigningKeyError):
+        assert issubclass(error, HwBridgeError), error
+    assert issubclass(TransportError, HwBridgeError)
+    for error in (ImageDecodeError, MappingError, LinkUrlError):
+        assert issubclass(error, HwBridgeError) and issubclass(error, ValueError), error
+    with pytest.raises(HwBridgeError):
+        parse_link_url('carrier-pigeon:1')
+    with pytest.raises(HwBridgeError) as raised:
+        load_signing_key(str(tmp_path / 'missing.key'))
+    assert raised.value.__cause__ is not None  # the OSError it comes from is kept

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import HwBridgeError
 from .dialect import ENCAPSULATED_CHUNK, MAVLinkMessage, mavlink2
 
 JPEG = mavlink2.MAVLINK_DATA_STREAM_IMG_JPEG
@@ -26,7 +27,7 @@ _COMPRESSED = {
 MAX_IMAGE_BYTES = 65535 * ENCAPSULATED_CHUNK
 
 
-class ImageDecodeError(ValueError):
+class ImageDecodeError(HwBridgeError, ValueError):
     """A complete transfer whose bytes are not an image of the announced size."""
 
 

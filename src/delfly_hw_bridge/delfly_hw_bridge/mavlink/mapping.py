@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..errors import HwBridgeError
 from .dialect import DEBUG_FLOAT_ARRAY_LEN, MAVLinkMessage, mavlink2
 
 # MAV_DISTANCE_SENSOR → sensor_msgs/Range radiation type (ULTRASOUND=0, INFRARED=1).
@@ -29,7 +30,7 @@ MAX_HISTOGRAM_BINS = DEBUG_FLOAT_ARRAY_LEN - 2 - FINGERPRINT_WORDS
 HISTOGRAM_SUM_TOLERANCE = 1e-3
 
 
-class MappingError(ValueError):
+class MappingError(HwBridgeError, ValueError):
     """A message that is well formed but cannot be mapped (counted, then ignored)."""
 
 

@@ -15,6 +15,7 @@ import struct
 import time
 from dataclasses import dataclass, field
 
+from ..errors import HwBridgeError
 from .dialect import SIGNATURE_LEN
 
 KEY_LEN = 32
@@ -24,7 +25,7 @@ _EPOCH_2015 = 1420070400
 NEW_STREAM_WINDOW = 60 * 100_000
 
 
-class SigningKeyError(Exception):
+class SigningKeyError(HwBridgeError):
     """The signing key file is missing, unreadable or not a 32-byte key."""
 
 

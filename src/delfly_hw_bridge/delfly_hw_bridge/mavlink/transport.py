@@ -30,17 +30,19 @@ import tty
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
+from ..errors import HwBridgeError
+
 _UDP_MAX = 65535
 # Linux: setsockopt(SOL_SOCKET, SO_RXQ_OVFL, 1) makes recvmsg report the socket's drop count.
 SO_RXQ_OVFL = getattr(socket, 'SO_RXQ_OVFL', 40)
 _OVFL_ANCILLARY = socket.CMSG_SPACE(4)
 
 
-class TransportError(Exception):
+class TransportError(HwBridgeError):
     """The transport could not be opened, or failed while in use (the link reconnects)."""
 
 
-class LinkUrlError(ValueError):
+class LinkUrlError(HwBridgeError, ValueError):
     """A link description that cannot be parsed."""
 
 

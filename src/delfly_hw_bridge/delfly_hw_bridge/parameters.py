@@ -1,0 +1,146 @@
+"""The bridge node's parameters as one table, and the core configurations built from them.
+
+Each parameter is declared once (typed default, description, validator) by
+`delfly_ssl_learner.node_common.ParameterTable`; `check_parameters` validates a whole set the
+way the link and the command shaper will use it, so a bad value is refused at start (one
+line, EXIT_CONFIG) or in a parameter update, never half-applied. config/bridge.yaml lists
+the same parameters with the same defaults (a test keeps them equal).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from delfly_ssl_learner.node_common import ParamSpec, non_empty, one_of, positive
+
+from .mavlink.command import CommandLimits
+from .mavlink.link import LinkConfig
+
+
+def _link(name: str, default: Any, description: str, validate: Any = None) -> ParamSpec:
+    """A parameter fixed at start (the link, commanding mode, what the board sends)."""
+    return ParamSpec(name, default, description, validate, read_only=True)
+
+
+# Command limits: changeable at run time, validated together by CommandLimits.validate().
+LIMIT_PARAMETERS = (
+    ParamSpec(
+        'min_linear_x', 0.0, 'lowest forward speed commanded, m/s (the DelFly cannot reverse)'
+    ),
+    ParamSpec(
+        'max_linear_x', 1.0, 'cmd_vel linear.x is clamped to this, m/s; full stick/pitch here'
+    ),
+    ParamSpec(
+        'max_angular_z', 1.5, 'cmd_vel angular.z is clamped to +-this, rad/s; full yaw stick'
+    ),
+    ParamSpec('max_linear_accel', 2.0, 'slew limit of the forward speed setpoint, m/s^2'),
+    ParamSpec('max_angular_accel', 6.0, 'slew limit of the yaw rate setpoint, rad/s^2'),
+    ParamSpec('cmd_timeout', 0.5, 'cmd_vel older than this (s) is stale: safe stop, then silence'),
+    ParamSpec('hover_thrust', 0.5, 'thrust 0..1 sent with every setpoint and the safe stop'),
+    ParamSpec('max_pitch', 0.35, 'nose-down pitch (rad) at max_linear_x in attitude_target mode'),
+    ParamSpec('stop_repeats', 5, 'neutral setpoints sent on a safe stop'),
+)
+_LIMIT_NAMES = tuple(spec.name for spec in LIMIT_PARAMETERS)
+
+BRIDGE_PARAMETERS = (
+    _link(
+        'link',
+        'udpin:0.0.0.0:14550',
+        'udpin:H:P, udpout:H:P, tcp:H:P, serial:DEVICE:BAUD',
+        non_empty,
+    ),
+    _link('system_id', 255, 'our MAVLink system id'),
+    _link('component_id', 190, 'our MAVLink component id'),
+    _link('target_system', 1, 'vehicle system id; other systems are ignored'),
+    _link(
+        'heartbeat_component',
+        1,
+        'component whose heartbeat supervises the link (0: any component of the vehicle)',
+    ),
+    _link('heartbeat_timeout', 2.0, 'link is lost after this long without a heartbeat, s'),
+    _link('reconnect_interval', 1.0, 're-open/re-bind period while lost, s'),
+    _link(
+        'signing_key_file',
+        '',
+        'file with the 32-byte MAVLink 2 signing key (raw or hex); empty: no signing',
+    ),
+    _link('signing_link_id', 0, 'link id used in outbound signatures'),
+    _link(
+        'command_mode',
+        'manual_control',
+        'manual_control | attitude_target',
+        one_of('manual_control', 'attitude_target'),
+    ),
+    _link('command_rate_hz', 20.0, 'setpoint send rate, Hz', positive),
+    *LIMIT_PARAMETERS,
+    ParamSpec('camera_frame_id', 'camera', 'frame of camera/image_raw'),
+    ParamSpec('proximity_frame_id', 'proximity', 'frame of proximity'),
+    ParamSpec('odom_frame_id', 'odom', 'odom header frame (ENU)'),
+    ParamSpec('base_frame_id', 'base_link', 'odom child frame (FLU)'),
+    ParamSpec('proximity_fov', 0.17, 'field of view when the sensor reports none, rad'),
+    _link(
+        'dictionary_file',
+        '',
+        'texton dictionary file the camera board uses; its fingerprint and bin count are '
+        'read at start and every histogram is checked against them',
+    ),
+    _link(
+        'dictionary_id',
+        '',
+        'expected dictionary fingerprint when no dictionary_file is given; empty: take '
+        'the fingerprint the camera board sends',
+    ),
+    _link(
+        'odom_fallback_after',
+        1.0,
+        'no LOCAL_POSITION_NED for this long (s): odom from VFR_HUD, then ATTITUDE only',
+    ),
+    _link(
+        'stamp_source',
+        'vehicle',
+        'vehicle: odom/proximity stamped from time_boot_ms mapped to ROS time; '
+        'arrival: stamped on arrival',
+        one_of('vehicle', 'arrival'),
+    ),
+    _link(
+        'histogram_regions', ['full', 'front', 'left'], 'regions the camera board sends per frame'
+    ),
+    _link('image_timeout', 1.0, 'an image transfer older than this is dropped, s'),
+)
+
+
+def command_limits(values: dict[str, Any]) -> CommandLimits:
+    """The command limits of a parameter set; ValueError when they do not fit together."""
+    limits = CommandLimits(
+        **{name: float(values[name]) for name in _LIMIT_NAMES if name != 'stop_repeats'},
+        stop_repeats=int(values['stop_repeats']),
+    )
+    limits.validate()
+    return limits
+
+
+def link_config(values: dict[str, Any], signing_key: bytes | None = None) -> LinkConfig:
+    """The link configuration of a parameter set; ValueError when MAVLink cannot use it."""
+    config = LinkConfig(
+        url=values['link'],
+        system_id=values['system_id'],
+        component_id=values['component_id'],
+        target_system=values['target_system'],
+        heartbeat_component=values['heartbeat_component'],
+        heartbeat_timeout=values['heartbeat_timeout'],
+        reconnect_interval=values['reconnect_interval'],
+        signing_key=signing_key,
+        signing_link_id=values['signing_link_id'],
+    )
+    config.validate()
+    return config
+
+
+def check_parameters(values: dict[str, Any]) -> str | None:
+    """Cross-parameter rules (the link and the command limits), as an error text or None."""
+    try:
+        link_config(values)
+        command_limits(values)
+    except (ValueError, TypeError) as exc:
+        return str(exc)
+    return None

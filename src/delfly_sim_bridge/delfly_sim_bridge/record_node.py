@@ -17,9 +17,10 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from delfly_sim_bridge.bag import BagWriteError, BagWriter, make_typestore
+from delfly_sim_bridge.errors import SimBridgeError
 from delfly_sim_bridge.process import run_node
 from delfly_sim_bridge.qos import SENSOR_QOS, qos_for_topic
-from delfly_sim_bridge.replay_node import MessageTypeError, message_class
+from delfly_sim_bridge.replay_node import message_class
 
 
 class RecordNode(Node):
@@ -91,7 +92,7 @@ class RecordNode(Node):
             try:
                 cls = message_class(typename)
                 self.writer.add_topic(topic, typename)
-            except (MessageTypeError, BagWriteError) as exc:
+            except SimBridgeError as exc:
                 self.get_logger().warning(f'{topic}: cannot record: {exc}')
                 self.subscriptions_by_topic[topic] = None
                 continue

@@ -20,18 +20,18 @@ from rosgraph_msgs.msg import Clock
 
 from delfly_sim_bridge.bag import (
     BagReader,
-    BagReadError,
     ReplayConfigError,
     parse_remaps,
     playback_events,
 )
+from delfly_sim_bridge.errors import SimBridgeError
 from delfly_sim_bridge.process import run_node
 from delfly_sim_bridge.qos import CLOCK_QOS, RELIABLE_QOS, qos_for_topic
 
 TICK_S = 0.002
 
 
-class MessageTypeError(LookupError):
+class MessageTypeError(SimBridgeError, LookupError):
     """A recorded type has no importable Python message class."""
 
 
@@ -74,7 +74,7 @@ class ReplayNode(Node):
                 topics=[t for t in topics if t],
                 remaps=parse_remaps([r for r in remaps if r]),
             )
-        except (BagReadError, ReplayConfigError) as exc:
+        except SimBridgeError as exc:
             raise ReplayConfigError(f'cannot replay {path!r}: {exc}') from exc
         for warning in self.reader.warnings:
             self.get_logger().warning(warning)

@@ -29,6 +29,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from delfly_sim_bridge.errors import SimBridgeError
+
 try:  # the stdlib API (3.14) backported; raises backports.zstd.ZstdError
     from backports.zstd import ZstdDecompressor as _BackportZstd
     from backports.zstd import ZstdError as _BackportZstdError
@@ -64,11 +66,11 @@ ZSTD_ERRORS: tuple[type[BaseException], ...] = tuple(
 DECOMPRESSION_ERRORS = (*ZSTD_ERRORS, RuntimeError, ValueError, EOFError, OSError)
 
 
-class RecordError(ValueError):
+class RecordError(SimBridgeError, ValueError):
     """One record does not parse or does not check out (internal to the scanner)."""
 
 
-class NotMcapError(ValueError):
+class NotMcapError(SimBridgeError, ValueError):
     """The file is not MCAP at all (no magic, not a regular file, cannot be read)."""
 
 

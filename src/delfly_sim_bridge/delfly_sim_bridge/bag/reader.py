@@ -24,9 +24,10 @@ from delfly_sim_bridge.bag.mcap_scan import (
     NotMcapError,
     SchemaRecord,
 )
+from delfly_sim_bridge.errors import SimBridgeError
 
 
-class BagReadError(RuntimeError):
+class BagReadError(SimBridgeError, RuntimeError):
     """The bag cannot be opened at all (missing, not MCAP, not ros2)."""
 
 

@@ -28,11 +28,12 @@ from rosbags.typesys.store import Typestore
 from delfly_sim_bridge.bag.reader import BagDamage, BagReader, BagReadError
 from delfly_sim_bridge.bag.typestore import make_typestore
 from delfly_sim_bridge.bag.writer import BagWriteError, BagWriter
+from delfly_sim_bridge.errors import SimBridgeError
 
 PROGRESS_EVERY = 5000
 
 
-class BagRepairError(RuntimeError):
+class BagRepairError(SimBridgeError, RuntimeError):
     """The damaged bag cannot be read at all, or the repaired bag cannot be written."""
 
 

@@ -13,9 +13,10 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 from delfly_sim_bridge.bag.reader import BagReader
+from delfly_sim_bridge.errors import SimBridgeError
 
 
-class ReplayConfigError(ValueError):
+class ReplayConfigError(SimBridgeError, ValueError):
     """A replay option is invalid."""
 
 

@@ -16,8 +16,9 @@ import numpy as np
 from rosbags.typesys.store import Typestore
 
 from delfly_sim_bridge.bag.typestore import make_typestore
-from delfly_sim_bridge.bag.writer import BagWriteError, BagWriter
-from delfly_sim_bridge.sim import SimConfig, SimConfigError, SimFrame, Simulator
+from delfly_sim_bridge.bag.writer import BagWriter
+from delfly_sim_bridge.errors import SimBridgeError
+from delfly_sim_bridge.sim import SimConfig, SimFrame, Simulator
 
 TOPICS = {
     '/camera/image_raw': 'sensor_msgs/msg/Image',
@@ -165,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
             round(args.start_time * 1e9),
             args.compression,
         )
-    except (SimConfigError, BagWriteError) as exc:
+    except SimBridgeError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
     print(f'wrote {frames} frames to {args.output}')

@@ -8,10 +8,12 @@ from pathlib import Path
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from delfly_sim_bridge.errors import SimBridgeError
+
 CUSTOM_PACKAGE = 'delfly_ssl_msgs'
 
 
-class TypestoreError(RuntimeError):
+class TypestoreError(SimBridgeError, RuntimeError):
     """The custom message definitions cannot be found or parsed."""
 
 

@@ -18,11 +18,12 @@ from rosbags.rosbag2.metadata import dump_qos_v9
 from rosbags.typesys.store import Typestore
 
 from delfly_sim_bridge.bag.typestore import make_typestore
+from delfly_sim_bridge.errors import SimBridgeError
 
 DEFAULT_CHUNK_SIZE = 256 * 1024
 
 
-class BagWriteError(RuntimeError):
+class BagWriteError(SimBridgeError, RuntimeError):
     """The bag cannot be created or a message cannot be written."""
 
 

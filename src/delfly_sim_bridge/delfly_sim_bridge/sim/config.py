@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
+from delfly_sim_bridge.errors import SimBridgeError
+
 SURFACES = ('west', 'east', 'south', 'north', 'floor', 'ceiling')
 """Surface order used everywhere: index = 2 * axis + (1 if the upper bound else 0)."""
 
@@ -24,7 +26,7 @@ DEFAULT_TEXTURES = {
 """Photographs bundled with scikit-image; every wall differs, as in the paper's test room."""
 
 
-class SimConfigError(ValueError):
+class SimConfigError(SimBridgeError, ValueError):
     """A simulator parameter is out of its valid range."""
 
 

@@ -13,13 +13,14 @@ import math
 
 import numpy as np
 
+from delfly_sim_bridge.errors import SimBridgeError
 from delfly_sim_bridge.sim.config import SURFACES, SimConfig
 from delfly_sim_bridge.sim.textures import load_texture, mip_pyramid
 
 MIN_COS_INCIDENCE = 0.15  # limits blur at grazing angles (no anisotropic filtering)
 
 
-class RenderError(ValueError):
+class RenderError(SimBridgeError, ValueError):
     """The camera pose cannot be rendered (outside the room, not finite)."""
 
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from delfly_sim_bridge.errors import SimBridgeError
 from delfly_sim_bridge.sim.config import SimConfig
 from delfly_sim_bridge.sim.render import RoomRenderer, ray_box_hit
 
@@ -33,7 +34,7 @@ AUTOPILOT_HEADING_TRIES = 200
 YAW_RATE_TURNING = 1e-3  # rad/s: commanded rates above this mark the frame heading_changed
 
 
-class SimError(ValueError):
+class SimError(SimBridgeError, ValueError):
     """A step was requested with an invalid time step or command."""
 
 

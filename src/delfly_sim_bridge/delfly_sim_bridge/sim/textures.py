@@ -17,11 +17,13 @@ import re
 import cv2
 import numpy as np
 
+from delfly_sim_bridge.errors import SimBridgeError
+
 _COLOUR = re.compile(r'^[0-9a-fA-F]{6}$')
 MIN_MIP_SIZE = 4
 
 
-class TextureError(ValueError):
+class TextureError(SimBridgeError, ValueError):
     """A texture source cannot be loaded."""
 
 

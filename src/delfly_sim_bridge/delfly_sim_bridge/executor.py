@@ -45,6 +45,8 @@ from rclpy.subscription import Subscription
 from rclpy.task import Future
 from rclpy.timer import Timer
 
+from delfly_sim_bridge.errors import SimBridgeError
+
 EXECUTORS = ('group_threads', 'single_threaded', 'multi_threaded')
 EXECUTOR_DESCRIPTION = (
     'group_threads: the default callback group on the spinning thread, one thread per other '
@@ -54,7 +56,7 @@ EXECUTOR_DESCRIPTION = (
 LOG_THROTTLE_S = 5.0
 
 
-class ExecutorChoiceError(ValueError):
+class ExecutorChoiceError(SimBridgeError, ValueError):
     """The `executor` parameter names no known executor."""
 
 

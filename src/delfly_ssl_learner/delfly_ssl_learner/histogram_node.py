@@ -37,7 +37,7 @@ from std_msgs.msg import Header
 from delfly_ssl_msgs.msg import TextonDictionary as TextonDictionaryMsg
 from delfly_ssl_msgs.msg import TextonHistogram, TextonHistogramArray
 
-from .core.errors import ConfigurationError, DictionaryError, ImageError
+from .core.errors import ConfigurationError, CoreError, DictionaryError, ImageError
 from .core.histogram import (
     DEFAULT_BLUR_SIGMA,
     DEFAULT_GRID,
@@ -464,7 +464,7 @@ class HistogramNode(Node):
     def _check(self, values: dict[str, Any]) -> str | None:
         try:
             check_parameters(values)
-        except (ConfigurationError, DictionaryError, OSError) as exc:
+        except (CoreError, OSError) as exc:
             return str(exc)
         return None
 

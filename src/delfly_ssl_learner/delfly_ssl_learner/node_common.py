@@ -33,13 +33,13 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from .bringup.errors import EXIT_CONFIG
-from .core.errors import ConfigurationError
+from .core.errors import ConfigurationError, DelflySslError
 from .qos import DIAGNOSTICS
 
 Validator = Callable[[Any], 'str | None']  # returns an error text, or None when valid
 
 
-class ParameterValidationError(ValueError):
+class ParameterValidationError(DelflySslError, ValueError):
     """A parameter value (at start or in an update) is refused."""
 
 

@@ -1,11 +1,13 @@
 """Exception classes of the bringup, so the CLI can tell a bad graph from a failed run."""
 
+from ..core.errors import DelflySslError
+
 # Exit status of a node that refuses its configuration (sysexits' EX_CONFIG): the launcher
 # does not respawn it, since the same parameters would be refused again.
 EXIT_CONFIG = 78
 
 
-class BringupError(Exception):
+class BringupError(DelflySslError):
     """Base class of every error raised on purpose by the bringup."""
 
 

@@ -14,6 +14,8 @@ import re
 import sys
 from pathlib import Path
 
+from ..core.errors import DelflySslError
+
 KINDS = ('msg', 'srv', 'action')
 PRIMITIVES = {
     'bool',
@@ -35,7 +37,7 @@ PRIMITIVES = {
 _FIELD = re.compile(r'^\s*([A-Za-z0-9_/]+)(?:<=\d+)?(\[[^\]]*\])?\s+[A-Za-z_]')
 
 
-class InterfaceError(Exception):
+class InterfaceError(DelflySslError):
     """The type is malformed or not installed."""
 
 

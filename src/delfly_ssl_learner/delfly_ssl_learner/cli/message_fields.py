@@ -13,6 +13,8 @@ from typing import Any
 
 import yaml
 
+from ..core.errors import DelflySslError
+
 _SEQUENCE = re.compile(r'^sequence<([^,>]+)(?:, ?\d+)?>$|^([^\[]+)\[\d*\]$')
 _FLOATS = {'float', 'double', 'float32', 'float64'}
 _INTEGERS = {
@@ -30,7 +32,7 @@ _INTEGERS = {
 }
 
 
-class MessageFieldError(ValueError):
+class MessageFieldError(DelflySslError, ValueError):
     """The YAML does not fit the message (unknown field, wrong type, not a mapping)."""
 
 

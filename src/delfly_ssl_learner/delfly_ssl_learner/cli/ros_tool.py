@@ -24,12 +24,14 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
+from ..core.errors import DelflySslError
+
 SETTLE_TIME = 1.0  # s without news after which discovery counts as settled
 DEFAULT_SPIN_TIME = 3.5  # s, see the module doc
 EXIT_FAILED = 1
 
 
-class RosToolError(Exception):
+class RosToolError(DelflySslError):
     """A verb cannot do its job (unknown node, topic, service or type, timeout, refusal)."""
 
 

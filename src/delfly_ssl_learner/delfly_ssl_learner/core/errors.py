@@ -1,7 +1,17 @@
-"""Exception classes of the learning core, so callers can catch exactly what they expect."""
+"""Exception classes of delfly_ssl_learner, so callers can catch exactly what they expect.
+
+`DelflySslError` is the one base of the package: every error it raises on purpose (core,
+nodes, bringup, CLI, experiments) derives from it, so a top-level handler needs one clause.
+Errors that are also a bad value or a failed run keep ValueError/RuntimeError as a second
+base for callers that expect the built-in kind.
+"""
 
 
-class CoreError(Exception):
+class DelflySslError(Exception):
+    """Base class of every error delfly_ssl_learner raises on purpose."""
+
+
+class CoreError(DelflySslError):
     """Base class of every error raised on purpose by the learning core."""
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ._fileio import decode_array, encode_array, read_document, write_document_atomically
-from .errors import ConfigurationError, DictionaryMismatchError, LearnerError, ModelFileError
+from .errors import CoreError, DictionaryMismatchError, ModelFileError
 from .learners import LEARNER_KINDS, MERGE_RULES, PAIRINGS, Learner, make_learner
 
 MODEL_FORMAT = 'delfly-ssl-model'
@@ -176,7 +176,7 @@ def load_model(
             }
             learner = make_learner(kind, num_bins, **parameters)
             learner.load_state(state)
-        except (ModelFileError, LearnerError, ConfigurationError) as exc:
+        except CoreError as exc:
             raise ModelFileError(f'{path}: region {region!r}: {exc}') from exc
         learners[region] = learner
     return ModelContents(kind, parameters, dictionary_id, num_bins, learners, metadata)

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ._fileio import decode_array, encode_array, read_document, write_document_atomically
-from .errors import DictionaryError, ImageError
+from .errors import CoreError, DictionaryError, ImageError
 from .model_store import vehicle_name
 
 DICTIONARY_FORMAT = 'delfly-ssl-textons'
@@ -671,7 +671,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress=progress,
         )
         save_dictionary(dictionary, args.output)
-    except (FileNotFoundError, ImageError, DictionaryError, OSError) as exc:
+    except (CoreError, OSError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 1
     progress(

@@ -26,6 +26,7 @@ from typing import Any
 from ..bringup.errors import BringupError
 from ..bringup.graph import apply_overrides, find_graph, load_graph
 from ..bringup.launcher import Launcher
+from ..core.errors import DelflySslError
 from ..core.learners import LEARNER_KINDS
 from .flight_log import FlightLogError, FlightLogReader
 from .operating_point import sim_room_parameters
@@ -41,7 +42,7 @@ DISTURBANCES = {
 }
 
 
-class FlightError(RuntimeError):
+class FlightError(DelflySslError, RuntimeError):
     """The flight could not be flown or reported."""
 
 

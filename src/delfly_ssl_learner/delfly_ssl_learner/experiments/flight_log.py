@@ -18,13 +18,14 @@ import numpy as np
 from delfly_sim_bridge.bag.reader import BagReader, BagReadError
 from delfly_sim_bridge.bag.typestore import make_typestore
 
+from ..core.errors import DelflySslError
 from ..core.heading import HeadingChangeDetector
 from ..core.histogram import image_from_buffer
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 
 
-class FlightLogError(RuntimeError):
+class FlightLogError(DelflySslError, RuntimeError):
     """The file is not a readable flight log."""
 
 

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ..core.errors import CoreError, DictionaryError, DictionaryMismatchError
+from ..core.errors import CoreError, DelflySslError, DictionaryError, DictionaryMismatchError
 from ..core.evaluation import pearson
 from ..core.histogram import DEFAULT_GRID, InFlightHistograms, in_flight_histograms
 from ..core.learners import LEARNER_KINDS
@@ -50,7 +50,6 @@ from ..core.textons import (
 )
 from .flight_log import (
     FlightLog,
-    FlightLogError,
     FlightLogReader,
     stamp_of,
     topic_suffix,
@@ -61,7 +60,7 @@ from .operating_point import sim_room_parameters
 HISTOGRAM_TYPE = 'delfly_ssl_msgs/msg/TextonHistogramArray'
 
 
-class EvaluationError(RuntimeError):
+class EvaluationError(DelflySslError, RuntimeError):
     """The flight cannot be evaluated (no frames, no ground truth, bad files)."""
 
 
@@ -780,7 +779,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         document = evaluate(args)
-    except (EvaluationError, FlightLogError, CoreError, OSError) as exc:
+    except (DelflySslError, OSError) as exc:  # ours or the file system's
         print(f'[evaluate] error: {exc}', file=sys.stderr)
         return 1
     for kind, figures in document['learners'].items():

@@ -13,6 +13,7 @@ from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
+from ..core.errors import DelflySslError
 from ..core.histogram import default_regions
 
 # Regions the learner estimates and the avoidance controller steers by (core.histogram).
@@ -21,7 +22,7 @@ REGION_COLOURS = {'front': (0.10, 0.65, 1.00), 'left': (1.00, 0.60, 0.10)}
 NEAR_COLOUR = (0.95, 0.15, 0.15)
 
 
-class ViewInputError(ValueError):
+class ViewInputError(DelflySslError, ValueError):
     """A message the view cannot draw (it is counted and dropped, the view keeps running)."""
 
 

@@ -57,7 +57,7 @@ from delfly_ssl_msgs.msg import (
 )
 from delfly_ssl_msgs.srv import LoadModel, SaveModel
 
-from .core.errors import ConfigurationError, CoreError, ModelFileError
+from .core.errors import ConfigurationError, CoreError
 from .core.heading import HeadingChangeDetector
 from .core.learners import (
     DEFAULT_LABEL_WEIGHT,
@@ -67,8 +67,13 @@ from .core.learners import (
     MERGE_RULES,
     PAIRINGS,
 )
-from .core.model_file import ModelContents
-from .core.model_store import DEFAULT_MODEL_FILE, AutoloadOutcome, ModelStore, vehicle_name
+from .core.model_store import (
+    DEFAULT_MODEL_FILE,
+    AutoloadOutcome,
+    ModelSnapshot,
+    ModelStore,
+    vehicle_name,
+)
 from .core.online import FrameEstimates, OnlineConfig, OnlineSelfSupervisedLearner
 from .core.textons import TextonDictionary as CoreTextonDictionary
 from .core.textons import load_dictionary
@@ -305,10 +310,7 @@ class LearnerNode(Node):
         self.published = 0
         self.dictionary_changes = 0
         self.announcements_ignored = 0
-        # Models of a previous dictionary or learner kind whose save at the switch failed:
-        # kept in memory, retried by autosave, and used again when their dictionary returns.
-        self._unsaved: dict[Path, tuple[dict, str, dict]] = {}
-        self._retry_at = 0.0
+        self._retry_at = 0.0  # when the store's unsaved models are written again
         self.temp_files_removed = 0
         self.refused_files_removed = 0
 
@@ -478,22 +480,13 @@ class LearnerNode(Node):
     def _model_for(
         self, kind: str, dictionary_id: str, num_bins: int | None
     ) -> AutoloadOutcome | None:
-        """The model to continue with: one still unsaved in memory (newer than its file),
-        else the file's (autoload), else None (fresh)."""
-        path = self.store.path(kind, dictionary_id)
-        snapshot = self._unsaved.pop(path, None)
-        if snapshot is not None:
-            learners, _, metadata = snapshot
-            first = next(iter(learners.values()))
-            contents = ModelContents(
-                kind, first.parameters(), dictionary_id, first.num_bins, learners, metadata
-            )
+        """The store's choice (a kept unsaved model, the file, or fresh); a kept one is
+        still to be written."""
+        outcome = self.store.model_for(kind, dictionary_id, num_bins, self.params['autoload'])
+        if outcome is not None and outcome.unsaved:
             with self._lock:
-                self._model_changed_at = time.monotonic()  # still to be written
-            return AutoloadOutcome('loaded', path, contents=contents)
-        if not self.params['autoload']:
-            return None
-        return self.store.autoload(kind, dictionary_id, num_bins)
+                self._model_changed_at = time.monotonic()
+        return outcome
 
     def _report(
         self, outcome: AutoloadOutcome | None, dictionary_id: str | None, kind: str
@@ -521,38 +514,45 @@ class LearnerNode(Node):
             self._model_state, self._model_problem = 'refused', outcome.message
             self.get_logger().error(outcome.message)
 
-    def _take_unsaved(self) -> tuple[Path, tuple[dict, str, dict]] | None:
+    def _take_unsaved(self) -> tuple[Path, ModelSnapshot] | None:
         """The model's file and a copy of it to write outside the learner lock, when it has
-        unsaved changes (caller holds the lock); None otherwise."""
+        unsaved changes and the store lets it be written (caller holds the lock)."""
         online = self.online
         if self._model_changed_at is None or not online.learners or online.dictionary_id is None:
             return None
-        path = self.store.path(online.config.learner, online.dictionary_id)
-        if self.store.is_blocked(path):
-            return None  # a refused model is still there: never overwrite it
+        path = self.store.save_path(online.config.learner, online.dictionary_id)
+        snapshot = self._snapshot() if path is not None else None
+        if snapshot is None:
+            return None
         self._model_changed_at = None
-        return path, self._snapshot()
+        return path, snapshot
 
-    def _snapshot(self) -> tuple[dict, str, dict]:
+    def _snapshot(self) -> ModelSnapshot | None:
+        """A copy of the model in use (caller holds the lock); None before anything is learned."""
         online = self.online
+        if not online.learners or online.dictionary_id is None:
+            return None
         metadata = {
             'regions': list(online.regions or ()),
             'near_collisions': online.near_collisions,
             'labelled_total': online.labelled_total,
         }
-        return copy.deepcopy(online.learners), online.dictionary_id, metadata
+        return ModelSnapshot(
+            online.config.learner,
+            copy.deepcopy(online.learners),
+            online.dictionary_id,
+            metadata,
+        )
 
-    def _write(self, pending: tuple[Path, tuple[dict, str, dict]], why: str) -> bool:
-        """Write a taken snapshot; a failure is counted, logged and retried by autosave."""
-        path, (learners, dictionary_id, metadata) = pending
+    def _write(self, pending: tuple[Path, ModelSnapshot], why: str) -> bool:
+        """Write a taken snapshot; a failure is counted and logged; at a switch the store
+        keeps the model (retried), otherwise it stays marked as changed (autosave again)."""
+        path, snapshot = pending
         try:
-            self.store.save(path, learners, dictionary_id, metadata)
+            self.store.write(path, snapshot, keep_if_failed=why == 'switch')
         except (CoreError, OSError) as exc:
-            self.save_failures += 1
-            self.get_logger().error(f'saving {path} ({why}) failed: {exc}')
-            if why == 'switch':
-                self._unsaved[path] = pending[1]
-            elif why != 'retry':
+            self._save_failed(path, why, exc)
+            if why != 'switch':
                 with self._lock:
                     if self._model_changed_at is None:
                         self._model_changed_at = time.monotonic()
@@ -560,16 +560,22 @@ class LearnerNode(Node):
         self.saves += 1
         return True
 
+    def _save_failed(self, path: Path, why: str, exc: Exception) -> None:
+        self.save_failures += 1
+        self.get_logger().error(f'saving {path} ({why}) failed: {exc}')
+
     def _retry_unsaved(self, force: bool = False) -> None:
         """Write the models whose save at a switch failed (every autosave_period)."""
         now = time.monotonic()
-        if not self._unsaved or (not force and now < self._retry_at):
+        if not self.store.unsaved or (not force and now < self._retry_at):
             return
         self._retry_at = now + self.params['autosave_period']
-        for path, snapshot in list(self._unsaved.items()):
-            if self._write((path, snapshot), 'retry'):
-                self._unsaved.pop(path, None)
-                self.get_logger().info(f'saved {path} (its save at the switch had failed)')
+        written, failed = self.store.retry_unsaved()
+        for path, exc in failed:
+            self._save_failed(path, 'retry', exc)
+        for path in written:
+            self.saves += 1
+            self.get_logger().info(f'saved {path} (its save at the switch had failed)')
 
     def _autosave_tick(self) -> None:
         with self._lock:
@@ -596,15 +602,9 @@ class LearnerNode(Node):
         try:
             with self._io_lock:
                 with self._lock:
-                    online = self.online
-                    path = self.store.service_path(
-                        request.path, online.config.learner, online.dictionary_id
-                    )
-                    if not online.learners:
-                        raise ModelFileError('nothing to save yet: no histograms received')
+                    kind, dictionary_id = self.online.config.learner, self.online.dictionary_id
                     snapshot = self._snapshot()
-                learners, dictionary_id, metadata = snapshot
-                self.store.save(path, learners, dictionary_id, metadata)
+                path = self.store.save_as(request.path, kind, dictionary_id, snapshot)
         except (CoreError, OSError) as exc:
             response.success, response.message = False, f'not saved: {exc}'
             self.get_logger().warning(response.message)
@@ -621,10 +621,7 @@ class LearnerNode(Node):
                     online = self.online
                     kind, dictionary_id = online.config.learner, online.dictionary_id
                     num_bins = online.num_bins
-                path = self.store.service_path(request.path, kind, dictionary_id)
-                if dictionary_id is None:
-                    raise ModelFileError('no expected texton dictionary yet')
-                contents = self.store.read(path, kind, dictionary_id, num_bins)
+                path, contents = self.store.load_from(request.path, kind, dictionary_id, num_bins)
                 with self._lock:
                     self.online.adopt_model(contents, path)
                     self._model_changed_at = None
@@ -821,7 +818,7 @@ class LearnerNode(Node):
             'model_state': self._model_state,
             'model_problem': self._model_problem,
             'dictionary_changes': self.dictionary_changes,
-            'unsaved_models': len(self._unsaved),
+            'unsaved_models': len(self.store.unsaved),
             'dictionary_announcements_ignored': self.announcements_ignored,
             'temp_files_removed': self.temp_files_removed,
             'refused_files_removed': self.refused_files_removed,
@@ -862,10 +859,10 @@ class LearnerNode(Node):
                 f'{counters["wrong_dictionary"]} histograms of another dictionary '
                 f'({self._last_wrong_dictionary}) refused, expecting {expected}'
             )
-        if self._unsaved:
+        if self.store.unsaved:
             level = max(level, WARN)
             messages.append(
-                f'{len(self._unsaved)} models of an earlier dictionary or learner not saved '
+                f'{len(self.store.unsaved)} models of an earlier dictionary or learner not saved '
                 'yet (kept in memory, retried)'
             )
         other = self.rejections.total - counters['no_dictionary'] - counters['wrong_dictionary']

@@ -283,3 +283,84 @@ def test_refused_files_are_capped_to_the_newest_few(tmp_path):
     assert outcome.kept in refused_files(folder) and len(refused_files(folder)) == 5
     with pytest.raises(ConfigurationError):
         ModelStore(tmp_path, 'v', keep_refused=0)
+
+
+# --- save policy: kept models, service calls ------------------------------------------------
+
+
+def snapshot_of(kind: str = 'knn_clustered', dictionary: str = DICT_A, samples: int = 20):
+    return model_store.ModelSnapshot(kind, learners(kind, samples), dictionary, {'n': samples})
+
+
+def test_a_model_whose_save_fails_at_a_switch_is_kept_retried_and_handed_back(tmp_path):
+    store = ModelStore(tmp_path, 'delfly1')
+    path = store.path('knn_clustered', DICT_A)
+    path.mkdir(parents=True)  # a folder where the file goes: every save fails
+    snapshot = snapshot_of(samples=30)
+    with pytest.raises((ModelFileError, OSError)):
+        store.write(path, snapshot)
+    assert store.unsaved == {}  # an autosave's failure: the node keeps it marked instead
+    with pytest.raises((ModelFileError, OSError)):
+        store.write(path, snapshot, keep_if_failed=True)
+    assert store.unsaved == {path: snapshot}
+    written, failed = store.retry_unsaved()
+    assert written == [] and [p for p, _ in failed] == [path] and path in store.unsaved
+    # Its dictionary returns before the file could be written: the kept model comes back,
+    # newer than any file, and is marked as still to be written.
+    outcome = store.model_for('knn_clustered', DICT_A, None, autoload=True)
+    assert outcome.state == 'loaded' and outcome.unsaved and outcome.path == path
+    assert outcome.contents.learners['front'].training_samples == 30
+    assert outcome.contents.metadata == {'n': 30} and store.unsaved == {}
+    # Kept again, then written once the path is free; nothing is lost on the way.
+    with pytest.raises((ModelFileError, OSError)):
+        store.write(path, snapshot, keep_if_failed=True)
+    path.rmdir()
+    written, failed = store.retry_unsaved()
+    assert written == [path] and failed == [] and store.unsaved == {}
+    read = store.read(path, 'knn_clustered', DICT_A)
+    assert read.learners['front'].training_samples == 30
+
+
+def test_model_for_prefers_memory_then_the_file_then_fresh(tmp_path):
+    store = ModelStore(tmp_path, 'delfly1')
+    assert store.model_for('knn_clustered', DICT_A, None, autoload=True).state == 'absent'
+    write_model(store.path('knn_clustered', DICT_A))
+    assert store.model_for('knn_clustered', DICT_A, None, autoload=False) is None
+    from_file = store.model_for('knn_clustered', DICT_A, None, autoload=True)
+    assert from_file.state == 'loaded' and not from_file.unsaved
+
+
+def test_a_blocked_path_has_no_save_path(tmp_path, monkeypatch):
+    store = ModelStore(tmp_path, 'delfly1')
+    path = store.path('knn', DICT_A)
+    assert store.save_path('knn', DICT_A) == path
+    write_model(path, kind='widrow_hoff')
+
+    def cannot_move(*_args, **_kwargs):
+        raise PermissionError(13, 'Permission denied')
+
+    monkeypatch.setattr(model_store.os, 'link', cannot_move)
+    monkeypatch.setattr(model_store.os, 'rename', cannot_move)
+    assert store.autoload('knn', DICT_A).kept is None
+    assert store.save_path('knn', DICT_A) is None  # the refused model is never overwritten
+
+
+def test_service_calls_are_confined_and_checked(tmp_path):
+    store = ModelStore(tmp_path / 'models', 'delfly1')
+    with pytest.raises(ModelFileError, match='outside the model directory'):
+        store.save_as('../escape.json', 'knn_clustered', DICT_A, snapshot_of())
+    assert not (tmp_path / 'escape.json').exists()
+    with pytest.raises(ModelFileError, match='nothing to save'):
+        store.save_as('', 'knn_clustered', DICT_A, None)
+    with pytest.raises(ModelFileError, match='no expected texton dictionary'):
+        store.save_as('', 'knn_clustered', None, snapshot_of())
+    path = store.save_as('copy.json', 'knn_clustered', DICT_A, snapshot_of())
+    assert path == (tmp_path / 'models' / 'copy.json').resolve() and path.is_file()
+    loaded_path, contents = store.load_from('copy.json', 'knn_clustered', DICT_A)
+    assert loaded_path == path and contents.dictionary_id == DICT_A
+    with pytest.raises(ModelFileError, match='no expected texton dictionary'):
+        store.load_from('copy.json', 'knn_clustered', None)
+    with pytest.raises(ModelFileError, match='knn_clustered model'):
+        store.load_from('copy.json', 'knn', DICT_A)
+    with pytest.raises(ModelFileError, match='outside the model directory'):
+        store.load_from('/etc/passwd', 'knn_clustered', DICT_A)

@@ -693,13 +693,13 @@ def test_a_failed_save_at_a_dictionary_change_loses_no_model(context, tmp_path):
         model_a.mkdir()  # ... and its file cannot be replaced now
         harness.announce(texton_dictionary(2))
         node = harness.node
-        assert node.save_failures == 1 and len(node._unsaved) == 1
+        assert node.save_failures == 1 and len(node.store.unsaved) == 1
         status = harness.latest_diagnostics()
         assert level(status) == 1 and values(status)['unsaved_models'] == '1'
         assert 'not saved yet' in status.message
         # Its dictionary returns before the file could be written: the newest model is used.
         harness.announce(texton_dictionary(1))
-        assert node.online.status().training_samples == 60 and not node._unsaved
+        assert node.online.status().training_samples == 60 and not node.store.unsaved
         model_a.rmdir()
         assert harness.spin_until(model_a.is_file, timeout=5)  # written by autosave now
         # Kept in memory while on another dictionary: written once the path is writable.
@@ -708,10 +708,10 @@ def test_a_failed_save_at_a_dictionary_change_loses_no_model(context, tmp_path):
         model_b.mkdir()
         harness.fly_approach(0.0, 10.0, dictionary=OTHER_DICTIONARY)
         harness.announce(texton_dictionary(1))  # the save of the OTHER model fails again
-        assert node._unsaved and model_b.is_dir()
+        assert node.store.unsaved and model_b.is_dir()
         assert node.online.status().training_samples == 60
         model_b.rmdir()
-        assert harness.spin_until(lambda: not node._unsaved, timeout=5)
+        assert harness.spin_until(lambda: not node.store.unsaved, timeout=5)
         saved = load_model(model_b, OTHER_DICTIONARY)
         assert saved.learners['front'].training_samples == 30
     finally:

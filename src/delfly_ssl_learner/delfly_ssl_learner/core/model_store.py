@@ -15,7 +15,12 @@ aside as `<name>.refused-<UTC time>` (never overwriting an earlier one, so the n
 autosave cannot destroy a trained model) and the learner starts fresh; the outcome says
 in one line what happened and what would have fitted. At start, temp files of saves that
 were interrupted (a killed process) are removed and only the newest `keep_refused`
-refused files of each folder are kept, so neither piles up. No ROS in here.
+refused files of each folder are kept, so neither piles up.
+
+Saving: a model whose save fails while the learner moves on to another dictionary or
+learner kind is kept in memory (`unsaved`), retried (`retry_unsaved`) and handed back
+(`model_for`) when its dictionary returns, newer than its file; no model is lost. Service
+calls (`save_as`, `load_from`) go through the same confinement and checks. No ROS in here.
 """
 
 from __future__ import annotations
@@ -72,6 +77,7 @@ class AutoloadOutcome:
     kept: Path | None = None
     fits: str = ''
     contents: ModelContents | None = field(default=None, repr=False)
+    unsaved: bool = False  # `loaded` from memory: a model whose save had failed, still to write
 
     @property
     def message(self) -> str:
@@ -88,6 +94,28 @@ class AutoloadOutcome:
         return (
             f'autoload of {self.path} refused ({self.reason}); {where}; starting fresh. '
             f'A model that fits: {self.fits}'
+        )
+
+
+@dataclass(frozen=True)
+class ModelSnapshot:
+    """A copy of a learner's model, taken under the learner's lock and written outside it."""
+
+    learner_kind: str
+    learners: dict[str, Learner]
+    dictionary_id: str
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def contents(self) -> ModelContents:
+        """The snapshot as a model read from a file, to adopt again."""
+        first = next(iter(self.learners.values()))
+        return ModelContents(
+            self.learner_kind,
+            first.parameters(),
+            self.dictionary_id,
+            first.num_bins,
+            self.learners,
+            self.metadata,
         )
 
 
@@ -120,6 +148,8 @@ class ModelStore:
         self.keep_refused = keep_refused
         self.temp_min_age_s = temp_min_age_s
         self._blocked: set[Path] = set()  # refused files that could not be moved aside
+        # Models whose save at a dictionary or learner change failed, by their file.
+        self.unsaved: dict[Path, ModelSnapshot] = {}
         unknown = set(re.findall(r'{([^{}]*)}', self.model_file)) - set(PLACEHOLDERS)
         if unknown or self.model_file.count('{') != self.model_file.count('}'):
             raise ConfigurationError(
@@ -152,6 +182,12 @@ class ModelStore:
         if not dictionary_id:
             raise ModelFileError('no expected texton dictionary yet, so no model file either')
         return self.path(learner_kind, dictionary_id)
+
+    def save_path(self, learner_kind: str, dictionary_id: str) -> Path | None:
+        """The file to write this model to, or None while a refused model that could not be
+        moved aside is still there (it is never overwritten)."""
+        path = self.path(learner_kind, dictionary_id)
+        return None if path in self._blocked else path
 
     def folders(self) -> list[Path]:
         """The folders this store writes into (for cleaning): the directory itself and the
@@ -201,6 +237,33 @@ class ModelStore:
         except ModelFileError as exc:
             return self.refuse(path, learner_kind, dictionary_id, str(exc))
         return AutoloadOutcome('loaded', path, contents=contents)
+
+    def model_for(
+        self, learner_kind: str, dictionary_id: str, num_bins: int | None, autoload: bool
+    ) -> AutoloadOutcome | None:
+        """The model to continue with: one kept in memory because its save failed (newer
+        than its file, `unsaved`), else the file's (`autoload`), else None (start fresh)."""
+        path = self.path(learner_kind, dictionary_id)
+        snapshot = self.unsaved.pop(path, None)
+        if snapshot is not None:
+            return AutoloadOutcome('loaded', path, contents=snapshot.contents(), unsaved=True)
+        if not autoload:
+            return None
+        return self.autoload(learner_kind, dictionary_id, num_bins)
+
+    def load_from(
+        self,
+        requested: str,
+        learner_kind: str,
+        dictionary_id: str | None,
+        num_bins: int | None = None,
+    ) -> tuple[Path, ModelContents]:
+        """A load service call: the confined file and its checked contents (ModelFileError
+        when there is no path, no dictionary yet, or the file does not fit)."""
+        path = self.service_path(requested, learner_kind, dictionary_id)
+        if dictionary_id is None:
+            raise ModelFileError('no expected texton dictionary yet')
+        return path, self.read(path, learner_kind, dictionary_id, num_bins)
 
     def refuse(
         self, path: Path, learner_kind: str, dictionary_id: str, reason: str
@@ -259,6 +322,45 @@ class ModelStore:
             )
         path.parent.mkdir(parents=True, exist_ok=True)
         save_model(path, learners, dictionary_id, metadata=metadata)
+
+    def write(self, path: Path, snapshot: ModelSnapshot, keep_if_failed: bool = False) -> None:
+        """Write a snapshot (`save`); when it fails and `keep_if_failed` (the learner is moving
+        on to another model), the snapshot is kept in `unsaved` before the error goes on."""
+        try:
+            self.save(path, snapshot.learners, snapshot.dictionary_id, snapshot.metadata)
+        except (CoreError, OSError):
+            if keep_if_failed:
+                self.unsaved[path] = snapshot
+            raise
+        self.unsaved.pop(path, None)
+
+    def retry_unsaved(self) -> tuple[list[Path], list[tuple[Path, Exception]]]:
+        """Write the kept models again: (the files written, the ones that failed again)."""
+        written: list[Path] = []
+        failed: list[tuple[Path, Exception]] = []
+        for path, snapshot in list(self.unsaved.items()):
+            try:
+                self.write(path, snapshot)
+            except (CoreError, OSError) as exc:
+                failed.append((path, exc))
+            else:
+                written.append(path)
+        return written, failed
+
+    def save_as(
+        self,
+        requested: str,
+        learner_kind: str,
+        dictionary_id: str | None,
+        snapshot: ModelSnapshot | None,
+    ) -> Path:
+        """A save service call: write the snapshot to the confined file (ModelFileError when
+        the path leaves the directory or there is nothing learned to save)."""
+        path = self.service_path(requested, learner_kind, dictionary_id)
+        if snapshot is None:
+            raise ModelFileError('nothing to save yet: no histograms received')
+        self.write(path, snapshot)
+        return path
 
     # --- cleaning ----------------------------------------------------------------------
     def clean_at_start(self) -> CleanupReport:

@@ -58,7 +58,7 @@ from delfly_ssl_msgs.msg import (
 from delfly_ssl_msgs.srv import LoadModel, SaveModel
 
 from .core.errors import ConfigurationError, CoreError
-from .core.heading import HeadingChangeDetector
+from .core.heading import HeadingChangeDetector, yaw_of
 from .core.learners import (
     DEFAULT_LABEL_WEIGHT,
     DEFAULT_MERGE,
@@ -75,6 +75,7 @@ from .core.model_store import (
     vehicle_name,
 )
 from .core.online import FrameEstimates, OnlineConfig, OnlineSelfSupervisedLearner
+from .core.proximity import range_reading_problem
 from .core.textons import TextonDictionary as CoreTextonDictionary
 from .core.textons import load_dictionary
 from .node_common import (
@@ -271,12 +272,6 @@ def announcement_problem(msg: TextonDictionary) -> str | None:
     if actual != msg.dictionary_id:
         return f'announces {msg.dictionary_id} but its textons are dictionary {actual}'
     return None
-
-
-def yaw_of(orientation: Any) -> float:
-    """Yaw (rad) of a geometry_msgs/Quaternion."""
-    q = orientation
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 class LearnerNode(Node):
@@ -777,11 +772,11 @@ class LearnerNode(Node):
 
     def _on_ground_truth(self, msg: Range) -> None:
         value = msg.range
-        if not math.isfinite(value) or value < 0:
-            # +inf is a valid REP-117 reading but carries no number to correlate with.
-            if math.isnan(value) or (value < 0 and value != -math.inf):
-                self.rejections.reject('ground_truth', f'range {value}')
+        if range_reading_problem(value):
+            self.rejections.reject('ground_truth', f'range {value}')
             return
+        if not math.isfinite(value):
+            return  # +-inf are REP-117 readings but carry no number to correlate with
         stamp = checked_stamp(msg.header.stamp, self.rejections)
         if stamp is None:
             return

@@ -24,7 +24,7 @@ from sensor_msgs.msg import Range
 from delfly_ssl_msgs.msg import NearCollision
 
 from .core.errors import ConfigurationError
-from .core.proximity import NearCollisionDetector
+from .core.proximity import NearCollisionDetector, range_reading_problem
 from .node_common import (
     OK,
     WARN,
@@ -107,10 +107,9 @@ RADIATION_TYPES = (Range.ULTRASOUND, Range.INFRARED)  # REP-117 / sensor_msgs/Ra
 def range_rejection(msg: Range) -> str | None:
     """Why a Range reading cannot be used (REP-117 plus the message's own limits), or None."""
     value, low, high = msg.range, msg.min_range, msg.max_range
-    if math.isnan(value):
-        return 'nan'
-    if value < 0 and value != -math.inf:
-        return 'negative'
+    problem = range_reading_problem(value)
+    if problem:
+        return problem
     if not (math.isfinite(low) and math.isfinite(high)) or low < 0 or low > high:
         return 'bad_limits'
     if math.isfinite(value) and (value < low or value > high):

@@ -37,3 +37,19 @@ def test_non_finite_samples_are_ignored_and_bad_thresholds_refused():
     assert not detector.update(math.nan) and not detector.update(0.0, yaw_rate=math.inf)
     with pytest.raises(ConfigurationError):
         HeadingChangeDetector(yaw_threshold=0.0)
+
+
+def test_yaw_of_a_quaternion_message_and_of_its_components():
+    """One yaw function for the learner node, flight logs and the view (it was written twice)."""
+    from types import SimpleNamespace
+
+    from delfly_ssl_learner.core.heading import yaw_from_quaternion, yaw_of
+
+    for yaw in (0.0, 0.7, -2.5, math.pi - 1e-6):
+        q = SimpleNamespace(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+        assert yaw_of(q) == pytest.approx(yaw)
+        assert yaw_from_quaternion(q.z, q.w) == pytest.approx(yaw)
+    # Roll does not change the yaw: q = q_yaw(1.0) * q_roll(0.3).
+    cr, sr, cy, sy = math.cos(0.15), math.sin(0.15), math.cos(0.5), math.sin(0.5)
+    rolled = SimpleNamespace(x=sr * cy, y=sr * sy, z=cr * sy, w=cr * cy)
+    assert yaw_of(rolled) == pytest.approx(1.0)

@@ -91,3 +91,14 @@ def test_repeats_can_be_switched_off():
     assert sum(e is not None for e in events) == 1
     with pytest.raises(ConfigurationError):
         NearCollisionDetector(repeat_interval=-1.0)
+
+
+def test_one_rep117_check_for_the_detector_the_proximity_node_and_ground_truth():
+    """+inf and -inf are readings, NaN and negative finite values are not (REP-117)."""
+    from delfly_ssl_learner.core.proximity import range_reading_problem
+
+    assert range_reading_problem(math.nan) == 'nan'
+    assert range_reading_problem(-0.01) == 'negative'
+    assert range_reading_problem(-1e30) == 'negative'
+    for reading in (0.0, 0.49, 4.0, math.inf, -math.inf):
+        assert range_reading_problem(reading) is None, reading

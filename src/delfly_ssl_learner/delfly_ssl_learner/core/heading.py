@@ -16,8 +16,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from .errors import ConfigurationError
+
+
+def yaw_from_quaternion(z: float, w: float, x: float = 0.0, y: float = 0.0) -> float:
+    """Yaw (rad) of a quaternion (x, y, z, w); a yaw-only one needs z and w alone."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def yaw_of(orientation: Any) -> float:
+    """Yaw (rad) of a quaternion message (anything with x, y, z, w: geometry_msgs or a bag's)."""
+    q = orientation
+    return yaw_from_quaternion(q.z, q.w, q.x, q.y)
 
 
 def angle_between(a: float, b: float) -> float:

@@ -20,6 +20,16 @@ from .errors import ConfigurationError
 DEFAULT_TRIGGER_DISTANCE = 0.5  # m, the IR sensor of the paper
 
 
+def range_reading_problem(value: float) -> str | None:
+    """Why a range value is no REP-117 reading (`nan`, `negative`), or None: finite >= 0,
+    +inf (nothing within max_range) and -inf (closer than min_range) are readings."""
+    if math.isnan(value):
+        return 'nan'
+    if value < 0 and value != -math.inf:
+        return 'negative'
+    return None
+
+
 @dataclass(frozen=True)
 class NearCollisionEvent:
     """The sensor saw an obstacle: when it first came within the trigger, and how close."""
@@ -83,10 +93,11 @@ class NearCollisionDetector:
         self, stamp: float, range_m: float, min_range: float = 0.0, max_range: float = math.inf
     ) -> NearCollisionEvent | None:
         """Process one reading; returns an event the moment a near collision is confirmed."""
-        if math.isnan(range_m) or math.isnan(stamp):
+        problem = 'nan' if math.isnan(stamp) else range_reading_problem(range_m)
+        if problem == 'nan':
             self.counters.nan += 1
             return None
-        if range_m < 0 and range_m != -math.inf:
+        if problem == 'negative':
             self.counters.negative += 1
             return None
         if stamp < self._last_stamp:

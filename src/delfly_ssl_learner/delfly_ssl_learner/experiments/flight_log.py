@@ -19,7 +19,7 @@ from delfly_sim_bridge.bag.reader import BagReader, BagReadError
 from delfly_sim_bridge.bag.typestore import make_typestore
 
 from ..core.errors import DelflySslError
-from ..core.heading import HeadingChangeDetector
+from ..core.heading import HeadingChangeDetector, yaw_of
 from ..core.histogram import image_from_buffer
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
@@ -32,12 +32,6 @@ class FlightLogError(DelflySslError, RuntimeError):
 def stamp_of(message: Any) -> float:
     """Header stamp in seconds."""
     return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
-
-
-def yaw_of(orientation: Any) -> float:
-    """Yaw (rad) of a quaternion."""
-    q = orientation
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 def topic_suffix(topic: str, suffix: str) -> bool:

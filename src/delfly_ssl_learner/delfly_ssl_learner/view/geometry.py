@@ -14,6 +14,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 from ..core.errors import DelflySslError
+from ..core.heading import yaw_from_quaternion
 from ..core.histogram import default_regions
 
 # Regions the learner estimates and the avoidance controller steers by (core.histogram).
@@ -191,11 +192,6 @@ class CameraGeometry:
         centre = 0.5 * (spec.x_start + spec.x_end)
         half_width = math.tan(0.5 * math.radians(self.hfov_deg))
         return math.radians(self.yaw_offset_deg) + math.atan((1.0 - 2.0 * centre) * half_width)
-
-
-def yaw_from_quaternion(z: float, w: float, x: float = 0.0, y: float = 0.0) -> float:
-    """Yaw of a quaternion (rad)."""
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def room_edges(

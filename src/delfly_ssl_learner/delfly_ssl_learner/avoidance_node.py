@@ -211,7 +211,10 @@ class AvoidanceNode(Node):
                 self.rejections.reject('duplicate_region', f'region {estimate.region!r} twice')
                 continue
             regions[estimate.region] = RegionEstimate(
-                float(estimate.distance), float(estimate.distance_filtered)
+                region=estimate.region,
+                distance=float(estimate.distance),
+                distance_filtered=float(estimate.distance_filtered),
+                spread=float(estimate.spread),
             )
         if msg.training_samples > 0 and not self._carries_a_distance(regions):
             # NaN is an untrained learner's estimate (DESIGN §4); from a learner that has

@@ -22,8 +22,10 @@ NAN = math.nan
 def estimates(front: float = NAN, left: float = NAN, raw_front: float | None = None) -> dict:
     """Filtered values as given; raw values default to the same."""
     return {
-        'front': RegionEstimate(front if raw_front is None else raw_front, front),
-        'left': RegionEstimate(left, left),
+        'front': RegionEstimate(
+            distance=front if raw_front is None else raw_front, distance_filtered=front
+        ),
+        'left': RegionEstimate(distance=left, distance_filtered=left),
     }
 
 
@@ -231,11 +233,15 @@ def test_one_nan_region_does_not_hide_the_other():
 
 def test_missing_and_negative_regions_are_counted_and_ignored():
     controller = vision_controller()
-    controller.observe_estimates(0.0, {'left': RegionEstimate(-1.0, -1.0)})
+    controller.observe_estimates(
+        0.0, {'left': RegionEstimate(distance=-1.0, distance_filtered=-1.0)}
+    )
     assert controller.update(0.1).behaviour == BEHAVIOUR_STRAIGHT
     assert controller.counters.missing_regions == 1
     assert controller.counters.rejected_estimates == 1
-    controller.observe_estimates(0.2, {'front': RegionEstimate(-math.inf, -math.inf)})
+    controller.observe_estimates(
+        0.2, {'front': RegionEstimate(distance=-math.inf, distance_filtered=-math.inf)}
+    )
     assert controller.counters.rejected_estimates == 2
 
 
@@ -257,7 +263,9 @@ def test_estimate_source_selects_filtered_or_raw():
 
 def test_region_names_are_configurable():
     controller = vision_controller(front_region='ahead', left_region='port')
-    controller.observe_estimates(0.0, {'ahead': RegionEstimate(0.5, 0.5)})
+    controller.observe_estimates(
+        0.0, {'ahead': RegionEstimate(distance=0.5, distance_filtered=0.5)}
+    )
     assert controller.update(0.1).behaviour == BEHAVIOUR_VISION_TURN
 
 
@@ -356,3 +364,19 @@ def test_reconfigure_keeps_state_and_validates():
     with pytest.raises(AvoidanceConfigError):
         controller.update_config(front_threshold=-1.0)
     assert controller.config.front_threshold == 1.4
+
+
+def test_the_learner_and_the_controller_share_one_region_estimate():
+    """What the learner produces is what the controller reads (one class, keyword-only)."""
+    from delfly_ssl_learner.core import online
+    from delfly_ssl_learner.core.estimates import RegionEstimate as Shared
+
+    assert online.RegionEstimate is Shared and RegionEstimate is Shared
+    with pytest.raises(TypeError):
+        Shared('front', 1.0, 1.0, 0.1)  # a region name never lands in a distance
+    estimate = Shared(region='front', distance=1.5, distance_filtered=1.4, spread=0.1)
+    controller = vision_controller()
+    controller.observe_estimates(0.0, {'front': estimate, 'left': estimate})
+    assert controller.counters.estimate_messages == 1
+    assert controller.counters.missing_regions == 0
+    assert controller.counters.rejected_estimates == 0

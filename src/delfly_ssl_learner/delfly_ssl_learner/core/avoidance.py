@@ -33,6 +33,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 
 from .errors import ConfigurationError
+from .estimates import RegionEstimate
 
 DIRECTIONS = ('random', 'alternate', 'left', 'right')
 ESTIMATE_SOURCES = ('filtered', 'raw')
@@ -142,14 +143,6 @@ class AvoidanceConfig:
         except TypeError as error:
             raise AvoidanceConfigError(str(error)) from error
         return config.validate()
-
-
-@dataclass(frozen=True)
-class RegionEstimate:
-    """One region's distance estimate, as in delfly_ssl_msgs/DistanceEstimate (metres)."""
-
-    distance: float = math.nan
-    distance_filtered: float = math.nan
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigurationError, DictionaryMismatchError, ModelFileError
+from .estimates import RegionEstimate
 from .evaluation import LowPassFilter, SlidingCorrelation
 from .labels import (
     DEFAULT_BUFFER_SIZE,
@@ -92,16 +93,6 @@ class OnlineConfig:
                 raise ConfigurationError(f'{name} must be >= 0, got {value}')
         if self.buffer_size < 1:
             raise ConfigurationError(f'buffer_size must be >= 1, got {self.buffer_size}')
-
-
-@dataclass(frozen=True)
-class RegionEstimate:
-    """One region's estimate as DistanceEstimate.msg carries it."""
-
-    region: str
-    distance: float
-    distance_filtered: float
-    spread: float
 
 
 @dataclass(frozen=True)
@@ -252,7 +243,14 @@ class OnlineSelfSupervisedLearner:
         for index, region in enumerate(regions):
             result = self.learners[region].estimate(rows[index])
             filtered = self._filters[region].update(stamp, result.distance, rate)
-            estimates.append(RegionEstimate(region, result.distance, filtered, result.spread))
+            estimates.append(
+                RegionEstimate(
+                    region=region,
+                    distance=result.distance,
+                    distance_filtered=filtered,
+                    spread=result.spread,
+                )
+            )
             if region == self._correlation_region:
                 self._pair_estimate(stamp, result.distance)
         primary = self.learners[self._correlation_region]

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ..core.avoidance import AvoidanceConfig, AvoidanceController, RegionEstimate
+from ..core.avoidance import AvoidanceConfig, AvoidanceController
 from ..core.heading import HeadingChangeDetector
 from ..core.histogram import DEFAULT_GRID, InFlightHistograms
 from ..core.online import OnlineConfig, OnlineSelfSupervisedLearner
@@ -135,9 +135,7 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
                 estimates.setdefault(estimate.region, []).append(
                     (now, estimate.distance, estimate.distance_filtered)
                 )
-                regions[estimate.region] = RegionEstimate(
-                    estimate.distance, estimate.distance_filtered
-                )
+                regions[estimate.region] = estimate
             controller.observe_estimates(now, regions)
         decided = controller.update(now)
         command = (decided.linear_x, decided.angular_z)

@@ -493,7 +493,7 @@ class HistogramNode(Node):
         try:
             pixels = image_from_buffer(msg.data, msg.height, msg.width, msg.step, msg.encoding)
         except ImageError as exc:
-            self.rejections.reject(_reason(exc), str(exc))
+            self.rejections.reject(exc.reason, str(exc))
             return
         extractor = self._extractor
         if extractor is None:
@@ -503,7 +503,7 @@ class HistogramNode(Node):
         try:
             bins = extractor.compute_bins(pixels, msg.encoding)
         except ImageError as exc:
-            self.rejections.reject(_reason(exc), str(exc))
+            self.rejections.reject(exc.reason, str(exc))
             return
         out = TextonHistogramArray(header=msg.header)
         out.dictionary_id = extractor.dictionary.dictionary_id
@@ -564,20 +564,6 @@ class HistogramNode(Node):
         if worker is not None and worker is not threading.current_thread():
             worker.join(timeout=10.0)
         super().destroy_node()
-
-
-def _reason(exc: ImageError) -> str:
-    """A short reason key for the rejection counters."""
-    text = str(exc)
-    if 'encoding' in text:
-        return 'encoding'
-    if 'empty' in text:
-        return 'empty'
-    if 'buffer' in text:
-        return 'size'
-    if 'step' in text:
-        return 'step'
-    return 'image'
 
 
 def main(args: list[str] | None = None) -> None:

@@ -136,3 +136,21 @@ def test_image_from_buffer_honours_step_padding_and_refuses_short_buffers():
         image_from_buffer(raw.tobytes(), height, width, 10, 'rgb8')
     with pytest.raises(ImageError):
         image_from_buffer(raw.tobytes(), height, width, step, 'yuv422')
+
+
+def test_each_kind_of_bad_buffer_has_its_own_error_type_and_reason():
+    """Nodes count rejections by `reason`, which the type carries (not the message text)."""
+    from delfly_ssl_learner.core import errors
+
+    raw = np.zeros((4, 6, 3), dtype=np.uint8).tobytes()
+    cases = [
+        ((raw, 4, 6, 18, 'yuv422'), errors.ImageEncodingError, 'encoding'),
+        ((raw, 0, 6, 18, 'rgb8'), errors.EmptyImageError, 'empty'),
+        ((raw, 4, 6, 10, 'rgb8'), errors.ImageStepError, 'step'),
+        ((raw[:-1], 4, 6, 18, 'rgb8'), errors.ImageBufferError, 'size'),
+    ]
+    for args, error_type, reason in cases:
+        with pytest.raises(error_type) as raised:
+            image_from_buffer(*args)
+        assert raised.value.reason == reason and isinstance(raised.value, ImageError)
+    assert ImageError('other').reason == 'image'

@@ -16,7 +16,37 @@ class CoreError(DelflySslError):
 
 
 class ImageError(CoreError):
-    """An image cannot be turned into texton histograms (encoding, size, dtype, step)."""
+    """An image cannot be turned into texton histograms (encoding, size, dtype, step).
+
+    `reason` is the short key nodes count rejections under; each kind of bad image has its
+    own subclass, so nobody has to read it out of the message text.
+    """
+
+    reason = 'image'
+
+
+class ImageEncodingError(ImageError):
+    """An encoding the histograms cannot be made from."""
+
+    reason = 'encoding'
+
+
+class EmptyImageError(ImageError):
+    """An image of zero width or height."""
+
+    reason = 'empty'
+
+
+class ImageStepError(ImageError):
+    """A row step shorter than width x channels."""
+
+    reason = 'step'
+
+
+class ImageBufferError(ImageError):
+    """A data buffer shorter than step x height."""
+
+    reason = 'size'
 
 
 class DictionaryError(CoreError):

@@ -14,7 +14,15 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ConfigurationError, DictionaryError, ImageError
+from .errors import (
+    ConfigurationError,
+    DictionaryError,
+    EmptyImageError,
+    ImageBufferError,
+    ImageEncodingError,
+    ImageError,
+    ImageStepError,
+)
 from .textons import InFlightPatchCollector, InFlightSettings, TextonDictionary
 
 SUPPORTED_ENCODINGS = ('rgb8', 'bgr8', 'mono8')
@@ -111,16 +119,20 @@ def image_from_buffer(
     with a clear reason instead of producing garbage.
     """
     if encoding not in SUPPORTED_ENCODINGS:
-        raise ImageError(f'unsupported encoding {encoding!r} (supported: {SUPPORTED_ENCODINGS})')
+        raise ImageEncodingError(
+            f'unsupported encoding {encoding!r} (supported: {SUPPORTED_ENCODINGS})'
+        )
     channels = 1 if encoding == 'mono8' else 3
     if height <= 0 or width <= 0:
-        raise ImageError(f'image size {width}×{height} is empty')
+        raise EmptyImageError(f'image size {width}×{height} is empty')
     if step < width * channels:
-        raise ImageError(f'step {step} is smaller than width × channels = {width * channels}')
+        raise ImageStepError(f'step {step} is smaller than width × channels = {width * channels}')
     buffer = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data
     buffer = buffer.reshape(-1).view(np.uint8)
     if buffer.size < step * height:
-        raise ImageError(f'buffer has {buffer.size} bytes, step × height needs {step * height}')
+        raise ImageBufferError(
+            f'buffer has {buffer.size} bytes, step × height needs {step * height}'
+        )
     rows = buffer[: step * height].reshape(height, step)[:, : width * channels]
     if channels == 1:
         return rows
@@ -285,7 +297,7 @@ class HistogramExtractor:
     @staticmethod
     def _validated(image: np.ndarray, encoding: str) -> np.ndarray:
         if encoding not in SUPPORTED_ENCODINGS:
-            raise ImageError(
+            raise ImageEncodingError(
                 f'unsupported encoding {encoding!r} (supported: {SUPPORTED_ENCODINGS})'
             )
         pixels = np.asarray(image)

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ._fileio import decode_array, encode_array, read_document, write_document_atomically
-from .errors import CoreError, DictionaryError, ImageError
+from .errors import CoreError, DictionaryError, ImageEncodingError, ImageError
 from .model_store import vehicle_name
 
 DICTIONARY_FORMAT = 'delfly-ssl-textons'
@@ -389,7 +389,7 @@ def rgb_for_encoding(image: np.ndarray, encoding: str) -> np.ndarray:
         return as_rgb(array[:, :, ::-1])
     if encoding in ('rgb8', 'mono8'):
         return as_rgb(image)
-    raise ImageError(f'unsupported encoding {encoding!r} (rgb8, bgr8 or mono8)')
+    raise ImageEncodingError(f'unsupported encoding {encoding!r} (rgb8, bgr8 or mono8)')
 
 
 class InFlightPatchCollector:

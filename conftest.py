@@ -16,11 +16,18 @@ os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 
 
 @pytest.fixture
-def ros_context():
-    """A private, initialised rclpy context (node tests), shut down afterwards."""
+def context():
+    """A private, initialised rclpy context for node tests (nothing else in the process
+    shares it), shut down afterwards. The one copy for every package's tests."""
     import rclpy
 
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.try_shutdown(context=context)
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture
+def ros_context(context):
+    """`context` under the name the sim bridge's tests use."""
+    return context

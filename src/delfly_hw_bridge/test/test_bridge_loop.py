@@ -1,7 +1,6 @@
 """The whole emulated loop over UDP: simulator → emulator → MAVLink → bridge node → topics,
 and a proximity-reflex controller → cmd_vel → bridge → MAVLink → emulator → simulator."""
 
-import os
 import time
 
 import pytest
@@ -17,16 +16,6 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import Image, Range  # noqa: E402
-
-
-@pytest.fixture
-def context():
-    os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def test_full_emulated_loop_flies(context):

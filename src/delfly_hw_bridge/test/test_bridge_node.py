@@ -46,16 +46,6 @@ from delfly_ssl_msgs.msg import TextonDictionary, TextonHistogramArray  # noqa: 
 KEY = bytes(range(40, 72))
 
 
-@pytest.fixture
-def context():
-    os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 @pytest.fixture(scope='module')
 def dictionary_file(tmp_path_factory):
     """A small dictionary learned from simulator frames with the learning core's API."""

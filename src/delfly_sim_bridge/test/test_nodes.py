@@ -30,9 +30,8 @@ def spin_until(executor, condition, timeout=15.0):
     return condition()
 
 
-def test_sim_replay_and_record_nodes(tmp_path):
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+def test_sim_replay_and_record_nodes(context, tmp_path):
+    ctx = context
     executor = SingleThreadedExecutor(context=ctx)
     try:
         sim = SimNode(
@@ -85,4 +84,3 @@ def test_sim_replay_and_record_nodes(tmp_path):
         assert replay.published > 400  # the second pass has begun
     finally:
         executor.shutdown()
-        rclpy.try_shutdown(context=ctx)

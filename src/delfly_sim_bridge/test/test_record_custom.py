@@ -116,9 +116,8 @@ def assert_same(sent, stored, path='') -> None:
         assert sent == stored, f'{path}: {sent!r} != {stored!r}'
 
 
-def test_record_node_records_custom_types_over_dds(tmp_path):
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+def test_record_node_records_custom_types_over_dds(context, tmp_path):
+    ctx = context
     executor = SingleThreadedExecutor(context=ctx)
     bag = tmp_path / 'custom'
     try:
@@ -155,7 +154,6 @@ def test_record_node_records_custom_types_over_dds(tmp_path):
         recorder.destroy_node()
     finally:
         executor.shutdown()
-        rclpy.try_shutdown(context=ctx)
 
     store = make_typestore()
     stored = {topic: [] for topic in sent}

@@ -85,9 +85,8 @@ class Probe:
             self.diagnostics.append({'message': status.message, **values})
 
 
-def test_sim_node_follows_cmd_vel_then_autopilot():
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+def test_sim_node_follows_cmd_vel_then_autopilot(context):
+    ctx = context
     executor = SingleThreadedExecutor(context=ctx)
     try:
         sim = SimNode(
@@ -141,7 +140,6 @@ def test_sim_node_follows_cmd_vel_then_autopilot():
         assert spin_until(executor, turned_at_wall, timeout=15.0)
     finally:
         executor.shutdown()
-        rclpy.try_shutdown(context=ctx)
 
     assert len(flown_commanded) >= 40
     for odom in flown_commanded:  # every frame flown under command, including after the NaN

@@ -36,18 +36,6 @@ class SyntheticScene:
 
 
 @pytest.fixture
-def context():
-    """A private rclpy context for node tests (nothing else in the process shares it)."""
-    import rclpy
-    from rclpy.context import Context
-
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture
 def scene() -> SyntheticScene:
     return SyntheticScene()
 

@@ -15,8 +15,12 @@ import socket
 import threading
 import time
 import tty
+from typing import TYPE_CHECKING, Any
 
 from delfly_hw_bridge.mavlink.framing import Frame, FrameEncoder, FrameParser
+
+if TYPE_CHECKING:
+    from delfly_hw_bridge.mavlink.supervision import LinkEvent, LinkState
 
 
 class Peer:
@@ -117,7 +121,7 @@ class Peer:
     def _readable(self) -> list:
         raise NotImplementedError
 
-    def _read(self, item) -> bytes:  # noqa: ANN001
+    def _read(self, item: Any) -> bytes:
         raise NotImplementedError
 
     def _send(self, data: bytes) -> bool:
@@ -152,7 +156,7 @@ class UdpPeer(Peer):
     def _readable(self) -> list:
         return [self.sock] if self.sock is not None else []
 
-    def _read(self, item) -> bytes:  # noqa: ANN001
+    def _read(self, item: Any) -> bytes:
         try:
             data, self.link_address = item.recvfrom(65535)
         except OSError:
@@ -200,7 +204,7 @@ class TcpPeer(Peer):
     def _readable(self) -> list:
         return [s for s in (self.listener, self.conn) if s is not None]
 
-    def _read(self, item) -> bytes:  # noqa: ANN001
+    def _read(self, item: Any) -> bytes:
         if item is self.listener:
             if self.conn is not None:
                 self.conn.close()  # one client at a time: the newest wins
@@ -258,7 +262,7 @@ class SerialPeer(Peer):
     def _readable(self) -> list:
         return [self.master] if self.master is not None else []
 
-    def _read(self, item) -> bytes:  # noqa: ANN001
+    def _read(self, item: Any) -> bytes:
         try:
             return os.read(item, 65536)
         except OSError:  # EIO while no one holds the slave open
@@ -300,7 +304,7 @@ class LossRun:
         self.lost_event = None
         self.lost_seen = None
 
-    def wait(self, state, timeout: float):  # noqa: ANN001, ANN201
+    def wait(self, state: LinkState, timeout: float) -> tuple[LinkEvent | None, float | None]:
         """The first event of `state` within timeout and when it was seen, else (None, None)."""
         import queue
 

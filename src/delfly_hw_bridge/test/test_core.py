@@ -400,7 +400,7 @@ def test_a_flood_of_frames_the_handler_rejects_is_counted_and_logged_once_a_peri
 
     from delfly_hw_bridge.mavlink.link import LinkConfig, MavlinkLink
 
-    def reject(frame):  # noqa: ANN001, ANN202
+    def reject(frame: object) -> None:
         raise ValueError('bad attitude')
 
     link = MavlinkLink(LinkConfig('udpin:127.0.0.1:0', target_system=1), reject)

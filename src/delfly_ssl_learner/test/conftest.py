@@ -55,7 +55,7 @@ def _within_seconds(call, seconds: float = 20.0):
     def run():
         try:
             outcome['value'] = call()
-        except BaseException as exc:  # noqa: BLE001 - handed back to the test
+        except BaseException as exc:  # handed back to the test
             outcome['error'] = exc
 
     thread = threading.Thread(target=run, daemon=True)

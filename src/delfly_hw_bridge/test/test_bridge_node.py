@@ -605,3 +605,29 @@ def test_bad_start_parameters_are_refused_before_the_link_opens(context, name, v
             context=context,
             parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()],
         )
+
+
+def test_a_message_the_mapping_refuses_is_counted_by_type_and_the_node_goes_on(context):
+    """Through the message id -> handler table over real UDP: a DISTANCE_SENSOR with
+    impossible limits is rejected (counted as MappingError:DISTANCE_SENSOR, nothing
+    published), a message without a handler is ignored, and a good reading still arrives."""
+    graph = Graph(context, link='udpin:127.0.0.1:0')
+    port = graph.bridge.link.transport.local_port
+    vehicle = vehicle_link(port, None, queue.Queue())
+    key = 'rejected_MappingError:DISTANCE_SENSOR'
+    try:
+        assert graph.spin_until(lambda: graph.bridge.link.connected, 3.0)
+        # min_distance 60 cm above max_distance 44 cm: no REP-117 reading can be made of it.
+        vehicle.send(lambda c: c.distance_sensor_encode(5, 60, 44, 50, 1, 0, 0, 0))
+        vehicle.send(lambda c: c.system_time_encode(0, 1234))  # no handler: ignored
+        assert graph.spin_until(lambda: graph.values().get(key) == '1', 3.0), graph.values()
+        assert graph.seen['range'] == []
+        vehicle.send(lambda c: c.distance_sensor_encode(5, 2, 60, 44, 1, 0, 0, 0))
+        assert graph.spin_until(lambda: len(graph.seen['range']) == 1, 3.0)
+        assert graph.seen['range'][0].range == pytest.approx(0.44)
+        values = graph.values()
+        assert values[key] == '1' and values['published_proximity'] == '1'
+        assert values['handler_errors'] == '0'  # refused by the node, not a handler crash
+    finally:
+        vehicle.stop()
+        graph.close()

@@ -4,11 +4,14 @@ Each parameter is declared once (typed default, description, validator) by
 `delfly_ssl_learner.node_common.ParameterTable`; `check_parameters` validates a whole set the
 way the link and the command shaper will use it, so a bad value is refused at start (one
 line, EXIT_CONFIG) or in a parameter update, never half-applied. config/bridge.yaml lists
-the same parameters with the same defaults (a test keeps them equal).
+the same parameters with the same defaults (a test keeps them equal). The defaults of the
+command limits and the link come from the core's own dataclasses (CommandLimits,
+LinkConfig), so they are written down once.
 """
 
 from __future__ import annotations
 
+from dataclasses import MISSING, fields
 from typing import Any
 
 from delfly_ssl_learner.node_common import ParamSpec, non_empty, one_of, positive
@@ -22,23 +25,31 @@ def _link(name: str, default: Any, description: str, validate: Any = None) -> Pa
     return ParamSpec(name, default, description, validate, read_only=True)
 
 
+_LIMITS = CommandLimits()
+_LINK = {f.name: f.default for f in fields(LinkConfig) if f.default is not MISSING}
+
+
+def _limit(name: str, description: str) -> ParamSpec:
+    """A command limit with CommandLimits' default (changeable at run time)."""
+    return ParamSpec(name, getattr(_LIMITS, name), description)
+
+
+def _link_field(name: str, description: str, default: Any = MISSING) -> ParamSpec:
+    """A link parameter with LinkConfig's default unless the bridge's differs (read-only)."""
+    return _link(name, _LINK[name] if default is MISSING else default, description)
+
+
 # Command limits: changeable at run time, validated together by CommandLimits.validate().
 LIMIT_PARAMETERS = (
-    ParamSpec(
-        'min_linear_x', 0.0, 'lowest forward speed commanded, m/s (the DelFly cannot reverse)'
-    ),
-    ParamSpec(
-        'max_linear_x', 1.0, 'cmd_vel linear.x is clamped to this, m/s; full stick/pitch here'
-    ),
-    ParamSpec(
-        'max_angular_z', 1.5, 'cmd_vel angular.z is clamped to +-this, rad/s; full yaw stick'
-    ),
-    ParamSpec('max_linear_accel', 2.0, 'slew limit of the forward speed setpoint, m/s^2'),
-    ParamSpec('max_angular_accel', 6.0, 'slew limit of the yaw rate setpoint, rad/s^2'),
-    ParamSpec('cmd_timeout', 0.5, 'cmd_vel older than this (s) is stale: safe stop, then silence'),
-    ParamSpec('hover_thrust', 0.5, 'thrust 0..1 sent with every setpoint and the safe stop'),
-    ParamSpec('max_pitch', 0.35, 'nose-down pitch (rad) at max_linear_x in attitude_target mode'),
-    ParamSpec('stop_repeats', 5, 'neutral setpoints sent on a safe stop'),
+    _limit('min_linear_x', 'lowest forward speed commanded, m/s (the DelFly cannot reverse)'),
+    _limit('max_linear_x', 'cmd_vel linear.x is clamped to this, m/s; full stick/pitch here'),
+    _limit('max_angular_z', 'cmd_vel angular.z is clamped to +-this, rad/s; full yaw stick'),
+    _limit('max_linear_accel', 'slew limit of the forward speed setpoint, m/s^2'),
+    _limit('max_angular_accel', 'slew limit of the yaw rate setpoint, rad/s^2'),
+    _limit('cmd_timeout', 'cmd_vel older than this (s) is stale: safe stop, then silence'),
+    _limit('hover_thrust', 'thrust 0..1 sent with every setpoint and the safe stop'),
+    _limit('max_pitch', 'nose-down pitch (rad) at max_linear_x in attitude_target mode'),
+    _limit('stop_repeats', 'neutral setpoints sent on a safe stop'),
 )
 _LIMIT_NAMES = tuple(spec.name for spec in LIMIT_PARAMETERS)
 
@@ -49,22 +60,22 @@ BRIDGE_PARAMETERS = (
         'udpin:H:P, udpout:H:P, tcp:H:P, serial:DEVICE:BAUD',
         non_empty,
     ),
-    _link('system_id', 255, 'our MAVLink system id'),
-    _link('component_id', 190, 'our MAVLink component id'),
-    _link('target_system', 1, 'vehicle system id; other systems are ignored'),
-    _link(
+    _link_field('system_id', 'our MAVLink system id'),
+    _link_field('component_id', 'our MAVLink component id'),
+    _link_field('target_system', 'vehicle system id; other systems are ignored'),
+    _link_field(
         'heartbeat_component',
-        1,
         'component whose heartbeat supervises the link (0: any component of the vehicle)',
+        default=1,  # the vehicle's autopilot (MAV_COMP_ID_AUTOPILOT1); LinkConfig's is 0
     ),
-    _link('heartbeat_timeout', 2.0, 'link is lost after this long without a heartbeat, s'),
-    _link('reconnect_interval', 1.0, 're-open/re-bind period while lost, s'),
+    _link_field('heartbeat_timeout', 'link is lost after this long without a heartbeat, s'),
+    _link_field('reconnect_interval', 're-open/re-bind period while lost, s'),
     _link(
         'signing_key_file',
         '',
         'file with the 32-byte MAVLink 2 signing key (raw or hex); empty: no signing',
     ),
-    _link('signing_link_id', 0, 'link id used in outbound signatures'),
+    _link_field('signing_link_id', 'link id used in outbound signatures'),
     _link(
         'command_mode',
         'manual_control',

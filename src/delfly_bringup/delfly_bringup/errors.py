@@ -2,7 +2,8 @@
 
 
 class BringupError(Exception):
-    """Base class of every error raised on purpose by the bringup."""
+    """Base class of every error delfly_bringup raises on purpose (graphs, launcher, the
+    delfly command, the view, the experiments)."""
 
 
 class GraphError(BringupError):

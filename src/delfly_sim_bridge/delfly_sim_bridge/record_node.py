@@ -20,7 +20,8 @@ from delfly_ssl_learner.runtime.qos import qos_for_topic
 from rclpy.node import Node
 
 from delfly_sim_bridge.bag import BagWriteError, BagWriter, make_typestore
-from delfly_sim_bridge.replay_node import MessageTypeError, message_class
+from delfly_sim_bridge.errors import SimBridgeError
+from delfly_sim_bridge.replay_node import message_class
 
 # Every parameter is read at start only.
 PARAMS = (
@@ -97,7 +98,7 @@ class RecordNode(Node):
             try:
                 cls = message_class(typename)
                 self.writer.add_topic(topic, typename)
-            except (MessageTypeError, BagWriteError) as exc:
+            except SimBridgeError as exc:
                 self.get_logger().warning(f'{topic}: cannot record: {exc}')
                 self.subscriptions_by_topic[topic] = None
                 continue

@@ -37,7 +37,7 @@ from std_msgs.msg import Header
 from delfly_ssl_msgs.msg import TextonDictionary as TextonDictionaryMsg
 from delfly_ssl_msgs.msg import TextonHistogram, TextonHistogramArray
 
-from .core.errors import ConfigurationError, DictionaryError, ImageError
+from .core.errors import ConfigurationError, CoreError, DictionaryError, ImageError
 from .core.histogram import (
     DEFAULT_BLUR_SIGMA,
     DEFAULT_GRID,
@@ -463,7 +463,7 @@ class HistogramNode(Node):
     def _check(self, values: dict[str, Any]) -> str | None:
         try:
             check_parameters(values)
-        except (ConfigurationError, DictionaryError, OSError) as exc:
+        except (CoreError, OSError) as exc:
             return str(exc)
         return None
 
@@ -492,7 +492,7 @@ class HistogramNode(Node):
         try:
             pixels = image_from_buffer(msg.data, msg.height, msg.width, msg.step, msg.encoding)
         except ImageError as exc:
-            self.rejections.reject(_reason(exc), str(exc))
+            self.rejections.reject(exc.reason, str(exc))
             return
         extractor = self._extractor
         if extractor is None:
@@ -502,7 +502,7 @@ class HistogramNode(Node):
         try:
             bins = extractor.compute_bins(pixels, msg.encoding)
         except ImageError as exc:
-            self.rejections.reject(_reason(exc), str(exc))
+            self.rejections.reject(exc.reason, str(exc))
             return
         out = TextonHistogramArray(header=msg.header)
         out.dictionary_id = extractor.dictionary.dictionary_id
@@ -563,20 +563,6 @@ class HistogramNode(Node):
         if worker is not None and worker is not threading.current_thread():
             worker.join(timeout=10.0)
         super().destroy_node()
-
-
-def _reason(exc: ImageError) -> str:
-    """A short reason key for the rejection counters."""
-    text = str(exc)
-    if 'encoding' in text:
-        return 'encoding'
-    if 'empty' in text:
-        return 'empty'
-    if 'buffer' in text:
-        return 'size'
-    if 'step' in text:
-        return 'step'
-    return 'image'
 
 
 def main(args: list[str] | None = None) -> None:

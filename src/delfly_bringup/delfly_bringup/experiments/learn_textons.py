@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from delfly_ssl_learner.core.errors import DictionaryError, ImageError
+from delfly_ssl_learner.core.errors import CoreError, ImageError
 from delfly_ssl_learner.core.textons import (
     DEFAULT_NUM_TEXTONS,
     DEFAULT_PATCH_SIZE,
@@ -162,7 +162,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress=progress,
         )
         save_dictionary(dictionary, args.output)
-    except (FileNotFoundError, ImageError, DictionaryError, OSError) as exc:
+    except (CoreError, OSError) as exc:  # ours (image, dictionary) or the file system's
         print(f'error: {exc}', file=sys.stderr)
         return 1
     progress(

@@ -14,6 +14,8 @@ from pathlib import Path
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 from delfly_ssl_learner.core.errors import ConfigurationError
 
+from delfly_bringup.errors import BringupError
+
 SEPARATOR = '=' * 80
 PRIMITIVES = frozenset(
     'bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 '
@@ -21,7 +23,7 @@ PRIMITIVES = frozenset(
 )
 
 
-class SchemaError(ConfigurationError):
+class SchemaError(BringupError, ConfigurationError):
     """A message definition cannot be found or read."""
 
 

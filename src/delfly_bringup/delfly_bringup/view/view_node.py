@@ -48,6 +48,7 @@ from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import Image, Range
 
+from delfly_bringup.errors import BringupError
 from delfly_bringup.view.foxglove_messages import event_log, image_annotations, scene_update
 from delfly_bringup.view.geometry import (
     CameraGeometry,
@@ -65,7 +66,7 @@ from delfly_bringup.view.web import PageServer
 from delfly_ssl_msgs.msg import DistanceEstimateArray, LearnerStatus, NearCollision
 
 
-class ViewStartError(ConfigurationError):
+class ViewStartError(BringupError, ConfigurationError):
     """The view cannot serve (port in use, bad address): the node ends with this reason."""
 
 

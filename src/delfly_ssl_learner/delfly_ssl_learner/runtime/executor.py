@@ -44,6 +44,8 @@ from rclpy.subscription import Subscription
 from rclpy.task import Future
 from rclpy.timer import Timer
 
+from ..core.errors import DelflySslError
+
 EXECUTORS = ('group_threads', 'single_threaded', 'multi_threaded')
 EXECUTOR_DESCRIPTION = (
     'group_threads: the default callback group on the spinning thread, one thread per other '
@@ -53,7 +55,7 @@ EXECUTOR_DESCRIPTION = (
 LOG_THROTTLE_S = 5.0
 
 
-class ExecutorChoiceError(ValueError):
+class ExecutorChoiceError(DelflySslError, ValueError):
     """The `executor` parameter names no known executor."""
 
 

@@ -20,6 +20,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from ..core.errors import DelflySslError
 from ..core.fields import DESCRIPTION, READ_ONLY
 
 Validator = Callable[[Any], 'str | None']  # returns an error text, or None when valid
@@ -29,7 +30,7 @@ Validator = Callable[[Any], 'str | None']  # returns an error text, or None when
 VALIDATE = 'validate'
 
 
-class ParameterValidationError(ValueError):
+class ParameterValidationError(DelflySslError, ValueError):
     """A parameter value (at start or in an update) is refused."""
 
 

@@ -17,9 +17,12 @@ import threading
 import time
 import tty
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from delfly_hw_bridge.mavlink.framing import Frame, FrameEncoder, FrameParser
+
+if TYPE_CHECKING:
+    from delfly_hw_bridge.mavlink.supervision import LinkEvent, LinkState
 
 
 def first_wanted(
@@ -142,7 +145,7 @@ class Peer:
     def _readable(self) -> list:
         raise NotImplementedError
 
-    def _read(self, item) -> bytes:  # noqa: ANN001
+    def _read(self, item: Any) -> bytes:
         raise NotImplementedError
 
     def _send(self, data: bytes) -> bool:
@@ -177,7 +180,7 @@ class UdpPeer(Peer):
     def _readable(self) -> list:
         return [self.sock] if self.sock is not None else []
 
-    def _read(self, item) -> bytes:  # noqa: ANN001
+    def _read(self, item: Any) -> bytes:
         try:
             data, self.link_address = item.recvfrom(65535)
         except OSError:
@@ -225,7 +228,7 @@ class TcpPeer(Peer):
     def _readable(self) -> list:
         return [s for s in (self.listener, self.conn) if s is not None]
 
-    def _read(self, item) -> bytes:  # noqa: ANN001
+    def _read(self, item: Any) -> bytes:
         if item is self.listener:
             if self.conn is not None:
                 self.conn.close()  # one client at a time: the newest wins
@@ -283,7 +286,7 @@ class SerialPeer(Peer):
     def _readable(self) -> list:
         return [self.master] if self.master is not None else []
 
-    def _read(self, item) -> bytes:  # noqa: ANN001
+    def _read(self, item: Any) -> bytes:
         try:
             return os.read(item, 65536)
         except OSError:  # EIO while no one holds the slave open
@@ -325,7 +328,7 @@ class LossRun:
         self.lost_event = None
         self.lost_seen = None
 
-    def wait(self, state, timeout: float):  # noqa: ANN001, ANN201
+    def wait(self, state: LinkState, timeout: float) -> tuple[LinkEvent | None, float | None]:
         """The first event of `state` within timeout and when it was seen, else (None, None)."""
         found = first_wanted(self.events, lambda e: e.state is state, timeout, 0.02, self.sample)
         return (None, None) if found is None else found

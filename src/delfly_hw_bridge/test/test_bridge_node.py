@@ -32,6 +32,7 @@ from delfly_ssl_learner.core.textons import (  # noqa: E402
     TextonDictionary as CoreTextonDictionary,
 )
 from delfly_ssl_learner.core.textons import learn_dictionary, save_dictionary  # noqa: E402
+from delfly_ssl_learner.runtime.params import ParameterValidationError  # noqa: E402
 from delfly_ssl_learner.runtime.qos import DICTIONARY, RELIABLE, SENSOR_DATA  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
@@ -43,16 +44,6 @@ from sensor_msgs.msg import Range  # noqa: E402
 from delfly_ssl_msgs.msg import TextonDictionary, TextonHistogramArray  # noqa: E402
 
 KEY = bytes(range(40, 72))
-
-
-@pytest.fixture
-def context():
-    os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 @pytest.fixture(scope='module')
@@ -573,3 +564,70 @@ def test_udp_flood_of_20000_frames_per_second_causes_no_false_loss(context):
     # The marker sent 0.2 s after the flood arrived and was published: nothing left behind.
     assert graph.seen['range'][-1].range == pytest.approx(0.42)
     assert int(values['receive_drops']) >= 0
+
+
+def test_limit_updates_are_validated_together_and_applied(context):
+    """The parameter table refuses a contradictory limit set and applies a valid one."""
+    node = MavlinkBridgeNode(
+        context=context, parameter_overrides=[Parameter('link', value='udpin:127.0.0.1:0')]
+    )
+    try:
+        refused = node.set_parameters([Parameter('min_linear_x', value=2.0)])[0]
+        assert not refused.successful and 'min_linear_x' in refused.reason
+        assert node.get_parameter('min_linear_x').value == 0.0
+        assert node._shaper.limits.min_linear_x == 0.0
+        refused = node.set_parameters([Parameter('hover_thrust', value=1.5)])[0]
+        assert not refused.successful and 'hover_thrust' in refused.reason
+        accepted = node.set_parameters([Parameter('max_linear_x', value=0.8)])[0]
+        assert accepted.successful
+        assert node._shaper.limits.max_linear_x == 0.8
+        read_only = node.set_parameters([Parameter('command_mode', value='attitude_target')])[0]
+        assert not read_only.successful
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize(
+    'name, value, words',
+    [
+        ('command_rate_hz', 0.0, 'command_rate_hz'),
+        ('command_mode', 'rc_override', 'command_mode'),
+        ('link', 'carrier-pigeon:1', 'carrier-pigeon'),
+        ('system_id', 0, 'system_id'),
+        ('max_angular_z', -1.0, 'max_angular_z'),
+    ],
+)
+def test_bad_start_parameters_are_refused_before_the_link_opens(context, name, value, words):
+    """Each is a configuration error (EXIT_CONFIG from main), named in the reason."""
+    overrides = {'link': 'udpin:127.0.0.1:0', name: value}
+    with pytest.raises(ParameterValidationError, match=words):
+        MavlinkBridgeNode(
+            context=context,
+            parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()],
+        )
+
+
+def test_a_message_the_mapping_refuses_is_counted_by_type_and_the_node_goes_on(context):
+    """Through the message id -> handler table over real UDP: a DISTANCE_SENSOR with
+    impossible limits is rejected (counted as MappingError:DISTANCE_SENSOR, nothing
+    published), a message without a handler is ignored, and a good reading still arrives."""
+    graph = Graph(context, link='udpin:127.0.0.1:0')
+    port = graph.bridge.link.transport.local_port
+    vehicle = vehicle_link(port, None, queue.Queue())
+    key = 'rejected_MappingError:DISTANCE_SENSOR'
+    try:
+        assert graph.spin_until(lambda: graph.bridge.link.connected, 3.0)
+        # min_distance 60 cm above max_distance 44 cm: no REP-117 reading can be made of it.
+        vehicle.send(lambda c: c.distance_sensor_encode(5, 60, 44, 50, 1, 0, 0, 0))
+        vehicle.send(lambda c: c.system_time_encode(0, 1234))  # no handler: ignored
+        assert graph.spin_until(lambda: graph.values().get(key) == '1', 3.0), graph.values()
+        assert graph.seen['range'] == []
+        vehicle.send(lambda c: c.distance_sensor_encode(5, 2, 60, 44, 1, 0, 0, 0))
+        assert graph.spin_until(lambda: len(graph.seen['range']) == 1, 3.0)
+        assert graph.seen['range'][0].range == pytest.approx(0.44)
+        values = graph.values()
+        assert values[key] == '1' and values['published_proximity'] == '1'
+        assert values['handler_errors'] == '0'  # refused by the node, not a handler crash
+    finally:
+        vehicle.stop()
+        graph.close()

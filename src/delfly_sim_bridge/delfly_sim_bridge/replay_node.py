@@ -24,11 +24,11 @@ from rosgraph_msgs.msg import Clock
 
 from delfly_sim_bridge.bag import (
     BagReader,
-    BagReadError,
     ReplayConfigError,
     parse_remaps,
     playback_events,
 )
+from delfly_sim_bridge.errors import SimBridgeError
 
 # Every parameter is read at start only.
 PARAMS = (
@@ -45,7 +45,7 @@ PARAMS = (
 TICK_S = 0.002
 
 
-class MessageTypeError(LookupError):
+class MessageTypeError(SimBridgeError, LookupError):
     """A recorded type has no importable Python message class."""
 
 
@@ -78,7 +78,7 @@ class ReplayNode(Node):
                 topics=[t for t in topics if t],
                 remaps=parse_remaps([r for r in remaps if r]),
             )
-        except (BagReadError, ReplayConfigError) as exc:
+        except SimBridgeError as exc:
             raise ReplayConfigError(f'cannot replay {path!r}: {exc}') from exc
         for warning in self.reader.warnings:
             self.get_logger().warning(warning)

@@ -14,13 +14,14 @@ import re
 import sys
 from pathlib import Path
 
+from delfly_bringup.errors import BringupError
 from delfly_bringup.msg_types import PRIMITIVES
 
 KINDS = ('msg', 'srv', 'action')
 _FIELD = re.compile(r'^\s*([A-Za-z0-9_/]+)(?:<=\d+)?(\[[^\]]*\])?\s+[A-Za-z_]')
 
 
-class InterfaceError(Exception):
+class InterfaceError(BringupError):
     """The type is malformed or not installed."""
 
 

@@ -13,6 +13,7 @@ from typing import Any
 
 import yaml
 
+from delfly_bringup.errors import BringupError
 from delfly_bringup.msg_types import FLOAT_TYPES, INTEGER_TYPES
 
 _SEQUENCE = re.compile(r'^sequence<([^,>]+)(?:, ?\d+)?>$|^([^\[]+)\[\d*\]$')
@@ -21,7 +22,7 @@ _FLOATS = FLOAT_TYPES | {'float', 'double'}
 _INTEGERS = INTEGER_TYPES | {'octet', 'char', 'byte'}
 
 
-class MessageFieldError(ValueError):
+class MessageFieldError(BringupError, ValueError):
     """The YAML does not fit the message (unknown field, wrong type, not a mapping)."""
 
 

@@ -42,7 +42,7 @@ DISTURBANCES = {
 }
 
 
-class FlightError(RuntimeError):
+class FlightError(BringupError, RuntimeError):
     """The flight could not be flown or reported."""
 
 

@@ -17,26 +17,22 @@ from typing import Any
 import numpy as np
 from delfly_sim_bridge.bag.reader import BagReader, BagReadError
 from delfly_sim_bridge.bag.typestore import make_typestore
-from delfly_ssl_learner.core.heading import HeadingChangeDetector
+from delfly_ssl_learner.core.heading import HeadingChangeDetector, yaw_of
 from delfly_ssl_learner.core.histogram import image_from_buffer
 from delfly_ssl_learner.core.pipeline import heading_changes
+
+from delfly_bringup.errors import BringupError
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 
 
-class FlightLogError(RuntimeError):
+class FlightLogError(BringupError, RuntimeError):
     """The file is not a readable flight log."""
 
 
 def stamp_of(message: Any) -> float:
     """Header stamp in seconds."""
     return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
-
-
-def yaw_of(orientation: Any) -> float:
-    """Yaw (rad) of a quaternion."""
-    q = orientation
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 def topic_suffix(topic: str, suffix: str) -> bool:

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 import yaml
-from delfly_ssl_learner.core.avoidance import AvoidanceConfig, AvoidanceController, RegionEstimate
+from delfly_ssl_learner.core.avoidance import AvoidanceConfig, AvoidanceController
 from delfly_ssl_learner.core.histogram import DEFAULT_GRID, InFlightHistograms
 from delfly_ssl_learner.core.online import OnlineConfig, OnlineSelfSupervisedLearner
 from delfly_ssl_learner.core.pipeline import (
@@ -131,9 +131,7 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
                 estimates.setdefault(estimate.region, []).append(
                     (now, estimate.distance, estimate.distance_filtered)
                 )
-                regions[estimate.region] = RegionEstimate(
-                    estimate.distance, estimate.distance_filtered
-                )
+                regions[estimate.region] = estimate
             controller.observe_estimates(now, regions)
         decided = controller.update(now)
         command = (decided.linear_x, decided.angular_z)

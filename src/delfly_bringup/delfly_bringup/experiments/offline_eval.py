@@ -31,7 +31,12 @@ from typing import Any
 
 import numpy as np
 import yaml
-from delfly_ssl_learner.core.errors import CoreError, DictionaryError, DictionaryMismatchError
+from delfly_ssl_learner.core.errors import (
+    CoreError,
+    DelflySslError,
+    DictionaryError,
+    DictionaryMismatchError,
+)
 from delfly_ssl_learner.core.evaluation import pearson
 from delfly_ssl_learner.core.histogram import (
     DEFAULT_GRID,
@@ -52,9 +57,9 @@ from delfly_ssl_learner.core.textons import (
     load_dictionary,
 )
 
+from delfly_bringup.errors import BringupError
 from delfly_bringup.experiments.flight_log import (
     FlightLog,
-    FlightLogError,
     FlightLogReader,
     stamp_of,
     topic_suffix,
@@ -65,7 +70,7 @@ from delfly_bringup.experiments.operating_point import sim_room_parameters
 HISTOGRAM_TYPE = 'delfly_ssl_msgs/msg/TextonHistogramArray'
 
 
-class EvaluationError(RuntimeError):
+class EvaluationError(BringupError, RuntimeError):
     """The flight cannot be evaluated (no frames, no ground truth, bad files)."""
 
 
@@ -783,7 +788,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         document = evaluate(args)
-    except (EvaluationError, FlightLogError, CoreError, OSError) as exc:
+    except (DelflySslError, BringupError, OSError) as exc:  # ours or the file system's
         print(f'[evaluate] error: {exc}', file=sys.stderr)
         return 1
     for kind, figures in document['learners'].items():

@@ -13,7 +13,10 @@ from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
+from delfly_ssl_learner.core.heading import yaw_from_quaternion
 from delfly_ssl_learner.core.histogram import default_regions
+
+from delfly_bringup.errors import BringupError
 
 # Regions the learner estimates and the avoidance controller steers by (core.histogram).
 DRAWN_REGIONS = ('front', 'left')
@@ -21,7 +24,7 @@ REGION_COLOURS = {'front': (0.10, 0.65, 1.00), 'left': (1.00, 0.60, 0.10)}
 NEAR_COLOUR = (0.95, 0.15, 0.15)
 
 
-class ViewInputError(ValueError):
+class ViewInputError(BringupError, ValueError):
     """A message the view cannot draw (it is counted and dropped, the view keeps running)."""
 
 
@@ -190,11 +193,6 @@ class CameraGeometry:
         centre = 0.5 * (spec.x_start + spec.x_end)
         half_width = math.tan(0.5 * math.radians(self.hfov_deg))
         return math.radians(self.yaw_offset_deg) + math.atan((1.0 - 2.0 * centre) * half_width)
-
-
-def yaw_from_quaternion(z: float, w: float, x: float = 0.0, y: float = 0.0) -> float:
-    """Yaw of a quaternion (rad)."""
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def room_edges(

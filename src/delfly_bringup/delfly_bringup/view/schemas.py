@@ -14,12 +14,13 @@ from pathlib import Path
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 from delfly_ssl_learner.core.errors import ConfigurationError
 
+from delfly_bringup.errors import BringupError
 from delfly_bringup.msg_types import PRIMITIVES
 
 SEPARATOR = '=' * 80
 
 
-class SchemaError(ConfigurationError):
+class SchemaError(BringupError, ConfigurationError):
     """A message definition cannot be found or read."""
 
 

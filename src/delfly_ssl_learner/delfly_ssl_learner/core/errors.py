@@ -1,12 +1,52 @@
-"""Exception classes of the learning core, so callers can catch exactly what they expect."""
+"""Exception classes of delfly_ssl_learner, so callers can catch exactly what they expect.
+
+`DelflySslError` is the one base of the package: every error it raises on purpose (core,
+nodes, bringup, CLI, experiments) derives from it, so a top-level handler needs one clause.
+Errors that are also a bad value or a failed run keep ValueError/RuntimeError as a second
+base for callers that expect the built-in kind.
+"""
 
 
-class CoreError(Exception):
+class DelflySslError(Exception):
+    """Base class of every error delfly_ssl_learner raises on purpose."""
+
+
+class CoreError(DelflySslError):
     """Base class of every error raised on purpose by the learning core."""
 
 
 class ImageError(CoreError):
-    """An image cannot be turned into texton histograms (encoding, size, dtype, step)."""
+    """An image cannot be turned into texton histograms (encoding, size, dtype, step).
+
+    `reason` is the short key nodes count rejections under; each kind of bad image has its
+    own subclass, so nobody has to read it out of the message text.
+    """
+
+    reason = 'image'
+
+
+class ImageEncodingError(ImageError):
+    """An encoding the histograms cannot be made from."""
+
+    reason = 'encoding'
+
+
+class EmptyImageError(ImageError):
+    """An image of zero width or height."""
+
+    reason = 'empty'
+
+
+class ImageStepError(ImageError):
+    """A row step shorter than width x channels."""
+
+    reason = 'step'
+
+
+class ImageBufferError(ImageError):
+    """A data buffer shorter than step x height."""
+
+    reason = 'size'
 
 
 class DictionaryError(CoreError):

@@ -21,14 +21,20 @@ from .fields import described
 DEFAULT_TRIGGER_DISTANCE = 0.5  # m, the IR sensor of the paper
 
 
-def reading_problem(stamp: float, range_m: float) -> str:
-    """Why a reading is invalid under REP-117 ('nan' or 'negative', the counter it goes
-    to), or '' for a valid one (+-inf included)."""
-    if math.isnan(range_m) or math.isnan(stamp):
+def range_reading_problem(value: float) -> str | None:
+    """Why a range value is no REP-117 reading (`nan`, `negative`), or None: finite >= 0,
+    +inf (nothing within max_range) and -inf (closer than min_range) are readings."""
+    if math.isnan(value):
         return 'nan'
-    if range_m < 0 and range_m != -math.inf:
+    if value < 0 and value != -math.inf:
         return 'negative'
-    return ''
+    return None
+
+
+def reading_problem(stamp: float, range_m: float) -> str:
+    """Why a timed reading is invalid ('nan' or 'negative', the counter it goes to), or ''
+    for a valid one: a NaN stamp, else the REP-117 check of the value."""
+    return 'nan' if math.isnan(stamp) else (range_reading_problem(range_m) or '')
 
 
 @dataclass(frozen=True)

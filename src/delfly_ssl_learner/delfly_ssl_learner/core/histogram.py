@@ -260,19 +260,77 @@ class HistogramExtractor:
             pixels = smooth_image(pixels, self.blur_sigma)
         height, width = pixels.shape[:2]
         index = self._gather_index(height, width, encoding)
-        flat = pixels.reshape(-1) if pixels.flags.c_contiguous else np.ravel(pixels)
-        patches = flat.take(index).astype(np.float32)
-        # argmin_t |p - t|² = argmin_t (|t|² - 2 p·t); exact for integer-valued textons.
-        # In blocks of rows: above roughly a million multiply-adds the BLAS splits a product
-        # over threads, which on a busy 2-core machine made 840 × 75 × 48 take 12 ms instead
-        # of 0.2 ms; each block stays below that size, the result is the same.
-        nearest = np.empty(len(patches), dtype=np.intp)
-        for start in range(0, len(patches), _MATCH_BLOCK_ROWS):
-            block = patches[start : start + _MATCH_BLOCK_ROWS]
-            scores = self._texton_norms - 2.0 * (block @ self._textons_t)
-            nearest[start : start + len(block)] = scores.argmin(axis=1)
+        patches = pixels.reshape(-1).take(index).astype(np.float32)
+        nearest = self._nearest(patches[None])[0]
         counts = np.bincount(nearest + self._bin_offsets, minlength=self._total_bins)
         return counts.reshape(len(self.regions), -1) / float(self.patches_per_region)
+
+    def compute_bins_many(
+        self, images: np.ndarray | Sequence[np.ndarray], encoding: str = 'rgb8'
+    ) -> np.ndarray:
+        """(N, num_regions, R) frequencies of N images of one shape, in matrix blocks.
+
+        The offline path (a whole flight at once): one gather and one stacked product per
+        block of frames instead of a Python round per frame, with the same products and
+        comparisons per frame as compute_bins, so every frame's bins equal its
+        compute_bins (pinned in test_histogram_batch). Random sampling draws each frame's
+        positions in order, as frame-by-frame calls would.
+        """
+        if isinstance(images, np.ndarray) and images.ndim in (3, 4) and images.dtype == np.uint8:
+            block = images
+        else:
+            frames = list(images)
+            if not frames:
+                return np.zeros((0, len(self.regions), self.dictionary.num_textons))
+            shapes = {np.shape(frame) for frame in frames}
+            if len(shapes) != 1:
+                raise ImageError(f'images of one block must share a shape, got {sorted(shapes)}')
+            block = np.stack([np.asarray(frame) for frame in frames])
+        if block.shape[0] == 0:
+            return np.zeros((0, len(self.regions), self.dictionary.num_textons))
+        first = self._validated(block[0], encoding)  # dtype, encoding and shape of one frame
+        if self.blur_sigma > 0 or self.sampling != 'grid':
+            return np.stack([self.compute_bins(frame, encoding) for frame in block])
+        height, width = first.shape[:2]
+        index = self._gather_index(height, width, encoding)
+        count = block.shape[0]
+        flat = block.reshape(count, -1)
+        result = np.empty((count, len(self.regions), self.dictionary.num_textons))
+        # Frames per block: about a million pixel values gathered at once (a few MB).
+        step = max(1, (1 << 20) // index.size)
+        offsets = self._bin_offsets[None, :]
+        frame_bins = np.arange(step)[:, None] * self._total_bins
+        for start in range(0, count, step):
+            chunk = flat[start : start + step]
+            patches = chunk.take(index, axis=1).astype(np.float32)
+            nearest = self._nearest(patches)
+            rows = chunk.shape[0]
+            counts = np.bincount(
+                (nearest + offsets + frame_bins[:rows]).ravel(),
+                minlength=rows * self._total_bins,
+            )
+            result[start : start + rows] = counts.reshape(rows, len(self.regions), -1)
+        result /= float(self.patches_per_region)
+        return result
+
+    def _nearest(self, patches: np.ndarray) -> np.ndarray:
+        """Index of the nearest texton of every patch of (F, P, values) float32 patches.
+
+        argmin_t |p - t|² = argmin_t (|t|² - 2 p·t); exact for integer-valued textons.
+        In blocks of rows: above roughly a million multiply-adds the BLAS splits a product
+        over threads, which on a busy 2-core machine made 840 × 75 × 48 take 12 ms instead
+        of 0.2 ms; each block stays below that size, the result is the same. The same
+        blocks of each frame's rows whether one frame or many are matched (a stacked
+        product is one product per frame), so batched and single frames agree exactly.
+        """
+        frames, count = patches.shape[:2]
+        nearest = np.empty((frames, count), dtype=np.intp)
+        for start in range(0, count, _MATCH_BLOCK_ROWS):
+            scores = patches[:, start : start + _MATCH_BLOCK_ROWS] @ self._textons_t
+            scores *= -2.0  # exact; |t|² + (-2 p·t) is |t|² - 2 p·t bit for bit
+            scores += self._texton_norms
+            scores.argmin(axis=2, out=nearest[:, start : start + scores.shape[1]])
+        return nearest
 
     def compute(self, image: np.ndarray, encoding: str = 'rgb8') -> dict[str, RegionHistogram]:
         """Histograms of every configured region, keyed by region name."""

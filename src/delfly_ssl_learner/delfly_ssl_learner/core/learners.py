@@ -236,27 +236,35 @@ class _KnnBase(Learner):
         if k < 1:
             raise ConfigurationError(f'k must be >= 1, got {k}')
         self.k = int(k)
+        self._shape = (self.num_bins,)
 
     @abstractmethod
     def _stored(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Views of (points, labels, squared norms) of the stored points."""
 
     def estimate(self, histogram: np.ndarray) -> Estimate:
-        row = np.asarray(histogram, dtype=np.float64)
-        if row.shape != (self.num_bins,):
+        # The per-frame hot path: a float64 row of the right shape skips conversion, and
+        # the scores take one product and one in-place sum. |x - p|² up to the constant
+        # |x|² (which does not change the ranking) is |p|² - 2 p·x; p·(-2x) equals -2 (p·x)
+        # exactly (a power-of-two scale), so the scores are bit-for-bit those of the
+        # straightforward `norms - 2.0 * (points @ row)` (pinned in test_learners_fast).
+        row = histogram
+        if type(row) is not np.ndarray or row.dtype != np.float64 or row.shape != self._shape:
             row = self._check_row(row)
         points, labels, norms = self._stored()
         count = labels.shape[0]
         if count == 0:
             return NO_ESTIMATE
-        # |x - p|² up to the constant |x|², which does not change the ranking.
-        scores = norms - 2.0 * (points @ row)
-        if count > self.k:
-            chosen = labels[scores.argpartition(self.k - 1)[: self.k]].tolist()
+        scores = points @ (row * -2.0)
+        scores += norms
+        k = self.k
+        if count > k:
+            chosen = labels[scores.argpartition(k - 1)[:k]].tolist()
         else:
             chosen = labels.tolist()
-        mean = sum(chosen) / len(chosen)
-        spread = math.sqrt(sum((value - mean) ** 2 for value in chosen) / len(chosen))
+        size = len(chosen)
+        mean = sum(chosen) / size
+        spread = math.sqrt(sum([(value - mean) ** 2 for value in chosen]) / size)
         return Estimate(mean, spread)
 
     def estimate_many(self, histograms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -466,18 +474,25 @@ class ClusteredStore:
     def _distances(self, rows: np.ndarray, n: int) -> np.ndarray:
         """Squared distances from the points at `rows` to the first n points (with the
         label term (label_weight · Δlabel)² when label_weight > 0)."""
-        block = self.points[rows]
-        dists = (
-            self.norms[rows][:, None] + self.norms[None, :n] - 2.0 * (block @ self.points[:n].T)
-        )
+        # In place, in the order of (|a|² + |b|²) - 2 a·b (+ (w Δlabel)²) · ward factor:
+        # bit-for-bit the straightforward expression with a third of its temporaries.
+        # (-2a)·b is -2 (a·b) exactly (a power-of-two scale): the factor goes on the small
+        # operand instead of a pass over the (rows, n) products.
+        products = (self.points[rows] * -2.0) @ self.points[:n].T
+        dists = np.add.outer(self.norms[rows], self.norms[:n])
+        dists += products
         if self.label_weight > 0:
-            gaps = self.labels[rows][:, None] - self.labels[None, :n]
-            dists += (self.label_weight * gaps) ** 2
+            gaps = np.subtract.outer(self.labels[rows], self.labels[:n])
+            gaps *= self.label_weight
+            np.multiply(gaps, gaps, out=gaps)
+            dists += gaps
         if self.merge_rule == 'ward':
             # What a merge costs: the growth of the squared error around the cluster means,
             # w_i·w_j/(w_i + w_j)·|x_i − x_j|², so large clusters stop absorbing everything.
-            mine, theirs = self.weights[rows][:, None], self.weights[None, :n]
-            dists *= mine * theirs / (mine + theirs)
+            mine, theirs = self.weights[rows], self.weights[:n]
+            factor = np.multiply.outer(mine, theirs)
+            factor /= np.add.outer(mine, theirs)
+            dists *= factor
         np.maximum(dists, 0.0, out=dists)
         dists[np.arange(rows.size), rows] = np.inf
         return dists

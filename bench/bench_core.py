@@ -9,7 +9,7 @@ scalar loops, uint8 patches and textons, full pair search per insert), and
 scikit-learn's KNeighborsRegressor for the estimate. Same inputs, same work; the outputs
 are compared so a faster but different result would show.
 
-Run from the repository root: python bench/bench_core.py
+Run from the repository root: python bench/bench_core.py [insert] [replay] [in_flight]
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ from delfly_ssl_learner.core import (  # noqa: E402
     TextonDictionary,
     learn_dictionary,
 )
+from delfly_ssl_learner.core.histogram import DENSE_GRID  # noqa: E402
 from delfly_ssl_learner.core.textons import (  # noqa: E402
     InFlightPatchCollector,
     InFlightSettings,
@@ -267,11 +268,20 @@ def bench_insert(lib: ctypes.CDLL, rng: np.random.Generator) -> None:
     same = store.count == count.value == CAPACITY and np.allclose(ours, theirs)
     report('insert_batch64_full_store_500', best * 1e3, 'ms', 'c_full_pair_search', c_time * 1e3)
     print(f'# insert: stores after the batch identical to the C full pair search: {same}')
-    rng.bit_generator.state = state
-    best = best_insert_time(full_store(rng).store, new_points, new_labels)
-    report(
-        'insert_batch64_full_store_500_ward', best * 1e3, 'ms', 'c_full_pair_search', c_time * 1e3
-    )
+    for name, options in (
+        ('weighted', {'merge': 'weighted'}),
+        ('ward', {}),  # the default: Ward's rule, label term 0.1/m
+        ('ward_sequential', {'pairing': 'sequential'}),
+    ):
+        rng.bit_generator.state = state
+        best = best_insert_time(full_store(rng, **options).store, new_points, new_labels)
+        report(
+            f'insert_batch64_full_store_500_{name}',
+            best * 1e3,
+            'ms',
+            'c_full_pair_search',
+            c_time * 1e3,
+        )
 
 
 def flight_frames(frames: int) -> list[np.ndarray]:
@@ -291,25 +301,62 @@ def flight_frames(frames: int) -> list[np.ndarray]:
     return [panorama[r : r + HEIGHT, c : c + WIDTH] for r, c in zip(rows, positions, strict=True)]
 
 
-def bench_replay(dictionary: TextonDictionary) -> None:
+def replay(
+    extractor: HistogramExtractor,
+    frames: list[np.ndarray],
+    batched: bool,
+    learner_parameters: dict[str, Any] | None = None,
+) -> tuple[float, list[list[tuple[float, float, float]]]]:
     """6,000 frames (600 s at 10 Hz) through histograms + the clustered learner, one
-    near collision every 6 s (60 frames labelled) as in the paper's room."""
-    extractor = HistogramExtractor(dictionary)
-    dictionary_id = dictionary.dictionary_id
+    near collision every 6 s (60 frames labelled) as in the paper's room. batched: the
+    flight's histograms in matrix blocks first (the offline path), else frame by frame."""
+    dictionary_id = extractor.dictionary.dictionary_id
     online = OnlineSelfSupervisedLearner(
-        OnlineConfig(learner='knn_clustered', dictionary_id=dictionary_id)
+        OnlineConfig(
+            learner='knn_clustered',
+            dictionary_id=dictionary_id,
+            learner_parameters=dict(learner_parameters or {}),
+        )
     )
     names = extractor.region_names
-    frames = flight_frames(6000)
+    estimates = []
     start = time.perf_counter()
-    for index, image in enumerate(frames):
+    if batched:
+        histograms: Any = extractor.compute_bins_many(np.stack(frames), 'rgb8')
+    else:
+        histograms = (extractor.compute_bins(image, 'rgb8') for image in frames)
+    for index, bins in enumerate(histograms):
         stamp = index * 0.1
-        bins = extractor.compute_bins(image, 'rgb8')
-        online.add_histograms(stamp, dict(zip(names, bins, strict=True)), dictionary_id)
+        frame = online.add_histograms(stamp, dict(zip(names, bins, strict=True)), dictionary_id)
+        estimates.append([(e.distance, e.distance_filtered, e.spread) for e in frame.estimates])
         if index % 60 == 59:
             online.near_collision(stamp, 0.5, 0.55)
-    elapsed = time.perf_counter() - start
-    report('offline_replay_6000_frames_3regions', elapsed, 's', 'budget', 2.0)
+    return time.perf_counter() - start, estimates
+
+
+def bench_replay(dictionary: TextonDictionary, images: list[np.ndarray]) -> None:
+    """The offline replay, batched against frame by frame in the same run (same estimates
+    checked), at the paper's settings (R = 24, 10 × 7 patches; the default merge rule and
+    the paper's plain one) and at the operating point (48 textons, 20 × 14 patches)."""
+    frames = flight_frames(6000)
+    learned = learn_dictionary(images, 48, PATCH, iterations=20000, seed=0)
+    dictionary_48 = TextonDictionary(np.rint(learned.textons), method=learned.method)
+    for name, extractor, parameters in (
+        ('', HistogramExtractor(dictionary), {}),
+        ('_plain_merge', HistogramExtractor(dictionary), {'merge': 'plain', 'label_weight': 0}),
+        ('_operating_point', HistogramExtractor(dictionary_48, grid=DENSE_GRID), {}),
+    ):
+        batched = single = math.inf
+        for _ in range(2):
+            single_time, expected = replay(extractor, frames, False, parameters)
+            batched_time, got = replay(extractor, frames, True, parameters)
+            if not np.array_equal(np.array(got), np.array(expected), equal_nan=True):
+                raise SystemExit(f'replay{name}: batched and frame-by-frame estimates differ')
+            batched, single = min(batched, batched_time), min(single, single_time)
+        report(
+            f'offline_replay_6000_frames_3regions{name}', batched, 's', 'frame_by_frame', single
+        )
+        print(f'# replay{name}: 0.6 s target met: {batched <= 0.6}', flush=True)
 
 
 def plain_kmeans_rounds(samples: np.ndarray, centres: np.ndarray, rounds: int) -> np.ndarray:
@@ -356,7 +403,15 @@ def bench_in_flight() -> None:
         report(f'in_flight_collect_r{num_textons}_per_frame', per_frame * 1e3, 'ms', 'frame', 100)
 
 
-def main() -> int:
+SECTIONS = ('insert', 'replay', 'in_flight')
+
+
+def main(argv: list[str]) -> int:
+    """Every figure; with section names (insert, replay, in_flight) as arguments, the
+    per-frame figures and those sections only."""
+    sections = set(argv) or set(SECTIONS)
+    if not sections <= set(SECTIONS):
+        raise SystemExit(f'unknown sections {sorted(sections - set(SECTIONS))} (of {SECTIONS})')
     os.environ.setdefault('OMP_NUM_THREADS', '1')
     lib = build_baseline()
     images = sample_images(16)
@@ -377,11 +432,14 @@ def main() -> int:
     rng = np.random.default_rng(7)
     est_py, est_c = bench_estimate(lib, rng)
     report('histogram_plus_estimate', (hist_py + est_py) * 1e6, 'us', 'c', (hist_c + est_c) * 1e6)
-    bench_insert(lib, rng)
-    bench_replay(dictionary)
-    bench_in_flight()
+    if 'insert' in sections:
+        bench_insert(lib, rng)
+    if 'replay' in sections:
+        bench_replay(dictionary, images)
+    if 'in_flight' in sections:
+        bench_in_flight()
     return 0
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))

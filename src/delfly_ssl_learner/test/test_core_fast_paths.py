@@ -18,6 +18,7 @@ from delfly_ssl_learner.core import (
     LearnerError,
     TextonDictionary,
 )
+from delfly_ssl_learner.core.histogram import InFlightHistograms, in_flight_histograms
 from delfly_ssl_learner.core.learners import MERGE_RULES
 
 
@@ -181,3 +182,34 @@ def test_batched_histograms_refuse_bad_blocks():
         extractor.compute_bins_many(np.zeros((2, 96, 128, 3), np.uint8), 'yuv422')
     with pytest.raises(ImageError, match='narrower'):
         extractor.compute_bins_many(np.zeros((2, 3, 3, 3), np.uint8))
+
+
+def test_in_flight_histograms_in_blocks_equal_frame_by_frame():
+    rng = np.random.default_rng(6)
+    dictionary = random_dictionary(rng, 16, False)
+    images = rng.integers(0, 256, (23, 48, 64, 3), dtype=np.uint8)
+    frames = [(0.1 * i, image, 'rgb8') for i, image in enumerate(images)]
+    frames[9] = (0.9, images[9][:, :, ::-1].copy(), 'bgr8')  # another encoding mid-block
+    frames[15] = (1.5, images[15][:40], 'rgb8')  # another size mid-block
+    extractor = HistogramExtractor(dictionary)
+    for block_frames in (1, 4, 256):
+        stream = InFlightHistograms(dictionary=dictionary)
+        out = list(in_flight_histograms(frames, stream, block_frames=block_frames))
+        assert [item[0] for item in out] == [frame[0] for frame in frames]
+        assert {item[2] for item in out} == {dictionary.dictionary_id}
+        for (_, image, encoding), (_, bins, _) in zip(frames, out, strict=True):
+            expected = extractor.compute_bins(image, encoding)
+            np.testing.assert_array_equal(np.stack([bins[name] for name in bins]), expected)
+
+
+def test_in_flight_histograms_fail_at_the_bad_frame_after_the_good_ones():
+    rng = np.random.default_rng(8)
+    dictionary = random_dictionary(rng, 8, True)
+    good = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    frames = [(0.1 * i, good, 'rgb8') for i in range(5)]
+    frames[3] = (0.3, good.astype(np.float32), 'rgb8')  # same shape, wrong dtype
+    produced = []
+    with pytest.raises(ImageError, match='dtype'):
+        for item in in_flight_histograms(frames, InFlightHistograms(dictionary=dictionary)):
+            produced.append(item[0])
+    assert produced == [0.0, 0.1, 0.2]

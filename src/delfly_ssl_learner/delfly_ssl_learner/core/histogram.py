@@ -261,7 +261,7 @@ class HistogramExtractor:
         height, width = pixels.shape[:2]
         index = self._gather_index(height, width, encoding)
         patches = pixels.reshape(-1).take(index).astype(np.float32)
-        nearest = self._nearest(patches[None])[0]
+        nearest = self._nearest(patches)
         counts = np.bincount(nearest + self._bin_offsets, minlength=self._total_bins)
         return counts.reshape(len(self.regions), -1) / float(self.patches_per_region)
 
@@ -276,35 +276,33 @@ class HistogramExtractor:
         compute_bins (pinned in test_histogram_batch). Random sampling draws each frame's
         positions in order, as frame-by-frame calls would.
         """
-        if isinstance(images, np.ndarray) and images.ndim in (3, 4) and images.dtype == np.uint8:
-            block = images
-        else:
-            frames = list(images)
-            if not frames:
-                return np.zeros((0, len(self.regions), self.dictionary.num_textons))
-            shapes = {np.shape(frame) for frame in frames}
-            if len(shapes) != 1:
-                raise ImageError(f'images of one block must share a shape, got {sorted(shapes)}')
-            block = np.stack([np.asarray(frame) for frame in frames])
-        if block.shape[0] == 0:
+        stacked = isinstance(images, np.ndarray) and images.ndim in (3, 4)
+        frames: Sequence[np.ndarray] = images if stacked else list(images)
+        count = len(frames)
+        if count == 0:
             return np.zeros((0, len(self.regions), self.dictionary.num_textons))
-        first = self._validated(block[0], encoding)  # dtype, encoding and shape of one frame
+        shapes = set() if stacked else {np.shape(frame) for frame in frames}
+        if len(shapes) > 1:
+            raise ImageError(f'images of one block must share a shape, got {sorted(shapes)}')
+        first = self._validated(frames[0], encoding)  # encoding, dtype and shape of a frame
         if self.blur_sigma > 0 or self.sampling != 'grid':
-            return np.stack([self.compute_bins(frame, encoding) for frame in block])
+            return np.stack([self.compute_bins(frame, encoding) for frame in frames])
         height, width = first.shape[:2]
         index = self._gather_index(height, width, encoding)
-        count = block.shape[0]
-        flat = block.reshape(count, -1)
         result = np.empty((count, len(self.regions), self.dictionary.num_textons))
-        # Frames per block: about a million pixel values gathered at once (a few MB).
+        # Frames per block: about a million pixel values gathered at once (a few MB), so a
+        # list of frames is stacked block by block, never the whole flight at once.
         step = max(1, (1 << 20) // index.size)
         offsets = self._bin_offsets[None, :]
         frame_bins = np.arange(step)[:, None] * self._total_bins
         for start in range(0, count, step):
-            chunk = flat[start : start + step]
-            patches = chunk.take(index, axis=1).astype(np.float32)
-            nearest = self._nearest(patches)
+            part = frames[start : start + step]
+            chunk = np.asarray(part) if stacked else np.stack(part)
+            if chunk.dtype != np.uint8:
+                raise ImageError(f'image dtype must be uint8, got {chunk.dtype}')
             rows = chunk.shape[0]
+            patches = chunk.reshape(rows, -1).take(index, axis=1).astype(np.float32)
+            nearest = self._nearest(patches)
             counts = np.bincount(
                 (nearest + offsets + frame_bins[:rows]).ravel(),
                 minlength=rows * self._total_bins,
@@ -314,7 +312,8 @@ class HistogramExtractor:
         return result
 
     def _nearest(self, patches: np.ndarray) -> np.ndarray:
-        """Index of the nearest texton of every patch of (F, P, values) float32 patches.
+        """Index of the nearest texton of every patch of (P, values) or (F, P, values)
+        float32 patches.
 
         argmin_t |p - t|² = argmin_t (|t|² - 2 p·t); exact for integer-valued textons.
         In blocks of rows: above roughly a million multiply-adds the BLAS splits a product
@@ -323,13 +322,13 @@ class HistogramExtractor:
         blocks of each frame's rows whether one frame or many are matched (a stacked
         product is one product per frame), so batched and single frames agree exactly.
         """
-        frames, count = patches.shape[:2]
-        nearest = np.empty((frames, count), dtype=np.intp)
+        count = patches.shape[-2]
+        nearest = np.empty(patches.shape[:-1], dtype=np.intp)
         for start in range(0, count, _MATCH_BLOCK_ROWS):
-            scores = patches[:, start : start + _MATCH_BLOCK_ROWS] @ self._textons_t
+            scores = patches[..., start : start + _MATCH_BLOCK_ROWS, :] @ self._textons_t
             scores *= -2.0  # exact; |t|² + (-2 p·t) is |t|² - 2 p·t bit for bit
             scores += self._texton_norms
-            scores.argmin(axis=2, out=nearest[:, start : start + scores.shape[1]])
+            scores.argmin(axis=-1, out=nearest[..., start : start + scores.shape[-2]])
         return nearest
 
     def compute(self, image: np.ndarray, encoding: str = 'rgb8') -> dict[str, RegionHistogram]:
@@ -435,24 +434,46 @@ def placeholder_dictionary(settings: InFlightSettings) -> TextonDictionary:
 def in_flight_histograms(
     frames: Iterable[Sequence[Any]],
     stream: InFlightHistograms,
+    block_frames: int = 256,
 ) -> Iterator[tuple[float, dict[str, np.ndarray], str]]:
     """(stamp, {region: bins}, dictionary_id) of every frame after the dictionary froze.
+
+    Once frozen, frames are matched `block_frames` at a time (compute_bins_many: the same
+    bins as frame by frame, in matrix blocks), so the generator reads that many ahead.
 
     frames: (stamp, image, encoding) in time order, as FlightLogReader.images() yields. The
     stream keeps its state (dictionary, frames before the freeze) for the caller to report;
     to read the same flight again with it, skip its first `frames_before_frozen` frames.
     Raises DictionaryError when the frames end before the dictionary could be learned.
     """
+    block: list[tuple[float, np.ndarray]] = []
+    block_kind: tuple[tuple[int, ...], str] | None = None
+
+    def flush() -> Iterator[tuple[float, dict[str, np.ndarray], str]]:
+        extractor = stream.extractor
+        assert extractor is not None and block_kind is not None  # a frozen stream's frames
+        encoding = block_kind[1]
+        try:
+            rows = extractor.compute_bins_many([image for _, image in block], encoding)
+        except ImageError:  # a bad frame: frame by frame, so it fails where it lies
+            rows = None
+        names, dictionary_id = extractor.region_names, extractor.dictionary.dictionary_id
+        for index, (stamp, image) in enumerate(block):
+            bins = rows[index] if rows is not None else extractor.compute_bins(image, encoding)
+            yield stamp, dict(zip(names, bins, strict=True)), dictionary_id
+        block.clear()
+
     for stamp, image, encoding in frames:
-        bins = stream.add(float(stamp), image, encoding)
-        if bins is not None:
-            extractor = stream.extractor
-            assert extractor is not None  # bins come only from a frozen extractor
-            yield (
-                float(stamp),
-                dict(zip(extractor.region_names, bins, strict=True)),
-                extractor.dictionary.dictionary_id,
-            )
+        if stream.extractor is None:
+            stream.add(float(stamp), image, encoding)  # collecting: None until frozen
+            continue
+        kind = (np.shape(image), encoding)
+        if block and (kind != block_kind or len(block) >= block_frames):
+            yield from flush()
+        block_kind = kind
+        block.append((float(stamp), image))
+    if block:
+        yield from flush()
     if stream.dictionary is None:
         collector = stream.collector
         raise DictionaryError(

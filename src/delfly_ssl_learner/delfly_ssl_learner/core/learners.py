@@ -44,6 +44,7 @@ DEFAULT_MERGE = 'ward'
 DEFAULT_LABEL_WEIGHT = 0.1  # per metre, against histogram frequencies
 DEFAULT_PAIRING = 'disjoint'
 LEARNER_KINDS = ('knn_clustered', 'knn', 'knn_fifo', 'widrow_hoff')
+_FLOAT64 = np.dtype(np.float64)  # a singleton: `is` is the cheap dtype test
 
 
 @dataclass(frozen=True)
@@ -249,7 +250,7 @@ class _KnnBase(Learner):
         # exactly (a power-of-two scale), so the scores are bit-for-bit those of the
         # straightforward `norms - 2.0 * (points @ row)` (pinned in test_learners_fast).
         row = histogram
-        if type(row) is not np.ndarray or row.dtype != np.float64 or row.shape != self._shape:
+        if type(row) is not np.ndarray or row.dtype is not _FLOAT64 or row.shape != self._shape:
             row = self._check_row(row)
         points, labels, norms = self._stored()
         count = labels.shape[0]

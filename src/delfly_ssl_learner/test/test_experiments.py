@@ -87,6 +87,25 @@ def test_offline_evaluation_runs_all_learners_and_scores_a_held_out_flight(tmp_p
     assert (out / 'correlation_per_learner.png').stat().st_size > 10_000
 
 
+def test_offline_evaluation_gives_the_same_figures_with_one_job_or_two(tmp_path, capsys) -> None:
+    held_out = tmp_path / 'held_out'
+    write_flight(str(held_out), duration=20.0, seed=5)
+    documents = []
+    for jobs in ('1', '2'):
+        out = tmp_path / f'eval_{jobs}'
+        args = [str(SAMPLE), '--held-out', str(held_out), '--output', str(out), '--jobs', jobs]
+        assert evaluate_main([*args, '--learners', 'knn_clustered', 'knn', *SHORT_IN_FLIGHT]) == 0
+        document = json.loads((out / 'evaluation.json').read_text())
+        del document['seconds_for_all_learners'], document['dictionary']['learning_seconds']
+        documents.append(document)
+    assert documents[0] == documents[1]
+    assert documents[0]['held_out']['learners']['knn_clustered']['frames'] == 200
+    for bad in ('0', 'two'):
+        with pytest.raises(SystemExit):
+            evaluate_main([str(SAMPLE), '--jobs', bad])
+    assert '--jobs' in capsys.readouterr().err
+
+
 def test_offline_evaluation_refuses_a_bag_that_is_not_a_flight(tmp_path, capsys) -> None:
     (tmp_path / 'junk.mcap').write_bytes(b'not an mcap file at all')
     assert evaluate_main([str(tmp_path / 'junk.mcap'), '--output', str(tmp_path / 'o')]) == 1

@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from delfly_ssl_learner.core.histogram import HistogramExtractor
 from delfly_ssl_learner.core.textons import InFlightSettings
 from delfly_ssl_learner.experiments import room_suite
 from delfly_ssl_learner.experiments.room_suite import InFlightDescriber, fly
@@ -22,6 +23,20 @@ def test_the_describer_publishes_nothing_before_the_dictionary_is_frozen():
     assert len(described.stamps) == len(flight.truth) - describer.stream.frames_before_frozen
     assert described.bins.shape[1:] == (3, 24)
     np.testing.assert_allclose(described.bins.sum(axis=2), 1.0)
+
+
+def test_the_describer_matches_in_blocks_what_frame_by_frame_histograms_give():
+    describer = InFlightDescriber(InFlightSettings(seconds=3.0), (10, 7))
+    describer.BLOCK_FRAMES = 16  # several blocks and a partial last one
+    flight = fly('workshop', False, 1, 8.0, keep_images=True, on_image=describer)
+    described = describer.described()
+    extractor = HistogramExtractor(describer.dictionary)
+    after = flight.images[describer.stream.frames_before_frozen :]
+    assert len(after) == len(described.stamps) > 16
+    expected = np.stack([extractor.compute_bins(image, 'rgb8') for image in after])
+    np.testing.assert_array_equal(described.bins, expected)
+    held_out = room_suite.describe_images(described.stamps, after, extractor)
+    np.testing.assert_array_equal(held_out.bins, expected)
 
 
 def test_a_flight_too_short_for_the_dictionary_is_an_error():

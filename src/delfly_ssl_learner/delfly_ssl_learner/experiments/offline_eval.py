@@ -23,9 +23,13 @@ import argparse
 import itertools
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+from contextlib import nullcontext
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -142,6 +146,7 @@ class Flight:
         if not len(self.log.ground_truth):
             raise EvaluationError(f'{path}: no ground_truth/range to evaluate against')
         self.recorded_id: str | None = None
+        self._frames: list[tuple] | None = None
         if not self.use_images:
             self.recorded_id = recorded_dictionary_id(self.reader)
             if self.recorded_id is None:
@@ -167,7 +172,26 @@ class Flight:
         )
 
     def frames(self, progress: Progress | None = None) -> Iterator[tuple]:
-        """(stamp, {region: bins}[, dictionary_id]) frames as run_sequence takes them."""
+        """(stamp, {region: bins}[, dictionary_id]) frames as run_sequence takes them.
+
+        The first complete pass keeps them: later passes (the learners after a pre-pass,
+        the model, t-SNE) reuse the histograms instead of reading and matching again.
+        """
+        if self._frames is not None:
+            yield from progress.counted(iter(self._frames)) if progress else self._frames
+            return
+        kept = []
+        for frame in self._read_frames(progress):
+            kept.append(frame)
+            yield frame
+        self._frames = kept
+
+    def prepare(self, progress: Progress | None = None) -> None:
+        """Read and match every frame now (the dictionary is known afterwards)."""
+        for _ in self.frames(progress):
+            pass
+
+    def _read_frames(self, progress: Progress | None) -> Iterator[tuple]:
         if not self.use_images:
             source = recorded_histograms(self.reader)
             yield from progress.counted(source) if progress else source
@@ -264,12 +288,44 @@ def _finite(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
+@dataclass
+class HeldOutFlight:
+    """What the evaluation needs of the held-out flight: its histograms of one region and
+    the true distances at their stamps, plain data (read in a worker process)."""
+
+    bag: str
+    dictionary_id: str | None
+    coverage: dict[str, Any]
+    bag_damage: dict[str, Any]
+    stamps: np.ndarray
+    rows: np.ndarray
+    truth: np.ndarray
+
+
+def read_held_out(
+    args: argparse.Namespace,
+    dictionary: TextonDictionary | None,
+    use_images: bool,
+) -> HeldOutFlight:
+    """The held-out flight described with the training flight's dictionary."""
+    flight = Flight(Path(args.held_out), histogram_stream(args, dictionary), use_images)
+    stamps, rows = flight.histograms(args.region)
+    return HeldOutFlight(
+        str(args.held_out),
+        flight.dictionary_id,
+        coverage(flight),
+        bag_damage(flight),
+        stamps,
+        rows,
+        truth_at(flight.log, stamps),
+    )
+
+
 def held_out_figures(
-    runs: dict[str, OfflineRun], flight: Flight, region: str
+    runs: dict[str, OfflineRun], flight: HeldOutFlight, region: str
 ) -> dict[str, dict[str, Any]]:
     """Each trained learner scored on another flight, without learning from it."""
-    stamps, rows = flight.histograms(region)
-    truth = truth_at(flight.log, stamps)
+    rows, truth = flight.rows, flight.truth
     result = {}
     for kind, run in runs.items():
         learner = run.online.learners.get(region)
@@ -665,8 +721,23 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         print(f'[evaluate] warning: {describe_coverage(covered)}', file=sys.stderr, flush=True)
     started = time.monotonic()
     progress = Progress(flight.frame_count, learners, args.progress_seconds)
-    runs = flight.run(learners, config, progress)
-    elapsed = time.monotonic() - started
+    held_out_job: Future[HeldOutFlight] | None = None
+    parallel = args.jobs > 1 and bool(args.held_out)
+    with ProcessPoolExecutor(max_workers=1) if parallel else nullcontext(None) as pool:
+        if pool is not None:
+            # The held-out flight (read and matched with the training flight's dictionary,
+            # known once the training flight's histograms are) in another process while the
+            # learners run here; the same function as without --jobs, the same figures.
+            flight.prepare(progress)
+            held_out_job = pool.submit(read_held_out, args, stream.dictionary, use_images)
+        runs = flight.run(learners, config, None if pool is not None else progress)
+        elapsed = time.monotonic() - started
+        if held_out_job is not None:
+            held_out: HeldOutFlight | None = held_out_job.result()
+        elif args.held_out:
+            held_out = read_held_out(args, stream.dictionary, use_images)
+        else:
+            held_out = None
     record = flight.dictionary_record(args.dictionary)
     print(f'[evaluate] {describe_dictionary(record)}', flush=True)
     document: dict[str, Any] = {
@@ -686,12 +757,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     }
     if args.model:
         document['model'] = model_figures(Path(args.model), flight, args.region, record)
-    if args.held_out:
+    if held_out is not None:
         # The learners were trained with the training flight's dictionary (a saved in-flight
         # dictionary is reused at the next start): the held-out flight is described with it.
-        held_out = Flight(
-            Path(args.held_out), histogram_stream(args, stream.dictionary), use_images
-        )
         if held_out.dictionary_id != flight.dictionary_id:
             raise EvaluationError(
                 f'the held-out flight uses texton dictionary {held_out.dictionary_id}, the '
@@ -701,8 +769,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         document['held_out'] = {
             'bag': str(args.held_out),
             'dictionary_id': held_out.dictionary_id,
-            'coverage': coverage(held_out),
-            'bag_damage': bag_damage(held_out),
+            'coverage': held_out.coverage,
+            'bag_damage': held_out.bag_damage,
             'learners': held_out_figures(runs, held_out, args.region),
         }
     tsne = tsne_points(flight, args.region) if args.tsne else None
@@ -725,6 +793,17 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         plot_tsne(*tsne, args.region, output / 'tsne_histograms.png')
     (output / 'evaluation.json').write_text(json.dumps(document, indent=2) + '\n')
     return document
+
+
+def positive_jobs(text: str) -> int:
+    """--jobs: a whole number of processes, at least 1."""
+    try:
+        value = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f'--jobs needs a whole number, got {text!r}') from exc
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'--jobs must be at least 1, got {value}')
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -771,6 +850,13 @@ def main(argv: list[str] | None = None) -> int:
         help="use the bag's textons/histograms instead of computing them from its images",
     )
     parser.add_argument('--tsne', action='store_true', help='also draw the t-SNE map (Fig. 5)')
+    parser.add_argument(
+        '--jobs',
+        type=positive_jobs,
+        default=os.cpu_count() or 1,
+        help='processes (the CPU count): the held-out flight is read in another one while '
+        'the learners run; the figures do not depend on it',
+    )
     parser.add_argument(
         '--progress-seconds',
         type=float,

@@ -147,16 +147,28 @@ class InFlightDescriber:
     """Collects a flight's histograms from the core's in-flight stream (what the histogram
     node publishes in in-flight mode: nothing before the dictionary is frozen)."""
 
+    BLOCK_FRAMES = 256  # frames after the freeze matched at once (compute_bins_many)
+
     def __init__(self, settings: InFlightSettings, grid: tuple[int, int]) -> None:
         self.stream = InFlightHistograms(settings, grid=grid)
         self.stamps: list[float] = []
         self.rows: list[np.ndarray] = []
+        self._pending: list[np.ndarray] = []
 
     def __call__(self, stamp: float, image: np.ndarray) -> None:
-        bins = self.stream.add(stamp, image, 'rgb8')
-        if bins is not None:
-            self.stamps.append(stamp)
-            self.rows.append(bins)
+        if self.stream.extractor is None:
+            self.stream.add(stamp, image, 'rgb8')  # collecting: no histograms until frozen
+            return
+        self.stamps.append(stamp)
+        self._pending.append(image)
+        if len(self._pending) >= self.BLOCK_FRAMES:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._pending:
+            assert self.stream.extractor is not None  # frames wait only once frozen
+            self.rows.extend(self.stream.extractor.compute_bins_many(self._pending, 'rgb8'))
+            self._pending = []
 
     @property
     def dictionary(self) -> TextonDictionary:
@@ -169,6 +181,7 @@ class InFlightDescriber:
         """The histograms of the frames after the freeze."""
         dictionary = self.dictionary
         assert self.stream.extractor is not None  # frozen with the dictionary
+        self._flush()
         return DescribedFlight(
             np.array(self.stamps),
             np.array(self.rows),
@@ -181,7 +194,7 @@ def describe_images(
     stamps: np.ndarray, images: Sequence[np.ndarray], extractor: HistogramExtractor
 ) -> DescribedFlight:
     """Histograms of every image of a (held-out) flight with a given extractor."""
-    rows = np.array([extractor.compute_bins(image, 'rgb8') for image in images])
+    rows = extractor.compute_bins_many(images, 'rgb8')
     return DescribedFlight(
         np.asarray(stamps), rows, extractor.region_names, extractor.dictionary.dictionary_id
     )

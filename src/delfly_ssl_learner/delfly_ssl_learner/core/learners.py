@@ -454,6 +454,7 @@ class ClusteredStore:
         self.merges = 0
 
     def _allocate(self, size: int) -> None:
+        self._work = np.empty((3, 0))  # see _scratch
         self.points = np.zeros((size, self.num_bins))
         self.labels = np.zeros(size)
         self.weights = np.zeros(size)  # how many original samples a point stands for
@@ -472,28 +473,46 @@ class ClusteredStore:
         ):
             target[:n] = source[:n]
 
+    def _scratch(self, rows: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Three (rows, n) work arrays, reused from call to call: a fresh array of a few
+        hundred kB per term cost more (page faults of new memory) than the arithmetic."""
+        size = rows * n
+        if self._work.shape[1] < size:
+            self._work = np.empty((3, max(size, 2 * self._work.shape[1])))
+        work = self._work
+        return (
+            work[0, :size].reshape(rows, n),
+            work[1, :size].reshape(rows, n),
+            work[2, :size].reshape(rows, n),
+        )
+
     def _distances(self, rows: np.ndarray, n: int) -> np.ndarray:
         """Squared distances from the points at `rows` to the first n points (with the
-        label term (label_weight · Δlabel)² when label_weight > 0)."""
-        # In place, in the order of (|a|² + |b|²) - 2 a·b (+ (w Δlabel)²) · ward factor:
-        # bit-for-bit the straightforward expression with a third of its temporaries.
+        label term (label_weight · Δlabel)² when label_weight > 0).
+
+        The result is a view of the store's work arrays: valid until the next call. In
+        place, in the order of (|a|² + |b|²) - 2 a·b (+ (w Δlabel)²) · ward factor: bit
+        for bit the straightforward expression (pinned in test_core_fast_paths).
+        """
+        dists, products, extra = self._scratch(rows.size, n)
         # (-2a)·b is -2 (a·b) exactly (a power-of-two scale): the factor goes on the small
         # operand instead of a pass over the (rows, n) products.
-        products = (self.points[rows] * -2.0) @ self.points[:n].T
-        dists = np.add.outer(self.norms[rows], self.norms[:n])
+        np.matmul(self.points[rows] * -2.0, self.points[:n].T, out=products)
+        np.add.outer(self.norms[rows], self.norms[:n], out=dists)
         dists += products
         if self.label_weight > 0:
-            gaps = np.subtract.outer(self.labels[rows], self.labels[:n])
-            gaps *= self.label_weight
-            np.multiply(gaps, gaps, out=gaps)
-            dists += gaps
+            np.subtract.outer(self.labels[rows], self.labels[:n], out=extra)
+            extra *= self.label_weight
+            np.multiply(extra, extra, out=extra)
+            dists += extra
         if self.merge_rule == 'ward':
             # What a merge costs: the growth of the squared error around the cluster means,
             # w_i·w_j/(w_i + w_j)·|x_i − x_j|², so large clusters stop absorbing everything.
             mine, theirs = self.weights[rows], self.weights[:n]
-            factor = np.multiply.outer(mine, theirs)
-            factor /= np.add.outer(mine, theirs)
-            dists *= factor
+            np.multiply.outer(mine, theirs, out=extra)
+            np.add.outer(mine, theirs, out=products)
+            extra /= products
+            dists *= extra
         np.maximum(dists, 0.0, out=dists)
         dists[np.arange(rows.size), rows] = np.inf
         return dists
@@ -646,6 +665,7 @@ class ClusteredStore:
         dists = self._distances(rows, n)
         self.nn[:n] = dists.argmin(axis=1)
         self.nn_dist[:n] = dists[rows, self.nn[:n]]
+        self._work = np.empty((3, 0))  # n × n work arrays: not kept for the small inserts
 
 
 class KnnClusteredLearner(_KnnBase):

@@ -102,7 +102,11 @@ def test_store_distance_rows_equal_the_reference_bit_for_bit(merge, label_weight
     store = learner.store
     assert store.weights[: store.count].max() > 1
     n = store.count
-    for rows in (np.arange(n), rng.choice(n, 17, replace=False), np.array([3])):
+    ones = np.flatnonzero(store.weights[:n] == 1)  # one weight: the grouped factors
+    heavy = np.flatnonzero(store.weights[:n] > 1)
+    assert ones.size >= 4 and heavy.size >= 1
+    mixed = np.concatenate([ones, ones, heavy[:1]])  # two weights among the rows
+    for rows in (np.arange(n), rng.choice(n, 17, replace=False), np.array([3]), ones, mixed):
         np.testing.assert_array_equal(
             store._distances(rows, n), reference_distances(store, rows, n)
         )

@@ -290,30 +290,45 @@ class HistogramExtractor:
         height, width = first.shape[:2]
         index = self._gather_index(height, width, encoding)
         result = np.empty((count, len(self.regions), self.dictionary.num_textons))
-        # Frames per block: about a million pixel values gathered at once (a few MB), so a
-        # list of frames is stacked block by block, never the whole flight at once.
-        step = max(1, (1 << 20) // index.size)
+        # Frames per block: about a quarter of a million pixel values gathered at once (1 MB
+        # as float32, in cache), so a list of frames is stacked block by block, never the
+        # whole flight at once; the work arrays are reused from block to block (fresh
+        # arrays of that size cost page faults).
+        step = max(1, (1 << 18) // index.size)
         offsets = self._bin_offsets[None, :]
         frame_bins = np.arange(step)[:, None] * self._total_bins
+        gathered = np.empty((step, *index.shape), dtype=np.uint8)
+        patches = np.empty(gathered.shape, dtype=np.float32)
+        scores = np.empty(
+            (step, min(index.shape[0], _MATCH_BLOCK_ROWS), len(self._texton_norms)),
+            dtype=np.float32,
+        )
+        nearest = np.empty((step, index.shape[0]), dtype=np.intp)
         for start in range(0, count, step):
             part = frames[start : start + step]
             chunk = np.asarray(part) if stacked else np.stack(part)
             if chunk.dtype != np.uint8:
                 raise ImageError(f'image dtype must be uint8, got {chunk.dtype}')
             rows = chunk.shape[0]
-            patches = chunk.reshape(rows, -1).take(index, axis=1).astype(np.float32)
-            nearest = self._nearest(patches)
+            np.take(chunk.reshape(rows, -1), index, axis=1, out=gathered[:rows])
+            np.copyto(patches[:rows], gathered[:rows])
+            self._nearest(patches[:rows], scores[:rows], nearest[:rows])
             counts = np.bincount(
-                (nearest + offsets + frame_bins[:rows]).ravel(),
+                (nearest[:rows] + offsets + frame_bins[:rows]).ravel(),
                 minlength=rows * self._total_bins,
             )
             result[start : start + rows] = counts.reshape(rows, len(self.regions), -1)
         result /= float(self.patches_per_region)
         return result
 
-    def _nearest(self, patches: np.ndarray) -> np.ndarray:
+    def _nearest(
+        self,
+        patches: np.ndarray,
+        scores: np.ndarray | None = None,
+        nearest: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Index of the nearest texton of every patch of (P, values) or (F, P, values)
-        float32 patches.
+        float32 patches (into `nearest`; `scores`: a work array of (F, block rows, R)).
 
         argmin_t |p - t|² = argmin_t (|t|² - 2 p·t); exact for integer-valued textons.
         In blocks of rows: above roughly a million multiply-adds the BLAS splits a product
@@ -323,12 +338,18 @@ class HistogramExtractor:
         product is one product per frame), so batched and single frames agree exactly.
         """
         count = patches.shape[-2]
-        nearest = np.empty(patches.shape[:-1], dtype=np.intp)
+        if nearest is None:
+            nearest = np.empty(patches.shape[:-1], dtype=np.intp)
         for start in range(0, count, _MATCH_BLOCK_ROWS):
-            scores = patches[..., start : start + _MATCH_BLOCK_ROWS, :] @ self._textons_t
-            scores *= -2.0  # exact; |t|² + (-2 p·t) is |t|² - 2 p·t bit for bit
-            scores += self._texton_norms
-            scores.argmin(axis=-1, out=nearest[..., start : start + scores.shape[-2]])
+            block = patches[..., start : start + _MATCH_BLOCK_ROWS, :]
+            if scores is None:
+                out = block @ self._textons_t
+            else:
+                out = scores[..., : block.shape[-2], :]
+                np.matmul(block, self._textons_t, out=out)
+            out *= -2.0  # exact; |t|² + (-2 p·t) is |t|² - 2 p·t bit for bit
+            out += self._texton_norms
+            out.argmin(axis=-1, out=nearest[..., start : start + block.shape[-2]])
         return nearest
 
     def compute(self, image: np.ndarray, encoding: str = 'rgb8') -> dict[str, RegionHistogram]:

@@ -509,10 +509,21 @@ class ClusteredStore:
             # What a merge costs: the growth of the squared error around the cluster means,
             # w_i·w_j/(w_i + w_j)·|x_i − x_j|², so large clusters stop absorbing everything.
             mine, theirs = self.weights[rows], self.weights[:n]
-            np.multiply.outer(mine, theirs, out=extra)
-            np.add.outer(mine, theirs, out=products)
-            extra /= products
-            dists *= extra
+            values, which = np.unique(mine, return_inverse=True)
+            if 4 * values.size <= rows.size:
+                # Few distinct weights among the rows (a new batch: all 1): the factors of
+                # each weight once, from the same operands, so the same values.
+                table = np.multiply.outer(values, theirs)
+                table /= np.add.outer(values, theirs)
+                if values.size == 1:
+                    dists *= table[0]
+                else:
+                    dists *= table[which.reshape(-1)]
+            else:
+                np.multiply.outer(mine, theirs, out=extra)
+                np.add.outer(mine, theirs, out=products)
+                extra /= products
+                dists *= extra
         np.maximum(dists, 0.0, out=dists)
         dists[np.arange(rows.size), rows] = np.inf
         return dists

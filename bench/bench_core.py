@@ -322,7 +322,7 @@ def replay(
     estimates = []
     start = time.perf_counter()
     if batched:
-        histograms: Any = extractor.compute_bins_many(np.stack(frames), 'rgb8')
+        histograms: Any = extractor.compute_bins_many(frames, 'rgb8')
     else:
         histograms = (extractor.compute_bins(image, 'rgb8') for image in frames)
     for index, bins in enumerate(histograms):

@@ -45,6 +45,7 @@ DEFAULT_LABEL_WEIGHT = 0.1  # per metre, against histogram frequencies
 DEFAULT_PAIRING = 'disjoint'
 LEARNER_KINDS = ('knn_clustered', 'knn', 'knn_fifo', 'widrow_hoff')
 _FLOAT64 = np.dtype(np.float64)  # a singleton: `is` is the cheap dtype test
+_GROUPED_ROWS = 16  # distance rows from which Ward's factors are made per distinct weight
 
 
 @dataclass(frozen=True)
@@ -509,8 +510,9 @@ class ClusteredStore:
             # What a merge costs: the growth of the squared error around the cluster means,
             # w_i·w_j/(w_i + w_j)·|x_i − x_j|², so large clusters stop absorbing everything.
             mine, theirs = self.weights[rows], self.weights[:n]
-            values, which = np.unique(mine, return_inverse=True)
-            if 4 * values.size <= rows.size:
+            if rows.size >= _GROUPED_ROWS:
+                values, which = np.unique(mine, return_inverse=True)
+            if rows.size >= _GROUPED_ROWS and 4 * values.size <= rows.size:
                 # Few distinct weights among the rows (a new batch: all 1): the factors of
                 # each weight once, from the same operands, so the same values.
                 table = np.multiply.outer(values, theirs)

@@ -44,6 +44,8 @@ DEFAULT_MERGE = 'ward'
 DEFAULT_LABEL_WEIGHT = 0.1  # per metre, against histogram frequencies
 DEFAULT_PAIRING = 'disjoint'
 LEARNER_KINDS = ('knn_clustered', 'knn', 'knn_fifo', 'widrow_hoff')
+_FLOAT64 = np.dtype(np.float64)  # a singleton: `is` is the cheap dtype test
+_GROUPED_ROWS = 16  # distance rows from which Ward's factors are made per distinct weight
 
 
 @dataclass(frozen=True)
@@ -236,27 +238,35 @@ class _KnnBase(Learner):
         if k < 1:
             raise ConfigurationError(f'k must be >= 1, got {k}')
         self.k = int(k)
+        self._shape = (self.num_bins,)
 
     @abstractmethod
     def _stored(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Views of (points, labels, squared norms) of the stored points."""
 
     def estimate(self, histogram: np.ndarray) -> Estimate:
-        row = np.asarray(histogram, dtype=np.float64)
-        if row.shape != (self.num_bins,):
+        # The per-frame hot path: a float64 row of the right shape skips conversion, and
+        # the scores take one product and one in-place sum. |x - p|² up to the constant
+        # |x|² (which does not change the ranking) is |p|² - 2 p·x; p·(-2x) equals -2 (p·x)
+        # exactly (a power-of-two scale), so the scores are bit-for-bit those of the
+        # straightforward `norms - 2.0 * (points @ row)` (pinned in test_learners_fast).
+        row = histogram
+        if type(row) is not np.ndarray or row.dtype is not _FLOAT64 or row.shape != self._shape:
             row = self._check_row(row)
         points, labels, norms = self._stored()
         count = labels.shape[0]
         if count == 0:
             return NO_ESTIMATE
-        # |x - p|² up to the constant |x|², which does not change the ranking.
-        scores = norms - 2.0 * (points @ row)
-        if count > self.k:
-            chosen = labels[scores.argpartition(self.k - 1)[: self.k]].tolist()
+        scores = points @ (row * -2.0)
+        scores += norms
+        k = self.k
+        if count > k:
+            chosen = labels[scores.argpartition(k - 1)[:k]].tolist()
         else:
             chosen = labels.tolist()
-        mean = sum(chosen) / len(chosen)
-        spread = math.sqrt(sum((value - mean) ** 2 for value in chosen) / len(chosen))
+        size = len(chosen)
+        mean = sum(chosen) / size
+        spread = math.sqrt(sum([(value - mean) ** 2 for value in chosen]) / size)
         return Estimate(mean, spread)
 
     def estimate_many(self, histograms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -445,6 +455,7 @@ class ClusteredStore:
         self.merges = 0
 
     def _allocate(self, size: int) -> None:
+        self._work = np.empty((3, 0))  # see _scratch
         self.points = np.zeros((size, self.num_bins))
         self.labels = np.zeros(size)
         self.weights = np.zeros(size)  # how many original samples a point stands for
@@ -463,21 +474,58 @@ class ClusteredStore:
         ):
             target[:n] = source[:n]
 
+    def _scratch(self, rows: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Three (rows, n) work arrays, reused from call to call: a fresh array of a few
+        hundred kB per term cost more (page faults of new memory) than the arithmetic."""
+        size = rows * n
+        if self._work.shape[1] < size:
+            self._work = np.empty((3, max(size, 2 * self._work.shape[1])))
+        work = self._work
+        return (
+            work[0, :size].reshape(rows, n),
+            work[1, :size].reshape(rows, n),
+            work[2, :size].reshape(rows, n),
+        )
+
     def _distances(self, rows: np.ndarray, n: int) -> np.ndarray:
         """Squared distances from the points at `rows` to the first n points (with the
-        label term (label_weight · Δlabel)² when label_weight > 0)."""
-        block = self.points[rows]
-        dists = (
-            self.norms[rows][:, None] + self.norms[None, :n] - 2.0 * (block @ self.points[:n].T)
-        )
+        label term (label_weight · Δlabel)² when label_weight > 0).
+
+        The result is a view of the store's work arrays: valid until the next call. In
+        place, in the order of (|a|² + |b|²) - 2 a·b (+ (w Δlabel)²) · ward factor: bit
+        for bit the straightforward expression (pinned in test_core_fast_paths).
+        """
+        dists, products, extra = self._scratch(rows.size, n)
+        # (-2a)·b is -2 (a·b) exactly (a power-of-two scale): the factor goes on the small
+        # operand instead of a pass over the (rows, n) products.
+        np.matmul(self.points[rows] * -2.0, self.points[:n].T, out=products)
+        np.add.outer(self.norms[rows], self.norms[:n], out=dists)
+        dists += products
         if self.label_weight > 0:
-            gaps = self.labels[rows][:, None] - self.labels[None, :n]
-            dists += (self.label_weight * gaps) ** 2
+            np.subtract.outer(self.labels[rows], self.labels[:n], out=extra)
+            extra *= self.label_weight
+            np.multiply(extra, extra, out=extra)
+            dists += extra
         if self.merge_rule == 'ward':
             # What a merge costs: the growth of the squared error around the cluster means,
             # w_i·w_j/(w_i + w_j)·|x_i − x_j|², so large clusters stop absorbing everything.
-            mine, theirs = self.weights[rows][:, None], self.weights[None, :n]
-            dists *= mine * theirs / (mine + theirs)
+            mine, theirs = self.weights[rows], self.weights[:n]
+            if rows.size >= _GROUPED_ROWS:
+                values, which = np.unique(mine, return_inverse=True)
+            if rows.size >= _GROUPED_ROWS and 4 * values.size <= rows.size:
+                # Few distinct weights among the rows (a new batch: all 1): the factors of
+                # each weight once, from the same operands, so the same values.
+                table = np.multiply.outer(values, theirs)
+                table /= np.add.outer(values, theirs)
+                if values.size == 1:
+                    dists *= table[0]
+                else:
+                    dists *= table[which.reshape(-1)]
+            else:
+                np.multiply.outer(mine, theirs, out=extra)
+                np.add.outer(mine, theirs, out=products)
+                extra /= products
+                dists *= extra
         np.maximum(dists, 0.0, out=dists)
         dists[np.arange(rows.size), rows] = np.inf
         return dists
@@ -630,6 +678,7 @@ class ClusteredStore:
         dists = self._distances(rows, n)
         self.nn[:n] = dists.argmin(axis=1)
         self.nn_dist[:n] = dists[rows, self.nn[:n]]
+        self._work = np.empty((3, 0))  # n × n work arrays: not kept for the small inserts
 
 
 class KnnClusteredLearner(_KnnBase):

@@ -21,7 +21,8 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
+from functools import partial
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from .mavlink.command import (
     from_attitude_target,
     from_manual_control,
 )
-from .mavlink.dialect import COMP_ID_AUTOPILOT, COMP_ID_CAMERA, mavlink2
+from .mavlink.dialect import COMP_ID_AUTOPILOT, COMP_ID_CAMERA, MAVLink, mavlink2
 from .mavlink.framing import Frame
 from .mavlink.image_transfer import JPEG, RAW8U, ImageDecodeError, encode_image
 from .mavlink.link import LinkConfig, MavlinkLink
@@ -42,16 +43,27 @@ _LOG = logging.getLogger('delfly_hw_bridge.emulator')
 
 
 class VehicleFrame(Protocol):
-    """What a vehicle model step returns (delfly_sim_bridge's SimFrame satisfies it)."""
+    """What a vehicle model step returns (delfly_sim_bridge's SimFrame satisfies it).
 
-    image: np.ndarray | None
-    proximity_range: float
-    x: float
-    y: float
-    z: float
-    yaw: float
-    forward_speed: float
-    yaw_rate: float
+    Read-only members: the emulator only reads a frame, and SimFrame is frozen.
+    """
+
+    @property
+    def image(self) -> np.ndarray | None: ...
+    @property
+    def proximity_range(self) -> float: ...
+    @property
+    def x(self) -> float: ...
+    @property
+    def y(self) -> float: ...
+    @property
+    def z(self) -> float: ...
+    @property
+    def yaw(self) -> float: ...
+    @property
+    def forward_speed(self) -> float: ...
+    @property
+    def yaw_rate(self) -> float: ...
 
 
 class VehicleModel(Protocol):
@@ -158,14 +170,13 @@ class DelflyEmulator:
 
     def _on_frame(self, frame: Frame) -> None:
         message = frame.message
-        msg_id = message.get_msgId()
         limits = self.config.limits
-        if msg_id == mavlink2.MAVLINK_MSG_ID_MANUAL_CONTROL:
+        if isinstance(message, mavlink2.MAVLink_manual_control_message):
             if message.target != self.config.system_id:
                 self.stats.commands_foreign += 1
                 return
             setpoint = from_manual_control(message.x, message.r, limits)
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
+        elif isinstance(message, mavlink2.MAVLink_set_attitude_target_message):
             if message.target_system != self.config.system_id:
                 self.stats.commands_foreign += 1
                 return
@@ -275,8 +286,9 @@ class DelflyEmulator:
                 component_id=COMP_ID_CAMERA,
             )
             for seqnr, chunk in enumerate(transfer.chunks):
+                # partial, not a lambda with defaults: mypy cannot type the latter.
                 self.link.send(
-                    lambda c, s=seqnr, d=chunk: c.encapsulated_data_encode(s, d),
+                    partial(MAVLink.encapsulated_data_encode, seqnr=seqnr, data=chunk),
                     component_id=COMP_ID_CAMERA,
                 )
             self.stats.images_sent += 1
@@ -289,8 +301,12 @@ class DelflyEmulator:
                 _LOG.warning('histogram not sent: %s', exc)
                 continue
             self.link.send(
-                lambda c, n=name, d=data: c.debug_float_array_encode(
-                    time_usec, n, self._frame_counter, d
+                partial(
+                    MAVLink.debug_float_array_encode,
+                    time_usec=time_usec,
+                    name=name,
+                    array_id=self._frame_counter,
+                    data=data,
                 ),
                 component_id=COMP_ID_CAMERA,
             )
@@ -317,7 +333,7 @@ def learner_histogram_source(dictionary_path: str) -> tuple[HistogramSource, str
 class SimulatorVehicle:
     """Adapts delfly_sim_bridge's Simulator to the VehicleModel protocol."""
 
-    def __init__(self, seed: int = 0, **config: float) -> None:
+    def __init__(self, seed: int = 0, **config: Any) -> None:  # SimConfig's fields, checked there
         from delfly_sim_bridge.sim import SimConfig, Simulator
 
         self.simulator = Simulator(SimConfig(**config), seed=seed)

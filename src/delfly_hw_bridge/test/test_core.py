@@ -19,8 +19,11 @@ from delfly_hw_bridge.mavlink.dialect import mavlink2, new_codec
 from delfly_hw_bridge.mavlink.framing import FrameEncoder, FrameParser
 from delfly_hw_bridge.mavlink.image_transfer import (
     JPEG,
+    PNG,
     RAW8U,
+    ImageDecodeError,
     ImageReassembler,
+    decode_image,
     encode_image,
 )
 from delfly_hw_bridge.mavlink.mapping import (
@@ -359,6 +362,20 @@ def test_jpeg_image_out_of_order_and_lost_handshake():
     # No handshake: chunks are orphans, never an image.
     assert all(assembler.chunk(c, 1.0) is None for c in chunks)
     assert assembler.counters.orphan_packets == len(chunks)
+
+
+def test_png_of_16_bit_samples_is_refused_not_published_as_mono8():
+    import cv2
+
+    pixels = np.arange(96 * 128, dtype=np.uint16).reshape(96, 128)
+    ok, encoded = cv2.imencode('.png', pixels)
+    assert ok
+    with pytest.raises(ImageDecodeError, match='uint16'):
+        decode_image(PNG, encoded.tobytes(), 128, 96, 1)
+    # An 8-bit grey PNG still decodes to mono8, unchanged.
+    grey = (pixels % 256).astype(np.uint8)
+    image = decode_image(PNG, cv2.imencode('.png', grey)[1].tobytes(), 128, 96, 2)
+    assert image.encoding == 'mono8' and np.array_equal(image.pixels, grey)
 
 
 def test_link_urls():

@@ -6,6 +6,26 @@ os.environ.setdefault('MAVLINK20', '1')
 
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
+__all__ = [
+    'COMP_ID_AUTOPILOT',
+    'COMP_ID_CAMERA',
+    'DEBUG_FLOAT_ARRAY_LEN',
+    'ENCAPSULATED_CHUNK',
+    'HEADER_LEN_V1',
+    'HEADER_LEN_V2',
+    'IFLAG_SIGNED',
+    'MAVError',
+    'MAVLink',
+    'MAVLinkMessage',
+    'MESSAGE_TYPES',
+    'PROTOCOL_MARKER_V1',
+    'PROTOCOL_MARKER_V2',
+    'SIGNATURE_LEN',
+    'mavlink2',
+    'new_codec',
+    'x25crc',
+]
+
 MAVLink = mavlink2.MAVLink
 MAVLinkMessage = mavlink2.MAVLink_message
 MAVError = mavlink2.MAVError

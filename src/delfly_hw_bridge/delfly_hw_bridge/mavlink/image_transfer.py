@@ -11,8 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
-from .dialect import ENCAPSULATED_CHUNK, MAVLinkMessage, mavlink2
+from .dialect import ENCAPSULATED_CHUNK, mavlink2
 
 JPEG = mavlink2.MAVLINK_DATA_STREAM_IMG_JPEG
 RAW8U = mavlink2.MAVLINK_DATA_STREAM_IMG_RAW8U
@@ -35,7 +36,7 @@ class DecodedImage:
     """Pixels as ROS wants them: encoding 'rgb8' (H×W×3) or 'mono8' (H×W)."""
 
     encoding: str
-    pixels: np.ndarray
+    pixels: NDArray[np.uint8]
     transfer_id: int
 
 
@@ -56,12 +57,14 @@ class ImageReassembler:
     def __init__(self, timeout: float = 1.0) -> None:
         self.timeout = timeout
         self.counters = ImageCounters()
-        self._handshake: MAVLinkMessage | None = None
+        self._handshake: mavlink2.MAVLink_data_transmission_handshake_message | None = None
         self._chunks: dict[int, bytes] = {}
         self._started = 0.0
         self._transfers = 0
 
-    def handshake(self, message: MAVLinkMessage, now: float) -> None:
+    def handshake(
+        self, message: mavlink2.MAVLink_data_transmission_handshake_message, now: float
+    ) -> None:
         """A new image is announced; an unfinished previous one is dropped."""
         self._abandon()
         size, packets = message.size, message.packets
@@ -80,7 +83,9 @@ class ImageReassembler:
         self._started = now
         self._transfers += 1
 
-    def chunk(self, message: MAVLinkMessage, now: float) -> DecodedImage | None:
+    def chunk(
+        self, message: mavlink2.MAVLink_encapsulated_data_message, now: float
+    ) -> DecodedImage | None:
         """Store one chunk; returns the image when it was the last one missing."""
         hs = self._handshake
         if hs is not None and now - self._started > self.timeout:
@@ -121,6 +126,7 @@ def decode_image(
 ) -> DecodedImage:
     """Bytes of one transfer → pixels; compressed formats go through OpenCV."""
     if kind == RAW8U:
+        pixels: NDArray[np.uint8]
         if len(data) == width * height:
             pixels = np.frombuffer(data, np.uint8).reshape(height, width)
             return DecodedImage('mono8', pixels, transfer_id)
@@ -132,20 +138,21 @@ def decode_image(
         raise ImageDecodeError(f'unsupported image type {kind}')
     import cv2  # lazily: UDP users without images never need OpenCV
 
-    decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if decoded is None:
+    raw = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if raw is None:
         raise ImageDecodeError('compressed image does not decode')
-    if decoded.shape[0] != height or decoded.shape[1] != width:
-        raise ImageDecodeError(
-            f'image is {decoded.shape[1]}x{decoded.shape[0]}, not {width}x{height}'
-        )
+    if raw.shape[0] != height or raw.shape[1] != width:
+        raise ImageDecodeError(f'image is {raw.shape[1]}x{raw.shape[0]}, not {width}x{height}')
+    # IMREAD_UNCHANGED keeps a 16-bit PNG 16-bit: it is neither mono8 nor rgb8.
+    if raw.dtype != np.uint8:
+        raise ImageDecodeError(f'image has {raw.dtype} samples, not 8-bit')
+    decoded = raw.astype(np.uint8, copy=False)  # no copy: the dtype is uint8 already
     if decoded.ndim == 2:
         return DecodedImage('mono8', decoded, transfer_id)
-    if decoded.shape[2] == 4:
-        decoded = cv2.cvtColor(decoded, cv2.COLOR_BGRA2RGB)
-    else:
-        decoded = cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)
-    return DecodedImage('rgb8', decoded, transfer_id)
+    code = cv2.COLOR_BGRA2RGB if decoded.shape[2] == 4 else cv2.COLOR_BGR2RGB
+    # cvtColor keeps uint8; its stubs only say "some array".
+    rgb = cv2.cvtColor(decoded, code).astype(np.uint8, copy=False)
+    return DecodedImage('rgb8', rgb, transfer_id)
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,15 @@ HANDLER_ERRORS = (ValueError, TypeError, KeyError, IndexError, ArithmeticError)
 
 
 @dataclass
+class _Periodic:
+    """One task of add_periodic: its period, when it is next due, and what it runs."""
+
+    period: float
+    due: float
+    callback: Callable[[float], None]
+
+
+@dataclass
 class LinkConfig:
     """Everything that defines one end of a link; the key is kept out of repr and logs."""
 
@@ -167,7 +176,7 @@ class MavlinkLink:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._periodic: list[list] = []  # [period, next_due, callback]
+        self._periodic: list[_Periodic] = []
         self._foreign = 0
         self._reopens = 0
         self._transport_errors = 0
@@ -190,7 +199,7 @@ class MavlinkLink:
         """Run callback(now) every period seconds on the I/O thread (call before start)."""
         if not period > 0:
             raise ValueError('period must be positive')
-        self._periodic.append([period, 0.0, callback])
+        self._periodic.append(_Periodic(period, 0.0, callback))
 
     def start(self, wait_open: float = 2.0) -> None:
         """Start the I/O thread and wait (bounded) for the first open attempt."""
@@ -408,12 +417,12 @@ class MavlinkLink:
 
     def _run_periodic(self, now: float) -> None:
         for task in self._periodic:
-            period, due, callback = task
+            period, due = task.period, task.due
             if now < due:
                 continue
-            task[1] = now + period if now - due > period else due + period
+            task.due = now + period if now - due > period else due + period
             try:
-                callback(now)
+                task.callback(now)
             except HANDLER_ERRORS as exc:
                 self._handler_errors += 1
                 _LOG.warning('periodic task failed: %s', exc)

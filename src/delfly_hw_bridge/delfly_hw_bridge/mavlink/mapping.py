@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .dialect import DEBUG_FLOAT_ARRAY_LEN, MAVLinkMessage, mavlink2
+from .dialect import DEBUG_FLOAT_ARRAY_LEN, mavlink2
 
 # MAV_DISTANCE_SENSOR → sensor_msgs/Range radiation type (ULTRASOUND=0, INFRARED=1).
 _RADIATION = {
@@ -45,7 +45,9 @@ class RangeSample:
     time_boot_ms: int
 
 
-def distance_sensor_to_range(message: MAVLinkMessage, default_fov: float) -> RangeSample:
+def distance_sensor_to_range(
+    message: mavlink2.MAVLink_distance_sensor_message, default_fov: float
+) -> RangeSample:
     """DISTANCE_SENSOR (cm) → Range sample; only forward-facing sensors are accepted."""
     if message.orientation != mavlink2.MAV_SENSOR_ROTATION_NONE:
         raise MappingError(f'sensor orientation {message.orientation} is not forward')
@@ -137,7 +139,7 @@ class OdometryAssembler:
         if not fallback_after > 0:
             raise ValueError('fallback_after must be positive')
         self.fallback_after = fallback_after
-        self._attitude: MAVLinkMessage | None = None
+        self._attitude: mavlink2.MAVLink_attitude_message | None = None
         self._last_seen: dict[str, float] = {}
         self._dead_reckoned = (0.0, 0.0)  # east, north (m)
         self._last_hud: float | None = None
@@ -158,7 +160,9 @@ class OdometryAssembler:
         self.source_counts[source] += 1
         return True
 
-    def attitude(self, message: MAVLinkMessage, now: float = 0.0) -> OdometrySample | None:
+    def attitude(
+        self, message: mavlink2.MAVLink_attitude_message, now: float = 0.0
+    ) -> OdometrySample | None:
         """Remember roll/pitch/yaw and body rates; a sample when ATTITUDE is the only source."""
         for value in (message.roll, message.pitch, message.yaw):
             if not math.isfinite(value):
@@ -178,7 +182,9 @@ class OdometryAssembler:
             linear_known=False,
         )
 
-    def vfr_hud(self, message: MAVLinkMessage, now: float = 0.0) -> OdometrySample | None:
+    def vfr_hud(
+        self, message: mavlink2.MAVLink_vfr_hud_message, now: float = 0.0
+    ) -> OdometrySample | None:
         """VFR_HUD groundspeed (m/s) and heading (deg, NED) → fallback sample, dead reckoned."""
         if not (math.isfinite(message.groundspeed) and message.groundspeed >= 0):
             raise MappingError('non-finite or negative groundspeed')
@@ -210,7 +216,9 @@ class OdometryAssembler:
             position_known=False,
         )
 
-    def local_position(self, message: MAVLinkMessage, now: float = 0.0) -> OdometrySample | None:
+    def local_position(
+        self, message: mavlink2.MAVLink_local_position_ned_message, now: float = 0.0
+    ) -> OdometrySample | None:
         """Position and NED velocity + the latest attitude → one odometry sample."""
         values = (message.x, message.y, message.z, message.vx, message.vy, message.vz)
         if not all(math.isfinite(v) for v in values):
@@ -353,7 +361,7 @@ def encode_histogram(
     return name, data + [0.0] * (DEBUG_FLOAT_ARRAY_LEN - len(data))
 
 
-def decode_histogram(message: MAVLinkMessage) -> RegionHistogram:
+def decode_histogram(message: mavlink2.MAVLink_debug_float_array_message) -> RegionHistogram:
     """DEBUG_FLOAT_ARRAY named 'tx:<region>' → one region's histogram, validated."""
     name = message.name
     name = name.decode('ascii', 'replace') if isinstance(name, bytes) else str(name)
@@ -390,7 +398,7 @@ class HistogramAssembler:
         self._regions: dict[str, RegionHistogram] = {}
         self.incomplete = 0
 
-    def add(self, message: MAVLinkMessage) -> list[HistogramSample]:
+    def add(self, message: mavlink2.MAVLink_debug_float_array_message) -> list[HistogramSample]:
         """Add one DEBUG_FLOAT_ARRAY; returns the samples completed by it (0, 1 or 2)."""
         region = decode_histogram(message)
         out: list[HistogramSample] = []

@@ -201,7 +201,9 @@ class UdpTransport(_SocketTransport):
         )
         self._drops_closed = 0  # drops counted by sockets closed since (re-binds)
         self._drops_socket: int | None = None  # this socket's SO_RXQ_OVFL count
-        self._ancillary: list | tuple = ()  # of the latest datagram, not parsed yet
+        self._ancillary: (
+            list[tuple[int, int, bytes]] | tuple[()]
+        ) = ()  # of the latest datagram, not parsed yet
 
     @property
     def receive_drops(self) -> int | None:
@@ -337,12 +339,14 @@ class TcpTransport(_SocketTransport):
 
     def _established(self) -> None:
         sock, self._pending = self._pending, None
+        assert sock is not None, 'called only while a connect is pending'
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._sock = sock
 
     def _finish_connect(self, timeout: float) -> None:
         """Wait (at most timeout) for the pending connect; raise TransportError if it failed."""
         sock = self._pending
+        assert sock is not None, 'called only while a connect is pending'
         _, ready, _ = select.select([], [sock], [], timeout)
         if ready:
             code = sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)

@@ -70,14 +70,16 @@ def layout_of(mcap_file: Path) -> Layout:
     return Layout(mcap_file.stat().st_size, tuple(chunks), data_end)
 
 
-Damage = Callable[[bytearray, Layout, np.random.Generator], tuple[bytearray, int, int]]
+# The damaged bytes and the range [start, end) that was damaged.
+Damaged = tuple[bytearray, int, int]
+Damage = Callable[[bytearray, Layout, np.random.Generator], Damaged]
 
 
 def _middle(layout: Layout) -> ChunkSpan:
     return layout.chunks[len(layout.chunks) // 2]
 
 
-def flip_bit(data: bytearray, layout: Layout, rng: np.random.Generator):
+def flip_bit(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
     """One flipped bit inside the data of a chunk in the middle of the file."""
     chunk = _middle(layout)
     at = int(rng.integers(chunk.start + 60, chunk.end))
@@ -85,7 +87,7 @@ def flip_bit(data: bytearray, layout: Layout, rng: np.random.Generator):
     return data, at, at + 1
 
 
-def bad_byte(data: bytearray, layout: Layout, rng: np.random.Generator):
+def bad_byte(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
     """One byte of a chunk's data replaced by another value."""
     chunk = _middle(layout)
     at = (chunk.start + chunk.end) // 2
@@ -93,7 +95,7 @@ def bad_byte(data: bytearray, layout: Layout, rng: np.random.Generator):
     return data, at, at + 1
 
 
-def chunk_length(data: bytearray, layout: Layout, rng: np.random.Generator):
+def chunk_length(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
     """The record length field of a chunk changed (its third byte: +-65 kB)."""
     chunk = _middle(layout)
     at = chunk.start + 1 + 2
@@ -101,7 +103,7 @@ def chunk_length(data: bytearray, layout: Layout, rng: np.random.Generator):
     return data, at, at + 1
 
 
-def chunk_size_field(data: bytearray, layout: Layout, rng: np.random.Generator):
+def chunk_size_field(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
     """A chunk's uncompressed-size field made huge (2**46 more): no giant allocation."""
     chunk = _middle(layout)
     at = chunk.start + 9 + 16 + 5
@@ -109,7 +111,7 @@ def chunk_size_field(data: bytearray, layout: Layout, rng: np.random.Generator):
     return data, at, at + 1
 
 
-def first_chunk(data: bytearray, layout: Layout, rng: np.random.Generator):
+def first_chunk(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
     """A bad byte in the first chunk, the one that defines the schemas and channels."""
     chunk = layout.chunks[0]
     at = (chunk.start + chunk.end) // 2
@@ -117,13 +119,13 @@ def first_chunk(data: bytearray, layout: Layout, rng: np.random.Generator):
     return data, at, at + 1
 
 
-def truncate(data: bytearray, layout: Layout, rng: np.random.Generator):
+def truncate(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
     """The file cut at 60 % of its size (a partial copy), inside some chunk."""
     cut = int(len(data) * 0.6)
     return data[:cut], cut, len(data)
 
 
-def zero_across_boundary(data: bytearray, layout: Layout, rng: np.random.Generator):
+def zero_across_boundary(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
     """4 kB of zeros across the boundary between two chunks."""
     chunk = _middle(layout)
     start, end = chunk.start - 2048, chunk.start + 2048
@@ -131,20 +133,20 @@ def zero_across_boundary(data: bytearray, layout: Layout, rng: np.random.Generat
     return data, start, end
 
 
-def append_garbage(data: bytearray, layout: Layout, rng: np.random.Generator):
+def append_garbage(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
     """10 kB of random bytes appended after the end magic."""
     size = len(data)
     return data + rng.integers(0, 256, 10_000, dtype=np.uint8).tobytes(), size, size + 10_000
 
 
-def damage_summary(data: bytearray, layout: Layout, rng: np.random.Generator):
+def damage_summary(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
     """A bad byte in the summary section (its CRC no longer holds)."""
     at = (layout.data_end + layout.size) // 2
     data[at] ^= 0xFF
     return data, at, at + 1
 
 
-def damage_footer(data: bytearray, layout: Layout, rng: np.random.Generator):
+def damage_footer(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
     """The footer's summary start offset damaged."""
     at = layout.size - 8 - 20 + 2
     data[at] ^= 0xFF
@@ -168,7 +170,7 @@ KINDS: dict[str, Damage] = {
 def random_range(seed: int) -> Damage:
     """Random bytes over a random range of 1..4096 bytes at a random position."""
 
-    def damage(data: bytearray, layout: Layout, rng: np.random.Generator):
+    def damage(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
         local = np.random.default_rng(seed)
         length = int(local.integers(1, 4097))
         start = int(local.integers(8, len(data) - length))

@@ -28,13 +28,17 @@ import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import ModuleType
 
 try:  # the stdlib API (3.14) backported; raises backports.zstd.ZstdError
-    from backports.zstd import ZstdDecompressor as _BackportZstd
-    from backports.zstd import ZstdError as _BackportZstdError
+    from backports.zstd import ZstdDecompressor, ZstdError
+
+    _BackportZstd: type[ZstdDecompressor] | None = ZstdDecompressor
+    _BackportZstdError: type[ZstdError] | None = ZstdError
 except ImportError:  # pragma: no cover - depends on the installed bindings
     _BackportZstd = None
     _BackportZstdError = None
+_zstandard: ModuleType | None
 try:  # the mcap library's binding; raises zstandard.ZstdError (backend_c.ZstdError)
     import zstandard as _zstandard
 except ImportError:  # pragma: no cover
@@ -56,12 +60,18 @@ FOOTER_BYTES = 1 + 8 + 20
 CHUNK_HEAD = 9 + 32 + 4 + 8  # opcode, length, fixed fields and a compression name of 4
 SCAN_BLOCK = 1 << 20
 
-ZSTD_ERRORS: tuple[type[BaseException], ...] = tuple(
+ZSTD_ERRORS: tuple[type[Exception], ...] = tuple(
     error
     for error in (_BackportZstdError, getattr(_zstandard, 'ZstdError', None))
     if error is not None
 )
-DECOMPRESSION_ERRORS = (*ZSTD_ERRORS, RuntimeError, ValueError, EOFError, OSError)
+DECOMPRESSION_ERRORS: tuple[type[Exception], ...] = (
+    *ZSTD_ERRORS,
+    RuntimeError,
+    ValueError,
+    EOFError,
+    OSError,
+)
 
 
 class RecordError(ValueError):
@@ -259,7 +269,7 @@ def _chunk_header(head: bytes, length: int) -> tuple[int, int, str, int]:
 class McapScan:
     """One MCAP file opened for damage-tolerant passes; `items()` is one pass."""
 
-    def __init__(self, path: str | os.PathLike) -> None:
+    def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
         try:
             self._fd = os.open(self.path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
@@ -384,7 +394,9 @@ class McapScan:
             block_start += len(block)
         return None
 
-    def _chunk_items(self, pos: int, length: int) -> list:
+    def _chunk_items(
+        self, pos: int, length: int
+    ) -> list[SchemaRecord | ChannelRecord | MessageRecord]:
         content = self._read(pos + 9, length)
         if len(content) != length:
             raise RecordError('the file ends inside the chunk')
@@ -392,7 +404,7 @@ class McapScan:
         records = _decompress(compression, content[data_at:], size)
         if crc and zlib.crc32(records) != crc:
             raise RecordError('chunk CRC mismatch (damaged content)')
-        items: list = []
+        items: list[SchemaRecord | ChannelRecord | MessageRecord] = []
         for opcode, inner in _records(records):
             if opcode == SCHEMA:
                 items.append(parse_schema(inner))
@@ -404,7 +416,9 @@ class McapScan:
                 raise RecordError(f'opcode {opcode} does not belong in a chunk')
         return items
 
-    def _record_items(self, pos: int, opcode: int, length: int, limit: int) -> list:
+    def _record_items(
+        self, pos: int, opcode: int, length: int, limit: int
+    ) -> list[SchemaRecord | ChannelRecord | MessageRecord]:
         """Items of the record at pos (raises RecordError when it does not check out)."""
         if opcode == CHUNK:
             return self._chunk_items(pos, length)

@@ -54,7 +54,7 @@ class BagMessage:
     data: bytes
 
 
-def resolve_mcap_files(path: str | os.PathLike) -> list[Path]:
+def resolve_mcap_files(path: str | os.PathLike[str]) -> list[Path]:
     """The .mcap files of a bag directory (metadata order) or the bare file itself."""
     path = Path(path)
     if path.is_file():
@@ -82,7 +82,7 @@ def resolve_mcap_files(path: str | os.PathLike) -> list[Path]:
 class BagReader:
     """Iterate the messages of a bag; `topics`, `counts` and the damage after one scan."""
 
-    def __init__(self, path: str | os.PathLike) -> None:
+    def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
         self.files = resolve_mcap_files(self.path)
         self.topics: dict[str, str] = {}
@@ -145,8 +145,8 @@ class BagReader:
         table: dict[int, tuple[str, str]] = {}
         for channel_id in sorted(channels):
             channel = channels[channel_id]
-            schema = schemas.get(channel.schema_id)
-            table[channel_id] = (channel.topic, schema.name if schema else '')
+            channel_schema = schemas.get(channel.schema_id)
+            table[channel_id] = (channel.topic, channel_schema.name if channel_schema else '')
             self.topics.setdefault(channel.topic, table[channel_id][1])
         self._channels[file] = table
         recovered = 0
@@ -171,9 +171,9 @@ class BagReader:
             self.lost_messages = None
         else:
             self.lost_messages += lost
-        for item, stamp in zip(damage, last_stamp, strict=True):
-            self.damage.append(self._damage(file, size, item, stamp))
-            self.warnings.append(self._warning(file, size, item))
+        for damaged, stamp in zip(damage, last_stamp, strict=True):
+            self.damage.append(self._damage(file, size, damaged, stamp))
+            self.warnings.append(self._warning(file, size, damaged))
         if damage or orphans:
             lost_text = 'an unknown number of' if lost is None else str(lost)
             orphan_text = f', {orphans} on channels no readable record defines' if orphans else ''

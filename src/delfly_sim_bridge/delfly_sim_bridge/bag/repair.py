@@ -105,8 +105,8 @@ def _register_recorded_types(store: Typestore, schemas: dict[str, tuple[str, byt
 
 
 def repair(
-    damaged: str | os.PathLike,
-    output: str | os.PathLike,
+    damaged: str | os.PathLike[str],
+    output: str | os.PathLike[str],
     compression: str = 'zstd',
     progress: TextIO | None = None,
 ) -> RepairReport:

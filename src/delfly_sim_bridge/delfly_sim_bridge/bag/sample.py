@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from typing import TYPE_CHECKING
 
 import numpy as np
 from rosbags.typesys.store import Typestore
@@ -18,6 +19,9 @@ from rosbags.typesys.store import Typestore
 from delfly_sim_bridge.bag.typestore import make_typestore
 from delfly_sim_bridge.bag.writer import BagWriteError, BagWriter
 from delfly_sim_bridge.sim import SimConfig, SimConfigError, SimFrame, Simulator
+
+if TYPE_CHECKING:  # rosbags defines its message protocol for type checkers only
+    from rosbags.typesys.store import MsgType
 
 TOPICS = {
     '/camera/image_raw': 'sensor_msgs/msg/Image',
@@ -37,7 +41,7 @@ def frame_messages(
     stamp_ns = stamp_offset_ns + round(frame.stamp * 1e9)
     stamp = t['builtin_interfaces/msg/Time'](sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)
 
-    def header(frame_id: str) -> object:
+    def header(frame_id: str) -> MsgType:
         return t['std_msgs/msg/Header'](stamp=stamp, frame_id=frame_id)
 
     def range_msg(frame_id: str, value: float, min_r: float, max_r: float) -> object:

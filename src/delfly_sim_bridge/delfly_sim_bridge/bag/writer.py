@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any, TypedDict
 
 import yaml
 from mcap.writer import CompressionType, Writer
@@ -18,6 +19,16 @@ from rosbags.rosbag2.metadata import dump_qos_v9
 from rosbags.typesys.store import Typestore
 
 from delfly_sim_bridge.bag.typestore import make_typestore
+
+
+class _FileEntry(TypedDict):
+    """One .mcap file of the bag, as metadata.yaml describes it."""
+
+    name: str
+    start_ns: int | None
+    end_ns: int
+    count: int
+
 
 DEFAULT_CHUNK_SIZE = 256 * 1024
 
@@ -31,7 +42,7 @@ class BagWriter:
 
     def __init__(
         self,
-        path: str | os.PathLike,
+        path: str | os.PathLike[str],
         typestore: Typestore | None = None,
         compression: str = 'zstd',
         chunk_size: int = DEFAULT_CHUNK_SIZE,
@@ -71,7 +82,7 @@ class BagWriter:
         self._types: dict[str, str] = {}
         self._schema_data: dict[str, tuple[str, bytes]] = {}
         self._counts: dict[str, int] = {}
-        self._files: list[dict] = []  # per file: name, start_ns, end_ns, count
+        self._files: list[_FileEntry] = []
         self._start_ns: int | None = None
         self._end_ns = 0
         self._closed = False
@@ -124,11 +135,12 @@ class BagWriter:
 
     def _split_due(self, stamp: int) -> bool:
         current = self._files[-1]
-        if not self.splitting or current['count'] == 0:
+        start_ns = current['start_ns']  # set by the file's first message
+        if not self.splitting or current['count'] == 0 or start_ns is None:
             return False
         if self.max_bytes and self._file.tell() >= self.max_bytes:
             return True
-        return bool(self.max_duration_ns and stamp - current['start_ns'] >= self.max_duration_ns)
+        return bool(self.max_duration_ns and stamp - start_ns >= self.max_duration_ns)
 
     @property
     def topics(self) -> dict[str, str]:
@@ -205,7 +217,7 @@ class BagWriter:
         data = self.typestore.serialize_cdr(message, self._types[topic])
         self.write(topic, log_time_ns, data)
 
-    def _metadata(self) -> dict:
+    def _metadata(self) -> dict[str, Any]:
         start = self._start_ns or 0
         duration = max(0, self._end_ns - start)
         count = sum(self._counts.values())

@@ -8,7 +8,9 @@ counter-clockwise (left) positive, as in REP-103.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 SURFACES = ('west', 'east', 'south', 'north', 'floor', 'ceiling')
 """Surface order used everywhere: index = 2 * axis + (1 if the upper bound else 0)."""
@@ -144,7 +146,7 @@ class SimConfig:
         return x, y
 
     @classmethod
-    def from_dict(cls, values: dict) -> SimConfig:
+    def from_dict(cls, values: Mapping[str, Any]) -> SimConfig:
         """Build from a flat dict (e.g. ROS parameters); unknown keys are an error."""
         known = {f.name for f in fields(cls)}
         unknown = set(values) - known

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import NDArray
 
 from delfly_sim_bridge.sim.config import SURFACES, SimConfig
 from delfly_sim_bridge.sim.textures import load_texture, mip_pyramid
@@ -54,9 +55,9 @@ def camera_rotation(yaw: float, pitch: float = 0.0, roll: float = 0.0) -> np.nda
     cy, sy = math.cos(yaw), math.sin(yaw)
     cp, sp = math.cos(pitch), math.sin(pitch)
     cr, sr = math.cos(roll), math.sin(roll)
-    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]], np.float64)
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]], np.float64)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]], np.float64)
     return rz @ ry @ rx
 
 
@@ -103,7 +104,8 @@ class RoomRenderer:
         self.level_h = np.ones(shape, dtype=np.int64)
         self.texel_w = np.ones(shape)
         self.texel_h = np.ones(shape)
-        chunks, offset = [], 0
+        chunks: list[np.ndarray] = []
+        offset = 0
         for s, pyramid in enumerate(pyramids):
             h0, w0 = pyramid[0].shape[:2]
             width_m = scales[s]
@@ -161,7 +163,7 @@ class RoomRenderer:
 
     def render(
         self, x: float, y: float, z: float, yaw: float, pitch: float = 0.0, roll: float = 0.0
-    ) -> np.ndarray:
+    ) -> NDArray[np.uint8]:
         """HxWx3 uint8 RGB image seen by a camera at (x, y, z) looking along yaw."""
         surface, t, points, rays = self.trace(x, y, z, yaw, pitch, roll)
         index = np.arange(len(t))
@@ -179,7 +181,8 @@ class RoomRenderer:
         row = np.floor(v / self.texel_h[surface, level]).astype(np.int64) % lh
         flat = self.level_offset[surface, level] + row * lw + col
         cfg = self.config
-        return self.texels[flat].reshape(cfg.image_height, cfg.image_width, 3)
+        image: NDArray[np.uint8] = self.texels[flat].reshape(cfg.image_height, cfg.image_width, 3)
+        return image
 
     def surface_map(
         self, x: float, y: float, z: float, yaw: float, pitch: float = 0.0, roll: float = 0.0

@@ -16,9 +16,13 @@ import re
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 _COLOUR = re.compile(r'^[0-9a-fA-F]{6}$')
 MIN_MIP_SIZE = 4
+
+
+Float32Image = NDArray[np.float32]  # what the procedural generators paint in
 
 
 class TextureError(ValueError):
@@ -55,8 +59,9 @@ def load_texture(source: str) -> np.ndarray:
     if '#' in source:
         base, _, tint_text = source.rpartition('#')
         tint = _parse_colour(tint_text)
-    if base == '':
+    if base == '' and tint is not None:  # '#rrggbb': a plain colour
         return np.broadcast_to(tint.astype(np.uint8), (1, 1, 3)).copy()
+    image: np.ndarray  # any dtype and channel count; _to_rgb makes it HxWx3 uint8
     if base.startswith('procedural:'):
         image = procedural_texture(base.split(':', 1)[1])
     elif base.startswith('skimage:'):
@@ -107,7 +112,7 @@ def _value_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
 
 def _fractal_noise(
     rng: np.random.Generator, size: int, octaves: int = 5, base: int = 4
-) -> np.ndarray:
+) -> Float32Image:
     """Sum of value-noise octaves (each twice as fine, half as strong), normalised to [0, 1]."""
     total = np.zeros((size, size), np.float32)
     weight = 1.0
@@ -118,12 +123,12 @@ def _fractal_noise(
     return total / max(float(total.max()), 1e-6)
 
 
-def _palette(rng: np.random.Generator, count: int) -> np.ndarray:
+def _palette(rng: np.random.Generator, count: int) -> Float32Image:
     """`count` random but not garish RGB colours (0..255)."""
     return (60 + 160 * rng.random((count, 3))).astype(np.float32)
 
 
-def _tiles(rng: np.random.Generator, size: int) -> np.ndarray:
+def _tiles(rng: np.random.Generator, size: int) -> Float32Image:
     tiles = int(rng.integers(4, 9))
     pitch = size // tiles
     colours = _palette(rng, tiles * tiles).reshape(tiles, tiles, 3)
@@ -131,10 +136,11 @@ def _tiles(rng: np.random.Generator, size: int) -> np.ndarray:
     image = colours[np.minimum(ys // pitch, tiles - 1), np.minimum(xs // pitch, tiles - 1)]
     grout = ((ys % pitch) < 4) | ((xs % pitch) < 4)
     image[grout] = 235.0
-    return image * (0.85 + 0.3 * _fractal_noise(rng, size)[:, :, None])
+    painted: Float32Image = image * (0.85 + 0.3 * _fractal_noise(rng, size)[:, :, None])
+    return painted
 
 
-def _bricks(rng: np.random.Generator, size: int) -> np.ndarray:
+def _bricks(rng: np.random.Generator, size: int) -> Float32Image:
     rows = int(rng.integers(8, 14))
     height = size // rows
     width = 2 * height + int(rng.integers(0, height))
@@ -147,10 +153,11 @@ def _bricks(rng: np.random.Generator, size: int) -> np.ndarray:
     image = base[None, None, :] * shade[brick][:, :, None]
     mortar = ((ys % height) < 3) | ((shifted % width) < 3)
     image[mortar] = 200.0
-    return image * (0.8 + 0.4 * _fractal_noise(rng, size, base=8)[:, :, None])
+    painted: Float32Image = image * (0.8 + 0.4 * _fractal_noise(rng, size, base=8)[:, :, None])
+    return painted
 
 
-def _stripes(rng: np.random.Generator, size: int) -> np.ndarray:
+def _stripes(rng: np.random.Generator, size: int) -> Float32Image:
     widths = rng.integers(6, 40, 64)
     edges = np.cumsum(widths)
     colours = _palette(rng, 3)[rng.integers(0, 3, 64)]
@@ -161,22 +168,25 @@ def _stripes(rng: np.random.Generator, size: int) -> np.ndarray:
     )
 
 
-def _marble(rng: np.random.Generator, size: int) -> np.ndarray:
+def _marble(rng: np.random.Generator, size: int) -> Float32Image:
     ys, xs = np.mgrid[0:size, 0:size].astype(np.float32)
     turbulence = _fractal_noise(rng, size, octaves=6)
     veins = 0.5 + 0.5 * np.sin((xs + ys) * (2 * np.pi / size) * 3 + 12.0 * turbulence)
     low, high = _palette(rng, 2)
-    return low[None, None, :] + (high - low)[None, None, :] * veins[:, :, None] ** 0.6
+    painted: Float32Image = (
+        low[None, None, :] + (high - low)[None, None, :] * veins[:, :, None] ** 0.6
+    )
+    return painted
 
 
-def _noise(rng: np.random.Generator, size: int) -> np.ndarray:
+def _noise(rng: np.random.Generator, size: int) -> Float32Image:
     channels = [
         _fractal_noise(rng, size, octaves=6, base=int(rng.integers(3, 9))) for _ in range(3)
     ]
     return 40.0 + 190.0 * np.stack(channels, axis=2)
 
 
-def _dots(rng: np.random.Generator, size: int) -> np.ndarray:
+def _dots(rng: np.random.Generator, size: int) -> Float32Image:
     background, *colours = _palette(rng, 4)
     image = np.broadcast_to(background, (size, size, 3)).copy()
     for _ in range(int(rng.integers(40, 90))):
@@ -187,10 +197,13 @@ def _dots(rng: np.random.Generator, size: int) -> np.ndarray:
     return image
 
 
-def _plain(rng: np.random.Generator, size: int) -> np.ndarray:
+def _plain(rng: np.random.Generator, size: int) -> Float32Image:
     """A painted wall: one colour with faint unevenness, as plain as real walls get."""
     colour = _palette(rng, 1)[0]
-    return colour[None, None, :] * (0.95 + 0.1 * _fractal_noise(rng, size)[:, :, None])
+    painted: Float32Image = colour[None, None, :] * (
+        0.95 + 0.1 * _fractal_noise(rng, size)[:, :, None]
+    )
+    return painted
 
 
 PROCEDURAL_KINDS = {
@@ -204,7 +217,7 @@ PROCEDURAL_KINDS = {
 }
 
 
-def procedural_texture(spec: str, size: int = PROCEDURAL_SIZE) -> np.ndarray:
+def procedural_texture(spec: str, size: int = PROCEDURAL_SIZE) -> NDArray[np.uint8]:
     """The texture `KIND[:SEED]` as an RGB uint8 image; the same spec gives the same pixels."""
     kind, _, seed_text = spec.partition(':')
     generator = PROCEDURAL_KINDS.get(kind)
@@ -220,4 +233,5 @@ def procedural_texture(spec: str, size: int = PROCEDURAL_SIZE) -> np.ndarray:
         raise TextureError(f'procedural seed must be >= 0, got {seed}')
     rng = np.random.default_rng([seed, sorted(PROCEDURAL_KINDS).index(kind)])
     image = generator(rng, size)
-    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+    texture: NDArray[np.uint8] = np.clip(np.rint(image), 0, 255).astype(np.uint8)
+    return texture

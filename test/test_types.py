@@ -1,0 +1,34 @@
+"""The repository's one type-checker configuration (mypy --strict, pyproject.toml) as a test.
+
+The checked files are listed once, in [tool.mypy] files, so `mypy` on the command line and
+this test check the same code; add a directory there to bring it under the check.
+"""
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run_mypy(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, '-m', 'mypy', *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+
+
+def test_checked_files_exist_and_strict_mode_is_on() -> None:
+    config = tomllib.loads((REPO / 'pyproject.toml').read_text())['tool']['mypy']
+    assert config['strict'] is True
+    missing = [name for name in config['files'] if not (REPO / name).exists()]
+    assert not missing, f'[tool.mypy] files names paths that do not exist: {missing}'
+
+
+def test_mypy_strict_is_clean() -> None:
+    result = run_mypy()
+    assert result.returncode == 0, result.stdout + result.stderr

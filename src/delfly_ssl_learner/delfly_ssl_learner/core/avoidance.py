@@ -31,6 +31,7 @@ import math
 import random
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
+from typing import Any
 
 from .errors import ConfigurationError
 
@@ -137,8 +138,9 @@ class AvoidanceConfig:
     def from_mapping(cls, values: Mapping[str, object]) -> AvoidanceConfig:
         """Build and validate from e.g. ROS parameters; unknown keys are ignored."""
         names = {f.name for f in fields(cls)}
+        known: dict[str, Any] = {k: v for k, v in values.items() if k in names}  # validated
         try:
-            config = cls(**{k: v for k, v in values.items() if k in names})
+            config = cls(**known)
         except TypeError as error:
             raise AvoidanceConfigError(str(error)) from error
         return config.validate()
@@ -230,7 +232,8 @@ class AvoidanceController:
 
     def update_config(self, **changes: object) -> None:
         """reconfigure() with some fields changed."""
-        self.reconfigure(replace(self._config, **changes))
+        fields_changed: dict[str, Any] = changes  # reconfigure() validates them
+        self.reconfigure(replace(self._config, **fields_changed))
 
     # -- inputs ----------------------------------------------------------------------------------
 

@@ -73,7 +73,8 @@ def gaussian_kernel(sigma: float) -> np.ndarray:
         raise ConfigurationError(f'blur sigma must be > 0, got {sigma}')
     radius = max(1, int(np.ceil(2.5 * sigma)))
     taps = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
-    return (taps / taps.sum()).astype(np.float32)
+    kernel: np.ndarray = (taps / taps.sum()).astype(np.float32)
+    return kernel
 
 
 def smooth_image(image: np.ndarray, sigma: float) -> np.ndarray:
@@ -246,7 +247,9 @@ class HistogramExtractor:
         ys = np.concatenate([o[0] for o in origins])
         xs = np.concatenate([o[1] for o in origins])
         base = ys * width * channels + xs * channels
-        index = (base[:, None] + self._offsets(width, encoding)[None, :]).astype(np.intp)
+        index: np.ndarray = (base[:, None] + self._offsets(width, encoding)[None, :]).astype(
+            np.intp
+        )
         if self.sampling == 'grid':
             if len(self._cache) > 16:
                 self._cache.clear()

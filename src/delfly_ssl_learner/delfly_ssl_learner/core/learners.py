@@ -467,7 +467,7 @@ class ClusteredStore:
         """Squared distances from the points at `rows` to the first n points (with the
         label term (label_weight · Δlabel)² when label_weight > 0)."""
         block = self.points[rows]
-        dists = (
+        dists: np.ndarray = (
             self.norms[rows][:, None] + self.norms[None, :n] - 2.0 * (block @ self.points[:n].T)
         )
         if self.label_weight > 0:
@@ -580,7 +580,7 @@ class ClusteredStore:
         changed[keep] = True
         changed[drop] = True
         # Points whose neighbour was merged or dropped need a fresh search.
-        affected = changed[nn[:n]] & ~changed[:n]
+        affected: np.ndarray = changed[nn[:n]] & ~changed[:n]  # a mask, then its indices
         affected[keep] = True
         survivors = np.ones(n, dtype=bool)
         survivors[drop] = False

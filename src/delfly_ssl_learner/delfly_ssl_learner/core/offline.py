@@ -106,8 +106,8 @@ def run_sequence(
         _stream(((stamp,) for stamp in heading_changes), _HEADING),
         key=lambda event: (event[0], event[1]),
     )
-    for stamp, kind, item in merged:
-        if kind == _FRAME:
+    for stamp, event_kind, item in merged:
+        if event_kind == _FRAME:
             if extractor is not None:
                 encoding = item[2] if len(item) > 2 else 'rgb8'
                 hist = extractor.compute_bins(item[1], encoding)
@@ -139,18 +139,18 @@ def run_sequence(
                 else:
                     truths.append(math.nan)
                     pending_frame = len(truths) - 1
-        elif kind == _TRUTH:
+        elif event_kind == _TRUTH:
             for learner in online.values():
                 learner.ground_truth(stamp, float(item[1]))
             last_truth = (stamp, float(item[1]))
             if pending_frame is not None and abs(stamps[pending_frame] - stamp) <= tolerance:
                 truths[pending_frame] = float(item[1])
                 pending_frame = None
-        elif kind == _SPEED:
+        elif event_kind == _SPEED:
             latest_speed = float(item[1])
             for learner in online.values():
                 learner.odometry_speed(stamp, latest_speed)
-        elif kind == _RANGE:
+        elif event_kind == _RANGE:
             min_range = float(item[2]) if len(item) > 2 else 0.0
             max_range = float(item[3]) if len(item) > 3 else math.inf
             event = detector.feed(stamp, float(item[1]), min_range, max_range)

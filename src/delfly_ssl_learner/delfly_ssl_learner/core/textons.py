@@ -243,7 +243,7 @@ def learn_kmeans(
     for index in range(1, num_textons):
         total = closest.sum()
         if total <= 0:
-            choice = rng.integers(samples.shape[0])
+            choice = int(rng.integers(samples.shape[0]))
         else:
             choice = rng.choice(samples.shape[0], p=closest / total)
         centres[index] = samples[choice]

@@ -12,9 +12,12 @@ into numbered files as rosbag2 does.
 from __future__ import annotations
 
 import re
+from functools import partial
+from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.subscription import Subscription
 
 from delfly_sim_bridge.bag import BagWriteError, BagWriter, make_typestore
 from delfly_sim_bridge.process import run_node
@@ -25,10 +28,10 @@ from delfly_sim_bridge.replay_node import MessageTypeError, message_class
 class RecordNode(Node):
     """Writes the configured topics until shut down."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:  # forwarded to rclpy's Node
         super().__init__('delfly_record', **kwargs)
 
-        def param(name, default, text):
+        def param(name: str, default: Any, text: str) -> Any:
             return self.declare_parameter(  # read at start only
                 name, default, ParameterDescriptor(description=text, read_only=True)
             ).value
@@ -60,7 +63,7 @@ class RecordNode(Node):
             max_bytes=max_size,
             max_duration_ns=int(max_duration * 1e9),
         )
-        self.subscriptions_by_topic = {}
+        self.subscriptions_by_topic: dict[str, Subscription | None] = {}
         self.received = 0
         self.rejected = 0
         self.create_timer(0.5, self._discover)
@@ -97,7 +100,7 @@ class RecordNode(Node):
                 continue
             qos = SENSOR_QOS if qos_for_topic(topic) is SENSOR_QOS else qos_for_topic(topic)
             self.subscriptions_by_topic[topic] = self.create_subscription(
-                cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True
+                cls, topic, partial(self._on_message, topic), qos, raw=True
             )
 
     def _on_message(self, topic: str, data: bytes) -> None:

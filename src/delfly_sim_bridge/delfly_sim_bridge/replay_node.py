@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import importlib
 import time
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rosgraph_msgs.msg import Clock
 
 from delfly_sim_bridge.bag import (
@@ -40,18 +42,19 @@ def message_class(typename: str) -> type:
     package, _, name = typename.rpartition('/')
     module_name = package.replace('/', '.')
     try:
-        return getattr(importlib.import_module(module_name), name)
+        cls: type = getattr(importlib.import_module(module_name), name)
     except (ImportError, AttributeError, ValueError) as exc:
         raise MessageTypeError(f'no Python message class for {typename!r}') from exc
+    return cls
 
 
 class ReplayNode(Node):
     """Plays one bag once or in a loop."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:  # forwarded to rclpy's Node
         super().__init__('delfly_replay', **kwargs)
 
-        def param(name, default, text):
+        def param(name: str, default: Any, text: str) -> Any:
             return self.declare_parameter(  # read at start only
                 name, default, ParameterDescriptor(description=text, read_only=True)
             ).value
@@ -78,7 +81,7 @@ class ReplayNode(Node):
             raise ReplayConfigError(f'cannot replay {path!r}: {exc}') from exc
         for warning in self.reader.warnings:
             self.get_logger().warning(warning)
-        self.publishers_by_topic = {}
+        self.publishers_by_topic: dict[str, Publisher | None] = {}
         self.skipped_types: set[str] = set()
         self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK_QOS)
         self.published = 0
@@ -89,7 +92,7 @@ class ReplayNode(Node):
         self.diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         self.get_logger().info(f'replaying {path} ({sum(self.reader.counts.values())} messages)')
 
-    def _publisher(self, topic: str, typename: str):
+    def _publisher(self, topic: str, typename: str) -> Publisher | None:
         if topic not in self.publishers_by_topic:
             try:
                 cls = message_class(typename)

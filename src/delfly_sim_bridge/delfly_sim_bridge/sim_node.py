@@ -8,6 +8,7 @@ flies the paper's data-collection pattern; the switch is logged and in diagnosti
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -15,6 +16,7 @@ from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Range
 
@@ -47,7 +49,7 @@ LIVE_PARAMETERS = ('real_time_factor', 'cmd_vel_timeout')
 ROOM_SIZE = ('room_width', 'room_depth', 'room_height')
 
 
-def room_values(name: str, values: dict) -> dict:
+def room_values(name: str, values: dict[str, Any]) -> dict[str, Any]:
     """The simulator values with the named room's size and textures (sim/rooms.py); a
     texture_* parameter still wins for its surface. A size set beside a room is refused, so
     neither silently loses."""
@@ -73,9 +75,9 @@ def stamp_msg(seconds: float) -> Time:
 class SimNode(Node):
     """Publishes camera/image_raw, proximity, odom, ground_truth/*, /clock; obeys cmd_vel."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:  # forwarded to rclpy's Node
         super().__init__('delfly_sim', **kwargs)
-        values = {}
+        values: dict[str, Any] = {}
         for name, default, text in SIM_PARAMETERS:
             values[name] = self.declare_parameter(
                 name, default, ParameterDescriptor(description=text)
@@ -99,7 +101,7 @@ class SimNode(Node):
         seed = self.declare_parameter(
             'seed', 1, ParameterDescriptor(description='random seed (deterministic runs)')
         ).value
-        self.real_time_factor = self.declare_parameter(
+        self.real_time_factor: float = self.declare_parameter(
             'real_time_factor',
             1.0,
             ParameterDescriptor(description='sim speed vs wall clock; <= 0: as fast as possible'),
@@ -120,8 +122,8 @@ class SimNode(Node):
             ),
         ).value
         self.finished = False
-        self.frames = {}
-        for key, default in (
+        self.frames: dict[str, str] = {}
+        for key, frame_default in (
             ('camera_frame', 'camera'),
             ('proximity_frame', 'proximity'),
             ('base_frame', 'base_link'),
@@ -129,7 +131,7 @@ class SimNode(Node):
             ('map_frame', 'map'),
         ):
             self.frames[key] = self.declare_parameter(
-                key, default, ParameterDescriptor(description=f'frame id: {key}')
+                key, frame_default, ParameterDescriptor(description=f'frame id: {key}')
             ).value
         try:
             if room_name:
@@ -166,7 +168,7 @@ class SimNode(Node):
             return 0.0
         return 1.0 / (self.config.frame_rate * self.real_time_factor)
 
-    def _on_set_parameters(self, params) -> SetParametersResult:
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         for param in params:
             if param.name in self._start_only:
                 return SetParametersResult(
@@ -242,6 +244,7 @@ class SimNode(Node):
         stamp = stamp_msg(frame.stamp)
         if self.publish_clock:
             self.pub_clock.publish(Clock(clock=stamp))
+        assert frame.image is not None, 'the node steps the simulator with rendering on'
         image = Image()
         image.header.stamp = stamp
         image.header.frame_id = self.frames['camera_frame']

@@ -358,6 +358,8 @@ class HistogramNode(Node):
 
     def _describe(self) -> str:
         extractor = self._extractor
+        if extractor is None:
+            return 'no texton dictionary yet'
         return (
             f'regions {list(extractor.region_names)}, {extractor.patches_per_region} patches '
             'per region'

@@ -66,6 +66,7 @@ from .core.learners import (
     LEARNER_KINDS,
     MERGE_RULES,
     PAIRINGS,
+    Learner,
 )
 from .core.model_file import ModelContents
 from .core.model_store import DEFAULT_MODEL_FILE, AutoloadOutcome, ModelStore, vehicle_name
@@ -89,6 +90,9 @@ from .node_common import (
     run_node,
 )
 from .qos import DICTIONARY, FRAMES_IN, RELIABLE, SENSOR_DATA, STATUS
+
+# A model kept in memory to be written: its learners, dictionary id and metadata.
+ModelSnapshot = tuple[dict[str, Learner], str, dict[str, Any]]
 
 PARAMS = (
     ParamSpec(
@@ -307,7 +311,7 @@ class LearnerNode(Node):
         self.announcements_ignored = 0
         # Models of a previous dictionary or learner kind whose save at the switch failed:
         # kept in memory, retried by autosave, and used again when their dictionary returns.
-        self._unsaved: dict[Path, tuple[dict, str, dict]] = {}
+        self._unsaved: dict[Path, ModelSnapshot] = {}
         self._retry_at = 0.0
         self.temp_files_removed = 0
         self.refused_files_removed = 0
@@ -457,7 +461,11 @@ class LearnerNode(Node):
                 outcome = self._model_for(kind, dictionary_id, num_bins)
             with self._lock:
                 self.online.expect_dictionary(dictionary_id, num_bins)
-                if outcome is not None and outcome.contents is not None:
+                if (
+                    outcome is not None
+                    and outcome.contents is not None
+                    and dictionary_id is not None
+                ):
                     try:
                         self.online.adopt_model(outcome.contents, outcome.path)
                     except CoreError as exc:
@@ -521,28 +529,29 @@ class LearnerNode(Node):
             self._model_state, self._model_problem = 'refused', outcome.message
             self.get_logger().error(outcome.message)
 
-    def _take_unsaved(self) -> tuple[Path, tuple[dict, str, dict]] | None:
+    def _take_unsaved(self) -> tuple[Path, ModelSnapshot] | None:
         """The model's file and a copy of it to write outside the learner lock, when it has
         unsaved changes (caller holds the lock); None otherwise."""
         online = self.online
-        if self._model_changed_at is None or not online.learners or online.dictionary_id is None:
+        dictionary_id = online.dictionary_id
+        if self._model_changed_at is None or not online.learners or dictionary_id is None:
             return None
-        path = self.store.path(online.config.learner, online.dictionary_id)
+        path = self.store.path(online.config.learner, dictionary_id)
         if self.store.is_blocked(path):
             return None  # a refused model is still there: never overwrite it
         self._model_changed_at = None
-        return path, self._snapshot()
+        return path, self._snapshot(dictionary_id)
 
-    def _snapshot(self) -> tuple[dict, str, dict]:
+    def _snapshot(self, dictionary_id: str) -> ModelSnapshot:
         online = self.online
-        metadata = {
+        metadata: dict[str, Any] = {
             'regions': list(online.regions or ()),
             'near_collisions': online.near_collisions,
             'labelled_total': online.labelled_total,
         }
-        return copy.deepcopy(online.learners), online.dictionary_id, metadata
+        return copy.deepcopy(online.learners), dictionary_id, metadata
 
-    def _write(self, pending: tuple[Path, tuple[dict, str, dict]], why: str) -> bool:
+    def _write(self, pending: tuple[Path, ModelSnapshot], why: str) -> bool:
         """Write a taken snapshot; a failure is counted, logged and retried by autosave."""
         path, (learners, dictionary_id, metadata) = pending
         try:
@@ -600,9 +609,11 @@ class LearnerNode(Node):
                     path = self.store.service_path(
                         request.path, online.config.learner, online.dictionary_id
                     )
-                    if not online.learners:
+                    # Learners exist only for an expected dictionary; the second test says
+                    # so to the type checker.
+                    if not online.learners or online.dictionary_id is None:
                         raise ModelFileError('nothing to save yet: no histograms received')
-                    snapshot = self._snapshot()
+                    snapshot = self._snapshot(online.dictionary_id)
                 learners, dictionary_id, metadata = snapshot
                 self.store.save(path, learners, dictionary_id, metadata)
         except (CoreError, OSError) as exc:

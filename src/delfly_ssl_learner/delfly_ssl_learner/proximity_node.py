@@ -50,7 +50,7 @@ DETECTOR_PARAMS = (
 )
 
 # The trigger's defaults are the detector's own: the node and the core cannot drift apart.
-_DETECTOR_DEFAULTS = {
+_DETECTOR_DEFAULTS: dict[str, Any] = {
     f.name: f.default for f in fields(NearCollisionDetector) if f.name in DETECTOR_PARAMS
 }
 

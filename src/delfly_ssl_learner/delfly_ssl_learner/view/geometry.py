@@ -124,7 +124,7 @@ def _cdr_string_end(buffer: memoryview, offset: int, order: str) -> int:
     """Offset after a CDR string that starts (aligned to 4) at `offset`."""
     offset += -(offset - 4) % 4
     (length,) = struct.unpack_from(f'{order}I', buffer, offset)
-    end = offset + 4 + length
+    end: int = offset + 4 + length
     if end > len(buffer):
         raise ViewInputError('truncated string')
     return end
@@ -222,8 +222,8 @@ class SceneModel:
     pose: Pose2D | None = None
     rays: dict[str, Ray] = field(default_factory=dict)
     camera: CameraGeometry = field(default_factory=CameraGeometry)
-    trajectory: deque = field(init=False)
-    near_collisions: deque = field(init=False)
+    trajectory: deque[tuple[float, float, float]] = field(init=False)
+    near_collisions: deque[tuple[float, float, float]] = field(init=False)
 
     def __post_init__(self) -> None:
         self.trajectory = deque(maxlen=self.max_trajectory)

@@ -30,6 +30,7 @@ import foxglove
 from delfly_sim_bridge.bag.typestore import make_typestore
 from diagnostic_msgs.msg import DiagnosticArray
 from foxglove.channels import ImageAnnotationsChannel, LogChannel, SceneUpdateChannel
+from foxglove.websocket import ServerListener
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import GetParameters
@@ -141,7 +142,7 @@ def default_web_root() -> Path | None:
     return root if (root / 'index.html').is_file() else None
 
 
-class _Listener:
+class _Listener(ServerListener):
     """foxglove-sdk server listener: counts subscribers per channel (called on its threads)."""
 
     def __init__(self) -> None:
@@ -357,7 +358,7 @@ class ViewNode(Node):
         if self._scene_channel.has_sinks():
             self._scene_channel.log(scene_update(self.scene, stamp, frame), log_time=stamp)
             self.counts['scene_updates'] += 1
-        if self._markers_wanted():
+        if self._markers_wanted() and self.marker_pub is not None:
             from .markers import scene_markers
 
             self.marker_pub.publish(scene_markers(self.scene, stamp, frame))
@@ -365,10 +366,11 @@ class ViewNode(Node):
 
     def _ask_sim_geometry(self) -> None:
         """The room and camera from the simulator's parameters, once it answers (never blocks)."""
-        if self.sim_geometry is not None or not self._geometry_client.service_is_ready():
+        client = self._geometry_client
+        if self.sim_geometry is not None or client is None or not client.service_is_ready():
             return
         self._geometry_timer.cancel()
-        future = self._geometry_client.call_async(GetParameters.Request(names=list(SIM_GEOMETRY)))
+        future = client.call_async(GetParameters.Request(names=list(SIM_GEOMETRY)))
         future.add_done_callback(self._on_sim_geometry)
 
     def _on_sim_geometry(self, future: Any) -> None:
@@ -415,8 +417,10 @@ class ViewNode(Node):
 
     def _close_channels(self) -> None:
         """Unadvertise: the channels live in foxglove-sdk's process-wide context."""
-        for channel in (*self._channels.values(), self._annotations, self._scene_channel):
+        for channel in self._channels.values():
             channel.close()
+        self._annotations.close()
+        self._scene_channel.close()
         self._events.close()
 
 

@@ -21,7 +21,9 @@ MISSING_PAGE = (
 
 
 class _Handler(SimpleHTTPRequestHandler):
-    def __init__(self, *args: Any, config: dict, root: Path | None, **kwargs: Any) -> None:
+    def __init__(
+        self, *args: Any, config: dict[str, Any], root: Path | None, **kwargs: Any
+    ) -> None:
         self._config = config
         self._root = root
         super().__init__(*args, directory=str(root) if root else None, **kwargs)
@@ -51,7 +53,7 @@ class _Handler(SimpleHTTPRequestHandler):
 class PageServer:
     """Serves `root` (None: a page saying it is not built) and /config.json on host:port."""
 
-    def __init__(self, host: str, port: int, root: Path | None, config: dict) -> None:
+    def __init__(self, host: str, port: int, root: Path | None, config: dict[str, Any]) -> None:
         handler = partial(_Handler, config=config, root=root)
         self._server = ThreadingHTTPServer((host, port), handler)
         self._server.daemon_threads = True

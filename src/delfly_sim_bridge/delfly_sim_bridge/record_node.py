@@ -18,6 +18,7 @@ from delfly_ssl_learner.runtime.entry import run_node
 from delfly_ssl_learner.runtime.params import ParameterTable, ParamSpec, non_negative
 from delfly_ssl_learner.runtime.qos import qos_for_topic
 from rclpy.node import Node
+from rclpy.subscription import Subscription
 
 from delfly_sim_bridge.bag import BagWriteError, BagWriter, make_typestore
 from delfly_sim_bridge.errors import SimBridgeError
@@ -43,7 +44,7 @@ PARAMS = (
 class RecordNode(Node):
     """Writes the configured topics until shut down."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:  # forwarded to rclpy's Node
         super().__init__('delfly_record', **kwargs)
 
         p = ParameterTable(self, PARAMS)
@@ -67,7 +68,7 @@ class RecordNode(Node):
             max_bytes=max_size,
             max_duration_ns=int(max_duration * 1e9),
         )
-        self.subscriptions_by_topic = {}
+        self.subscriptions_by_topic: dict[str, Subscription | None] = {}
         self.received = 0
         self.rejected = 0
         self.create_timer(0.5, self._discover)
@@ -104,7 +105,7 @@ class RecordNode(Node):
                 continue
             qos = qos_for_topic(topic)
             self.subscriptions_by_topic[topic] = self.create_subscription(
-                cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True
+                cls, topic, partial(self._on_message, topic), qos, raw=True
             )
 
     def _on_message(self, topic: str, data: bytes) -> None:

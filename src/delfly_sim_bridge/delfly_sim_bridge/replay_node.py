@@ -20,6 +20,7 @@ from delfly_ssl_learner.runtime.entry import run_node
 from delfly_ssl_learner.runtime.params import ParameterTable, ParamSpec
 from delfly_ssl_learner.runtime.qos import CLOCK, qos_for_topic
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rosgraph_msgs.msg import Clock
 
 from delfly_sim_bridge.bag import (
@@ -54,15 +55,16 @@ def message_class(typename: str) -> type:
     package, _, name = typename.rpartition('/')
     module_name = package.replace('/', '.')
     try:
-        return getattr(importlib.import_module(module_name), name)
+        cls: type = getattr(importlib.import_module(module_name), name)
     except (ImportError, AttributeError, ValueError) as exc:
         raise MessageTypeError(f'no Python message class for {typename!r}') from exc
+    return cls
 
 
 class ReplayNode(Node):
     """Plays one bag once or in a loop."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:  # forwarded to rclpy's Node
         super().__init__('delfly_replay', **kwargs)
         p = self.params = ParameterTable(self, PARAMS)
         path, rate, loop, offset = p['bag'], p['rate'], p['loop'], p['start_offset']
@@ -82,7 +84,7 @@ class ReplayNode(Node):
             raise ReplayConfigError(f'cannot replay {path!r}: {exc}') from exc
         for warning in self.reader.warnings:
             self.get_logger().warning(warning)
-        self.publishers_by_topic = {}
+        self.publishers_by_topic: dict[str, Publisher | None] = {}
         self.skipped_types: set[str] = set()
         self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK)
         self.published = 0

@@ -27,6 +27,7 @@ from delfly_ssl_learner.runtime.qos import CLOCK, RELIABLE, SENSOR_DATA
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Range
 
@@ -94,7 +95,7 @@ LIVE_PARAMETERS = ('real_time_factor', 'cmd_vel_timeout')
 ROOM_SIZE = ('room_width', 'room_depth', 'room_height')
 
 
-def room_values(name: str, values: dict) -> dict:
+def room_values(name: str, values: dict[str, Any]) -> dict[str, Any]:
     """The simulator values with the named room's size and textures (sim/rooms.py); a
     texture_* parameter still wins for its surface. A size set beside a room is refused, so
     neither silently loses."""
@@ -120,7 +121,7 @@ def stamp_msg(seconds: float) -> Time:
 class SimNode(Node):
     """Publishes camera/image_raw, proximity, odom, ground_truth/*, /clock; obeys cmd_vel."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:  # forwarded to rclpy's Node
         super().__init__('delfly_sim', **kwargs)
         # Everything but the live parameters is read at start only (the node runtime's own
         # `executor` parameter comes later and is read-only itself).
@@ -230,6 +231,7 @@ class SimNode(Node):
         stamp = stamp_msg(frame.stamp)
         if self.publish_clock:
             self.pub_clock.publish(Clock(clock=stamp))
+        assert frame.image is not None, 'the node steps the simulator with rendering on'
         image = Image()
         image.header.stamp = stamp
         image.header.frame_id = self.frames['camera_frame']

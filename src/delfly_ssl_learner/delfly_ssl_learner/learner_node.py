@@ -72,6 +72,7 @@ from .core.learners import (
     LEARNER_KINDS,
     MERGE_RULES,
     PAIRINGS,
+    Learner,
 )
 from .core.model_store import (
     DEFAULT_MODEL_FILE,
@@ -100,6 +101,9 @@ from .runtime.rejections import RejectionCounter, checked_stamp
 # Defaults are the core's (OnlineConfig, the learners, the heading detector), never copies.
 _ONLINE = OnlineConfig()
 _HEADING = HeadingChangeDetector()
+
+# A model kept in memory to be written: its learners, dictionary id and metadata.
+ModelSnapshot = tuple[dict[str, Learner], str, dict[str, Any]]
 
 PARAMS = (
     ParamSpec(
@@ -499,7 +503,11 @@ class LearnerNode(Node):
                 outcome = self._model_for(kind, dictionary_id, num_bins)
             with self._lock:
                 self.online.expect_dictionary(dictionary_id, num_bins)
-                if outcome is not None and outcome.contents is not None:
+                if (
+                    outcome is not None
+                    and outcome.contents is not None
+                    and dictionary_id is not None
+                ):
                     try:
                         self.online.adopt_model(outcome.contents, outcome.path)
                     except CoreError as exc:
@@ -558,7 +566,8 @@ class LearnerNode(Node):
         """The model's file and a copy of it to write outside the learner lock, when it has
         unsaved changes and the store lets it be written (caller holds the lock)."""
         online = self.online
-        if self._model_changed_at is None or not online.learners or online.dictionary_id is None:
+        dictionary_id = online.dictionary_id
+        if self._model_changed_at is None or not online.learners or dictionary_id is None:
             return None
         path = self.store.save_path(online.config.learner, online.dictionary_id)
         snapshot = self._snapshot() if path is not None else None

@@ -8,6 +8,7 @@ counter-clockwise (left) positive, as in REP-103.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -161,7 +162,7 @@ class SimConfig:
         return x, y
 
     @classmethod
-    def from_dict(cls, values: dict) -> SimConfig:
+    def from_dict(cls, values: Mapping[str, Any]) -> SimConfig:
         """Build from a flat dict (e.g. ROS parameters); unknown keys are an error."""
         known = {f.name for f in fields(cls)}
         unknown = set(values) - known

@@ -628,7 +628,7 @@ class ClusteredStore:
         changed[keep] = True
         changed[drop] = True
         # Points whose neighbour was merged or dropped need a fresh search.
-        affected = changed[nn[:n]] & ~changed[:n]
+        affected: np.ndarray = changed[nn[:n]] & ~changed[:n]  # a mask, then its indices
         affected[keep] = True
         survivors = np.ones(n, dtype=bool)
         survivors[drop] = False

@@ -28,8 +28,8 @@ from .textons import InFlightPatchCollector, InFlightSettings, TextonDictionary
 SUPPORTED_ENCODINGS = ('rgb8', 'bgr8', 'mono8')
 # columns × rows. The default is the paper's and the camera board's N = 10 × 7 = 70 patches
 # per region (bounded by its 168 MHz processor). Off board, DENSE_GRID's four times as many
-# patches halve the sampling noise of the frequencies and raise r by 0.03-0.09 in the
-# simulated room (docs/results.md); the main job's operating point uses it.
+# patches halve the sampling noise of the frequencies and raise r in the simulated rooms
+# (docs/results.md); the main job's operating point uses it.
 DEFAULT_GRID = (10, 7)
 ON_BOARD_GRID = DEFAULT_GRID
 DENSE_GRID = (20, 14)
@@ -347,8 +347,8 @@ class HistogramExtractor:
 
         argmin_t |p - t|² = argmin_t (|t|² - 2 p·t); exact for integer-valued textons.
         In blocks of rows: above roughly a million multiply-adds the BLAS splits a product
-        over threads, which on a busy 2-core machine made 840 × 75 × 48 take 12 ms instead
-        of 0.2 ms; each block stays below that size, the result is the same. The same
+        over threads, which on a busy 2-core machine made one frame's product many times
+        slower (bench/README.md); each block stays below that size, the result is the same. The same
         blocks of each frame's rows whether one frame or many are matched (a stacked
         product is one product per frame), so batched and single frames agree exactly.
         """

@@ -37,9 +37,10 @@ MERGE_RULES = ('plain', 'weighted', 'ward')
 # Which pairs a batch merges: 'disjoint' (the firmware's: one closest pair per new sample,
 # no point twice) or 'sequential' (the closest pair, again and again, merged points too).
 PAIRINGS = ('disjoint', 'sequential')
-# Measured over the simulated rooms chosen for tuning (docs/results.md): Ward's rule with a
-# small label term keeps the clustered memory within 0.03 of k-NN over all points, where the
-# paper's plain rule lost 0.15 (one cluster ended up standing for a fifth of all samples).
+# Chosen over the simulated rooms kept for tuning, confirmed on the reporting rooms
+# (docs/results.md): Ward's rule with a small label term keeps the clustered memory close to
+# k-NN over all points, where the paper's plain rule lost much more (one cluster ended up
+# standing for a large share of all samples).
 DEFAULT_MERGE = 'ward'
 DEFAULT_LABEL_WEIGHT = 0.1  # per metre, against histogram frequencies
 DEFAULT_PAIRING = 'disjoint'

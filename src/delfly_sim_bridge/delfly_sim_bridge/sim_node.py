@@ -27,7 +27,6 @@ from delfly_ssl_learner.runtime.qos import CLOCK, RELIABLE, SENSOR_DATA
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Range
 

@@ -72,7 +72,6 @@ from .core.learners import (
     LEARNER_KINDS,
     MERGE_RULES,
     PAIRINGS,
-    Learner,
 )
 from .core.model_store import (
     DEFAULT_MODEL_FILE,
@@ -101,9 +100,6 @@ from .runtime.rejections import RejectionCounter, checked_stamp
 # Defaults are the core's (OnlineConfig, the learners, the heading detector), never copies.
 _ONLINE = OnlineConfig()
 _HEADING = HeadingChangeDetector()
-
-# A model kept in memory to be written: its learners, dictionary id and metadata.
-ModelSnapshot = tuple[dict[str, Learner], str, dict[str, Any]]
 
 PARAMS = (
     ParamSpec(

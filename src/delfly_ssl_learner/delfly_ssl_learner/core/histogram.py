@@ -347,8 +347,9 @@ class HistogramExtractor:
 
         argmin_t |p - t|² = argmin_t (|t|² - 2 p·t); exact for integer-valued textons.
         In blocks of rows: above roughly a million multiply-adds the BLAS splits a product
-        over threads, which on a busy 2-core machine made one frame's product many times
-        slower (bench/README.md); each block stays below that size, the result is the same. The same
+        over threads, which on a busy 2-core machine made one frame's product many
+        times slower (bench/README.md); each block stays below that size, the result is
+        the same. The same
         blocks of each frame's rows whether one frame or many are matched (a stacked
         product is one product per frame), so batched and single frames agree exactly.
         """

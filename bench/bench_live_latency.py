@@ -1,0 +1,380 @@
+"""Latency of the live graph: image → estimate and image → cmd_vel, per camera rate.
+
+The real histogram, proximity, learner and avoidance nodes run as separate processes over
+DDS, started by the project's launcher (the replay_learning / sim_learning layout, without
+the simulator or the replay node), in a ROS domain of their own with temporary model and log
+folders. A publisher process replays the images and proximity readings of a recorded flight
+(bags/sim_flight_40s, looped) at a given camera rate with new header stamps (the node clock,
+every node on wall time). This process is the probe: it takes the wall time
+(CLOCK_MONOTONIC) of each image's arrival and of the arrival of the estimate with the same
+header stamp, and of the first cmd_vel after that estimate (the avoidance node publishes
+cmd_vel on its own 10 Hz timer, so this figure includes up to one timer period by design).
+
+Per setting (`paper`: the config files' values, R = 24 textons, 10 × 7 patches; `operating`:
+experiments/operating_point.py's, 48 textons, 20 × 14 patches, 1.5 m / 1.8 m thresholds;
+both with the shipped dictionary file, i.e. the steady state after the in-flight dictionary)
+the graph is started once, warmed up with one pass over the flight (its near collisions fill
+the learner's store), then each rate runs for `--seconds`. It prints
+
+    BENCH live_<setting>_<rate>hz_estimate estimated=<fraction> of <n> frames p50=<ms>
+        p90=<ms> p99=<ms> max=<ms> near_collisions=<n> load=<1-min load average>
+    BENCH live_<setting>_<rate>hz_cmd_vel p50=<ms> p90=<ms> p99=<ms> max=<ms> of <n>
+
+(fraction: estimates received for the frames the publisher sent; the near collisions the
+learner labelled during the window, which exercise labelling, the batch insert and
+autosave). Run from the repository root:
+
+    source env.sh && python bench/bench_live_latency.py [--quick] [--rates 10,30,100]
+        [--settings paper,operating] [--seconds 20] [--executor group_threads]
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+BAG = REPO / 'bags' / 'sim_flight_40s'
+CONFIG = '$(find-pkg-share delfly_ssl_learner)/config'
+SETTINGS = ('paper', 'operating')
+
+
+def setting_parameters(setting: str) -> dict[str, dict[str, Any]]:
+    """Parameters over the config files, per graph process, of one setting."""
+    if setting == 'paper':
+        return {'histogram': {'dictionary_mode': 'file'}}
+    from delfly_ssl_learner.experiments.operating_point import (
+        sim_room_dictionary,
+        sim_room_parameters,
+    )
+
+    parameters = sim_room_parameters()
+    histogram = dict(parameters['histogram'])
+    for key in ('in_flight_textons', 'dictionary_mode'):
+        histogram.pop(key, None)  # the steady state: the 48-texton dictionary from its file
+    histogram.update(dictionary_mode='file', dictionary_file=sim_room_dictionary())
+    return {'histogram': histogram, 'avoidance': dict(parameters['avoidance'])}
+
+
+def graph_processes(setting: str, folder: Path, executor: str | None) -> list[dict]:
+    """The four learning nodes (the replay_learning graph plus avoidance), installed configs."""
+    extra = setting_parameters(setting)
+    processes = []
+    for name in ('histogram', 'proximity', 'learner', 'avoidance'):
+        parameters: dict[str, Any] = dict(extra.get(name, {}))
+        if name == 'learner':
+            parameters['model_directory'] = str(folder / 'models')
+            parameters['autoload'] = False
+        if executor:
+            parameters['executor'] = executor
+        processes.append(
+            {
+                'name': name,
+                'package': 'delfly_ssl_learner',
+                'executable': f'{name}_node',
+                'parameters': [f'{CONFIG}/{name}.yaml', parameters],
+            }
+        )
+    return processes
+
+
+def percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else float('nan')
+
+
+# -- the publisher process ------------------------------------------------------------------------
+
+
+def flight(bag: Path) -> list[tuple[Any, list[Any]]]:
+    """The bag's images, each with the proximity readings recorded after it (until the next)."""
+    from delfly_sim_bridge.bag.reader import BagReader
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import Image, Range
+
+    frames: list[tuple[Any, list[Any]]] = []
+    for item in BagReader(bag).messages(['/camera/image_raw', '/proximity']):
+        if item.topic == '/camera/image_raw':
+            frames.append((deserialize_message(item.data, Image), []))
+        elif frames:  # readings before the first image are left out
+            frames[-1][1].append(deserialize_message(item.data, Range))
+    return frames
+
+
+def publish(args: argparse.Namespace) -> None:
+    """Warm up with one pass, then each rate for its seconds; one JSON line per phase."""
+    import rclpy
+    from delfly_ssl_learner.qos import SENSOR_DATA
+    from sensor_msgs.msg import Image, Range
+
+    frames = flight(Path(args.bag))
+    rclpy.init()
+    node = rclpy.create_node('bench_camera')
+    images = node.create_publisher(Image, 'camera/image_raw', SENSOR_DATA)
+    ranges = node.create_publisher(Range, 'proximity', SENSOR_DATA)
+    deadline = time.monotonic() + 120.0
+    while images.get_subscription_count() < 2 or ranges.get_subscription_count() < 1:
+        if time.monotonic() > deadline:
+            raise SystemExit('the histogram node or the probe never subscribed')
+        time.sleep(0.05)
+    time.sleep(1.0)
+    index = 0
+
+    def run(rate: float, count: int) -> list[int]:
+        nonlocal index
+        sent: list[int] = []
+        start = time.monotonic()
+        for i in range(count):
+            delay = start + i / rate - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            image, readings = frames[index % len(frames)]
+            index += 1
+            stamp = node.get_clock().now().to_msg()
+            image.header.stamp = stamp
+            images.publish(image)
+            sent.append(stamp.sec * 10**9 + stamp.nanosec)
+            for reading in readings:
+                reading.header.stamp = stamp
+                ranges.publish(reading)
+        return sent
+
+    run(args.warmup_rate, args.warmup_frames)
+    print(json.dumps({'warm': True}), flush=True)
+    time.sleep(2.0)
+    for rate in args.rates:
+        print(json.dumps({'start': rate}), flush=True)
+        sent = run(rate, max(1, round(rate * args.seconds)))
+        print(json.dumps({'rate': rate, 'sent': sent}), flush=True)
+        time.sleep(1.5)  # the last estimates are on their way
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+# -- the probe ------------------------------------------------------------------------------------
+
+
+class Probe:
+    """This process's node: arrival times of images and estimates by stamp, and of cmd_vel."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from delfly_ssl_learner.qos import RELIABLE, SENSOR_DATA, STATUS
+        from geometry_msgs.msg import Twist
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile
+        from sensor_msgs.msg import Image
+
+        from delfly_ssl_msgs.msg import DistanceEstimateArray, LearnerStatus
+
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('bench_latency_probe', context=self.context)
+        self.images: dict[int, int] = {}
+        self.estimates: dict[int, int] = {}
+        self.commands: list[int] = []
+        self.near_collisions = 0
+        deep = QoSProfile(depth=1000, reliability=RELIABLE.reliability)  # never the bottleneck
+        sensor = QoSProfile(depth=100, reliability=SENSOR_DATA.reliability)
+        self.node.create_subscription(Image, 'camera/image_raw', self._keeper(self.images), sensor)
+        self.node.create_subscription(
+            DistanceEstimateArray, 'distance/estimates', self._keeper(self.estimates), deep
+        )
+        self.node.create_subscription(
+            Twist, 'cmd_vel', lambda _: self.commands.append(time.monotonic_ns()), deep
+        )
+        self.node.create_subscription(LearnerStatus, 'learner/status', self._on_status, STATUS)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _on_status(self, msg: Any) -> None:
+        self.near_collisions = msg.near_collisions
+
+    @staticmethod
+    def _keeper(arrivals: dict[int, int]):
+        def keep(msg: Any) -> None:
+            stamp = msg.header.stamp
+            arrivals.setdefault(stamp.sec * 10**9 + stamp.nanosec, time.monotonic_ns())
+
+        return keep
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        import rclpy
+
+        self._stop.set()
+        self._thread.join(5.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def figures(probe: Probe, sent: list[int]) -> dict[str, Any]:
+    """Fraction estimated and the two latencies (ms) of the frames sent in one phase."""
+    import bisect
+
+    commands = sorted(probe.commands)
+    to_estimate, to_command = [], []
+    estimated = 0
+    for stamp in sent:
+        arrived = probe.estimates.get(stamp)
+        if arrived is None:
+            continue
+        estimated += 1
+        image = probe.images.get(stamp)
+        if image is None:
+            continue
+        to_estimate.append((arrived - image) * 1e-6)
+        after = bisect.bisect_left(commands, arrived)
+        if after < len(commands):
+            to_command.append((commands[after] - image) * 1e-6)
+    return {
+        'fraction': estimated / len(sent) if sent else 0.0,
+        'frames': len(sent),
+        'estimate': to_estimate,
+        'command': to_command,
+    }
+
+
+def spread(values: list[float]) -> str:
+    return ' '.join(
+        f'{name}={percentile(values, q):.1f}ms'
+        for name, q in (('p50', 0.5), ('p90', 0.9), ('p99', 0.99), ('max', 1.0))
+    )
+
+
+def measure(setting: str, args: argparse.Namespace) -> None:
+    from delfly_ssl_learner.bringup.graph import parse_graph
+    from delfly_ssl_learner.bringup.launcher import Launcher
+
+    with tempfile.TemporaryDirectory(prefix='bench_live_latency_') as tmp:
+        folder = Path(tmp)
+        graph = parse_graph(
+            {'use_sim_time': False, 'processes': graph_processes(setting, folder, args.executor)},
+            folder / 'live_latency.yaml',
+        )
+        output = io.StringIO()
+        launcher = Launcher(graph, log_dir=folder / 'logs', output=output, colour=False)
+        thread = threading.Thread(
+            target=launcher.run, kwargs={'install_signal_handlers': False}, daemon=True
+        )
+        probe = Probe()
+        thread.start()
+        command = [
+            sys.executable,
+            __file__,
+            '--publish',
+            '--bag',
+            str(args.bag),
+            '--rates',
+            ','.join(f'{r:g}' for r in args.rates),
+            '--seconds',
+            str(args.seconds),
+            '--warmup-frames',
+            str(args.warmup_frames),
+        ]
+        publisher = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+        try:
+            collisions = 0
+            for line in publisher.stdout:
+                phase = json.loads(line)
+                if 'warm' in phase:
+                    if not probe.estimates:
+                        raise SystemExit(
+                            f'{setting}: no estimates after the warm-up\n'
+                            + '\n'.join(output.getvalue().splitlines()[-40:])
+                        )
+                    continue
+                if 'start' in phase:
+                    load = os.getloadavg()[0]
+                    collisions = probe.near_collisions
+                    continue
+                time.sleep(1.2)  # the last status (1 Hz) counts the window's near collisions
+                result = figures(probe, phase['sent'])
+                rate = f'{phase["rate"]:g}'
+                print(
+                    f'BENCH live_{setting}_{rate}hz_estimate estimated={result["fraction"]:.4f} '
+                    f'of {result["frames"]} frames {spread(result["estimate"])} '
+                    f'near_collisions={probe.near_collisions - collisions} load={load:.2f}',
+                    flush=True,
+                )
+                print(
+                    f'BENCH live_{setting}_{rate}hz_cmd_vel {spread(result["command"])} '
+                    f'of {len(result["command"])}',
+                    flush=True,
+                )
+            if publisher.wait(timeout=60) != 0:
+                raise SystemExit(f'{setting}: the publisher failed ({publisher.returncode})')
+        finally:
+            if publisher.poll() is None:
+                publisher.terminate()
+                publisher.wait(timeout=30)
+            launcher.request_stop('benchmark done')
+            thread.join(30.0)
+            probe.close()
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--quick', action='store_true', help='a short run (3 s per rate)')
+    parser.add_argument('--rates', default='10,30,100', help='camera rates, Hz (comma list)')
+    parser.add_argument('--settings', default=','.join(SETTINGS), help='paper,operating')
+    parser.add_argument('--seconds', type=float, default=20.0, help='measured s per rate')
+    parser.add_argument(
+        '--warmup-frames', type=int, default=400, help='frames (at 40 Hz) before measuring'
+    )
+    parser.add_argument('--warmup-rate', type=float, default=40.0, help=argparse.SUPPRESS)
+    parser.add_argument(
+        '--executor', default='', help="every node's executor parameter (default: the nodes')"
+    )
+    parser.add_argument(  # <= 101: its DDS ports stay below Linux's ephemeral range
+        '--domain', type=int, default=None, help='ROS domain of the run (default: by pid)'
+    )
+    parser.add_argument('--bag', default=str(BAG), help='the flight whose images are replayed')
+    parser.add_argument('--publish', action='store_true', help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    args.rates = [float(r) for r in args.rates.split(',') if r]
+    args.settings = [s for s in args.settings.split(',') if s]
+    for setting in args.settings:
+        if setting not in SETTINGS:
+            parser.error(f'unknown setting {setting!r} (one of {", ".join(SETTINGS)})')
+    if args.quick:
+        args.seconds = min(args.seconds, 3.0)
+        args.warmup_frames = min(args.warmup_frames, 120)
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(sys.argv[1:] if argv is None else argv)
+    if args.publish:
+        publish(args)
+        return 0
+    if args.domain is not None:
+        os.environ['ROS_DOMAIN_ID'] = str(args.domain)
+    else:
+        os.environ.setdefault('ROS_DOMAIN_ID', str(30 + os.getpid() % 70))
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.pop('ROS_STATIC_PEERS', None)
+    for setting in args.settings:
+        measure(setting, args)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -268,6 +268,17 @@ def announcement_problem(msg: TextonDictionary) -> str | None:
     return None
 
 
+def model_snapshot(online: OnlineSelfSupervisedLearner) -> tuple[dict, str, dict]:
+    """(learners, dictionary_id, metadata): a copy of the model to write outside the learner
+    lock (taken under it, on the frame path's time)."""
+    metadata = {
+        'regions': list(online.regions or ()),
+        'near_collisions': online.near_collisions,
+        'labelled_total': online.labelled_total,
+    }
+    return copy.deepcopy(online.learners), online.dictionary_id, metadata
+
+
 def yaw_of(orientation: Any) -> float:
     """Yaw (rad) of a geometry_msgs/Quaternion."""
     q = orientation
@@ -319,8 +330,14 @@ class LearnerNode(Node):
         self.create_subscription(
             TextonHistogramArray, 'textons/histograms', self._on_histograms, FRAMES_IN
         )
+        # Learning at a near collision on a thread of its own (the node runtime's executor
+        # runs each non-default group on one), so its batch insert never holds up frames.
         self.create_subscription(
-            NearCollision, 'near_collision', self._on_near_collision, RELIABLE
+            NearCollision,
+            'near_collision',
+            self._on_near_collision,
+            RELIABLE,
+            callback_group=MutuallyExclusiveCallbackGroup(),
         )
         self.create_subscription(Odometry, 'odom', self._on_odom, SENSOR_DATA)
         self.create_subscription(Twist, 'cmd_vel', self._on_cmd_vel, RELIABLE)
@@ -534,13 +551,7 @@ class LearnerNode(Node):
         return path, self._snapshot()
 
     def _snapshot(self) -> tuple[dict, str, dict]:
-        online = self.online
-        metadata = {
-            'regions': list(online.regions or ()),
-            'near_collisions': online.near_collisions,
-            'labelled_total': online.labelled_total,
-        }
-        return copy.deepcopy(online.learners), online.dictionary_id, metadata
+        return model_snapshot(self.online)
 
     def _write(self, pending: tuple[Path, tuple[dict, str, dict]], why: str) -> bool:
         """Write a taken snapshot; a failure is counted, logged and retried by autosave."""
@@ -731,10 +742,18 @@ class LearnerNode(Node):
         stamp = checked_stamp(msg.header.stamp, self.rejections)
         if stamp is None:
             return
-        with self._lock:
+        with self._lock:  # labelling: cheap, under the lock
             before = self.online.counters.bad_near_collision
-            labelled = self.online.near_collision(stamp, msg.trigger_distance, speed)
+            job = self.online.label_near_collision(stamp, msg.trigger_distance, speed)
             rejected = self.online.counters.bad_near_collision > before
+        # The batch insert (tens of ms into a full store) on copies, outside the lock: frames
+        # go on being estimated on the frame thread meanwhile (bench/bench_learner_stalls.py).
+        labelled = 0
+        if job is not None:
+            job.run()
+        with self._lock:
+            if job is not None:
+                labelled = self.online.commit_learning(job)
             if labelled and self._model_changed_at is None:
                 self._model_changed_at = time.monotonic()
             samples = self.online.status().training_samples

@@ -1,5 +1,6 @@
 """The online learner the learner node wraps."""
 
+import copy
 import math
 
 import numpy as np
@@ -279,3 +280,71 @@ def test_another_dictionary_is_another_model(tmp_path):
     assert learner.expect_dictionary(DICT)
     learner.load(tmp_path / 'a.json')
     assert learner.status().training_samples == 110
+
+
+def _fly_until_collision(learner, stamp, start=3.5, stop=0.5, speed=0.55, rate=10.0):
+    """Frames of one approach, without the near collision; returns (stamp, distance)."""
+    distance = start
+    while distance > stop:
+        learner.add_histograms(stamp, frame(distance), DICT)
+        stamp += 1.0 / rate
+        distance -= speed / rate
+    return stamp, distance
+
+
+def test_learning_on_copies_gives_the_model_near_collision_gives():
+    direct, stamp = trained_learner(flights=3, learner='knn_clustered')
+    end, distance = _fly_until_collision(direct, stamp)
+    split = copy.deepcopy(direct)  # the same model and the same frames buffered
+    expected = direct.near_collision(end, distance, 0.55)
+    job = split.label_near_collision(end, distance, 0.55)
+    assert job is not None
+    assert split.commit_learning(job.run()) == expected > 0
+    assert split.labelled_total == direct.labelled_total
+    assert split.near_collisions == direct.near_collisions
+    for region in ('front', 'left'):
+        ours, theirs = split.learners[region].state(), direct.learners[region].state()
+        assert ours.keys() == theirs.keys()
+        for name in ours:
+            np.testing.assert_array_equal(ours[name], theirs[name])
+
+
+def test_frames_during_a_learning_job_use_the_store_before_it():
+    learner, stamp = trained_learner(flights=2)
+    stamp, distance = _fly_until_collision(learner, stamp)
+    samples = learner.status().training_samples
+    job = learner.label_near_collision(stamp, distance, 0.55)
+    job.run()
+    during = learner.add_histograms(stamp + 0.1, frame(1.0), DICT)
+    assert during.training_samples == samples  # the insert is not in use yet
+    assert learner.commit_learning(job) > 0
+    after = learner.add_histograms(stamp + 0.2, frame(1.0), DICT)
+    assert after.training_samples > samples
+
+
+def test_a_learning_job_of_a_replaced_model_is_dropped():
+    learner, stamp = trained_learner(flights=2)
+    stamp, distance = _fly_until_collision(learner, stamp)
+    job = learner.label_near_collision(stamp, distance, 0.55)
+    job.run()
+    learner.reset()  # the learner/reset service while the insert ran
+    assert learner.commit_learning(job) == 0
+    assert learner.learners == {}
+    assert learner.labelled_total == 0
+
+
+def test_an_unrun_learning_job_changes_nothing():
+    learner, stamp = trained_learner(flights=2)
+    stamp, distance = _fly_until_collision(learner, stamp)
+    samples = learner.status().training_samples
+    job = learner.label_near_collision(stamp, distance, 0.55)
+    assert learner.commit_learning(job) == 0
+    assert learner.status().training_samples == samples
+
+
+def test_a_bad_trigger_gives_no_learning_job_and_is_counted():
+    learner, stamp = trained_learner(flights=1)
+    for bad in (math.nan, -0.1, math.inf):
+        assert learner.label_near_collision(stamp, bad, 0.55) is None
+    assert learner.label_near_collision(math.nan, 0.5, 0.55) is None
+    assert learner.counters.bad_near_collision == 4

@@ -22,6 +22,7 @@ fixes the bin count (unless the announcement gave it) and the regions.
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -159,6 +160,33 @@ class InputCounters:
             + self.not_normalised
             + self.missing_region
         )
+
+
+class LearningJob:
+    """One near collision's learning, done on copies of the learners (see
+    `OnlineSelfSupervisedLearner.label_near_collision`)."""
+
+    def __init__(
+        self,
+        base: dict[str, Learner],
+        regions: tuple[str, ...],
+        features: np.ndarray,
+        labels: np.ndarray,
+        in_place: bool = False,
+    ) -> None:
+        self.base = base  # the learners copied: committed only while they are still in use
+        self.copies = base if in_place else {r: copy.deepcopy(base[r]) for r in regions}
+        self.regions = regions
+        self.features = features
+        self.labels = labels
+        self.learned: dict[str, Learner] | None = None
+
+    def run(self) -> LearningJob:
+        """The batch insert, into the copies (no lock needed: nothing else holds them)."""
+        for index, region in enumerate(self.regions):
+            self.copies[region].learn(self.features[:, index, :], self.labels)
+        self.learned = self.copies
+        return self
 
 
 class OnlineSelfSupervisedLearner:
@@ -301,21 +329,44 @@ class OnlineSelfSupervisedLearner:
         A speed that is missing, NaN or not positive means "use the default speed".
         Frames that carried odometry speeds are labelled by integrating those instead.
         """
+        job = self.label_near_collision(stamp, trigger_distance, speed, in_place=True)
+        return self.commit_learning(job.run()) if job is not None else 0
+
+    def label_near_collision(
+        self,
+        stamp: float,
+        trigger_distance: float,
+        speed: float | None = None,
+        in_place: bool = False,
+    ) -> LearningJob | None:
+        """The cheap half of `near_collision`: label the buffered frames now and return the
+        learning to do on copies of the learners (`job.run()`, outside any lock the frames
+        take), put in place by `commit_learning`; None when there is nothing to learn (a
+        refused trigger is counted). The batch insert into a full clustered store takes tens
+        of milliseconds: frames keep being estimated meanwhile, with the store as it was
+        before this near collision. `in_place`: learn into the learners in use (no copy; for
+        a caller that runs the job at once)."""
         if not (
             math.isfinite(stamp) and math.isfinite(trigger_distance) and trigger_distance >= 0
         ):
             self.counters.bad_near_collision += 1
-            return 0
+            return None
         usable_speed = speed if speed is not None and math.isfinite(speed) and speed > 0 else None
         batch = self._labeller.label(stamp, trigger_distance, usable_speed)
         self.near_collisions += 1
         if len(batch) == 0 or self.num_bins is None or self.regions is None:
-            return 0
+            return None
         features = batch.features.reshape(len(batch), len(self.regions), self.num_bins)
-        for index, region in enumerate(self.regions):
-            self.learners[region].learn(features[:, index, :], batch.labels)
-        self.labelled_total += len(batch)
-        return len(batch)
+        return LearningJob(self.learners, self.regions, features, batch.labels, in_place)
+
+    def commit_learning(self, job: LearningJob) -> int:
+        """Put a run job's learners in place; returns the frames learned (0, nothing changed,
+        when the model was replaced meanwhile: a reset, a load, another dictionary)."""
+        if job.base is not self.learners or job.learned is None:
+            return 0
+        self.learners = job.learned  # the same dict when learned in place
+        self.labelled_total += len(job.labels)
+        return len(job.labels)
 
     def heading_changed(self, stamp: float | None = None) -> None:
         """The vehicle turned (at `stamp`): frames before it no longer lie on the approach

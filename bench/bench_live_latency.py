@@ -19,10 +19,14 @@ the learner's store), then each rate runs for `--seconds`. It prints
     BENCH live_<setting>_<rate>hz_estimate estimated=<fraction> of <n> frames p50=<ms>
         p90=<ms> p99=<ms> max=<ms> near_collisions=<n> load=<1-min load average>
     BENCH live_<setting>_<rate>hz_cmd_vel p50=<ms> p90=<ms> p99=<ms> max=<ms> of <n>
+    BENCH live_<setting>_<rate>hz_stage_histogram p50=<ms> ... (image -> its histogram)
+    BENCH live_<setting>_<rate>hz_stage_learner p50=<ms> ... (histogram -> its estimate)
 
-(fraction: estimates received for the frames the publisher sent; the near collisions the
+(fraction: estimates received for the frames the publisher sent; near_collisions: those the
 learner labelled during the window, which exercise labelling, the batch insert and
-autosave). Run from the repository root:
+autosave; samples: the learner's store, training samples / capacity, at the end; the two
+stages split the image -> estimate time between the histogram and the learner node, each
+with one DDS hop). Run from the repository root:
 
     source env.sh && python bench/bench_live_latency.py [--quick] [--rates 10,30,100]
         [--settings paper,operating] [--seconds 20] [--executor group_threads]
@@ -175,18 +179,23 @@ class Probe:
         from rclpy.qos import QoSProfile
         from sensor_msgs.msg import Image
 
-        from delfly_ssl_msgs.msg import DistanceEstimateArray, LearnerStatus
+        from delfly_ssl_msgs.msg import DistanceEstimateArray, LearnerStatus, TextonHistogramArray
 
         self.context = Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('bench_latency_probe', context=self.context)
         self.images: dict[int, int] = {}
+        self.histograms: dict[int, int] = {}
         self.estimates: dict[int, int] = {}
         self.commands: list[int] = []
         self.near_collisions = 0
+        self.samples = ''
         deep = QoSProfile(depth=1000, reliability=RELIABLE.reliability)  # never the bottleneck
         sensor = QoSProfile(depth=100, reliability=SENSOR_DATA.reliability)
         self.node.create_subscription(Image, 'camera/image_raw', self._keeper(self.images), sensor)
+        self.node.create_subscription(
+            TextonHistogramArray, 'textons/histograms', self._keeper(self.histograms), deep
+        )
         self.node.create_subscription(
             DistanceEstimateArray, 'distance/estimates', self._keeper(self.estimates), deep
         )
@@ -202,6 +211,7 @@ class Probe:
 
     def _on_status(self, msg: Any) -> None:
         self.near_collisions = msg.near_collisions
+        self.samples = f'{msg.training_samples}/{msg.capacity}'
 
     @staticmethod
     def _keeper(arrivals: dict[int, int]):
@@ -230,7 +240,7 @@ def figures(probe: Probe, sent: list[int]) -> dict[str, Any]:
     import bisect
 
     commands = sorted(probe.commands)
-    to_estimate, to_command = [], []
+    to_estimate, to_command, stages = [], [], {'histogram': [], 'learner': []}
     estimated = 0
     for stamp in sent:
         arrived = probe.estimates.get(stamp)
@@ -241,6 +251,10 @@ def figures(probe: Probe, sent: list[int]) -> dict[str, Any]:
         if image is None:
             continue
         to_estimate.append((arrived - image) * 1e-6)
+        histogram = probe.histograms.get(stamp)
+        if histogram is not None:  # image -> histogram (histogram node), -> estimate (learner)
+            stages['histogram'].append((histogram - image) * 1e-6)
+            stages['learner'].append((arrived - histogram) * 1e-6)
         after = bisect.bisect_left(commands, arrived)
         if after < len(commands):
             to_command.append((commands[after] - image) * 1e-6)
@@ -249,6 +263,7 @@ def figures(probe: Probe, sent: list[int]) -> dict[str, Any]:
         'frames': len(sent),
         'estimate': to_estimate,
         'command': to_command,
+        **stages,
     }
 
 
@@ -311,7 +326,8 @@ def measure(setting: str, args: argparse.Namespace) -> None:
                 print(
                     f'BENCH live_{setting}_{rate}hz_estimate estimated={result["fraction"]:.4f} '
                     f'of {result["frames"]} frames {spread(result["estimate"])} '
-                    f'near_collisions={probe.near_collisions - collisions} load={load:.2f}',
+                    f'near_collisions={probe.near_collisions - collisions} '
+                    f'samples={probe.samples} load={load:.2f}',
                     flush=True,
                 )
                 print(
@@ -319,6 +335,11 @@ def measure(setting: str, args: argparse.Namespace) -> None:
                     f'of {len(result["command"])}',
                     flush=True,
                 )
+                for stage in ('histogram', 'learner'):
+                    print(
+                        f'BENCH live_{setting}_{rate}hz_stage_{stage} {spread(result[stage])}',
+                        flush=True,
+                    )
             if publisher.wait(timeout=60) != 0:
                 raise SystemExit(f'{setting}: the publisher failed ({publisher.returncode})')
         finally:
@@ -337,9 +358,9 @@ def parse(argv: list[str]) -> argparse.Namespace:
     parser.add_argument('--settings', default=','.join(SETTINGS), help='paper,operating')
     parser.add_argument('--seconds', type=float, default=20.0, help='measured s per rate')
     parser.add_argument(
-        '--warmup-frames', type=int, default=400, help='frames (at 40 Hz) before measuring'
+        '--warmup-frames', type=int, default=1200, help='frames (at 80 Hz) before measuring'
     )
-    parser.add_argument('--warmup-rate', type=float, default=40.0, help=argparse.SUPPRESS)
+    parser.add_argument('--warmup-rate', type=float, default=80.0, help=argparse.SUPPRESS)
     parser.add_argument(
         '--executor', default='', help="every node's executor parameter (default: the nodes')"
     )

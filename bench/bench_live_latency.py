@@ -17,12 +17,15 @@ the graph is started once, warmed up with one pass over the flight (its near col
 the learner's store), then each rate runs for `--seconds`. It prints
 
     BENCH live_<setting>_<rate>hz_estimate estimated=<fraction> of <n> frames p50=<ms>
-        p90=<ms> p99=<ms> max=<ms> near_collisions=<n> load=<1-min load average>
+        p90=<ms> p99=<ms> max=<ms> histograms=<fraction> near_collisions=<n>
+        samples=<n>/<capacity> load=<1-min load average>
     BENCH live_<setting>_<rate>hz_cmd_vel p50=<ms> p90=<ms> p99=<ms> max=<ms> of <n>
     BENCH live_<setting>_<rate>hz_stage_histogram p50=<ms> ... (image -> its histogram)
     BENCH live_<setting>_<rate>hz_stage_learner p50=<ms> ... (histogram -> its estimate)
 
-(fraction: estimates received for the frames the publisher sent; near_collisions: those the
+(fraction: estimates received for the frames the publisher sent; histograms: the
+fraction whose histogram arrived here, so a lost frame is the histogram node's or DDS's
+when it is below 1, else the learner's; near_collisions: those the
 learner labelled during the window, which exercise labelling, the batch insert and
 autosave; samples: the learner's store, training samples / capacity, at the end; the two
 stages split the image -> estimate time between the histogram and the learner node, each
@@ -258,7 +261,9 @@ def figures(probe: Probe, sent: list[int]) -> dict[str, Any]:
         after = bisect.bisect_left(commands, arrived)
         if after < len(commands):
             to_command.append((commands[after] - image) * 1e-6)
+    histograms = sum(1 for stamp in sent if stamp in probe.histograms)
     return {
+        'histograms': histograms / len(sent) if sent else 0.0,
         'fraction': estimated / len(sent) if sent else 0.0,
         'frames': len(sent),
         'estimate': to_estimate,
@@ -326,6 +331,7 @@ def measure(setting: str, args: argparse.Namespace) -> None:
                 print(
                     f'BENCH live_{setting}_{rate}hz_estimate estimated={result["fraction"]:.4f} '
                     f'of {result["frames"]} frames {spread(result["estimate"])} '
+                    f'histograms={result["histograms"]:.4f} '
                     f'near_collisions={probe.near_collisions - collisions} '
                     f'samples={probe.samples} load={load:.2f}',
                     flush=True,
@@ -358,9 +364,9 @@ def parse(argv: list[str]) -> argparse.Namespace:
     parser.add_argument('--settings', default=','.join(SETTINGS), help='paper,operating')
     parser.add_argument('--seconds', type=float, default=20.0, help='measured s per rate')
     parser.add_argument(
-        '--warmup-frames', type=int, default=1200, help='frames (at 80 Hz) before measuring'
+        '--warmup-frames', type=int, default=2400, help='frames (at 100 Hz) before measuring'
     )
-    parser.add_argument('--warmup-rate', type=float, default=80.0, help=argparse.SUPPRESS)
+    parser.add_argument('--warmup-rate', type=float, default=100.0, help=argparse.SUPPRESS)
     parser.add_argument(
         '--executor', default='', help="every node's executor parameter (default: the nodes')"
     )
@@ -375,6 +381,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     for setting in args.settings:
         if setting not in SETTINGS:
             parser.error(f'unknown setting {setting!r} (one of {", ".join(SETTINGS)})')
+    if not Path(args.bag).exists():
+        parser.error(f'--bag {args.bag} does not exist')
     if args.quick:
         args.seconds = min(args.seconds, 3.0)
         args.warmup_frames = min(args.warmup_frames, 120)

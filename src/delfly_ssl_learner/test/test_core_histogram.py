@@ -136,3 +136,18 @@ def test_image_from_buffer_honours_step_padding_and_refuses_short_buffers():
         image_from_buffer(raw.tobytes(), height, width, 10, 'rgb8')
     with pytest.raises(ImageError):
         image_from_buffer(raw.tobytes(), height, width, step, 'yuv422')
+
+
+def test_image_from_buffer_views_the_message_buffer_without_a_copy():
+    # rclpy hands sensor_msgs/Image.data over as an array.array('B'): the pixels the
+    # histogram node matches are a view of it, not a copy (bench/README.md, live latency).
+    import array
+
+    height, width, step = 3, 4, 16
+    raw = array.array('B', range(step * height))
+    image = image_from_buffer(raw, height, width, step, 'rgb8')
+    assert np.shares_memory(image, np.frombuffer(raw, dtype=np.uint8))
+    raw[step + 3] = 200  # row 1, pixel 1, red
+    assert image[1, 1, 0] == 200
+    mono = image_from_buffer(raw, height, width, step, 'mono8')
+    assert np.shares_memory(mono, np.frombuffer(raw, dtype=np.uint8))

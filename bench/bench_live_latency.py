@@ -33,6 +33,7 @@ with one DDS hop). Run from the repository root:
 
     source env.sh && python bench/bench_live_latency.py [--quick] [--rates 10,30,100]
         [--settings paper,operating] [--seconds 20] [--executor group_threads]
+        [--command-on-estimate]
 """
 
 from __future__ import annotations
@@ -72,9 +73,13 @@ def setting_parameters(setting: str) -> dict[str, dict[str, Any]]:
     return {'histogram': histogram, 'avoidance': dict(parameters['avoidance'])}
 
 
-def graph_processes(setting: str, folder: Path, executor: str | None) -> list[dict]:
+def graph_processes(
+    setting: str, folder: Path, executor: str | None, command_on_estimate: bool = False
+) -> list[dict]:
     """The four learning nodes (the replay_learning graph plus avoidance), installed configs."""
     extra = setting_parameters(setting)
+    if command_on_estimate:
+        extra.setdefault('avoidance', {})['command_on_estimate'] = True
     processes = []
     for name in ('histogram', 'proximity', 'learner', 'avoidance'):
         parameters: dict[str, Any] = dict(extra.get(name, {}))
@@ -286,7 +291,12 @@ def measure(setting: str, args: argparse.Namespace) -> None:
     with tempfile.TemporaryDirectory(prefix='bench_live_latency_') as tmp:
         folder = Path(tmp)
         graph = parse_graph(
-            {'use_sim_time': False, 'processes': graph_processes(setting, folder, args.executor)},
+            {
+                'use_sim_time': False,
+                'processes': graph_processes(
+                    setting, folder, args.executor, args.command_on_estimate
+                ),
+            },
             folder / 'live_latency.yaml',
         )
         output = io.StringIO()
@@ -369,6 +379,11 @@ def parse(argv: list[str]) -> argparse.Namespace:
     parser.add_argument('--warmup-rate', type=float, default=100.0, help=argparse.SUPPRESS)
     parser.add_argument(
         '--executor', default='', help="every node's executor parameter (default: the nodes')"
+    )
+    parser.add_argument(
+        '--command-on-estimate',
+        action='store_true',
+        help='the avoidance node publishes cmd_vel on each estimate too (default: timer only)',
     )
     parser.add_argument(  # <= 101: its DDS ports stay below Linux's ephemeral range
         '--domain', type=int, default=None, help='ROS domain of the run (default: by pid)'

@@ -59,6 +59,12 @@ _DEFAULTS = AvoidanceConfig()
 PARAMS = (
     ParamSpec('rate', 10.0, 'cmd_vel publish rate on the node clock, Hz', positive),
     ParamSpec(
+        'command_on_estimate',
+        False,
+        'also publish cmd_vel as soon as an estimate is taken in (not only every 1/rate s): '
+        'image -> cmd_vel without waiting up to one timer period (bench_live_latency.py)',
+    ),
+    ParamSpec(
         'forward_speed', _DEFAULTS.forward_speed, 'straight flight speed, m/s', non_negative
     ),
     ParamSpec(
@@ -226,6 +232,8 @@ class AvoidanceNode(Node):
         self.controller.observe_estimates(self._now(), regions)
         if self.controller.counters.rejected_estimates > before:
             self.rejections.reject('negative_estimate', 'negative distance estimate ignored')
+        elif self.params['command_on_estimate']:
+            self._on_timer()
 
     def _carries_a_distance(self, regions: dict[str, RegionEstimate]) -> bool:
         filtered = self.params['estimate_source'] == 'filtered'

@@ -262,3 +262,33 @@ def test_only_nan_estimates_from_a_trained_learner_are_stale(context):
         assert int(values['rejected_no_distance']) >= 20
     finally:
         graph.close()
+
+
+@pytest.mark.parametrize('on_estimate', [True, False])
+def test_command_on_estimate_publishes_cmd_vel_for_each_estimate(context, on_estimate):
+    # A 0.05 Hz timer (its first cmd_vel after 20 s): every cmd_vel seen here in the test's
+    # few seconds came from an estimate.
+    graph = Graph(
+        context,
+        [
+            Parameter('vision_start_time', value=0.0),
+            Parameter('rate', value=0.05),
+            Parameter('command_on_estimate', value=on_estimate),
+        ],
+    )
+    try:
+        graph.send_estimates(3.0, 3.0)  # clear ahead: straight
+        graph.send_estimates(0.8, 3.0)  # front below its threshold: turn left
+        graph.send_estimates(-1.0, 3.0)  # a negative distance is refused: no command
+        if on_estimate:
+            assert graph.spin_until(lambda: len(graph.twists) >= 2)
+            graph.spin_until(lambda: False, timeout=0.5)  # nothing more is on its way
+            assert [(t.linear.x, t.angular.z) for t in graph.twists] == [
+                (0.55, 0.0),
+                (0.55, PAPER_VALUES['vision_turn_rate']),
+            ]
+        else:
+            graph.spin_until(lambda: False, timeout=1.0)
+            assert graph.twists == []
+    finally:
+        graph.close()

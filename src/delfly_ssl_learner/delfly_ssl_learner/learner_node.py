@@ -24,7 +24,10 @@ learner change and at shutdown (`autosave`), atomically, so a killed learner res
 its last autosave. `model_directory` and `model_file` are read-only after start. File work
 runs in its own callback group, which the node runtime's executor runs on a thread of its
 own, off the frame path (frames run on the spinning thread: bench/bench_learner_node.py);
-the learner itself is guarded by one lock, model-file work by another.
+the learner itself is guarded by one lock, model-file work by another. A near collision's
+learning runs in a callback group of its own too: labelling under the learner lock, the batch
+insert on copies of the learners outside it (tens of ms into a full store), then the copies
+put in place under the lock, so frames are estimated meanwhile (bench/bench_learner_stalls.py).
 """
 
 from __future__ import annotations

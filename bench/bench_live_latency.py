@@ -17,15 +17,16 @@ the graph is started once, warmed up with one pass over the flight (its near col
 the learner's store), then each rate runs for `--seconds`. It prints
 
     BENCH live_<setting>_<rate>hz_estimate estimated=<fraction> of <n> frames p50=<ms>
-        p90=<ms> p99=<ms> max=<ms> histograms=<fraction> near_collisions=<n>
+        p90=<ms> p99=<ms> max=<ms> images=<fraction> histograms=<fraction> near_collisions=<n>
         samples=<n>/<capacity> load=<1-min load average>
     BENCH live_<setting>_<rate>hz_cmd_vel p50=<ms> p90=<ms> p99=<ms> max=<ms> of <n>
     BENCH live_<setting>_<rate>hz_stage_histogram p50=<ms> ... (image -> its histogram)
     BENCH live_<setting>_<rate>hz_stage_learner p50=<ms> ... (histogram -> its estimate)
 
-(fraction: estimates received for the frames the publisher sent; histograms: the
-fraction whose histogram arrived here, so a lost frame is the histogram node's or DDS's
-when it is below 1, else the learner's; near_collisions: those the
+(fraction: estimates received for the frames the publisher sent; images, histograms: the
+fractions whose image and histogram arrived here, so a frame lost with its image seen here
+and its histogram not was lost in the histogram node, one with its histogram seen and its
+estimate not in the learner; near_collisions: those the
 learner labelled during the window, which exercise labelling, the batch insert and
 autosave; samples: the learner's store, training samples / capacity, at the end; the two
 stages split the image -> estimate time between the histogram and the learner node, each
@@ -267,7 +268,9 @@ def figures(probe: Probe, sent: list[int]) -> dict[str, Any]:
         if after < len(commands):
             to_command.append((commands[after] - image) * 1e-6)
     histograms = sum(1 for stamp in sent if stamp in probe.histograms)
+    images = sum(1 for stamp in sent if stamp in probe.images)
     return {
+        'images': images / len(sent) if sent else 0.0,
         'histograms': histograms / len(sent) if sent else 0.0,
         'fraction': estimated / len(sent) if sent else 0.0,
         'frames': len(sent),
@@ -341,7 +344,7 @@ def measure(setting: str, args: argparse.Namespace) -> None:
                 print(
                     f'BENCH live_{setting}_{rate}hz_estimate estimated={result["fraction"]:.4f} '
                     f'of {result["frames"]} frames {spread(result["estimate"])} '
-                    f'histograms={result["histograms"]:.4f} '
+                    f'images={result["images"]:.4f} histograms={result["histograms"]:.4f} '
                     f'near_collisions={probe.near_collisions - collisions} '
                     f'samples={probe.samples} load={load:.2f}',
                     flush=True,

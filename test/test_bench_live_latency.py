@@ -41,7 +41,8 @@ def test_quick_run_prints_a_line_per_rate_and_figure():
     estimate = re.match(
         rf'BENCH live_paper_30hz_estimate estimated=(\d\.\d{{4}}) of 60 frames '
         rf'p50={NUMBER}ms p90={NUMBER}ms p99={NUMBER}ms max={NUMBER}ms '
-        rf'histograms=\d\.\d{{4}} near_collisions=\d+ samples=\d+/500 load={NUMBER}$',
+        rf'images=\d\.\d{{4}} histograms=\d\.\d{{4}} '
+        rf'near_collisions=\d+ samples=\d+/500 load={NUMBER}$',
         lines[0],
     )
     assert estimate, lines[0]

@@ -26,7 +26,10 @@ learner change and at shutdown (`autosave`), atomically, so a killed learner res
 its last autosave. `model_directory` and `model_file` are read-only after start. File work
 runs in its own callback group, which the node runtime's executor runs on a thread of its
 own, off the frame path (frames run on the spinning thread: bench/bench_learner_node.py);
-the learner itself is guarded by one lock, model-file work by another.
+the learner itself is guarded by one lock, model-file work by another. A near collision's
+learning runs in a callback group of its own too: labelling under the learner lock, the batch
+insert on copies of the learners outside it (tens of ms into a full store), then the copies
+put in place under the lock, so frames are estimated meanwhile (bench/bench_learner_stalls.py).
 """
 
 from __future__ import annotations
@@ -316,6 +319,21 @@ def announcement_problem(msg: TextonDictionary) -> str | None:
     return None
 
 
+def model_snapshot(online: OnlineSelfSupervisedLearner) -> ModelSnapshot | None:
+    """A copy of the model in use, to write outside the learner lock (taken under it, on the
+    frame path's time); None before anything is learned."""
+    if not online.learners or online.dictionary_id is None:
+        return None
+    metadata = {
+        'regions': list(online.regions or ()),
+        'near_collisions': online.near_collisions,
+        'labelled_total': online.labelled_total,
+    }
+    return ModelSnapshot(
+        online.config.learner, copy.deepcopy(online.learners), online.dictionary_id, metadata
+    )
+
+
 class LearnerNode(Node):
     """Learns distance from appearance at every near collision; estimates every frame."""
 
@@ -360,8 +378,14 @@ class LearnerNode(Node):
         self.create_subscription(
             TextonHistogramArray, 'textons/histograms', self._on_histograms, FRAMES_IN
         )
+        # Learning at a near collision on a thread of its own (the node runtime's executor
+        # runs each non-default group on one), so its batch insert never holds up frames.
         self.create_subscription(
-            NearCollision, 'near_collision', self._on_near_collision, RELIABLE
+            NearCollision,
+            'near_collision',
+            self._on_near_collision,
+            RELIABLE,
+            callback_group=MutuallyExclusiveCallbackGroup(),
         )
         self.create_subscription(Odometry, 'odom', self._on_odom, SENSOR_DATA)
         self.create_subscription(Twist, 'cmd_vel', self._on_cmd_vel, RELIABLE)
@@ -574,20 +598,7 @@ class LearnerNode(Node):
 
     def _snapshot(self) -> ModelSnapshot | None:
         """A copy of the model in use (caller holds the lock); None before anything is learned."""
-        online = self.online
-        if not online.learners or online.dictionary_id is None:
-            return None
-        metadata = {
-            'regions': list(online.regions or ()),
-            'near_collisions': online.near_collisions,
-            'labelled_total': online.labelled_total,
-        }
-        return ModelSnapshot(
-            online.config.learner,
-            copy.deepcopy(online.learners),
-            online.dictionary_id,
-            metadata,
-        )
+        return model_snapshot(self.online)
 
     def _write(self, pending: tuple[Path, ModelSnapshot], why: str) -> bool:
         """Write a taken snapshot; a failure is counted and logged; at a switch the store
@@ -775,8 +786,18 @@ class LearnerNode(Node):
         stamp = checked_stamp(msg.header.stamp, self.rejections)
         if stamp is None:
             return
+        event = events.NearCollision(stamp, msg.trigger_distance, speed)
+        with self._lock:  # labelling: cheap, under the lock
+            step = self.pipeline.label(event)
+        if isinstance(step, events.Outcome):
+            outcome = step
+        else:
+            # The batch insert (tens of ms into a full store) on copies, outside the lock:
+            # frames go on being estimated meanwhile (bench/bench_learner_stalls.py).
+            step.run()
+            with self._lock:
+                outcome = self.pipeline.commit(event, step)
         with self._lock:
-            outcome = self.pipeline.feed(events.NearCollision(stamp, msg.trigger_distance, speed))
             if outcome.labelled and self._model_changed_at is None:
                 self._model_changed_at = time.monotonic()
             samples = self.online.status().training_samples

@@ -27,7 +27,7 @@ import numpy as np
 
 from .evaluation import NearestTruth
 from .heading import HeadingChangeDetector
-from .online import FrameEstimates, OnlineSelfSupervisedLearner
+from .online import FrameEstimates, LearningJob, OnlineSelfSupervisedLearner
 from .proximity import NearCollisionDetector, NearCollisionEvent, reading_problem
 from .refusal import Refusal
 
@@ -268,6 +268,24 @@ class Pipeline:
     def _near_collision(self, event: NearCollision) -> Outcome:
         trigger = NearCollisionEvent(event.stamp, event.trigger_distance)
         return self._learn(trigger, event.speed)
+
+    def label(self, event: NearCollision) -> LearningJob | Outcome:
+        """A near collision in two halves, for a live caller whose frames must not wait for
+        the batch insert (tens of ms into a full store): label now, under the caller's lock,
+        and get the insert back to run outside it (`job.run()`), then `commit(event, job)`.
+        An Outcome instead when there is nothing to run (a refused trigger, no frames)."""
+        trigger = NearCollisionEvent(event.stamp, event.trigger_distance)
+        job = self.online.label_near_collision(trigger.stamp, trigger.distance, event.speed)
+        if isinstance(job, Refusal):
+            return Outcome(refused=job)
+        if job is None:
+            return Outcome(near_collision=trigger)
+        return job
+
+    def commit(self, event: NearCollision, job: LearningJob) -> Outcome:
+        """Put a run job's learners in place (nothing when the model changed meanwhile)."""
+        trigger = NearCollisionEvent(event.stamp, event.trigger_distance)
+        return Outcome(near_collision=trigger, labelled=self.online.commit_learning(job))
 
     def _learn(self, trigger: NearCollisionEvent, speed: float | None) -> Outcome:
         result = self.online.offer_near_collision(trigger.stamp, trigger.distance, speed)

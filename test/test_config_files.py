@@ -3,6 +3,7 @@ defaults and their types), and its node key matches a namespaced node through th
 --params-file path (one value changed)."""
 
 import dataclasses
+import socket
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,7 @@ from delfly_sim_bridge.sim import SimConfig
 from delfly_ssl_learner.core.avoidance import AvoidanceConfig
 from delfly_ssl_learner.core.proximity import NearCollisionDetector
 
+from delfly_hw_bridge import bridge_node
 from delfly_sim_bridge import record_node, replay_node, sim_node
 from delfly_ssl_learner import avoidance_node, histogram_node, learner_node, proximity_node
 
@@ -19,6 +21,7 @@ SRC = Path(__file__).resolve().parents[1] / 'src'
 LEARNER = SRC / 'delfly_ssl_learner' / 'config'
 SIM = SRC / 'delfly_sim_bridge' / 'config'
 BRINGUP = SRC / 'delfly_bringup' / 'config'
+HW = SRC / 'delfly_hw_bridge' / 'config'
 SAMPLE_BAG = Path(__file__).resolve().parents[1] / 'bags' / 'sim_flight_40s'
 
 CASES = [
@@ -38,7 +41,15 @@ CASES = [
     (sim_node, 'SimNode', SIM / 'sim.yaml', 'speed', '0.55', '0.5'),
     (replay_node, 'ReplayNode', SIM / 'replay.yaml', 'rate', '1.0', '2.0'),
     (record_node, 'RecordNode', SIM / 'record.yaml', 'max_bag_duration', '0.0', '1.5'),
+    (bridge_node, 'MavlinkBridgeNode', HW / 'bridge.yaml', 'heartbeat_timeout', '2.0', '2.5'),
 ]
+
+
+def free_udp_port() -> int:
+    """A UDP port nothing listens on now (the bridge binds its own, not the shipped 14550)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(('127.0.0.1', 0))
+        return int(probe.getsockname()[1])
 
 
 def start_arguments(cls: str, tmp_path: Path) -> list[str]:
@@ -50,6 +61,7 @@ def start_arguments(cls: str, tmp_path: Path) -> list[str]:
         'ViewNode': ['-p', 'port:=0', '-p', 'http_port:=-1', '-p', "sim_node:=''"],
         'ReplayNode': ['-p', f'bag:={SAMPLE_BAG}'],
         'RecordNode': ['-p', f'output:={tmp_path / "bag"}', '-p', 'topics:=[odom]'],
+        'MavlinkBridgeNode': ['-p', f'link:=udpin:127.0.0.1:{free_udp_port()}'],
     }.get(cls, [])
 
 

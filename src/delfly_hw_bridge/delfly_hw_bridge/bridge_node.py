@@ -87,6 +87,9 @@ _LEVELS = {
 }
 
 
+PARAMS = BRIDGE_PARAMETERS  # the node's parameter table, under the name every node module uses
+
+
 class MavlinkBridgeNode(Node):
     """Publishes camera/image_raw, proximity, odom, textons/histograms; commands from cmd_vel."""
 

@@ -74,8 +74,13 @@ def test_config_file_lists_every_parameter_and_loads_under_a_namespace(
     ros_context, tmp_path, module, cls, path, param, shipped, changed
 ):
     text = path.read_text()
-    (key,) = yaml.safe_load(text)  # one node key: /**/<node name> or /** (any name)
-    listed = yaml.safe_load(text)[key]['ros__parameters']
+    # One node key: /**/<node name>, /** (any name), or /** holding <node name> (bridge.yaml).
+    (key,) = document = yaml.safe_load(text)
+    section = document[key]
+    if 'ros__parameters' not in section:
+        (name,) = section
+        key, section = f'{key}/{name}', section[name]
+    listed = section['ros__parameters']
     table = {p.name: p.default for p in module.PARAMS}
     assert listed == table
     assert {k: type(v) for k, v in listed.items()} == {k: type(v) for k, v in table.items()}

@@ -342,9 +342,11 @@ def test_an_unrun_learning_job_changes_nothing():
     assert learner.status().training_samples == samples
 
 
-def test_a_bad_trigger_gives_no_learning_job_and_is_counted():
+def test_a_bad_trigger_gives_no_learning_job_but_its_counted_reason():
+    from delfly_ssl_learner.core.refusal import Refusal
+
     learner, stamp = trained_learner(flights=1)
     for bad in (math.nan, -0.1, math.inf):
-        assert learner.label_near_collision(stamp, bad, 0.55) is None
-    assert learner.label_near_collision(math.nan, 0.5, 0.55) is None
+        assert learner.label_near_collision(stamp, bad, 0.55) is Refusal.BAD_NEAR_COLLISION
+    assert learner.label_near_collision(math.nan, 0.5, 0.55) is Refusal.BAD_NEAR_COLLISION
     assert learner.counters.bad_near_collision == 4

@@ -368,8 +368,8 @@ class OnlineSelfSupervisedLearner:
         """The cheap half of `near_collision`: label the buffered frames now and return the
         learning to do on copies of the learners (`job.run()`, outside any lock the frames
         take), put in place by `commit_learning`; None when there is nothing to learn, the
-        (counted) reason for a refused trigger. The batch insert into a full clustered store takes tens
-        of milliseconds: frames keep being estimated meanwhile, with the store as it was
+        (counted) reason for a refused trigger. The batch insert into a full clustered store
+        is the slow part: frames keep being estimated meanwhile, with the store as it was
         before this near collision. `in_place`: learn into the learners in use (no copy; for
         a caller that runs the job at once)."""
         if not (

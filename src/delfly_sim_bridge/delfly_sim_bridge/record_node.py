@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import re
 import sys
+from functools import partial
+from typing import Any
 
 from delfly_ssl_learner.runtime.entry import run_node
 from delfly_ssl_learner.runtime.params import ParameterTable, ParamSpec, non_negative

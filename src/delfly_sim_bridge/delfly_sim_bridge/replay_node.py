@@ -98,7 +98,7 @@ class ReplayNode(Node):
         """Whether every message is published (never with loop)."""
         return self.pending is None
 
-    def _publisher(self, topic: str, typename: str):
+    def _publisher(self, topic: str, typename: str) -> Publisher | None:
         if topic not in self.publishers_by_topic:
             try:
                 cls = message_class(typename)

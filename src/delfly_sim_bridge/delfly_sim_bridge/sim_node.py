@@ -27,7 +27,6 @@ from delfly_ssl_learner.runtime.qos import CLOCK, RELIABLE, SENSOR_DATA
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Range
 
@@ -132,7 +131,7 @@ class SimNode(Node):
         for surface in SURFACES:
             if source := p[f'texture_{surface}']:
                 values.setdefault('textures', {})[surface] = source
-        self.real_time_factor = p['real_time_factor']
+        self.real_time_factor: float = p['real_time_factor']
         self.cmd_vel_timeout = p['cmd_vel_timeout']
         self.publish_clock = p['publish_clock']
         self.max_sim_time = p['max_sim_time']

@@ -27,8 +27,8 @@ from .core.avoidance import (
     AvoidanceConfig,
     AvoidanceConfigError,
     AvoidanceController,
-    RegionEstimate,
 )
+from .core.estimates import RegionEstimate
 from .runtime.diagnostics import OK, WARN, DiagnosticsReporter
 from .runtime.entry import run_node
 from .runtime.params import ParameterTable, ParamSpec, config_specs, positive

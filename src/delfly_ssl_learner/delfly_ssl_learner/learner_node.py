@@ -72,7 +72,6 @@ from .core.learners import (
     LEARNER_KINDS,
     MERGE_RULES,
     PAIRINGS,
-    Learner,
 )
 from .core.model_store import (
     DEFAULT_MODEL_FILE,
@@ -101,9 +100,6 @@ from .runtime.rejections import RejectionCounter, checked_stamp
 # Defaults are the core's (OnlineConfig, the learners, the heading detector), never copies.
 _ONLINE = OnlineConfig()
 _HEADING = HeadingChangeDetector()
-
-# A model kept in memory to be written: its learners, dictionary id and metadata.
-ModelSnapshot = tuple[dict[str, Learner], str, dict[str, Any]]
 
 PARAMS = (
     ParamSpec(
@@ -569,9 +565,9 @@ class LearnerNode(Node):
         dictionary_id = online.dictionary_id
         if self._model_changed_at is None or not online.learners or dictionary_id is None:
             return None
-        path = self.store.save_path(online.config.learner, online.dictionary_id)
+        path = self.store.save_path(online.config.learner, dictionary_id)
         snapshot = self._snapshot() if path is not None else None
-        if snapshot is None:
+        if path is None or snapshot is None:
             return None
         self._model_changed_at = None
         return path, snapshot

@@ -46,6 +46,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import GetParameters
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import Image, Range
 
@@ -242,7 +243,7 @@ class ViewNode(Node):
             ),
             self._wanting(IMAGE_TOPIC),
         )
-        self.marker_pub = None
+        self.marker_pub: Publisher | None = None
         if p['markers']:
             from visualization_msgs.msg import MarkerArray
 
@@ -334,15 +335,17 @@ class ViewNode(Node):
             n if n == 'markers' else self.resolve_topic_name(n) for n in (relative, *needers)
         )
 
-    def _markers_wanted(self) -> bool:
-        return self.marker_pub is not None and self.marker_pub.get_subscription_count() > 0
+    def _wanted_marker_pub(self) -> Publisher | None:
+        """The marker publisher while something (an RViz) subscribes to it, else None."""
+        publisher = self.marker_pub
+        return publisher if publisher is not None and publisher.get_subscription_count() else None
 
     def _reconcile_subscriptions(self) -> None:
         """Subscribe each input while someone wants it, unsubscribe when nobody does."""
         for relative, (subscribe, wanting) in self._inputs.items():
             wanted = wanting is None or self.listener.wanted(*wanting)
             if not wanted and wanting is not None and 'markers' in wanting:
-                wanted = self._markers_wanted()
+                wanted = self._wanted_marker_pub() is not None
             subscription = self._input_subs.get(relative)
             if wanted and subscription is None:
                 self._input_subs[relative] = subscribe()
@@ -355,10 +358,10 @@ class ViewNode(Node):
         if self._scene_channel.has_sinks():
             self._scene_channel.log(scene_update(self.scene, stamp, frame), log_time=stamp)
             self.counts['scene_updates'] += 1
-        if self._markers_wanted():
+        if (publisher := self._wanted_marker_pub()) is not None:
             from delfly_bringup.view.markers import scene_markers
 
-            self.marker_pub.publish(scene_markers(self.scene, stamp, frame))
+            publisher.publish(scene_markers(self.scene, stamp, frame))
             self.counts['markers'] += 1
 
     def _ask_sim_geometry(self) -> None:

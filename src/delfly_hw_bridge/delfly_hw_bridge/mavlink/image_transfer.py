@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import HwBridgeError
-from .dialect import ENCAPSULATED_CHUNK, MAVLink, MAVLinkMessage, mavlink2
+from .dialect import ENCAPSULATED_CHUNK, MAVLink, mavlink2
 
 JPEG = mavlink2.MAVLINK_DATA_STREAM_IMG_JPEG
 RAW8U = mavlink2.MAVLINK_DATA_STREAM_IMG_RAW8U

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass
 
 from ..errors import HwBridgeError
-from .dialect import DEBUG_FLOAT_ARRAY_LEN, MAVLinkMessage, mavlink2
+from .dialect import DEBUG_FLOAT_ARRAY_LEN, mavlink2
 
 # MAV_DISTANCE_SENSOR → sensor_msgs/Range radiation type (ULTRASOUND=0, INFRARED=1).
 _RADIATION = {

@@ -24,6 +24,9 @@ _COLOUR = re.compile(r'^[0-9a-fA-F]{6}$')
 MIN_MIP_SIZE = 4
 
 
+Float32Image = NDArray[np.float32]  # what the procedural generators paint in
+
+
 class TextureError(SimBridgeError, ValueError):
     """A texture source cannot be loaded."""
 

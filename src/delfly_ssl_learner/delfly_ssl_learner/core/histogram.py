@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -292,7 +292,8 @@ class HistogramExtractor:
         positions in order, as frame-by-frame calls would.
         """
         stacked = isinstance(images, np.ndarray) and images.ndim in (3, 4)
-        frames: Sequence[np.ndarray] = images if stacked else list(images)
+        # A stacked (N, H, W[, 3]) array indexes, slices and iterates as a sequence of frames.
+        frames = cast(Sequence[np.ndarray], images) if stacked else list(images)
         count = len(frames)
         if count == 0:
             return np.zeros((0, len(self.regions), self.dictionary.num_textons))

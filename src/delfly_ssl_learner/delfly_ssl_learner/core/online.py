@@ -43,6 +43,9 @@ from .learners import LEARNER_KINDS, Learner, make_learner
 from .model_file import ModelContents, load_model, save_model
 from .refusal import Refusal
 
+# One frame's histograms by region: lists (messages) or arrays (the describer, offline).
+RegionHistograms = Mapping[str, Sequence[float] | np.ndarray]
+
 
 @dataclass
 class OnlineConfig:
@@ -184,7 +187,7 @@ class OnlineSelfSupervisedLearner:
 
     # --- frames ------------------------------------------------------------------------
     def add_histograms(
-        self, stamp: float, histograms: Mapping[str, Sequence[float]], dictionary_id: str
+        self, stamp: float, histograms: RegionHistograms, dictionary_id: str
     ) -> FrameEstimates | None:
         """Estimate every region of one frame and buffer it for labelling; None (counted)
         for a refused frame (`offer_histograms` says why)."""
@@ -192,7 +195,7 @@ class OnlineSelfSupervisedLearner:
         return None if isinstance(result, Refusal) else result
 
     def offer_histograms(
-        self, stamp: float, histograms: Mapping[str, Sequence[float]], dictionary_id: str
+        self, stamp: float, histograms: RegionHistograms, dictionary_id: str
     ) -> FrameEstimates | Refusal:
         """Estimate every region of one frame and buffer it for labelling.
 
@@ -239,7 +242,7 @@ class OnlineSelfSupervisedLearner:
         )
 
     def _check_frame(
-        self, stamp: float, histograms: Mapping[str, Sequence[float]], dictionary_id: str
+        self, stamp: float, histograms: RegionHistograms, dictionary_id: str
     ) -> tuple[tuple[str, ...], np.ndarray] | Refusal:
         """(regions, rows) of a usable frame, else why it is not."""
         if self.dictionary_id is None:

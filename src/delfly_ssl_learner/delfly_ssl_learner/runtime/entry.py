@@ -31,6 +31,7 @@ from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import try_shutdown
 
 from ..core.errors import ConfigurationError
 from .executor import ExecutorChoiceError, make_executor
@@ -113,7 +114,7 @@ def run_node(
                 if before_exit is not None:
                     before_exit(node)
                 node.destroy_node()
-            rclpy.try_shutdown()
+            try_shutdown()
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)

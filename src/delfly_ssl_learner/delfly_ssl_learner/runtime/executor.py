@@ -37,6 +37,7 @@ from rclpy.executors import (
     MultiThreadedExecutor,
     ShutdownException,
     TimeoutException,
+    TimeoutObject,
 )
 from rclpy.node import Node
 from rclpy.service import Service
@@ -144,7 +145,8 @@ def _answering(service: Service, node: Node) -> Callable[[Any, Any], Any]:
             return callback(request, response)
         except Exception as error:  # any callback bug: counted, logged, the client answered
             callback_faults(node).record(error, describe(service))
-            return service.srv_type.Response()
+            # rclpy 7.1 types Service.srv_type as an unbound TypeVar: no Response to mypy.
+            return service.srv_type.Response()  # type: ignore[attr-defined]
 
     answer.delfly_answering = True  # type: ignore[attr-defined]
     return answer
@@ -197,7 +199,7 @@ class IsolatingExecutor(Executor):
         self._spin_once(timeout_sec, _never)
 
     def spin_once_until_future_complete(
-        self, future: Future, timeout_sec: float | None = None
+        self, future: Future, timeout_sec: float | TimeoutObject | None = None
     ) -> None:
         """spin_once that also returns when `future` completes."""
         future.add_done_callback(lambda _: self.wake())
@@ -212,7 +214,10 @@ class IsolatingExecutor(Executor):
             thread.stop(timeout=1.0 if timeout_sec is None else min(timeout_sec, 1.0))
         return done
 
-    def _spin_once(self, timeout_sec: float | None, condition: Callable[[], bool]) -> None:
+    def _spin_once(
+        self, timeout_sec: float | TimeoutObject | None, condition: Callable[[], bool]
+    ) -> None:
+        entity: Any  # rclpy 7.1 returns it as a TypeVar bound by nothing
         try:
             handler, entity, node = self.wait_for_ready_callbacks(timeout_sec, None, condition)
         except (ShutdownException, TimeoutException, ConditionReachedException):
@@ -285,7 +290,7 @@ def _node_of(error: BaseException, nodes: list[Node]) -> Node:
     found = nodes[0]
     tb = error.__traceback__
     while tb is not None:
-        owner = tb.tb_frame.f_locals.get('self')
+        owner: Any = tb.tb_frame.f_locals.get('self')
         if any(owner is node for node in nodes):
             found = owner
         tb = tb.tb_next

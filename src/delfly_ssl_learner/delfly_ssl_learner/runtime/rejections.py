@@ -52,7 +52,8 @@ def stamp_seconds(stamp: Any) -> float | None:
     rclpy's Time.from_msg refuses with a ValueError) or `nanosec` of a second or more is
     garbage, to be counted and dropped by the caller, never to end the callback.
     """
-    sec, nanosec = stamp.sec, stamp.nanosec
+    sec: int = stamp.sec
+    nanosec: int = stamp.nanosec
     if sec < 0 or not 0 <= nanosec < NANOSECONDS_PER_SECOND:
         return None
     return sec + nanosec * 1e-9

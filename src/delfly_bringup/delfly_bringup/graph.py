@@ -161,7 +161,7 @@ def substitute(text: str, graph_dir: Path, variables: dict[str, str] | None = No
     """Replace every `$(...)` of `text`; unknown or unresolvable ones raise SubstitutionError.
     `variables` are the launch arguments' values, for `$(var NAME)`."""
 
-    def replace(match: re.Match) -> str:
+    def replace(match: re.Match[str]) -> str:
         words = match.group(1).split()
         if not words:
             raise SubstitutionError('empty substitution $()')
@@ -237,7 +237,14 @@ class _Checker:
             return {k: self.sub_tree(v, f'{where}.{k}') for k, v in value.items()}
         return value
 
-    def typed(self, entry: dict, key: str, types: type | tuple, default: Any, where: str) -> Any:
+    def typed(
+        self,
+        entry: dict[str, Any],
+        key: str,
+        types: type | tuple[type, ...],
+        default: Any,
+        where: str,
+    ) -> Any:
         if key not in entry:
             return default
         value = entry[key]
@@ -283,7 +290,7 @@ class _Checker:
         return path if path.is_absolute() else self.graph_dir / path
 
 
-def _type_names(types: type | tuple) -> str:
+def _type_names(types: type | tuple[type, ...]) -> str:
     names = {bool: 'a boolean', int: 'an integer', float: 'a number', str: 'a string'}
     items = types if isinstance(types, tuple) else (types,)
     return ' or '.join(names.get(t, t.__name__) for t in items)

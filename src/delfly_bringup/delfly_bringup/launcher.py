@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import yaml
 from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG
@@ -100,7 +100,7 @@ def default_log_dir() -> Path:
     return Path(base).expanduser() / f'delfly_launch_{stamp}_{os.getpid()}'
 
 
-def _write_params_file(path: Path, node_key: str, parameters: dict) -> Path:
+def _write_params_file(path: Path, node_key: str, parameters: dict[str, Any]) -> Path:
     """A standard ROS params file: `{node_key: {ros__parameters: parameters}}`."""
     path.parent.mkdir(parents=True, exist_ok=True)
     text = yaml.safe_dump({node_key: {'ros__parameters': parameters}}, default_flow_style=False)
@@ -158,7 +158,7 @@ class _Child:
     spec: ProcessSpec
     argv: list[str]
     colour: str
-    popen: subprocess.Popen | None = None
+    popen: subprocess.Popen[bytes] | None = None
     log: IO[str] | None = None
     readers: list[threading.Thread] = field(default_factory=list)
     starts: int = 0
@@ -329,9 +329,9 @@ class Launcher:
 
     # -- supervision ------------------------------------------------------------------------------
 
-    def _on_exit(self, child: _Child, now: float) -> int | None:
-        """Handle one child's exit; a return value ends the graph with that status."""
-        status = child.popen.returncode
+    def _on_exit(self, child: _Child, status: int, now: float) -> int | None:
+        """Handle one child's exit (`status`: its return code); a return value ends the graph
+        with that status."""
         child.last_status = status
         self._finish_output(child)
         spec = child.spec
@@ -408,8 +408,8 @@ class Launcher:
                     if now >= child.restart_at and not self._start(child):
                         return 1
                 elif child.popen is not None and child.last_status is None:
-                    if child.popen.poll() is not None:
-                        result = self._on_exit(child, now)
+                    if (status := child.popen.poll()) is not None:
+                        result = self._on_exit(child, status, now)
                         if result is not None:
                             return result
                         waiting = waiting or child.restart_at is not None

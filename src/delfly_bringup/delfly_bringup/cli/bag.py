@@ -14,6 +14,7 @@ import os
 import sys
 from datetime import datetime
 from pathlib import Path
+from typing import Any
 
 from delfly_bringup import BringupError, executable_path
 
@@ -79,7 +80,7 @@ def _ros_value(value: object) -> str:
     return json.dumps(value)
 
 
-def _exec_node(package: str, executable: str, node_name: str, params: dict) -> int:
+def _exec_node(package: str, executable: str, node_name: str, params: dict[str, Any]) -> int:
     try:
         path = executable_path(package, executable)
     except BringupError as exc:
@@ -99,7 +100,7 @@ def _exec_node(package: str, executable: str, node_name: str, params: dict) -> i
 
 def bag_play(args: argparse.Namespace) -> int:
     """Replay a bag (delfly_sim_bridge replay_node) with ros2 bag play's options."""
-    params: dict = {
+    params: dict[str, Any] = {
         'bag': str(Path(args.bag_path).resolve()),
         'rate': float(args.rate),
         'loop': bool(args.loop),
@@ -138,7 +139,7 @@ def bag_record(args: argparse.Namespace) -> int:
             f'compressing MCAP chunks with {compression}',
             file=sys.stderr,
         )
-    params: dict = {
+    params: dict[str, Any] = {
         'output': str(Path(args.output or default_bag_name()).resolve()),
         'compression': compression,
         'all_topics': bool(args.all),

@@ -314,4 +314,6 @@ COMMANDS = {
 def run_graph_command(args: argparse.Namespace) -> int:
     """Run one node/param/service verb (errors: one line on stderr, status 1)."""
     action = COMMANDS[(args.command, args.verb)]
-    return run_tool(f'{args.command} {args.verb}', args.spin_time, lambda t: action(t, args))
+    return run_tool(
+        f'{args.command} {args.verb}', args.spin_time, lambda t: action(t, args), RosTool
+    )

@@ -33,6 +33,7 @@ def _prefixes() -> list[Path]:
 def interface_file(type_name: str) -> Path:
     """pkg/msg/Type (or pkg/Type: msg, then srv, then action) -> its definition file."""
     parts = type_name.split('/')
+    kinds: tuple[str, ...]
     if len(parts) == 3 and parts[1] in KINDS:
         package, kinds, name = parts[0], (parts[1],), parts[2]
     elif len(parts) == 2:

@@ -26,6 +26,7 @@ import argparse
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from delfly_bringup import (
     BringupError,
@@ -135,7 +136,7 @@ def _add_topic_parsers(topic: argparse.ArgumentParser) -> None:
     )
 
 
-def _add_graph_parsers(commands: argparse._SubParsersAction) -> None:
+def _add_graph_parsers(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """node, param and service: the ros2 verbs of the same names (cli/graph_verbs.py)."""
     discovery = _discovery_options()
     timeout = argparse.ArgumentParser(add_help=False)
@@ -312,7 +313,7 @@ def _launch(args: argparse.Namespace) -> int:
     return launcher.run()
 
 
-def add_view_process(graph: Graph, parameters: dict | None = None) -> None:
+def add_view_process(graph: Graph, parameters: dict[str, Any] | None = None) -> None:
     """Append the live view to a graph (`delfly launch --view`), in the graph's namespace."""
     if any(spec.name == 'view' for spec in graph.processes):
         raise GraphError(str(graph.source), ["--view: the graph has a process named 'view'"])
@@ -437,7 +438,8 @@ def main(argv: list[str] | None = None) -> int:
 
         module = import_module(f'delfly_bringup.experiments.{EXPERIMENTS[argv[0]][0]}')
         try:
-            return module.main(argv[1:])
+            status: int = module.main(argv[1:])
+            return status
         except ConfigurationError as exc:  # e.g. --learner bogus: a reason, no traceback
             print(f'delfly {argv[0]}: {exc}', file=sys.stderr)
             return EXIT_USAGE

@@ -50,9 +50,10 @@ def _nested_class(type_name: str) -> type | None:
     package, name = parts[0], parts[-1]
     kind = parts[1] if len(parts) == 3 else 'msg'
     try:
-        return getattr(importlib.import_module(f'{package}.{kind}'), name)
+        cls: type = getattr(importlib.import_module(f'{package}.{kind}'), name)
     except (ImportError, AttributeError) as exc:
         raise MessageFieldError(f'cannot import {type_name}: {exc}') from exc
+    return cls
 
 
 def _element(type_name: str) -> tuple[str, bool]:

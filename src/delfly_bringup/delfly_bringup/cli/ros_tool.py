@@ -19,11 +19,13 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from typing import TypeVar
 
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.utilities import try_shutdown
 
 from delfly_bringup.errors import BringupError
 
@@ -45,11 +47,12 @@ def interface_class(type_name: str, kind: str = 'msg') -> type:
         raise RosToolError(f'{type_name!r} is not a {kind} type (pkg/{kind}/Type)')
     try:
         module = importlib.import_module(f'{parts[0]}.{parts[1]}')
-        return getattr(module, parts[2])
+        cls: type = getattr(module, parts[2])
     except (ImportError, AttributeError) as exc:
         raise RosToolError(
             f'cannot import {type_name} ({exc}); is its package built and sourced?'
         ) from exc
+    return cls
 
 
 def node_display_name(namespace: str, name: str) -> str:
@@ -77,7 +80,7 @@ class RosTool:
         """Destroy the node and shut the private context down."""
         self.executor.shutdown()
         self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        try_shutdown(context=self.context)
 
     def spin_for(self, seconds: float) -> None:
         """Process callbacks (and discovery) for `seconds`."""
@@ -111,7 +114,7 @@ class RosTool:
             {(ns, name) for name, ns in found if include_hidden or not name.startswith('_')}
         )
 
-    def fingerprint(self) -> tuple:
+    def fingerprint(self) -> tuple[object, ...]:
         """Everything discovery can still change: nodes, topics with their endpoint counts,
         services; two equal fingerprints SETTLE_TIME apart count as a settled graph."""
         node = self.node
@@ -153,18 +156,22 @@ class RosTool:
         )
 
 
+ToolT = TypeVar('ToolT', bound=RosTool)
+
+
 def run_tool(
     command: str,
     spin_time: float,
-    action: Callable[[RosTool], int],
-    tool_class: type[RosTool] | None = None,
+    action: Callable[[ToolT], int],
+    tool_class: type[ToolT],
 ) -> int:
-    """Run one verb on a RosTool; errors are one line on stderr and status 1, Ctrl-C is 0."""
+    """Run one verb on a `tool_class` (a RosTool); errors are one line on stderr and status
+    1, Ctrl-C is 0."""
     from rclpy.executors import ExternalShutdownException
 
-    tool = None
+    tool: ToolT | None = None
     try:
-        tool = (tool_class or RosTool)(spin_time)
+        tool = tool_class(spin_time)
         return action(tool)
     except RosToolError as exc:
         print(f'delfly {command}: {exc}', file=sys.stderr)

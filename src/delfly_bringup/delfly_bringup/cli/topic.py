@@ -15,6 +15,7 @@ import sys
 import time
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from delfly_bringup.cli.message_fields import (
     MessageFieldError,
@@ -176,7 +177,7 @@ def cmd_info(tool: TopicTool, args: argparse.Namespace) -> int:
     return 0
 
 
-def _print_endpoints(endpoints: list) -> None:
+def _print_endpoints(endpoints: list[TopicEndpointInfo]) -> None:
     for info in endpoints:
         qos = info.qos_profile
         name = f'{info.node_namespace.rstrip("/")}/{info.node_name}'

@@ -180,9 +180,9 @@ class ProgressMonitor:
     def close(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()
-        import rclpy
+        from rclpy.utilities import try_shutdown
 
-        rclpy.try_shutdown(context=self.context)
+        try_shutdown(context=self.context)
 
 
 def fly(args: argparse.Namespace) -> dict[str, Any]:

@@ -32,7 +32,8 @@ class FlightLogError(BringupError, RuntimeError):
 
 def stamp_of(message: Any) -> float:
     """Header stamp in seconds."""
-    return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
+    seconds: float = message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
+    return seconds
 
 
 def topic_suffix(topic: str, suffix: str) -> bool:
@@ -108,7 +109,7 @@ class FlightLogReader:
         """Every non-image series of the log."""
         log = FlightLog(self.path, truncated=self.reader.truncated)
         log.warnings = list(self.reader.warnings)
-        rows: dict[str, list] = {
+        rows: dict[str, list[tuple[float, ...]]] = {
             name: []
             for name in (
                 'proximity',
@@ -120,7 +121,7 @@ class FlightLogReader:
                 'contacts',
             )
         }
-        estimates: dict[str, list] = {}
+        estimates: dict[str, list[tuple[float, ...]]] = {}
         handlers: list[tuple[str, Callable[[Any], None]]] = []
 
         def on_proximity(msg: Any) -> None:
@@ -209,7 +210,7 @@ class FlightLogReader:
         for message in self.reader.messages(list(wanted)):
             wanted[message.topic](self._decode(message.data, message.typename))
 
-        def sorted_array(values: list, width: int) -> np.ndarray:
+        def sorted_array(values: list[tuple[float, ...]], width: int) -> np.ndarray:
             array = np.array(values, dtype=np.float64).reshape(-1, width)
             return array[np.argsort(array[:, 0], kind='stable')] if len(array) else array
 

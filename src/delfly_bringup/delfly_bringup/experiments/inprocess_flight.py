@@ -81,10 +81,11 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
         )
     # The histogram node's path: the first seconds of images make the dictionary (or a file's
     # dictionary from the start); frames before it is frozen get no histograms.
+    extractor_options: dict[str, Any] = {'grid': grid} if grid else {}
     stream = InFlightHistograms(
         InFlightSettings.from_parameters(histogram),
         dictionary=load_dictionary(settings.dictionary) if settings.dictionary else None,
-        **({'grid': grid} if grid else {}),
+        **extractor_options,
     )
     online = OnlineSelfSupervisedLearner(OnlineConfig(**settings.online))
     pipeline = Pipeline(
@@ -100,11 +101,11 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
         ).validate()
     )
     config = sim.config
-    rows: dict[str, list] = {
+    rows: dict[str, list[Any]] = {  # tuples of floats (the turns: floats)
         k: [] for k in ('truth', 'trajectory', 'near', 'proximity', 'odometry', 'turns', 'status')
     }
     rows['contacts'] = []
-    estimates: dict[str, list] = {}
+    estimates: dict[str, list[tuple[float, ...]]] = {}
     command = (config.speed, 0.0)
     steps = round(settings.duration * config.frame_rate)
     for step in range(steps):
@@ -119,6 +120,7 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
         )
         if pipeline.feed(Odometry(*rows['odometry'][-1])).heading_changed:
             rows['turns'].append(now)
+        assert frame.image is not None, 'the loop steps the simulator with rendering on'
         result = pipeline.feed(ImageFrame(now, frame.image, 'rgb8')).estimates
         pipeline.feed(GroundTruth(now, frame.ground_truth_range))
         trigger = pipeline.feed(RangeReading(*rows['proximity'][-1])).near_collision

@@ -26,12 +26,12 @@ import math
 import os
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import yaml
@@ -86,7 +86,7 @@ def recorded_histograms(reader: FlightLogReader) -> Iterator[tuple[float, dict[s
         if kind == HISTOGRAM_TYPE and topic_suffix(topic, 'textons/histograms')
     ]
     for message in reader.reader.messages(topics):
-        msg = reader.typestore.deserialize_cdr(message.data, message.typename)
+        msg: Any = reader.typestore.deserialize_cdr(message.data, message.typename)
         yield stamp_of(msg), {h.region: np.asarray(h.bins) for h in msg.histograms}
 
 
@@ -95,8 +95,13 @@ def recorded_dictionary_id(reader: FlightLogReader) -> str | None:
     for message in reader.reader.messages(
         [t for t, kind in reader.reader.topics.items() if kind == HISTOGRAM_TYPE]
     ):
-        return reader.typestore.deserialize_cdr(message.data, message.typename).dictionary_id
+        msg: Any = reader.typestore.deserialize_cdr(message.data, message.typename)
+        dictionary_id: str = msg.dictionary_id
+        return dictionary_id
     return None
+
+
+ItemT = TypeVar('ItemT')
 
 
 class Progress:
@@ -115,7 +120,7 @@ class Progress:
         self._started = time.monotonic()
         self._last = self._started
 
-    def counted(self, items: Iterator) -> Iterator:
+    def counted(self, items: Iterable[ItemT]) -> Iterator[ItemT]:
         """The items, unchanged, counted and reported on the way."""
         for item in items:
             yield item
@@ -155,18 +160,24 @@ class Flight:
         if not len(self.log.ground_truth):
             raise EvaluationError(f'{path}: no ground_truth/range to evaluate against')
         self.recorded_id: str | None = None
-        self._frames: list[tuple] | None = None
+        self._frames: list[tuple[Any, ...]] | None = None
         if not self.use_images:
             self.recorded_id = recorded_dictionary_id(self.reader)
             if self.recorded_id is None:
                 raise EvaluationError(f'{path}: neither camera images nor texton histograms')
 
     @property
+    def _image_stream(self) -> InFlightHistograms:
+        """The stream the images go through (there is one whenever use_images is true)."""
+        assert self.stream is not None, 'use_images implies a stream'
+        return self.stream
+
+    @property
     def dictionary_id(self) -> str | None:
         """The histograms' dictionary (None while an in-flight one is not learned yet)."""
         if not self.use_images:
             return self.recorded_id
-        dictionary = self.stream.dictionary
+        dictionary = self._image_stream.dictionary
         return dictionary.dictionary_id if dictionary is not None else None
 
     @property
@@ -180,7 +191,7 @@ class Flight:
             if self.reader.reader.topics.get(topic) == HISTOGRAM_TYPE
         )
 
-    def frames(self, progress: Progress | None = None) -> Iterator[tuple]:
+    def frames(self, progress: Progress | None = None) -> Iterator[tuple[Any, ...]]:
         """(stamp, {region: bins}[, dictionary_id]) frames as run_sequence takes them.
 
         The first complete pass keeps them: later passes (the learners after a pre-pass,
@@ -200,18 +211,19 @@ class Flight:
         for _ in self.frames(progress):
             pass
 
-    def _read_frames(self, progress: Progress | None) -> Iterator[tuple]:
+    def _read_frames(self, progress: Progress | None) -> Iterator[tuple[Any, ...]]:
         if not self.use_images:
             source = recorded_histograms(self.reader)
             yield from progress.counted(source) if progress else source
             return
-        images: Iterator = self.reader.images()
+        images: Iterator[tuple[float, np.ndarray, str]] = self.reader.images()
         if progress is not None:
             images = progress.counted(images)
-        if self.stream.dictionary is not None:
-            images = itertools.islice(images, self.stream.frames_before_frozen, None)
+        stream = self._image_stream
+        if stream.dictionary is not None:
+            images = itertools.islice(images, stream.frames_before_frozen, None)
         try:
-            yield from in_flight_histograms(images, self.stream)
+            yield from in_flight_histograms(images, stream)
         except DictionaryError as exc:
             raise EvaluationError(f'{self.reader.path}: {exc}') from exc
 
@@ -245,7 +257,8 @@ class Flight:
         """Which dictionary the histograms were made with, and how (for the JSON)."""
         if not self.use_images:
             return {'id': self.recorded_id, 'made': 'as recorded in the bag'}
-        dictionary = self.stream.dictionary
+        stream = self._image_stream
+        dictionary = stream.dictionary
         record: dict[str, Any] = {
             'id': dictionary.dictionary_id if dictionary is not None else None,
             'num_textons': dictionary.num_textons if dictionary is not None else None,
@@ -253,18 +266,18 @@ class Flight:
         }
         if file:
             record.update(made='file', file=file)
-        elif self.stream.frozen_stamp is None:
+        elif stream.frozen_stamp is None:
             record['made'] = 'in flight, on another flight'
         else:
-            settings = self.stream.settings
+            settings = stream.settings
             record.update(
                 made='in flight',
                 seconds=settings.seconds,
                 patches_per_frame=settings.patches_per_frame,
                 seed=settings.seed,
-                frames_before_frozen=self.stream.frames_before_frozen,
-                frozen_at_stamp=self.stream.frozen_stamp,
-                learning_seconds=self.stream.learning_seconds,
+                frames_before_frozen=stream.frames_before_frozen,
+                frozen_at_stamp=stream.frozen_stamp,
+                learning_seconds=stream.learning_seconds,
             )
         return record
 
@@ -672,6 +685,7 @@ def histogram_stream(
     grid = tuple(args.grid) if args.grid else None
     if grid is None and point:
         grid = (point['grid_columns'], point['grid_rows'])
+    extractor_options: dict[str, Any] = {'grid': grid} if grid else {}
     values = dict(point)
     if args.in_flight_seconds is not None:
         values['in_flight_seconds'] = args.in_flight_seconds
@@ -683,7 +697,7 @@ def histogram_stream(
         return InFlightHistograms(
             InFlightSettings.from_parameters(values),
             dictionary=dictionary,
-            **({'grid': grid} if grid else {}),
+            **extractor_options,
         )
     except (CoreError, OSError) as exc:
         raise EvaluationError(f'texton dictionary: {exc}') from exc

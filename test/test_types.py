@@ -1,7 +1,8 @@
 """The repository's one type-checker configuration (mypy --strict, pyproject.toml) as a test.
 
 The checked files are listed once, in [tool.mypy] files, so `mypy` on the command line and
-this test check the same code; add a directory there to bring it under the check.
+this test check the same code. The list names the package directories, so a new module is
+checked without being listed; a new package is caught by the coverage test below.
 """
 
 import subprocess
@@ -27,6 +28,24 @@ def test_checked_files_exist_and_strict_mode_is_on() -> None:
     assert config['strict'] is True
     missing = [name for name in config['files'] if not (REPO / name).exists()]
     assert not missing, f'[tool.mypy] files names paths that do not exist: {missing}'
+
+
+def test_every_python_package_of_src_is_checked() -> None:
+    """Each src/<package>/<package>/ Python package lies under one of the checked paths."""
+    config = tomllib.loads((REPO / 'pyproject.toml').read_text())['tool']['mypy']
+    checked = [(REPO / name).resolve() for name in config['files']]
+    packages = [
+        init.parent
+        for init in sorted(REPO.glob('src/*/*/__init__.py'))
+        if init.parent.name == init.parent.parent.name  # the ament_python layout, no tests
+    ]
+    assert packages, 'no Python packages found under src/'
+    unchecked = [
+        str(package.relative_to(REPO))
+        for package in packages
+        if not any(package == path or path in package.parents for path in checked)
+    ]
+    assert not unchecked, f'Python packages outside [tool.mypy] files: {unchecked}'
 
 
 def test_mypy_strict_is_clean() -> None:

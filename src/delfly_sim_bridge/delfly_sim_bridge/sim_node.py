@@ -131,7 +131,7 @@ class SimNode(Node):
         for surface in SURFACES:
             if source := p[f'texture_{surface}']:
                 values.setdefault('textures', {})[surface] = source
-        self.real_time_factor = p['real_time_factor']
+        self.real_time_factor: float = p['real_time_factor']
         self.cmd_vel_timeout = p['cmd_vel_timeout']
         self.publish_clock = p['publish_clock']
         self.max_sim_time = p['max_sim_time']

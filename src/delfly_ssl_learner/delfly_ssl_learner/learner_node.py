@@ -589,9 +589,9 @@ class LearnerNode(Node):
         dictionary_id = online.dictionary_id
         if self._model_changed_at is None or not online.learners or dictionary_id is None:
             return None
-        path = self.store.save_path(online.config.learner, online.dictionary_id)
+        path = self.store.save_path(online.config.learner, dictionary_id)
         snapshot = self._snapshot() if path is not None else None
-        if snapshot is None:
+        if path is None or snapshot is None:
             return None
         self._model_changed_at = None
         return path, snapshot

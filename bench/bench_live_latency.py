@@ -51,6 +51,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from arrival_probe import ArrivalProbe
+
 REPO = Path(__file__).resolve().parent.parent
 BAG = REPO / 'bags' / 'sim_flight_40s'
 CONFIG = '$(find-pkg-share delfly_ssl_learner)/config'
@@ -176,23 +178,18 @@ def publish(args: argparse.Namespace) -> None:
 # -- the probe ------------------------------------------------------------------------------------
 
 
-class Probe:
+class Probe(ArrivalProbe):
     """This process's node: arrival times of images and estimates by stamp, and of cmd_vel."""
 
     def __init__(self) -> None:
-        import rclpy
         from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA, STATUS
         from geometry_msgs.msg import Twist
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile
         from sensor_msgs.msg import Image
 
         from delfly_ssl_msgs.msg import DistanceEstimateArray, LearnerStatus, TextonHistogramArray
 
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node('bench_latency_probe', context=self.context)
+        super().__init__('bench_latency_probe')
         self.images: dict[int, int] = {}
         self.histograms: dict[int, int] = {}
         self.estimates: dict[int, int] = {}
@@ -201,47 +198,22 @@ class Probe:
         self.samples = ''
         deep = QoSProfile(depth=1000, reliability=RELIABLE.reliability)  # never the bottleneck
         sensor = QoSProfile(depth=100, reliability=SENSOR_DATA.reliability)
-        self.node.create_subscription(Image, 'camera/image_raw', self._keeper(self.images), sensor)
+        self.node.create_subscription(Image, 'camera/image_raw', self.keeper(self.images), sensor)
         self.node.create_subscription(
-            TextonHistogramArray, 'textons/histograms', self._keeper(self.histograms), deep
+            TextonHistogramArray, 'textons/histograms', self.keeper(self.histograms), deep
         )
         self.node.create_subscription(
-            DistanceEstimateArray, 'distance/estimates', self._keeper(self.estimates), deep
+            DistanceEstimateArray, 'distance/estimates', self.keeper(self.estimates), deep
         )
         self.node.create_subscription(
             Twist, 'cmd_vel', lambda _: self.commands.append(time.monotonic_ns()), deep
         )
         self.node.create_subscription(LearnerStatus, 'learner/status', self._on_status, STATUS)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
+        self.start()
 
     def _on_status(self, msg: Any) -> None:
         self.near_collisions = msg.near_collisions
         self.samples = f'{msg.training_samples}/{msg.capacity}'
-
-    @staticmethod
-    def _keeper(arrivals: dict[int, int]):
-        def keep(msg: Any) -> None:
-            stamp = msg.header.stamp
-            arrivals.setdefault(stamp.sec * 10**9 + stamp.nanosec, time.monotonic_ns())
-
-        return keep
-
-    def _spin(self) -> None:
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def close(self) -> None:
-        import rclpy
-
-        self._stop.set()
-        self._thread.join(5.0)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
 
 def figures(probe: Probe, sent: list[int]) -> dict[str, Any]:

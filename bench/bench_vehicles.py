@@ -35,6 +35,8 @@ import threading
 import time
 from pathlib import Path
 
+from arrival_probe import ArrivalProbe
+
 ROOMS = ('paper', 'studio', 'workshop', 'gallery', 'tiled', 'hall')
 CONFIG = '$(find-pkg-share delfly_ssl_learner)/config'
 FRAME_PERIOD = 0.1  # s of sim time between frames (the simulator's 10 Hz)
@@ -102,22 +104,17 @@ def stamp_ticks(stamp: object) -> int:
     return round((stamp.sec + stamp.nanosec * 1e-9) / FRAME_PERIOD)
 
 
-class Receiver:
+class Receiver(ArrivalProbe):
     """This process's node: image and estimate arrival times per vehicle, keyed by frame."""
 
     def __init__(self, vehicles: list[str]) -> None:
-        import rclpy
         from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile
         from sensor_msgs.msg import Image
 
         from delfly_ssl_msgs.msg import DistanceEstimateArray
 
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node('bench_vehicles', context=self.context)
+        super().__init__('bench_vehicles')
         self.images: dict[str, dict[int, int]] = {v: {} for v in vehicles}
         self.estimates: dict[str, dict[int, int]] = {v: {} for v in vehicles}
         deep = QoSProfile(depth=1000, reliability=RELIABLE.reliability)  # never the bottleneck
@@ -125,40 +122,16 @@ class Receiver:
             self.node.create_subscription(
                 Image,
                 f'/{vehicle}/camera/image_raw',
-                self._keeper(self.images[vehicle]),
+                self.keeper(self.images[vehicle], stamp_ticks),
                 SENSOR_DATA,
             )
             self.node.create_subscription(
                 DistanceEstimateArray,
                 f'/{vehicle}/distance/estimates',
-                self._keeper(self.estimates[vehicle]),
+                self.keeper(self.estimates[vehicle], stamp_ticks),
                 deep,
             )
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    @staticmethod
-    def _keeper(arrivals: dict[int, int]):
-        def keep(msg: object) -> None:
-            arrivals.setdefault(stamp_ticks(msg.header.stamp), time.monotonic_ns())
-
-        return keep
-
-    def _spin(self) -> None:
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def close(self) -> None:
-        import rclpy
-
-        self._stop.set()
-        self._thread.join(5.0)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        self.start()
 
 
 def measure(count: int, warmup: float, window: float) -> dict:

@@ -106,18 +106,19 @@ def during(work, frame, repeats: int) -> list[float]:
 
 def snapshot_of(online):
     """The copy autosave takes under the learner lock (learner_node._snapshot)."""
-    from delfly_ssl_learner.learner_node import model_snapshot
-
     return model_snapshot(online)
 
 
 def measure(bins: int, store, folder: Path, repeats: int) -> None:
     """Every figure of one number of textons (see the module docstring)."""
+    global model_snapshot  # imported here, not in the first timed snapshot (rclpy: ~0.2 s)
+    from delfly_ssl_learner.learner_node import model_snapshot
+
     online, rng, stamp = full_learner(bins)
     path = folder / f'model_r{bins}.json'
     report(f'snapshot_r{bins}', timed(lambda: snapshot_of(online), repeats))
-    learners, dictionary_id, metadata = snapshot_of(online)
-    saved = timed(lambda: store.save(path, learners, dictionary_id, metadata), repeats)
+    snapshot = snapshot_of(online)
+    saved = timed(lambda: store.write(path, snapshot), repeats)
     report(f'save_r{bins}', saved)
     durations: list[float] = []
     for _ in range(max(3, repeats // 3)):
@@ -145,7 +146,7 @@ def measure(bins: int, store, folder: Path, repeats: int) -> None:
     def save() -> None:
         with lock:
             pending = snapshot_of(online)
-        store.save(path, *pending)
+        store.write(path, pending)
 
     def learn_locked() -> None:  # the node before: labelling and the insert under the lock
         if wait_for_frames():

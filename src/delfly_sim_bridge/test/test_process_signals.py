@@ -117,7 +117,10 @@ def ended(tmp_path_factory):
             ].text()
             assert wait_for(lambda s=sig: 'replaying' in procs[f'replay_{s.name}'].text())
         assert wait_for(lambda: 'simulator running' in procs['sim_SIGINT'].text())
-        time.sleep(0.7)  # ~20 frames at 30 fps reach the record nodes
+        # The record nodes subscribe once they discover the topics; DDS then matches them to
+        # the publisher, which on a loaded 2-core machine took over 0.7 s (0 of 5 messages
+        # recorded in a CI run): 2 s, then at least 5 frames must be in each bag.
+        time.sleep(2.0)
         for name in ('record_SIGINT', 'record_SIGTERM', 'replay_SIGINT', 'replay_SIGTERM'):
             assert procs[name].popen.poll() is None, procs[name].text()  # still running
         for name, proc in procs.items():  # records first, while the sim still publishes

@@ -105,15 +105,14 @@ def during(work, frame, repeats: int) -> list[float]:
 
 
 def snapshot_of(online):
-    """The copy autosave takes under the learner lock (learner_node._snapshot)."""
+    """The copy autosave takes under the learner lock (learner_node.model_snapshot)."""
+    from delfly_ssl_learner.learner_node import model_snapshot  # imported by main() already
+
     return model_snapshot(online)
 
 
 def measure(bins: int, store, folder: Path, repeats: int) -> None:
     """Every figure of one number of textons (see the module docstring)."""
-    global model_snapshot  # imported here, not in the first timed snapshot (rclpy: ~0.2 s)
-    from delfly_ssl_learner.learner_node import model_snapshot
-
     online, rng, stamp = full_learner(bins)
     path = folder / f'model_r{bins}.json'
     report(f'snapshot_r{bins}', timed(lambda: snapshot_of(online), repeats))
@@ -180,6 +179,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--repeats', type=int, default=30)
     args = parser.parse_args()
+    import delfly_ssl_learner.learner_node  # noqa: F401  its ~0.2 s import is no timed snapshot
     from delfly_ssl_learner.core.model_store import ModelStore
 
     with tempfile.TemporaryDirectory(prefix='bench_stalls_') as tmp:

@@ -2,7 +2,7 @@
 
 All socket/serial I/O runs on the link's own thread (delfly_hw_bridge.mavlink.link); this
 node only converts messages and owns publishers, the cmd_vel subscription and parameters.
-Parameters come from one table (`parameters.BRIDGE_PARAMETERS`), received frames go through
+Parameters come from one table (`parameters.PARAMS`), received frames go through
 another (message id -> handler, `_handlers`), so a new message is one entry, not a branch.
 """
 
@@ -51,7 +51,7 @@ from .mavlink.mapping import (
 from .mavlink.signing import key_is_private, load_signing_key
 from .mavlink.supervision import LinkEvent, LinkState
 from .messages import dictionary_to_msg, histograms_to_msg, read_dictionary_fingerprint
-from .parameters import BRIDGE_PARAMETERS, check_parameters, command_limits, link_config
+from .parameters import PARAMS, check_parameters, command_limits, link_config
 
 __all__ = ['NOT_MEASURED', 'BridgeConfigError', 'MavlinkBridgeNode', 'main']
 
@@ -87,16 +87,13 @@ _LEVELS = {
 }
 
 
-PARAMS = BRIDGE_PARAMETERS  # the node's parameter table, under the name every node module uses
-
-
 class MavlinkBridgeNode(Node):
     """Publishes camera/image_raw, proximity, odom, textons/histograms; commands from cmd_vel."""
 
     def __init__(self, **kwargs: Any) -> None:  # forwarded to rclpy Node
         super().__init__('mavlink_bridge', **kwargs)
         self.params = ParameterTable(
-            self, BRIDGE_PARAMETERS, check=check_parameters, apply=self._apply_limits
+            self, PARAMS, check=check_parameters, apply=self._apply_limits
         )
         p = self.params
         self._expected_dictionary, self._expected_bins = self._expected_fingerprint()

@@ -53,7 +53,7 @@ LIMIT_PARAMETERS = (
 )
 _LIMIT_NAMES = tuple(spec.name for spec in LIMIT_PARAMETERS)
 
-BRIDGE_PARAMETERS = (
+PARAMS = (
     _link(
         'link',
         'udpin:0.0.0.0:14550',

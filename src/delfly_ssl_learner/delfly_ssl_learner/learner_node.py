@@ -590,15 +590,11 @@ class LearnerNode(Node):
         if self._model_changed_at is None or not online.learners or dictionary_id is None:
             return None
         path = self.store.save_path(online.config.learner, dictionary_id)
-        snapshot = self._snapshot() if path is not None else None
+        snapshot = model_snapshot(self.online) if path is not None else None
         if path is None or snapshot is None:
             return None
         self._model_changed_at = None
         return path, snapshot
-
-    def _snapshot(self) -> ModelSnapshot | None:
-        """A copy of the model in use (caller holds the lock); None before anything is learned."""
-        return model_snapshot(self.online)
 
     def _write(self, pending: tuple[Path, ModelSnapshot], why: str) -> bool:
         """Write a taken snapshot; a failure is counted and logged; at a switch the store
@@ -659,7 +655,7 @@ class LearnerNode(Node):
             with self._io_lock:
                 with self._lock:
                     kind, dictionary_id = self.online.config.learner, self.online.dictionary_id
-                    snapshot = self._snapshot()
+                    snapshot = model_snapshot(self.online)
                 path = self.store.save_as(request.path, kind, dictionary_id, snapshot)
         except (CoreError, OSError) as exc:
             response.success, response.message = False, f'not saved: {exc}'
@@ -789,15 +785,14 @@ class LearnerNode(Node):
         event = events.NearCollision(stamp, msg.trigger_distance, speed)
         with self._lock:  # labelling: cheap, under the lock
             step = self.pipeline.label(event)
-        if isinstance(step, events.Outcome):
-            outcome = step
-        else:
+        if not isinstance(step, events.Outcome):
             # The batch insert (tens of ms into a full store) on copies, outside the lock:
             # frames go on being estimated meanwhile (bench/bench_learner_stalls.py).
             step.run()
-            with self._lock:
-                outcome = self.pipeline.commit(event, step)
         with self._lock:
+            outcome = (
+                step if isinstance(step, events.Outcome) else self.pipeline.commit(event, step)
+            )
             if outcome.labelled and self._model_changed_at is None:
                 self._model_changed_at = time.monotonic()
             samples = self.online.status().training_samples

@@ -27,24 +27,9 @@ from delfly_ssl_learner.runtime.params import (
 from delfly_ssl_learner.runtime.qos import DIAGNOSTICS  # noqa: E402
 from delfly_ssl_learner.runtime.rejections import RejectionCounter
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from node_harness import ManualClock, RecordingLogger  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
-
-
-class FakeLogger:
-    def __init__(self):
-        self.lines = []
-
-    def warning(self, text):
-        self.lines.append(text)
-
-
-class FakeClock:
-    def __init__(self):
-        self.now = 0.0
-
-    def __call__(self):
-        return self.now
 
 
 def test_validators():
@@ -56,7 +41,7 @@ def test_validators():
 
 
 def test_rejections_are_counted_per_reason_and_logged_throttled_per_reason():
-    logger, clock = FakeLogger(), FakeClock()
+    logger, clock = RecordingLogger(), ManualClock()
     counter = RejectionCounter(logger, throttle=5.0, monotonic=clock)
     for _ in range(10):
         counter.reject('nan', 'a NaN')

@@ -19,6 +19,7 @@ from delfly_ssl_learner.runtime.executor import (  # noqa: E402
     callback_faults,
     make_executor,
 )
+from node_harness import ManualClock, RecordingLogger  # noqa: E402
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -28,28 +29,12 @@ from std_srvs.srv import Trigger  # noqa: E402
 RELIABLE_DEPTH = 50
 
 
-class Logger:
-    def __init__(self):
-        self.lines = []
-
-    def error(self, text):
-        self.lines.append(text)
-
-
-class Clock:
-    def __init__(self):
-        self.now = 0.0
-
-    def __call__(self):
-        return self.now
-
-
 def raise_value_error():
     raise ValueError('bad value')
 
 
 def test_faults_are_counted_by_type_and_logged_throttled_with_one_traceback_per_type():
-    logger, clock = Logger(), Clock()
+    logger, clock = RecordingLogger(), ManualClock()
     faults = CallbackFaults(logger, throttle=5.0, monotonic=clock)
     for _ in range(100):
         try:

@@ -128,8 +128,10 @@ def flight(bag: Path) -> list[tuple[Any, list[Any]]]:
 def publish(args: argparse.Namespace) -> None:
     """Warm up with one pass, then each rate for its seconds; one JSON line per phase."""
     import rclpy
-    from delfly_ssl_learner.runtime.qos import SENSOR_DATA
+    from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA
     from sensor_msgs.msg import Image, Range
+
+    from delfly_ssl_msgs.msg import DistanceEstimateArray
 
     frames = flight(Path(args.bag))
     rclpy.init()
@@ -164,6 +166,20 @@ def publish(args: argparse.Namespace) -> None:
         return sent
 
     run(args.warmup_rate, args.warmup_frames)
+    # Subscribed is not yet matched: on a loaded machine the histogram node and the learner
+    # can still be pairing up after the fixed warm-up. Go on warming up until an estimate
+    # has come back through the whole graph (at most a minute), then measure.
+    returned: list[bool] = []
+    estimates = node.create_subscription(
+        DistanceEstimateArray, 'distance/estimates', lambda _: returned.append(True), RELIABLE
+    )
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.2)
+        if returned:
+            break
+        run(args.warmup_rate, 10)
+    node.destroy_subscription(estimates)
     print(json.dumps({'warm': True}), flush=True)
     time.sleep(2.0)
     for rate in args.rates:

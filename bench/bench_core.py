@@ -9,7 +9,8 @@ scalar loops, uint8 patches and textons, full pair search per insert), and
 scikit-learn's KNeighborsRegressor for the estimate. Same inputs, same work; the outputs
 are compared so a faster but different result would show.
 
-Run from the repository root: python bench/bench_core.py [insert] [replay] [in_flight]
+Run from the repository root:
+python bench/bench_core.py [insert] [replay] [in_flight] [normalisation]
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / 'src' / 'delfly_ssl_learner'))
+sys.path.insert(0, str(ROOT / 'src' / 'delfly_runtime'))  # the core's errors and fields
 
 from delfly_ssl_learner.core import (  # noqa: E402
     HistogramExtractor,
@@ -37,8 +39,9 @@ from delfly_ssl_learner.core import (  # noqa: E402
     TextonDictionary,
     learn_dictionary,
 )
-from delfly_ssl_learner.core.histogram import DENSE_GRID  # noqa: E402
+from delfly_ssl_learner.core.histogram import DENSE_GRID, ON_BOARD_GRID  # noqa: E402
 from delfly_ssl_learner.core.textons import (  # noqa: E402
+    NORMALISATIONS,
     InFlightPatchCollector,
     InFlightSettings,
     learn_in_flight,
@@ -119,7 +122,7 @@ def bench_histogram(
     regions: tuple[RegionSpec, ...],
     name: str,
 ) -> tuple[float, float]:
-    extractor = HistogramExtractor(dictionary, regions=regions)
+    extractor = HistogramExtractor(dictionary, regions=regions, grid=ON_BOARD_GRID)
     ours = extractor.compute_bins(image, 'rgb8')
     origins = extractor.patch_origins(HEIGHT, WIDTH)
     oy = np.ascontiguousarray(np.concatenate([o[0] for o in origins]), dtype=np.int32)
@@ -207,28 +210,39 @@ def bench_estimate(lib: ctypes.CDLL, rng: np.random.Generator) -> tuple[float, f
     return py_time, c_time
 
 
-def best_insert_time(store: Any, new_points: np.ndarray, new_labels: np.ndarray) -> float:
-    """Best of 2·ROUNDS inserts of one batch into the same full store (restored each time);
-    the store is left as after the last insert."""
+def restoring_insert(store: Any, new_points: np.ndarray, new_labels: np.ndarray) -> Any:
+    """A function timing one insert of the batch into the store as it is now (restored
+    before each call); the store is left as after the last insert."""
     saved = {
         name: getattr(store, name).copy()
         for name in ('points', 'labels', 'weights', 'norms', 'nn', 'nn_dist')
     }
-    best = math.inf
-    for _ in range(ROUNDS * 2):
+
+    def timed() -> float:
         for name, value in saved.items():
             getattr(store, name)[:] = value
         store.count = CAPACITY
         start = time.perf_counter()
         store.insert_batch(new_points, new_labels)
-        best = min(best, time.perf_counter() - start)
-    return best
+        return time.perf_counter() - start
+
+    return timed
+
+
+def paired_best(ours: Any, baseline: Any, rounds: int = 2 * ROUNDS) -> tuple[float, float]:
+    """The best time of each, calls alternated (ours three times, the baseline once, ...),
+    so a shared machine's load moves both alike; (ours, baseline) in seconds."""
+    best_ours = best_baseline = math.inf
+    for _ in range(rounds):
+        best_ours = min(best_ours, ours(), ours(), ours())
+        best_baseline = min(best_baseline, baseline())
+    return best_ours, best_baseline
 
 
 def bench_insert(lib: ctypes.CDLL, rng: np.random.Generator) -> None:
     """The firmware's rule (plain merges of disjoint closest pairs) against the C full pair
     search, stores compared; then the default rule (Ward with a label term) on the same
-    store and batch, against the same C time."""
+    store and batch, against the same C search, each timed alternately with it."""
     state = rng.bit_generator.state
     learner = full_store(rng, merge='plain', label_weight=0.0)
     store = learner.store
@@ -242,27 +256,30 @@ def bench_insert(lib: ctypes.CDLL, rng: np.random.Generator) -> None:
     pair_i = np.zeros(BATCH, dtype=np.int32)
     pair_j = np.zeros(BATCH, dtype=np.int32)
     count = ctypes.c_int(0)
-    c_time = min(
-        lib.bench_clustered_insert(
-            ptr(init_points, c_double_p),
-            ptr(init_labels, c_double_p),
-            CAPACITY,
-            CAPACITY,
-            NUM_TEXTONS,
-            ptr(new_points, c_double_p),
-            ptr(new_labels, c_double_p),
-            BATCH,
-            ptr(work_points, c_double_p),
-            ptr(work_labels, c_double_p),
-            ctypes.byref(count),
-            ptr(used, c_u8_p),
-            ptr(pair_i, c_int_p),
-            ptr(pair_j, c_int_p),
-            1,
+
+    def run_c() -> float:
+        return float(
+            lib.bench_clustered_insert(
+                ptr(init_points, c_double_p),
+                ptr(init_labels, c_double_p),
+                CAPACITY,
+                CAPACITY,
+                NUM_TEXTONS,
+                ptr(new_points, c_double_p),
+                ptr(new_labels, c_double_p),
+                BATCH,
+                ptr(work_points, c_double_p),
+                ptr(work_labels, c_double_p),
+                ctypes.byref(count),
+                ptr(used, c_u8_p),
+                ptr(pair_i, c_int_p),
+                ptr(pair_j, c_int_p),
+                1,
+            )
         )
-        for _ in range(3)
-    )
-    best = best_insert_time(store, new_points, new_labels)
+
+    timed = restoring_insert(store, new_points, new_labels)
+    best, c_time = paired_best(timed, run_c, 6)
     ours = np.column_stack([store.points[:CAPACITY], store.labels[:CAPACITY]])
     theirs = np.column_stack([work_points[:CAPACITY], work_labels[:CAPACITY]])
     same = store.count == count.value == CAPACITY and np.allclose(ours, theirs)
@@ -274,7 +291,8 @@ def bench_insert(lib: ctypes.CDLL, rng: np.random.Generator) -> None:
         ('ward_sequential', {'pairing': 'sequential'}),
     ):
         rng.bit_generator.state = state
-        best = best_insert_time(full_store(rng, **options).store, new_points, new_labels)
+        timed = restoring_insert(full_store(rng, **options).store, new_points, new_labels)
+        best, c_time = paired_best(timed, run_c, 6)
         report(
             f'insert_batch64_full_store_500_{name}',
             best * 1e3,
@@ -330,7 +348,7 @@ def replay(
         frame = online.add_histograms(stamp, dict(zip(names, bins, strict=True)), dictionary_id)
         estimates.append([(e.distance, e.distance_filtered, e.spread) for e in frame.estimates])
         if index % 60 == 59:
-            online.near_collision(stamp, 0.5, 0.55)
+            online.near_collision(stamp, 0.5, 0.55).learn()
     return time.perf_counter() - start, estimates
 
 
@@ -342,8 +360,12 @@ def bench_replay(dictionary: TextonDictionary, images: list[np.ndarray]) -> None
     learned = learn_dictionary(images, 48, PATCH, iterations=20000, seed=0)
     dictionary_48 = TextonDictionary(np.rint(learned.textons), method=learned.method)
     for name, extractor, parameters in (
-        ('', HistogramExtractor(dictionary), {}),
-        ('_plain_merge', HistogramExtractor(dictionary), {'merge': 'plain', 'label_weight': 0}),
+        ('', HistogramExtractor(dictionary, grid=ON_BOARD_GRID), {}),
+        (
+            '_plain_merge',
+            HistogramExtractor(dictionary, grid=ON_BOARD_GRID),
+            {'merge': 'plain', 'label_weight': 0},
+        ),
         ('_operating_point', HistogramExtractor(dictionary_48, grid=DENSE_GRID), {}),
     ):
         batched = single = math.inf
@@ -357,6 +379,23 @@ def bench_replay(dictionary: TextonDictionary, images: list[np.ndarray]) -> None
             f'offline_replay_6000_frames_3regions{name}', batched, 's', 'frame_by_frame', single
         )
         print(f'# replay{name}: 0.6 s target met: {batched <= 0.6}', flush=True)
+
+
+def bench_normalisation(images: list[np.ndarray]) -> None:
+    """One frame's histograms (3 regions of 20 × 14 patches, 48 textons) with each patch
+    normalisation against raw patches ('none') in the same run: what the light-invariant
+    features cost per frame."""
+    extractors = {}
+    for mode in NORMALISATIONS:
+        learned = learn_dictionary(images, 48, PATCH, iterations=20000, seed=0, normalisation=mode)
+        extractors[mode] = HistogramExtractor(learned, grid=DENSE_GRID)
+    image = images[0]
+    times = {
+        mode: best_time(lambda e=extractor: e.compute_bins(image, 'rgb8'), 500)
+        for mode, extractor in extractors.items()
+    }
+    for mode in NORMALISATIONS[1:]:
+        report(f'histogram_dense_{mode}', times[mode] * 1e6, 'us', 'none', times['none'] * 1e6)
 
 
 def plain_kmeans_rounds(samples: np.ndarray, centres: np.ndarray, rounds: int) -> np.ndarray:
@@ -403,11 +442,11 @@ def bench_in_flight() -> None:
         report(f'in_flight_collect_r{num_textons}_per_frame', per_frame * 1e3, 'ms', 'frame', 100)
 
 
-SECTIONS = ('insert', 'replay', 'in_flight')
+SECTIONS = ('insert', 'replay', 'in_flight', 'normalisation')
 
 
 def main(argv: list[str]) -> int:
-    """Every figure; with section names (insert, replay, in_flight) as arguments, the
+    """Every figure; with section names (insert, replay, in_flight, normalisation), the
     per-frame figures and those sections only."""
     sections = set(argv) or set(SECTIONS)
     if not sections <= set(SECTIONS):
@@ -438,6 +477,8 @@ def main(argv: list[str]) -> int:
         bench_replay(dictionary, images)
     if 'in_flight' in sections:
         bench_in_flight()
+    if 'normalisation' in sections:
+        bench_normalisation(images)
     return 0
 
 

@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / 'src' / 'delfly_ssl_learner'))
+SOURCES = [str(ROOT / 'src' / 'delfly_ssl_learner'), str(ROOT / 'src' / 'delfly_runtime')]
+sys.path[:0] = SOURCES
 
 from delfly_ssl_learner.core import make_learner, save_model  # noqa: E402
 from delfly_ssl_learner.core._fileio import MAX_FILE_BYTES  # noqa: E402
@@ -32,7 +33,7 @@ FRAME_RATE = 10.0
 
 LOAD = """
 import sys, time
-sys.path.insert(0, {src!r})
+sys.path[:0] = {src!r}
 from delfly_ssl_learner.core import CoreError, load_model
 def hwm():  # peak resident set of this process (fresh at exec, unlike ru_maxrss)
     for line in open('/proc/self/status'):
@@ -67,7 +68,7 @@ def peak_load(path: Path) -> tuple[float, float, float, str]:
         [
             sys.executable,
             '-c',
-            LOAD.format(src=str(ROOT / 'src' / 'delfly_ssl_learner'), path=str(path)),
+            LOAD.format(src=SOURCES, path=str(path)),
         ],
         capture_output=True,
         text=True,

@@ -58,7 +58,7 @@ def publish() -> None:
     """Train, then run the phases; print one JSON line per phase with the stamps sent."""
     import numpy as np
     import rclpy
-    from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA
+    from delfly_runtime.qos import RELIABLE, SENSOR_DATA
     from nav_msgs.msg import Odometry
 
     from delfly_ssl_msgs.msg import NearCollision, TextonHistogram, TextonHistogramArray
@@ -142,7 +142,7 @@ def percentile(values: list[float], q: float) -> float:
 
 def run(executor: str, models: Path) -> None:
     import rclpy
-    from delfly_ssl_learner.runtime.qos import RELIABLE
+    from delfly_runtime.qos import RELIABLE
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile

@@ -48,7 +48,7 @@ def full_learner(bins: int, seed: int = 1):
         for _ in range(64):
             stamp += 0.1
             feed(online, rng, stamp, bins)
-        online.near_collision(stamp, 0.5, 0.55)
+        online.near_collision(stamp, 0.5, 0.55).learn()
     for _ in range(64):
         stamp += 0.1
         feed(online, rng, stamp, bins)
@@ -105,8 +105,8 @@ def during(work, frame, repeats: int) -> list[float]:
 
 
 def snapshot_of(online):
-    """The copy autosave takes under the learner lock (learner_node.model_snapshot)."""
-    from delfly_ssl_learner.learner_node import model_snapshot  # imported by main() already
+    """The copy autosave takes under the learner lock (core.session.model_snapshot)."""
+    from delfly_ssl_learner.core.session import model_snapshot  # imported by main() already
 
     return model_snapshot(online)
 
@@ -125,7 +125,7 @@ def measure(bins: int, store, folder: Path, repeats: int) -> None:
             stamp += 0.1
             feed(online, rng, stamp, bins)
         start = time.perf_counter()
-        online.near_collision(stamp, 0.5, 0.55)
+        online.near_collision(stamp, 0.5, 0.55).learn()
         durations.append((time.perf_counter() - start) * 1e3)
     report(f'near_collision_r{bins}', durations)
 
@@ -150,17 +150,16 @@ def measure(bins: int, store, folder: Path, repeats: int) -> None:
     def learn_locked() -> None:  # the node before: labelling and the insert under the lock
         if wait_for_frames():
             with lock:
-                online.near_collision(stamp, 0.5, 0.55)
+                online.near_collision(stamp, 0.5, 0.55).learn()
 
     def learn_job() -> None:  # the node now: labelling under the lock, the insert outside
         if not wait_for_frames():
             return
         with lock:
-            job = online.label_near_collision(stamp, 0.5, 0.55)
-        if job is not None:
-            job.run()
-            with lock:
-                online.commit_learning(job)
+            job = online.near_collision(stamp, 0.5, 0.55, copy=True)
+        job.run()
+        with lock:
+            job.commit()
 
     report(f'frame_alone_r{bins}', timed(frame, 20 * repeats))
     for name, work in (

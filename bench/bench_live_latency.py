@@ -10,9 +10,10 @@ every node on wall time). This process is the probe: it takes the wall time
 header stamp, and of the first cmd_vel after that estimate (the avoidance node publishes
 cmd_vel on its own 10 Hz timer, so this figure includes up to one timer period by design).
 
-Per setting (`paper`: the config files' values, R = 24 textons, 10 × 7 patches; `operating`:
-experiments/operating_point.py's, 48 textons, 20 × 14 patches, 1.5 m / 1.8 m thresholds;
-both with the shipped dictionary file, i.e. the steady state after the in-flight dictionary)
+Per setting (`defaults`: the config files' values, 48 textons, 20 × 14 patches, 1.5 m /
+1.8 m thresholds, with the shipped default dictionary; `paper`: experiments/operating_point.py's
+paper preset, R = 24 raw textons from textons_paper_r24.json, 10 × 7 patches, 1.2 m; both with
+a dictionary file, i.e. the steady state after the in-flight dictionary)
 the graph is started once, warmed up with one pass over the flight (its near collisions fill
 the learner's store), then each rate runs for `--seconds`. It prints
 
@@ -33,8 +34,12 @@ stages split the image -> estimate time between the histogram and the learner no
 with one DDS hop). Run from the repository root:
 
     source env.sh && python bench/bench_live_latency.py [--quick] [--rates 10,30,100]
-        [--settings paper,operating] [--seconds 20] [--executor group_threads]
-        [--command-on-estimate]
+        [--settings paper,defaults] [--seconds 20] [--executor group_threads]
+        [--command-on-estimate] [--compose]
+
+`--compose` runs the four nodes in one process (delfly launch --compose): the histogram
+reaches the learner, and the estimate the avoidance node, inside it (their DDS copies still
+reach the probe).
 """
 
 from __future__ import annotations
@@ -56,24 +61,25 @@ from arrival_probe import ArrivalProbe
 REPO = Path(__file__).resolve().parent.parent
 BAG = REPO / 'bags' / 'sim_flight_40s'
 CONFIG = '$(find-pkg-share delfly_ssl_learner)/config'
-SETTINGS = ('paper', 'operating')
+SETTINGS = ('paper', 'defaults')
 
 
 def setting_parameters(setting: str) -> dict[str, dict[str, Any]]:
-    """Parameters over the config files, per graph process, of one setting."""
-    if setting == 'paper':
-        return {'histogram': {'dictionary_mode': 'file'}}
+    """Parameters over the config files, per graph process, of one setting: the steady
+    state (the dictionary from its file, as after the in-flight one is frozen)."""
     from delfly_bringup.experiments.operating_point import (
-        sim_room_dictionary,
-        sim_room_parameters,
+        PAPER_DICTIONARY,
+        paper_parameters,
+        shipped_dictionary,
     )
 
-    parameters = sim_room_parameters()
-    histogram = dict(parameters['histogram'])
-    for key in ('in_flight_textons', 'dictionary_mode'):
-        histogram.pop(key, None)  # the steady state: the 48-texton dictionary from its file
-    histogram.update(dictionary_mode='file', dictionary_file=sim_room_dictionary())
-    return {'histogram': histogram, 'avoidance': dict(parameters['avoidance'])}
+    if setting == 'defaults':
+        return {'histogram': {'dictionary_mode': 'file'}}  # the shipped default dictionary
+    parameters = paper_parameters()
+    histogram = dict(parameters.get('histogram', {}))
+    histogram.pop('in_flight_textons', None)
+    histogram.update(dictionary_mode='file', dictionary_file=shipped_dictionary(PAPER_DICTIONARY))
+    return {**parameters, 'histogram': histogram}
 
 
 def graph_processes(
@@ -128,7 +134,7 @@ def flight(bag: Path) -> list[tuple[Any, list[Any]]]:
 def publish(args: argparse.Namespace) -> None:
     """Warm up with one pass, then each rate for its seconds; one JSON line per phase."""
     import rclpy
-    from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA
+    from delfly_runtime.qos import RELIABLE, SENSOR_DATA
     from sensor_msgs.msg import Image, Range
 
     from delfly_ssl_msgs.msg import DistanceEstimateArray
@@ -198,7 +204,7 @@ class Probe(ArrivalProbe):
     """This process's node: arrival times of images and estimates by stamp, and of cmd_vel."""
 
     def __init__(self) -> None:
-        from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA, STATUS
+        from delfly_runtime.qos import RELIABLE, SENSOR_DATA, STATUS
         from geometry_msgs.msg import Twist
         from rclpy.qos import QoSProfile
         from sensor_msgs.msg import Image
@@ -279,6 +285,8 @@ def measure(setting: str, args: argparse.Namespace) -> None:
     from delfly_bringup.graph import parse_graph
     from delfly_bringup.launcher import Launcher
 
+    name = f'{setting}_composed' if args.compose else setting
+
     with tempfile.TemporaryDirectory(prefix='bench_live_latency_') as tmp:
         folder = Path(tmp)
         graph = parse_graph(
@@ -290,6 +298,10 @@ def measure(setting: str, args: argparse.Namespace) -> None:
             },
             folder / 'live_latency.yaml',
         )
+        if args.compose:  # the four nodes in one process (delfly launch --compose)
+            from delfly_bringup.compose import compose_graph
+
+            graph = compose_graph(graph)
         output = io.StringIO()
         launcher = Launcher(graph, log_dir=folder / 'logs', output=output, colour=False)
         thread = threading.Thread(
@@ -330,7 +342,7 @@ def measure(setting: str, args: argparse.Namespace) -> None:
                 result = figures(probe, phase['sent'])
                 rate = f'{phase["rate"]:g}'
                 print(
-                    f'BENCH live_{setting}_{rate}hz_estimate estimated={result["fraction"]:.4f} '
+                    f'BENCH live_{name}_{rate}hz_estimate estimated={result["fraction"]:.4f} '
                     f'of {result["frames"]} frames {spread(result["estimate"])} '
                     f'images={result["images"]:.4f} histograms={result["histograms"]:.4f} '
                     f'near_collisions={probe.near_collisions - collisions} '
@@ -338,13 +350,13 @@ def measure(setting: str, args: argparse.Namespace) -> None:
                     flush=True,
                 )
                 print(
-                    f'BENCH live_{setting}_{rate}hz_cmd_vel {spread(result["command"])} '
+                    f'BENCH live_{name}_{rate}hz_cmd_vel {spread(result["command"])} '
                     f'of {len(result["command"])}',
                     flush=True,
                 )
                 for stage in ('histogram', 'learner'):
                     print(
-                        f'BENCH live_{setting}_{rate}hz_stage_{stage} {spread(result[stage])}',
+                        f'BENCH live_{name}_{rate}hz_stage_{stage} {spread(result[stage])}',
                         flush=True,
                     )
             if publisher.wait(timeout=60) != 0:
@@ -362,7 +374,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--quick', action='store_true', help='a short run (3 s per rate)')
     parser.add_argument('--rates', default='10,30,100', help='camera rates, Hz (comma list)')
-    parser.add_argument('--settings', default=','.join(SETTINGS), help='paper,operating')
+    parser.add_argument('--settings', default=','.join(SETTINGS), help='paper,defaults')
     parser.add_argument('--seconds', type=float, default=20.0, help='measured s per rate')
     parser.add_argument(
         '--warmup-frames', type=int, default=2400, help='frames (at 100 Hz) before measuring'
@@ -378,6 +390,11 @@ def parse(argv: list[str]) -> argparse.Namespace:
     )
     parser.add_argument(  # <= 101: its DDS ports stay below Linux's ephemeral range
         '--domain', type=int, default=None, help='ROS domain of the run (default: by pid)'
+    )
+    parser.add_argument(
+        '--compose',
+        action='store_true',
+        help='the four nodes in one process, histograms and estimates handed over inside it',
     )
     parser.add_argument('--bag', default=str(BAG), help='the flight whose images are replayed')
     parser.add_argument('--publish', action='store_true', help=argparse.SUPPRESS)

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'src' / 'delfly_sim_bridge'))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'src' / 'delfly_runtime'))
 
 from delfly_sim_bridge.sim import SimConfig, Simulator  # noqa: E402
 from delfly_sim_bridge.sim.render import camera_rotation, ray_box_hit  # noqa: E402

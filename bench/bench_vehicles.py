@@ -6,17 +6,23 @@ histogram, proximity, learner and avoidance nodes, the installed executables, on
 each, started by the project's launcher), lets it warm up, and then for `--window` seconds
 receives every vehicle's images and estimates in this process. Per N it prints
 
-    BENCH vehicles_<N>_estimated <fraction> of <frames> frames rate=<Hz> p50=<ms> p99=<ms>
-        cpu=<cores> load=<1-min load average before the run>
+    BENCH vehicles_<mode>_<N>_estimated <fraction> of <frames> frames rate=<Hz> p50=<ms>
+        p99=<ms> cpu=<cores> rss=<MB>/vehicle pss=<MB>/vehicle load=<1-min load average>
 
 fraction: estimates received for the frames the simulators published in the window (every
 frame has a sim stamp k/10 s, so the frames published between two stamps are known exactly);
 rate: frames per wall second per vehicle (10 when the simulators keep real time);
 latency: an image's arrival here to its estimate's arrival here (both on CLOCK_MONOTONIC;
 histogram + learner + two DDS hops); cpu: the user + system time of the graph's processes
-over the window per wall second (cores busy; what other load disturbs least). It stops
-after the first N whose fraction is below 0.99 or whose rate is below 9.5 Hz, and prints
-`BENCH vehicles_carried <N>`.
+over the window per wall second (cores busy; what other load disturbs least); rss, pss: the
+resident memory of the graph's processes at the end of the window per vehicle (RSS counts
+the shared libraries in every process; PSS shares them out). A mode stops after the first N
+whose fraction is below 0.99 or whose rate is below 9.5 Hz, and prints
+`BENCH vehicles_<mode>_carried <N>`.
+
+Modes (`--modes separate,composed`, side by side at each N): `separate`, each node a process
+(the graphs' default); `composed`, each vehicle's simulator, histogram, proximity, learner
+and avoidance nodes in one process (`delfly launch --compose`, delfly_bringup/compose.py).
 
 The histograms use the shipped dictionary (dictionary_mode file): the steady state of a
 flight, not the 30 s of in-flight dictionary learning at its start. Everything runs in a ROS
@@ -108,7 +114,7 @@ class Receiver(ArrivalProbe):
     """This process's node: image and estimate arrival times per vehicle, keyed by frame."""
 
     def __init__(self, vehicles: list[str]) -> None:
-        from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA
+        from delfly_runtime.qos import RELIABLE, SENSOR_DATA
         from rclpy.qos import QoSProfile
         from sensor_msgs.msg import Image
 
@@ -134,8 +140,24 @@ class Receiver(ArrivalProbe):
         self.start()
 
 
-def measure(count: int, warmup: float, window: float) -> dict:
+def memory_mb(pids: list[int]) -> tuple[float, float]:
+    """RSS and PSS (MB) of processes together (Linux /proc); a vanished one counts 0."""
+    rss = pss = 0
+    for pid in pids:
+        try:
+            for line in Path(f'/proc/{pid}/smaps_rollup').read_text().splitlines():
+                if line.startswith('Rss:'):
+                    rss += int(line.split()[1])
+                elif line.startswith('Pss:'):
+                    pss += int(line.split()[1])
+        except OSError:
+            continue
+    return rss / 1024, pss / 1024
+
+
+def measure(count: int, warmup: float, window: float, composed: bool = False) -> dict:
     """Run N vehicles; the figures of the window after every vehicle's first estimate."""
+    from delfly_bringup.compose import compose_graph
     from delfly_bringup.graph import parse_graph
     from delfly_bringup.launcher import Launcher
 
@@ -147,6 +169,8 @@ def measure(count: int, warmup: float, window: float) -> dict:
         graph = parse_graph(
             {'use_sim_time': True, 'processes': processes}, folder / 'multi_vehicle.yaml'
         )
+        if composed:
+            graph = compose_graph(graph)
         output = io.StringIO()
         launcher = Launcher(graph, log_dir=folder / 'logs', output=output, colour=False)
         thread = threading.Thread(
@@ -176,6 +200,7 @@ def measure(count: int, warmup: float, window: float) -> dict:
             time.sleep(window)
             wall = time.monotonic() - start
             cpu = cpu_seconds(pids) - cpu
+            rss, pss = memory_mb(pids)
             last = {v: max(receiver.images[v], default=0) for v in vehicles}
             time.sleep(1.0)  # the last frames' estimates are on their way
         finally:
@@ -203,6 +228,9 @@ def measure(count: int, warmup: float, window: float) -> dict:
         'p99': percentile(latencies, 0.99),
         'load': load,
         'cores': cpu / wall,
+        'rss': rss / count,
+        'pss': pss / count,
+        'processes': len(pids),
     }
 
 
@@ -216,28 +244,51 @@ def main() -> int:
     parser.add_argument(  # <= 101: its DDS ports stay below Linux's ephemeral range
         '--domain', type=int, default=87, help='ROS domain of the run'
     )
+    parser.add_argument(
+        '--modes',
+        default='separate',
+        help='separate and/or composed, comma-separated: run side by side at each N',
+    )
     args = parser.parse_args()
+    modes = [mode for mode in args.modes.split(',') if mode]
+    if not modes or set(modes) - {'separate', 'composed'}:
+        parser.error('--modes: separate, composed or both')
     os.environ['ROS_DOMAIN_ID'] = str(args.domain)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.pop('ROS_STATIC_PEERS', None)
-    carried = 0
+    carried = dict.fromkeys(modes, 0)
+    running = list(modes)
+    tried = dict.fromkeys(modes, args.start)
     for count in range(args.start, args.max + 1, args.step):
-        result = measure(count, args.warmup, args.window)
+        for mode in list(running):
+            tried[mode] = count
+            try:
+                result = measure(count, args.warmup, args.window, mode == 'composed')
+            except SystemExit as failed:  # no estimates from some vehicle: not carried
+                print(f'# {mode} N={count}: {failed}', flush=True)
+                running.remove(mode)
+                continue
+            print(
+                f'BENCH vehicles_{mode}_{count}_estimated {result["fraction"]:.4f} of '
+                f'{result["frames"]} frames rate={result["rate"]:.2f}Hz '
+                f'p50={result["p50"]:.1f}ms p99={result["p99"]:.1f}ms '
+                f'cpu={result["cores"]:.2f}cores rss={result["rss"]:.0f}MB/vehicle '
+                f'pss={result["pss"]:.0f}MB/vehicle processes={result["processes"]} '
+                f'load={result["load"]:.2f}',
+                flush=True,
+            )
+            if result['fraction'] < 0.99 or result['rate'] < 9.5:
+                running.remove(mode)
+            else:
+                carried[mode] = count
+        if not running:
+            break
+    for mode in modes:
         print(
-            f'BENCH vehicles_{count}_estimated {result["fraction"]:.4f} of {result["frames"]} '
-            f'frames rate={result["rate"]:.2f}Hz p50={result["p50"]:.1f}ms '
-            f'p99={result["p99"]:.1f}ms cpu={result["cores"]:.2f}cores '
-            f'load={result["load"]:.2f}',
+            f'BENCH vehicles_{mode}_carried {carried[mode]} at 10 Hz, every frame estimated '
+            f'({os.cpu_count()} cores; tried N = {args.start}..{tried[mode]} step {args.step})',
             flush=True,
         )
-        if result['fraction'] < 0.99 or result['rate'] < 9.5:
-            break
-        carried = count
-    print(
-        f'BENCH vehicles_carried {carried} at 10 Hz, every frame estimated ({os.cpu_count()} '
-        f'cores; tried N = {args.start}..{count} step {args.step})',
-        flush=True,
-    )
     return 0
 
 

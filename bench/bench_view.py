@@ -35,7 +35,7 @@ sys.path.insert(0, str(REPO / 'test'))
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
 
-from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA  # noqa: E402
+from delfly_runtime.qos import RELIABLE, SENSOR_DATA  # noqa: E402
 from graph_helpers import Probe, RunningGraph, learning_processes  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 

@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+# the bringup tests' helpers: Foxglove's JavaScript client (web_clients), raw sockets (ws_peer)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'src' / 'delfly_bringup' / 'test'))
 
 _domains = itertools.count()
 

@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 import pytest
+from delfly_runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA
 from delfly_ssl_learner.histogram_node import default_dictionary_path
-from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
 from graph_helpers import Probe, RunningGraph, diagnostic_values

@@ -6,6 +6,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.integration
+
 BENCH = Path(__file__).resolve().parent.parent / 'bench' / 'bench_live_latency.py'
 NUMBER = r'(\d+(\.\d+)?|nan)'
 

@@ -15,8 +15,9 @@ import time
 
 import pytest
 import yaml
-from delfly_ssl_learner.runtime.qos import RELIABLE, STATUS
+from delfly_runtime.qos import RELIABLE, STATUS
 from graph_helpers import Probe, RunningGraph
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 from delfly_ssl_msgs.msg import LearnerStatus
@@ -76,6 +77,7 @@ def graph(tmp_path_factory):
         finally:
             probe.close()
         yield running
+        delfly('daemon', 'stop')
     assert running.status == 0, running.log()
 
 
@@ -87,7 +89,16 @@ def test_topic_info_right_after_start_sees_both_ends(graph):
     assert 'Publisher count: 1' in lines and 'Subscription count: 1' in lines, (
         done.stdout + graph.log()
     )
-    assert any(line.startswith('  /learner: delfly_ssl_msgs/msg/NearCollision') for line in lines)
+    # -v: each endpoint as ros2 prints it: node, type, type hash, GID, the whole QoS profile
+    subscriber = lines.index('Node name: learner')
+    assert lines[subscriber : subscriber + 3] == [
+        'Node name: learner',
+        'Node namespace: /',
+        'Topic type: delfly_ssl_msgs/msg/NearCollision',
+    ]
+    assert lines[subscriber + 4] == 'Endpoint type: SUBSCRIPTION'
+    assert lines[subscriber + 5].startswith('GID: ') and lines[subscriber + 6] == 'QoS profile:'
+    assert '  Reliability: RELIABLE' in lines and '  Deadline: Infinite' in lines
 
 
 def test_node_list_and_info(graph):
@@ -131,8 +142,12 @@ def test_param_list_get_set_dump(graph):
     refused = delfly('param', 'set', '/learner', 'autosave_period', '-1.0')
     assert refused.returncode == 1 and 'Set parameter failed' in refused.stderr
     assert 'autosave_period' in refused.stderr  # the node's own reason
-    read_only = delfly('param', 'set', '/learner', 'k', '7')
+    read_only = delfly('param', 'set', '/learner', 'capacity', '7')
     assert read_only.returncode == 1 and 'read-only' in read_only.stderr
+    done = delfly('param', 'set', '/learner', 'k', '7')  # a tuning parameter: at run time
+    assert (done.returncode, done.stdout) == (0, 'Set parameter successful\n'), done.stderr
+    assert delfly('param', 'get', '/learner', 'k').stdout == 'Integer value is: 7\n'
+    delfly('param', 'set', '/learner', 'k', '5')
     done = delfly('param', 'get', '/learner', 'no_such_parameter')
     assert (done.returncode, done.stdout) == (1, 'Parameter not set.\n')
     done = delfly('param', 'dump', '/learner')
@@ -142,6 +157,122 @@ def test_param_list_get_set_dump(graph):
     assert dumped['model_directory'] == str(graph.models)
     everyone = delfly('param', 'list')
     assert {'/learner:', '/proximity:'} <= set(everyone.stdout.splitlines()), everyone.stderr
+
+
+def test_param_set_of_a_parameter_the_node_lacks_names_it(graph):
+    done = delfly('param', 'set', '/learner', 'nonexistent', '1')
+    assert done.returncode == 1
+    assert done.stderr.startswith(
+        "Set parameter failed: parameter 'nonexistent' does not exist on /learner"
+    ), done.stderr
+    assert '[]' not in done.stderr  # rclpy's own reason was 'undeclared parameter(s): []'
+    done = delfly('param', 'set', '/learner', 'defualt_speed', '0.5')
+    assert "did you mean 'default_speed'?" in done.stderr, done.stderr
+
+
+def test_param_describe_delete_and_load(graph, tmp_path):
+    done = delfly('param', 'describe', '/learner', 'capacity', 'k', 'default_speed')
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == (
+        'Parameter name: capacity\n'
+        '  Type: integer\n'
+        '  Description: stored points of knn_clustered and knn_fifo\n'
+        '  Constraints:\n'
+        '    Read only: true\n'
+        '    Additional constraints: 1..200000\n'
+        'Parameter name: k\n'
+        '  Type: integer\n'
+        '  Description: neighbours averaged by the k-NN learners\n'
+        '  Constraints:\n'
+        '    Additional constraints: 1..1000\n'
+        'Parameter name: default_speed\n'
+        '  Type: double\n'
+        '  Description: speed for labelling without odometry, m/s\n'
+        '  Constraints:\n'
+        '    Additional constraints: a finite number > 0\n'
+    )
+    missing = delfly('param', 'describe', '/learner', 'nope')
+    assert missing.returncode == 1 and "parameter 'nope' does not exist on /learner" in (
+        missing.stderr
+    )
+    refused = delfly('param', 'delete', '/learner', 'default_speed')
+    assert (refused.returncode, refused.stdout) == (1, '')
+    assert refused.stderr.startswith('Deleting parameter failed: '), refused.stderr
+    assert delfly('param', 'get', '/learner', 'default_speed').returncode == 0  # still there
+    params = tmp_path / 'more.yaml'
+    params.write_text(
+        '/**/learner:\n  ros__parameters:\n    default_speed: 0.65\n    capacity: 300\n'
+        '/**/proximity:\n  ros__parameters:\n    trigger_distance: 9.0\n'
+        '/**:\n  ros__parameters:\n    autosave_period: 45.0\n'
+    )
+    done = delfly('param', 'load', '/learner', str(params))
+    assert done.returncode == 1  # capacity is read-only
+    assert done.stdout.splitlines() == [
+        'Set parameter default_speed successful',
+        'Set parameter autosave_period successful',
+    ], done.stdout
+    assert done.stderr.startswith('Set parameter capacity failed: '), done.stderr
+    assert delfly('param', 'get', '/learner', 'default_speed').stdout == 'Double value is: 0.65\n'
+    assert delfly('param', 'get', '/learner', 'autosave_period').stdout == (
+        'Double value is: 45.0\n'
+    )
+    done = delfly('param', 'load', '/learner', str(params), '--no-use-wildcard')
+    assert 'autosave_period' not in done.stdout + done.stderr
+    assert delfly('param', 'get', '/proximity', 'trigger_distance').stdout != (
+        'Double value is: 9.0\n'
+    )  # the proximity key was not the learner's
+    missing = delfly('param', 'load', '/learner', str(tmp_path / 'none.yaml'))
+    assert missing.returncode == 1 and 'does not exist' in missing.stderr
+
+
+def test_the_daemon_is_per_domain_and_stops_on_request(graph):
+    delfly('node', 'list')  # the verbs start it on first use
+    status = delfly('daemon', 'status')
+    assert status.returncode == 0 and f'ROS_DOMAIN_ID {DOMAIN},' in status.stdout, status.stdout
+    pid = int(status.stdout.split('(pid ')[1].split(',')[0])
+    other = str(1 + (int(DOMAIN) + 50) % 200)
+    elsewhere = subprocess.run(
+        [sys.executable, '-m', 'delfly_bringup.cli', 'node', 'list', '--spin-time', '1'],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, 'ROS_DOMAIN_ID': other},
+    )
+    try:
+        assert elsewhere.returncode == 0, elsewhere.stderr
+        assert '/learner' not in elsewhere.stdout  # another domain's daemon: not this graph
+        other_status = subprocess.run(
+            [sys.executable, '-m', 'delfly_bringup.cli', 'daemon', 'status'],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            env={**os.environ, 'ROS_DOMAIN_ID': other},
+        )
+        assert f'ROS_DOMAIN_ID {other},' in other_status.stdout
+        assert f'(pid {pid},' not in other_status.stdout
+        # another discovery range, same domain: another daemon too
+        subnet = subprocess.run(
+            [sys.executable, '-m', 'delfly_bringup.cli', 'daemon', 'status'],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            env={**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'},
+        )
+        assert subnet.returncode == 1 and subnet.stdout == 'The daemon is not running\n'
+    finally:
+        subprocess.run(
+            [sys.executable, '-m', 'delfly_bringup.cli', 'daemon', 'stop'],
+            capture_output=True,
+            timeout=30,
+            env={**os.environ, 'ROS_DOMAIN_ID': other},
+        )
+    assert delfly('daemon', 'stop').stdout == 'The daemon has been stopped\n'
+    assert delfly('daemon', 'status').returncode == 1
+    assert delfly('daemon', 'stop').stdout == 'The daemon is not running\n'
+    # the next verb starts a fresh one, which sees the graph again
+    done = delfly('node', 'list')
+    assert '/learner' in done.stdout.splitlines(), done.stderr
+    assert delfly('daemon', 'start').stdout == 'The daemon is already running\n'
 
 
 def test_service_list_and_call_save_reset_load(graph):
@@ -172,7 +303,7 @@ def test_service_list_and_call_save_reset_load(graph):
         "requester: making request: delfly_ssl_msgs.srv.SaveModel_Request(path='c.json')\n\n"
         'response:\ndelfly_ssl_msgs.srv.SaveModel_Response(success=True'
     ), done.stdout
-    assert (graph.models / 'c.json').is_file()
+    assert (graph.models / 'default' / 'c.json').is_file()  # inside the vehicle's folder
     done = delfly('service', 'call', 'learner/reset', 'std_srvs/srv/Trigger')
     assert 'std_srvs.srv.Trigger_Response(success=True' in done.stdout, done.stderr
     done = delfly(
@@ -205,9 +336,29 @@ def test_topic_pub_reaches_the_learner_and_a_subscriber(graph):
         assert probe.spin_until(lambda: statuses[-1].near_collisions == before + 1, timeout=20), (
             statuses[-1]
         )
-        received = probe.collect(String, 'cli_pub', RELIABLE)
+        # Latched on both ends: the verb waits until it has matched the subscriber, but the
+        # subscriber may match the verb's writer a moment later and, volatile, would miss the
+        # first message (DDS's race, ros2's verb has it too; seen under load in CI).
+        latched = QoSProfile(
+            depth=10,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        received = probe.collect(String, 'cli_pub', latched)
         done = delfly(
-            'topic', 'pub', '-t', '3', '-r', '20', 'cli_pub', 'std_msgs/String', 'data: hi'
+            'topic',
+            'pub',
+            '-t',
+            '3',
+            '-r',
+            '20',
+            '--qos-durability',
+            'transient_local',
+            '--keep-alive',
+            '3',
+            'cli_pub',
+            'std_msgs/String',
+            'data: hi',
         )
         assert done.returncode == 0, done.stderr
         assert probe.spin_until(lambda: len(received) == 3, timeout=10), received
@@ -231,7 +382,10 @@ def test_bag_record_all_then_info_and_play(graph, tmp_path):
         env={**os.environ, 'ROS_DOMAIN_ID': DOMAIN},
     )  # fmt: skip
     try:
-        publisher = probe.node.create_publisher(String, 'bagged', RELIABLE)
+        # A history deep enough for all 200: the recorder's reader may match this writer a
+        # moment after the writer has matched it (DDS's race), and reliable repair then
+        # resends what the history still holds.
+        publisher = probe.node.create_publisher(String, 'bagged', 250)
         assert probe.spin_until(lambda: publisher.get_subscription_count() > 0, timeout=40)
         probe.spin_for(0.5)
         for index in range(200):

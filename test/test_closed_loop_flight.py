@@ -83,3 +83,36 @@ def test_short_closed_loop_flight_learns_and_reports(tmp_path) -> None:
     (model,) = (output / 'model' / 'default').glob('knn_clustered-*.json')
     assert model.name == f'knn_clustered-{load_model(model).dictionary_id}.json'
     assert load_model(model).dictionary_id == saved.dictionary_id  # the in-flight one
+
+
+def fly(*args: str, timeout: float = 180) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, '-m', 'delfly_bringup.experiments.closed_loop', *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+def test_a_misspelt_set_is_one_line_before_anything_starts(tmp_path) -> None:
+    output = tmp_path / 'flight'
+    result = fly('--output', str(output), '--set', 'learner.filter_time_constnt=0.5')
+    assert result.returncode == 1
+    assert result.stderr.splitlines() == [
+        "[fly] error: --set 'learner.filter_time_constnt=0.5': learner has no parameter "
+        "'filter_time_constnt'; did you mean 'filter_time_constant'?"
+    ]
+    assert not output.exists() and '[fly] 600 s simulated flight' not in result.stdout
+
+
+def test_a_flight_that_cannot_finish_leaves_a_folder_marked_incomplete(tmp_path) -> None:
+    output = tmp_path / 'flight'
+    # A value of the right type that the learner refuses at start: the graph stops.
+    result = fly('--duration', '20', '--output', str(output), '--set', 'learner.k=0')
+    assert result.returncode == 1, result.stdout[-2000:]
+    assert 'the graph ended with status 1' in result.stderr
+    assert f'[fly] no report: {output / "INCOMPLETE.txt"} says why' in result.stderr
+    marker = (output / 'INCOMPLETE.txt').read_text()
+    assert marker.startswith('This flight has no report') and 'status 1' in marker
+    assert not (output / 'summary.json').exists() and (output / 'logs' / 'learner.log').exists()

@@ -17,6 +17,8 @@ from delfly_hw_bridge import bridge_node
 from delfly_sim_bridge import record_node, replay_node, sim_node
 from delfly_ssl_learner import avoidance_node, histogram_node, learner_node, proximity_node
 
+pytestmark = pytest.mark.node
+
 SRC = Path(__file__).resolve().parents[1] / 'src'
 LEARNER = SRC / 'delfly_ssl_learner' / 'config'
 SIM = SRC / 'delfly_sim_bridge' / 'config'
@@ -26,7 +28,7 @@ SAMPLE_BAG = Path(__file__).resolve().parents[1] / 'bags' / 'sim_flight_40s'
 
 CASES = [
     # (node module, node class, config file, parameter, shipped text, changed text)
-    (avoidance_node, 'AvoidanceNode', LEARNER / 'avoidance.yaml', 'front_threshold', '1.2', '1.3'),
+    (avoidance_node, 'AvoidanceNode', LEARNER / 'avoidance.yaml', 'front_threshold', '1.5', '1.3'),
     (
         proximity_node,
         'ProximityNode',
@@ -99,21 +101,29 @@ def test_config_file_lists_every_parameter_and_loads_under_a_namespace(
         node.destroy_node()
 
 
-def test_the_operating_point_names_table_parameters_with_their_types():
-    """experiments/operating_point.py holds no parameters of its own: each of its values is a
-    parameter of the node's table, of the table's type, and passes the table's validator."""
-    from delfly_bringup.experiments.operating_point import sim_room_parameters
+def test_the_paper_preset_names_table_parameters_with_their_types():
+    """experiments/operating_point.py's paper preset holds no parameters of its own: each of
+    its values is a parameter of the node's table, of the table's type, passes the table's
+    validator, and differs from the default (the defaults are the measured ones)."""
+    from delfly_bringup.experiments.operating_point import paper_parameters
 
-    tables = {'histogram': histogram_node.PARAMS, 'avoidance': avoidance_node.PARAMS}
-    point = sim_room_parameters()
-    assert set(point) <= set(tables)
-    assert point['avoidance'] == {'front_threshold': 1.5, 'left_threshold': 1.8}
-    for process, values in point.items():
+    tables = {
+        'histogram': histogram_node.PARAMS,
+        'avoidance': avoidance_node.PARAMS,
+        'learner': learner_node.PARAMS,
+    }
+    preset = paper_parameters()
+    assert set(preset) <= set(tables)
+    assert preset['avoidance'] == {'front_threshold': 1.2, 'left_threshold': 1.5}
+    assert preset['histogram']['in_flight_textons'] == 24
+    assert (preset['histogram']['grid_columns'], preset['histogram']['grid_rows']) == (10, 7)
+    for process, values in preset.items():
         specs = {spec.name: spec for spec in tables[process]}
         for name, value in values.items():
             spec = specs[name]  # KeyError: not a parameter of the node
             assert type(value) is type(spec.default), (process, name, value)
             assert spec.validate is None or spec.validate(value) is None, (process, name)
+            assert value != spec.default, (process, name)
 
 
 CORE_TABLES = [
@@ -137,3 +147,29 @@ def test_a_node_table_takes_defaults_types_and_descriptions_from_its_core_config
         spec, default = specs[name], getattr(core, name)
         assert spec.default == default and type(spec.default) is type(default), name
         assert spec.description == fields[name].metadata['description'], name
+
+
+def test_the_learner_nodes_learner_parameters_are_the_core_learner_table():
+    """core.learners.LEARNER_PARAMETERS is the one table: the node declares each parameter
+    with its default, type, description and range, and passes each kind exactly its own
+    (learner.yaml lists the node's table: test_config_file_lists_every_parameter_...), read-only
+    exactly where the table says a parameter cannot change while the learner runs."""
+    from delfly_ssl_learner.core.learners import ALL_LEARNER_PARAMETERS, LEARNER_PARAMETERS
+
+    specs = {spec.name: spec for spec in learner_node.PARAMS}
+    for parameter in ALL_LEARNER_PARAMETERS:
+        spec = specs[parameter.name]
+        assert spec.default == parameter.default, parameter.name
+        assert type(spec.default) is type(parameter.default), parameter.name
+        assert spec.description == parameter.description, parameter.name
+        # Settable while running where the learner can apply it (k, label_weight, ...).
+        assert spec.read_only is not parameter.run_time, parameter.name
+        assert spec.validate == parameter.problem, parameter.name
+    defaults = {spec.name: spec.default for spec in learner_node.PARAMS}
+    for kind, table in LEARNER_PARAMETERS.items():
+        config = learner_node.online_config({**defaults, 'learner': kind})
+        assert config.learner_parameters == {p.name: p.default for p in table}, kind
+    # The kind's own range, not only the widest one the shared parameter declares.
+    with pytest.raises(Exception, match='capacity must lie within 2'):
+        learner_node.online_config({**defaults, 'capacity': 1})
+    assert learner_node.online_config({**defaults, 'learner': 'knn_fifo', 'capacity': 1})

@@ -10,8 +10,8 @@ in-flight dictionary's id with training samples.
 from __future__ import annotations
 
 import pytest
+from delfly_runtime.qos import DICTIONARY, STATUS
 from delfly_ssl_learner.core.textons import IN_FLIGHT_FILE, load_dictionary
-from delfly_ssl_learner.runtime.qos import DICTIONARY, STATUS
 from graph_helpers import Probe, RunningGraph
 
 from delfly_ssl_msgs.msg import LearnerStatus, TextonDictionary
@@ -62,7 +62,7 @@ def test_the_learner_trains_with_the_dictionary_learned_in_flight(tmp_path) -> N
         with RunningGraph(processes, tmp_path / 'logs', use_sim_time=True) as graph:
             assert probe.spin_until(lambda: dictionaries, timeout=90), graph.log()
             announced = dictionaries[-1]
-            assert announced.source == 'in_flight' and announced.num_textons == 24
+            assert announced.source == 'in_flight' and announced.num_textons == 48
 
             def trained() -> bool:
                 return bool(

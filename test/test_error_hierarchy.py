@@ -1,8 +1,9 @@
 """Each package has one base exception, and every exception class it defines derives from it.
 
-So `except HwBridgeError` (or SimBridgeError, DelflySslError, BringupError) catches exactly
-what that package raises on purpose, and no catch-tuple of its error types has to be kept in
-step.
+So `except HwBridgeError` (or DelflyRuntimeError, DelflySslError, SimBridgeError,
+BringupError) catches exactly what that package raises on purpose, and no catch-tuple of its
+error types has to be kept in step. A package's configuration errors are also the runtime's
+`ConfigError`, which the node entry point ends with EXIT_CONFIG.
 """
 
 from __future__ import annotations
@@ -13,7 +14,10 @@ import pkgutil
 
 import pytest
 
+pytestmark = pytest.mark.unit
+
 BASES = {
+    'delfly_runtime': ('delfly_runtime.errors', 'DelflyRuntimeError'),
     'delfly_ssl_learner': ('delfly_ssl_learner.core.errors', 'DelflySslError'),
     'delfly_sim_bridge': ('delfly_sim_bridge.errors', 'SimBridgeError'),
     'delfly_hw_bridge': ('delfly_hw_bridge.errors', 'HwBridgeError'),
@@ -48,3 +52,14 @@ def test_every_exception_of_the_package_derives_from_its_base(package_name):
     assert len(classes) >= 3, classes  # the walk found the package's errors at all
     strays = sorted(name for name, cls in classes.items() if not issubclass(cls, base))
     assert strays == [], f'not derived from {base_name}: {strays}'
+
+
+def test_the_learners_configuration_errors_are_the_runtimes_config_error():
+    # run_node catches delfly_runtime.errors.ConfigError (it imports no learner core): a core
+    # ConfigurationError in a node's constructor, and the view's start errors, end with 78.
+    pytest.importorskip('delfly_ssl_learner')
+    from delfly_runtime.errors import ConfigError
+    from delfly_ssl_learner.core.errors import ConfigurationError, DelflySslError
+
+    assert issubclass(ConfigurationError, ConfigError)
+    assert issubclass(ConfigurationError, DelflySslError)

@@ -17,8 +17,8 @@ import time
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
+from delfly_runtime.qos import DICTIONARY, RELIABLE, STATUS
 from delfly_ssl_learner.core.textons import TextonDictionary as CoreTextonDictionary
-from delfly_ssl_learner.runtime.qos import DICTIONARY, RELIABLE, STATUS
 from graph_helpers import Probe, RunningGraph
 from std_srvs.srv import Trigger
 
@@ -255,7 +255,8 @@ def test_two_namespaced_learners_keep_two_models_and_restart_from_their_own(tmp_
                 )
             ), graph.log()
             assert latest('delfly1').dictionary_id == dictionary.dictionary_id
-            own = f'loaded {models["delfly1"]}'  # its own autosave
+            # Its own autosave (the killed learner's folder lock died with it).
+            own = f'REUSED the model this vehicle learned before, {models["delfly1"]}'
             assert probe.spin_until(lambda: own in graph.log(), timeout=5), graph.log()
             assert latest('delfly2').training_samples == learned['delfly2']
         assert graph.status == 0, graph.log()

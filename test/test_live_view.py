@@ -14,18 +14,20 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import socket
-import subprocess
 import time
 from pathlib import Path
 
 import pytest
+import yaml
+from foxglove_reading import fits, panel_reads, path_values
 from graph_helpers import RunningGraph, learning_processes
+from web_clients import node_client_missing, probe, skip_for
 
 pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[1]
-WEB = REPO / 'tools' / 'web'
 SCREENSHOT = REPO / 'docs' / 'ground_station.png'
 
 
@@ -35,26 +37,13 @@ def free_port() -> int:
         return probe.getsockname()[1]
 
 
-def skip_for(missing: str | None) -> None:
-    """Skip with the reason, visibly; CI (.ci/run sets DELFLY_REQUIRE_BROWSER) fails instead."""
-    if missing is None:
-        return
-    if os.environ.get('DELFLY_REQUIRE_BROWSER'):
-        pytest.fail(f'this test must run here (DELFLY_REQUIRE_BROWSER is set): {missing}')
-    pytest.skip(missing)
-
-
-def node_client_missing() -> str | None:
-    if shutil.which('node') is None:
-        return 'node is not installed (apt-get install nodejs npm)'
-    if not (WEB / 'node_modules' / '@foxglove' / 'ws-protocol').is_dir():
-        return 'tools/web/node_modules is missing (tools/setup runs npm ci when npm exists)'
-    return None
+MAIN_GRAPH = REPO / 'src/delfly_bringup/graphs/closed_loop_flight.yaml'
 
 
 @pytest.fixture(scope='module')
 def live_graph(tmp_path_factory):
-    """The learning graph in the simulator plus the view, on a domain of its own."""
+    """The learning graph in the simulator plus the view, on a domain of its own, recorded
+    by the main job's recorder (its topics) into `ports['bag']`."""
     tmp = tmp_path_factory.mktemp('live_view')
     domain = 1 + (int(os.environ.get('ROS_DOMAIN_ID', '1')) + 101) % 200
     ports = {'port': free_port(), 'http_port': free_port()}
@@ -64,6 +53,11 @@ def live_graph(tmp_path_factory):
         view={**ports, 'scene_period': 0.25},
         avoidance={'vision_start_time': 15.0, 'vision_start_reference': 'clock'},
     )
+    main_graph = yaml.safe_load(MAIN_GRAPH.read_text())
+    record = next(p for p in main_graph['processes'] if p['name'] == 'record')
+    bag = tmp / 'bag'
+    parameters = {**record['parameters'], 'output': str(bag)}
+    processes.insert(-1, {**record, 'parameters': parameters, 'required': False})
     graph = RunningGraph(
         processes,
         tmp / 'logs',
@@ -71,22 +65,7 @@ def live_graph(tmp_path_factory):
         env={'ROS_DOMAIN_ID': str(domain), 'TMPDIR': str(tmp)},
     )
     with graph:
-        yield graph, ports
-
-
-def probe(url: str, topics: list[str], count: int, timeout: float = 40.0) -> dict:
-    """Run the Node.js protocol client; its JSON result (it exits 1 on a timeout)."""
-    result = subprocess.run(
-        ['node', str(WEB / 'probe.mjs'), url, *topics, '--count', str(count)]
-        + ['--timeout', str(timeout)],
-        capture_output=True,
-        text=True,
-        timeout=timeout + 20,
-        check=False,
-        cwd=WEB,
-    )
-    assert result.stdout, result.stderr[-2000:]
-    return {'status': result.returncode, **json.loads(result.stdout)}
+        yield graph, {**ports, 'bag': bag}
 
 
 def test_a_protocol_client_decodes_image_estimates_annotations_and_scene(live_graph) -> None:
@@ -231,3 +210,79 @@ def test_the_ground_station_page_shows_the_live_flight_in_chromium(live_graph, t
     if os.environ.get('DELFLY_UPDATE_SCREENSHOT'):
         SCREENSHOT.parent.mkdir(exist_ok=True)
         shutil.copyfile(shot, SCREENSHOT)
+
+
+LAYOUT = REPO / 'docs' / 'foxglove_layout.json'
+
+
+def bag_messages(bag: Path) -> tuple[dict[str, str], dict[str, list]]:
+    """Schema name and deserialized messages per topic of a recorded bag (mcap's reader)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    schemas: dict[str, str] = {}
+    messages: dict[str, list] = {}
+    for path in sorted(bag.glob('*.mcap')):
+        with path.open('rb') as stream:
+            reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+            for schema, channel, _, decoded in reader.iter_decoded_messages():
+                schemas[channel.topic] = schema.name
+                messages.setdefault(channel.topic, []).append(decoded)
+    return schemas, messages
+
+
+def test_the_shipped_layout_reads_the_live_view_and_a_recorded_bag(live_graph) -> None:
+    """docs/foxglove_layout.json as Foxglove reads it: every panel's topic is advertised by
+    the running view with a schema that panel draws, and every message path gives what its
+    panel shows on real messages; the same for the bag the main job's recorder wrote."""
+    skip_for(node_client_missing())
+    graph, ports = live_graph
+    reads = panel_reads(json.loads(LAYOUT.read_text()))
+    url = f'ws://127.0.0.1:{ports["port"]}'
+    # every node publishes diagnostics: a dozen messages hold the avoidance node's; a near
+    # collision comes every few seconds
+    counts = {'/diagnostics': 12, '/near_collision': 1}
+    messages: dict[str, list] = {}
+    live: dict[str, str] = {}
+    for topic in sorted({read.topic for read in reads if read.path}):
+        deadline = time.monotonic() + 90
+        while True:  # until the graph is up and the topic flows (when run alone: slowly)
+            result = probe(url, [topic], count=counts.get(topic, 3), timeout=60.0, keep=True)
+            if result['status'] == 0 or time.monotonic() > deadline:
+                break
+        assert result['status'] == 0 and result['errors'] == [], json.dumps(result)[:3000]
+        messages[topic] = result['topics'][topic]['messages']
+        live = {c['topic']: c['schemaName'] for c in result['channels']}
+    for read in reads:
+        assert read.topic in live, (read, sorted(live))
+        assert not read.schemas or live[read.topic] in read.schemas, (read, live[read.topic])
+        if read.path:
+            got = [path_values(m, read.path) for m in messages[read.topic]]
+            assert any(fits(read, values) for values in got), (read, got[:3])
+    # The bag: the recorder ends on SIGINT with a readable bag (its summary written).
+    os.kill(graph.pid('record'), signal.SIGINT)
+    deadline = time.monotonic() + 20
+    while graph.alive('record') and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not graph.alive('record'), graph.log()[-2000:]
+    schemas, recorded = bag_messages(ports['bag'])
+    for read in reads:
+        if not make_layout_topics()[read.topic]:
+            assert read.topic not in schemas  # the view's own: live only
+            continue
+        assert schemas.get(read.topic) == live[read.topic], (read, schemas.get(read.topic))
+        if read.path:
+            got = [path_values(m, read.path) for m in recorded[read.topic]]
+            assert any(fits(read, values) for values in got), (read, got[:3])
+
+
+def make_layout_topics() -> dict[str, bool]:
+    """tools/make_foxglove_layout.py's TOPICS: topic -> also in the recorded MCAP."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        'make_layout', REPO / 'tools/make_foxglove_layout.py'
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.TOPICS

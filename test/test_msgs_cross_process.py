@@ -32,6 +32,8 @@ from delfly_ssl_msgs.msg import (
 )
 from delfly_ssl_msgs.srv import LoadModel, SaveModel
 
+pytestmark = pytest.mark.integration
+
 PEER = Path(__file__).with_name('ros_peer.py')
 
 

@@ -13,9 +13,9 @@ import math
 
 import pytest
 from delfly_bringup.graph import find_graph, load_graph
+from delfly_runtime.qos import CLOCK, DICTIONARY, RELIABLE, STATUS
 from delfly_ssl_learner.core.model_file import load_model
 from delfly_ssl_learner.core.textons import IN_FLIGHT_FILE, load_dictionary
-from delfly_ssl_learner.runtime.qos import CLOCK, DICTIONARY, RELIABLE, STATUS
 from graph_helpers import Probe, RunningGraph
 from rosgraph_msgs.msg import Clock
 

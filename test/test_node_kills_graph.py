@@ -15,7 +15,7 @@ import random
 import signal
 
 import pytest
-from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, RELIABLE
+from delfly_runtime.qos import DIAGNOSTICS, RELIABLE
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
 from graph_helpers import Probe, RunningGraph

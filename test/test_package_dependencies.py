@@ -1,9 +1,12 @@
 """package.xml says exactly what each package's code imports, and the packages form one order.
 
-The layering (DESIGN.md section 3): messages <- learner (core, nodes, node runtime) <- sim bridge
-<- hw bridge <- bringup (graphs, launcher, the `delfly` command, experiments). A user who puts
-the learner on another robot installs neither the simulator nor MAVLink, so an import that
-points up this order is a bug even when everything is installed here.
+The layering (DESIGN.md section 3, kept beside the repository): messages <- node runtime <-
+learner (core, nodes) <- sim bridge <- hw bridge <- bringup (graphs, launcher, the `delfly`
+command, the emulator's process, experiments). A user who puts the learner on another robot
+installs neither the simulator nor MAVLink, and one who flies a real DelFly installs no
+simulator, so an import that points up this order, or a declared dependency the code does not
+use, is a bug even when everything is installed here. There is no exception list: every
+package is checked against the same order.
 
 The imports are read with `ast` from each package's modules (not its tests), including the
 ones made inside functions, so an optional import is declared too.
@@ -19,12 +22,15 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.unit
+
 REPO = Path(__file__).resolve().parent.parent
 SRC = REPO / 'src'
 
 # Lowest first: a package may depend only on packages before it.
 LAYERS = [
     'delfly_ssl_msgs',
+    'delfly_runtime',
     'delfly_ssl_learner',
     'delfly_sim_bridge',
     'delfly_hw_bridge',
@@ -35,9 +41,11 @@ PYTHON_PACKAGES = LAYERS[1:]
 # Import name -> the rosdep key package.xml uses for it (ROS packages are their own key; a
 # library only on PyPI gets rosdep's `-pip` key).
 ROSDEP_KEYS = {
+    'apsw': 'python3-apsw',
     'argcomplete': 'python3-argcomplete',
     'backports': 'python3-backports-zstd-pip',
     'cv2': 'python3-opencv',
+    'dask': 'python3-dask',
     'foxglove': 'python3-foxglove-sdk-pip',
     'lz4': 'python3-lz4',
     'matplotlib': 'python3-matplotlib',
@@ -131,13 +139,37 @@ def test_dependencies_point_down_the_layers(package: str) -> None:
     assert not upward_imports, f'{package} imports packages above it: {upward_imports}'
 
 
+def test_the_hw_bridge_needs_no_simulator() -> None:
+    # A real DelFly flies without the simulator: the emulator's simulator vehicle is bringup's.
+    assert 'delfly_sim_bridge' not in exec_depends('delfly_hw_bridge')
+    assert 'delfly_sim_bridge' not in imported_roots('delfly_hw_bridge')
+
+
 def test_every_package_is_in_the_layers() -> None:
     on_disk = sorted(p.parent.name for p in SRC.glob('*/package.xml'))
     assert on_disk == sorted(LAYERS)
 
 
-def test_the_launchers_exit_statuses_need_no_rclpy() -> None:
-    # The launcher (bringup) reads the node runtime's exit statuses without starting ROS.
-    path = SRC / 'delfly_ssl_learner/delfly_ssl_learner/runtime/exit_status.py'
+# Modules of the runtime that import nothing outside the standard library: the launcher reads
+# the exit statuses without starting ROS, and the ROS-free cores of every package derive their
+# configuration errors from `errors` and describe their config fields with `fields`.
+PLAIN_RUNTIME_MODULES = ('exit_status', 'errors', 'fields')
+
+
+@pytest.mark.parametrize('module', PLAIN_RUNTIME_MODULES)
+def test_the_runtimes_plain_modules_need_no_rclpy(module: str) -> None:
+    path = SRC / 'delfly_runtime' / 'delfly_runtime' / f'{module}.py'
     tree = ast.parse(path.read_text())
-    assert not [n for n in ast.walk(tree) if isinstance(n, ast.Import | ast.ImportFrom)]
+    imported = {
+        (alias.name if isinstance(n, ast.Import) else n.module or '').split('.')[0]
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Import | ast.ImportFrom)
+        for alias in n.names
+    }
+    assert imported <= set(sys.stdlib_module_names) | {'__future__'}, imported
+
+
+def test_the_runtime_package_imports_nothing_on_import() -> None:
+    # `import delfly_runtime.errors` from a core must not pull rclpy in through __init__.
+    init = ast.parse((SRC / 'delfly_runtime' / 'delfly_runtime' / '__init__.py').read_text())
+    assert not [n for n in ast.walk(init) if isinstance(n, ast.Import | ast.ImportFrom)]

@@ -1,12 +1,14 @@
-"""The QoS of DESIGN §4 is defined once, in delfly_ssl_learner.runtime.qos, for every node of
-every package: a best-effort publisher never reaches a reliable subscriber, so no node may
-define a profile of its own or pass a bare history depth (rclpy's `10`: reliable, volatile)
-where a named profile belongs."""
+"""The QoS of the design's topics (DESIGN.md §4, kept beside the repository) is defined once,
+in delfly_runtime.qos, for every node of every package: a best-effort publisher never reaches
+a reliable subscriber, so no node may define a profile of its own or pass a bare history
+depth (rclpy's `10`: reliable, volatile) where a named profile belongs."""
 
 import ast
 from pathlib import Path
 
 import pytest
+
+pytestmark = pytest.mark.node
 
 SRC = Path(__file__).resolve().parents[1] / 'src'
 NODE_MODULES = sorted(SRC.glob('delfly_*/delfly_*/**/*_node.py'))
@@ -41,7 +43,7 @@ def test_a_node_uses_the_named_profiles_only(path: Path) -> None:
 
 def test_the_profiles_of_the_contract() -> None:
     rclpy_qos = pytest.importorskip('rclpy.qos')
-    from delfly_ssl_learner.runtime import qos
+    from delfly_runtime import qos
 
     reliable, best_effort = (
         rclpy_qos.ReliabilityPolicy.RELIABLE,

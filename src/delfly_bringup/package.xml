@@ -8,6 +8,7 @@
   <license>MIT</license>
 
   <exec_depend>delfly_ssl_msgs</exec_depend>
+  <exec_depend>delfly_runtime</exec_depend>
   <exec_depend>delfly_ssl_learner</exec_depend>
   <exec_depend>delfly_sim_bridge</exec_depend>
   <exec_depend>delfly_hw_bridge</exec_depend>
@@ -23,12 +24,14 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>python3-argcomplete</exec_depend>
+  <exec_depend>python3-dask</exec_depend>
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-sklearn</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>python3-zstandard</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

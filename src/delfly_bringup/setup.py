@@ -31,6 +31,8 @@ setup(
             'learn_textons = delfly_bringup.experiments.learn_textons:main',
             'fly = delfly_bringup.experiments.closed_loop:main',
             'evaluate = delfly_bringup.experiments.offline_eval:main',
+            'delfly_emulator = delfly_bringup.emulator:main',
+            'composed_nodes = delfly_bringup.composed_nodes:main',
         ],
     },
 )

@@ -25,7 +25,6 @@ setup(
     entry_points={
         'console_scripts': [
             'mavlink_bridge_node = delfly_hw_bridge.bridge_node:main',
-            'delfly_emulator = delfly_hw_bridge.emulator:main',
         ],
     },
 )

@@ -9,7 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>delfly_ssl_msgs</exec_depend>
-  <exec_depend>delfly_ssl_learner</exec_depend>  <!-- the node runtime -->
+  <exec_depend>delfly_runtime</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
@@ -25,6 +25,7 @@
   <exec_depend>python3-backports-zstd-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-apsw</exec_depend>  <!-- rosbags' sqlite3 binding: its errors -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -9,17 +9,13 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>delfly_ssl_msgs</exec_depend>
+  <exec_depend>delfly_runtime</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
-  <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
-  <!-- The simulator and the bridges depend on this package (its node runtime), not the other
-       way: cli/ and experiments/, which read bags and fly the simulator, move to the bringup
-       package (issue #12), which depends on delfly_sim_bridge. -->
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

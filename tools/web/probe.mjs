@@ -1,8 +1,12 @@
 // A Foxglove WebSocket protocol client for the tests (node probe.mjs URL TOPIC... [--count N]
-// [--timeout S]): connects with @foxglove/ws-protocol, subscribes to the given topics as
-// advertised, decodes each message with its advertised schema (src/decode.js) and prints one
-// JSON object: per topic the schema, the message count and the first and last message
-// (byte arrays shown as their length). Exit 0 once every topic had N messages, 1 on timeout.
+// [--timeout S] [--subprotocol NAME]...): connects with @foxglove/ws-protocol, offering the
+// given subprotocols (default: both names the page offers; `--subprotocol default`: the
+// library's own, foxglove.websocket.v1, as Lichtblick and Foxglove Studio 1.x offer it),
+// subscribes to the given topics as advertised, decodes each message with its advertised
+// schema (src/decode.js) and prints one JSON object: the negotiated subprotocol, the server's
+// capabilities, every advertised channel, per topic the schema, the message count and the
+// first and last message (byte arrays shown as their length; with --keep every message, up to
+// N). Exit 0 once every topic had N messages, 1 on timeout.
 import wsProtocol from '@foxglove/ws-protocol';
 import WebSocket from 'ws';
 
@@ -17,6 +21,12 @@ const option = (name, fallback) => {
   const [value] = args.splice(at, 2).slice(1);
   return Number(value);
 };
+const offered = [];
+for (let at = args.indexOf('--subprotocol'); at >= 0; at = args.indexOf('--subprotocol')) {
+  const [name] = args.splice(at, 2).slice(1);
+  offered.push(name === 'default' ? FoxgloveClient.SUPPORTED_SUBPROTOCOL : name);
+}
+const keep = args.includes('--keep') && args.splice(args.indexOf('--keep'), 1).length > 0;
 const count = option('--count', 3);
 const timeout = option('--timeout', 30);
 const [url, ...topics] = args;
@@ -32,11 +42,18 @@ function summarise(value) {
   return value;
 }
 
-const result = { url, topics: {}, errors: [] };
+const result = { url, topics: {}, channels: [], errors: [] };
 for (const topic of topics) result.topics[topic] = { count: 0 };
 const subscriptions = new Map();
-const client = new FoxgloveClient({
-  ws: new WebSocket(url, SUBPROTOCOLS),
+const ws = new WebSocket(url, offered.length ? offered : SUBPROTOCOLS);
+const client = new FoxgloveClient({ ws });
+ws.on('open', () => {
+  result.subprotocol = ws.protocol;
+});
+ws.on('unexpected-response', (request, response) => {
+  result.errors.push(`HTTP ${response.statusCode}`);
+  request.destroy();
+  done(1);
 });
 
 let finished = false;
@@ -55,6 +72,8 @@ client.on('serverInfo', (info) => {
 });
 client.on('advertise', (channels) => {
   for (const channel of channels) {
+    const { topic, schemaName, encoding } = channel;
+    result.channels.push({ topic, schemaName, encoding });
     const entry = result.topics[channel.topic];
     if (!entry || entry.schemaName) continue;
     Object.assign(entry, {
@@ -84,6 +103,7 @@ client.on('message', ({ subscriptionId, data }) => {
   entry.count += 1;
   if (entry.count === 1) entry.first = message;
   entry.last = message;
+  if (keep && entry.count <= count) (entry.messages ??= []).push(message);
   if (Object.values(result.topics).every((t) => t.count >= count)) {
     clearTimeout(timer);
     done(0);

@@ -26,7 +26,7 @@ Layout (every key except `processes` is optional)::
         env: {KEY: value}
         cwd: some/folder
       - name: emulator          # a plain command instead of package/executable
-        command: ['$(exec delfly_hw_bridge delfly_emulator)', '--rate', '10']
+        command: ['$(exec delfly_bringup delfly_emulator)', '--rate', '10']
 
 Substitutions, in any string: `$(find-pkg-share PKG)`, `$(find-pkg-prefix PKG)`,
 `$(exec PKG EXECUTABLE)`, `$(env NAME)`, `$(env NAME DEFAULT)`, `$(graph-dir)`,
@@ -42,7 +42,10 @@ line, listed by `delfly launch GRAPH --show-args`, used as `$(var name)`)::
     namespace: $(var namespace)
 
 A parameter value that uses `$(var ...)` is read as YAML after substitution, as launch_ros
-does, so `real_time_factor: $(var rate)` is the double 1.0, not the string '1.0'.
+does, so `real_time_factor: $(var rate)` is the double 1.0, not the string '1.0'. A parameter
+the node declares as a string takes the text as written, though, whether a literal or a
+`$(var ...)`: `dictionary_id: 1234567890123456` is that string, not an integer the node
+would refuse (assignments.Written).
 """
 
 from __future__ import annotations
@@ -56,11 +59,22 @@ from typing import Any
 
 import yaml
 
+from delfly_bringup.assignments import (
+    AssignmentError,
+    Table,
+    check_assignments,
+    check_value,
+    parse_all,
+    plain,
+    typed_value,
+    written,
+)
 from delfly_bringup.errors import (
     BringupError,
     GraphError,
     SubstitutionError,
 )
+from delfly_bringup.node_tables import node_table
 from delfly_bringup.packages import executable_path, package_prefix, package_share
 
 GRAPH_KEYS = {
@@ -129,6 +143,9 @@ class ProcessSpec:
     env: dict[str, str] = field(default_factory=dict)
     cwd: Path | None = None
     node_name: str = ''  # the ROS node name; empty: `name`
+    package: str = ''  # package and executable of a ROS node (its parameter table's key)
+    executable: str = ''
+    members: list[ProcessSpec] = field(default_factory=list)  # nodes composed in it (compose.py)
 
     @property
     def ros_name(self) -> str:
@@ -330,7 +347,7 @@ def _typed_parameter(check: _Checker, raw: Any, value: Any, where: str) -> Any:
         return value
     if isinstance(parsed, dict) or parsed is None:
         return value
-    return parsed
+    return written(value, parsed)
 
 
 def _parse_arguments(check: _Checker, value: Any) -> list[LaunchArgument]:
@@ -444,6 +461,8 @@ def _parse_process(check: _Checker, entry: Any, index: int, namespace: str) -> P
             else:
                 command[0] = found
     spec = ProcessSpec(name=name, command=command, is_ros_node=is_ros)
+    if is_ros:
+        spec.package, spec.executable = package or '', executable or ''
     spec.required = check.typed(entry, 'required', bool, True, where)
     spec.respawn = check.typed(entry, 'respawn', bool, False, where)
     spec.respawn_delay = float(check.typed(entry, 'respawn_delay', (int, float), 1.0, where))
@@ -543,6 +562,9 @@ def parse_graph(data: Any, source: Path, arguments: dict[str, str] | None = None
                 check.problems.append(f'processes[{index}]: a second ROS node {fqn}')
             nodes.add(fqn)
         graph.processes.append(spec)
+    if not check.problems:  # names and types against the node tables, once the rest is sound
+        for spec in graph.processes:
+            check.problems += check_parameters(spec)
     if check.problems:
         raise GraphError(str(source), check.problems)
     return graph
@@ -558,9 +580,53 @@ def load_graph(path: str | Path, arguments: dict[str, str] | None = None) -> Gra
         raise GraphError(str(path), [f'cannot read: {exc.strerror or exc}']) from exc
     try:
         data = yaml.safe_load(text)
+        _keep_parameter_text(data, yaml.compose(text))
     except yaml.YAMLError as exc:
         raise GraphError(str(path), [f'not valid YAML: {exc}']) from exc
     return parse_graph(data, path, arguments)
+
+
+_TEXT_TAGS = {f'tag:yaml.org,2002:{kind}' for kind in ('int', 'float', 'bool')}
+
+
+def _keep_parameter_text(data: Any, root: yaml.Node | None) -> None:
+    """Keep the text of the numbers and booleans in processes' inline parameters (the node
+    composed from the same text is walked beside the data), so a string-typed parameter
+    gets what was written, e.g. `0123` and not the octal 83."""
+    if not isinstance(data, dict) or not isinstance(root, yaml.MappingNode):
+        return
+    processes = _mapping_value(root, 'processes')
+    if not isinstance(processes, yaml.SequenceNode) or not isinstance(data.get('processes'), list):
+        return
+    for entry, node in zip(data['processes'], processes.value, strict=False):
+        if not isinstance(entry, dict) or not isinstance(node, yaml.MappingNode):
+            continue
+        parameters = _mapping_value(node, 'parameters')
+        value = entry.get('parameters')
+        pairs = (
+            zip(value, parameters.value, strict=False)
+            if isinstance(value, list) and isinstance(parameters, yaml.SequenceNode)
+            else [(value, parameters)]
+        )
+        for mapping, mapping_node in pairs:
+            if not isinstance(mapping, dict) or not isinstance(mapping_node, yaml.MappingNode):
+                continue
+            for key_node, value_node in mapping_node.value:
+                key = key_node.value
+                if (
+                    isinstance(value_node, yaml.ScalarNode)
+                    and value_node.tag in _TEXT_TAGS
+                    and key in mapping
+                ):
+                    mapping[key] = written(value_node.value, mapping[key])
+
+
+def _mapping_value(node: yaml.MappingNode, key: str) -> yaml.Node | None:
+    for key_node, value_node in node.value:
+        if isinstance(key_node, yaml.ScalarNode) and key_node.value == key:
+            found: yaml.Node = value_node
+            return found
+    return None
 
 
 def graph_arguments(path: str | Path) -> list[LaunchArgument]:
@@ -623,35 +689,155 @@ def installed_graphs() -> list[str]:
     return sorted(p.stem for p in folder.glob('*.yaml')) if folder.is_dir() else []
 
 
-def apply_overrides(graph: Graph, assignments: list[str]) -> None:
-    """Apply `--set process.param=value` (value parsed as YAML); all or none of them."""
+def process_table(spec: ProcessSpec) -> Table | None:
+    """The parameter table of a ROS process's executable (node_tables), or None."""
+    if not spec.is_ros_node or not spec.command:
+        return None
+    return node_table(Path(spec.command[0]))
+
+
+def _label(spec: ProcessSpec) -> str:
+    return f'{spec.name} ({spec.package} {spec.executable})'
+
+
+def _flatten(values: dict[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Nested ros__parameters mappings as the dotted names rcl gives them."""
+    flat: dict[str, Any] = {}
+    for key, value in values.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f'{name}.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+def _tokens_match(pattern: list[str], name: list[str]) -> bool:
+    if not pattern:
+        return not name
+    if pattern[0] == '**':
+        return any(_tokens_match(pattern[1:], name[i:]) for i in range(len(name) + 1))
+    if not name:
+        return False
+    return (pattern[0] in ('*', name[0])) and _tokens_match(pattern[1:], name[1:])
+
+
+def node_key_matches(key: str, fqn: str) -> bool:
+    """Whether a params file's node key (`/**`, `/**/learner`, `/delfly1/learner`,
+    `learner`) applies to the node `fqn`, as rcl matches them (`*` one token, `**` any)."""
+    pattern = [t for t in key.strip('/').split('/') if t]
+    return _tokens_match(pattern, [t for t in fqn.strip('/').split('/') if t])
+
+
+def _params_file_problems(spec: ProcessSpec, path: Path, table: Table) -> list[str]:
+    """Names and types of a params file's entries for this node (rcl refuses 2 for a double
+    at start, so that is said here, before anything starts). A key that names the node
+    (`/**/learner`) must hold only its parameters; a wildcard key (`/**`) may be meant for
+    other nodes too, so only the types of the names this node has are checked."""
+    try:
+        data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    except (OSError, yaml.YAMLError) as exc:
+        return [f'{_label(spec)}: params file {str(path)!r} cannot be read ({exc})']
+    if not isinstance(data, dict):
+        return []
+    fqn = f'{spec.namespace.rstrip("/")}/{spec.ros_name}'
     problems = []
-    staged: list[tuple[ProcessSpec, str, Any]] = []
-    for assignment in assignments:
-        target, sep, text = assignment.partition('=')
-        name, dot, param = target.partition('.')
-        if not sep or not dot or not name or not param:
-            problems.append(f'--set {assignment!r}: expected process.param=value')
+    for key, body in data.items():
+        if (
+            not isinstance(key, str)
+            or not node_key_matches(key, fqn)
+            or not isinstance(body, dict)
+        ):
             continue
+        parameters = body.get('ros__parameters')
+        if not isinstance(parameters, dict):
+            continue
+        names_node = key.rstrip('/').rsplit('/', 1)[-1] not in ('*', '**')
+        for name, value in _flatten(parameters).items():
+            if name not in table and not names_node:
+                continue
+            _, problem = check_value(name, value, table, _label(spec))
+            if problem is None and name in table:
+                try:
+                    typed_value(value, table[name], ints_for_doubles=False)
+                except ValueError as exc:
+                    problem = f'{_label(spec)}: {name}: {exc}'
+            if problem is not None:
+                problems.append(f'{path.name} [{key}]: {problem}')
+    return problems
+
+
+def check_parameters(spec: ProcessSpec) -> list[str]:
+    """The problems of a process's params files and inline parameters against its node's
+    table; inline integers for doubles become doubles (they go into the launcher's own
+    params file). Nothing to check without a table."""
+    table = process_table(spec)
+    if table is None:
+        for name, value in spec.parameters.items():
+            spec.parameters[name] = plain(value)
+        return []
+    problems = []
+    for path in spec.params_files:
+        if path.is_file():
+            problems += _params_file_problems(spec, path, table)
+    for name, value in list(spec.parameters.items()):
+        typed, problem = check_value(name, value, table, _label(spec))
+        if problem is not None:
+            problems.append(f'parameters of {problem}')
+        else:
+            spec.parameters[name] = typed
+    return problems
+
+
+def apply_overrides(graph: Graph, assignments: list[str]) -> None:
+    """Apply `--set process.param=value` (value parsed as YAML; the one parser, assignments.py),
+    checked against each node's parameter table (a name it does not have is refused with a
+    did-you-mean, an integer for a double becomes a double); all or none of them."""
+    parsed, problems = parse_all(assignments, 'process.param=value')
+    tables: dict[str, Table | None] = {}
+    for item in parsed:
         try:
-            spec = graph.process(name)
+            spec = graph.process(item.target)
         except KeyError:
-            known = ', '.join(p.name for p in graph.processes)
-            problems.append(f'--set {assignment!r}: no process {name!r} (graph has: {known})')
-            continue
+            continue  # check_assignments says so, with the names it has
         if not spec.is_ros_node:
-            problems.append(f'--set {assignment!r}: {name!r} is a plain command, not a ROS node')
-            continue
-        try:
-            value = yaml.safe_load(text) if text else ''
-        except yaml.YAMLError as exc:
-            problems.append(f'--set {assignment!r}: value is not valid YAML ({exc})')
-            continue
-        if value is None or isinstance(value, dict):
-            problems.append(f'--set {assignment!r}: value must be a scalar or a list')
-            continue
-        staged.append((spec, param, value))
+            problems.append(
+                f'--set {item.text!r}: {spec.name!r} is a plain command, not a ROS node'
+            )
+    for spec in graph.processes:
+        if spec.is_ros_node:
+            tables[spec.name] = process_table(spec)
+    commands = {s.name for s in graph.processes if not s.is_ros_node}
+    try:
+        values = check_assignments(
+            [item for item in parsed if item.target not in commands], tables, 'process'
+        )
+    except AssignmentError as exc:
+        problems += exc.problems
+        values = {}
     if problems:
         raise GraphError(str(graph.source), problems)
-    for spec, param, value in staged:
-        spec.overrides[param] = value
+    for name, overrides in values.items():
+        graph.process(name).overrides.update(overrides)
+
+
+# What `--fresh` sets on every node whose table has the parameter: no model is loaded, no
+# saved in-flight dictionary reused.
+FRESH_OVERRIDES = {'autoload': False, 'relearn_dictionary': True}
+
+
+def start_fresh(graph: Graph) -> list[str]:
+    """`--fresh`: every learner starts without its saved model and every histogram node
+    learns a new dictionary (FRESH_OVERRIDES, where a node's table has them); returns the
+    `process.param=value` texts it set. The saved dictionary is kept under its id; the
+    old model file is replaced at the first save of the new one."""
+    applied = []
+    for spec in graph.processes:
+        table = process_table(spec)
+        if table is None:
+            continue
+        for name, value in FRESH_OVERRIDES.items():
+            if name in table:
+                spec.overrides[name] = value
+                applied.append(f'{spec.name}.{name}={str(value).lower()}')
+    return applied

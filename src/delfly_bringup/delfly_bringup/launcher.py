@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import yaml
-from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG
+from delfly_runtime.exit_status import EXIT_CONFIG
 
 from delfly_bringup.graph import Graph, ProcessSpec
 
@@ -100,10 +100,16 @@ def default_log_dir() -> Path:
     return Path(base).expanduser() / f'delfly_launch_{stamp}_{os.getpid()}'
 
 
-def _write_params_file(path: Path, node_key: str, parameters: dict[str, Any]) -> Path:
-    """A standard ROS params file: `{node_key: {ros__parameters: parameters}}`."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+def _write_params_file(
+    path: Path, node_key: str, parameters: dict[str, Any], unwritten: dict[Path, str] | None
+) -> Path:
+    """A standard ROS params file: `{node_key: {ros__parameters: parameters}}`; with
+    `unwritten` (launch --print) its text goes there instead of to the disk."""
     text = yaml.safe_dump({node_key: {'ros__parameters': parameters}}, default_flow_style=False)
+    if unwritten is not None:
+        unwritten[path] = text
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text, encoding='utf-8')
     return path
 
@@ -113,8 +119,11 @@ def node_fqn(spec: ProcessSpec) -> str:
     return f'{spec.namespace.rstrip("/")}/{spec.ros_name}'
 
 
-def build_command(spec: ProcessSpec, graph: Graph, params_dir: Path) -> list[str]:
-    """The full argv of a process; for a ROS node it writes the generated params files.
+def build_command(
+    spec: ProcessSpec, graph: Graph, params_dir: Path, unwritten: dict[Path, str] | None = None
+) -> list[str]:
+    """The full argv of a process; for a ROS node it writes the generated params files (with
+    `unwritten`: puts their text there, writing nothing, for `launch --print`).
 
     Parameter precedence (last wins): graph use_sim_time, the node's params files, its
     inline parameters, then `--set` overrides. rcl orders parameters by the position of
@@ -127,16 +136,24 @@ def build_command(spec: ProcessSpec, graph: Graph, params_dir: Path) -> list[str
     command = list(spec.command)
     if not spec.is_ros_node:
         return command
+    if spec.members:  # composed (compose.py): each node's own arguments after its module
+        from delfly_bringup.compose import COMPOSABLE, member_arguments
+
+        for member in spec.members:
+            tail = build_command(member, graph, params_dir, unwritten)[len(member.command) :]
+            module = COMPOSABLE[(member.package, member.executable)]
+            command += member_arguments(module, [*member.command[1:], *tail])
+        return command
     command += ['--ros-args', '-r', f'__node:={spec.ros_name}', '-r', f'__ns:={spec.namespace}']
     if graph.use_sim_time is not None:
         path = params_dir / f'{spec.name}.graph.yaml'
-        _write_params_file(path, '/**', {'use_sim_time': graph.use_sim_time})
+        _write_params_file(path, '/**', {'use_sim_time': graph.use_sim_time}, unwritten)
         command += ['--params-file', str(path)]
     for path in spec.params_files:
         command += ['--params-file', str(path)]
     own = {**spec.parameters, **spec.overrides}
     if own:
-        path = _write_params_file(params_dir / f'{spec.name}.yaml', node_fqn(spec), own)
+        path = _write_params_file(params_dir / f'{spec.name}.yaml', node_fqn(spec), own, unwritten)
         command += ['--params-file', str(path)]
     for source, target in spec.remappings:
         command += ['-r', f'{source}:={target}']
@@ -225,6 +242,7 @@ class Launcher:
 
     def _environment(self, spec: ProcessSpec) -> dict[str, str]:
         env = dict(os.environ)
+        env['DELFLY_GRAPH'] = self.graph.source.stem  # the learner writes it into its models
         env.update(self.graph.env)
         env.update(spec.env)
         env.setdefault('PYTHONUNBUFFERED', '1')

@@ -3,12 +3,21 @@
 # flight length, the vision switch and the output folder, and writes the report afterwards.
 #   delfly launch closed_loop_flight.yaml --set record.output=/tmp/flight1
 description: simulator + learning graph + avoidance + recorder; ends with the simulated flight
+arguments:
+  model_directory:
+    default: '~/.local/share/delfly_ssl/models/closed_loop_flight'
+    description: "this graph's own models folder, <this>/<vehicle>/: no other graph loads or overwrites them"
+  dictionary_directory:
+    default: '$(var model_directory)'
+    description: 'the in-flight texton dictionary, <this>/<vehicle>/textons_in_flight.json'
 use_sim_time: true
 processes:
   - name: histogram               # dictionary_mode in_flight (the default): the dictionary is
     package: delfly_ssl_learner   # learned from the first 30 s of images, then histograms flow
     executable: histogram_node
-    parameters: $(find-pkg-share delfly_ssl_learner)/config/histogram.yaml
+    parameters:
+      - $(find-pkg-share delfly_ssl_learner)/config/histogram.yaml
+      - dictionary_directory: $(var dictionary_directory)
   - name: proximity
     package: delfly_ssl_learner
     executable: proximity_node
@@ -16,7 +25,9 @@ processes:
   - name: learner
     package: delfly_ssl_learner
     executable: learner_node
-    parameters: $(find-pkg-share delfly_ssl_learner)/config/learner.yaml
+    parameters:
+      - $(find-pkg-share delfly_ssl_learner)/config/learner.yaml
+      - model_directory: $(var model_directory)
     respawn: true                 # a killed learner restarts from its autosave
     respawn_delay: 1.0
     respawn_max: 3

@@ -2,11 +2,18 @@
 # MAVLink, a plain process) talks to the MAVLink bridge, which feeds the learning nodes.
 #   delfly launch emulated_flight.yaml [--duration 120]
 description: DelFly emulator + MAVLink bridge + histogram + proximity + learner + avoidance
+arguments:
+  model_directory:
+    default: '~/.local/share/delfly_ssl/models/emulated_flight'
+    description: "this graph's own models folder, <this>/<vehicle>/: no other graph loads or overwrites them"
+  dictionary_directory:
+    default: '$(var model_directory)'
+    description: 'the in-flight texton dictionary, <this>/<vehicle>/textons_in_flight.json'
 use_sim_time: false
 processes:
   - name: emulator
     command:
-      - $(exec delfly_hw_bridge delfly_emulator)
+      - $(exec delfly_bringup delfly_emulator)
       - --link
       - udpin:127.0.0.1:14555
       - --rate
@@ -20,7 +27,9 @@ processes:
   - name: histogram
     package: delfly_ssl_learner
     executable: histogram_node
-    parameters: $(find-pkg-share delfly_ssl_learner)/config/histogram.yaml
+    parameters:
+      - $(find-pkg-share delfly_ssl_learner)/config/histogram.yaml
+      - dictionary_directory: $(var dictionary_directory)
   - name: proximity
     package: delfly_ssl_learner
     executable: proximity_node
@@ -28,7 +37,9 @@ processes:
   - name: learner
     package: delfly_ssl_learner
     executable: learner_node
-    parameters: $(find-pkg-share delfly_ssl_learner)/config/learner.yaml
+    parameters:
+      - $(find-pkg-share delfly_ssl_learner)/config/learner.yaml
+      - model_directory: $(var model_directory)
   - name: avoidance
     package: delfly_ssl_learner
     executable: avoidance_node

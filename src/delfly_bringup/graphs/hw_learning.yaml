@@ -6,6 +6,12 @@ arguments:
   link:
     default: 'udpin:0.0.0.0:14550'
     description: "the radio's address, or serial:/dev/ttyUSB0:921600"
+  model_directory:
+    default: '~/.local/share/delfly_ssl/models/hw_learning'
+    description: "this graph's own models folder, <this>/<vehicle>/: no other graph loads or overwrites them"
+  dictionary_directory:
+    default: '$(var model_directory)'
+    description: 'the in-flight texton dictionary, <this>/<vehicle>/textons_in_flight.json'
 namespace: $(var namespace)
 use_sim_time: false
 processes:
@@ -18,7 +24,9 @@ processes:
   - name: histogram
     package: delfly_ssl_learner
     executable: histogram_node
-    parameters: $(find-pkg-share delfly_ssl_learner)/config/histogram.yaml
+    parameters:
+      - $(find-pkg-share delfly_ssl_learner)/config/histogram.yaml
+      - dictionary_directory: $(var dictionary_directory)
   - name: proximity
     package: delfly_ssl_learner
     executable: proximity_node
@@ -26,7 +34,9 @@ processes:
   - name: learner
     package: delfly_ssl_learner
     executable: learner_node
-    parameters: $(find-pkg-share delfly_ssl_learner)/config/learner.yaml
+    parameters:
+      - $(find-pkg-share delfly_ssl_learner)/config/learner.yaml
+      - model_directory: $(var model_directory)
     respawn: true
     respawn_delay: 1.0
     respawn_max: 5

@@ -24,10 +24,10 @@ arguments:
     default: '30.0'
     description: 'seconds of images each vehicle learns its dictionary from (a number)'
   model_directory:
-    default: '~/.local/share/delfly_ssl/models'
-    description: 'folder of the models; each vehicle saves in <this>/<vehicle>/'
+    default: '~/.local/share/delfly_ssl/models/multi_vehicle'
+    description: "the learners' models; each vehicle saves in <this>/<vehicle>/ (this graph's own folder)"
   dictionary_directory:
-    default: '~/.local/share/delfly_ssl/models'
+    default: '$(var model_directory)'
     description: 'folder of the in-flight dictionaries, <this>/<vehicle>/'
 use_sim_time: true
 processes:

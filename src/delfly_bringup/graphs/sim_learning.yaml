@@ -8,6 +8,12 @@ arguments:
   namespace: {default: '', description: 'namespace of every node (empty: none)'}
   rate: {default: '1.0', description: 'simulator real-time factor (a number, e.g. 2.0)'}
   seed: {default: '1', description: 'seed of the simulated flight (an integer)'}
+  model_directory:
+    default: '~/.local/share/delfly_ssl/models/sim_learning'
+    description: "this graph's own models folder, <this>/<vehicle>/: no other graph loads or overwrites them"
+  dictionary_directory:
+    default: '$(var model_directory)'
+    description: 'the in-flight texton dictionary, <this>/<vehicle>/textons_in_flight.json'
 namespace: $(var namespace)
 use_sim_time: true
 processes:
@@ -21,7 +27,9 @@ processes:
   - name: histogram
     package: delfly_ssl_learner
     executable: histogram_node
-    parameters: $(find-pkg-share delfly_ssl_learner)/config/histogram.yaml
+    parameters:
+      - $(find-pkg-share delfly_ssl_learner)/config/histogram.yaml
+      - dictionary_directory: $(var dictionary_directory)
   - name: proximity
     package: delfly_ssl_learner
     executable: proximity_node
@@ -29,7 +37,9 @@ processes:
   - name: learner
     package: delfly_ssl_learner
     executable: learner_node
-    parameters: $(find-pkg-share delfly_ssl_learner)/config/learner.yaml
+    parameters:
+      - $(find-pkg-share delfly_ssl_learner)/config/learner.yaml
+      - model_directory: $(var model_directory)
     respawn: true           # a killed learner restarts from its autosave
     respawn_delay: 1.0
     respawn_max: 5

@@ -27,13 +27,15 @@ from delfly_bringup import (
     parse_graph,
 )
 
+pytestmark = pytest.mark.unit
+
 SOURCES = Path(__file__).resolve().parents[2]
 GRAPHS = SOURCES / 'delfly_bringup' / 'graphs'
 FAKE_PACKAGES = {
     'delfly_sim_bridge': ['sim_node', 'replay_node', 'record_node'],
     'delfly_ssl_learner': ['histogram_node', 'proximity_node', 'learner_node', 'avoidance_node'],
-    'delfly_hw_bridge': ['mavlink_bridge_node', 'delfly_emulator'],
-    'delfly_bringup': ['view_node'],
+    'delfly_hw_bridge': ['mavlink_bridge_node'],
+    'delfly_bringup': ['view_node', 'delfly_emulator'],
 }
 
 
@@ -69,7 +71,7 @@ def test_packages_and_executables_are_found_on_the_prefix(prefix):
     assert executable_path('delfly_sim_bridge', 'sim_node') == (
         prefix / 'lib' / 'delfly_sim_bridge' / 'sim_node'
     )
-    assert package_executables('delfly_hw_bridge') == ['delfly_emulator', 'mavlink_bridge_node']
+    assert package_executables('delfly_bringup') == ['delfly_emulator', 'view_node']
     with pytest.raises(ExecutableNotFoundError, match='it has: record_node, replay_node'):
         executable_path('delfly_sim_bridge', 'nope')
     with pytest.raises(PackageNotFoundError, match='not_a_package'):
@@ -114,7 +116,7 @@ def test_a_full_graph_resolves_namespaces_paths_and_substitutions(prefix, tmp_pa
                 },
                 {
                     'name': 'emulator',
-                    'command': ['$(exec delfly_hw_bridge delfly_emulator)', '--rate', 10],
+                    'command': ['$(exec delfly_bringup delfly_emulator)', '--rate', 10],
                     'required': False,
                 },
             ],
@@ -128,7 +130,7 @@ def test_a_full_graph_resolves_namespaces_paths_and_substitutions(prefix, tmp_pa
     assert replay.parameters == {'bag': '/data/bag1', 'here': f'{tmp_path.resolve()}/x'}
     assert replay.remappings == [('/clock', '/bag_clock')]
     assert emulator.command == [
-        str(prefix / 'lib' / 'delfly_hw_bridge' / 'delfly_emulator'),
+        str(prefix / 'lib' / 'delfly_bringup' / 'delfly_emulator'),
         '--rate',
         '10',
     ]
@@ -256,7 +258,7 @@ def test_the_project_graphs_are_valid(prefix, name):
         'sim_learning': ('delfly_sim_bridge', 'sim_node'),
         'replay_learning': ('delfly_sim_bridge', 'replay_node'),
         'hw_learning': ('delfly_hw_bridge', 'mavlink_bridge_node'),
-        'emulated_flight': ('delfly_hw_bridge', 'delfly_emulator'),
+        'emulated_flight': ('delfly_bringup', 'delfly_emulator'),
         'multi_vehicle': ('delfly_sim_bridge', 'sim_node'),
     }[name]
     assert source in packages

@@ -21,6 +21,8 @@ import yaml
 
 from delfly_bringup import BringupError, package_prefix
 
+pytestmark = pytest.mark.integration
+
 SOURCE = Path(__file__).resolve().parents[1]
 PYTHON_POLITE = (
     'import signal, sys, time\n'
@@ -36,7 +38,7 @@ def cli_env() -> dict[str, str]:
     """The test's environment with the source tree first and DDS kept to this test run."""
     env = dict(os.environ)
     env['PYTHONPATH'] = os.pathsep.join(p for p in (str(SOURCE), env.get('PYTHONPATH')) if p)
-    env['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
+    env['ROS_DOMAIN_ID'] = os.environ['ROS_DOMAIN_ID']  # this pytest process's (conftest.py)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['NO_COLOR'] = '1'
     return env
@@ -265,8 +267,10 @@ def test_a_ros_graph_streams_logs_and_leaves_nothing_behind(tmp_path):
         ],
         namespace='probe',
     )
-    run = LaunchRun(graph, '--duration', '4', '--log-dir', str(tmp_path / 'logs'))
-    assert run.finish(30) == 0, run.text
+    # 8 s of graph: two processes start, discover each other and match before the recorder
+    # sees a message, which at load averages of 15 took longer than 4 s.
+    run = LaunchRun(graph, '--duration', '8', '--log-dir', str(tmp_path / 'logs'))
+    assert run.finish(40) == 0, run.text
     assert re.search(
         r'^\[sim\] \[INFO\] \[\d+\.\d+\] \[probe\.sim\]: simulator running', run.text, re.M
     )

@@ -18,11 +18,14 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from delfly_bringup import BringupError, package_prefix
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # --import-mode=importlib
 from test_bringup_launch import LaunchRun, group_gone, write_graph  # noqa: E402
+
+pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -92,13 +95,22 @@ def test_a_refused_configuration_is_one_line_and_not_respawned(tmp_path):
 @needs_nodes
 def test_a_required_node_that_never_comes_up_fails_a_timed_run(tmp_path):
     # k=2.5 for an integer parameter: what the issue measured (status 0 and a traceback).
-    run = LaunchRun(
-        learning_graph(tmp_path, k=2.5), '--duration', '30', '--log-dir', str(tmp_path / 'l')
-    )
+    # In the graph's parameters the launcher refuses it before anything starts; given as
+    # `-p` past those checks (ros_arguments), the node refuses it at start.
+    refused = LaunchRun(learning_graph(tmp_path, k=2.5), '--duration', '30')
+    assert refused.finish(timeout=60) == 2, refused.text
+    assert 'k: 2.5 is a double; expected an integer' in refused.text
+    assert '[launch] graph' not in refused.text  # nothing started
+    graph = yaml.safe_load(learning_graph(tmp_path).read_text())
+    graph['processes'][0]['ros_arguments'] = ['-p', 'k:=2.5']
+    path = tmp_path / 'past_the_checks.yaml'
+    path.write_text(yaml.safe_dump(graph))
+    run = LaunchRun(path, '--duration', '30', '--log-dir', str(tmp_path / 'l'))
     status = run.finish(timeout=60)
     assert status == 1, run.text
     assert len(run.pids()['learner']) == 1 and 'Traceback' not in run.text, run.text
-    assert "expecting type 'INTEGER'" in run.text
+    # the node's own one-line reason (runtime params.type_hint), not rcl's type error
+    assert "k is an integer, but '2.5' was read as a double; give an integer" in run.text
 
 
 def test_a_required_process_waiting_for_a_respawn_at_the_end_fails_the_graph(tmp_path):

@@ -14,9 +14,10 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 from delfly_bringup.cli.main import add_view_process, build_parser
 from delfly_bringup.cli.rate import RateWindow
-from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG
+from delfly_runtime.exit_status import EXIT_CONFIG
 
 from delfly_bringup import (
     BringupError,
@@ -28,7 +29,7 @@ from delfly_bringup import (
 
 SOURCE = Path(__file__).resolve().parents[1]
 REPO = SOURCE.parents[1]
-DOMAIN = str(100 + os.getpid() % 100)
+DOMAIN = os.environ['ROS_DOMAIN_ID']  # this pytest process's (conftest.py)
 
 
 def cli_env(**extra: str) -> dict[str, str]:
@@ -63,6 +64,7 @@ def fake_prefix(tmp_path) -> Path:
     return root
 
 
+@pytest.mark.integration
 def test_run_executes_the_package_executable_with_its_arguments(fake_prefix):
     done = delfly(
         'run',
@@ -83,6 +85,7 @@ def test_run_executes_the_package_executable_with_its_arguments(fake_prefix):
     assert done.returncode == 2 and "package 'ghost' not found" in done.stderr
 
 
+@pytest.mark.integration
 @pytest.mark.skipif(not (REPO / '.venv' / 'bin' / 'python').exists(), reason='no workspace')
 def test_the_wrapper_script_runs_the_cli(fake_prefix):
     done = subprocess.run(
@@ -95,6 +98,7 @@ def test_the_wrapper_script_runs_the_cli(fake_prefix):
     assert (done.returncode, done.stdout) == (0, 'show\n'), done.stderr
 
 
+@pytest.mark.node
 def test_topic_options_parse():
     args = build_parser().parse_args(
         ['topic', 'echo', 'learner/status', '--qos-durability', 'transient_local', '--once']
@@ -107,8 +111,58 @@ def test_topic_options_parse():
     )
     with pytest.raises(SystemExit):
         build_parser().parse_args(['topic', 'hz', 'x', '--qos-reliability', 'sometimes'])
+    # ros2's spellings: the type as a positional argument, -w, -l/-f, --field, --csv
+    args = build_parser().parse_args(
+        [
+            'topic',
+            'echo',
+            '/odom',
+            'nav_msgs/msg/Odometry',
+            '--field',
+            'pose.pose',
+            '--csv',
+            '-l',
+            '4',
+        ]
+    )
+    assert (args.message_type, args.field, args.csv, args.max_items) == (
+        'nav_msgs/msg/Odometry',
+        'pose.pose',
+        True,
+        4,
+    )
+    assert build_parser().parse_args(['topic', 'hz', '/x', '-w', '5']).window == 5
+    assert build_parser().parse_args(['topic', 'bw', '/x']).window == 100
+    args = build_parser().parse_args(['param', 'describe', '/learner', 'k', 'merge'])
+    assert args.parameter_names == ['k', 'merge']
+    args = build_parser().parse_args(['param', 'load', 'learner', 'f.yaml', '--no-use-wildcard'])
+    assert (args.parameter_file, args.no_use_wildcard) == ('f.yaml', True)
 
 
+@pytest.mark.node
+@pytest.mark.parametrize(
+    ('words', 'usage'),
+    [
+        (['topic', 'echo', '/x', 'a/msg/B', 'extra'], 'usage: delfly topic echo '),
+        (['topic', 'hz', '/x', '--bogus'], 'usage: delfly topic hz '),
+        (['param', 'get', '/learner'], 'usage: delfly param get '),
+        (['node', 'info', '/a', '/b'], 'usage: delfly node info '),
+        (['launch', 'sim_learning', '--nope'], 'usage: delfly launch '),
+        (['topic', 'nope'], 'usage: delfly topic '),
+    ],
+)
+def test_an_argument_error_prints_the_usage_of_the_verb(words, usage, capsys):
+    from delfly_bringup.cli.main import main
+
+    with pytest.raises(SystemExit) as stopped:
+        main(words)
+    assert stopped.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith(usage), err
+    assert 'usage: delfly [-h] COMMAND' not in err
+
+
+@pytest.mark.node
 def test_rate_window_statistics():
     window = RateWindow(window=4)
     assert window.report() is None
@@ -124,6 +178,7 @@ def test_rate_window_statistics():
         RateWindow(0)
 
 
+@pytest.mark.node
 def test_message_text_shortens_arrays_and_nests():
     sensor_msgs = pytest.importorskip('sensor_msgs.msg')
     from delfly_bringup.cli.message_text import format_message
@@ -153,6 +208,13 @@ def sim_available() -> bool:
     return pytest.importorskip('rclpy') is not None
 
 
+@pytest.fixture(scope='module', autouse=True)
+def stop_the_daemon_afterwards():
+    """The verbs start the discovery daemon of the module's domain: stop it at the end."""
+    yield
+    delfly('daemon', 'stop')
+
+
 @pytest.fixture(scope='module')
 def sim_node():
     if not sim_available():
@@ -178,6 +240,7 @@ def sim_node():
         popen.kill()
 
 
+@pytest.mark.integration
 def test_topic_echo_once_and_no_arr(sim_node):
     done = delfly(
         'topic', 'echo', '/clitest/camera/image_raw', '--once', '--no-arr', '--timeout', '20'
@@ -194,22 +257,114 @@ def test_topic_echo_once_and_no_arr(sim_node):
     assert done.stdout.count('---\n') == 2 and done.stdout.count('radiation_type: 1') == 2
 
 
+@pytest.mark.integration
+def test_topic_echo_takes_the_type_as_an_argument_a_field_and_csv(sim_node):
+    done = delfly('topic', 'echo', '/clitest/proximity', 'sensor_msgs/msg/Range', '--once')
+    assert done.returncode == 0, done.stderr
+    assert 'radiation_type: 1' in done.stdout
+    done = delfly(
+        'topic', 'echo', '/clitest/odom', '--field', 'pose.pose.position', '--count', '2'
+    )
+    assert done.returncode == 0, done.stderr
+    blocks = done.stdout.split('---\n')
+    assert len(blocks) == 3 and blocks[-1] == ''
+    assert [line.split(':')[0] for line in blocks[0].splitlines()] == ['x', 'y', 'z']
+    done = delfly('topic', 'echo', '/clitest/proximity', '--field', 'radiation_type', '--once')
+    assert (done.returncode, done.stdout) == (0, '1\n---\n'), done.stderr
+    done = delfly('topic', 'echo', '/clitest/proximity', '--csv', '--count', '2')
+    assert done.returncode == 0, done.stderr
+    rows = done.stdout.splitlines()
+    # header (stamp sec, nanosec, frame_id), radiation_type, field_of_view, min, max, range,
+    # variance: one line per message, no separators
+    assert len(rows) == 2 and all(len(row.split(',')) == 9 for row in rows), rows
+    assert rows[0].split(',')[3] == '1'
+    done = delfly('topic', 'echo', '/clitest/odom', '--field', 'pose.nope', '--timeout', '10')
+    assert done.returncode == 1
+    assert "Invalid field 'pose.nope': pose.nope: no such field (fields: pose, covariance)" in (
+        done.stderr
+    )
+
+
+@pytest.mark.integration
 def test_topic_hz_info_and_list(sim_node):
-    done = delfly('topic', 'hz', '/clitest/camera/image_raw', '--count', '2', '--window', '50')
+    done = delfly('topic', 'hz', '/clitest/camera/image_raw', '--count', '2', '-w', '50')
     assert done.returncode == 0, done.stderr
     rates = [float(r) for r in re.findall(r'average rate: ([\d.]+)', done.stdout)]
     assert len(rates) == 2 and 4.0 < rates[-1] < 30.0, done.stdout  # 20 Hz asked, busy CPU
     assert re.search(r'min: [\d.]+s max: [\d.]+s std dev: [\d.]+s window: \d+', done.stdout)
     done = delfly('topic', 'info', 'clitest/proximity', '-v', '--spin-time', '10')
     assert done.returncode == 0, done.stderr
-    assert done.stdout.splitlines()[:2] == ['Type: sensor_msgs/msg/Range', 'Publisher count: 1']
-    assert '/clitest/delfly_sim: sensor_msgs/msg/Range, best_effort, volatile' in done.stdout
+    lines = done.stdout.splitlines()
+    assert lines[:3] == ['Type: sensor_msgs/msg/Range', '', 'Publisher count: 1']
+    start = lines.index('Node name: delfly_sim')
+    block = lines[start : start + 14]
+    assert block[1:5] == [
+        'Node namespace: /clitest',
+        'Topic type: sensor_msgs/msg/Range',
+        block[3],
+        'Endpoint type: PUBLISHER',
+    ] and block[3].startswith('Topic type hash: RIHS01_')
+    assert re.fullmatch(r'GID: ([0-9a-f]{2}\.){15}[0-9a-f]{2}', block[5]), block[5]
+    assert block[6:] == [
+        'QoS profile:',
+        '  Reliability: BEST_EFFORT',
+        block[8],
+        '  Durability: VOLATILE',
+        '  Lifespan: Infinite',
+        '  Deadline: Infinite',
+        '  Liveliness: AUTOMATIC',
+        '  Liveliness lease duration: Infinite',
+    ] and block[8].startswith('  History (Depth): ')
+    plain = delfly('topic', 'info', 'clitest/proximity')
+    assert plain.stdout.splitlines()[:2] == ['Type: sensor_msgs/msg/Range', 'Publisher count: 1']
     done = delfly('topic', 'list', '-t', '--spin-time', '3')
     assert '/clitest/odom [nav_msgs/msg/Odometry]' in done.stdout.splitlines()
     done = delfly('topic', 'info', '/clitest/nothing_here', '--spin-time', '0.3')
-    assert done.returncode == 1 and 'unknown topic /clitest/nothing_here' in done.stderr
+    assert done.returncode == 1 and "Unknown topic '/clitest/nothing_here'" in done.stderr
 
 
+@pytest.mark.integration
+def test_topic_type_find_and_bw(sim_node):
+    done = delfly('topic', 'type', 'clitest/odom')
+    assert (done.returncode, done.stdout) == (0, 'nav_msgs/msg/Odometry\n'), done.stderr
+    done = delfly('topic', 'type', '/clitest/none', '--spin-time', '0.3')
+    assert done.returncode == 1 and "Unknown topic '/clitest/none'" in done.stderr
+    done = delfly('topic', 'find', 'sensor_msgs/msg/Range')
+    assert {'/clitest/proximity', '/clitest/ground_truth/range'} <= set(done.stdout.split())
+    done = delfly('topic', 'find', 'nav_msgs/Odometry')  # pkg/Type is taken for pkg/msg/Type
+    assert done.stdout.split() == ['/clitest/ground_truth/odom', '/clitest/odom']
+    assert delfly('topic', 'find', 'nav_msgs/msg/Odometry', '-c').stdout == '2\n'
+    done = delfly('topic', 'bw', '/clitest/camera/image_raw', '--count', '2', '-w', '20')
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0] == 'Subscribed to [/clitest/camera/image_raw]'
+    reports = re.findall(r'^([\d.]+) (KB|MB)/s from (\d+) messages$', done.stdout, re.MULTILINE)
+    assert len(reports) == 2, done.stdout
+    # 128x96 rgb8 frames: 36864 bytes of pixels and a small header each
+    sizes = re.findall(r'Message size mean: ([\d.]+) KB min: ([\d.]+) KB', done.stdout)
+    assert sizes and 36.8 < float(sizes[-1][0]) < 37.2, done.stdout
+
+
+@pytest.mark.integration
+def test_the_verbs_answer_the_same_without_the_daemon(sim_node):
+    for words in (
+        ['topic', 'type', '/clitest/odom'],
+        ['topic', 'find', 'sensor_msgs/msg/Range'],
+        ['node', 'list'],
+    ):
+        with_daemon = delfly(*words)
+        without = delfly(*words, '--no-daemon', '--spin-time', '3')
+        assert with_daemon.returncode == without.returncode == 0, without.stderr
+        assert with_daemon.stdout == without.stdout, words
+    done = delfly('topic', 'info', '-v', '/clitest/proximity', '--no-daemon')
+    assert done.returncode == 0 and 'Node name: delfly_sim' in done.stdout, done.stderr
+    # no daemon can be had (no folder for its socket): the verb discovers by itself, and says so
+    done = delfly('topic', 'type', '/clitest/odom', XDG_RUNTIME_DIR='/proc/no/such/folder')
+    assert (done.returncode, done.stdout) == (0, 'nav_msgs/msg/Odometry\n'), done.stderr
+    assert done.stderr.startswith('delfly: no daemon (no folder for the daemon')
+
+
+@pytest.mark.integration
 def test_topic_echo_gets_a_latched_message_with_adapted_qos():
     rclpy = pytest.importorskip('rclpy')
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -241,16 +396,49 @@ def test_topic_echo_gets_a_latched_message_with_adapted_qos():
 # -- delfly view and delfly launch --view ---------------------------------------------------
 
 
+@pytest.mark.integration
 def test_launch_view_adds_the_view_process_to_the_graph() -> None:
     result = delfly('launch', 'sim_learning', '--view', '--print')
     assert result.returncode == 0, result.stderr
-    lines = {line.split(':', 1)[0]: line for line in result.stdout.splitlines()}
+    commands = [line for line in result.stdout.splitlines() if not line.startswith('  ')]
+    lines = {line.split(':', 1)[0]: line for line in commands}  # '  ': a params file shown
     assert set(lines) == {'sim', 'histogram', 'proximity', 'learner', 'avoidance', 'view'}
     assert '/view_node --ros-args -r __node:=view -r __ns:=/ ' in lines['view']
     without = delfly('launch', 'sim_learning', '--print')
-    assert 'view' not in {line.split(':', 1)[0] for line in without.stdout.splitlines()}
+    assert 'view' not in {
+        line.split(':', 1)[0] for line in without.stdout.splitlines() if not line.startswith('  ')
+    }
 
 
+@pytest.mark.integration
+def test_launch_view_takes_set_and_launch_arguments(tmp_path) -> None:
+    """`--set view.*` reaches the view (it was 'no process view'), and launch arguments may
+    follow the options (`--view namespace:=delfly1`: argparse refused them)."""
+    result = delfly(
+        'launch', 'sim_learning', '--view', 'namespace:=delfly1', 'rate:=2.0',
+        '--set', 'view.port=9911', '--set', 'view.client_publish=true',
+        '--log-dir', str(tmp_path), '--print',
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    lines = {
+        line.split(':', 1)[0]: line
+        for line in result.stdout.splitlines()
+        if not line.startswith('  ')
+    }
+    assert '-r __ns:=/delfly1 ' in lines['view'] and '-r __ns:=/delfly1 ' in lines['sim']
+    # the params files it would write are printed below the view's command
+    shown = result.stdout.split(lines['view'], 1)[1].split('\n', 1)[1]
+    shown = '\n'.join(line[2:] for line in shown.splitlines() if line.startswith('  '))
+    overrides = yaml.safe_load(shown.split('(written at launch):')[-1])
+    values = overrides['/delfly1/view']['ros__parameters']
+    assert (values['port'], values['client_publish']) == (9911, True)
+    unknown = delfly('launch', 'sim_learning', '--view', 'bogus:=1', '--print')
+    assert unknown.returncode == 2 and "launch argument 'bogus' is not declared" in unknown.stderr
+    stray = delfly('launch', 'sim_learning', '--view', 'stray', '--print')
+    assert stray.returncode == 2 and 'unrecognized arguments: stray' in stray.stderr
+
+
+@pytest.mark.node
 def test_the_view_joins_the_graphs_namespace_once() -> None:
     graph = load_graph(find_graph('sim_learning'))
     graph.namespace = '/delfly1'
@@ -268,6 +456,7 @@ def free_port() -> int:
         return probe.getsockname()[1]
 
 
+@pytest.mark.integration
 def test_delfly_view_serves_until_ctrl_c() -> None:
     port = free_port()
     process = subprocess.Popen(
@@ -296,6 +485,7 @@ def test_delfly_view_serves_until_ctrl_c() -> None:
     assert f'live view on ws://127.0.0.1:{port} (Foxglove' in output
 
 
+@pytest.mark.integration
 def test_delfly_view_refuses_a_port_in_use_with_the_reason() -> None:
     with socket.socket() as taken:
         taken.bind(('127.0.0.1', 0))

@@ -39,6 +39,7 @@ def delfly(*args: str, **env: str) -> subprocess.CompletedProcess:
 # -- messages from YAML ---------------------------------------------------------------------------
 
 
+@pytest.mark.node
 def test_yaml_fills_nested_messages_arrays_and_coerces_integers_to_doubles():
     geometry = pytest.importorskip('geometry_msgs.msg')
     twist = set_message_fields(geometry.Twist(), parse_values('{linear: {x: 1, y: 0.5}}'))
@@ -57,6 +58,7 @@ def test_yaml_fills_nested_messages_arrays_and_coerces_integers_to_doubles():
     assert parse_values('') == {} and parse_values(None) == {}
 
 
+@pytest.mark.node
 @pytest.mark.parametrize(
     ('text', 'error'),
     [
@@ -73,6 +75,7 @@ def test_yaml_that_does_not_fit_is_a_clear_error(text, error):
         set_message_fields(geometry.Twist(), parse_values(text))
 
 
+@pytest.mark.node
 def test_yaml_types_of_strings_booleans_and_integers_are_checked():
     std = pytest.importorskip('std_msgs.msg')
     with pytest.raises(MessageFieldError, match='expected a string'):
@@ -89,6 +92,7 @@ def test_yaml_types_of_strings_booleans_and_integers_are_checked():
 # -- interface ------------------------------------------------------------------------------------
 
 
+@pytest.mark.integration
 def test_interface_show_prints_the_definition_and_expands_nested_types():
     done = delfly('interface', 'show', 'delfly_ssl_msgs/srv/SaveModel')
     assert done.returncode == 0, done.stderr
@@ -109,6 +113,7 @@ def test_interface_show_prints_the_definition_and_expands_nested_types():
     assert done.returncode == 1 and 'unknown interface std_msgs/msg/Nope' in done.stderr
 
 
+@pytest.mark.integration
 def test_interface_list_and_package():
     done = delfly('interface', 'package', 'delfly_ssl_msgs')
     assert done.returncode == 0, done.stderr
@@ -122,6 +127,7 @@ def test_interface_list_and_package():
 # -- bag info -------------------------------------------------------------------------------------
 
 
+@pytest.mark.integration
 @pytest.mark.skipif(not SAMPLE_BAG.is_dir(), reason='no sample bag')
 def test_bag_info_matches_the_reader():
     from delfly_sim_bridge.bag import BagReader
@@ -161,6 +167,7 @@ def graph_data(**top) -> dict:
     }
 
 
+@pytest.mark.node
 def test_launch_arguments_are_substituted_with_defaults(tmp_path):
     graph = parse_graph(graph_data(), tmp_path / 'g.yaml', {'who': 'me', 'namespace': 'delfly1'})
     assert graph.namespace == '/delfly1'
@@ -173,6 +180,7 @@ def test_launch_arguments_are_substituted_with_defaults(tmp_path):
     assert "    'who':\n        no default\n        (required: no default)" in text
 
 
+@pytest.mark.node
 def test_launch_argument_problems_are_all_reported(tmp_path):
     with pytest.raises(GraphError) as caught:
         parse_graph(graph_data(), tmp_path / 'g.yaml', {'typo': 'x'})
@@ -188,6 +196,7 @@ def test_launch_argument_problems_are_all_reported(tmp_path):
         parse_launch_arguments(['a=1'])
 
 
+@pytest.mark.node
 def test_a_parameter_from_a_launch_argument_has_the_yaml_type(tmp_path, monkeypatch):
     data = {
         'arguments': {'rate': {'default': '2.0'}, 'seed': {'default': '7'}},
@@ -222,6 +231,7 @@ def write_graph_file(tmp_path: Path) -> Path:
     return path
 
 
+@pytest.mark.integration
 def test_launch_cli_arguments_show_args_and_ros_args(tmp_path):
     path = write_graph_file(tmp_path)
     done = delfly('launch', str(path), '--show-args')
@@ -241,18 +251,21 @@ def test_launch_cli_arguments_show_args_and_ros_args(tmp_path):
     assert done.returncode == 2 and "launch argument 'typo' is not declared" in done.stderr
 
 
+@pytest.mark.integration
 def test_namespace_from_ros_args_reaches_the_nodes(tmp_path):
     """An installed graph with a namespace argument: -r __ns:= becomes the node namespace."""
     done = delfly('launch', 'sim_learning', '--ros-args', '-r', '__ns:=/delfly1', '--print')
     if done.returncode == 2 and 'no such graph' in done.stderr:
         pytest.skip('workspace not built')
     assert done.returncode == 0, done.stderr
-    assert all('-r __ns:=/delfly1 ' in line for line in done.stdout.splitlines()), done.stdout
+    commands = [line for line in done.stdout.splitlines() if not line.startswith('  ')]
+    assert commands and all('-r __ns:=/delfly1 ' in line for line in commands), done.stdout
 
 
 # -- shell completion -----------------------------------------------------------------------------
 
 
+@pytest.mark.integration
 def test_argcomplete_completes_verbs_and_options(tmp_path):
     pytest.importorskip('argcomplete')
 

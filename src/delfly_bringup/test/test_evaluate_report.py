@@ -18,11 +18,13 @@ import pytest
 from delfly_bringup.experiments.offline_eval import Flight, learner_figure
 from delfly_bringup.experiments.offline_eval import main as evaluate_main
 from delfly_sim_bridge.bag.damage import damaged_copy, truncate
-from delfly_ssl_learner.core.histogram import InFlightHistograms
+from delfly_ssl_learner.core.in_flight import InFlightDictionary
 from delfly_ssl_learner.core.learners import LEARNER_KINDS
 from delfly_ssl_learner.core.model_file import save_model
 from delfly_ssl_learner.core.online import OnlineConfig
 from delfly_ssl_learner.core.textons import IN_FLIGHT_FILE, InFlightSettings, save_dictionary
+
+pytestmark = pytest.mark.node
 
 matplotlib.use('Agg')
 
@@ -37,7 +39,7 @@ def _evaluate(tmp_path: Path, *extra: str, bag: Path = BAG, name: str = 'out') -
 
 
 def _flight_runs(seconds: float = 2.0) -> tuple[Flight, dict]:
-    stream = InFlightHistograms(InFlightSettings.from_parameters({'in_flight_seconds': seconds}))
+    stream = InFlightDictionary(InFlightSettings.from_parameters({'in_flight_seconds': seconds}))
     flight = Flight(BAG, stream)
     return flight, flight.run(tuple(LEARNER_KINDS), OnlineConfig())
 
@@ -303,3 +305,113 @@ def test_a_trajectory_without_a_known_room_has_no_walls(tmp_path) -> None:
     assert {'start', 'end', 'path'} <= labels
     (walls,) = trajectory_figure(log, None, room=(4.0, 4.0)).axes[0:1]
     assert [p for p in walls.patches if isinstance(p, Rectangle)]
+
+
+def _rover_bag(folder: Path) -> Path:
+    """The sample flight as a rover would record it: its own topic names, an ultrasonic
+    range sensor (the true distance ahead up to 4 m, +inf beyond) and no ground truth."""
+    from delfly_sim_bridge.bag import BagReader, BagWriter, make_typestore
+
+    store = make_typestore()
+    names = {'/camera/image_raw': '/front_cam/image', '/odom': '/wheel_odom'}
+    path = folder / 'rover'
+    with BagWriter(path, store) as writer:
+        for message in BagReader(BAG).messages():
+            if message.topic == '/ground_truth/range':
+                reading = store.deserialize_cdr(message.data, message.typename)
+                reading.radiation_type, reading.max_range = 0, 4.0  # ULTRASOUND
+                if reading.range > 4.0:
+                    reading.range = float('inf')
+                writer.add_topic('/sonar', message.typename)
+                writer.write_message('/sonar', message.log_time_ns, reading)
+            elif message.topic in names:
+                writer.add_topic(names[message.topic], message.typename)
+                writer.write(names[message.topic], message.log_time_ns, message.data)
+    return path
+
+
+def test_evaluate_takes_the_robots_topics_and_scores_against_its_range_sensor(tmp_path, capsys):
+    bag = _rover_bag(tmp_path)
+    # Without the topic options: one line naming what the bag has.
+    assert evaluate_main([str(bag), '--output', str(tmp_path / 'no'), *SHORT]) == 1
+    err = capsys.readouterr().err
+    expected = 'no image topic camera/image_raw (its image topics: /front_cam/image); --image'
+    assert expected in err
+    assert not (tmp_path / 'no').exists()
+    output = _evaluate(
+        tmp_path,
+        '--image-topic',
+        'front_cam/image',
+        '--range-topic',
+        'sonar',
+        '--odom-topic',
+        'wheel_odom',
+        bag=bag,
+    )
+    out = capsys.readouterr().out
+    document = json.loads((output / 'evaluation.json').read_text())
+    (said,) = [line for line in out.splitlines() if 'scored against' in line]
+    assert (
+        'the range sensor (sonar):' in said and 'since the bag has no ground_truth/range' in said
+    )
+    assert document['truth'].startswith('the range sensor (sonar)')
+    assert document['topics'] == {
+        'image': 'front_cam/image',
+        'range': 'sonar',
+        'odom': 'wheel_odom',
+        'truth': 'ground_truth/range',
+    }
+    knn = document['learners']['knn']
+    assert knn['near_collisions'] >= 3 and knn['labelled_total'] > 0
+    assert knn['correlation_whole_flight'] > 0.3  # the sonar reads what the camera sees
+    assert 0 < knn['mean_absolute_error_m'] < 1.5
+    assert re.search(r'knn +r\(final \d+ s\) = [0-9.-]+ +mean abs error [0-9.]+ m', out)
+
+
+def test_the_report_gives_the_error_in_metres_and_explains_a_fall_after_the_switch(tmp_path):
+    """Before the switch the vehicle flies into walls (distances 0.5..4 m); after it, it
+    turns away early (1.5..2.5 m): the same estimate error gives a lower r. The summary
+    says so in one line, with the spreads and the mean errors."""
+    from delfly_bringup.experiments.flight_log import FlightLog
+    from delfly_bringup.experiments.report import plot_correlation, summarise
+
+    rng = np.random.default_rng(3)
+    stamps = np.arange(0.0, 600.0, 0.1)
+    before = stamps < 300.0
+    truth = np.where(before, 2.25 + 1.75 * np.sin(stamps / 7.0), 2.0 + 0.5 * np.sin(stamps / 7.0))
+    raw = truth + rng.normal(0.0, 0.4, stamps.size)
+    log = FlightLog(Path('synthetic'))
+    log.ground_truth = np.column_stack([stamps, truth])
+    log.estimates = {'front': np.column_stack([stamps, raw, raw])}
+    summary = summarise(log, 'front', 60.0, 300.0)
+    assert summary['mean_absolute_error_m'] == pytest.approx(0.4 * np.sqrt(2 / np.pi), abs=0.02)
+    assert summary['mean_absolute_error_before_switch_m'] == pytest.approx(
+        summary['mean_absolute_error_after_switch_m'], abs=0.03
+    )
+    assert summary['truth_spread_before_switch_m'] > 3 * summary['truth_spread_after_switch_m']
+    assert summary['correlation_after_switch'] < summary['correlation_before_switch'] - 0.2
+    note = summary['correlation_after_switch_note']
+    assert note.startswith(f'r fell from {summary["correlation_before_switch"]:.2f} to ')
+    assert 'narrower range of distances' in note and 'mean error went from' in note
+    # The plot: from -0.2 to 1 (the curves stay above 0), and the line under it.
+    import matplotlib.pyplot as plt
+
+    figures = []
+    original = plt.subplots
+
+    def keep(*args, **kwargs):
+        made = original(*args, **kwargs)
+        figures.append(made[0])
+        return made
+
+    plt.subplots = keep
+    try:
+        plot_correlation(log, tmp_path / 'r.png', 'front', 60.0, 300.0)
+    finally:
+        plt.subplots = original
+    (figure,) = figures
+    low, high = figure.axes[0].get_ylim()
+    assert low == pytest.approx(-0.2) and high == pytest.approx(1.025)
+    assert [t.get_text() for t in figure.texts] == [note]
+    # No switch, or no fall: no line.
+    assert 'correlation_after_switch_note' not in summarise(log, 'front', 60.0, None)

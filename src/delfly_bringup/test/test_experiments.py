@@ -18,6 +18,7 @@ REPO = Path(__file__).resolve().parents[3]
 SAMPLE = REPO / 'bags' / 'sim_flight_40s'
 
 
+@pytest.mark.node
 def test_flight_log_reads_every_series_of_the_sample_bag() -> None:
     log = FlightLogReader(SAMPLE).read()
     assert log.image_count == 400
@@ -30,6 +31,7 @@ def test_flight_log_reads_every_series_of_the_sample_bag() -> None:
     assert not log.truncated
 
 
+@pytest.mark.node
 def test_truth_at_pairs_stamps_within_tolerance_only() -> None:
     log = FlightLogReader(SAMPLE).read()
     stamps = np.array([log.ground_truth[5, 0] + 0.01, log.ground_truth[-1, 0] + 5.0])
@@ -38,6 +40,7 @@ def test_truth_at_pairs_stamps_within_tolerance_only() -> None:
     assert math.isnan(truth[1])
 
 
+@pytest.mark.node
 def test_near_collision_rates_before_and_after_the_switch() -> None:
     log = FlightLogReader(SAMPLE).read()
     log.near_collisions = np.array([[10.0, 0.5], [20.0, 0.5], [50.0, 0.5], [70.0, 0.5]])
@@ -48,6 +51,7 @@ def test_near_collision_rates_before_and_after_the_switch() -> None:
     assert rates['near_collision_reduction'] == pytest.approx(3.0)
 
 
+@pytest.mark.node
 def test_report_of_a_flight_without_estimates_still_has_figures(tmp_path) -> None:
     log = FlightLogReader(SAMPLE).read()
     summary = write_report(log, tmp_path, switch_time=20.0)
@@ -63,6 +67,7 @@ def test_report_of_a_flight_without_estimates_still_has_figures(tmp_path) -> Non
 SHORT_IN_FLIGHT = ['--in-flight-seconds', '5']
 
 
+@pytest.mark.integration
 def test_offline_evaluation_runs_all_learners_and_scores_a_held_out_flight(tmp_path) -> None:
     held_out = tmp_path / 'held_out'
     write_flight(str(held_out), duration=20.0, seed=5)
@@ -76,7 +81,7 @@ def test_offline_evaluation_runs_all_learners_and_scores_a_held_out_flight(tmp_p
     record = document['dictionary']
     assert record['made'] == 'in flight' and record['seconds'] == 5.0
     assert record['id'] == document['dictionary_id'] == document['held_out']['dictionary_id']
-    assert record['num_textons'] == 24 and record['method'] == 'kmeans'
+    assert record['num_textons'] == 48 and record['method'] == 'kmeans'  # the defaults'
     assert record['frames_before_frozen'] == 51  # stamps 0.0 .. 5.0 s at 10 Hz
     assert set(document['learners']) == {'knn_clustered', 'knn', 'knn_fifo', 'widrow_hoff'}
     for figures in document['learners'].values():
@@ -87,6 +92,7 @@ def test_offline_evaluation_runs_all_learners_and_scores_a_held_out_flight(tmp_p
     assert (out / 'correlation_per_learner.png').stat().st_size > 10_000
 
 
+@pytest.mark.integration
 def test_offline_evaluation_gives_the_same_figures_with_one_job_or_two(tmp_path, capsys) -> None:
     held_out = tmp_path / 'held_out'
     write_flight(str(held_out), duration=20.0, seed=5)
@@ -106,28 +112,31 @@ def test_offline_evaluation_gives_the_same_figures_with_one_job_or_two(tmp_path,
     assert '--jobs' in capsys.readouterr().err
 
 
+@pytest.mark.node
 def test_offline_evaluation_refuses_a_bag_that_is_not_a_flight(tmp_path, capsys) -> None:
     (tmp_path / 'junk.mcap').write_bytes(b'not an mcap file at all')
     assert evaluate_main([str(tmp_path / 'junk.mcap'), '--output', str(tmp_path / 'o')]) == 1
     assert 'error' in capsys.readouterr().err
 
 
-def test_offline_evaluation_at_the_sim_room_operating_point(tmp_path) -> None:
+@pytest.mark.node
+def test_offline_evaluation_with_the_papers_settings(tmp_path) -> None:
     out = tmp_path / 'eval'
     assert (
         evaluate_main(
-            [str(SAMPLE), '--sim-room', '--learners', 'knn', '--output', str(out)]
+            [str(SAMPLE), '--paper-defaults', '--learners', 'knn', '--output', str(out)]
             + SHORT_IN_FLIGHT
         )
         == 0
     )
     document = json.loads((out / 'evaluation.json').read_text())
-    assert document['grid'] == [20, 14]
+    assert document['grid'] == [10, 7]
     assert document['dictionary']['made'] == 'in flight'
-    assert document['dictionary']['num_textons'] == 48
+    assert document['dictionary']['num_textons'] == 24
     assert document['learners']['knn']['labelled_total'] > 100
 
 
+@pytest.mark.node
 def test_offline_evaluation_with_a_dictionary_file_uses_it_for_every_frame(tmp_path) -> None:
     shipped = REPO / 'src/delfly_ssl_learner/config/textons_default.json'
     out = tmp_path / 'eval'
@@ -137,7 +146,7 @@ def test_offline_evaluation_with_a_dictionary_file_uses_it_for_every_frame(tmp_p
     record = document['dictionary']
     assert record == {
         'id': load_dictionary(shipped).dictionary_id,
-        'num_textons': 24,
+        'num_textons': 48,
         'method': 'competitive',
         'made': 'file',
         'file': str(shipped),
@@ -146,6 +155,7 @@ def test_offline_evaluation_with_a_dictionary_file_uses_it_for_every_frame(tmp_p
     assert document['learners']['knn']['labelled_total'] > 300
 
 
+@pytest.mark.node
 def test_offline_evaluation_of_a_flight_too_short_for_the_in_flight_dictionary(
     tmp_path, capsys
 ) -> None:
@@ -157,6 +167,7 @@ def test_offline_evaluation_of_a_flight_too_short_for_the_in_flight_dictionary(
     assert 'use a dictionary file' in error
 
 
+@pytest.mark.node
 def test_the_in_process_loop_learns_its_dictionary_in_flight_first() -> None:
     from delfly_bringup.experiments.inprocess_flight import LoopSettings, fly_in_process
 
@@ -165,7 +176,7 @@ def test_the_in_process_loop_learns_its_dictionary_in_flight_first() -> None:
     )
     log = fly_in_process(settings)
     record = log.dictionary
-    assert record['made'] == 'in flight' and record['num_textons'] == 48  # operating point
+    assert record['made'] == 'in flight' and record['num_textons'] == 48  # the defaults
     assert record['seconds'] == 3.0 and record['frames_before_frozen'] == 31
     first = log.ground_truth[0, 0]
     assert record['frozen_at_stamp'] == pytest.approx(first + 3.0)
@@ -176,5 +187,56 @@ def test_the_in_process_loop_learns_its_dictionary_in_flight_first() -> None:
     # With a dictionary file, estimates from the first frame.
     shipped = REPO / 'src/delfly_ssl_learner/config/textons_default.json'
     log = fly_in_process(LoopSettings(duration=3.0, vision_from=None, dictionary=shipped))
-    assert log.dictionary['made'] == 'file' and log.dictionary['num_textons'] == 24
+    assert log.dictionary['made'] == 'file' and log.dictionary['num_textons'] == 48
     assert log.estimates['front'].shape[0] == log.ground_truth.shape[0]
+
+
+@pytest.mark.node
+def test_the_main_job_flies_the_troubles_it_is_given(tmp_path, capsys) -> None:
+    from delfly_bringup.experiments.closed_loop import overrides_for, parse_arguments
+    from delfly_bringup.graph import apply_overrides, find_graph, load_graph
+    from delfly_sim_bridge.sim.troubles import MIXES, trouble_values
+
+    args = parse_arguments(['--trouble', 'real', '--output', str(tmp_path)])
+    assert args.trouble == MIXES['real']
+    graph = load_graph(find_graph('closed_loop_flight.yaml'))
+    apply_overrides(graph, overrides_for(args, tmp_path))
+    sim = graph.process('sim').overrides
+    for name, value in trouble_values('real').items():
+        assert sim[name] == value, name
+    assert parse_arguments(['--trouble', 'light,jpeg']).trouble == ('light', 'jpeg')
+    plain = load_graph(find_graph('closed_loop_flight.yaml'))
+    apply_overrides(plain, overrides_for(parse_arguments([]), tmp_path))
+    assert not set(trouble_values('real')) & set(plain.process('sim').overrides)
+    with pytest.raises(SystemExit):
+        parse_arguments(['--trouble', 'fog'])
+    assert 'unknown trouble' in capsys.readouterr().err
+
+
+@pytest.mark.node
+def test_the_in_process_loop_and_its_report_say_which_troubles_were_on(tmp_path) -> None:
+    from delfly_bringup.experiments.inprocess_flight import LoopSettings, fly_in_process
+    from delfly_sim_bridge.sim.troubles import trouble_values
+
+    settings = LoopSettings(
+        duration=8.0,
+        vision_from=None,
+        autopilot=True,
+        troubles=('speed', 'jpeg'),
+        histogram={'in_flight_seconds': 2.0},
+    )
+    log = fly_in_process(settings)
+    clean = fly_in_process(LoopSettings(**{**settings.__dict__, 'troubles': ()}))
+    # The odometry the learner saw is noisy (8 %), the clean flight's is exact.
+    assert np.std(log.odometry[:, 1] / np.median(log.odometry[:, 1])) > 0.03
+    assert np.ptp(clean.odometry[5:, 1]) < 1e-9
+    summary = write_report(log, tmp_path, troubles=settings.troubles)
+    assert summary['troubles'] == {
+        'names': ['speed', 'jpeg'],
+        'values': trouble_values(('speed', 'jpeg')),
+    }
+    assert json.loads((tmp_path / 'summary.json').read_text())['troubles']['names'] == [
+        'speed',
+        'jpeg',
+    ]
+    assert write_report(clean, tmp_path / 'clean')['troubles'] == {'names': [], 'values': {}}

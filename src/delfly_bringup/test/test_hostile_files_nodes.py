@@ -14,11 +14,11 @@ import pytest
 import rclpy
 from delfly_bringup.experiments.offline_eval import main as evaluate_main
 from delfly_bringup.packages import executable_path
+from delfly_runtime.exit_status import EXIT_CONFIG
+from delfly_runtime.params import ParameterValidationError
 from delfly_sim_bridge.bag.damage import KINDS, damaged_copy
 from delfly_sim_bridge.bag.sample import write_flight
 from delfly_ssl_learner.histogram_node import HistogramNode
-from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG
-from delfly_ssl_learner.runtime.params import ParameterValidationError
 from rclpy.parameter import Parameter
 
 
@@ -42,6 +42,7 @@ def fifo(tmp_path):
 HOSTILE = {'deep JSON': (deep, 'nested'), 'FIFO': (fifo, 'FIFO')}
 
 
+@pytest.mark.node
 @pytest.mark.parametrize('hostile', sorted(HOSTILE))
 def test_histogram_node_refuses_a_hostile_dictionary_at_start(
     context, tmp_path, hostile, within_seconds
@@ -67,6 +68,7 @@ def test_histogram_node_refuses_a_hostile_dictionary_at_start(
     assert reason in str(error)
 
 
+@pytest.mark.node
 @pytest.mark.parametrize('hostile', sorted(HOSTILE))
 def test_histogram_node_refuses_a_hostile_dictionary_at_run_time(
     context, tmp_path, hostile, within_seconds
@@ -77,17 +79,18 @@ def test_histogram_node_refuses_a_hostile_dictionary_at_run_time(
         context=context, parameter_overrides=[Parameter('dictionary_mode', value='file')]
     )
     try:
-        before = node._extractor
+        before = node.in_flight.extractor
         results = within_seconds(
             lambda: node.set_parameters([Parameter('dictionary_file', value=str(path))])
         )
         assert not results[0].successful and reason in results[0].reason
-        assert node._extractor is before
+        assert node.in_flight.extractor is before
         assert node.get_parameter('dictionary_file').value == ''
     finally:
         node.destroy_node()
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize('hostile', sorted(HOSTILE))
 def test_histogram_process_ends_with_one_line_for_a_hostile_dictionary(tmp_path, hostile):
     make, reason = HOSTILE[hostile]
@@ -122,6 +125,7 @@ def short_flight(tmp_path_factory):
     return bag
 
 
+@pytest.mark.node
 @pytest.mark.parametrize('hostile', sorted(HOSTILE))
 def test_evaluate_refuses_a_hostile_model_file(
     tmp_path, short_flight, capsys, hostile, within_seconds
@@ -151,6 +155,7 @@ def test_evaluate_refuses_a_hostile_model_file(
     assert [line for line in err.splitlines() if 'error' in line and reason in line], err
 
 
+@pytest.mark.node
 def test_evaluate_reads_a_damaged_bag_and_says_what_it_skipped(tmp_path, short_flight, capsys):
     bag, _, _, _ = damaged_copy(short_flight, KINDS['bad byte in a chunk'], tmp_path)
     out = tmp_path / 'eval'
@@ -219,6 +224,7 @@ def spin_until(node, context, condition, timeout=10.0):
     return condition()
 
 
+@pytest.mark.node
 @pytest.mark.parametrize('hostile', sorted(HOSTILE))
 def test_learner_autoload_refuses_a_hostile_model_file_and_starts(
     context, tmp_path, hostile, within_seconds
@@ -233,12 +239,15 @@ def test_learner_autoload_refuses_a_hostile_model_file_and_starts(
         node.destroy_node()
 
 
+@pytest.mark.node
 @pytest.mark.parametrize('hostile', sorted(HOSTILE))
 def test_learner_load_service_refuses_a_hostile_file_then_saves(context, tmp_path, hostile):
     from delfly_ssl_msgs.srv import LoadModel, SaveModel
 
     make, reason = HOSTILE[hostile]
-    path = make(tmp_path)
+    path = tmp_path / 'default' / 'hostile.json'  # service paths are in the vehicle's folder
+    path.parent.mkdir()
+    make(tmp_path).rename(path)
     node = learner(context, tmp_path)
     try:
         answer = spin_call(

@@ -8,6 +8,8 @@ import pytest
 from delfly_bringup.experiments import learn_textons
 from delfly_ssl_learner.core import load_dictionary
 
+pytestmark = pytest.mark.unit
+
 COLOURS = np.array([(250, 10, 10), (10, 250, 10), (10, 10, 250), (240, 240, 240)])
 
 

@@ -8,6 +8,8 @@ from delfly_ssl_learner.core import HistogramExtractor, RegionSpec, TextonDictio
 from delfly_ssl_learner.core.errors import ConfigurationError
 from delfly_ssl_learner.core.histogram import gaussian_kernel, smooth_image
 
+pytestmark = pytest.mark.node
+
 
 def grey_dictionary(*levels, patch=5):
     textons = np.array([np.full((patch, patch, 3), v, dtype=np.float32) for v in levels])
@@ -89,30 +91,34 @@ def test_histogram_node_passes_blur_sigma_to_its_extractor():
     assert spec.validate(-1.0) is not None and spec.validate(0.0) is None
 
 
-def test_defaults_are_the_papers_and_the_operating_point_is_the_measured_one():
-    """Core, node and config file default to the paper's R = 24 and 10 × 7 patches; the main
-    job's operating point (docs/results.md) is 48 textons, learned in flight, and 20 × 14
-    patches, no blur."""
+def test_defaults_are_the_measured_ones_and_the_paper_is_a_preset():
+    """Core, node and config file default to the measured settings (docs/defaults.md): 48
+    textons learned in flight, 20 × 14 patches, no blur; the paper's R = 24 and 10 × 7 stay
+    a preset (experiments/operating_point.py) and the camera board's dictionary file."""
     import yaml
     from delfly_bringup.experiments.operating_point import (
+        PAPER_DICTIONARY,
         SIM_ROOM_DICTIONARY,
-        sim_room_parameters,
+        paper_parameters,
     )
     from delfly_ssl_learner.core.histogram import DEFAULT_GRID, DENSE_GRID, ON_BOARD_GRID
-    from delfly_ssl_learner.core.textons import load_dictionary
+    from delfly_ssl_learner.core.textons import DEFAULT_NORMALISATION, load_dictionary
     from delfly_ssl_learner.histogram_node import PARAMS
 
     config = Path(__file__).resolve().parents[2] / 'delfly_ssl_learner/config'
-    assert load_dictionary(config / 'textons_default.json').num_textons == 24
+    shipped = load_dictionary(config / 'textons_default.json')
+    assert shipped.num_textons == 48 and shipped.normalisation == DEFAULT_NORMALISATION
+    paper = load_dictionary(config / PAPER_DICTIONARY)
+    assert paper.num_textons == 24 and paper.normalisation == 'none'
     assert load_dictionary(config / SIM_ROOM_DICTIONARY).num_textons == 48
-    assert DEFAULT_GRID == ON_BOARD_GRID == (10, 7) and DENSE_GRID == (20, 14)
+    assert DEFAULT_GRID == DENSE_GRID == (20, 14) and ON_BOARD_GRID == (10, 7)
     defaults = {spec.name: spec.default for spec in PARAMS}
     listed = yaml.safe_load((config / 'histogram.yaml').read_text())['/**/histogram']
-    for name in ('grid_columns', 'grid_rows', 'blur_sigma', 'in_flight_textons'):
+    for name in ('grid_columns', 'grid_rows', 'blur_sigma', 'in_flight_textons', 'normalisation'):
         assert listed['ros__parameters'][name] == defaults[name]
     assert (defaults['grid_columns'], defaults['grid_rows']) == DEFAULT_GRID
-    assert defaults['in_flight_textons'] == 24 and defaults['dictionary_mode'] == 'in_flight'
-    point = sim_room_parameters()['histogram']
-    assert (point['grid_columns'], point['grid_rows']) == DENSE_GRID
-    assert point['dictionary_mode'] == 'in_flight' and point['in_flight_textons'] == 48
-    assert 'dictionary_file' not in point  # no hand-made file: the room makes its own
+    assert defaults['in_flight_textons'] == 48 and defaults['dictionary_mode'] == 'in_flight'
+    preset = paper_parameters()['histogram']
+    assert (preset['grid_columns'], preset['grid_rows']) == ON_BOARD_GRID
+    assert preset['in_flight_textons'] == 24
+    assert 'dictionary_file' not in preset  # no hand-made file: the room makes its own

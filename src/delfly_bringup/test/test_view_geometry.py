@@ -26,6 +26,8 @@ from delfly_bringup.view.markers import scene_markers
 from delfly_sim_bridge.bag.typestore import make_typestore
 from visualization_msgs.msg import Marker
 
+pytestmark = pytest.mark.unit
+
 STORE = make_typestore()
 
 

@@ -4,85 +4,19 @@ real socket, and a port in use refused with a reason."""
 
 import json
 import math
-import os
-import time
 import urllib.error
 import urllib.request
 
 import pytest
+from delfly_bringup.view.view_node import ViewNode, ViewStartError
+from delfly_runtime.qos import RELIABLE
+from rclpy.parameter import Parameter
+from view_harness import Harness, estimates, odom
+from visualization_msgs.msg import MarkerArray
 
-os.environ['ROS_DOMAIN_ID'] = str(100 + (os.getpid() + 37) % 100)
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+from delfly_ssl_msgs.msg import NearCollision
 
-import rclpy  # noqa: E402
-from delfly_bringup.view.view_node import ViewNode, ViewStartError  # noqa: E402
-from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from visualization_msgs.msg import MarkerArray  # noqa: E402
-
-from delfly_ssl_msgs.msg import (  # noqa: E402
-    DistanceEstimate,
-    DistanceEstimateArray,
-    NearCollision,
-)
-
-
-def odom(x: float, y: float, yaw: float = 0.0) -> Odometry:
-    msg = Odometry()
-    msg.header.frame_id = 'odom'
-    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = x, y, 1.0
-    msg.pose.pose.orientation.z = math.sin(yaw / 2)
-    msg.pose.pose.orientation.w = math.cos(yaw / 2)
-    return msg
-
-
-def estimates(front: float, left: float) -> DistanceEstimateArray:
-    msg = DistanceEstimateArray(learner='knn_clustered', training_samples=10)
-    msg.estimates = [
-        DistanceEstimate(region=r, distance=d, distance_filtered=d, spread=0.1)
-        for r, d in (('front', front), ('left', left))
-    ]
-    return msg
-
-
-class Harness:
-    def __init__(self, context, tmp_path, **parameters) -> None:
-        values = {'port': 0, 'http_port': 0, 'sim_node': '', 'scene_period': 0.1, **parameters}
-        self.node = ViewNode(
-            context=context, parameter_overrides=[Parameter(k, value=v) for k, v in values.items()]
-        )
-        self.probe = rclpy.create_node('probe', context=context)
-        self.odom = self.probe.create_publisher(Odometry, 'odom', SENSOR_DATA)
-        self.estimates = self.probe.create_publisher(
-            DistanceEstimateArray, 'distance/estimates', RELIABLE
-        )
-        self.near = self.probe.create_publisher(NearCollision, 'near_collision', RELIABLE)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.probe)
-        assert self.spin_until(lambda: self.odom.get_subscription_count() > 0)
-
-    def spin_until(self, condition, timeout=10.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not condition():
-            self.executor.spin_once(timeout_sec=0.02)
-        return bool(condition())
-
-    def fly(self, count: int) -> None:
-        """Poses 10 cm apart along x; each waits until the view has it (best effort QoS)."""
-        for i in range(count):
-            before = len(self.node.scene.trajectory)
-            self.odom.publish(odom(0.5 + 0.1 * i, 2.0))
-            assert self.spin_until(lambda b=before: len(self.node.scene.trajectory) > b)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.close()
-        self.node.destroy_node()
-        self.probe.destroy_node()
-
+pytestmark = pytest.mark.node
 
 LAZY = ('camera/image_raw', 'distance/estimates', 'diagnostics', 'ground_truth/range')
 
@@ -147,12 +81,17 @@ def test_page_and_config_are_served_over_http(context, tmp_path) -> None:
         base = f'http://127.0.0.1:{harness.node.page.port}'
         with urllib.request.urlopen(f'{base}/config.json', timeout=5) as reply:
             config = json.loads(reply.read())
-        assert config['port'] == harness.node.server.port > 0
+        assert config['port'] == harness.node.gate.port > 0
         with urllib.request.urlopen(f'{base}/', timeout=5) as reply:
             assert b'ground station' in reply.read()
         with pytest.raises(urllib.error.HTTPError) as missing:
             urllib.request.urlopen(f'{base}/nothing.js', timeout=5)
         assert missing.value.code == 404
+        # a DNS-rebinding page reaches 127.0.0.1 under its own name: refused (docs/trust.md)
+        forged = urllib.request.Request(f'{base}/config.json', headers={'Host': 'evil.example'})
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(forged, timeout=5)
+        assert refused.value.code == 403
     finally:
         harness.close()
 
@@ -171,7 +110,7 @@ def test_unbuilt_page_says_how_to_build_it(context, tmp_path) -> None:
 def test_a_port_in_use_is_refused_with_the_reason(context, tmp_path) -> None:
     harness = Harness(context, tmp_path)
     try:
-        taken = harness.node.server.port
+        taken = harness.node.gate.port
         with pytest.raises(ViewStartError, match=f'cannot serve on 127.0.0.1:{taken}'):
             ViewNode(
                 context=context,

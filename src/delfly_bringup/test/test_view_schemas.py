@@ -7,6 +7,8 @@ import pytest
 pytest.importorskip('ament_index_python')
 from delfly_bringup.view.schemas import SEPARATOR, SchemaError, ros2msg_schema  # noqa: E402
 
+pytestmark = pytest.mark.unit
+
 STANDARD = [
     'sensor_msgs/msg/Image',
     'sensor_msgs/msg/Range',

@@ -1,4 +1,7 @@
-"""ROS 2 node: the MAVLink link to the DelFly, converted to and from the topics of DESIGN §4.
+"""ROS 2 node: the MAVLink link to the DelFly, converted to and from the project's topics.
+
+The topics are those of the design document (DESIGN.md section 4, kept beside the repository,
+not in it; the README's "The ROS interface" and this package's README list them).
 
 All socket/serial I/O runs on the link's own thread (delfly_hw_bridge.mavlink.link); this
 node only converts messages and owns publishers, the cmd_vel subscription and parameters.
@@ -15,11 +18,11 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from delfly_ssl_learner.runtime.diagnostics import diagnostic_status
-from delfly_ssl_learner.runtime.entry import run_node
-from delfly_ssl_learner.runtime.executor import callback_faults
-from delfly_ssl_learner.runtime.params import ParameterTable
-from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, DICTIONARY, RELIABLE, SENSOR_DATA
+from delfly_runtime.diagnostics import diagnostic_status
+from delfly_runtime.entry import run_node
+from delfly_runtime.executor import callback_faults
+from delfly_runtime.params import ParameterTable
+from delfly_runtime.qos import DIAGNOSTICS, DICTIONARY, RELIABLE, SENSOR_DATA
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
@@ -50,7 +53,7 @@ from .mavlink.mapping import (
 )
 from .mavlink.signing import key_is_private, load_signing_key
 from .mavlink.supervision import LinkEvent, LinkState
-from .messages import dictionary_to_msg, histograms_to_msg, read_dictionary_fingerprint
+from .messages import ExpectedDictionary, dictionary_to_msg, histograms_to_msg
 from .parameters import PARAMS, check_parameters, command_limits, link_config
 
 __all__ = ['NOT_MEASURED', 'BridgeConfigError', 'MavlinkBridgeNode', 'main']
@@ -96,7 +99,9 @@ class MavlinkBridgeNode(Node):
             self, PARAMS, check=check_parameters, apply=self._apply_limits
         )
         p = self.params
-        self._expected_dictionary, self._expected_bins = self._expected_fingerprint()
+        self._expected = ExpectedDictionary.configured(
+            str(p['dictionary_id']), p['dictionary_file']
+        )
         key = self._signing_key()
         self._shaper_lock = threading.Lock()
         self._shaper = CommandShaper(command_limits(p.values()))
@@ -121,18 +126,6 @@ class MavlinkBridgeNode(Node):
         )
 
     # -- start ----------------------------------------------------------------------------------
-
-    def _expected_fingerprint(self) -> tuple[str, int | None]:
-        """(dictionary id every histogram must carry or '', its bin count or None)."""
-        expected, path = str(self.params['dictionary_id']), self.params['dictionary_file']
-        if not path:
-            return expected, None
-        file_id, bins = read_dictionary_fingerprint(path)
-        if expected and expected != file_id:
-            raise BridgeConfigError(
-                f'dictionary_id {expected} contradicts dictionary_file {path} ({file_id})'
-            )
-        return file_id, bins
 
     def _signing_key(self) -> bytes | None:
         path = self.params['signing_key_file']
@@ -161,7 +154,7 @@ class MavlinkBridgeNode(Node):
             )
         path = self.params['dictionary_file']
         if path:  # announced once, latched: learners expect the board's one
-            announcement = dictionary_to_msg(path, self._header(''), self._expected_dictionary)
+            announcement = dictionary_to_msg(path, self._header(''), self._expected.dictionary_id)
             if announcement is not None:
                 self._pub_dictionary = self.create_publisher(
                     type(announcement), 'textons/dictionary', DICTIONARY
@@ -331,39 +324,17 @@ class MavlinkBridgeNode(Node):
         if self._pub_hist is None:
             self._count_rejected('histograms_without_msgs')
             return
-        dictionary_id = self._check_dictionary(sample)
-        if dictionary_id is None:
+        refusal = self._expected.refusal(sample)
+        if refusal is not None:
+            key, reason = refusal
+            self._count_rejected(key)
+            self.get_logger().warning(f'histograms refused: {reason}', throttle_duration_sec=5.0)
             return
         header = self._header(self.params['camera_frame_id'])
-        self._pub_hist.publish(histograms_to_msg(sample, header, dictionary_id))
+        self._pub_hist.publish(
+            histograms_to_msg(sample, header, self._expected.published_id(sample))
+        )
         self._count('histograms')
-
-    def _check_dictionary(self, sample: HistogramSample) -> str | None:
-        """The dictionary_id to publish, or None (counted, logged) when it must be refused.
-
-        The expected id comes from dictionary_file (or dictionary_id); the camera board sends
-        its own fingerprint with every region. Both present and different: the board uses
-        another dictionary than the graph expects, and a learner fed those bins would learn
-        nonsense, so the frame is refused. Neither present: nobody can tell, refused too.
-        """
-        sent, expected = sample.dictionary_id, self._expected_dictionary
-        reason = None
-        if sent and expected and sent != expected:
-            reason = f'dictionary mismatch: camera board sends {sent}, expected {expected}'
-            key = 'dictionary_mismatch'
-        elif not (sent or expected):
-            reason = 'no dictionary fingerprint: set dictionary_file or dictionary_id'
-            key = 'dictionary_unknown'
-        elif self._expected_bins is not None and any(
-            len(r.bins) != self._expected_bins for r in sample.regions
-        ):
-            reason = f'histogram length differs from the dictionary ({self._expected_bins})'
-            key = 'histogram_length'
-        if reason is None:
-            return expected or sent
-        self._count_rejected(key)
-        self.get_logger().warning(f'histograms refused: {reason}', throttle_duration_sec=5.0)
-        return None
 
     # -- diagnostics ----------------------------------------------------------------------------
 
@@ -390,7 +361,7 @@ class MavlinkBridgeNode(Node):
         images = self._images.counters
         values.update({f'images_{n}': str(getattr(images, n)) for n in _IMAGE_COUNTERS})
         values['histograms_incomplete'] = str(self._histograms.incomplete)
-        values['dictionary_id'] = self._expected_dictionary or '(from the camera board)'
+        values['dictionary_id'] = self._expected.dictionary_id or '(from the camera board)'
         values['odom_source'] = self._odometry.active_source(self.link_clock())
         values['boot_time_resets'] = str(self._boot_time.resets)
         with self._shaper_lock:

@@ -1,7 +1,7 @@
 """DelFly emulator: the vehicle side of the MAVLink link (autopilot + camera board), no rclpy.
 
-A vehicle model (the textured-room simulator of delfly_sim_bridge by default) is stepped in
-real time; its frames go out as MAVLink exactly as the DelFly would send them:
+A vehicle model (any `VehicleModel`, injected) is stepped in real time; its frames go out as
+MAVLink exactly as the DelFly would send them:
 
 - autopilot (component 1): HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED and VFR_HUD (or fewer,
   see `odometry`), DISTANCE_SENSOR (cm);
@@ -11,6 +11,10 @@ real time; its frames go out as MAVLink exactly as the DelFly would send them:
 
 Inbound MANUAL_CONTROL or SET_ATTITUDE_TARGET steer the model; when commands stop for
 `command_timeout` seconds the on-board autopilot flies again (the model gets command=None).
+
+The vehicle is not chosen here, so flying a real DelFly needs no simulator: the
+`delfly_emulator` process (delfly_bringup.emulator) flies delfly_sim_bridge's simulator
+through `argument_parser()` and `run()`.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from functools import partial
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -304,11 +308,11 @@ class DelflyEmulator:
 
 def learner_histogram_source(dictionary_path: str) -> tuple[HistogramSource, str]:
     """Camera-board histograms from delfly_ssl_learner's extractor and a dictionary file."""
-    from delfly_ssl_learner.core.histogram import HistogramExtractor
+    from delfly_ssl_learner.core.histogram import ON_BOARD_GRID, HistogramExtractor
     from delfly_ssl_learner.core.textons import load_dictionary
 
     dictionary = load_dictionary(dictionary_path)
-    extractor = HistogramExtractor(dictionary)
+    extractor = HistogramExtractor(dictionary, grid=ON_BOARD_GRID)  # the board's N = 70
 
     def compute(image: np.ndarray) -> dict[str, tuple[int, list[float]]]:
         return {
@@ -319,22 +323,9 @@ def learner_histogram_source(dictionary_path: str) -> tuple[HistogramSource, str
     return compute, dictionary.dictionary_id
 
 
-class SimulatorVehicle:
-    """Adapts delfly_sim_bridge's Simulator to the VehicleModel protocol."""
-
-    def __init__(self, seed: int = 0, **config: Any) -> None:  # SimConfig's fields, checked there
-        from delfly_sim_bridge.sim import SimConfig, Simulator
-
-        self.simulator = Simulator(SimConfig(**config), seed=seed)
-
-    def step(self, dt: float, command: tuple[float, float] | None) -> VehicleFrame:
-        """One simulator step, rendered."""
-        return self.simulator.step(dt, command)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Run the emulator as a plain process: `delfly_emulator --link udpin:127.0.0.1:14555`."""
-    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+def argument_parser(description: str) -> argparse.ArgumentParser:
+    """The emulator process's flags for the MAVLink side; the caller adds its vehicle's."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument('--link', default=EmulatorConfig.link)
     parser.add_argument('--system-id', type=int, default=1)
     parser.add_argument('--rate', type=float, default=10.0, help='steps per second')
@@ -352,9 +343,12 @@ def main(argv: list[str] | None = None) -> int:
         action='store_true',
         help='camera board sends histograms without the dictionary fingerprint',
     )
-    parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--duration', type=float, default=0.0, help='seconds, 0: forever')
-    args = parser.parse_args(argv)
+    return parser
+
+
+def run(args: argparse.Namespace, model: VehicleModel) -> int:
+    """Fly `model` over the link `args` (of argument_parser) name until --duration or Ctrl-C."""
     logging.basicConfig(level=logging.INFO, format='%(asctime)s %(name)s %(message)s')
     key = load_signing_key(args.signing_key_file) if args.signing_key_file else None
     histograms = None
@@ -372,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
             odometry=args.odometry,
             dictionary_id='' if args.no_fingerprint else dictionary_id,
         ),
-        SimulatorVehicle(seed=args.seed),
+        model,
         histograms,
     )
     emulator.start()
@@ -385,7 +379,3 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         emulator.stop()
     return 0
-
-
-if __name__ == '__main__':
-    raise SystemExit(main())

@@ -1,7 +1,7 @@
 """The bridge node's parameters as one table, and the core configurations built from them.
 
 Each parameter is declared once (typed default, description, validator) by
-`delfly_ssl_learner.runtime.params.ParameterTable`; `check_parameters` validates a whole set the
+`delfly_runtime.params.ParameterTable`; `check_parameters` validates a whole set the
 way the link and the command shaper will use it, so a bad value is refused at start (one
 line, EXIT_CONFIG) or in a parameter update, never half-applied. config/bridge.yaml lists
 the same parameters with the same defaults (a test keeps them equal). The defaults of the
@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import MISSING, fields
 from typing import Any
 
-from delfly_ssl_learner.runtime.params import ParamSpec, non_empty, one_of, positive
+from delfly_runtime.params import ParamSpec, non_empty, one_of, positive
 
 from .mavlink.command import CommandLimits
 from .mavlink.link import LinkConfig

@@ -11,7 +11,9 @@ from pathlib import Path
 import pytest
 
 ament_index = pytest.importorskip('ament_index_python.packages')
-EXIT_CONFIG = pytest.importorskip('delfly_ssl_learner.runtime.exit_status').EXIT_CONFIG
+
+pytestmark = pytest.mark.integration
+EXIT_CONFIG = pytest.importorskip('delfly_runtime.exit_status').EXIT_CONFIG
 
 
 def test_a_configuration_error_is_one_line_and_the_configuration_status():

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-pytest.importorskip('delfly_sim_bridge.sim')
 pytest.importorskip('delfly_ssl_msgs.msg')
 pytest.importorskip('delfly_ssl_learner.core.textons')
 
@@ -22,24 +21,24 @@ from delfly_hw_bridge.bridge_node import (  # noqa: E402
 from delfly_hw_bridge.emulator import (  # noqa: E402
     DelflyEmulator,
     EmulatorConfig,
-    SimulatorVehicle,
     learner_histogram_source,
 )
 from delfly_hw_bridge.mavlink.dialect import mavlink2  # noqa: E402
 from delfly_hw_bridge.mavlink.link import LinkConfig, MavlinkLink  # noqa: E402
 from delfly_hw_bridge.mavlink.signing import SigningKeyError  # noqa: E402
+from delfly_runtime.params import ParameterValidationError  # noqa: E402
+from delfly_runtime.qos import DICTIONARY, RELIABLE, SENSOR_DATA  # noqa: E402
 from delfly_ssl_learner.core.textons import (  # noqa: E402
     TextonDictionary as CoreTextonDictionary,
 )
 from delfly_ssl_learner.core.textons import learn_dictionary, save_dictionary  # noqa: E402
-from delfly_ssl_learner.runtime.params import ParameterValidationError  # noqa: E402
-from delfly_ssl_learner.runtime.qos import DICTIONARY, RELIABLE, SENSOR_DATA  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import Range  # noqa: E402
+from textured_vehicle import TexturedVehicle  # noqa: E402
 
 from delfly_ssl_msgs.msg import TextonDictionary, TextonHistogramArray  # noqa: E402
 
@@ -48,8 +47,8 @@ KEY = bytes(range(40, 72))
 
 @pytest.fixture(scope='module')
 def dictionary_file(tmp_path_factory):
-    """A small dictionary learned from simulator frames with the learning core's API."""
-    vehicle = SimulatorVehicle(seed=11)
+    """A small dictionary learned from the vehicle's frames with the learning core's API."""
+    vehicle = TexturedVehicle(seed=11)
     frames = [vehicle.step(0.1, None).image for _ in range(3)]
     dictionary = learn_dictionary(
         frames, num_textons=24, method='kmeans', patches_per_image=300, iterations=10, seed=1
@@ -104,13 +103,14 @@ def start_emulator(dictionary_path, **config):
     config.setdefault('dictionary_id', dictionary_id)
     emulator = DelflyEmulator(
         EmulatorConfig(link='udpin:127.0.0.1:0', rate_hz=10.0, image_format='none', **config),
-        SimulatorVehicle(seed=5),
+        TexturedVehicle(seed=5),
         histograms,
     )
     emulator.start()
     return emulator, emulator.link.transport.local_port
 
 
+@pytest.mark.node
 def test_onboard_histograms_reach_the_topic_and_odom_falls_back_to_vfr_hud(
     context, dictionary_file
 ):
@@ -149,6 +149,7 @@ def test_onboard_histograms_reach_the_topic_and_odom_falls_back_to_vfr_hud(
         assert now - 5.0 < stamp <= now
 
 
+@pytest.mark.node
 def test_the_board_dictionary_is_announced_latched(context, dictionary_file):
     """With dictionary_file the bridge announces it once on textons/dictionary (latched), so
     a learner started later expects the dictionary of the on-board histograms."""
@@ -177,6 +178,7 @@ def test_the_board_dictionary_is_announced_latched(context, dictionary_file):
         graph.close()
 
 
+@pytest.mark.node
 def test_dictionary_mismatch_is_refused_and_odom_from_attitude_only(context, dictionary_file):
     path, _ = dictionary_file
     emulator, port = start_emulator(path, odometry='attitude')
@@ -201,6 +203,7 @@ def test_dictionary_mismatch_is_refused_and_odom_from_attitude_only(context, dic
     assert odom.pose.pose.orientation.w != 0.0 or odom.pose.pose.orientation.z != 0.0
 
 
+@pytest.mark.node
 def test_histograms_without_any_fingerprint_are_refused(context, dictionary_file):
     path, _ = dictionary_file
     emulator, port = start_emulator(path, dictionary_id='')
@@ -215,6 +218,7 @@ def test_histograms_without_any_fingerprint_are_refused(context, dictionary_file
     assert graph.seen['hist'] == []
 
 
+@pytest.mark.node
 def test_bad_dictionary_file_and_key_file_stop_the_start(context, tmp_path):
     broken = tmp_path / 'broken.textons'
     broken.write_text('{"format": "delfly-ssl-textons"')
@@ -252,6 +256,7 @@ def vehicle_link(port, key, frames):
     return link
 
 
+@pytest.mark.node
 def test_signing_through_the_node(context, tmp_path):
     key_file = tmp_path / 'mavlink.key'
     fd = os.open(key_file, os.O_WRONLY | os.O_CREAT, 0o600)
@@ -315,6 +320,7 @@ def test_signing_through_the_node(context, tmp_path):
     )
 
 
+@pytest.mark.node
 def test_link_loss_detection_time_at_the_default_timeout(context):
     graph = Graph(context, link='udpin:127.0.0.1:0')
     assert graph.bridge.get_parameter('heartbeat_timeout').value == 2.0
@@ -347,6 +353,7 @@ def test_link_loss_detection_time_at_the_default_timeout(context):
     assert values['losses'] == '1'
 
 
+@pytest.mark.node
 def test_params_file_lists_every_parameter_with_its_default(context):
     import yaml
 
@@ -379,6 +386,7 @@ def _manual_controls(peer, after):
     ]
 
 
+@pytest.mark.node
 def test_link_loss_safe_stop_then_silence_then_resume(context):
     """Issue 10: on loss the bridge stops commanding at once, sends stop_repeats neutral
     setpoints (as for stale cmd_vel), then nothing, although cmd_vel keeps coming; it
@@ -451,6 +459,7 @@ def test_link_loss_safe_stop_then_silence_then_resume(context):
     assert lost['transport_state'] == 'connected'  # UDP can still send: the stop went out
 
 
+@pytest.mark.node
 def test_diagnostics_never_say_connected_while_the_tcp_peer_is_gone(context):
     from link_peers import TcpPeer
 
@@ -519,6 +528,7 @@ print(sent, heartbeats, time.monotonic() - start, gap, flush=True)
 """
 
 
+@pytest.mark.integration
 def test_udp_flood_of_20000_frames_per_second_causes_no_false_loss(context):
     """Issue 10: every ATTITUDE becomes an odom publish, far slower than 20,000/s. On main
     the socket overflowed, heartbeats were dropped with everything else and the link was
@@ -566,6 +576,7 @@ def test_udp_flood_of_20000_frames_per_second_causes_no_false_loss(context):
     assert int(values['receive_drops']) >= 0
 
 
+@pytest.mark.node
 def test_limit_updates_are_validated_together_and_applied(context):
     """The parameter table refuses a contradictory limit set and applies a valid one."""
     node = MavlinkBridgeNode(
@@ -587,6 +598,7 @@ def test_limit_updates_are_validated_together_and_applied(context):
         node.destroy_node()
 
 
+@pytest.mark.node
 @pytest.mark.parametrize(
     'name, value, words',
     [
@@ -607,6 +619,7 @@ def test_bad_start_parameters_are_refused_before_the_link_opens(context, name, v
         )
 
 
+@pytest.mark.node
 def test_a_message_the_mapping_refuses_is_counted_by_type_and_the_node_goes_on(context):
     """Through the message id -> handler table over real UDP: a DISTANCE_SENSOR with
     impossible limits is rejected (counted as MappingError:DISTANCE_SENSOR, nothing

@@ -42,6 +42,8 @@ from delfly_hw_bridge.mavlink.signing import (
 from delfly_hw_bridge.mavlink.supervision import HeartbeatSupervisor, LinkState
 from delfly_hw_bridge.mavlink.transport import LinkUrlError, parse_link_url
 
+pytestmark = pytest.mark.unit
+
 KEY = bytes(range(32))
 
 
@@ -123,6 +125,90 @@ def test_unknown_message_id_is_counted():
     # Not followed by a verifiable frame: its marker is treated as garbage instead.
     parser.feed(bytes(unknown) + b'junk')
     assert parser.counters.unknown_messages == 1
+
+
+def unknown_frame(encoder: FrameEncoder, msg_id: int = 0x0FFFFF) -> bytes:
+    """A well-formed v2 frame of a message id the dialect does not know."""
+    frame = bytearray(heartbeat(encoder))
+    frame[7:10] = msg_id.to_bytes(3, 'little')
+    return bytes(frame)
+
+
+def test_unknown_frames_back_to_back_are_each_counted_once():
+    encoder = FrameEncoder(1, 1)
+    for run in (2, 3, 7):
+        parser = FrameParser()
+        frames = parser.feed(unknown_frame(encoder) * run + heartbeat(encoder))
+        assert len(frames) == 1
+        # Before: the first of two was counted as 21 garbage bytes, and the second as unknown.
+        assert parser.counters.unknown_messages == run
+        assert parser.counters.garbage_bytes == 0
+    # A run that ends in junk is not verifiable: all of it is garbage, none of it unknown.
+    parser = FrameParser()
+    run = unknown_frame(encoder) * 2
+    parser.feed(heartbeat(encoder) + run + b'junk')
+    parser.end_of_stream()
+    assert parser.counters.unknown_messages == 0
+    assert parser.counters.garbage_bytes == len(run) + 4
+
+
+def test_unknown_frame_at_the_end_of_a_stream_is_counted_when_it_ends():
+    encoder = FrameEncoder(1, 1)
+    parser = FrameParser()
+    assert len(parser.feed(heartbeat(encoder) + unknown_frame(encoder))) == 1
+    assert parser.counters.unknown_messages == 0  # a stream: the next bytes may disprove it
+    assert parser.end_of_stream() == []
+    assert parser.counters.unknown_messages == 1 and parser.counters.garbage_bytes == 0
+    # A partial frame at the end is garbage, and the next stream starts afresh.
+    partial = heartbeat(encoder)[:9]
+    parser.feed(partial)
+    parser.end_of_stream()
+    assert parser.counters.garbage_bytes == len(partial)
+    assert len(parser.feed(heartbeat(encoder))) == 1
+    # A datagram's end needed no such call (unchanged).
+    datagram = FrameParser(datagrams=True)
+    datagram.feed(heartbeat(encoder) + unknown_frame(encoder))
+    assert datagram.counters.unknown_messages == 1
+
+
+def test_every_byte_of_a_mixed_stream_lands_in_exactly_one_counter():
+    """Known, unknown and junk bytes (no start markers) in random order, fed in random
+    pieces: the counters equal what was put in, exactly."""
+    rng = random.Random(3)
+    encoder = FrameEncoder(1, 1)
+    stream = bytearray()
+    known = unknown = junk = 0
+    previous = 'known'
+    for _ in range(600):
+        kind = rng.choice(('known', 'unknown', 'unknown', 'junk'))
+        if kind == 'junk' and previous == 'unknown':
+            kind = 'known'  # junk right after an unknown frame would disprove it
+        if kind == 'known':
+            stream += heartbeat(encoder)
+            known += 1
+        elif kind == 'unknown':
+            stream += unknown_frame(encoder, rng.randrange(0x10000, 0x1000000))
+            unknown += 1
+        else:
+            size = rng.randrange(1, 40)
+            stream += bytes(
+                rng.choice([b for b in range(256) if b not in (0xFD, 0xFE)]) for _ in range(size)
+            )
+            junk += size
+        previous = kind
+    parser = FrameParser()
+    frames = []
+    start = 0
+    while start < len(stream):
+        size = rng.randrange(1, 120)
+        frames += parser.feed(bytes(stream[start : start + size]))
+        start += size
+    frames += parser.end_of_stream()
+    counters = parser.counters
+    assert (len(frames), counters.frames_ok) == (known, known)
+    assert counters.unknown_messages == unknown
+    assert counters.garbage_bytes == junk
+    assert counters.bad_crc == counters.bad_header == 0
 
 
 def test_signing_accepts_signed_refuses_unsigned_forged_and_replayed():
@@ -445,3 +531,30 @@ def test_every_error_of_the_package_derives_from_its_one_base(tmp_path):
     with pytest.raises(HwBridgeError) as raised:
         load_signing_key(str(tmp_path / 'missing.key'))
     assert raised.value.__cause__ is not None  # the OSError it comes from is kept
+
+
+def test_the_expected_dictionary_refuses_what_a_learner_could_not_use(tmp_path):
+    """messages.ExpectedDictionary: the rule the bridge applies to on-board histograms."""
+    from delfly_hw_bridge.errors import BridgeConfigError
+    from delfly_hw_bridge.mavlink.mapping import HistogramSample, RegionHistogram
+    from delfly_hw_bridge.messages import ExpectedDictionary
+    from delfly_ssl_learner.core.textons import TextonDictionary, save_dictionary
+
+    def sample(sent: str, bins: int = 4) -> HistogramSample:
+        regions = (RegionHistogram('front', 70, (1.0 / bins,) * bins, sent),)
+        return HistogramSample(1, 0, regions, True, sent)
+
+    board, other = '0123456789abcdef', 'fedcba9876543210'
+    expected = ExpectedDictionary(board)
+    assert expected.refusal(sample(board)) is None and expected.published_id(sample('')) == board
+    assert expected.refusal(sample(other))[0] == 'dictionary_mismatch'
+    assert ExpectedDictionary().refusal(sample(''))[0] == 'dictionary_unknown'
+    assert ExpectedDictionary().published_id(sample(other)) == other
+    dictionary = TextonDictionary(np.random.default_rng(1).uniform(0, 255, (4, 5, 5, 3)))
+    save_dictionary(dictionary, tmp_path / 'board.json')
+    from_file = ExpectedDictionary.configured('', str(tmp_path / 'board.json'))
+    assert from_file == ExpectedDictionary(dictionary.dictionary_id, 4)
+    key, reason = from_file.refusal(sample(dictionary.dictionary_id, bins=5))
+    assert key == 'histogram_length' and '(4)' in reason
+    with pytest.raises(BridgeConfigError, match='contradicts'):
+        ExpectedDictionary.configured(board, str(tmp_path / 'board.json'))

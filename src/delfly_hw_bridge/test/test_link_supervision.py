@@ -20,6 +20,8 @@ from delfly_hw_bridge.mavlink.signing import SignatureVerifier
 from delfly_hw_bridge.mavlink.supervision import LinkState
 from link_peers import LossRun
 
+pytestmark = pytest.mark.unit
+
 TIMEOUT = 2.0  # LinkConfig's and the bridge's default heartbeat_timeout
 BOUND = 2.5  # contract + margin
 
@@ -53,8 +55,14 @@ def test_loss_within_the_timeout_honest_state_and_recovery(kind, how):
             time.sleep(0.02)
         for t, summary, transport, since in run.samples:
             # Time since the last heartbeat is the truth at every moment (the link stamps a
-            # heartbeat when it reads it, a few ms after the peer sent it).
-            assert since == pytest.approx(t - run.last_heartbeat, abs=0.2)
+            # heartbeat when it reads it, a few ms after the peer sent it). A sample taken
+            # between the peer's last send and the link's read of it counts from the heartbeat
+            # before, one period earlier.
+            behind = t - run.last_heartbeat
+            not_read_yet = behind < 0.2 and since == pytest.approx(
+                behind + run.peer.period, abs=0.05
+            )
+            assert since == pytest.approx(behind, abs=0.2) or not_read_yet, (since, behind)
             if t > run.lost_seen:
                 assert summary == 'lost'
             if how == 'vanish' and t - run.cut > 0.25:

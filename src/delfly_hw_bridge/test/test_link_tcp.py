@@ -6,9 +6,12 @@ import socket
 import threading
 import time
 
+import pytest
 from delfly_hw_bridge.mavlink.framing import FrameEncoder, FrameParser
 from delfly_hw_bridge.mavlink.link import LinkConfig, MavlinkLink
 from delfly_hw_bridge.mavlink.supervision import LinkState
+
+pytestmark = pytest.mark.unit
 
 
 class VehicleServer:
@@ -50,6 +53,17 @@ class VehicleServer:
         self.listener.close()
 
 
+def start_accepted(link, server):
+    """Start the link and return the server's end of its first connection."""
+    # The link's first connect attempt blocks in start() until accept, so accept in a thread.
+    accepted = []
+    acceptor = threading.Thread(target=lambda: accepted.append(server.accept()))
+    acceptor.start()
+    link.start()
+    acceptor.join(3.0)
+    return accepted.pop()
+
+
 def test_tcp_link_survives_the_peer_closing_and_reconnects():
     server = VehicleServer()
     frames = queue.Queue()
@@ -64,14 +78,8 @@ def test_tcp_link_survives_the_peer_closing_and_reconnects():
         frames.put,
         events.put,
     )
-    # The link's first connect attempt blocks in start() until accept, so accept in a thread.
-    accepted = []
-    acceptor = threading.Thread(target=lambda: accepted.append(server.accept()))
-    acceptor.start()
-    link.start()
-    acceptor.join(3.0)
     try:
-        first = accepted.pop()
+        first = start_accepted(link, server)
         next_time = server.serve(first, 0.6, 0)
         assert link.state is LinkState.CONNECTED
         heard_first = server.received.counters.frames_ok
@@ -81,8 +89,8 @@ def test_tcp_link_survives_the_peer_closing_and_reconnects():
         reconnect = time.monotonic() - closed_at
         server.serve(second, 0.6, next_time)
         heard_second = server.received.counters.frames_ok - heard_first
+        stats = link.stats()  # before the second close, after which the link reopens again
         second.close()
-        stats = link.stats()
     finally:
         link.stop()
         server.close()
@@ -120,3 +128,34 @@ def test_tcp_link_keeps_retrying_while_nobody_listens():
         link.stop()
     assert stats.reopens == 0 and stats.transport_errors >= 3
     assert not link.send(lambda c: c.heartbeat_encode(6, 8, 0, 0, 4))
+
+
+def test_unknown_frame_last_before_the_peer_closes_is_counted():
+    """The stream's last frame has no follower to confirm it; the close settles it."""
+    server = VehicleServer()
+    frames = queue.Queue()
+    link = MavlinkLink(
+        LinkConfig(f'tcp:127.0.0.1:{server.port}', target_system=1, reconnect_interval=0.2),
+        frames.put,
+    )
+    encoder = server.encoder
+    heartbeat = encoder.pack(encoder.codec.heartbeat_encode(16, 0, 0, 0, 4))
+    unknown = bytearray(encoder.pack(encoder.codec.heartbeat_encode(6, 8, 0, 0, 4)))
+    unknown[7:10] = (0xFF, 0xFF, 0x0F)  # a message id the dialect does not know
+    try:
+        conn = start_accepted(link, server)
+        conn.sendall(heartbeat + bytes(unknown) + bytes(unknown))
+        deadline = time.monotonic() + 5.0
+        while frames.empty() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        conn.close()
+        while link.stats().counters['unknown_messages'] < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        stats = link.stats()
+    finally:
+        link.stop()
+        server.close()
+    assert frames.qsize() == 1 and stats.transport_errors >= 1
+    # Before: 0 unknown (the last never settled) and the first counted as 21 garbage bytes.
+    assert stats.counters['unknown_messages'] == 2
+    assert stats.counters['garbage_bytes'] == 0

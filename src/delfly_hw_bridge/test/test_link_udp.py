@@ -13,6 +13,8 @@ from delfly_hw_bridge.mavlink.mapping import distance_sensor_to_range
 from delfly_hw_bridge.mavlink.supervision import LinkState
 from link_peers import first_wanted
 
+pytestmark = pytest.mark.unit
+
 KEY = bytes(range(100, 132))
 
 

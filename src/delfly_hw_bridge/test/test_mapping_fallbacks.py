@@ -16,6 +16,8 @@ from delfly_hw_bridge.mavlink.mapping import (
     words_to_fingerprint,
 )
 
+pytestmark = pytest.mark.unit
+
 CODEC = new_codec(1, 100)
 BINS = [1 / 24] * 24
 

@@ -8,6 +8,10 @@
     loop: false                   # start over at the end (/clock jumps back)
     start_offset: 0.0             # s of the bag to skip
     delay: 0.0                    # wall s to wait before playing (subscribers match)
-    topics: ['']                  # recorded topics to play; ['']: all
+    topics: ['']                  # recorded topics to play; [''] or [all]: all
+    required_topics: ['']         # the bag must have these (refused at start); ['']: none
+    derived_topics: ['']          # topics the graph makes itself: each one played is a WARN
+    wait_for_subscribers: ['']    # play once each of these has a subscriber; ['']: at once
+    wait_timeout: 30.0            # wall s to wait for them, then play anyway with a WARN
     remap: ['']                   # 'from:=to' topic remappings
     publish_clock: true           # /clock from bag time

@@ -33,6 +33,27 @@
     heading_noise_std: 0.0        # rad/sqrt(s)
     vibration_std_deg: 0.0        # per-frame camera jitter
     image_noise_std: 0.0          # grey levels
+    # the troubles of a real camera and range sensor (all off; presets: sim/troubles.py,
+    # `tools/fly --trouble real`)
+    light_gain: 1.0               # scene brightness factor
+    light_drift_std: 0.0          # slow drift of the camera gain, natural-log units
+    light_drift_tau: 20.0         # s, its correlation time
+    light_step_interval: 0.0      # mean s between sudden gain steps (a light switched); 0: none
+    light_step_std: 0.4           # natural-log std of the level a step jumps to
+    light_gradient: 0.0           # brightness falls by this fraction across the room
+    light_gradient_deg: 0.0       # towards this direction, degrees from +x
+    colour_temperature_k: 6500.0  # K; 6500 neutral, 3000 a lamp
+    auto_exposure_tau: 0.0        # s, the camera's auto-exposure; 0: fixed exposure
+    motion_blur_fraction: 0.0     # share of blurred frames
+    motion_blur_px: 0.0           # longest blur streak, px
+    jpeg_quality: 0               # the video link's JPEG quality, 1-100; 0: uncompressed
+    speed_leg_std: 0.0            # relative speed std of each straight leg
+    odometry_noise: 0.0           # relative noise of the odometry's forward speed
+    range_miss_prob: 0.0          # share of approaches the range sensor misses
+    range_false_rate: 0.0         # false short readings per minute
+    proximity_noise_std: 0.0      # m, range sensor noise
+    proximity_kind: ir            # ir (a beam), tof or ultrasonic (a cone)
+    proximity_fov_deg: 10.0       # the sensor's field of view (the cone of tof/ultrasonic)
     # time
     real_time_factor: 1.0         # sim speed vs wall clock; <= 0: as fast as possible
     max_sim_time: 0.0             # s; end the flight (and the node) here; 0: never

@@ -1,4 +1,4 @@
-"""delfly_sim_bridge: textured-room simulator, MCAP replay and recording for delfly-ssl.
+"""delfly_sim_bridge: textured-room simulator, bag replay and MCAP recording for delfly-ssl.
 
 Executables (lib/delfly_sim_bridge): `sim_node`, `replay_node`, `record_node` (all end
 with status 0 on SIGINT/SIGTERM; record_node closes its bag first, see `process.run_node`)
@@ -13,5 +13,7 @@ file. Make one with
     python -m delfly_sim_bridge.bag.repair DAMAGED_BAG OUTPUT_BAG
 
 which copies every readable message (topics, types, recorded schemas, log times) into a new
-bag and prints the messages recovered per topic and where the damage was.
+bag and prints the messages recovered per topic and where the damage was. `bag.BagReader`
+also reads rosbag2's sqlite3 storage and zstd file- or message-compressed bags (rosbags'
+sqlite3 reader; metadata.yaml's storage_identifier decides), so repair converts those too.
 """

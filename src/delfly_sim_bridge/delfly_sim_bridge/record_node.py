@@ -6,7 +6,9 @@ topics are left out), or those whose name matches `regex`;
 wanted topic shows up in the graph (its type found by discovery); every message is stored
 with the node clock's receive time. Chunks are flushed as they complete, so a SIGKILLed
 recording stays readable. `max_bag_size` (bytes) / `max_bag_duration` (s) split the bag
-into numbered files as rosbag2 does.
+into numbered files as rosbag2 does. When the disk refuses a write (full, over quota) the
+recording stops at once: the bag is closed readable (or removed when nothing reached it),
+one ERROR line says so, and the process exits with EXIT_WRITE_FAILED.
 """
 
 from __future__ import annotations
@@ -16,15 +18,19 @@ import sys
 from functools import partial
 from typing import Any
 
-from delfly_ssl_learner.runtime.entry import run_node
-from delfly_ssl_learner.runtime.params import ParameterTable, ParamSpec, non_negative
-from delfly_ssl_learner.runtime.qos import qos_for_topic
+from delfly_runtime.entry import run_node
+from delfly_runtime.params import ParameterTable, ParamSpec, non_negative
+from delfly_runtime.qos import qos_for_topic
 from rclpy.node import Node
 from rclpy.subscription import Subscription
 
 from delfly_sim_bridge.bag import BagWriteError, BagWriter, make_typestore
+from delfly_sim_bridge.bag.writer import BagDiskError
 from delfly_sim_bridge.errors import SimBridgeError
 from delfly_sim_bridge.replay_node import message_class
+
+# sysexits' EX_IOERR: the disk refused a write and the recording stopped (the bag is closed).
+EXIT_WRITE_FAILED = 74
 
 # Every parameter is read at start only.
 PARAMS = (
@@ -63,16 +69,22 @@ class RecordNode(Node):
             raise BagWriteError('parameters output and topics (or all_topics, regex) are required')
         self.every = every
         self.wanted = {self.resolve_topic_name(t) for t in wanted}
-        self.writer = BagWriter(
-            output,
-            make_typestore(),
-            compression=compression,
-            max_bytes=max_size,
-            max_duration_ns=int(max_duration * 1e9),
-        )
         self.subscriptions_by_topic: dict[str, Subscription | None] = {}
         self.received = 0
         self.rejected = 0
+        self.failure: str | None = None  # why the disk stopped the recording
+        self.writer: BagWriter | None = None
+        try:
+            self.writer = BagWriter(
+                output,
+                make_typestore(),
+                compression=compression,
+                max_bytes=max_size,
+                max_duration_ns=int(max_duration * 1e9),
+            )
+        except BagDiskError as exc:  # a full disk at start: nothing to record into
+            self._stop(exc)
+            return
         self.create_timer(0.5, self._discover)
         self._discover()
         chosen = [str(sorted(self.wanted))] if self.wanted else []
@@ -93,14 +105,30 @@ class RecordNode(Node):
             return True
         return self.regex is not None and bool(self.regex.search(topic)) and not hidden
 
+    def stopped(self) -> bool:
+        """Whether the disk stopped the recording (the process then ends)."""
+        return self.failure is not None
+
+    def _stop(self, exc: BagDiskError) -> None:
+        """One ERROR line; nothing more is written (the writer closed what it had)."""
+        if self.failure is None:
+            self.failure = str(exc)
+            self.get_logger().error(self.failure)
+
     def _discover(self) -> None:
+        writer = self.writer
+        if writer is None or self.failure is not None:
+            return
         for topic, types in self.get_topic_names_and_types():
             if topic in self.subscriptions_by_topic or not types or not self.is_wanted(topic):
                 continue
             typename = types[0]
             try:
                 cls = message_class(typename)
-                self.writer.add_topic(topic, typename)
+                writer.add_topic(topic, typename)
+            except BagDiskError as exc:
+                self._stop(exc)
+                return
             except SimBridgeError as exc:
                 self.get_logger().warning(f'{topic}: cannot record: {exc}')
                 self.subscriptions_by_topic[topic] = None
@@ -111,20 +139,42 @@ class RecordNode(Node):
             )
 
     def _on_message(self, topic: str, data: bytes) -> None:
+        if self.writer is None or self.failure is not None:
+            return  # stopped: the process is ending
         try:
             self.writer.write(topic, self.get_clock().now().nanoseconds, data)
             self.received += 1
+        except BagDiskError as exc:
+            self._stop(exc)
         except BagWriteError as exc:
             self.rejected += 1
             self.get_logger().warning(f'{topic}: {exc}', throttle_duration_sec=5.0)
 
     def close(self) -> None:
         """Write the summary and final metadata.yaml."""
-        self.writer.close()
+        if self.writer is None:
+            return
+        try:
+            self.writer.close()
+        except BagDiskError as exc:
+            self._stop(exc)
 
 
 def main(args: list[str] | None = None) -> None:
-    """Record until SIGINT/SIGTERM; the bag is closed (summary, metadata) before exit."""
-    sys.exit(
-        run_node(RecordNode, args, before_exit=RecordNode.close, start_errors=(BagWriteError,))
+    """Record until SIGINT/SIGTERM or a full disk; the bag is closed before exit."""
+    ended: list[RecordNode] = []
+
+    def finish(node: RecordNode) -> None:
+        node.close()
+        ended.append(node)
+
+    status = run_node(
+        RecordNode,
+        args,
+        done=RecordNode.stopped,
+        before_exit=finish,
+        start_errors=(BagWriteError,),
     )
+    if status == 0 and any(node.stopped() for node in ended):
+        status = EXIT_WRITE_FAILED
+    sys.exit(status)

@@ -12,9 +12,10 @@ import sys
 from typing import Any
 
 from builtin_interfaces.msg import Time
-from delfly_ssl_learner.runtime.diagnostics import OK, DiagnosticsReporter
-from delfly_ssl_learner.runtime.entry import run_node
-from delfly_ssl_learner.runtime.params import (
+from delfly_runtime.diagnostics import OK, DiagnosticsReporter
+from delfly_runtime.entry import NodeEntry
+from delfly_runtime.local import hand_off_publisher
+from delfly_runtime.params import (
     ParameterTable,
     ParamSpec,
     config_specs,
@@ -23,7 +24,7 @@ from delfly_ssl_learner.runtime.params import (
     non_negative,
     positive,
 )
-from delfly_ssl_learner.runtime.qos import CLOCK, RELIABLE, SENSOR_DATA
+from delfly_runtime.qos import CLOCK, RELIABLE, SENSOR_DATA
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -33,10 +34,12 @@ from sensor_msgs.msg import Image, Range
 from delfly_sim_bridge.sim import SimConfig, SimConfigError, SimFrame, Simulator
 from delfly_sim_bridge.sim.config import SURFACES
 from delfly_sim_bridge.sim.rooms import ROOMS, room
+from delfly_sim_bridge.sim.troubles import TROUBLE_FIELDS
 
 # The SimConfig fields the node exposes as parameters: default, type and description are the
-# dataclass's own (sim/config.py), so the node and the simulator cannot drift apart.
-SIM_FIELDS = (
+# dataclass's own (sim/config.py), so the node and the simulator cannot drift apart. Every
+# trouble field (sim/troubles.py) is one.
+_ROOM_AND_FLIGHT_FIELDS = (
     'room_width',
     'room_depth',
     'room_height',
@@ -53,6 +56,10 @@ SIM_FIELDS = (
     'heading_noise_std',
     'vibration_std_deg',
     'image_noise_std',
+)
+SIM_FIELDS = (
+    *_ROOM_AND_FLIGHT_FIELDS,
+    *(name for name in TROUBLE_FIELDS if name not in _ROOM_AND_FLIGHT_FIELDS),
 )
 SIM_SPECS = config_specs(SimConfig, SIM_FIELDS)
 FRAMES = (
@@ -146,7 +153,8 @@ class SimNode(Node):
             self.sim = Simulator(self.config, int(p['seed']))
         except (SimConfigError, ValueError) as exc:
             raise SimConfigError(f'bad simulator parameters: {exc}') from exc
-        self.pub_image = self.create_publisher(Image, 'camera/image_raw', SENSOR_DATA)
+        # Straight to a histogram node in the same process too (a composed vehicle: local.py).
+        self.pub_image = hand_off_publisher(self, Image, 'camera/image_raw', SENSOR_DATA)
         self.pub_proximity = self.create_publisher(Range, 'proximity', SENSOR_DATA)
         self.pub_odom = self.create_publisher(Odometry, 'odom', SENSOR_DATA)
         self.pub_gt_range = self.create_publisher(Range, 'ground_truth/range', SENSOR_DATA)
@@ -157,6 +165,7 @@ class SimNode(Node):
         self.command_time = -math.inf
         self.rejected_commands = 0
         self.autopilot_active = True
+        self.switched_at = 0.0
         self.frame_count = 0
         self.timer = self.create_timer(self._period(), self._tick)
         self.diagnostics = DiagnosticsReporter(self, self._diagnostics, 1.0, label='simulator')
@@ -198,22 +207,31 @@ class SimNode(Node):
         controlled = self.sim.time - self.command_time <= self.cmd_vel_timeout
         if controlled == self.autopilot_active:
             self.autopilot_active = not controlled
+            self.switched_at = self.sim.time  # sim time of the last switch, for tests and logs
             state = 'autopilot (no cmd_vel)' if self.autopilot_active else 'cmd_vel control'
             self.get_logger().info(f'switched to {state} at sim time {self.sim.time:.1f} s')
         frame = self.sim.step(command=self.command if controlled else None)
         self.frame_count += 1
         self._publish(frame)
 
-    def _range(self, frame_id: str, stamp: Time, value: float, lo: float, hi: float) -> Range:
+    def _range(
+        self,
+        frame_id: str,
+        stamp: Time,
+        value: float,
+        lo: float,
+        hi: float,
+        radiation: int = Range.INFRARED,
+    ) -> Range:
         msg = Range()
         msg.header.stamp = stamp
         msg.header.frame_id = frame_id
-        msg.radiation_type = Range.INFRARED
+        msg.radiation_type = radiation
         msg.field_of_view = math.radians(self.config.proximity_fov_deg)
         msg.min_range, msg.max_range, msg.range = float(lo), float(hi), float(value)
         return msg
 
-    def _odom(self, frame: SimFrame, stamp: Time, parent: str) -> Odometry:
+    def _odom(self, frame: SimFrame, stamp: Time, parent: str, speed: float) -> Odometry:
         msg = Odometry()
         msg.header.stamp = stamp
         msg.header.frame_id = parent
@@ -222,7 +240,7 @@ class SimNode(Node):
         msg.pose.pose.position.z = frame.z
         msg.pose.pose.orientation.z = math.sin(0.5 * frame.yaw)
         msg.pose.pose.orientation.w = math.cos(0.5 * frame.yaw)
-        msg.twist.twist.linear.x = frame.forward_speed
+        msg.twist.twist.linear.x = speed
         msg.twist.twist.angular.z = frame.yaw_rate
         return msg
 
@@ -247,13 +265,17 @@ class SimNode(Node):
                 frame.proximity_range,
                 cfg.proximity_min_range,
                 cfg.proximity_max_range,
+                Range.ULTRASOUND if cfg.proximity_kind == 'ultrasonic' else Range.INFRARED,
             )
         )
-        self.pub_odom.publish(self._odom(frame, stamp, self.frames['odom_frame']))
+        # odom is what the vehicle measures (odometry_noise); ground truth what it flew.
+        odom = self._odom(frame, stamp, self.frames['odom_frame'], frame.odometry_speed)
+        self.pub_odom.publish(odom)
         self.pub_gt_range.publish(
             self._range(self.frames['base_frame'], stamp, frame.ground_truth_range, 0.0, 100.0)
         )
-        self.pub_gt_odom.publish(self._odom(frame, stamp, self.frames['map_frame']))
+        truth = self._odom(frame, stamp, self.frames['map_frame'], frame.forward_speed)
+        self.pub_gt_odom.publish(truth)
 
     def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
         values = {
@@ -262,6 +284,8 @@ class SimNode(Node):
             'collisions': self.sim.collisions,
             'heading_changes': self.sim.heading_changes,
             'rejected_cmd_vel': self.rejected_commands,
+            'missed_approaches': self.sim.range_troubles.missed_approaches,
+            'false_range_readings': self.sim.range_troubles.false_readings,
             # The room's size, so a recorded flight's report can draw its walls.
             'room_width': f'{self.config.room_width:g}',
             'room_depth': f'{self.config.room_depth:g}',
@@ -269,8 +293,9 @@ class SimNode(Node):
         return OK, 'autopilot' if self.autopilot_active else 'cmd_vel control', values
 
 
+ENTRY = NodeEntry(SimNode, done=lambda node: node.finished, start_errors=(SimConfigError,))
+
+
 def main(args: list[str] | None = None) -> None:
     """Fly until max_sim_time (if set) or SIGINT/SIGTERM."""
-    sys.exit(
-        run_node(SimNode, args, done=lambda node: node.finished, start_errors=(SimConfigError,))
-    )
+    sys.exit(ENTRY.run(args))

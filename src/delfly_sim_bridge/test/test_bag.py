@@ -15,6 +15,7 @@ from delfly_sim_bridge.bag import (
     make_typestore,
     parse_remaps,
     playback_events,
+    select_topics,
 )
 from delfly_sim_bridge.bag.sample import write_flight
 from rosbags.highlevel import AnyReader
@@ -27,6 +28,7 @@ def sample_reader():
     return BagReader(SAMPLE)
 
 
+@pytest.mark.unit
 def test_sample_bag_replays_message_for_message(sample_reader, tmp_path):
     # The committed bag is what the documented command regenerates, byte for byte.
     regenerated = tmp_path / 'again'
@@ -41,6 +43,7 @@ def test_sample_bag_replays_message_for_message(sample_reader, tmp_path):
     assert not sample_reader.truncated
 
 
+@pytest.mark.unit
 def test_sample_bag_content(sample_reader):
     store = make_typestore()
     images = [m for m in sample_reader.messages(['/camera/image_raw'])]
@@ -53,6 +56,7 @@ def test_sample_bag_content(sample_reader):
     assert np.isinf(ranges).any() and np.isfinite(ranges).any()  # REP-117 and near collisions
 
 
+@pytest.mark.unit
 def test_timing_rate_offset_selection_remap(sample_reader):
     events = list(
         playback_events(
@@ -74,6 +78,7 @@ def test_timing_rate_offset_selection_remap(sample_reader):
         next(playback_events(sample_reader, rate=0.0))
 
 
+@pytest.mark.unit
 def test_loop_jumps_clock_back(sample_reader):
     events = list(playback_events(sample_reader, loop=True, max_loops=3, topics=['proximity']))
     jumps = [b for a, b in zip(events, events[1:], strict=False) if b.clock_ns < a.clock_ns]
@@ -84,6 +89,7 @@ def test_loop_jumps_clock_back(sample_reader):
     assert {e.loop for e in events} == {0, 1, 2}
 
 
+@pytest.mark.unit
 def test_truncated_file_reads_up_to_the_damage(sample_reader, tmp_path):
     full = list(sample_reader.messages())
     source = SAMPLE / 'sim_flight_40s.mcap'
@@ -97,6 +103,7 @@ def test_truncated_file_reads_up_to_the_damage(sample_reader, tmp_path):
     assert [m.data for m in partial] == [m.data for m in full[: len(partial)]]
 
 
+@pytest.mark.unit
 def test_garbage_is_a_clear_error(tmp_path):
     junk = tmp_path / 'junk.mcap'
     junk.write_bytes(b'not an mcap file at all' * 10)
@@ -120,6 +127,7 @@ def custom_messages(store):
     return array, near
 
 
+@pytest.mark.unit
 def test_record_read_round_trip_through_second_readers(tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -171,6 +179,7 @@ while True:
 """
 
 
+@pytest.mark.integration
 def test_sigkilled_recording_is_readable_up_to_last_chunk(tmp_path, killed_writer):
     bag = killed_writer(KILL_SCRIPT, tmp_path / 'killed', linger=0.2)
     assert (bag / 'metadata.yaml').is_file()
@@ -189,6 +198,7 @@ def _strings(writer: BagWriter, count: int, step_ns: int) -> None:
         writer.write_message('/blob', 10**9 + i * step_ns, string(data=f'{i:05d}' + 'x' * 500))
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     ('limits', 'files'),
     [({'max_bytes': 20_000}, 5), ({'max_duration_ns': 10**9}, 4)],
@@ -217,6 +227,34 @@ def test_a_split_bag_reads_back_whole_in_order(tmp_path, limits, files):
         assert sum(1 for _ in second.messages()) == 200
 
 
+@pytest.mark.unit
 def test_split_limits_must_not_be_negative(tmp_path):
     with pytest.raises(BagWriteError):
         BagWriter(tmp_path / 'x', max_bytes=-1)
+
+
+@pytest.mark.unit
+def test_topic_selection_plays_the_inputs_and_names_what_it_leaves_out(sample_reader):
+    recorded = {**sample_reader.counts, '/near_collision': 12, '/distance/estimates': 300}
+    inputs = ['camera/image_raw', 'proximity', 'odom', 'ground_truth/range']
+    derived = ['near_collision', 'distance/estimates', 'textons/histograms']
+    chosen = select_topics(recorded, inputs, ['camera/image_raw', 'proximity'], derived)
+    assert sorted(chosen.played) == sorted(inputs)
+    assert chosen.left_out == {
+        'ground_truth/odom': 400,
+        'near_collision': 12,
+        'distance/estimates': 300,
+    }
+    assert chosen.missing == () and chosen.derived_played == ()
+    assert sorted(chosen.wanted()) == sorted(inputs)
+    # [all] (or nothing) plays every topic: the derived ones too, which the replay warns of.
+    for every in (['all'], [''], []):
+        whole = select_topics(recorded, every, ['proximity'], derived)
+        assert whole.left_out == {} and whole.wanted() is None
+        assert sorted(whole.derived_played) == ['distance/estimates', 'near_collision']
+    # A bag without its camera and range sensor (or with them filtered out) lacks them.
+    assert select_topics({'/odom': 400}, [], ['camera/image_raw', 'proximity']).missing == (
+        'camera/image_raw',
+        'proximity',
+    )
+    assert select_topics(recorded, ['odom'], ['proximity']).missing == ('proximity',)

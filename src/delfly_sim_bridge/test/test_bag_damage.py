@@ -5,13 +5,17 @@ uncompressed chunks. Also through repair_bag and the replay node's diagnostics."
 
 import os
 import time
+from collections import Counter
 
 import pytest
-from delfly_sim_bridge.bag import BagReader
-from delfly_sim_bridge.bag.damage import KINDS, layout_of, random_range, score
+from delfly_sim_bridge.bag import BagReader, BagReadError
+from delfly_sim_bridge.bag.damage import KINDS, crashed_copy, layout_of, random_range, score
 from delfly_sim_bridge.bag.mcap_scan import ZSTD_ERRORS
 from delfly_sim_bridge.bag.repair import main as repair_main
 from delfly_sim_bridge.bag.sample import write_flight
+from rosbags.rosbag2 import Reader
+
+pytestmark = pytest.mark.node
 
 COMPRESSIONS = ('zstd', 'lz4', 'none')
 RANDOM_SEEDS = range(8)
@@ -45,7 +49,12 @@ def test_every_intact_chunk_is_recovered_and_nothing_corrupted(bags, tmp_path, c
     result = score(bags[compression], KINDS[kind], tmp_path)
     check(result, summary_intact=kind not in ('truncated at 60 %',))
     assert result.warnings, 'damage was not reported'
-    if kind in ('bit flip in a chunk', 'bad byte in a chunk', 'chunk length field'):
+    if kind in (
+        'bit flip in a chunk',
+        'bad byte in a chunk',
+        'chunk length field',
+        'chunk opcode zeroed',
+    ):
         assert result.damaged_chunks == 1 and result.skipped_chunks == 1
 
 
@@ -96,8 +105,8 @@ def test_repair_copies_every_intact_message_and_says_what_it_skipped(bags, tmp_p
 def test_replay_node_plays_a_damaged_bag_and_counts_it_in_diagnostics(bags, tmp_path):
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     rclpy = pytest.importorskip('rclpy')
+    from delfly_runtime.qos import RELIABLE
     from delfly_sim_bridge.replay_node import ReplayNode
-    from delfly_ssl_learner.runtime.qos import RELIABLE
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
@@ -139,3 +148,38 @@ def test_a_fifo_or_directory_is_refused_not_waited_on(tmp_path):
     os.mkfifo(fifo)
     with pytest.raises(BagReadError, match='not a regular file'):
         BagReader(fifo)
+
+
+@pytest.mark.parametrize('compression', COMPRESSIONS)
+def test_a_crashed_bag_with_its_first_chunk_damaged_keeps_every_intact_chunk(
+    bags, tmp_path, compression
+):
+    """Cut short (no summary) and the chunk defining every channel damaged: the channels
+    of the recorder's file come from metadata.yaml (its channel ids follow that order).
+    Before: 'not a readable MCAP file', 0 messages; repair_bag exit 1."""
+    crashed, intact = crashed_copy(bags[compression], tmp_path)
+    assert sum(intact.values()) > 200
+    reader = BagReader(crashed)
+    got = Counter((m.topic, m.log_time_ns, m.data) for m in reader.messages())
+    assert got == intact  # every intact message, and nothing else
+    assert reader.skipped_chunks >= 1 and reader.lost_messages is None  # no summary to count
+    assert any('come from metadata.yaml' in w for w in reader.warnings), reader.warnings
+    assert any(d.truncated for d in reader.damage)
+    repaired = tmp_path / 'repaired'
+    assert repair_main([str(crashed), str(repaired), '--quiet']) == 0
+    again = Counter((m.topic, m.log_time_ns, m.data) for m in BagReader(repaired).messages())
+    assert again == intact
+    with Reader(repaired) as rosbags:  # complete: the summary-based reader reads it
+        assert rosbags.message_count == sum(intact.values())
+
+
+def test_channels_are_taken_from_metadata_only_for_the_projects_writer(bags, tmp_path):
+    """Another writer's channel ids need not follow metadata.yaml: left unnamed, counted."""
+    crashed, intact = crashed_copy(bags['none'], tmp_path)
+    mcap = next(crashed.glob('*.mcap'))
+    data = bytearray(mcap.read_bytes())
+    at = data.index(b'delfly_sim_bridge')
+    data[at : at + 17] = b'another_writer_17'
+    mcap.write_bytes(bytes(data))
+    with pytest.raises(BagReadError, match='not a readable MCAP file'):
+        BagReader(crashed)  # no channel record left at all

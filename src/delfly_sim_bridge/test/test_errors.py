@@ -7,17 +7,20 @@ from delfly_sim_bridge.bag.reader import BagReader, BagReadError
 from delfly_sim_bridge.bag.repair import BagRepairError
 from delfly_sim_bridge.bag.replay import ReplayConfigError, parse_remaps
 from delfly_sim_bridge.bag.typestore import TypestoreError
-from delfly_sim_bridge.bag.writer import BagWriteError
+from delfly_sim_bridge.bag.writer import BagDiskError, BagWriteError
 from delfly_sim_bridge.errors import SimBridgeError
 from delfly_sim_bridge.sim import SimConfig, SimConfigError
 from delfly_sim_bridge.sim.render import RenderError
 from delfly_sim_bridge.sim.simulator import SimError
 from delfly_sim_bridge.sim.textures import TextureError
 
+pytestmark = pytest.mark.node
+
 KINDS = {
     BagReadError: RuntimeError,
     BagRepairError: RuntimeError,
     BagWriteError: RuntimeError,
+    BagDiskError: RuntimeError,
     TypestoreError: RuntimeError,
     NotMcapError: ValueError,
     RecordError: ValueError,

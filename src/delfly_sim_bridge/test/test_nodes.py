@@ -1,24 +1,22 @@
 """The sim, replay and record nodes in one private rclpy context (DDS isolated)."""
 
-import os
 import time
 from pathlib import Path
 
 import pytest
 
-os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-
 rclpy = pytest.importorskip('rclpy')
+from delfly_runtime.qos import CLOCK, SENSOR_DATA  # noqa: E402
 from delfly_sim_bridge.bag import BagReader  # noqa: E402
 from delfly_sim_bridge.record_node import RecordNode  # noqa: E402
 from delfly_sim_bridge.replay_node import ReplayNode  # noqa: E402
 from delfly_sim_bridge.sim_node import SimNode  # noqa: E402
-from delfly_ssl_learner.runtime.qos import CLOCK, SENSOR_DATA  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import Image, Range  # noqa: E402
+
+pytestmark = pytest.mark.node
 
 SAMPLE = Path(__file__).resolve().parents[3] / 'bags' / 'sim_flight_40s'
 
@@ -82,5 +80,49 @@ def test_sim_replay_and_record_nodes(context, tmp_path):
 
         assert spin_until(executor, jumped_back, timeout=20.0)  # 40 s bag at 40x: ~1 s a pass
         assert replay.published > 400  # the second pass has begun
+    finally:
+        executor.shutdown()
+
+
+def proximity_replay(context, **parameters) -> ReplayNode:
+    """A replay of the sample's proximity readings at 20x, with these parameters too."""
+    given = {'bag': str(SAMPLE), 'rate': 20.0, 'topics': ['proximity'], **parameters}
+    return ReplayNode(
+        context=context,
+        parameter_overrides=[Parameter(name, value=value) for name, value in given.items()],
+    )
+
+
+def test_the_replay_waits_for_its_subscribers_then_plays(context):
+    """wait_for_subscribers: nothing is played (not even /clock) until each named topic has a
+    subscriber; then the whole bag from its start. A topic nobody takes: played after
+    wait_timeout, with a WARN."""
+    executor = SingleThreadedExecutor(context=context)
+    try:
+        # a topic name of this test's own (the other tests' subscribers may linger in the
+        # graph for a moment after their nodes are gone)
+        replay = proximity_replay(
+            context,
+            remap=['proximity:=waited_proximity'],
+            wait_for_subscribers=['waited_proximity'],
+        )
+        executor.add_node(replay)
+        time.sleep(0.5)
+        spin_until(executor, lambda: False, timeout=1.0)
+        assert replay.published == 0 and replay.awaited == ['waited_proximity']  # nobody listens
+        probe = rclpy.create_node('waiting_probe', context=context)
+        ranges = []
+        probe.create_subscription(Range, 'waited_proximity', ranges.append, SENSOR_DATA)
+        executor.add_node(probe)
+        assert spin_until(executor, lambda: replay.published > 50)
+        assert replay.awaited == []
+        first = min(r.header.stamp.sec * 10**9 + r.header.stamp.nanosec for r in ranges)
+        recorded = BagReader(SAMPLE)
+        assert ranges and first <= recorded.start_ns + 10**9  # from the bag's first second
+        lonely = proximity_replay(
+            context, wait_for_subscribers=['nobody_reads_this'], wait_timeout=0.5
+        )
+        executor.add_node(lonely)
+        assert spin_until(executor, lambda: lonely.published > 10)  # after the timeout
     finally:
         executor.shutdown()

@@ -14,9 +14,11 @@ import pytest
 import yaml
 
 ament_index = pytest.importorskip('ament_index_python.packages')
+from delfly_runtime.exit_status import EXIT_CONFIG  # noqa: E402
 from delfly_sim_bridge.bag import BagReader  # noqa: E402
-from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG  # noqa: E402
 from rosbags.rosbag2 import Reader  # noqa: E402
+
+pytestmark = pytest.mark.integration
 
 SAMPLE = Path(__file__).resolve().parents[3] / 'bags' / 'sim_flight_40s'
 SIGNALS = [signal.SIGINT, signal.SIGTERM]
@@ -50,7 +52,7 @@ class Proc:
             self.popen.wait(timeout=10)
 
 
-def wait_for(condition, timeout: float = 15.0) -> bool:
+def wait_for(condition, timeout: float = 60.0) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if condition():

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
+from delfly_runtime.qos import RELIABLE, SENSOR_DATA, STATUS  # noqa: E402
 from delfly_sim_bridge.bag import BagReader, make_typestore  # noqa: E402
 from delfly_sim_bridge.record_node import RecordNode  # noqa: E402
-from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA, STATUS  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosbags.rosbag2 import Reader  # noqa: E402
@@ -28,6 +28,8 @@ from delfly_ssl_msgs.msg import (  # noqa: E402
     TextonHistogram,
     TextonHistogramArray,
 )
+
+pytestmark = pytest.mark.node
 
 PER_TOPIC = 3
 

@@ -8,6 +8,8 @@ from delfly_sim_bridge.sim import RenderError, RoomRenderer, SimConfig
 from delfly_sim_bridge.sim.config import SURFACES
 from delfly_sim_bridge.sim.render import camera_rotation, ray_box_hit
 
+pytestmark = pytest.mark.unit
+
 FLAT = {
     'west': '#ffffff',
     'east': '#00ff00',

@@ -41,6 +41,7 @@ def killed_bag(tmp_path_factory, killed_writer):
     return killed_writer(KILL_SCRIPT, tmp_path_factory.mktemp('kill') / 'killed')
 
 
+@pytest.mark.integration
 def test_killed_bag_needs_repair(killed_bag):
     # The premise: only BagReader reads the killed bag; the other readers need the end.
     assert BagReader(killed_bag).truncated
@@ -50,6 +51,7 @@ def test_killed_bag_needs_repair(killed_bag):
         list(make_reader(stream).iter_messages())
 
 
+@pytest.mark.integration
 def test_repaired_bag_equals_readable_prefix(killed_bag, tmp_path, capsys):
     damaged = BagReader(killed_bag)
     prefix = list(damaged.messages())
@@ -94,6 +96,7 @@ def test_repaired_bag_equals_readable_prefix(killed_bag, tmp_path, capsys):
     assert not BagReader(out).truncated
 
 
+@pytest.mark.unit
 def test_undamaged_bag_is_copied_and_errors_are_clear(tmp_path, capsys):
     store = make_typestore()
     source = tmp_path / 'good'

@@ -12,6 +12,8 @@ from delfly_sim_bridge.sim.textures import (
     procedural_texture,
 )
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize('kind', sorted(PROCEDURAL_KINDS))
 def test_procedural_textures_are_deterministic_rgb_images_that_differ_by_seed(kind):

@@ -10,14 +10,16 @@ import time
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
+from delfly_runtime.qos import RELIABLE, SENSOR_DATA  # noqa: E402
 from delfly_sim_bridge.sim_node import SimNode  # noqa: E402
-from delfly_ssl_learner.runtime.qos import RELIABLE, SENSOR_DATA  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import Range  # noqa: E402
+
+pytestmark = pytest.mark.node
 
 SPEED, YAW_RATE = 0.3, 0.4  # a 0.75 m circle around the room centre: no wall contact
 TIMEOUT = 1.0  # cmd_vel_timeout, sim s
@@ -130,6 +132,10 @@ def test_sim_node_follows_cmd_vel_then_autopilot(context):
         flown_commanded = commanded()
         assert spin_until(executor, lambda: sim.autopilot_active)
         autopilot_from = sim.sim.time
+        # In sim time, whatever the machine's load: the first frame without a command is the
+        # first whose start lies more than cmd_vel_timeout after the last command arrived.
+        silence = sim.switched_at - sim.command_time
+        frame = 1.0 / sim.config.frame_rate
         assert spin_until(
             executor, lambda: probe.diagnostics[-1]['message'] == 'autopilot', timeout=5.0
         )
@@ -145,7 +151,8 @@ def test_sim_node_follows_cmd_vel_then_autopilot(context):
     for odom in flown_commanded:  # every frame flown under command, including after the NaN
         assert odom.twist.twist.linear.x == pytest.approx(SPEED, abs=1e-9)
         assert odom.twist.twist.angular.z == pytest.approx(YAW_RATE, abs=1e-9)
-    assert autopilot_from == pytest.approx(silent_from + TIMEOUT, abs=0.35)
+    assert TIMEOUT < silence <= TIMEOUT + frame + 1e-9, silence
+    assert silent_from <= sim.command_time + 1e-9 < autopilot_from
     turns = checked = 0
     for before, after, turn in consecutive(probe.odom, autopilot_from):
         # the paper's pattern: straight at constant speed, instant heading changes at walls

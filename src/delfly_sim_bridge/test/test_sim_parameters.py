@@ -9,11 +9,12 @@ from pathlib import Path
 import pytest
 
 ament_index = pytest.importorskip('ament_index_python.packages')
+from delfly_runtime.exit_status import EXIT_CONFIG  # noqa: E402
 from delfly_sim_bridge.sim import SimConfig  # noqa: E402
 from delfly_sim_bridge.sim_node import SIM_FIELDS, SimNode  # noqa: E402
-from delfly_ssl_learner.runtime.exit_status import EXIT_CONFIG  # noqa: E402
 
 
+@pytest.mark.node
 def test_the_running_node_describes_its_parameters_as_simconfig_does(ros_context):
     node = SimNode(context=ros_context)
     try:
@@ -34,12 +35,17 @@ def sim_node(*params: str) -> subprocess.CompletedProcess:
     return subprocess.run(args, capture_output=True, text=True, timeout=60)
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize(
     ('param', 'reason'),
     [
         ('image_width:=1', 'image_width'),  # refused by SimConfig.validate
         ('speed:=1', 'speed'),  # an integer for a double parameter
         ('cmd_vel_timeout:=0.0', 'cmd_vel_timeout'),  # refused by the table's validator
+        ('jpeg_quality:=120', 'jpeg_quality'),  # the troubles (sim/troubles.py)
+        ('proximity_kind:=radar', 'proximity_kind'),
+        ('light_gradient:=1.5', 'light_gradient'),
+        ('range_miss_prob:=1', 'range_miss_prob'),  # an integer for a double parameter
     ],
 )
 def test_a_bad_sim_parameter_is_one_line_and_the_configuration_status(param, reason):

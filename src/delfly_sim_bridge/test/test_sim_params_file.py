@@ -3,10 +3,13 @@ defaults, so a user who copies it gets what the file says."""
 
 from pathlib import Path
 
+import pytest
 import rclpy
 import yaml
 from delfly_sim_bridge.sim_node import SimNode
 from rclpy.context import Context
+
+pytestmark = pytest.mark.node
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'sim.yaml'
 

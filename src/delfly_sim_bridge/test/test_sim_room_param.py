@@ -8,14 +8,16 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
+from delfly_runtime.qos import SENSOR_DATA  # noqa: E402
 from delfly_sim_bridge.sim import SimConfigError, Simulator  # noqa: E402
 from delfly_sim_bridge.sim.rooms import room  # noqa: E402
 from delfly_sim_bridge.sim_node import SimNode  # noqa: E402
-from delfly_ssl_learner.runtime.qos import SENSOR_DATA  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
+
+pytestmark = pytest.mark.node
 
 
 def seconds(stamp) -> float:

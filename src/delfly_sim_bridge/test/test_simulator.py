@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 from delfly_sim_bridge.sim import SimConfig, SimConfigError, SimError, Simulator
 
+pytestmark = pytest.mark.unit
+
 FLAT = {name: '#808080' for name in ('west', 'east', 'south', 'north', 'floor', 'ceiling')}
 
 

@@ -11,8 +11,8 @@
     # left < left_threshold; the left threshold is more conservative (larger).
     vision_start_time: -1.0       # s; -1 never (proximity-only), 0 from the start, 300.0 = Fig. 6
     vision_start_reference: elapsed  # elapsed: since node start | clock: the clock value
-    front_threshold: 1.2          # m, the paper's flight value (the simulated-room operating
-    left_threshold: 1.5           # m   point uses 1.5 / 1.8: docs/results.md)
+    front_threshold: 1.5          # m (the paper's flight value 1.2 turns too late with k-NN
+    left_threshold: 1.8           # m  estimates: docs/results.md; paper preset: 1.2 / 1.5)
     threshold_hysteresis: 0.0     # m, 0 is the paper's plain threshold
     vision_turn_rate: 1.5         # rad/s, left positive (turn radius 0.37 m at 0.55 m/s)
     estimate_source: filtered     # filtered (distance_filtered) | raw (distance)
@@ -32,3 +32,6 @@
     evasive_speed: 0.2            # m/s (turn radius 0.13 m: inside the 0.5 m sensor range)
     seed: 0
     diagnostics_period: 1.0       # s
+# The paper's settings (tools/fly --paper-defaults):
+#   front_threshold: 1.2
+#   left_threshold: 1.5

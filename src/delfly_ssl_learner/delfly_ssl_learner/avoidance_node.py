@@ -18,6 +18,12 @@ import sys
 from dataclasses import fields
 from typing import Any
 
+from delfly_runtime.diagnostics import OK, WARN, DiagnosticsReporter
+from delfly_runtime.entry import NodeEntry
+from delfly_runtime.local import hand_off_subscription
+from delfly_runtime.params import ParameterTable, ParamSpec, config_specs, positive
+from delfly_runtime.qos import RELIABLE
+from delfly_runtime.rejections import RejectionCounter
 from geometry_msgs.msg import Twist
 from rclpy.node import Node
 
@@ -29,11 +35,6 @@ from .core.avoidance import (
     AvoidanceController,
 )
 from .core.estimates import RegionEstimate
-from .runtime.diagnostics import OK, WARN, DiagnosticsReporter
-from .runtime.entry import run_node
-from .runtime.params import ParameterTable, ParamSpec, config_specs, positive
-from .runtime.qos import RELIABLE
-from .runtime.rejections import RejectionCounter
 
 # The controller's parameters are AvoidanceConfig's fields (defaults, types, descriptions);
 # AvoidanceConfig.validate checks their values (the table's `check`).
@@ -62,8 +63,8 @@ class AvoidanceNode(Node):
         self.controller = AvoidanceController(self._config(self.params.values()))
         self.published = 0
         self._pub = self.create_publisher(Twist, 'cmd_vel', RELIABLE)
-        self.create_subscription(
-            DistanceEstimateArray, 'distance/estimates', self._on_estimates, RELIABLE
+        hand_off_subscription(  # handed over by a learner in the same process (local.py)
+            self, DistanceEstimateArray, 'distance/estimates', self._on_estimates, RELIABLE
         )
         self.create_subscription(
             NearCollision, 'near_collision', self._on_near_collision, RELIABLE
@@ -176,9 +177,12 @@ class AvoidanceNode(Node):
         return OK, status.mode, values
 
 
+ENTRY = NodeEntry(AvoidanceNode)
+
+
 def main(args: list[str] | None = None) -> None:
     """Run the avoidance node until Ctrl-C or shutdown."""
-    sys.exit(run_node(AvoidanceNode, args))
+    sys.exit(ENTRY.run(args))
 
 
 if __name__ == '__main__':

@@ -9,12 +9,15 @@ The dictionary (`dictionary_mode`):
 - `in_flight` (default): the robot learns in a room it has never seen, so the dictionary is
   made from that room. Random patches of the first `in_flight_seconds` of images are
   collected, the textons learned on a worker thread (the image callback never waits),
-  frozen and saved with their fingerprint in `<dictionary_directory>/<vehicle>/
-  textons_in_flight.json`, beside the learner's models; only then are histograms published.
+  checked (a dictionary of a lens cap or a dark room is not kept: collecting again, and
+  diagnostics say why), frozen and saved with their fingerprint in
+  `<dictionary_directory>/<vehicle>/textons_in_flight.json`, beside the learner's models;
+  only then are histograms published.
   Images before that are counted, not published. At the next start the saved dictionary of
   this vehicle is reused (so the model of the last flight still fits), unless
   `relearn_dictionary` is set. Stamps going backwards before the freeze restart the
-  collection.
+  collection. The state machine is core.InFlightDictionary's, the same one the offline
+  tools run (learning inline there).
 - `file`: the shipped dictionary, or a hand-made one (`dictionary_file`, `learn_textons`).
 
 Either way the dictionary is published latched on `textons/dictionary` once it is fixed.
@@ -22,14 +25,28 @@ Either way the dictionary is published latched on `textons/dictionary` once it i
 
 from __future__ import annotations
 
+import datetime
 import os
 import sys
-import threading
-import time
 from typing import Any
 
 import numpy as np
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+from delfly_runtime.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
+from delfly_runtime.entry import NodeEntry
+from delfly_runtime.local import hand_off_publisher, hand_off_subscription
+from delfly_runtime.params import (
+    ParameterTable,
+    ParamSpec,
+    at_least,
+    between,
+    non_empty,
+    non_negative,
+    one_of,
+    positive,
+)
+from delfly_runtime.qos import DICTIONARY, RELIABLE, SENSOR_DATA
+from delfly_runtime.rejections import RejectionCounter
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
@@ -37,7 +54,7 @@ from std_msgs.msg import Header
 from delfly_ssl_msgs.msg import TextonDictionary as TextonDictionaryMsg
 from delfly_ssl_msgs.msg import TextonHistogram, TextonHistogramArray
 
-from .core.errors import ConfigurationError, CoreError, DictionaryError, ImageError
+from .core.errors import ConfigurationError, CoreError, ImageError
 from .core.histogram import (
     DEFAULT_BLUR_SIGMA,
     DEFAULT_GRID,
@@ -47,40 +64,34 @@ from .core.histogram import (
     image_from_buffer,
     placeholder_dictionary,
 )
+from .core.in_flight import (
+    COLLECTING,
+    FROZEN,
+    LEARNING,
+    WORKER,
+    InFlightDictionary,
+    reusable_dictionary,
+)
 from .core.textons import (
     DEFAULT_IN_FLIGHT_METHOD,
     DEFAULT_IN_FLIGHT_PATCHES_PER_FRAME,
     DEFAULT_IN_FLIGHT_SECONDS,
+    DEFAULT_NORMALISATION,
     DEFAULT_NUM_TEXTONS,
-    InFlightPatchCollector,
+    MAX_TEXTONS,
+    MIN_TEXTONS,
+    NORMALISATION_DESCRIPTION,
+    NORMALISATIONS,
     InFlightSettings,
-    LearningCancelledError,
     TextonDictionary,
     in_flight_dictionary_path,
-    keep_aside,
-    learn_in_flight,
     load_dictionary,
-    save_in_flight_dictionary,
 )
-from .runtime.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
-from .runtime.entry import run_node
-from .runtime.params import (
-    ParameterTable,
-    ParamSpec,
-    at_least,
-    non_empty,
-    non_negative,
-    one_of,
-    positive,
-)
-from .runtime.qos import DICTIONARY, RELIABLE, SENSOR_DATA
-from .runtime.rejections import RejectionCounter
 
 PACKAGE = 'delfly_ssl_learner'
 DEFAULT_DICTIONARY = 'textons_default.json'
 DEFAULT_DICTIONARY_DIRECTORY = '~/.local/share/delfly_ssl/models'  # the learner's model_directory
 DICTIONARY_MODES = ('in_flight', 'file')
-COLLECTING, LEARNING, FROZEN = 'collecting', 'learning', 'frozen'
 
 
 def default_dictionary_path() -> str:
@@ -143,8 +154,8 @@ PARAMS = (
     ParamSpec(
         'in_flight_textons',
         DEFAULT_NUM_TEXTONS,
-        "in_flight mode: R, textons to learn (the paper's 24)",
-        at_least(1),
+        f"in_flight mode: R, textons to learn (the paper's 24; {MIN_TEXTONS} to {MAX_TEXTONS})",
+        between(MIN_TEXTONS, MAX_TEXTONS),
         True,
     ),
     ParamSpec(
@@ -159,6 +170,13 @@ PARAMS = (
         DEFAULT_IN_FLIGHT_PATCHES_PER_FRAME,
         'in_flight mode: random patches taken from each collected image',
         at_least(1),
+        True,
+    ),
+    ParamSpec(
+        'normalisation',
+        DEFAULT_NORMALISATION,
+        NORMALISATION_DESCRIPTION,
+        one_of(*NORMALISATIONS),
         True,
     ),
     ParamSpec(
@@ -210,6 +228,18 @@ def dictionary_file(values: dict[str, Any]) -> str:
     return path
 
 
+def extractor_options(values: dict[str, Any]) -> dict[str, Any]:
+    """HistogramExtractor's keyword arguments for the parameters (raises ConfigurationError)."""
+    return {
+        'regions': regions_from_parameters(list(values['regions']), values['front_split']),
+        'grid': (values['grid_columns'], values['grid_rows']),
+        'sampling': values['sampling'],
+        'seed': values['seed'],
+        'blur_sigma': values['blur_sigma'],
+        'normalisation': values['normalisation'],  # a dictionary of another is refused
+    }
+
+
 def make_extractor(
     values: dict[str, Any], dictionary: TextonDictionary | None = None
 ) -> HistogramExtractor:
@@ -223,14 +253,7 @@ def make_extractor(
             dictionary = load_dictionary(dictionary_file(values))
         else:
             dictionary = placeholder_dictionary(in_flight_settings(values))
-    return HistogramExtractor(
-        dictionary,
-        regions=regions_from_parameters(list(values['regions']), values['front_split']),
-        grid=(values['grid_columns'], values['grid_rows']),
-        sampling=values['sampling'],
-        seed=values['seed'],
-        blur_sigma=values['blur_sigma'],
-    )
+    return HistogramExtractor(dictionary, **extractor_options(values))
 
 
 def check_parameters(values: dict[str, Any]) -> None:
@@ -266,18 +289,7 @@ class HistogramNode(Node):
         self.rejections = RejectionCounter(self.get_logger())
         self.images = 0
         self.published = 0
-        self.images_before_frozen = 0
-        self.learning_seconds: float | None = None
-        self.save_error = ''
-        self.saved_path = ''
         self.dictionary_source = ''
-        self._lock = threading.Lock()
-        self._stopping = threading.Event()
-        self._generation = 0  # bumped when a collection restarts: a running learn is stale
-        self._worker: threading.Thread | None = None
-        self._extractor: HistogramExtractor | None = None
-        self._collector: InFlightPatchCollector | None = None
-        self._state = COLLECTING
         self.params = ParameterTable(self, PARAMS, check=self._check, apply=self._apply)
         values = self.params.values()
         self.mode = values['dictionary_mode']
@@ -287,178 +299,66 @@ class HistogramNode(Node):
         self.dictionary_publisher = self.create_publisher(
             TextonDictionaryMsg, 'textons/dictionary', DICTIONARY
         )
-        self.publisher = self.create_publisher(
-            TextonHistogramArray, 'textons/histograms', RELIABLE
+        # Straight to a learner in the same process too (a composed vehicle: local.py).
+        self.publisher = hand_off_publisher(
+            self, TextonHistogramArray, 'textons/histograms', RELIABLE
         )
-        if self.mode == 'file':
-            self._apply(values)
-        else:
-            self._start_in_flight(values)
-        self.create_subscription(Image, 'camera/image_raw', self._on_image, SENSOR_DATA)
+        self.in_flight = self._dictionary(values)
+        hand_off_subscription(self, Image, 'camera/image_raw', self._on_image, SENSOR_DATA)
         self.diagnostics = DiagnosticsReporter(
             self, self._diagnostics, self.params['diagnostics_period']
         )
 
     # -- dictionary ---------------------------------------------------------------------------
 
-    def _start_in_flight(self, values: dict[str, Any]) -> None:
-        """Reuse this vehicle's saved in-flight dictionary, or start collecting for one."""
-        settings = in_flight_settings(values)
-        path = self.dictionary_path
+    def _dictionary(self, values: dict[str, Any]) -> InFlightDictionary:
+        """The file's dictionary, this vehicle's saved in-flight one, or a new one to learn
+        from the first seconds of images (on a worker thread)."""
+        settings, options = in_flight_settings(values), extractor_options(values)
         log = self.get_logger()
-        reason = ''
-        if values['relearn_dictionary']:
-            reason = 'relearn_dictionary is set'
-        elif not path.exists():
-            reason = f'no in-flight dictionary saved for this vehicle at {path}'
-        else:
-            try:
-                saved = load_dictionary(path)
-            except DictionaryError as exc:
-                try:
-                    kept = keep_aside(path, 'refused')
-                except OSError as move:
-                    raise ConfigurationError(
-                        f'{exc}; and it cannot be moved aside ({move}): fix or remove it, or '
-                        'set relearn_dictionary'
-                    ) from move
-                log.error(f'saved in-flight dictionary refused, kept as {kept}: {exc}')
-                reason = 'the saved one was refused'
-            else:
-                if settings.matches(saved):
-                    self.dictionary_source = f'in_flight, reused from {path}'
-                    self._freeze(saved, values, 'in_flight')
-                    log.info(
-                        f'dictionary {saved.dictionary_id}: REUSED the in-flight dictionary '
-                        f'this vehicle learned before ({saved.num_textons} textons, '
-                        f'{saved.method}) from {path}; relearn_dictionary:=true learns a new '
-                        f'one. {self._describe()}'
-                    )
-                    return
-                reason = (
-                    f'the one saved at {path} has {saved.num_textons} textons by '
-                    f'{saved.method}, the settings ask {settings.num_textons} by '
-                    f'{settings.method}'
-                )
-        self._collector = InFlightPatchCollector(settings)
+        if self.mode == 'file':
+            file = dictionary_file(values)
+            self.dictionary_source = file
+            made = InFlightDictionary(
+                settings, load_dictionary(file), on_frozen=self._announce, **options
+            )
+            log.info(f'{describe(made.dictionary)} from the file {file}. {made.describe()}')
+            return made
+        path = self.dictionary_path
+        saved, reason = reusable_dictionary(path, settings, values['relearn_dictionary'], log)
+        if saved is not None:
+            self.dictionary_source = f'in_flight, reused from {path}'
+            made = InFlightDictionary(settings, saved, on_frozen=self._announce, **options)
+            log.info(
+                f'dictionary {saved.dictionary_id}: REUSED the in-flight dictionary this '
+                f'vehicle learned before ({saved.num_textons} textons, {saved.method}) from '
+                f'{path}{saved_when(path)}; relearn_dictionary:=true (--fresh at launch) '
+                f'learns a new one. {made.describe()}'
+            )
+            return made
         log.info(
             f'LEARNING a new in-flight dictionary ({reason}): {settings.num_textons} textons by '
             f'{settings.method} from the first {settings.seconds:g} s of images; histograms '
             f'are published once it is frozen and saved to {path}'
         )
-
-    def _freeze(self, dictionary: TextonDictionary, values: dict[str, Any], source: str) -> None:
-        """Use this dictionary from now on and announce it on textons/dictionary."""
-        self._extractor = make_extractor(values, dictionary)
-        self._state = FROZEN
-        self.dictionary_publisher.publish(
-            dictionary_message(dictionary, source, self.get_clock().now().to_msg())
+        return InFlightDictionary(
+            settings,
+            learning=WORKER,
+            save_to=path,
+            on_frozen=self._learned,
+            log=log,
+            **options,
         )
 
-    def _describe(self) -> str:
-        extractor = self._extractor
-        if extractor is None:
-            return 'no texton dictionary yet'
-        return (
-            f'regions {list(extractor.region_names)}, {extractor.patches_per_region} patches '
-            'per region'
-        )
+    def _learned(self, dictionary: TextonDictionary) -> None:
+        self.dictionary_source = 'in_flight, learned in this flight'
+        self._announce(dictionary)
 
-    def _learn(
-        self, settings: InFlightSettings, patches: np.ndarray, frames: int, generation: int
-    ) -> None:
-        """Worker thread: learn, save, freeze. Never runs on the executor."""
-        log = self.get_logger()
-
-        def progress(_: str) -> None:
-            if self._stopping.is_set() or generation != self._generation:
-                raise LearningCancelledError('learning stopped')
-
-        started = time.monotonic()
-        try:
-            dictionary = learn_in_flight(patches, settings, frames, progress)
-        except LearningCancelledError:
-            return
-        except DictionaryError as exc:
-            log.error(f'in-flight dictionary could not be learned, collecting again: {exc}')
-            with self._lock:
-                if generation == self._generation and self._collector is not None:
-                    self._generation += 1
-                    self._collector.restart()
-                    self._state = COLLECTING
-            return
-        elapsed = time.monotonic() - started
-        if generation != self._generation or self._stopping.is_set():
-            return  # of a collection that restarted meanwhile: not this room's, not saved
-        try:
-            kept = save_in_flight_dictionary(dictionary, self.dictionary_path)
-        except (OSError, DictionaryError) as exc:
-            self.save_error = str(exc)
-            log.error(
-                f'in-flight dictionary {dictionary.dictionary_id} NOT saved ({exc}): it is used '
-                'for this flight, the next start learns again'
-            )
-        else:
-            self.saved_path = str(self.dictionary_path)
-            if kept is not None:
-                log.info(f'the previously saved in-flight dictionary is kept as {kept}')
-        with self._lock:
-            if generation != self._generation or self._stopping.is_set():
-                return
-            self.learning_seconds = elapsed
-            self.dictionary_source = 'in_flight, learned in this flight'
-            self._freeze(dictionary, self.params.values(), 'in_flight')
-        log.info(
-            f'dictionary {dictionary.dictionary_id}: LEARNED in flight and frozen '
-            f'({dictionary.num_textons} textons by {dictionary.method}, '
-            f'{dictionary.parameters["frames"]} frames, {patches.shape[0]} patches, '
-            f'{elapsed:.1f} s of learning), saved to {self.saved_path or "nowhere"}; '
-            f'publishing histograms now. {self._describe()}'
-        )
-
-    def _collect(self, stamp: float, pixels: np.ndarray, encoding: str) -> None:
-        """One image of the collection phase: patches in, learning started when complete."""
-        with self._lock:
-            collector = self._collector
-            if collector is None or self._state == FROZEN:
-                return
-            self.images_before_frozen += 1
-            going_back = collector.last_stamp is not None and stamp < collector.last_stamp
-            if self._state == LEARNING:
-                if not going_back:
-                    return
-                self._generation += 1  # the running learn is of another flight's beginning
-                collector.restart()
-                collector.restarts += 1
-                self._state = COLLECTING
-            try:
-                complete = collector.add(stamp, pixels, encoding)  # restarts when going back
-            except ImageError as exc:
-                self.rejections.reject('image', str(exc))
-                return
-            if going_back:
-                self.get_logger().warning(
-                    f'image stamps went back to {stamp:.3f} s before the dictionary was '
-                    f'frozen: collection restarted ({collector.restarts} restarts)'
-                )
-            if not complete:
-                return
-            self._state = LEARNING
-            generation = self._generation
-            patches = collector.patches()
-            frames = collector.frames
-            settings = collector.settings
-        self.get_logger().info(
-            f'collected {patches.shape[0]} patches from {frames} images '
-            f'({collector.seconds_collected:.1f} s): learning the in-flight dictionary'
-        )
-        self._worker = threading.Thread(
-            target=self._learn,
-            args=(settings, patches, frames, generation),
-            name='textons',
-            daemon=True,
-        )
-        self._worker.start()
+    def _announce(self, dictionary: TextonDictionary) -> None:
+        """Announce a frozen dictionary on textons/dictionary (latched)."""
+        source = 'in_flight' if self.mode == 'in_flight' else self.dictionary_source
+        stamp = self.get_clock().now().to_msg()
+        self.dictionary_publisher.publish(dictionary_message(dictionary, source, stamp))
 
     # -- parameters ---------------------------------------------------------------------------
 
@@ -470,22 +370,18 @@ class HistogramNode(Node):
         return None
 
     def _apply(self, values: dict[str, Any]) -> None:
-        with self._lock:
-            if values['dictionary_mode'] == 'file':
-                path = dictionary_file(values)
-                dictionary = load_dictionary(path)
-                previous = self._extractor.dictionary if self._extractor else None
-                if previous is None or previous.dictionary_id != dictionary.dictionary_id:
-                    self.dictionary_source = path
-                    self._freeze(dictionary, values, path)
-                    self.get_logger().info(
-                        f'dictionary {dictionary.dictionary_id} ({dictionary.num_textons} '
-                        f'textons) from the file {path}. {self._describe()}'
-                    )
-                    return
-                self._extractor = make_extractor(values, dictionary)
-            elif self._extractor is not None:
-                self._extractor = make_extractor(values, self._extractor.dictionary)
+        self.in_flight.configure(**extractor_options(values))
+        if values['dictionary_mode'] != 'file':
+            return
+        path = dictionary_file(values)
+        dictionary = load_dictionary(path)
+        previous = self.in_flight.dictionary
+        if previous is None or previous.dictionary_id != dictionary.dictionary_id:
+            self.dictionary_source = path
+            self.in_flight.freeze(dictionary)
+            self.get_logger().info(
+                f'{describe(dictionary)} from the file {path}. {self.in_flight.describe()}'
+            )
 
     # -- images -------------------------------------------------------------------------------
 
@@ -496,10 +392,13 @@ class HistogramNode(Node):
         except ImageError as exc:
             self.rejections.reject(exc.reason, str(exc))
             return
-        extractor = self._extractor
+        extractor = self.in_flight.extractor
         if extractor is None:
             stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-            self._collect(stamp, pixels, msg.encoding)
+            try:
+                self.in_flight.collect(stamp, pixels, msg.encoding)
+            except ImageError as exc:
+                self.rejections.reject('image', str(exc))
             return
         try:
             bins = extractor.compute_bins(pixels, msg.encoding)
@@ -520,56 +419,78 @@ class HistogramNode(Node):
         self.published += 1
 
     def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
-        extractor = self._extractor
-        collector = self._collector
+        in_flight = self.in_flight
+        extractor, collector, state = in_flight.extractor, in_flight.collector, in_flight.state
         values: dict[str, Any] = {
             'images': self.images,
             'published': self.published,
             'rejected': self.rejections.total,
             'dictionary_mode': self.mode,
-            'dictionary_state': self._state,
+            'dictionary_state': state,
             'dictionary_id': extractor.dictionary.dictionary_id if extractor else '',
             'dictionary_source': self.dictionary_source,
             **{f'rejected_{reason}': count for reason, count in self.rejections.counts.items()},
         }
         if self.mode == 'in_flight':
             values['dictionary_path'] = str(self.dictionary_path)
-            values['images_before_frozen'] = self.images_before_frozen
+            values['images_before_frozen'] = in_flight.frames_before_frozen
             if collector is not None:
                 values['collected_seconds'] = collector.seconds_collected
                 values['in_flight_seconds'] = collector.settings.seconds
                 values['collection_restarts'] = collector.restarts
-            if self.learning_seconds is not None:
-                values['learning_seconds'] = self.learning_seconds
-            if self.save_error:
-                values['save_error'] = self.save_error
-        if self._state == COLLECTING and collector is not None:
+            if in_flight.learning_seconds is not None:
+                values['learning_seconds'] = in_flight.learning_seconds
+            if in_flight.save_error:
+                values['save_error'] = in_flight.save_error
+            values['dictionary_quality_failures'] = in_flight.quality_failures
+            values['dictionary_quality_problem'] = in_flight.quality_problem
+        if state == COLLECTING and collector is not None:
             message = (
                 f'collecting the in-flight dictionary: {collector.seconds_collected:.1f}/'
                 f'{collector.settings.seconds:g} s (no histograms yet)'
             )
-        elif self._state == LEARNING:
+        elif state == LEARNING:
             message = 'learning the in-flight dictionary (no histograms yet)'
         else:
             message = f'frozen, dictionary {values["dictionary_id"]}'
-        if self.save_error:
+        if in_flight.save_error:
             return ERROR, f'{message}; the in-flight dictionary could not be saved', values
+        if in_flight.quality_problem and state != FROZEN:
+            refused = f'the last one learned was refused: {in_flight.quality_problem}'
+            return WARN, f'{message}; {refused}', values
         if self.rejections.total:
             return WARN, f'{message}; {self.rejections.total} images rejected', values
         return OK, message, values
 
     def destroy_node(self) -> None:
         """Stop a running learn (it checks between rounds) before the node goes away."""
-        self._stopping.set()
-        worker = self._worker
-        if worker is not None and worker is not threading.current_thread():
-            worker.join(timeout=10.0)
+        self.in_flight.stop()
         super().destroy_node()
+
+
+def saved_when(path: os.PathLike[str] | str) -> str:
+    """`, saved <UTC time>` of a file (its modification time), '' when unknown."""
+    try:
+        stamp = os.stat(path).st_mtime
+    except OSError:
+        return ''
+    moment = datetime.datetime.fromtimestamp(stamp, datetime.UTC)
+    return f', saved {moment:%Y-%m-%d %H:%M:%S} UTC'
+
+
+def describe(dictionary: TextonDictionary | None) -> str:
+    """`dictionary <id> (<R> textons)`, for log lines."""
+    if dictionary is None:
+        return 'no dictionary'
+    return f'dictionary {dictionary.dictionary_id} ({dictionary.num_textons} textons)'
+
+
+ENTRY = NodeEntry(HistogramNode)
 
 
 def main(args: list[str] | None = None) -> None:
     """Run the histogram node until Ctrl-C or shutdown."""
-    sys.exit(run_node(HistogramNode, args))
+    sys.exit(ENTRY.run(args))
 
 
 if __name__ == '__main__':

@@ -15,6 +15,18 @@ import math
 import sys
 from typing import Any
 
+from delfly_runtime.diagnostics import OK, WARN, DiagnosticsReporter
+from delfly_runtime.entry import NodeEntry
+from delfly_runtime.params import (
+    ParameterTable,
+    ParamSpec,
+    config_specs,
+    non_negative,
+    one_of,
+    positive,
+)
+from delfly_runtime.qos import RELIABLE, SENSOR_DATA
+from delfly_runtime.rejections import RejectionCounter, checked_stamp
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.time import Time
@@ -24,11 +36,6 @@ from delfly_ssl_msgs.msg import NearCollision
 
 from .core.errors import ConfigurationError
 from .core.proximity import NearCollisionDetector, range_reading_problem
-from .runtime.diagnostics import OK, WARN, DiagnosticsReporter
-from .runtime.entry import run_node
-from .runtime.params import ParameterTable, ParamSpec, config_specs, non_negative, one_of, positive
-from .runtime.qos import RELIABLE, SENSOR_DATA
-from .runtime.rejections import RejectionCounter, checked_stamp
 
 DETECTOR_PARAMS = (
     'trigger_distance',
@@ -193,9 +200,12 @@ class ProximityNode(Node):
         return OK, 'ok', values
 
 
+ENTRY = NodeEntry(ProximityNode)
+
+
 def main(args: list[str] | None = None) -> None:
     """Run the proximity node until Ctrl-C or shutdown."""
-    sys.exit(run_node(ProximityNode, args))
+    sys.exit(ENTRY.run(args))
 
 
 if __name__ == '__main__':

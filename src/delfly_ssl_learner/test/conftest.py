@@ -12,6 +12,8 @@ import pytest
 
 if importlib.util.find_spec('delfly_ssl_learner') is None:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+if importlib.util.find_spec('delfly_runtime') is None:  # the core's errors and fields
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / 'delfly_runtime'))
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # helper modules (node_harness)
 
 NUM_BINS = 24

@@ -14,7 +14,10 @@ from delfly_ssl_learner.core.avoidance import (
     AvoidanceController,
     RegionEstimate,
 )
+from delfly_ssl_learner.core.avoidance import PAPER_THRESHOLDS as CORE_PAPER_THRESHOLDS
 from delfly_ssl_learner.core.errors import ConfigurationError
+
+pytestmark = pytest.mark.unit
 
 NAN = math.nan
 
@@ -51,12 +54,14 @@ def run(controller: AvoidanceController, start: float, stop: float, dt: float = 
 # -- configuration ---------------------------------------------------------------------------
 
 
-def test_defaults_are_the_paper_values():
+def test_defaults_are_the_measured_values_and_the_papers_a_preset():
     config = AvoidanceConfig()
     assert config.forward_speed == 0.55
-    # The paper's 1.2 m flight threshold; the turn rate (not in the paper) is measured.
-    assert config.front_threshold == 1.2 and config.vision_turn_rate == 1.5
-    assert config.left_threshold > config.front_threshold
+    # The measured 1.5 m / 1.8 m thresholds (the paper's 1.2 m turns too late with k-NN
+    # estimates: docs/results.md); the turn rate (not in the paper) is measured.
+    assert (config.front_threshold, config.left_threshold) == (1.5, 1.8)
+    assert config.vision_turn_rate == 1.5
+    assert CORE_PAPER_THRESHOLDS == (1.2, 1.5)
     assert config.vision_start_time == -1.0
 
 

@@ -2,17 +2,12 @@
 cmd_vel out, on wall time and on sim time (/clock)."""
 
 import math
-import os
 import time
 
 import pytest
-
-os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-
 import rclpy  # noqa: E402
+from delfly_runtime.qos import DIAGNOSTICS, RELIABLE  # noqa: E402
 from delfly_ssl_learner.avoidance_node import AvoidanceNode  # noqa: E402
-from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, RELIABLE  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Twist  # noqa: E402
 from node_harness import Harness  # noqa: E402
@@ -21,6 +16,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from delfly_ssl_msgs.msg import DistanceEstimate, DistanceEstimateArray, NearCollision  # noqa: E402
+
+pytestmark = pytest.mark.node
 
 CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 

@@ -13,6 +13,8 @@ from delfly_ssl_learner.core import (
     pearson,
 )
 
+pytestmark = pytest.mark.unit
+
 
 def test_pearson_known_values():
     x = np.arange(10.0)

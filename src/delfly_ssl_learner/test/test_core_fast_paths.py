@@ -18,8 +18,10 @@ from delfly_ssl_learner.core import (
     LearnerError,
     TextonDictionary,
 )
-from delfly_ssl_learner.core.histogram import InFlightHistograms, in_flight_histograms
+from delfly_ssl_learner.core.in_flight import InFlightDictionary, in_flight_histograms
 from delfly_ssl_learner.core.learners import MERGE_RULES
+
+pytestmark = pytest.mark.unit
 
 
 def reference_estimate(points, labels, row, k):
@@ -197,7 +199,7 @@ def test_in_flight_histograms_in_blocks_equal_frame_by_frame():
     frames[15] = (1.5, images[15][:40], 'rgb8')  # another size mid-block
     extractor = HistogramExtractor(dictionary)
     for block_frames in (1, 4, 256):
-        stream = InFlightHistograms(dictionary=dictionary)
+        stream = InFlightDictionary(dictionary=dictionary)
         out = list(in_flight_histograms(frames, stream, block_frames=block_frames))
         assert [item[0] for item in out] == [frame[0] for frame in frames]
         assert {item[2] for item in out} == {dictionary.dictionary_id}
@@ -214,6 +216,6 @@ def test_in_flight_histograms_fail_at_the_bad_frame_after_the_good_ones():
     frames[3] = (0.3, good.astype(np.float32), 'rgb8')  # same shape, wrong dtype
     produced = []
     with pytest.raises(ImageError, match='dtype'):
-        for item in in_flight_histograms(frames, InFlightHistograms(dictionary=dictionary)):
+        for item in in_flight_histograms(frames, InFlightDictionary(dictionary=dictionary)):
             produced.append(item[0])
     assert produced == [0.0, 0.1, 0.2]

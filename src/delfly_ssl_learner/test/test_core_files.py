@@ -23,6 +23,8 @@ from delfly_ssl_learner.core import (
 )
 from delfly_ssl_learner.core._fileio import canonical_bytes, document_checksum, json_depth
 
+pytestmark = pytest.mark.unit
+
 LOADERS = {
     'model': (load_model, ModelFileError),
     'dictionary': (load_dictionary, DictionaryError),

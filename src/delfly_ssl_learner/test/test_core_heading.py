@@ -6,6 +6,8 @@ import pytest
 from delfly_ssl_learner.core.errors import ConfigurationError
 from delfly_ssl_learner.core.heading import HeadingChangeDetector, angle_between
 
+pytestmark = pytest.mark.unit
+
 
 def test_an_instant_turn_between_two_samples_is_a_heading_change():
     detector = HeadingChangeDetector()

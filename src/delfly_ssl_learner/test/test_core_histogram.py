@@ -12,6 +12,8 @@ from delfly_ssl_learner.core import (
 )
 from delfly_ssl_learner.core.errors import ConfigurationError
 
+pytestmark = pytest.mark.unit
+
 RED, GREEN, BLUE, BLACK = (255, 0, 0), (0, 255, 0), (0, 0, 255), (0, 0, 0)
 
 
@@ -35,7 +37,7 @@ def test_halves_known_answer_regions_follow_camera_yaw():
     # Flight direction lies in the right half: `front` sees only the right (green) part.
     np.testing.assert_allclose(hist['front'].bins, [0, 1, 0, 0])
     np.testing.assert_allclose(hist['left'].bins, [1, 0, 0, 0])
-    assert all(h.num_patches == 70 for h in hist.values())  # the paper's N, the default
+    assert all(h.num_patches == 280 for h in hist.values())  # 20 × 14, the default off board
 
 
 def test_bgr_and_mono_inputs_are_matched_in_rgb():

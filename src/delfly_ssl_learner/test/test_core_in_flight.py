@@ -1,23 +1,39 @@
-"""The dictionary made in flight, without ROS: collecting, learning, freezing, histograms."""
+"""The dictionary made in flight, without ROS: collecting, learning (inline and on a worker),
+freezing, saving, reusing a saved one, histograms."""
 
 from __future__ import annotations
+
+import threading
+import time
 
 import numpy as np
 import pytest
 from delfly_ssl_learner.core import DictionaryError, ImageError, TextonDictionary, run_sequence
-from delfly_ssl_learner.core.histogram import InFlightHistograms, in_flight_histograms
+from delfly_ssl_learner.core.in_flight import (
+    COLLECTING,
+    FROZEN,
+    LEARNING,
+    WORKER,
+    InFlightDictionary,
+    in_flight_histograms,
+    reusable_dictionary,
+)
 from delfly_ssl_learner.core.model_store import vehicle_name
 from delfly_ssl_learner.core.textons import (
     IN_FLIGHT_FILE,
     InFlightPatchCollector,
     InFlightSettings,
     LearningCancelledError,
+    dictionary_quality,
     in_flight_dictionary_path,
     learn_kmeans,
     load_dictionary,
     save_dictionary,
     save_in_flight_dictionary,
 )
+from recording_log import RecordingLog
+
+pytestmark = pytest.mark.unit
 
 SMALL = InFlightSettings(num_textons=6, seconds=1.0, patches_per_frame=40, seed=3)
 
@@ -34,13 +50,13 @@ def frames(count: int = 20, rate: float = 10.0, start: float = 0.0, seed: int = 
 
 
 def learned(settings: InFlightSettings, sequence) -> TextonDictionary:
-    stream = InFlightHistograms(settings)
+    stream = InFlightDictionary(settings)
     list(in_flight_histograms(sequence, stream))
     return stream.dictionary
 
 
 def test_no_histograms_before_the_dictionary_is_frozen_then_every_frame_has_them() -> None:
-    stream = InFlightHistograms(SMALL, grid=(4, 3))
+    stream = InFlightDictionary(SMALL, grid=(4, 3))
     outputs = [stream.add(stamp, image, encoding) for stamp, image, encoding in frames(20)]
     # Stamps 0.0 .. 1.0 s are collected (11 frames); the 11th completes and freezes it.
     assert all(output is None for output in outputs[:11])
@@ -55,7 +71,7 @@ def test_no_histograms_before_the_dictionary_is_frozen_then_every_frame_has_them
 
 
 def test_the_offline_function_yields_only_frames_after_the_freeze_with_their_id() -> None:
-    stream = InFlightHistograms(SMALL)
+    stream = InFlightDictionary(SMALL)
     out = list(in_flight_histograms(frames(25), stream))
     assert len(out) == 25 - stream.frames_before_frozen == 14
     assert [stamp for stamp, _, _ in out] == pytest.approx([i / 10 for i in range(11, 25)])
@@ -94,7 +110,7 @@ def test_time_going_backwards_before_the_freeze_restarts_the_collection() -> Non
 
 
 def test_a_restarted_collection_learns_what_a_fresh_one_learns() -> None:
-    stream = InFlightHistograms(SMALL)
+    stream = InFlightDictionary(SMALL)
     before = list(frames(6, start=50.0, seed=9))  # another flight's beginning, later stamps
     list(in_flight_histograms(before + list(frames(15)), stream))
     assert stream.collector.restarts == 1
@@ -114,7 +130,7 @@ def test_bgr8_and_mono8_images_give_the_dictionary_of_their_rgb_pixels() -> None
 
 
 def test_a_flight_too_short_for_the_dictionary_gives_no_histograms_and_a_clear_error() -> None:
-    stream = InFlightHistograms(SMALL)
+    stream = InFlightDictionary(SMALL)
     produced = []
     with pytest.raises(DictionaryError, match=r'after 0\.5 s \(6 frames\), before the 1 s'):
         for item in in_flight_histograms(frames(6), stream):
@@ -142,12 +158,12 @@ def test_bad_images_and_settings_are_refused() -> None:
         with pytest.raises(DictionaryError):
             InFlightSettings(**bad).validate()
     with pytest.raises(Exception, match='grid'):
-        InFlightHistograms(SMALL, grid=(0, 3))  # checked at once, not after the seconds
+        InFlightDictionary(SMALL, grid=(0, 3))  # checked at once, not after the seconds
 
 
 def test_a_given_dictionary_freezes_the_stream_from_the_first_frame() -> None:
     dictionary = learned(SMALL, frames(15))
-    stream = InFlightHistograms(SMALL, dictionary=dictionary)
+    stream = InFlightDictionary(SMALL, dictionary=dictionary)
     out = list(in_flight_histograms(frames(5, seed=2), stream))
     assert len(out) == 5 and stream.frames_before_frozen == 0
     assert out[0][2] == dictionary.dictionary_id
@@ -189,7 +205,7 @@ def test_kmeans_matches_a_plain_lloyd_reference() -> None:
 
 
 def test_run_sequence_takes_frames_carrying_their_own_dictionary_id() -> None:
-    stream = InFlightHistograms(SMALL)
+    stream = InFlightDictionary(SMALL)
     sequence = list(frames(40))
     ranges = [(stamp, 2.0 - stamp * 0.05, 0.02, 0.6) for stamp, _, _ in sequence]
     ranges[-1] = (ranges[-1][0], 0.45, 0.02, 0.6)
@@ -215,8 +231,16 @@ def test_saving_keeps_a_different_earlier_dictionary_aside(tmp_path) -> None:
     assert load_dictionary(path).dictionary_id == second.dictionary_id
     path.write_text('{"damaged')
     refused = save_in_flight_dictionary(first, path)
-    assert refused.name == f'{IN_FLIGHT_FILE}.refused' and refused.read_text() == '{"damaged'
+    assert refused.name.startswith(f'{IN_FLIGHT_FILE}.refused-')
+    assert refused.read_text() == '{"damaged'
     assert load_dictionary(path).dictionary_id == first.dictionary_id
+    # Refused files are kept as refused models are: never overwritten, the newest 5 of the
+    # folder (core._fileio.keep_refused).
+    for index in range(6):
+        path.write_text(f'{{"damaged {index}')
+        save_in_flight_dictionary(first, path)
+    kept = sorted(path.parent.glob(f'{IN_FLIGHT_FILE}.refused-*'))
+    assert [p.read_text() for p in kept] == [f'{{"damaged {i}' for i in range(1, 6)]
 
 
 def test_settings_match_a_saved_dictionary_by_shape_and_method(tmp_path) -> None:
@@ -230,3 +254,208 @@ def test_settings_match_a_saved_dictionary_by_shape_and_method(tmp_path) -> None
     assert InFlightSettings.from_parameters(
         {'in_flight_textons': 48, 'in_flight_seconds': 5, 'seed': 2, 'grid_rows': 14}
     ) == InFlightSettings(num_textons=48, seconds=5.0, seed=2)
+
+
+# --- one state machine: learning inline or on a worker ---------------------------------------
+
+
+def wait_for(stream: InFlightDictionary) -> None:
+    worker = stream._worker
+    assert worker is not None
+    worker.join(timeout=30)
+    assert not worker.is_alive()
+
+
+def test_a_worker_learns_saves_and_freezes_what_inline_learning_gives(tmp_path) -> None:
+    frozen: list[TextonDictionary] = []
+    log = RecordingLog()
+    path = tmp_path / 'default' / IN_FLIGHT_FILE
+    stream = InFlightDictionary(
+        SMALL, learning=WORKER, save_to=path, on_frozen=frozen.append, log=log
+    )
+    for stamp, image, encoding in frames(11):
+        assert stream.add(stamp, image, encoding) is None
+    wait_for(stream)
+    assert stream.state == FROZEN and stream.frames_before_frozen == 11
+    assert [d.dictionary_id for d in frozen] == [learned(SMALL, frames(11)).dictionary_id]
+    assert load_dictionary(path).dictionary_id == frozen[0].dictionary_id
+    assert stream.saved_path == path and stream.save_error == ''
+    assert stream.add(*next(frames(1))) is not None
+    messages = [line for _, line in log.lines]
+    assert any('learning the in-flight dictionary' in line for line in messages)
+    assert any(
+        f'{frozen[0].dictionary_id}: LEARNED in flight and frozen' in line for line in messages
+    )
+
+
+def test_images_while_a_worker_learns_are_dropped_and_going_back_discards_that_learn() -> None:
+    release = threading.Event()
+    frozen: list[TextonDictionary] = []
+
+    def slow(_: str) -> None:  # every learning round waits for the test
+        release.wait(timeout=30)
+
+    stream = InFlightDictionary(
+        SMALL, learning=WORKER, on_frozen=frozen.append, progress=slow, log=RecordingLog()
+    )
+    for stamp, image, encoding in frames(11, start=50.0):
+        stream.collect(stamp, image, encoding)
+    assert stream.state == LEARNING
+    stream.collect(51.5, next(frames(1))[1])  # later stamp while learning: dropped
+    assert stream.state == LEARNING and stream.collector.frames == 11
+    stream.collect(0.0, next(frames(1))[1])  # back to 0 s: a new flight's beginning
+    assert stream.state == COLLECTING and stream.collector.restarts == 1
+    first = stream._worker
+    release.set()
+    first.join(timeout=30)
+    assert stream.state == COLLECTING and frozen == []  # the stale learn was thrown away
+    for stamp, image, encoding in list(frames(11))[1:]:
+        stream.collect(stamp, image, encoding)
+    wait_for(stream)
+    assert stream.state == FROZEN and len(frozen) == 1
+    assert frozen[0].parameters['frames'] == 11
+
+
+def test_a_failed_learn_collects_again_on_a_worker_and_is_raised_inline() -> None:
+    def failing(_: str) -> None:
+        raise DictionaryError('no convergence')
+
+    log = RecordingLog()
+    stream = InFlightDictionary(SMALL, learning=WORKER, progress=failing, log=log)
+    for frame in frames(11):
+        stream.collect(*frame)
+    wait_for(stream)
+    assert stream.state == COLLECTING and stream.collector.frames == 0
+    assert ('error', 'in-flight dictionary could not be learned, collecting again: '
+            'no convergence') in log.lines  # fmt: skip
+    inline = InFlightDictionary(SMALL, progress=failing)
+    with pytest.raises(DictionaryError, match='no convergence'):
+        for frame in frames(11):
+            inline.add(*frame)
+    with pytest.raises(ValueError, match='inline or worker'):
+        InFlightDictionary(SMALL, learning='thread')
+
+
+def test_stop_ends_a_running_learn_without_freezing() -> None:
+    started = threading.Event()
+
+    def waiting(_: str) -> None:
+        started.set()
+        time.sleep(0.05)
+
+    stream = InFlightDictionary(SMALL, learning=WORKER, progress=waiting)
+    for frame in frames(11):
+        stream.collect(*frame)
+    assert started.wait(timeout=30)
+    stream.stop()
+    assert not stream._worker.is_alive() and stream.state == LEARNING
+    assert stream.dictionary is None
+
+
+def test_other_histogram_options_remake_the_frozen_extractor() -> None:
+    dictionary = learned(SMALL, frames(15))
+    frozen: list[TextonDictionary] = []
+    stream = InFlightDictionary(SMALL, dictionary, on_frozen=frozen.append, grid=(4, 3))
+    assert stream.collector is None and stream.state == FROZEN and frozen == [dictionary]
+    stream.configure(grid=(2, 2))
+    assert stream.extractor.patches_per_region == 4
+    with pytest.raises(Exception, match='grid'):
+        stream.configure(grid=(0, 2))
+    assert stream.extractor.patches_per_region == 4 and stream.extractor_options == {
+        'grid': (2, 2)
+    }
+    assert 'regions' in stream.describe()
+
+
+def test_a_saved_dictionary_is_reused_when_the_settings_would_learn_one_like_it(tmp_path):
+    path = tmp_path / IN_FLIGHT_FILE
+    log = RecordingLog()
+    assert reusable_dictionary(path, SMALL, False, log)[1].startswith('no in-flight')
+    dictionary = learned(SMALL, frames(15))
+    save_dictionary(dictionary, path)
+    saved, _ = reusable_dictionary(path, SMALL, False, log)
+    assert saved is not None and saved.dictionary_id == dictionary.dictionary_id
+    assert reusable_dictionary(path, SMALL, True, log) == (None, 'relearn_dictionary is set')
+    other = InFlightSettings(**{**SMALL.__dict__, 'num_textons': 7})
+    assert 'the settings ask 7 by kmeans' in reusable_dictionary(path, other, False, log)[1]
+    assert log.lines == []
+    path.write_text('{"damaged')
+    assert reusable_dictionary(path, SMALL, False, log) == (None, 'the saved one was refused')
+    assert not path.exists() and log.lines[0][0] == 'error'
+
+
+def blank_frames(value: int, count: int = 11, start: float = 0.0):
+    """(stamp, image, 'rgb8') of a lens cap (0), a white-out (255) or a grey wall."""
+    for index in range(count):
+        yield start + index / 10.0, np.full((36, 60, 3), value, dtype=np.uint8), 'rgb8'
+
+
+@pytest.mark.parametrize('value', [0, 255, 128])
+def test_a_dictionary_of_blank_images_is_never_kept_and_the_collection_goes_on(
+    tmp_path, value
+) -> None:
+    """Issue 20: 30 s of black, white or grey images made 24 identical textons that were
+    saved, frozen and reused at every later start."""
+    log = RecordingLog()
+    path = tmp_path / IN_FLIGHT_FILE
+    frozen: list[TextonDictionary] = []
+    stream = InFlightDictionary(
+        SMALL, learning=WORKER, save_to=path, on_frozen=frozen.append, log=log
+    )
+    for frame in blank_frames(value):
+        stream.collect(*frame)
+    wait_for(stream)
+    assert stream.state == COLLECTING and stream.dictionary is None and frozen == []
+    assert not path.exists() and stream.quality_failures == 1
+    assert 'contrast of 0.0 grey levels' in stream.quality_problem
+    assert any('not good enough to keep' in line for line in log.of('warning'))
+    # The lens cap comes off: the next collection is of the room, and that one is kept.
+    for frame in frames(11, start=2.0):
+        stream.collect(*frame)
+    wait_for(stream)
+    assert stream.state == FROZEN and len(frozen) == 1 and path.exists()
+    assert stream.quality_problem == '' and stream.quality_failures == 1
+
+
+def test_inline_learning_collects_again_after_a_dictionary_not_worth_keeping() -> None:
+    stream = InFlightDictionary(SMALL)
+    for frame in blank_frames(0, 25):
+        assert stream.add(*frame) is None
+    assert stream.quality_failures == 2 and stream.state == COLLECTING
+    outputs = [stream.add(*frame) for frame in frames(11, start=3.0)]
+    assert outputs[-1] is not None and stream.state == FROZEN
+
+
+def test_dictionary_quality_names_what_is_wrong() -> None:
+    same = TextonDictionary(np.full((24, 5, 5, 3), 40.0))
+    quality = dictionary_quality(same)
+    assert quality.distinct_textons == 1 and quality.contrast is None
+    assert 'only 1 of its 24 textons are distinct' in quality.problem()
+    good = learned(SMALL, frames(15))
+    patches = InFlightPatchCollector(SMALL)
+    for stamp, image, _ in frames(15):
+        patches.add(stamp, image)
+    assert dictionary_quality(good, patches.patches()).problem() is None
+    # Two kinds of patch only: distinct textons, contrast, but two bins of six in effect.
+    two = np.concatenate([np.zeros((500, 75)), np.full((500, 75), 200.0)])
+    textons = np.linspace(0, 200, 6)[:, None].repeat(75, axis=1).reshape(6, 5, 5, 3)
+    spread = dictionary_quality(TextonDictionary(textons), two)
+    assert spread.contrast == pytest.approx(100.0) and spread.distinct_textons == 6
+    assert 'fill 2.0 histogram bins in effect, fewer than 3' in spread.problem()
+    # Sensor noise on a lens cap: textons of noise, but no contrast.
+    noise = np.random.default_rng(0).normal(20, 3, (2000, 75)).clip(0, 255)
+    noisy = learn_kmeans(noise, 6, rng=np.random.default_rng(0))
+    assert (
+        'contrast of 3.0'
+        in dictionary_quality(TextonDictionary(noisy.reshape(6, 5, 5, 3)), noise).problem()
+    )
+
+
+def test_a_saved_dictionary_that_fails_the_check_is_never_reused(tmp_path) -> None:
+    path = tmp_path / IN_FLIGHT_FILE
+    save_dictionary(TextonDictionary(np.zeros((6, 5, 5, 3)), method='kmeans'), path)
+    log = RecordingLog()
+    assert reusable_dictionary(path, SMALL, False, log) == (None, 'the saved one was refused')
+    assert not path.exists() and len(list(tmp_path.glob(f'{IN_FLIGHT_FILE}.refused-*'))) == 1
+    [(level, line)] = log.lines
+    assert level == 'error' and 'not good enough to reuse' in line and 'distinct' in line

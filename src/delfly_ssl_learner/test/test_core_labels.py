@@ -5,6 +5,8 @@ import pytest
 from delfly_ssl_learner.core import RetrogradeLabeller
 from delfly_ssl_learner.core.errors import LearnerError
 
+pytestmark = pytest.mark.unit
+
 
 def fly(labeller, stamps, speeds=None):
     for index, stamp in enumerate(stamps):

@@ -15,6 +15,14 @@ from delfly_ssl_learner.core import (
     pearson,
 )
 from delfly_ssl_learner.core.errors import ConfigurationError
+from delfly_ssl_learner.core.learners import (
+    ALL_LEARNER_PARAMETERS,
+    LEARNER_PARAMETERS,
+    checked_parameters,
+    learner_parameters,
+)
+
+pytestmark = pytest.mark.unit
 
 
 def training_set(scene, count, seed=0):
@@ -93,6 +101,16 @@ def test_clustered_store_stays_bounded_and_merges_the_closest_pair():
     assert sorted(store.weights[:4]) == [1, 1, 1, 2]
 
 
+def assert_store_holds(store, points, labels, weights, capacity) -> int:
+    """The store holds exactly what the full pair search made; its count."""
+    n = store.count
+    assert n == len(labels) <= capacity
+    np.testing.assert_allclose(store.points[:n], points)
+    np.testing.assert_allclose(store.labels[:n], labels)
+    np.testing.assert_allclose(store.weights[:n], weights)
+    return n
+
+
 def brute_force_insert(
     points, labels, new_points, new_labels, capacity, weights=None, merge='plain', label_weight=0.0
 ):
@@ -143,11 +161,7 @@ def test_incremental_store_equals_full_pair_search_and_keeps_its_invariant(merge
             points, labels, weights = brute_force_insert(
                 points, labels, new_points, new_labels, capacity, weights, merge, label_weight
             )
-            n = store.count
-            assert n == len(labels) <= capacity
-            np.testing.assert_allclose(store.points[:n], points)
-            np.testing.assert_allclose(store.labels[:n], labels)
-            np.testing.assert_allclose(store.weights[:n], weights)
+            n = assert_store_holds(store, points, labels, weights, capacity)
             if n > 1:
                 dists = ((store.points[:n, None] - store.points[None, :n]) ** 2).sum(-1)
                 dists += (label_weight * (labels[:, None] - labels[None])) ** 2
@@ -155,6 +169,71 @@ def test_incremental_store_equals_full_pair_search_and_keeps_its_invariant(merge
                     dists *= weights[:, None] * weights[None] / (weights[:, None] + weights[None])
                 np.fill_diagonal(dists, np.inf)
                 np.testing.assert_allclose(store.nn_dist[:n], dists.min(axis=1), atol=1e-12)
+
+
+@pytest.mark.parametrize('merge', ['plain', 'ward'])
+@pytest.mark.parametrize('data', ['random', 'chain', 'clusters', 'stars'])
+def test_the_pairing_by_blocks_equals_full_pair_search_on_stores_of_hundreds(merge, data):
+    """Stores large enough that the pairing matches a block of the cheapest points first
+    (and grows it when that block holds too few greedy edges), against the full search."""
+    rng = np.random.default_rng(11)
+    capacity, label_weight = 150, 0.2 if merge == 'ward' else 0.0
+    store = ClusteredStore(3, capacity, label_weight=label_weight, merge=merge)
+    points, labels, weights = np.empty((0, 3)), np.empty(0), np.empty(0)
+    grown = []
+    block = store._distances
+
+    def counted(rows, n, columns=None):
+        if columns is not None:
+            grown.append((n, columns.size))
+        return block(rows, n, columns)
+
+    store._distances = counted
+    for round_ in range(5):
+        size = int(rng.integers(40, 100))
+        if data == 'random':
+            new_points = rng.random((size, 3))
+        elif data == 'chain':  # each point's nearest neighbour is the one before: few mutual
+            new_points = np.zeros((size, 3))  # (pairs; chains of other ratios: no near-ties)
+            new_points[:, 0] = (1.07 + 0.013 * round_) ** np.arange(size) + 1000.0 * round_
+        elif data == 'stars':  # six points around each hub: one cheap edge per seven points
+            hubs = rng.random((size // 7 + 1, 3)) * 1000.0
+            spokes = np.vstack([np.eye(3), -np.eye(3)])
+            rays = spokes[None] * (1.0 + 0.01 * rng.random((hubs.shape[0], 6, 1)))
+            new_points = np.concatenate([hubs[:, None], hubs[:, None] + rays], axis=1)
+            new_points = new_points.reshape(-1, 3)[:size]
+        else:  # tight clusters far apart: the cheap edges all inside them
+            centres = rng.random((6, 3)) * 100.0
+            new_points = centres[rng.integers(0, 6, size)] + 0.01 * rng.random((size, 3))
+        new_labels = rng.random(size)
+        store.insert_batch(new_points, new_labels)
+        points, labels, weights = brute_force_insert(
+            points, labels, new_points, new_labels, capacity, weights, merge, label_weight
+        )
+        assert_store_holds(store, points, labels, weights, capacity)
+    assert any(size < n for n, size in grown)  # blocks of part of the store were matched
+    if data == 'stars':  # too few greedy edges among the cheapest points: the block grew
+        assert len({n for n, _ in grown}) < len(grown)
+
+
+def test_exact_duplicates_merge_first_and_ties_go_to_the_lower_index():
+    """Equal costs (documented tie-break): the pairing takes, among equal edges, those of
+    the lower indices, as one greedy order would; zero-cost duplicates go before the rest."""
+    store = ClusteredStore(2, capacity=6, label_weight=0.0, merge='plain')
+    far = np.array([[10.0, 0.0], [20.0, 0.0], [30.0, 0.0], [40.0, 0.0]])
+    same = np.tile([[1.0, 1.0]], (6, 1))  # six copies: three zero-cost merges
+    store.insert_batch(far, np.array([1.0, 2.0, 3.0, 4.0]))
+    store.insert_batch(same, np.arange(6, dtype=float))
+    assert store.count == 6 and store.merges == 4
+    points = store.points[:6]
+    weights = store.weights[:6]
+    # Three zero-cost pairs among the copies (0+1, 2+3, 4+5 of the batch), and one more:
+    # the copies' merged points are 12.7 from the first far point, the far points 10 apart:
+    # the first two far points (the lower indices of three equal 10.0 edges).
+    np.testing.assert_allclose(points[:, 1], [0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
+    np.testing.assert_allclose(points[:3, 0], [15.0, 30.0, 40.0])
+    np.testing.assert_allclose(store.labels[3:6], [0.5, 2.5, 4.5])
+    assert sorted(weights) == [1, 1, 2, 2, 2, 2]
 
 
 @pytest.mark.parametrize(
@@ -238,3 +317,92 @@ def test_unknown_learner_and_bad_parameters_are_configuration_errors():
         make_learner('knn', 24, capacity=5)
     with pytest.raises(ConfigurationError):
         make_learner('knn_clustered', 24, capacity=1)
+
+
+# --- the one table of every learner kind's parameters -------------------------------------------
+
+
+@pytest.mark.parametrize('kind', ['knn_clustered', 'knn', 'knn_fifo', 'widrow_hoff'])
+def test_the_table_names_exactly_what_each_learner_takes_with_its_defaults(kind):
+    learner = make_learner(kind, 4)
+    assert learner.parameters() == {p.name: p.default for p in LEARNER_PARAMETERS[kind]}
+    assert {p.name for p in LEARNER_PARAMETERS[kind]} <= {p.name for p in ALL_LEARNER_PARAMETERS}
+    # From a node's values (every kind's parameters): only this kind's are taken.
+    every = {p.name: p.default for p in ALL_LEARNER_PARAMETERS}
+    assert learner_parameters(kind, every) == learner.parameters()
+    assert learner_parameters(kind, {}) == learner.parameters()
+
+
+@pytest.mark.parametrize(
+    ('kind', 'name', 'value', 'reason'),
+    [
+        ('knn', 'k', 0, r'k must lie within 1\.\.1000, got 0'),
+        ('knn', 'k', 1001, 'within 1..1000'),
+        ('knn', 'k', 2.0, 'k must be an integer'),
+        ('knn', 'k', True, 'k must be an integer'),
+        ('knn_fifo', 'capacity', 0, 'within 1..200000'),
+        ('knn_clustered', 'capacity', 1, r'capacity must lie within 2\.\.200000'),
+        ('knn_clustered', 'label_weight', -0.1, r'within \[0, 1e\+06\]'),
+        ('knn_clustered', 'label_weight', math.nan, 'must be finite'),
+        ('knn_clustered', 'merge', 'median', 'must be one of plain, weighted, ward'),
+        ('knn_clustered', 'pairing', 'random', 'must be one of disjoint, sequential'),
+        ('widrow_hoff', 'learning_rate', 0.0, r'within \(0, 1\]'),
+        ('widrow_hoff', 'learning_rate', 1.5, r'within \(0, 1\]'),
+        ('knn', 'capacity', 5, 'must be a subset of'),
+        ('widrow_hoff', 'k', 3, 'must be a subset of'),
+    ],
+)
+def test_every_range_is_the_tables_wherever_a_learner_is_made(kind, name, value, reason):
+    with pytest.raises(ConfigurationError, match=reason):
+        make_learner(kind, 4, **{name: value})
+    with pytest.raises(ConfigurationError, match=reason):
+        checked_parameters(kind, {name: value})
+
+
+def test_the_learners_themselves_check_with_the_table():
+    with pytest.raises(ConfigurationError, match='within 1..1000'):
+        KnnLearner(4, k=0)
+    with pytest.raises(ConfigurationError, match=r'within 2\.\.200000'):
+        ClusteredStore(4, capacity=1)
+    with pytest.raises(ConfigurationError, match=r'\(0, 1\]'):
+        WidrowHoffLearner(4, learning_rate=2.0)
+    assert KnnFifoLearner(4, capacity=1).capacity == 1
+    assert checked_parameters('widrow_hoff', {'learning_rate': 1}) == {'learning_rate': 1.0}
+
+
+def test_run_time_parameters_retune_a_learner_that_keeps_its_points(scene):
+    """k, label_weight, merge, pairing and learning_rate change in flight; the clustered
+    store's neighbour table is rebuilt for the new merge cost, so it is the table a store
+    made with the new values from the same points has; capacity is fixed while running."""
+    from delfly_ssl_learner.core.learners import run_time_changes
+
+    histograms, distances = training_set(scene, 300)
+    tuned = KnnClusteredLearner(24, capacity=100)
+    tuned.learn(histograms, distances)
+    tuned.retune(k=2, label_weight=2.0, merge='plain', pairing='sequential')
+    assert tuned.parameters() == {
+        'k': 2,
+        'capacity': 100,
+        'label_weight': 2.0,
+        'merge': 'plain',
+        'pairing': 'sequential',
+    }
+    same = KnnClusteredLearner(24, k=2, capacity=100, label_weight=2.0, merge='plain')
+    same.load_state(tuned.state())
+    n = tuned.store.count
+    assert np.array_equal(tuned.store.nn[:n], same.store.nn[:n])
+    assert np.allclose(tuned.store.nn_dist[:n], same.store.nn_dist[:n])
+    assert tuned.training_samples == 100
+    with pytest.raises(ConfigurationError, match='k must lie within'):
+        tuned.retune(k=0)
+    widrow = WidrowHoffLearner(24)
+    widrow.retune(learning_rate=0.2)
+    assert widrow.learning_rate == 0.2
+    with pytest.raises(ConfigurationError, match='no run-time parameter'):
+        widrow.retune(k=3)
+    assert run_time_changes('knn_fifo', {'k': 5, 'capacity': 500}, {'k': 3, 'capacity': 500}) == {
+        'k': 3
+    }
+    with pytest.raises(ConfigurationError, match='capacity of knn_fifo cannot change'):
+        run_time_changes('knn_fifo', {'capacity': 500}, {'capacity': 100})
+    assert [p.name for p in ALL_LEARNER_PARAMETERS if not p.run_time] == ['capacity']

@@ -13,6 +13,8 @@ from delfly_ssl_learner.core import (
 )
 from delfly_ssl_learner.core._fileio import document_checksum
 
+pytestmark = pytest.mark.unit
+
 KINDS = ['knn_clustered', 'knn', 'knn_fifo', 'widrow_hoff']
 
 
@@ -84,6 +86,10 @@ def test_edited_file_fails_the_checksum(saved):
         (lambda d: d.update(format_version=99), 'version'),
         (lambda d: d.update(learner='svm'), 'unknown learner'),
         (lambda d: d['parameters'].update(capacity=10**9), 'capacity'),
+        (lambda d: d['parameters'].update(capacity=1), r'capacity must lie within 2\.\.'),
+        (lambda d: d['parameters'].update(k=2.5), 'k must be an integer'),
+        (lambda d: d['parameters'].update(merge='median'), 'merge must be one of'),
+        (lambda d: d.update(parameters=[]), 'must be an object'),
         (lambda d: d['parameters'].update(pickle='x'), 'subset'),
         (lambda d: d.update(num_bins=True), 'num_bins'),
         (lambda d: d['regions']['full']['points'].update(shape=[3, 24]), 'bytes'),

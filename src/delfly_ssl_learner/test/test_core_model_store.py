@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import datetime as dt
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from delfly_ssl_learner.core import model_store
+from delfly_ssl_learner.core import _fileio, model_store
 from delfly_ssl_learner.core.errors import ConfigurationError, ModelFileError
 from delfly_ssl_learner.core.learners import make_learner
 from delfly_ssl_learner.core.model_file import save_model
@@ -47,6 +48,7 @@ def refused_files(folder: Path) -> list[Path]:
 # --- paths ----------------------------------------------------------------------------------
 
 
+@pytest.mark.unit
 def test_the_default_path_names_vehicle_learner_kind_and_dictionary(tmp_path):
     store = ModelStore(tmp_path, vehicle_name('/delfly1'))
     assert (
@@ -61,6 +63,7 @@ def test_the_default_path_names_vehicle_learner_kind_and_dictionary(tmp_path):
     assert vehicle_name('/fleet/delfly2') == 'fleet.delfly2'
 
 
+@pytest.mark.unit
 def test_path_parts_are_sanitised_and_stay_in_the_directory(tmp_path):
     store = ModelStore(tmp_path, '../../etc')
     for dictionary in ('../../x', '/etc/passwd', 'a/b', '..', ''):
@@ -70,6 +73,7 @@ def test_path_parts_are_sanitised_and_stay_in_the_directory(tmp_path):
     assert len(safe_part('x' * 500)) == 64
 
 
+@pytest.mark.unit
 def test_an_explicit_model_file_is_possible_and_confined(tmp_path):
     assert ModelStore(tmp_path, 'v', 'model.json').path('knn', DICT_A) == tmp_path / 'model.json'
     named = ModelStore(tmp_path, 'v', 'models/{learner}_{dictionary}.json')
@@ -81,16 +85,28 @@ def test_an_explicit_model_file_is_possible_and_confined(tmp_path):
         ModelStore('', 'v')
 
 
+@pytest.mark.unit
 def test_service_paths_are_confined_to_the_directory(tmp_path):
     store = ModelStore(tmp_path, 'delfly1')
+    own = tmp_path / 'delfly1'
     assert store.service_path('', 'knn', DICT_A) == store.path('knn', DICT_A)
-    assert store.service_path('flight2.json', 'knn', DICT_A) == tmp_path / 'flight2.json'
-    for bad in ('../x.json', '/etc/passwd', 'a/../../x.json'):
+    assert store.service_path('flight2.json', 'knn', DICT_A) == own / 'flight2.json'
+    assert store.service_path(str(own / 'a.json'), 'knn', DICT_A) == own / 'a.json'
+    # Issue 20: delfly1 saved over delfly2's model with `delfly2/...`; now that is a file of
+    # delfly1's own, and every way out of its folder is refused.
+    assert store.service_path('delfly2/knn.json', 'knn', DICT_A) == own / 'delfly2' / 'knn.json'
+    for bad in ('../x.json', '/etc/passwd', 'a/../../x.json', '../delfly2/knn.json'):
         with pytest.raises(ModelFileError, match='outside the model directory'):
             store.service_path(bad, 'knn', DICT_A)
-    (tmp_path / 'out').symlink_to(tmp_path.parent)
+    own.mkdir()
+    (own / 'out').symlink_to(tmp_path / 'delfly2')
     with pytest.raises(ModelFileError):
         store.service_path('out/x.json', 'knn', DICT_A)
+    # A NUL or another control character, or a name that is no model file.
+    for bad, why in (('x\0y.json', 'control characters (0x00)'), ('a\nb.json', '0x0a'),
+                     ('x', 'ends in .json')):  # fmt: skip
+        with pytest.raises(ModelFileError, match=re.escape(why)):
+            store.service_path(bad, 'knn', DICT_A)
     with pytest.raises(ModelFileError, match='no expected texton dictionary'):
         store.service_path('', 'knn', None)
 
@@ -98,6 +114,7 @@ def test_service_paths_are_confined_to_the_directory(tmp_path):
 # --- autoload -------------------------------------------------------------------------------
 
 
+@pytest.mark.unit
 def test_an_absent_model_starts_fresh_and_a_fitting_one_is_loaded(tmp_path):
     store = ModelStore(tmp_path, 'delfly1')
     outcome = store.autoload('knn_clustered', DICT_A)
@@ -110,6 +127,7 @@ def test_an_absent_model_starts_fresh_and_a_fitting_one_is_loaded(tmp_path):
     assert refused_files(store.path('knn', DICT_A).parent) == []
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     ('why', 'prepare', 'reason'),
     [
@@ -144,6 +162,7 @@ def test_an_autoload_that_does_not_fit_is_kept_aside_and_starts_fresh(
     assert '\n' not in message  # one log line
 
 
+@pytest.mark.unit
 def test_a_fifo_as_the_model_file_is_refused_without_blocking(tmp_path):
     store = ModelStore(tmp_path, 'delfly1')
     path = store.path('knn', DICT_A)
@@ -158,13 +177,14 @@ def test_a_fifo_as_the_model_file_is_refused_without_blocking(tmp_path):
     assert not path.exists() and result[0].kept.exists()
 
 
+@pytest.mark.unit
 def test_a_refused_file_never_overwrites_an_earlier_one(tmp_path, monkeypatch):
     class FrozenClock(dt.datetime):
         @classmethod
         def now(cls, tz=None):
             return dt.datetime(2026, 12, 14, 19, 0, 0, tzinfo=tz)
 
-    monkeypatch.setattr(model_store.dt, 'datetime', FrozenClock)
+    monkeypatch.setattr(_fileio.dt, 'datetime', FrozenClock)  # where refused files are named
     store = ModelStore(tmp_path, 'v', 'model.json')
     path = store.path('knn', DICT_A)
     contents = []
@@ -177,6 +197,7 @@ def test_a_refused_file_never_overwrites_an_earlier_one(tmp_path, monkeypatch):
     assert sorted(p.read_bytes() for p in kept) == sorted(contents)
 
 
+@pytest.mark.unit
 def test_a_refused_file_that_cannot_be_moved_is_never_overwritten(tmp_path, monkeypatch):
     store = ModelStore(tmp_path, 'v')
     path = store.path('knn_clustered', DICT_A)
@@ -197,6 +218,7 @@ def test_a_refused_file_that_cannot_be_moved_is_never_overwritten(tmp_path, monk
     assert path.read_bytes() == trained
 
 
+@pytest.mark.unit
 def test_save_creates_the_vehicle_folder_and_reads_back(tmp_path):
     store = ModelStore(tmp_path / 'models', 'delfly2')
     path = store.path('knn', DICT_A)
@@ -241,6 +263,7 @@ def age(path: Path, seconds: float) -> None:
     os.utime(path, (past, past))
 
 
+@pytest.mark.integration
 def test_temp_files_of_interrupted_saves_are_removed_at_start(tmp_path):
     store = ModelStore(tmp_path, 'delfly1')
     own = store.path('knn', DICT_A)
@@ -264,6 +287,7 @@ def test_temp_files_of_interrupted_saves_are_removed_at_start(tmp_path):
     assert all(path.exists() for path in keep)
 
 
+@pytest.mark.unit
 def test_refused_files_are_capped_to_the_newest_few(tmp_path):
     store = ModelStore(tmp_path, 'delfly1', keep_refused=5)
     folder = tmp_path / 'delfly1'
@@ -292,6 +316,7 @@ def snapshot_of(kind: str = 'knn_clustered', dictionary: str = DICT_A, samples: 
     return model_store.ModelSnapshot(kind, learners(kind, samples), dictionary, {'n': samples})
 
 
+@pytest.mark.unit
 def test_a_model_whose_save_fails_at_a_switch_is_kept_retried_and_handed_back(tmp_path):
     store = ModelStore(tmp_path, 'delfly1')
     path = store.path('knn_clustered', DICT_A)
@@ -321,6 +346,7 @@ def test_a_model_whose_save_fails_at_a_switch_is_kept_retried_and_handed_back(tm
     assert read.learners['front'].training_samples == 30
 
 
+@pytest.mark.unit
 def test_model_for_prefers_memory_then_the_file_then_fresh(tmp_path):
     store = ModelStore(tmp_path, 'delfly1')
     assert store.model_for('knn_clustered', DICT_A, None, autoload=True).state == 'absent'
@@ -330,6 +356,7 @@ def test_model_for_prefers_memory_then_the_file_then_fresh(tmp_path):
     assert from_file.state == 'loaded' and not from_file.unsaved
 
 
+@pytest.mark.unit
 def test_a_blocked_path_has_no_save_path(tmp_path, monkeypatch):
     store = ModelStore(tmp_path, 'delfly1')
     path = store.path('knn', DICT_A)
@@ -345,6 +372,7 @@ def test_a_blocked_path_has_no_save_path(tmp_path, monkeypatch):
     assert store.save_path('knn', DICT_A) is None  # the refused model is never overwritten
 
 
+@pytest.mark.unit
 def test_service_calls_are_confined_and_checked(tmp_path):
     store = ModelStore(tmp_path / 'models', 'delfly1')
     with pytest.raises(ModelFileError, match='outside the model directory'):
@@ -355,7 +383,7 @@ def test_service_calls_are_confined_and_checked(tmp_path):
     with pytest.raises(ModelFileError, match='no expected texton dictionary'):
         store.save_as('', 'knn_clustered', None, snapshot_of())
     path = store.save_as('copy.json', 'knn_clustered', DICT_A, snapshot_of())
-    assert path == (tmp_path / 'models' / 'copy.json').resolve() and path.is_file()
+    assert path == (tmp_path / 'models' / 'delfly1' / 'copy.json').resolve() and path.is_file()
     loaded_path, contents = store.load_from('copy.json', 'knn_clustered', DICT_A)
     assert loaded_path == path and contents.dictionary_id == DICT_A
     with pytest.raises(ModelFileError, match='no expected texton dictionary'):

@@ -13,6 +13,8 @@ from delfly_ssl_learner.core import (
 )
 from delfly_ssl_learner.core.pipeline import HistogramFrame, heading_changes
 
+pytestmark = pytest.mark.unit
+
 DICT = 'corridor'
 
 

@@ -10,8 +10,11 @@ from delfly_ssl_learner.core import (
     ModelFileError,
     OnlineConfig,
     OnlineSelfSupervisedLearner,
+    Refusal,
 )
 from delfly_ssl_learner.core.errors import ConfigurationError
+
+pytestmark = pytest.mark.unit
 
 DICT = 'dict-a'
 FRONT = LEFT = None
@@ -37,9 +40,15 @@ def approach(learner, start_stamp, start=3.5, stop=0.5, speed=0.55, rate=10.0, t
             learner.ground_truth(stamp, distance)
         stamp += 1.0 / rate
         distance -= speed / rate
-    labelled = learner.near_collision(stamp, distance, speed)
+    labelled = learned(learner, stamp, distance, speed)
     learner.heading_changed()
     return stamp + 1.0, labelled
+
+
+def learned(learner, stamp, distance, speed=None):
+    """A near collision, learned at once: the frames learned (0 for a refused trigger)."""
+    job = learner.near_collision(stamp, distance, speed)
+    return 0 if isinstance(job, Refusal) else job.learn()
 
 
 def trained_learner(flights=6, **config):
@@ -103,6 +112,38 @@ def test_filtered_estimate_follows_the_approach_and_restarts_at_a_turn():
     assert after_turn.distance_filtered == pytest.approx(after_turn.distance)
 
 
+def test_the_motion_following_filter_never_goes_below_zero_near_a_wall():
+    # The cause of the negative distances avoidance refused in multi_vehicle: between frames
+    # the filter moves at minus the speed, so against a constant raw estimate it settles
+    # tau x speed below it (here 2 s x 0.55 m/s, more than the labels near the wall say).
+    from delfly_ssl_learner.core.evaluation import LowPassFilter
+
+    plain = LowPassFilter(2.0)
+    for step in range(60):
+        unclamped = plain.update(step * 0.1, 0.5, -0.55)
+    assert unclamped < 0  # what the learner published before the clamp
+    learner, stamp = trained_learner(learner='knn', filter_time_constant_s=2.0)
+    before = learner.counters.clamped_estimates
+    filtered = []
+    for step in range(60):  # pinned against the wall, odometry still says 0.55 m/s
+        learner.odometry_speed(stamp + step * 0.1, 0.55)
+        estimates = learner.add_histograms(stamp + step * 0.1, frame(0.5), DICT).estimates
+        filtered += [e.distance_filtered for e in estimates]
+        assert all(e.distance >= 0 for e in estimates)
+    assert min(filtered) == 0.0  # held at the bound, and counted
+    assert learner.counters.clamped_estimates > before
+    assert learner.counters.as_dict()['clamped_estimates'] == learner.counters.clamped_estimates
+
+
+def test_estimates_are_clamped_to_the_labels_range_and_counted():
+    learner = OnlineSelfSupervisedLearner(OnlineConfig(dictionary_id=DICT, max_label_distance=4.0))
+    assert learner.clamp_estimate(-0.3) == 0.0  # a Widrow-Hoff extrapolation, say
+    assert learner.clamp_estimate(7.5) == 4.0  # beyond any label
+    assert learner.clamp_estimate(2.0) == 2.0
+    assert math.isnan(learner.clamp_estimate(math.nan))  # untrained: no estimate, not 0
+    assert learner.counters.clamped_estimates == 2
+
+
 def test_running_correlation_against_ground_truth():
     learner, stamp = trained_learner()
     assert math.isnan(learner.status().correlation)
@@ -129,7 +170,7 @@ def test_rejected_inputs_are_counted_not_raised():
     assert learner.add_histograms(stamp, {'front': good['front']}, DICT) is None
     assert learner.add_histograms(stamp, {'front': 'abc', 'left': good['left']}, DICT) is None
     learner.ground_truth(stamp, math.nan)
-    learner.near_collision(math.nan, 0.5)
+    assert learner.near_collision(math.nan, 0.5) is Refusal.BAD_NEAR_COLLISION
     learner.odometry_speed(stamp, -1.0)
     c = learner.counters
     assert (
@@ -150,14 +191,14 @@ def test_time_jump_back_keeps_the_model_and_drops_buffered_frames():
     for index in range(10):
         learner.add_histograms(stamp + index * 0.1, frame(2.0), DICT)
     learner.time_jumped_back()
-    assert learner.near_collision(0.5, 0.5) == 0
+    assert learned(learner, 0.5, 0.5) == 0
     assert learner.status().training_samples == samples
     # Automatic detection when a frame's stamp goes backwards.
     for index in range(10):
         learner.add_histograms(5.0 + index * 0.1, frame(2.0), DICT)
     learner.add_histograms(1.0, frame(2.0), DICT)
     assert learner.counters.time_jumps == 2
-    assert learner.near_collision(1.05, 0.5) == 1
+    assert learned(learner, 1.05, 0.5) == 1
 
 
 def test_odometry_speed_is_used_for_labels():
@@ -168,7 +209,7 @@ def test_odometry_speed_is_used_for_labels():
         stamp = index * 0.1
         learner.odometry_speed(stamp, 1.0)
         learner.add_histograms(stamp, {'front': FRONT.histogram(1.0)}, DICT)
-    learner.near_collision(1.0, 0.5, speed=0.55)
+    learned(learner, 1.0, 0.5, speed=0.55)
     labels = np.sort(learner.learners['front'].state()['labels'])
     np.testing.assert_allclose(labels, 0.5 + np.arange(11) * 0.1)  # 1 m/s, not 0.55
 
@@ -296,10 +337,11 @@ def test_learning_on_copies_gives_the_model_near_collision_gives():
     direct, stamp = trained_learner(flights=3, learner='knn_clustered')
     end, distance = _fly_until_collision(direct, stamp)
     split = copy.deepcopy(direct)  # the same model and the same frames buffered
-    expected = direct.near_collision(end, distance, 0.55)
-    job = split.label_near_collision(end, distance, 0.55)
-    assert job is not None
-    assert split.commit_learning(job.run()) == expected > 0
+    expected = learned(direct, end, distance, 0.55)
+    job = split.near_collision(end, distance, 0.55, copy=True)
+    assert not isinstance(job, Refusal)
+    assert job.copies is not split.learners  # learned into copies ...
+    assert job.run().commit() == expected > 0  # ... put in place by the commit
     assert split.labelled_total == direct.labelled_total
     assert split.near_collisions == direct.near_collisions
     for region in ('front', 'left'):
@@ -313,11 +355,11 @@ def test_frames_during_a_learning_job_use_the_store_before_it():
     learner, stamp = trained_learner(flights=2)
     stamp, distance = _fly_until_collision(learner, stamp)
     samples = learner.status().training_samples
-    job = learner.label_near_collision(stamp, distance, 0.55)
+    job = learner.near_collision(stamp, distance, 0.55, copy=True)
     job.run()
     during = learner.add_histograms(stamp + 0.1, frame(1.0), DICT)
     assert during.training_samples == samples  # the insert is not in use yet
-    assert learner.commit_learning(job) > 0
+    assert job.commit() > 0
     after = learner.add_histograms(stamp + 0.2, frame(1.0), DICT)
     assert after.training_samples > samples
 
@@ -325,10 +367,10 @@ def test_frames_during_a_learning_job_use_the_store_before_it():
 def test_a_learning_job_of_a_replaced_model_is_dropped():
     learner, stamp = trained_learner(flights=2)
     stamp, distance = _fly_until_collision(learner, stamp)
-    job = learner.label_near_collision(stamp, distance, 0.55)
+    job = learner.near_collision(stamp, distance, 0.55, copy=True)
     job.run()
     learner.reset()  # the learner/reset service while the insert ran
-    assert learner.commit_learning(job) == 0
+    assert job.commit() == 0
     assert learner.learners == {}
     assert learner.labelled_total == 0
 
@@ -337,16 +379,14 @@ def test_an_unrun_learning_job_changes_nothing():
     learner, stamp = trained_learner(flights=2)
     stamp, distance = _fly_until_collision(learner, stamp)
     samples = learner.status().training_samples
-    job = learner.label_near_collision(stamp, distance, 0.55)
-    assert learner.commit_learning(job) == 0
+    job = learner.near_collision(stamp, distance, 0.55, copy=True)
+    assert job.commit() == 0
     assert learner.status().training_samples == samples
 
 
 def test_a_bad_trigger_gives_no_learning_job_but_its_counted_reason():
-    from delfly_ssl_learner.core.refusal import Refusal
-
     learner, stamp = trained_learner(flights=1)
     for bad in (math.nan, -0.1, math.inf):
-        assert learner.label_near_collision(stamp, bad, 0.55) is Refusal.BAD_NEAR_COLLISION
-    assert learner.label_near_collision(math.nan, 0.5, 0.55) is Refusal.BAD_NEAR_COLLISION
+        assert learner.near_collision(stamp, bad, 0.55) is Refusal.BAD_NEAR_COLLISION
+    assert learner.near_collision(math.nan, 0.5, 0.55) is Refusal.BAD_NEAR_COLLISION
     assert learner.counters.bad_near_collision == 4

@@ -23,6 +23,8 @@ from delfly_ssl_learner.core.pipeline import (
     merge_events,
 )
 
+pytestmark = pytest.mark.unit
+
 DICT = 'dict-a'
 BINS = 6
 
@@ -94,7 +96,9 @@ def test_a_range_reading_fires_the_trigger_and_labels_the_approach_with_odometry
     p = pipeline()
     p.feed(Odometry(0.0, speed=0.5))
     last = approach(p, 0.0)
-    assert p.feed(RangeReading(last, math.inf, 0.02, 1.0)).near_collision is None
+    assert p.feed(RangeReading(last - 0.05, math.inf, 0.02, 1.0)).near_collision is None
+    # The obstacle is seen coming (a reading above the trigger), then the trigger fires.
+    assert p.feed(RangeReading(last, 0.52, 0.02, 1.0)).near_collision is None
     out = p.feed(RangeReading(last + 0.05, 0.45, 0.02, 1.0))
     assert out.near_collision is not None and out.near_collision.distance == 0.45
     assert out.labelled == 20 and p.online.labelled_total == 20

@@ -6,6 +6,8 @@ import pytest
 from delfly_ssl_learner.core import NearCollisionDetector
 from delfly_ssl_learner.core.errors import ConfigurationError
 
+pytestmark = pytest.mark.unit
+
 INF = math.inf
 
 

@@ -12,6 +12,8 @@ from delfly_ssl_learner.core import (
     save_dictionary,
 )
 
+pytestmark = pytest.mark.unit
+
 COLOURS = np.array([(250, 10, 10), (10, 250, 10), (10, 10, 250), (240, 240, 240)])
 
 

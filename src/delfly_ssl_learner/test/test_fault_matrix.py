@@ -17,11 +17,11 @@ from typing import Any
 
 import pytest
 import rclpy
+from delfly_runtime.executor import callback_faults
+from delfly_runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA
 from delfly_ssl_learner.avoidance_node import AvoidanceNode
 from delfly_ssl_learner.learner_node import LearnerNode
 from delfly_ssl_learner.proximity_node import ProximityNode
-from delfly_ssl_learner.runtime.executor import callback_faults
-from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
@@ -35,6 +35,8 @@ from delfly_ssl_msgs.msg import (
     TextonHistogram,
     TextonHistogramArray,
 )
+
+pytestmark = pytest.mark.node
 
 
 def reading(value: float = 1.0, low: float = 0.05, high: float = 2.0, **fields: Any) -> Range:

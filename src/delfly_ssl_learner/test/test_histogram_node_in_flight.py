@@ -9,17 +9,19 @@ import json
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from delfly_ssl_learner.core.histogram import InFlightHistograms, in_flight_histograms
+from delfly_runtime.params import ParameterValidationError
+from delfly_runtime.qos import DIAGNOSTICS, DICTIONARY, RELIABLE, SENSOR_DATA
+from delfly_ssl_learner.core.in_flight import FROZEN, InFlightDictionary, in_flight_histograms
 from delfly_ssl_learner.core.textons import IN_FLIGHT_FILE, InFlightSettings, load_dictionary
-from delfly_ssl_learner.histogram_node import FROZEN, PARAMS, HistogramNode
-from delfly_ssl_learner.runtime.params import ParameterValidationError
-from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, DICTIONARY, RELIABLE, SENSOR_DATA
+from delfly_ssl_learner.histogram_node import PARAMS, HistogramNode
 from diagnostic_msgs.msg import DiagnosticArray
 from node_harness import Harness
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 
 from delfly_ssl_msgs.msg import TextonDictionary, TextonHistogramArray
+
+pytestmark = pytest.mark.node
 
 SECONDS = 1.0  # of image stamps to learn from: 11 frames at 10 Hz
 TEXTONS = 6
@@ -122,9 +124,9 @@ def test_nothing_is_published_until_frozen_then_histograms_carry_the_new_id(
         assert flight.status()['message'].startswith('collecting the in-flight dictionary: 0.5/1')
         for index in range(6, 11):  # 1.0 s after the first: collection complete
             flight.send(*frame(index))
-        assert harness.spin_until(lambda: node._state == FROZEN, timeout=30)
+        assert harness.spin_until(lambda: node.in_flight.state == FROZEN, timeout=30)
         assert flight.histograms == [] and node.published == 0
-        assert node.images_before_frozen == 11
+        assert node.in_flight.frames_before_frozen == 11
         for index in range(11, 17):
             flight.send(*frame(index))
         assert harness.spin_until(lambda: len(flight.histograms) == 6)
@@ -142,7 +144,7 @@ def test_nothing_is_published_until_frozen_then_histograms_carry_the_new_id(
         np.testing.assert_allclose(np.array(announced.textons), saved.textons.ravel())
         assert len(flight.histograms[0].histograms[0].bins) == TEXTONS
         # The same frames offline give the same dictionary: live and offline agree.
-        offline = InFlightHistograms(
+        offline = InFlightDictionary(
             InFlightSettings.from_parameters(
                 {
                     'in_flight_seconds': SECONDS,
@@ -153,7 +155,7 @@ def test_nothing_is_published_until_frozen_then_histograms_carry_the_new_id(
         )
         list(in_flight_histograms((frame(i) for i in range(17)), offline))
         assert offline.dictionary.dictionary_id == saved.dictionary_id
-        assert offline.frames_before_frozen == node.images_before_frozen
+        assert offline.frames_before_frozen == node.in_flight.frames_before_frozen
         # A subscriber that comes later still gets the (latched) dictionary.
         late: list[TextonDictionary] = []
         harness.probe.create_subscription(
@@ -178,8 +180,8 @@ def learn_once(context, directory, namespace: str = '', **overrides) -> str:
     try:
         for index in range(11):
             flight.send(*frame(index))
-        assert harness.spin_until(lambda: harness.node._state == FROZEN, timeout=30)
-        return harness.node._extractor.dictionary.dictionary_id
+        assert harness.spin_until(lambda: harness.node.in_flight.state == FROZEN, timeout=30)
+        return harness.node.in_flight.extractor.dictionary.dictionary_id
     finally:
         harness.close()
 
@@ -194,7 +196,7 @@ def test_a_second_start_reuses_the_saved_dictionary_and_relearn_replaces_it(
     harness = Harness(context, in_flight_node(context, tmp_path, '/delfly7'))
     flight = Flight(harness)
     try:
-        assert harness.node._state == FROZEN
+        assert harness.node.in_flight.state == FROZEN
         flight.send(*frame(0))
         assert harness.spin_until(lambda: flight.histograms and flight.dictionaries)
         assert flight.histograms[0].dictionary_id == first
@@ -220,7 +222,8 @@ def test_a_damaged_saved_dictionary_is_kept_aside_and_a_new_one_learned(context,
     path.write_text('{"format": "delfly-ssl-textons", "trunc')
     learned = learn_once(context, tmp_path)
     assert load_dictionary(path).dictionary_id == learned
-    assert path.with_name(f'{IN_FLIGHT_FILE}.refused').read_text().endswith('"trunc')
+    (kept,) = path.parent.glob(f'{IN_FLIGHT_FILE}.refused-*')  # as refused models are kept
+    assert kept.read_text().endswith('"trunc')
 
 
 def test_time_going_backwards_before_the_freeze_restarts_the_collection(context, tmp_path) -> None:
@@ -231,11 +234,14 @@ def test_time_going_backwards_before_the_freeze_restarts_the_collection(context,
             flight.send(*frame(index, stamp=100 + index / 10))
         for index in range(8):  # the bag looped: 1.0 s of stamps needed from its new start
             flight.send(*frame(index))
-        assert harness.node._state != FROZEN and harness.node._collector.restarts == 1
+        assert (
+            harness.node.in_flight.state != FROZEN
+            and harness.node.in_flight.collector.restarts == 1
+        )
         for index in range(8, 11):
             flight.send(*frame(index))
-        assert harness.spin_until(lambda: harness.node._state == FROZEN, timeout=30)
-        assert harness.node._collector.frames == 11
+        assert harness.spin_until(lambda: harness.node.in_flight.state == FROZEN, timeout=30)
+        assert harness.node.in_flight.collector.frames == 11
     finally:
         harness.close()
     # What was learned is the dictionary of the 11 frames after the restart.
@@ -257,7 +263,7 @@ def test_bad_images_while_collecting_are_counted_and_the_node_keeps_collecting(
         assert harness.node.rejections.counts == {'encoding': 1, 'image': 1}
         for index in range(11):
             flight.send(*frame(index))
-        assert harness.spin_until(lambda: harness.node._state == FROZEN, timeout=30)
+        assert harness.spin_until(lambda: harness.node.in_flight.state == FROZEN, timeout=30)
     finally:
         harness.close()
 
@@ -296,7 +302,7 @@ def test_file_mode_announces_its_dictionary_and_publishes_from_the_first_image(
         assert harness.spin_until(lambda: flight.histograms and flight.dictionaries)
         announced = flight.dictionaries[0]
         assert announced.source.endswith('textons_default.json')
-        assert announced.num_textons == 24 and announced.method == 'competitive'
+        assert announced.num_textons == 48 and announced.method == 'competitive'
         assert flight.histograms[0].dictionary_id == announced.dictionary_id
         assert not any(tmp_path.iterdir())
     finally:
@@ -307,7 +313,7 @@ def test_the_node_defaults_are_the_core_in_flight_defaults() -> None:
     defaults = {spec.name: spec.default for spec in PARAMS}
     assert defaults['dictionary_mode'] == 'in_flight'
     assert InFlightSettings.from_parameters(defaults) == InFlightSettings()
-    assert defaults['in_flight_seconds'] == 30.0 and defaults['in_flight_textons'] == 24
+    assert defaults['in_flight_seconds'] == 30.0 and defaults['in_flight_textons'] == 48
     assert defaults['dictionary_directory'] == '~/.local/share/delfly_ssl/models'
     assert json.dumps(defaults)  # every default is a plain typed value
 
@@ -329,18 +335,56 @@ def test_time_going_backwards_while_learning_discards_that_learn(context, tmp_pa
     try:
         for index in range(3):  # 50.0 .. 50.2 s: complete, learning starts
             flight.send(*frame(index, stamp=50 + index / 10))
-        assert node._state == 'learning'
+        assert node.in_flight.state == 'learning'
         flight.send(*frame(0))  # back to 0 s: a new flight's beginning
-        assert node._state == 'collecting' and node._collector.restarts == 1
+        assert node.in_flight.state == 'collecting' and node.in_flight.collector.restarts == 1
         harness.spin_for(2.0)  # the stale learn ends and is thrown away
-        assert node._state == 'collecting' and flight.dictionaries == []
+        assert node.in_flight.state == 'collecting' and flight.dictionaries == []
         assert not (tmp_path / 'default' / IN_FLIGHT_FILE).exists()
         for index in range(1, 3):
             flight.send(*frame(index))
-        assert harness.spin_until(lambda: node._state == FROZEN, timeout=60)
+        assert harness.spin_until(lambda: node.in_flight.state == FROZEN, timeout=60)
         assert harness.spin_until(lambda: flight.dictionaries)
         saved = load_dictionary(tmp_path / 'default' / IN_FLIGHT_FILE)
         assert flight.dictionaries[0].dictionary_id == saved.dictionary_id
         assert saved.parameters['frames'] == 3 and saved.method == 'competitive'
+    finally:
+        harness.close()
+
+
+def test_a_lens_cap_dictionary_is_not_kept_and_diagnostics_say_why(context, tmp_path) -> None:
+    """Issue 20: black images for the whole collection made identical textons that were
+    saved and reused. The node keeps collecting, publishes nothing, saves nothing, and says
+    why; once the view is real its dictionary is learned, saved and used."""
+    harness = Harness(context, in_flight_node(context, tmp_path))
+    flight = Flight(harness)
+    node = harness.node
+    try:
+        black = np.zeros((96, 120, 3), dtype=np.uint8)
+        for index in range(11):
+            flight.send(index / 10, black, 'rgb8')
+        assert harness.spin_until(lambda: node.in_flight.quality_failures == 1, timeout=30)
+        assert harness.spin_until(
+            lambda: (
+                bool(flight.diagnostics)
+                and flight.status().get('dictionary_quality_failures') == '1'
+            )
+        )
+        status = flight.status()
+        assert status['dictionary_state'] == 'collecting'
+        assert (
+            'the last one learned was refused: the images have a contrast of 0.0'
+            in (status['message'])
+        )
+        assert flight.diagnostics[-1].status[0].level == bytes([1])  # WARN
+        assert not (tmp_path / 'default' / IN_FLIGHT_FILE).exists()
+        assert flight.histograms == [] and flight.dictionaries == []
+        for index in range(11, 22):  # the cap comes off
+            flight.send(*frame(index, stamp=index / 10))
+        assert harness.spin_until(lambda: node.in_flight.state == FROZEN, timeout=30)
+        assert harness.spin_until(lambda: len(flight.dictionaries) == 1)
+        assert load_dictionary(tmp_path / 'default' / IN_FLIGHT_FILE).dictionary_id == (
+            flight.dictionaries[0].dictionary_id
+        )
     finally:
         harness.close()

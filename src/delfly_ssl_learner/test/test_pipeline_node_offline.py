@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from delfly_ssl_learner.core.offline import run_sequence
 from sensor_msgs.msg import Range
 from test_learning_nodes import (
@@ -17,6 +18,8 @@ from test_learning_nodes import (
 )
 
 from delfly_ssl_msgs.msg import NearCollision
+
+pytestmark = pytest.mark.unit
 
 APPROACHES, FRAMES = 3, 25
 
@@ -49,18 +52,19 @@ def test_the_node_and_the_offline_path_give_the_same_estimates(context, tmp_path
             if stamp in triggers:
                 collision = NearCollision(trigger_distance=0.5, speed=0.55)
                 collision.header.stamp = msg.header.stamp
-                labelled = harness.node.online.labelled_total
+                labelled = harness.node.session.online.labelled_total
                 harness.near.publish(collision)
                 assert harness.spin_until(
-                    lambda n=labelled: harness.node.online.labelled_total > n
+                    lambda n=labelled: harness.node.session.online.labelled_total > n
                 )
         live = harness.estimates
-        node_labelled = harness.node.online.labelled_total
+        node_labelled = harness.node.session.online.labelled_total
     finally:
         harness.close()
 
     # The same flight offline: the stamps and float32 bins the node received, and REP-117
-    # proximity readings that fire the trigger at the near collisions' stamps.
+    # proximity readings (the distance within the 1 m range, +inf beyond) that fire the
+    # trigger at the near collisions' stamps, each at the end of an approach.
     stamps = [msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 for msg in live]
     assert len(stamps) == len(frames)
     offline_frames = [
@@ -68,7 +72,10 @@ def test_the_node_and_the_offline_path_give_the_same_estimates(context, tmp_path
         for stamp, (_, d) in zip(stamps, frames, strict=True)
     ]
     fired = {stamps[[s for s, _ in frames].index(t)] for t in triggers}
-    proximity = [(stamp, 0.5 if stamp in fired else math.inf, 0.02, 1.0) for stamp in stamps]
+    proximity = [
+        (stamp, 0.5 if stamp in fired else d if d <= 1.0 else math.inf, 0.02, 1.0)
+        for stamp, (_, d) in zip(stamps, frames, strict=True)
+    ]
     run = run_sequence(
         offline_frames,
         proximity=proximity,
@@ -106,7 +113,7 @@ def test_the_node_counts_every_refused_frame_under_the_pipelines_reason(context,
         assert harness.spin_until(lambda: node.rejections.total >= 5)
         harness.spin_for(0.1)
         assert node.rejections.counts == {**dict.fromkeys(bad, 1), 'wrong_dictionary': 1}
-        counters = node.online.counters
+        counters = node.session.online.counters
         assert [getattr(counters, name) for name in bad] == [1, 1, 1, 1]
     finally:
         harness.close()

@@ -1,15 +1,10 @@
 """proximity node over real DDS in a private context: Range in, NearCollision out."""
 
 import math
-import os
 
 import pytest
-
-os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-
+from delfly_runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA  # noqa: E402
 from delfly_ssl_learner.proximity_node import ProximityNode, range_rejection  # noqa: E402
-from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from node_harness import Harness  # noqa: E402
@@ -17,6 +12,8 @@ from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import Range  # noqa: E402
 
 from delfly_ssl_msgs.msg import NearCollision  # noqa: E402
+
+pytestmark = pytest.mark.node
 
 
 def make_range(value, t, low=0.05, high=2.0):

@@ -4,8 +4,11 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from delfly_ssl_learner.core.heading import HeadingChangeDetector
+
+pytestmark = pytest.mark.node
 
 FRAME_RATE = 10.0
 HEADING_NOISE = 0.05  # rad/sqrt(s), the simulator's real-flight disturbance preset

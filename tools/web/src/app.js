@@ -253,11 +253,17 @@ function connect(url) {
 }
 
 async function start() {
-  const query = new URLSearchParams(location.search).get('ws');
-  let url = query;
+  const params = new URLSearchParams(location.search);
+  let url = params.get('ws');
   if (!url) {
     const config = await (await fetch('config.json')).json();
-    url = `ws://${location.hostname}:${config.port}`;
+    url = `ws://${location.host.replace(/:\d+$/, '')}:${config.port}/`;
+  }
+  // A view with a token (docs/trust.md) is opened as http://HOST:8080/?token=...: the page
+  // hands it on; the page server never gives it out.
+  const token = params.get('token');
+  if (token && !url.includes('token=')) {
+    url += `${url.includes('?') ? '&' : '?'}token=${encodeURIComponent(token)}`;
   }
   connect(url);
   requestAnimationFrame(redraw);

@@ -48,7 +48,7 @@ export function stampSeconds(stamp) {
   return Number(stamp.seconds) + Number(stamp.nanos) * 1e-9;
 }
 
-// WebSocket subprotocols the client offers: foxglove-sdk servers speak the protocol under the
-// name foxglove.sdk.v1 and refuse the older foxglove.websocket.v1 that @foxglove/ws-protocol
-// names; the messages are the same, so the client offers both and the server picks.
+// WebSocket subprotocols the page offers: the view's gate answers either name of the protocol
+// (foxglove.sdk.v1, foxglove-sdk's, and foxglove.websocket.v1, @foxglove/ws-protocol's and
+// Lichtblick's); offering both also works with a bare foxglove-sdk server.
 export const SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1'];

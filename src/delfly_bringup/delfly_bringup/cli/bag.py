@@ -1,5 +1,6 @@
-"""`delfly bag info|play|record`: rosbag2 MCAP bags over the project's reader, replay node
-and recorder (delfly_sim_bridge), with ros2 bag's flags where they mean the same thing.
+"""`delfly bag info|play|record`: rosbag2 bags (MCAP or sqlite3 storage, file- or message-
+compressed) over the project's reader, replay node and recorder (delfly_sim_bridge), with
+ros2 bag's flags where they mean the same thing.
 
 `play` and `record` replace this process by the replay / record node (os.execv), so Ctrl-C
 reaches the node directly and the recorder closes its bag (summary, metadata) as it does
@@ -35,43 +36,74 @@ def _stamp(nanoseconds: int) -> str:
     return f'{moment.strftime("%b %d %Y %H:%M:%S")}.{rest:09d} ({seconds}.{rest:09d})'
 
 
+SERVICE_EVENT_SUFFIX = '/_service_event'
+
+
+def is_service_event(topic: str, typename: str) -> bool:
+    """rosbag2's rule (service_utils): a `/_service_event` topic of a `*/srv/*_Event` type."""
+    return (
+        len(topic) > len(SERVICE_EVENT_SUFFIX)
+        and topic.endswith(SERVICE_EVENT_SUFFIX)
+        and '/srv/' in typename
+        and len(typename) > len('_Event')
+        and typename.endswith('_Event')
+    )
+
+
+def _listed(label: str, rows: list[str]) -> list[str]:
+    """ros2 bag info's lists: the first row after the label, the others under it."""
+    if not rows:
+        return [label]
+    return [(label if index == 0 else ' ' * len(label)) + row for index, row in enumerate(rows)]
+
+
 def bag_info_text(path: str) -> str:
     """What `ros2 bag info` prints, from a scan of the files (truncated bags included)."""
-    from delfly_sim_bridge.bag import BagReader  # reads MCAP, no rclpy
+    from delfly_sim_bridge.bag import BagReader  # reads MCAP and sqlite3, no rclpy
 
-    reader = BagReader(path)
-    start = reader.start_ns or 0
-    end = reader.end_ns or 0
-    duration = end - start
-    label = 'Files:             '
-    lines = ['']
-    for index, file in enumerate(reader.files):
-        lines.append(f'{label if index == 0 else " " * len(label)}{file.name}')
-    lines += [
-        f'Bag size:          {_size(sum(f.stat().st_size for f in reader.files))}',
-        'Storage id:        mcap',
-        'ROS Distro:        jazzy',
-        f'Duration:          {duration // 10**9}.{duration % 10**9:09d}s',
-        f'Start:             {_stamp(start)}',
-        f'End:               {_stamp(end)}',
-        f'Messages:          {sum(reader.counts.values())}',
-    ]
-    label = 'Topic information: '
-    for index, (topic, typename) in enumerate(sorted(reader.topics.items())):
-        prefix = label if index == 0 else ' ' * len(label)
-        lines.append(
-            f'{prefix}Topic: {topic} | Type: {typename} | '
-            f'Count: {reader.counts.get(topic, 0)} | Serialization Format: cdr'
+    with BagReader(path) as reader:
+        start = reader.start_ns or 0
+        end = reader.end_ns or 0
+        duration = end - start
+        topics = sorted(reader.topics.items())
+        services = [(t, kind) for t, kind in topics if is_service_event(t, kind)]
+        plain = [(t, kind) for t, kind in topics if not is_service_event(t, kind)]
+        service_messages = sum(reader.counts.get(t, 0) for t, _ in services)
+        lines = ['', *_listed('Files:             ', [f.name for f in reader.files])]
+        lines += [
+            f'Bag size:          {_size(sum(f.stat().st_size for f in reader.files))}',
+            f'Storage id:        {reader.storage}',
+            f'ROS Distro:        {reader.ros_distro}',
+            f'Duration:          {duration // 10**9}.{duration % 10**9:09d}s',
+            f'Start:             {_stamp(start)}',
+            f'End:               {_stamp(end)}',
+            f'Messages:          {sum(reader.counts.values()) - service_messages}',
+        ]
+        lines += _listed(
+            'Topic information: ',
+            [
+                f'Topic: {topic} | Type: {typename} | Count: {reader.counts.get(topic, 0)} | '
+                f'Serialization Format: {reader.formats.get(topic, "")}'
+                for topic, typename in plain
+            ],
         )
-    if not reader.topics:
-        lines.append(label)
-    lines += ['Service:           0', 'Service information: ']
-    for damage in reader.damage:
-        lost = damage.size - damage.offset
-        lines.append(
-            f'Damaged:           {damage.file.name}: readable up to byte {damage.offset} '
-            f'of {damage.size} ({lost} bytes lost: {damage.error})'
+        lines.append(f'Service:           {len(services)}')
+        lines += _listed(
+            'Service information: ',
+            [
+                f'Service: {topic[: -len(SERVICE_EVENT_SUFFIX)]} | '
+                f'Type: {typename[: -len("_Event")]} | '
+                f'Event Count: {reader.counts.get(topic, 0)} | '
+                f'Serialization Format: {reader.formats.get(topic, "")}'
+                for topic, typename in services
+            ],
         )
+        for damage in reader.damage:
+            stop = damage.size if damage.end is None else damage.end
+            lines.append(
+                f'Damaged:           {damage.file.name}: bytes {damage.offset}..{stop} of '
+                f'{damage.size} not read ({damage.lost_bytes} bytes lost: {damage.error})'
+            )
     return '\n'.join(lines)
 
 
@@ -175,9 +207,9 @@ def add_bag_parsers(bag: argparse.ArgumentParser) -> None:
     """The options of `delfly bag`, named as in ros2 bag."""
     verbs = bag.add_subparsers(dest='verb', metavar='VERB', required=True)
     info = verbs.add_parser('info', help='files, duration, topics and counts of a bag')
-    info.add_argument('bag_path', help='bag directory or .mcap file')
+    info.add_argument('bag_path', help='bag directory, .mcap or .db3 file')
     play = verbs.add_parser('play', help='replay a bag (delfly_sim_bridge replay_node)')
-    play.add_argument('bag_path', help='bag directory or .mcap file')
+    play.add_argument('bag_path', help='bag directory, .mcap or .db3 file')
     play.add_argument('-r', '--rate', type=float, default=1.0, help='speed factor (default 1)')
     play.add_argument('-l', '--loop', action='store_true', help='start over at the end')
     play.add_argument('--topics', nargs='+', metavar='TOPIC', help='play only these topics')

@@ -117,3 +117,22 @@ def set_message_fields(message: Any, values: dict[str, Any], where: str = '') ->
         except (AssertionError, TypeError, ValueError) as exc:
             raise MessageFieldError(f'{at}: {exc or "value refused by the message"}') from exc
     return message
+
+
+def check_field_path(message_class: type, path: list[str]) -> None:
+    """MessageFieldError unless `path` (echo --field pose.pose.position, split at the dots)
+    names a field of the message type: each part a field of the one before, every part but
+    the last a nested message (not an array of them)."""
+    cls: type | None = message_class
+    for index, part in enumerate(path):
+        where = '.'.join(path[: index + 1])
+        if cls is None:
+            raise MessageFieldError(f'{".".join(path[:index])} is no message, it has no {part!r}')
+        fields = cls.get_fields_and_field_types()  # type: ignore[attr-defined]
+        if part not in fields:
+            known = ', '.join(fields) or 'none'
+            raise MessageFieldError(f'{where}: no such field (fields: {known})')
+        element, is_array = _element(fields[part])
+        if is_array and index < len(path) - 1:
+            raise MessageFieldError(f'{where} is an array: it has no fields')
+        cls = _nested_class(element)

@@ -91,3 +91,35 @@ def message_lines(
 def format_message(message: Any, no_arr: bool = False, max_items: int = 16) -> str:
     """One message as YAML-like text (no trailing separator)."""
     return '\n'.join(message_lines(message, '', no_arr, max_items))
+
+
+def _csv_value(value: Any, type_name: str, truncate_length: int | None, no_arr: bool) -> str:
+    if is_message(value):
+        return message_csv(value, truncate_length=truncate_length, no_arr=no_arr)
+    if _is_array(value) and not isinstance(value, (bytes, bytearray)):
+        items = list(value.tolist() if hasattr(value, 'tolist') else value)
+        if no_arr:
+            return f'<sequence type: {_element_type(type_name)}, length: {len(items)}>'
+        parts = []
+        for index, item in enumerate(items):
+            if truncate_length is not None and index >= truncate_length:
+                parts.append('...')
+                break
+            parts.append(_csv_value(item, _element_type(type_name), truncate_length, no_arr))
+        return ','.join(parts)
+    if isinstance(value, str) and truncate_length is not None and len(value) > truncate_length:
+        value = value[:truncate_length] + '...'
+    if isinstance(value, bytes) and truncate_length is not None and len(value) > truncate_length:
+        value = value[:truncate_length] + b'...'
+    if hasattr(value, 'item') and not isinstance(value, (str, bytes)):
+        value = value.item()
+    return str(value)
+
+
+def message_csv(message: Any, truncate_length: int | None = 128, no_arr: bool = False) -> str:
+    """One message as one line of comma-separated values, every field recursively in
+    field order (ros2 topic echo --csv, as rosidl_runtime_py's message_to_csv)."""
+    return ','.join(
+        _csv_value(getattr(message, name), type_name, truncate_length, no_arr)
+        for name, type_name in message.get_fields_and_field_types().items()
+    )

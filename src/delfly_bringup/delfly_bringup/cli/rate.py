@@ -59,3 +59,44 @@ class RateWindow:
         variance = sum((p - mean) ** 2 for p in self.periods) / count
         rate = 1.0 / mean if mean > 0 else math.inf
         return RateReport(rate, min(self.periods), max(self.periods), math.sqrt(variance), count)
+
+
+def _size_text(num_bytes: float, unit: str) -> str:
+    if unit == 'B':
+        return f'{num_bytes:.0f} B'
+    if unit == 'KB':
+        return f'{num_bytes / 1000:.2f} KB'
+    return f'{num_bytes / 1000 / 1000:.2f} MB'
+
+
+class BandwidthWindow:
+    """`delfly topic bw`: the sizes and arrival times of the last `window` messages (ros2's
+    default: 100), and the bandwidth over them, in ros2 topic bw's words."""
+
+    def __init__(self, window: int = 100) -> None:
+        if window < 1:
+            raise ValueError('window must be >= 1')
+        self.entries: deque[tuple[float, int]] = deque(maxlen=window)
+        self.received = 0
+
+    def add(self, arrival: float, size: int) -> None:
+        """One message of `size` bytes arrived (seconds, monotonic)."""
+        self.entries.append((arrival, size))
+        self.received += 1
+
+    def report(self, now: float) -> str | None:
+        """'1.23 KB/s from 50 messages' and the message sizes, or None before two."""
+        if len(self.entries) < 2:
+            return None
+        first = self.entries[0][0]
+        if now <= first:
+            return None
+        sizes = [size for _, size in self.entries]
+        rate = sum(sizes) / (now - first)
+        unit = 'B' if rate < 1000 else 'KB' if rate < 1_000_000 else 'MB'
+        mean = sum(sizes) / len(sizes)
+        return (
+            f'{_size_text(rate, unit)}/s from {len(sizes)} messages\n'
+            f'\tMessage size mean: {_size_text(mean, unit)} min: {_size_text(min(sizes), unit)} '
+            f'max: {_size_text(max(sizes), unit)}'
+        )

@@ -1,15 +1,17 @@
-"""The node every rclpy-based `delfly` verb uses, and the discovery wait they all share.
+"""The node every rclpy-based `delfly` verb uses without the daemon, and the discovery wait.
 
-There is no ros2 daemon that has watched the graph for a while, so each call discovers it
-afresh. `settle()` waits `spin_time` seconds, then until the graph (nodes, topics with their
-endpoint counts, services) stays the same for SETTLE_TIME, at most 3 x spin_time: a busy
-machine discovers slowly, and a verb that looks too early sees half a graph (the issue:
-`topic info` right after start found no topic, or 0 subscriptions). The default spin time
-(DEFAULT_SPIN_TIME) is longer than Fast DDS's participant announcement period (3 s): a
-participant whose first announcements were missed on a busy machine shows up with its next
-one (how late that was on the development machine: docs/results.md, "Figures the code points
-to"). The node is hidden (its name starts with `_`), as ros2cli's are, so `node list` does
-not show it.
+The verbs that only read the graph ask the daemon by default (cli/graph_source.py); this
+node answers them with `--no-daemon` (LocalSource), and serves the verbs that must be in
+the graph themselves (echo, hz, bw, pub, call). A node of its own has not watched the graph
+for a while, so it discovers it afresh: `settle()` waits `spin_time` seconds, then until the
+graph (nodes, topics with their endpoint counts, services) stays the same for SETTLE_TIME,
+at most 3 x spin_time: a busy machine discovers slowly, and a verb that looks too early
+sees half a graph (the issue: `topic info` right after start found no topic, or 0
+subscriptions). The default spin time (DEFAULT_SPIN_TIME) is longer than Fast DDS's
+participant announcement period (3 s): a participant whose first announcements were missed
+on a busy machine shows up with its next one (how late that was on the development machine:
+docs/results.md, "Figures the code points to"). The node is hidden (its name starts with
+`_`), as ros2cli's are, so `node list` does not show it.
 """
 
 from __future__ import annotations
@@ -19,23 +21,39 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import try_shutdown
 
-from delfly_bringup.errors import BringupError
+from delfly_bringup.cli.graph_query import ParameterCall, snapshot
+from delfly_bringup.cli.graph_source import (
+    DEFAULT_SPIN_TIME,
+    EXIT_FAILED,
+    SETTLE_TIME,
+    Done,
+    GraphSource,
+    GraphView,
+    RosToolError,
+    node_display_name,
+)
 
-SETTLE_TIME = 1.0  # s without news after which discovery counts as settled
-DEFAULT_SPIN_TIME = 3.5  # s, see the module doc
-EXIT_FAILED = 1
-
-
-class RosToolError(BringupError):
-    """A verb cannot do its job (unknown node, topic, service or type, timeout, refusal)."""
+__all__ = [
+    'DEFAULT_SPIN_TIME',
+    'EXIT_FAILED',
+    'SETTLE_TIME',
+    'LocalSource',
+    'RosTool',
+    'RosToolError',
+    'interface_class',
+    'node_display_name',
+    'run_tool',
+]
 
 
 def interface_class(type_name: str, kind: str = 'msg') -> type:
@@ -55,19 +73,16 @@ def interface_class(type_name: str, kind: str = 'msg') -> type:
     return cls
 
 
-def node_display_name(namespace: str, name: str) -> str:
-    """'/ns' + 'learner' -> '/ns/learner' (no double slash in the root namespace)."""
-    return f'{namespace.rstrip("/")}/{name}'
-
-
 class RosTool:
     """One short-lived hidden node in a private context that answers one command."""
 
-    def __init__(self, spin_time: float) -> None:
+    def __init__(self, spin_time: float, name: str = '_delfly_cli', signals: bool = True) -> None:
+        """`signals`: rclpy's own SIGINT/SIGTERM handling (the daemon installs its own)."""
         self.context = Context()
-        rclpy.init(context=self.context, args=[])
+        options = SignalHandlerOptions.ALL if signals else SignalHandlerOptions.NO
+        rclpy.init(context=self.context, args=[], signal_handler_options=options)
         self.node = Node(
-            f'_delfly_cli_{os.getpid()}',
+            f'{name}_{os.getpid()}',
             context=self.context,
             start_parameter_services=False,
             enable_rosout=False,
@@ -139,21 +154,41 @@ class RosTool:
                 return
             known = now
 
-    def find_node(self, name: str) -> tuple[str, str]:
-        """(namespace, name) of a node given as '/ns/name' or 'name', as soon as it is seen
-        (within 3 x spin_time: the parameter verbs need only that node's services)."""
-        wanted = name if name.startswith('/') else '/' + name
-        self.spin_until(
-            lambda: any(node_display_name(*n) == wanted for n in self.nodes(True)),
-            3 * self.spin_time,
-        )
-        for namespace, node in self.nodes(include_hidden=True):
-            if node_display_name(namespace, node) == wanted:
-                return namespace, node
-        raise RosToolError(
-            f'node {wanted} not found (after {3 * self.spin_time:g} s of discovery; '
-            'see delfly node list)'
-        )
+
+class LocalSource(RosTool, GraphSource):
+    """The graph verbs' answers from this process's own node (--no-daemon)."""
+
+    def __init__(self, spin_time: float) -> None:
+        RosTool.__init__(self, spin_time)
+
+    def view(
+        self,
+        node: str | None = None,
+        topic: str | None = None,
+        done: Done | None = None,
+        quick: bool = False,
+    ) -> GraphView:
+        def current() -> GraphView:
+            return GraphView.from_json(snapshot(self.node, node, topic), settled=False)
+
+        if quick and done is not None:
+            self.spin_until(lambda: done(current()), 3 * self.spin_time)
+        else:
+            self.settle(None if done is None else lambda: done(current()))
+        return current()
+
+    def param(
+        self, node: str, call: str, request: dict[str, Any], timeout: float
+    ) -> dict[str, Any]:
+        job = ParameterCall(AsyncParameterClient(self.node, node), node, call, request, timeout)
+        answer: dict[str, Any] | None = None
+        while answer is None:
+            self.executor.spin_once(timeout_sec=0.02)
+            answer = job.step()
+        return answer
+
+    def close(self) -> None:
+        RosTool.close(self)
 
 
 ToolT = TypeVar('ToolT', bound=RosTool)

@@ -9,6 +9,7 @@ simulator ends the flight, the graph stops and the recorded MCAP becomes the rep
 
     tools/fly                         # 600 s, vision from 300 s, reports/flight-<time>/
     tools/fly --duration 120 --vision-from 60 --disturbances --output /tmp/f1
+    tools/fly --trouble real          # a real camera's and range sensor's troubles
 """
 
 from __future__ import annotations
@@ -25,9 +26,9 @@ from typing import Any
 
 from delfly_ssl_learner.core.learners import LEARNER_KINDS
 
-from delfly_bringup.errors import BringupError
+from delfly_bringup.errors import BringupError, GraphError
 from delfly_bringup.experiments.flight_log import FlightLogError, FlightLogReader
-from delfly_bringup.experiments.operating_point import sim_room_parameters
+from delfly_bringup.experiments.operating_point import paper_parameters
 from delfly_bringup.experiments.report import write_report
 from delfly_bringup.graph import apply_overrides, find_graph, load_graph
 from delfly_bringup.launcher import Launcher
@@ -60,17 +61,31 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument('--learner', default='knn_clustered', choices=LEARNER_KINDS)
     parser.add_argument('--seed', type=int, default=1, help='simulator seed (1)')
     parser.add_argument('--disturbances', action='store_true', help='real-flight disturbances')
+    add_trouble_argument(parser)
     parser.add_argument(
         '--real-time-factor', type=float, default=4.0, help='sim speed vs wall clock (4)'
     )
     parser.add_argument('--output', type=Path, default=None, help='report folder (new)')
+    parser.add_argument(
+        '--model-directory',
+        type=Path,
+        help='go on from the models and dictionary in this folder, and save there (default: '
+        "the flight's own model/ folder, so every flight starts from nothing)",
+    )
+    parser.add_argument(
+        '--fresh',
+        action='store_true',
+        help='with --model-directory: start from nothing there (no model loaded, a new '
+        'dictionary); without it every flight is fresh anyway',
+    )
     parser.add_argument('--graph', default='closed_loop_flight.yaml', help='graph file')
     parser.add_argument('--progress-every', type=float, default=30.0, help='sim s (30)')
     parser.add_argument('--set', action='append', default=[], help='extra process.param=value')
     parser.add_argument(
         '--paper-defaults',
         action='store_true',
-        help="the paper's R=24, N=70 and 1.2 m threshold instead of the measured operating point",
+        help="the paper's settings (R = 24 raw textons, 10 x 7 patches, 1.2 m, every trigger "
+        'learned from) instead of the defaults (docs/defaults.md)',
     )
     args = parser.parse_args(argv)
     if not (args.duration > 0 and math.isfinite(args.duration)):
@@ -81,7 +96,34 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
         parser.error('--vision-from must be below --duration (or -1 for never)')
     if args.real_time_factor <= 0:
         parser.error('--real-time-factor must be > 0 (the loop needs a paced clock)')
+    args.trouble = parse_trouble(parser, args.trouble)
     return args
+
+
+def add_trouble_argument(parser: argparse.ArgumentParser, default: str = '') -> None:
+    """`--trouble NAME[,NAME...]`: the simulator's troubles (delfly_sim_bridge.sim.troubles),
+    the same option for every tool that flies."""
+    from delfly_sim_bridge.sim.troubles import MIXES, TROUBLES
+
+    parser.add_argument(
+        '--trouble',
+        default=default,
+        metavar='NAME[,NAME...]',
+        help='troubles of a real camera and range sensor: '
+        f'{", ".join([*MIXES, *TROUBLES])}, none (real: the realistic mix of all but tof; '
+        f'default: {default or "none"})',
+    )
+
+
+def parse_trouble(parser: argparse.ArgumentParser, spec: str) -> tuple[str, ...]:
+    """The single troubles a --trouble spec names; a parser error for an unknown one."""
+    from delfly_sim_bridge.sim.config import SimConfigError
+    from delfly_sim_bridge.sim.troubles import trouble_names
+
+    try:
+        return trouble_names(spec)
+    except SimConfigError as exc:
+        parser.error(f'--trouble: {exc}')
 
 
 def default_output() -> Path:
@@ -98,18 +140,28 @@ def overrides_for(args: argparse.Namespace, output: Path) -> list[str]:
         f'avoidance.vision_start_time={float(args.vision_from)}',
         'avoidance.vision_start_reference=clock',
         f'learner.learner={args.learner}',
-        f'learner.model_directory={output / "model"}',
-        'learner.autoload=false',
-        # The dictionary is learned in flight (the histogram node's default) and saved beside
-        # the model, in this flight's folder: a new room, a new dictionary.
-        f'histogram.dictionary_directory={output / "model"}',
         f'record.output={output / "flight"}',
     ]
-    if not args.paper_defaults:
-        for process, values in sim_room_parameters().items():
+    models = getattr(args, 'model_directory', None)
+    # The dictionary is learned in flight (the histogram node's default) and saved beside
+    # the model: in this flight's own folder (a new room, a new dictionary, a new model), or
+    # in --model-directory, to go on from the flights before.
+    folder = models.expanduser().resolve() if models is not None else output / 'model'
+    assignments += [
+        f'learner.model_directory={folder}',
+        f'histogram.dictionary_directory={folder}',
+    ]
+    if models is None or getattr(args, 'fresh', False):
+        assignments += ['learner.autoload=false', 'histogram.relearn_dictionary=true']
+    if args.paper_defaults:
+        for process, values in paper_parameters().items():
             assignments += [f'{process}.{name}={value}' for name, value in values.items()]
     if args.disturbances:
         assignments += [f'sim.{name}={value}' for name, value in DISTURBANCES.items()]
+    if args.trouble:
+        from delfly_sim_bridge.sim.troubles import trouble_values
+
+        assignments += [f'sim.{k}={v}' for k, v in trouble_values(args.trouble).items()]
     return assignments + list(args.set)
 
 
@@ -118,14 +170,14 @@ class ProgressMonitor:
 
     def __init__(self, namespace: str, every: float, duration: float) -> None:
         import rclpy
-        from delfly_ssl_learner.runtime.qos import STATUS
+        from delfly_runtime.qos import RELIABLE, STATUS
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
         from rosgraph_msgs.msg import Clock
 
-        from delfly_ssl_msgs.msg import LearnerStatus
+        from delfly_ssl_msgs.msg import LearnerStatus, NearCollision
 
         self.context = Context()
         # Ctrl-C belongs to the flight (stop the graph, then report), not to rclpy.
@@ -152,6 +204,12 @@ class ProgressMonitor:
             QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT),
         )
         self.node.create_subscription(LearnerStatus, 'learner/status', self._on_status, STATUS)
+        # Every near collision of the flight; learner/status counts those of its model, which
+        # begin once the in-flight dictionary is frozen (the first 30 s have none).
+        self.near_collisions = 0
+        self.node.create_subscription(
+            NearCollision, 'near_collision', self._on_near_collision, RELIABLE
+        )
 
     def _on_clock(self, msg: Any) -> None:
         self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
@@ -162,6 +220,9 @@ class ProgressMonitor:
     def _on_status(self, msg: Any) -> None:
         self.status = msg
 
+    def _on_near_collision(self, _msg: Any) -> None:
+        self.near_collisions += 1
+
     def report(self) -> None:
         wall = time.monotonic() - self._started
         line = f'[fly] t = {self.sim_time:6.1f} / {self.duration:g} s sim ({wall:5.1f} s wall)'
@@ -169,7 +230,8 @@ class ProgressMonitor:
             r = self.status.correlation
             line += (
                 f'  samples {self.status.training_samples:4d}/{self.status.capacity}'
-                f'  near collisions {self.status.near_collisions:3d}'
+                f'  near collisions {self.status.near_collisions:3d} learned of '
+                f'{self.near_collisions:3d}'
             )
             line += f'  r = {r:.2f}' if math.isfinite(r) else '  r = n/a'
         print(line, flush=True)
@@ -190,17 +252,22 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
     output = (args.output or default_output()).resolve()
     if output.exists() and any(output.iterdir()):
         raise FlightError(f'{output} exists and is not empty: choose another --output')
-    output.mkdir(parents=True, exist_ok=True)
     try:
         graph = load_graph(find_graph(args.graph))
-        apply_overrides(graph, overrides_for(args, output))
     except BringupError as exc:
         raise FlightError(str(exc)) from exc
+    try:  # every --set checked against the node tables before anything is made or started
+        apply_overrides(graph, overrides_for(args, output))
+    except GraphError as exc:
+        raise FlightError('\n'.join(exc.problems)) from exc
+    output.mkdir(parents=True, exist_ok=True)
+    args.output = output  # main() marks it if the flight cannot be reported
     vision = args.vision_from if args.vision_from >= 0 else None
     switch = f'from {vision:g} s' if vision is not None else 'off'
     print(
         f'[fly] {args.duration:g} s simulated flight, {args.learner}, vision avoidance {switch}'
-        f'{", real-flight disturbances" if args.disturbances else ""}; '
+        f'{", real-flight disturbances" if args.disturbances else ""}'
+        f'{", troubles: " + ", ".join(args.trouble) if args.trouble else ""}; '
         f'about {args.duration / args.real_time_factor:.0f} s of wall time',
         flush=True,
     )
@@ -250,15 +317,36 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         log,
         output,
         switch_time=vision,
+        troubles=args.trouble,
         extra={
             'seed': args.seed,
-            'operating_point': 'paper defaults' if args.paper_defaults else sim_room_parameters(),
+            'settings': paper_parameters() if args.paper_defaults else 'the defaults',
             'dictionary': log.dictionary,
             'disturbances': DISTURBANCES if args.disturbances else None,
             'real_time_factor': args.real_time_factor,
             'report_folder': str(output),
         },
     )
+
+
+INCOMPLETE = 'INCOMPLETE.txt'
+
+
+def mark_incomplete(output: Path | None, reason: str) -> Path | None:
+    """A report folder the flight could not finish says so in INCOMPLETE.txt (its logs and
+    recording stay for a look); one it left empty is removed. Returns the file written."""
+    if output is None or not output.is_dir() or (output / 'summary.json').exists():
+        return None
+    if not any(output.iterdir()):
+        output.rmdir()
+        return None
+    marker = output / INCOMPLETE
+    marker.write_text(
+        'This flight has no report: it could not be finished.\n\n'
+        f'{reason}\n\nThe node logs are in logs/ (graph.log: the launcher).\n',
+        encoding='utf-8',
+    )
+    return marker
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -268,6 +356,9 @@ def main(argv: list[str] | None = None) -> int:
         summary = fly(args)
     except FlightError as exc:
         print(f'[fly] error: {exc}', file=sys.stderr)
+        marked = mark_incomplete(args.output, str(exc))
+        if marked is not None:
+            print(f'[fly] no report: {marked} says why', file=sys.stderr)
         return 1
     keys = (
         'final_correlation',

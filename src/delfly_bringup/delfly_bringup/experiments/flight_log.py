@@ -1,9 +1,10 @@
-"""A recorded flight (rosbag2 MCAP) as arrays, for reports and offline evaluation.
+"""A recorded flight (a rosbag2 bag: MCAP or sqlite3) as arrays, for reports and evaluation.
 
 No rclpy: messages are decoded with rosbags' typestore (delfly_ssl_msgs registered from
 their .msg files by delfly_sim_bridge.bag), so a ground station without a ROS graph, or a
 CI job, can read flight logs. Topic names are matched without their namespace, so a log
-recorded under `/delfly1` reads the same as one recorded at the root.
+recorded under `/delfly1` reads the same as one recorded at the root. Topics of another
+serialization format than CDR are left out, each with a warning.
 """
 
 from __future__ import annotations
@@ -41,6 +42,17 @@ def topic_suffix(topic: str, suffix: str) -> bool:
     return topic.rstrip('/') == '/' + suffix or topic.endswith('/' + suffix)
 
 
+@dataclass(frozen=True)
+class FlightTopics:
+    """The topics a flight's inputs were recorded on (matched without their namespace): the
+    project's names by default, a rover's own ones for `delfly evaluate --image-topic ...`."""
+
+    image: str = 'camera/image_raw'
+    range: str = 'proximity'
+    odom: str = 'odom'
+    truth: str = 'ground_truth/range'
+
+
 @dataclass
 class FlightLog:
     """The series a report or an offline evaluation needs, each sorted by stamp."""
@@ -75,13 +87,23 @@ class FlightLog:
 class FlightLogReader:
     """Reads a bag once into a FlightLog; images can be streamed on demand."""
 
-    def __init__(self, path: str | Path, headings: HeadingChangeDetector | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        headings: HeadingChangeDetector | None = None,
+        topics: FlightTopics | None = None,
+    ) -> None:
         self.path = Path(path)
+        # Given topics are required (an image topic that is not there is an error); without
+        # them every image topic of the log is read, as before.
+        self.topics = topics or FlightTopics()
+        self._image_topic = topics.image if topics is not None else None
         try:
             self.reader = BagReader(self.path)
         except BagReadError as exc:
             raise FlightLogError(str(exc)) from exc
         self.typestore = make_typestore()
+        self.foreign = {t: f for t, f in self.reader.formats.items() if f != 'cdr'}
         # The learner node's rule (the pipeline's, and its defaults) for heading_changes.
         self.headings = headings or HeadingChangeDetector()
 
@@ -93,11 +115,21 @@ class FlightLogReader:
 
         topic: only this image topic (matched without namespace, as `camera/image_raw`).
         """
+        named = topic is None and self._image_topic is not None  # the reader's own topic
+        topic = topic or self._image_topic
         topics = [
             t
             for t, kind in self.reader.topics.items()
-            if kind == IMAGE_TYPE and (topic is None or topic_suffix(t, topic.strip('/')))
+            if kind == IMAGE_TYPE
+            and t not in self.foreign
+            and (topic is None or topic_suffix(t, topic.strip('/')))
         ]
+        if named and not topics:
+            found = [t for t, kind in self.reader.topics.items() if kind == IMAGE_TYPE]
+            raise FlightLogError(
+                f'{self.path}: no image topic {topic} (its image topics: '
+                f'{", ".join(found) or "none"})'
+            )
         for message in self.reader.messages(topics):
             image = self._decode(message.data, message.typename)
             pixels = image_from_buffer(
@@ -108,7 +140,10 @@ class FlightLogReader:
     def read(self) -> FlightLog:
         """Every non-image series of the log."""
         log = FlightLog(self.path, truncated=self.reader.truncated)
-        log.warnings = list(self.reader.warnings)
+        log.warnings = list(self.reader.warnings) + [
+            f'{topic}: serialization format {fmt!r} is not CDR; not read'
+            for topic, fmt in self.foreign.items()
+        ]
         rows: dict[str, list[tuple[float, ...]]] = {
             name: []
             for name in (
@@ -183,12 +218,13 @@ class FlightLogReader:
                     except ValueError:
                         continue
 
+        names = self.topics
         handlers = [
             ('diagnostics', on_diagnostics),
-            ('ground_truth/range', on_truth),
+            (names.truth.strip('/'), on_truth),
             ('ground_truth/odom', on_truth_odom),
-            ('proximity', on_proximity),
-            ('odom', on_odom),
+            (names.range.strip('/'), on_proximity),
+            (names.odom.strip('/'), on_odom),
             ('near_collision', on_near),
             ('distance/estimates', on_estimates),
             ('learner/status', on_status),
@@ -196,16 +232,18 @@ class FlightLogReader:
         ]
         wanted = {}
         for topic, kind in self.reader.topics.items():
-            if kind == IMAGE_TYPE:
+            if kind == IMAGE_TYPE or topic in self.foreign:
                 continue
             for suffix, handler in handlers:
                 if topic_suffix(topic, suffix):
                     wanted[topic] = handler
                     break
+        image = self._image_topic
         log.image_count = sum(
             count
             for topic, count in self.reader.counts.items()
             if self.reader.topics.get(topic) == IMAGE_TYPE
+            and (image is None or topic_suffix(topic, image.strip('/')))
         )
         for message in self.reader.messages(list(wanted)):
             wanted[message.topic](self._decode(message.data, message.typename))

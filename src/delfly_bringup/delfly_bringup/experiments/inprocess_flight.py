@@ -18,19 +18,17 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from delfly_ssl_learner.core.avoidance import AvoidanceConfig, AvoidanceController
-from delfly_ssl_learner.core.histogram import DEFAULT_GRID, InFlightHistograms
+from delfly_ssl_learner.core.histogram import DEFAULT_GRID
+from delfly_ssl_learner.core.in_flight import InFlightDictionary
 from delfly_ssl_learner.core.online import OnlineConfig, OnlineSelfSupervisedLearner
 from delfly_ssl_learner.core.pipeline import (
     GroundTruth,
-    HistogramFrame,
     ImageFrame,
     Odometry,
     Pipeline,
@@ -39,9 +37,14 @@ from delfly_ssl_learner.core.pipeline import (
 from delfly_ssl_learner.core.proximity import NearCollisionDetector
 from delfly_ssl_learner.core.textons import InFlightSettings, load_dictionary
 
-from delfly_bringup.experiments.closed_loop import DISTURBANCES
+from delfly_bringup.assignments import AssignmentError, Table, dataclass_table, parse_and_check
+from delfly_bringup.experiments.closed_loop import (
+    DISTURBANCES,
+    add_trouble_argument,
+    parse_trouble,
+)
 from delfly_bringup.experiments.flight_log import FlightLog
-from delfly_bringup.experiments.operating_point import sim_room_parameters
+from delfly_bringup.experiments.operating_point import paper_online, paper_parameters
 from delfly_bringup.experiments.report import write_report
 
 
@@ -53,8 +56,9 @@ class LoopSettings:
     vision_from: float | None = 300.0
     seed: int = 1
     disturbances: bool = False
+    troubles: tuple[str, ...] = ()  # the simulator's troubles (sim/troubles.py names)
     autopilot: bool = False  # True: the simulator's data-collection autopilot flies, no controller
-    paper_defaults: bool = False  # False: the measured operating point (operating_point.py)
+    paper_defaults: bool = False  # True: the paper's settings (operating_point.py)
     dictionary: Path | None = None  # None: learned in flight, as the histogram node's default
     sim: dict[str, Any] = field(default_factory=dict)
     histogram: dict[str, Any] = field(default_factory=dict)  # histogram node parameter names
@@ -67,11 +71,13 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     """Fly the closed loop; returns the flight as a FlightLog (as if read from a bag)."""
     from delfly_sim_bridge.sim.config import SimConfig
     from delfly_sim_bridge.sim.simulator import Simulator
+    from delfly_sim_bridge.sim.troubles import trouble_values
 
     sim_values = dict(DISTURBANCES if settings.disturbances else {})
+    sim_values.update(trouble_values(settings.troubles))
     sim_values.update(settings.sim)
     sim = Simulator(SimConfig.from_dict(sim_values) if sim_values else None, settings.seed)
-    point = {} if settings.paper_defaults else sim_room_parameters()
+    point = paper_parameters() if settings.paper_defaults else {}
     histogram = {**point.get('histogram', {}), **settings.histogram}
     grid = None
     if 'grid_columns' in histogram or 'grid_rows' in histogram:
@@ -82,14 +88,15 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     # The histogram node's path: the first seconds of images make the dictionary (or a file's
     # dictionary from the start); frames before it is frozen get no histograms.
     extractor_options: dict[str, Any] = {'grid': grid} if grid else {}
-    stream = InFlightHistograms(
+    stream = InFlightDictionary(
         InFlightSettings.from_parameters(histogram),
         dictionary=load_dictionary(settings.dictionary) if settings.dictionary else None,
         **extractor_options,
     )
-    online = OnlineSelfSupervisedLearner(OnlineConfig(**settings.online))
+    paper = paper_online() if settings.paper_defaults else {}
+    online = OnlineSelfSupervisedLearner(OnlineConfig(**{**paper, **settings.online}))
     pipeline = Pipeline(
-        online, NearCollisionDetector(**settings.proximity), describer=in_flight_describer(stream)
+        online, NearCollisionDetector(**settings.proximity), describer=stream.frame
     )
     vision = -1.0 if settings.vision_from is None else float(settings.vision_from)
     controller = AvoidanceController(
@@ -114,7 +121,8 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
         rows['truth'].append((now, frame.ground_truth_range))
         rows['trajectory'].append((now, frame.x, frame.y, frame.yaw))
         rows['contacts'].append((now, frame.collisions))  # as the sim node's diagnostics
-        rows['odometry'].append((now, frame.forward_speed, frame.yaw, frame.yaw_rate))
+        # What the vehicle measures (the odometry's noise), as the sim node's odom.
+        rows['odometry'].append((now, frame.odometry_speed, frame.yaw, frame.yaw_rate))
         rows['proximity'].append(
             (now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range)
         )
@@ -160,24 +168,7 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     return log
 
 
-def in_flight_describer(
-    stream: InFlightHistograms,
-) -> Callable[[float, np.ndarray, str], HistogramFrame | None]:
-    """The histogram node's in-flight path as a pipeline describer: no histograms before
-    the stream's dictionary is frozen."""
-
-    def describe(stamp: float, image: np.ndarray, encoding: str) -> HistogramFrame | None:
-        bins = stream.add(stamp, image, encoding)
-        extractor = stream.extractor
-        if bins is None or extractor is None:
-            return None
-        histograms = dict(zip(extractor.region_names, bins, strict=True))
-        return HistogramFrame(stamp, histograms, extractor.dictionary.dictionary_id)
-
-    return describe
-
-
-def dictionary_summary(stream: InFlightHistograms, file: Path | None) -> dict[str, Any]:
+def dictionary_summary(stream: InFlightDictionary, file: Path | None) -> dict[str, Any]:
     """Which dictionary the loop's histograms were made with, and how."""
     dictionary = stream.dictionary
     if dictionary is None:
@@ -199,35 +190,52 @@ def dictionary_summary(stream: InFlightHistograms, file: Path | None) -> dict[st
     }
 
 
-def parse_sets(assignments: list[str]) -> dict[str, dict[str, Any]]:
-    """`--set group.name=value` (groups: sim, histogram, avoidance, online, proximity)."""
-    groups: dict[str, dict[str, Any]] = {
-        'sim': {},
-        'histogram': {},
-        'avoidance': {},
-        'online': {},
-        'proximity': {},
+def set_tables() -> dict[str, Table | None]:
+    """The names each `--set` group takes, with their typed defaults: the core configs the
+    loop builds, and the histogram node's names the loop reads (operating_point, grid)."""
+    from delfly_sim_bridge.sim.config import SimConfig
+
+    settings = InFlightSettings()
+    histogram = {
+        'grid_columns': DEFAULT_GRID[0],
+        'grid_rows': DEFAULT_GRID[1],
+        'in_flight_textons': settings.num_textons,
+        'in_flight_seconds': float(settings.seconds),
+        'in_flight_patches_per_frame': settings.patches_per_frame,
+        'in_flight_method': settings.method,
+        'seed': settings.seed,
+        'dictionary_mode': 'in_flight',  # the operating point names it; the loop learns in flight
     }
-    for assignment in assignments:
-        target, sep, text = assignment.partition('=')
-        group, dot, name = target.partition('.')
-        if not sep or not dot or group not in groups:
-            raise SystemExit(f'--set {assignment!r}: expected {"|".join(groups)}.name=value')
-        groups[group][name] = yaml.safe_load(text)
-    return groups
+    return {
+        'sim': dataclass_table(SimConfig),
+        'histogram': histogram,
+        'avoidance': dataclass_table(AvoidanceConfig),
+        'online': dataclass_table(OnlineConfig),
+        'proximity': dataclass_table(NearCollisionDetector),
+    }
+
+
+def parse_sets(assignments: list[str]) -> dict[str, dict[str, Any]]:
+    """`--set group.name=value` (groups: sim, histogram, avoidance, online, proximity),
+    through the one parser (assignments.py): a name the group does not take is refused."""
+    return parse_and_check(assignments, set_tables(), 'group')
 
 
 def main(argv: list[str] | None = None) -> int:
     """Command line: fly once in-process and write a report."""
-    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].replace('\n', ' '))
+    parser = argparse.ArgumentParser(
+        prog='delfly fly-in-process', description=__doc__.split('\n\n')[0].replace('\n', ' ')
+    )
     parser.add_argument('--duration', type=float, default=600.0)
     parser.add_argument('--vision-from', type=float, default=300.0, help='-1: never')
     parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--disturbances', action='store_true')
+    add_trouble_argument(parser)
     parser.add_argument(
         '--paper-defaults',
         action='store_true',
-        help="the paper's R=24, N=70 and 1.2 m threshold instead of the measured operating point",
+        help="the paper's settings (R = 24 raw textons, 10 x 7 patches, 1.2 m, every trigger "
+        'learned from) instead of the defaults',
     )
     parser.add_argument(
         '--autopilot',
@@ -243,13 +251,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--output', type=Path, required=True)
     parser.add_argument('--set', action='append', default=[], help='group.name=value')
     args = parser.parse_args(argv)
-    groups = parse_sets(args.set)
+    troubles = parse_trouble(parser, args.trouble)
+    try:
+        groups = parse_sets(args.set)
+    except AssignmentError as exc:
+        parser.error(str(exc))
     groups['online'].setdefault('learner', args.learner)
     settings = LoopSettings(
         duration=args.duration,
         vision_from=args.vision_from if args.vision_from >= 0 else None,
         seed=args.seed,
         disturbances=args.disturbances,
+        troubles=troubles,
         autopilot=args.autopilot,
         paper_defaults=args.paper_defaults,
         dictionary=args.dictionary,
@@ -272,6 +285,7 @@ def main(argv: list[str] | None = None) -> int:
         log,
         args.output,
         switch_time=settings.vision_from,
+        troubles=settings.troubles,
         extra={
             'in_process': True,
             'wall_seconds': time.monotonic() - started,

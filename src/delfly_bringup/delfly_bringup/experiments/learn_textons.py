@@ -1,7 +1,7 @@
 """`learn_textons`: learn a texton dictionary from images, folders or recorded flights.
 
 The learning itself is the learner core's (`delfly_ssl_learner.core.textons`); this command
-reads its inputs, which for a flight bag needs the simulator bridge's MCAP reader, so it lives
+reads its inputs, which for a flight bag needs the simulator bridge's bag reader, so it lives
 in the bringup package and the core stays free of it.
 """
 
@@ -52,10 +52,12 @@ def read_image_rgb(path: Path) -> np.ndarray:
 
 
 def is_flight_log(path: Path) -> bool:
-    """A rosbag2 MCAP folder (metadata.yaml or .mcap files inside) or a bare .mcap file."""
+    """A rosbag2 folder (metadata.yaml, .mcap or .db3 files inside) or a bare storage file."""
     if path.is_dir():
-        return (path / 'metadata.yaml').is_file() or any(path.glob('*.mcap'))
-    return path.suffix == '.mcap'
+        return (path / 'metadata.yaml').is_file() or any(
+            any(path.glob(pattern)) for pattern in ('*.mcap', '*.db3')
+        )
+    return path.name.endswith(('.mcap', '.db3', '.mcap.zstd', '.db3.zstd'))
 
 
 def images_of_flight(
@@ -109,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Command line: learn a texton dictionary from images, folders or recorded flights."""
     parser = argparse.ArgumentParser(
         description='Learn a texton dictionary (delfly-ssl) from images or recorded flights '
-        '(rosbag2 MCAP folders or .mcap files).'
+        '(rosbag2 bag folders, MCAP or sqlite3, or .mcap / .db3 files).'
     )
     parser.add_argument(
         'inputs', nargs='+', help='image files, folders (searched recursively) or flight bags'

@@ -20,6 +20,8 @@ with the training flight's dictionary, as the next flight reuses the vehicle's s
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import itertools
 import json
 import math
@@ -42,11 +44,8 @@ from delfly_ssl_learner.core.errors import (
     DictionaryMismatchError,
 )
 from delfly_ssl_learner.core.evaluation import pearson
-from delfly_ssl_learner.core.histogram import (
-    DEFAULT_GRID,
-    InFlightHistograms,
-    in_flight_histograms,
-)
+from delfly_ssl_learner.core.histogram import DEFAULT_GRID
+from delfly_ssl_learner.core.in_flight import InFlightDictionary, in_flight_histograms
 from delfly_ssl_learner.core.learners import LEARNER_KINDS
 from delfly_ssl_learner.core.model_file import load_model
 from delfly_ssl_learner.core.offline import OfflineRun, run_sequence
@@ -62,14 +61,20 @@ from delfly_ssl_learner.core.textons import (
 )
 
 from delfly_bringup.errors import BringupError
+from delfly_bringup.experiments.fleet import FleetError, ProgressBar, run_tasks, where
 from delfly_bringup.experiments.flight_log import (
+    IMAGE_TYPE,
     FlightLog,
+    FlightLogError,
     FlightLogReader,
+    FlightTopics,
     stamp_of,
     topic_suffix,
     truth_at,
 )
-from delfly_bringup.experiments.operating_point import sim_room_parameters
+from delfly_bringup.experiments.learn_textons import is_flight_log
+from delfly_bringup.experiments.operating_point import PAPER_HISTOGRAM, paper_online
+from delfly_bringup.experiments.report import correlation_limits, mean_absolute_error
 
 HISTOGRAM_TYPE = 'delfly_ssl_msgs/msg/TextonHistogramArray'
 
@@ -144,21 +149,51 @@ class Progress:
 class Flight:
     """One bag prepared for run_sequence: its series and a way to iterate its frames.
 
-    Histograms from images come from an InFlightHistograms stream: learning the dictionary
+    Histograms from images come from an InFlightDictionary stream: learning the dictionary
     from the flight's first seconds (in-flight, the default), or frozen from the start with
     a file's dictionary or another flight's. The first pass over the images learns it; later
     passes skip the frames it was learned from, so every pass has the same frames.
     """
 
     def __init__(
-        self, path: Path, stream: InFlightHistograms | None, use_images: bool = True
+        self,
+        path: Path,
+        stream: InFlightDictionary | None,
+        use_images: bool = True,
+        topics: FlightTopics | None = None,
     ) -> None:
-        self.reader = FlightLogReader(path)
+        try:
+            self.reader = FlightLogReader(path, topics=topics)
+        except FlightLogError as exc:
+            raise EvaluationError(str(exc)) from exc
+        names = self.reader.topics
         self.log: FlightLog = self.reader.read()
         self.stream = stream
         self.use_images = use_images and stream is not None and self.log.image_count > 0
+        cameras = [t for t, kind in self.reader.reader.topics.items() if kind == IMAGE_TYPE]
+        if use_images and stream is not None and not self.use_images and cameras:
+            raise EvaluationError(
+                f'{path}: no image topic {names.image} (its image topics: {", ".join(cameras)}'
+                '); --image-topic names it'
+            )
+        self.truth_source = names.truth
         if not len(self.log.ground_truth):
-            raise EvaluationError(f'{path}: no ground_truth/range to evaluate against')
+            # A robot without ground truth: score against its range sensor's readings where
+            # it has one (a 4 m ultrasonic sensor reads the distance ahead; REP-117 +inf is
+            # no number and is left out).
+            readings = self.log.proximity
+            finite = readings[np.isfinite(readings[:, 1])] if len(readings) else readings
+            if not len(finite):
+                raise EvaluationError(
+                    f'{path}: no {names.truth} to evaluate against, nor a finite reading of '
+                    f'the range sensor ({names.range}); --truth-topic or --range-topic name '
+                    "the bag's own topics"
+                )
+            self.log.ground_truth = finite[:, :2].copy()
+            self.truth_source = (
+                f'the range sensor ({names.range}): {len(finite)} finite readings of '
+                f'{len(readings)}, since the bag has no {names.truth}'
+            )
         self.recorded_id: str | None = None
         self._frames: list[tuple[Any, ...]] | None = None
         if not self.use_images:
@@ -167,7 +202,7 @@ class Flight:
                 raise EvaluationError(f'{path}: neither camera images nor texton histograms')
 
     @property
-    def _image_stream(self) -> InFlightHistograms:
+    def _image_stream(self) -> InFlightDictionary:
         """The stream the images go through (there is one whenever use_images is true)."""
         assert self.stream is not None, 'use_images implies a stream'
         return self.stream
@@ -299,6 +334,11 @@ def learner_figures(run: OfflineRun, region: str, window_s: float) -> dict[str, 
         ),
         'best_correlation': float(finite.max()) if finite.size else None,
         'correlation_whole_flight': _finite(pearson(estimates, truth)) if estimates.size else None,
+        # Beside r, an error in metres: r says whether near reads near, this how near.
+        'mean_absolute_error_m': mean_absolute_error(estimates, truth),
+        'mean_absolute_error_last_window_m': (
+            mean_absolute_error(estimates[last], truth[last]) if estimates.size else None
+        ),
         'near_collisions': run.near_collisions,
         'labelled_total': run.labelled_total,
         'training_samples': run.online.status().training_samples,
@@ -329,7 +369,9 @@ def read_held_out(
     use_images: bool,
 ) -> HeldOutFlight:
     """The held-out flight described with the training flight's dictionary."""
-    flight = Flight(Path(args.held_out), histogram_stream(args, dictionary), use_images)
+    flight = Flight(
+        Path(args.held_out), histogram_stream(args, dictionary), use_images, flight_topics(args)
+    )
     stamps, rows = flight.histograms(args.region)
     return HeldOutFlight(
         str(args.held_out),
@@ -357,6 +399,7 @@ def held_out_figures(
             'correlation': _finite(pearson(estimates, truth)),
             'frames': int(rows.shape[0]),
             'rmse_m': _rmse(estimates, truth),
+            'mean_absolute_error_m': mean_absolute_error(estimates, truth),
         }
     return result
 
@@ -441,6 +484,7 @@ def model_figures(
         'training_samples': learner.training_samples,
         'correlation': _finite(pearson(estimates, truth)),
         'rmse_m': _rmse(estimates, truth),
+        'mean_absolute_error_m': mean_absolute_error(estimates, truth),
     }
 
 
@@ -458,12 +502,6 @@ LEARNER_STYLES = {
     'knn_fifo': {'linestyle': ':', 'linewidth': 1.6, 'marker': '^'},
     'widrow_hoff': {'linestyle': '-.', 'linewidth': 1.2, 'marker': 'D'},
 }
-
-
-def correlation_limits(curves: list[np.ndarray], margin: float = 0.05) -> tuple[float, float]:
-    """y range of correlation plots: the data's (and the paper band's), never clipped."""
-    values = np.concatenate([c[np.isfinite(c)] for c in curves] + [np.array([0.0, 1.0])])
-    return max(-1.05, float(values.min()) - margin), min(1.05, float(values.max()) + margin)
 
 
 def plot_learners(
@@ -675,13 +713,13 @@ def bag_damage(flight: Flight) -> dict[str, Any]:
 
 def histogram_stream(
     args: argparse.Namespace, dictionary: TextonDictionary | None = None
-) -> InFlightHistograms:
+) -> InFlightDictionary:
     """The histograms the arguments ask for: a file's dictionary, a given one, or in flight.
 
-    The in-flight settings are the histogram node's defaults (or the operating point's with
-    --sim-room), so the offline figures are those of the live default.
+    The in-flight settings are the histogram node's defaults (or the paper's with
+    --paper-defaults), so the offline figures are those of the live default.
     """
-    point = sim_room_parameters()['histogram'] if args.sim_room else {}
+    point = dict(PAPER_HISTOGRAM) if args.paper_defaults else {}
     grid = tuple(args.grid) if args.grid else None
     if grid is None and point:
         grid = (point['grid_columns'], point['grid_rows'])
@@ -694,7 +732,7 @@ def histogram_stream(
     try:
         if dictionary is None and args.dictionary:
             dictionary = load_dictionary(args.dictionary)
-        return InFlightHistograms(
+        return InFlightDictionary(
             InFlightSettings.from_parameters(values),
             dictionary=dictionary,
             **extractor_options,
@@ -725,10 +763,14 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     """
     use_images = not args.recorded_histograms
     stream = histogram_stream(args)
-    flight = Flight(Path(args.bag), stream, use_images)
+    flight = Flight(Path(args.bag), stream, use_images, flight_topics(args))
     damage = bag_damage(flight)
     covered = coverage(flight)
-    config = OnlineConfig(correlation_window_s=args.window, correlation_region=args.region)
+    config = OnlineConfig(
+        correlation_window_s=args.window,
+        correlation_region=args.region,
+        **(paper_online() if args.paper_defaults else {}),
+    )
     learners = tuple(args.learners)
     how = 'as recorded'
     if flight.use_images:
@@ -741,6 +783,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     )
     if covered['complete'] is False:
         print(f'[evaluate] warning: {describe_coverage(covered)}', file=sys.stderr, flush=True)
+    if flight.truth_source != flight.reader.topics.truth:
+        print(f'[evaluate] scored against {flight.truth_source}', flush=True)
     started = time.monotonic()
     progress = Progress(flight.frame_count, learners, args.progress_seconds)
     held_out_job: Future[HeldOutFlight] | None = None
@@ -770,6 +814,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         'dictionary': record,
         'grid': list(stream.extractor_options.get('grid', DEFAULT_GRID)),
         'region': args.region,
+        'truth': flight.truth_source,
+        'topics': dataclasses.asdict(flight.reader.topics),
         'correlation_window_s': args.window,
         'seconds_for_all_learners': elapsed,
         'bag_damage': damage,
@@ -817,6 +863,17 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     return document
 
 
+def flight_topics(args: argparse.Namespace) -> FlightTopics:
+    """The topics --image-topic, --range-topic, --odom-topic and --truth-topic name."""
+    defaults = FlightTopics()
+    return FlightTopics(
+        image=args.image_topic or defaults.image,
+        range=args.range_topic or defaults.range,
+        odom=args.odom_topic or defaults.odom,
+        truth=args.truth_topic or defaults.truth,
+    )
+
+
 def positive_jobs(text: str) -> int:
     """--jobs: a whole number of processes, at least 1."""
     try:
@@ -833,7 +890,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog='delfly evaluate', description=__doc__.split('\n\n')[0].replace('\n', ' ')
     )
-    parser.add_argument('bag', help='rosbag2 MCAP folder or .mcap file with a flight')
+    parser.add_argument(
+        'bag',
+        nargs='+',
+        help='rosbag2 bag folder (MCAP or sqlite3) or a .mcap or .db3 file of a flight; '
+        'several, or a folder of them: each flight is evaluated on its own (a local Dask '
+        'cluster, or --scheduler), into OUTPUT/<flight>/, with a table of all of them at '
+        'the end',
+    )
     parser.add_argument('--output', default='reports/evaluation', help='folder for the results')
     parser.add_argument(
         '--learners', nargs='+', default=list(LEARNER_KINDS), choices=LEARNER_KINDS
@@ -854,16 +918,33 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         '--in-flight-textons',
         type=int,
-        help=f'R of the in-flight dictionary ({DEFAULT_NUM_TEXTONS}; 48 with --sim-room)',
+        help=f'R of the in-flight dictionary ({DEFAULT_NUM_TEXTONS}; 24 with --paper-defaults)',
     )
     parser.add_argument(
-        '--grid', type=int, nargs=2, metavar=('COLUMNS', 'ROWS'), help='patch grid (10 7)'
+        '--grid',
+        type=int,
+        nargs=2,
+        metavar=('COLUMNS', 'ROWS'),
+        help=f'patch grid ({DEFAULT_GRID[0]} {DEFAULT_GRID[1]})',
     )
     parser.add_argument(
-        '--sim-room',
+        '--paper-defaults',
         action='store_true',
-        help="the simulated room's operating point (48 textons in flight, 20 x 14 patches)",
+        help="the paper's settings: R = 24 raw textons in flight, 10 x 7 patches, every "
+        'trigger learned from (docs/defaults.md)',
     )
+    topics = FlightTopics()
+    for name, what in (
+        ('image', 'camera images (sensor_msgs/Image)'),
+        ('range', 'the range sensor whose near collisions label (sensor_msgs/Range)'),
+        ('odom', 'odometry (nav_msgs/Odometry)'),
+        ('truth', 'ground truth (sensor_msgs/Range); without it, the range sensor scores'),
+    ):
+        parser.add_argument(
+            f'--{name}-topic',
+            metavar='TOPIC',
+            help=f'topic of {what} ({getattr(topics, name)}; matched without namespace)',
+        )
     parser.add_argument('--region', default='front', help='region to evaluate (front)')
     parser.add_argument('--window', type=float, default=60.0, help='correlation window, s')
     parser.add_argument(
@@ -877,7 +958,14 @@ def main(argv: list[str] | None = None) -> int:
         type=positive_jobs,
         default=os.cpu_count() or 1,
         help='processes (the CPU count): the held-out flight is read in another one while '
-        'the learners run; the figures do not depend on it',
+        'the learners run; of several flights, the workers of the local Dask cluster; the '
+        'figures do not depend on it',
+    )
+    parser.add_argument(
+        '--scheduler',
+        metavar='tcp://HOST:8786',
+        help="of several flights: a running Dask cluster's scheduler to evaluate them on "
+        '(every worker must see the flights and the output folder; README)',
     )
     parser.add_argument(
         '--progress-seconds',
@@ -887,19 +975,32 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     try:
+        flights = flight_paths(args.bag)
+    except EvaluationError as exc:
+        print(f'[evaluate] error: {exc}', file=sys.stderr)
+        return 1
+    if len(flights) > 1 or args.scheduler:
+        return evaluate_fleet(args, flights)
+    args.bag = str(flights[0])
+    try:
         document = evaluate(args)
     except (DelflySslError, BringupError, OSError) as exc:  # ours or the file system's
         print(f'[evaluate] error: {exc}', file=sys.stderr)
         return 1
     for kind, figures in document['learners'].items():
         r = figures['final_correlation']
+        error = figures['mean_absolute_error_last_window_m']
         print(
             f'[evaluate] {kind:14s} r(final {figures["final_window_s"]:.0f} s) = '
-            f'{"n/a" if r is None else f"{r:.3f}"}  labelled {figures["labelled_total"]}'
+            f'{"n/a" if r is None else f"{r:.3f}"}  mean abs error '
+            f'{"n/a" if error is None else f"{error:.2f} m"}  labelled {figures["labelled_total"]}'
         )
     for kind, figures in document.get('held_out', {}).get('learners', {}).items():
-        r = figures['correlation']
-        print(f'[evaluate] {kind:14s} held-out r = {"n/a" if r is None else f"{r:.3f}"}')
+        r, error = figures['correlation'], figures['mean_absolute_error_m']
+        print(
+            f'[evaluate] {kind:14s} held-out r = {"n/a" if r is None else f"{r:.3f}"}  mean '
+            f'abs error {"n/a" if error is None else f"{error:.2f} m"}'
+        )
     if 'model' in document:
         r = document['model']['correlation']
         print(f'[evaluate] model {args.model}: r = {"n/a" if r is None else f"{r:.3f}"}')
@@ -908,6 +1009,111 @@ def main(argv: list[str] | None = None) -> int:
         f'results in {args.output}'
     )
     return 0
+
+
+def flight_paths(given: list[str]) -> list[Path]:
+    """The flights the arguments name: each a flight, or a folder of flights (its
+    sub-folders and .mcap files that are flights, by name)."""
+    flights: list[Path] = []
+    for text in given:
+        path = Path(text)
+        if is_flight_log(path) or not path.is_dir():
+            flights.append(path)  # a missing path is the evaluation's error, as before
+            continue
+        found = sorted(child for child in path.iterdir() if is_flight_log(child))
+        if not found:
+            raise EvaluationError(f'{path} is neither a flight nor a folder of flights')
+        flights += found
+    names = [flight.stem if flight.is_file() else flight.name for flight in flights]
+    if len(set(names)) != len(names):
+        raise EvaluationError(f'two flights of the same name among {names}: OUTPUT/<name> clash')
+    return flights
+
+
+def evaluate_one(args: argparse.Namespace) -> dict[str, Any]:
+    """One flight of a fleet (what a worker does): evaluate() into args.output, its console
+    lines into args.output/evaluate.log; the document, or `{'error': ...}` when the flight
+    cannot be evaluated (the others go on)."""
+    output = Path(args.output)
+    output.mkdir(parents=True, exist_ok=True)
+    with open(output / 'evaluate.log', 'w', encoding='utf-8') as log:
+        with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+            try:
+                return evaluate(args)
+            except (DelflySslError, BringupError, OSError) as exc:
+                print(f'[evaluate] error: {exc}')
+                return {'bag': str(args.bag), 'error': str(exc)}
+
+
+def fleet_table(documents: list[dict[str, Any]]) -> str:
+    """Markdown: every flight's learners (final r and mean absolute error, whole-flight r,
+    labelled, near collisions, held-out r), or its error."""
+    lines = [
+        '| flight | learner | final r | final error m | whole-flight r | labelled '
+        '| near collisions | held-out r |',
+        '|---|---|---|---|---|---|---|---|',
+    ]
+    for document in documents:
+        name = Path(document['bag']).name
+        if 'error' in document:
+            lines.append(f'| {name} | error: {document["error"]} | | | | | | |')
+            continue
+        held_out = document.get('held_out', {}).get('learners', {})
+        for kind, figures in document['learners'].items():
+            lines.append(
+                f'| {name} | {kind} | {_cell(figures["final_correlation"])} '
+                f'| {_cell(figures.get("mean_absolute_error_last_window_m"))} '
+                f'| {_cell(figures["correlation_whole_flight"])} | {figures["labelled_total"]} '
+                f'| {figures["near_collisions"]} '
+                f'| {_cell(held_out.get(kind, {}).get("correlation"))} |'
+            )
+    return '\n'.join(lines)
+
+
+def _cell(value: float | None) -> str:
+    return 'n/a' if value is None else f'{value:.3f}'
+
+
+def evaluate_fleet(args: argparse.Namespace, flights: list[Path]) -> int:
+    """Evaluate every flight on its own, on Dask (fleet.run_tasks), each into
+    OUTPUT/<flight>/; then the table of all of them, and OUTPUT/fleet.json and table.md."""
+    output = Path(args.output)
+    tasks = []
+    for flight in flights:
+        one = argparse.Namespace(**vars(args))
+        name = flight.stem if flight.is_file() else flight.name
+        one.bag, one.output = str(flight), str(output / name)
+        one.jobs, one.progress_seconds, one.scheduler = 1, 0.0, None
+        tasks.append((one,))
+    labels = [Path(task[0].output).name for task in tasks]
+    print(
+        f'[evaluate] {len(flights)} flights, each into {output}/<flight>/; '
+        f'{where(args.jobs, args.scheduler)}',
+        flush=True,
+    )
+    try:
+        documents = run_tasks(
+            evaluate_one,
+            tasks,
+            labels,
+            workers=args.jobs,
+            scheduler=args.scheduler,
+            progress=ProgressBar(len(tasks), 'evaluate', sys.stdout),
+        )
+    except FleetError as exc:
+        print(f'[evaluate] error: {exc}', file=sys.stderr)
+        return 1
+    text = fleet_table(documents)
+    print(text)
+    output.mkdir(parents=True, exist_ok=True)
+    (output / 'fleet.json').write_text(json.dumps(documents, indent=2) + '\n')
+    (output / 'table.md').write_text(text + '\n')
+    failed = [document['bag'] for document in documents if 'error' in document]
+    print(
+        f'[evaluate] {len(documents) - len(failed)} of {len(documents)} flights evaluated; '
+        f'results in {output}'
+    )
+    return 1 if failed else 0
 
 
 if __name__ == '__main__':

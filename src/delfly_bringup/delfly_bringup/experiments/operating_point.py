@@ -1,17 +1,14 @@
-"""The measured operating point of the simulated room, in one place.
+"""The paper's settings as a preset, in one place (`--paper-defaults`).
 
-The core, the nodes and their config files default to the paper's values (R = 24 textons,
-N = 10 × 7 = 70 patches per region, a 1.2 m front threshold), as the method and the issues
-specify. In the default simulated room, measurement over five seeds (docs/results.md) found
-values that reach the product's targets: 48 textons (with 24, the low-contrast brick wall
-falls into one texton at every distance), 20 × 14 patches, and avoidance thresholds of
-1.5 m / 1.8 m (with 1.2 m the estimate crosses the threshold too late to turn away). The main
-job (tools/fly) and the in-process loop fly with these unless told `--paper-defaults`.
-
-The 48 textons are learned in flight, from the room's first seconds, like every flight's
-dictionary (the histogram node's default `dictionary_mode: in_flight`): no manual step. The
-figures in docs/results.md were measured with the hand-made `textons_sim_r48.json` (still
-shipped and selectable as a dictionary file); they are to be measured again in-flight.
+The nodes' defaults are what measured best across rooms, clean and under the troubles of a
+real camera and range sensor (docs/defaults.md): 48 textons learned in flight from patches
+normalised as core.textons.DEFAULT_NORMALISATION says, 20 × 14 patches per region, avoidance
+thresholds of 1.5 m / 1.8 m, and near collisions that teach only when they end an approach.
+The paper's (and the camera board's) values stay available: R = 24 raw RGB textons, 10 × 7
+patches, the 1.2 m front threshold, every trigger learned from. `tools/fly --paper-defaults`,
+`delfly fly-in-process --paper-defaults`, `delfly rooms --paper-defaults` and
+`delfly evaluate --paper-defaults` fly or replay with these; the config files carry them as
+a commented block.
 """
 
 from __future__ import annotations
@@ -20,22 +17,40 @@ import dataclasses
 import os
 from typing import Any
 
-from delfly_ssl_learner.core.avoidance import AvoidanceConfig
-from delfly_ssl_learner.core.histogram import DENSE_GRID
+from delfly_ssl_learner.core.avoidance import PAPER_THRESHOLDS, AvoidanceConfig
+from delfly_ssl_learner.core.histogram import ON_BOARD_GRID
+from delfly_ssl_learner.core.online import OnlineConfig
+from delfly_ssl_learner.core.textons import PAPER_NUM_TEXTONS
 
-SIM_ROOM_DICTIONARY = 'textons_sim_r48.json'  # the hand-made file the first figures used
-SIM_ROOM_TEXTONS = 48  # R of the operating point (the core's and the node's default: 24)
-# The controller of the operating point: the core's config with the measured thresholds.
-SIM_ROOM_AVOIDANCE = dataclasses.replace(
-    AvoidanceConfig(), front_threshold=1.5, left_threshold=1.8
+# The hand-made 48-texton dictionary of the default room the first operating-point figures
+# were measured with (raw patches); still shipped and selectable as a dictionary file.
+SIM_ROOM_DICTIONARY = 'textons_sim_r48.json'
+PAPER_DICTIONARY = 'textons_paper_r24.json'  # the camera board's: R = 24, raw patches
+PAPER_HISTOGRAM: dict[str, Any] = {
+    'grid_columns': ON_BOARD_GRID[0],
+    'grid_rows': ON_BOARD_GRID[1],
+    'in_flight_textons': PAPER_NUM_TEXTONS,
+    'normalisation': 'none',
+}
+PAPER_AVOIDANCE = dataclasses.replace(
+    AvoidanceConfig(), front_threshold=PAPER_THRESHOLDS[0], left_threshold=PAPER_THRESHOLDS[1]
 )
+# The paper learns from every trigger (learner node parameter names).
+PAPER_LEARNER: dict[str, Any] = {'trigger_approach_readings': 0, 'trigger_doubt_distance': 0.0}
+# The same as OnlineConfig fields (the offline paths).
+PAPER_ONLINE: dict[str, Any] = {'trigger_approach_readings': 0, 'trigger_doubt_distance': 0.0}
+
+
+def shipped_dictionary(name: str) -> str:
+    """Path of a dictionary file shipped in the learner package's config folder."""
+    from delfly_ssl_learner.histogram_node import default_dictionary_path
+
+    return os.path.join(os.path.dirname(default_dictionary_path()), name)
 
 
 def sim_room_dictionary() -> str:
     """Path of the hand-made 48-texton dictionary of the default simulated room."""
-    from delfly_ssl_learner.histogram_node import default_dictionary_path
-
-    return os.path.join(os.path.dirname(default_dictionary_path()), SIM_ROOM_DICTIONARY)
+    return shipped_dictionary(SIM_ROOM_DICTIONARY)
 
 
 def changed_fields(config: Any, baseline: Any) -> dict[str, Any]:
@@ -48,18 +63,25 @@ def changed_fields(config: Any, baseline: Any) -> dict[str, Any]:
     }
 
 
-def sim_room_parameters() -> dict[str, dict[str, Any]]:
-    """Node parameters of the operating point, by graph process name.
+def _differing(values: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
+    return {name: value for name, value in values.items() if defaults.get(name) != value}
 
-    Only what differs from the nodes' defaults, taken from the core: a name or type that is
-    not the node table's fails test/test_config_files.py, not a flight.
-    """
-    return {
-        'histogram': {
-            'grid_columns': DENSE_GRID[0],
-            'grid_rows': DENSE_GRID[1],
-            'dictionary_mode': 'in_flight',
-            'in_flight_textons': SIM_ROOM_TEXTONS,
-        },
-        'avoidance': changed_fields(SIM_ROOM_AVOIDANCE, AvoidanceConfig()),
+
+def paper_parameters() -> dict[str, dict[str, Any]]:
+    """Node parameters of the paper's settings, by graph process name: only what differs
+    from the nodes' defaults (test/test_config_files.py checks names and types)."""
+    from delfly_ssl_learner import histogram_node, learner_node
+
+    histogram_defaults = {spec.name: spec.default for spec in histogram_node.PARAMS}
+    learner_defaults = {spec.name: spec.default for spec in learner_node.PARAMS}
+    parameters = {
+        'histogram': _differing(PAPER_HISTOGRAM, histogram_defaults),
+        'avoidance': changed_fields(PAPER_AVOIDANCE, AvoidanceConfig()),
+        'learner': _differing(PAPER_LEARNER, learner_defaults),
     }
+    return {process: values for process, values in parameters.items() if values}
+
+
+def paper_online() -> dict[str, Any]:
+    """OnlineConfig values of the paper's settings that differ from the core's defaults."""
+    return _differing(PAPER_ONLINE, dataclasses.asdict(OnlineConfig()))

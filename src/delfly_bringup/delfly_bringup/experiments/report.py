@@ -8,13 +8,15 @@
   (when the log or the caller knows them), start and end, direction arrows, near collisions
   and the simulator's wall contacts.
 - `summary.json`: final correlation, near collisions per minute before and after the switch,
-  training samples, and what the log held.
+  training samples, what the log held, and which of the simulator's troubles were on
+  (`troubles`: the names and the simulator values they set; none is an empty list).
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +26,62 @@ from delfly_ssl_learner.core.evaluation import correlation_over_time, pearson
 from delfly_bringup.experiments.flight_log import FlightLog, truth_at
 
 PAPER_BAND = (0.6, 0.7)  # correlation after 600 s in the paper's simulations
+
+
+def correlation_limits(curves: list[np.ndarray], margin: float = 0.05) -> tuple[float, float]:
+    """y range of correlation plots: from -0.2, or the data's minimum when lower, to 1 (a
+    range of -1..1 spent half the plot on r < 0 that most flights never reach); nothing
+    of the data is cut off."""
+    values = np.concatenate([c[np.isfinite(c)] for c in curves] + [np.array([0.0])])
+    low = min(-0.2, float(values.min()) - margin)
+    return max(-1.05, low), 1.0 + margin / 2
+
+
+def mean_absolute_error(estimates: np.ndarray, truth: np.ndarray) -> float | None:
+    """Mean |estimate - truth| in metres over the finite pairs (None without one): beside r,
+    which says whether near reads near, how near."""
+    estimates, truth = np.asarray(estimates, dtype=float), np.asarray(truth, dtype=float)
+    if estimates.shape != truth.shape:
+        return None
+    finite = np.isfinite(estimates) & np.isfinite(truth)
+    return float(np.mean(np.abs(estimates[finite] - truth[finite]))) if finite.any() else None
+
+
+def spread(values: np.ndarray) -> float | None:
+    """The standard deviation of the finite values (m), None with fewer than two."""
+    finite = np.asarray(values, dtype=float)
+    finite = finite[np.isfinite(finite)]
+    return float(finite.std()) if finite.size >= 2 else None
+
+
+def switch_note(summary: dict[str, Any]) -> str | None:
+    """One line on why r falls after the vision switch when it does: avoiding walls, the
+    vehicle sees a narrower range of distances, and r, which measures how well the estimates
+    follow the truth's variation, falls with that variation even when the error in metres
+    does not grow."""
+    before, after = (
+        summary.get('correlation_before_switch'),
+        summary.get('correlation_after_switch'),
+    )
+    spread_before = summary.get('truth_spread_before_switch_m')
+    spread_after = summary.get('truth_spread_after_switch_m')
+    if before is None or after is None or spread_before is None or spread_after is None:
+        return None
+    if after >= before:
+        return None
+    error_before = summary.get('mean_absolute_error_before_switch_m')
+    error_after = summary.get('mean_absolute_error_after_switch_m')
+    errors = (
+        f', while the mean error went from {error_before:.2f} to {error_after:.2f} m'
+        if error_before is not None and error_after is not None
+        else ''
+    )
+    return (
+        f'r fell from {before:.2f} to {after:.2f} after the switch: avoiding the walls, the '
+        f'vehicle saw a narrower range of distances (spread {spread_before:.2f} m before, '
+        f'{spread_after:.2f} m after), and r measures how well estimates follow that '
+        f'variation{errors}'
+    )
 
 
 def _finite_or_none(value: float) -> float | None:
@@ -98,6 +156,8 @@ def summarise(
             ),
             correlation_whole_flight=_finite_or_none(pearson(raw, truth)),
             correlation_last_window=_finite_or_none(pearson(raw[last], truth[last])),
+            mean_absolute_error_m=mean_absolute_error(raw, truth),
+            mean_absolute_error_last_window_m=mean_absolute_error(raw[last], truth[last]),
         )
         if switch_time is not None:
             before = stamps < switch_time
@@ -107,6 +167,17 @@ def summarise(
             summary['correlation_after_switch'] = _finite_or_none(
                 pearson(raw[~before], truth[~before])
             )
+            summary['mean_absolute_error_before_switch_m'] = mean_absolute_error(
+                raw[before], truth[before]
+            )
+            summary['mean_absolute_error_after_switch_m'] = mean_absolute_error(
+                raw[~before], truth[~before]
+            )
+            summary['truth_spread_before_switch_m'] = spread(truth[before])
+            summary['truth_spread_after_switch_m'] = spread(truth[~before])
+            note = switch_note(summary)
+            if note is not None:
+                summary['correlation_after_switch_note'] = note
     if len(log.status):
         summary['training_samples'] = int(log.status[-1, 1])
         summary['learner_near_collisions'] = int(log.status[-1, 2])
@@ -121,13 +192,34 @@ def summarise(
     return summary
 
 
+def note_of(log: FlightLog, region: str, window_s: float, switch_time: float | None) -> str:
+    """The explaining line of the correlation plot (empty when there is nothing to say)."""
+    if switch_time is None:
+        return ''
+    return switch_note(summarise(log, region, window_s, switch_time)) or ''
+
+
 def _axes_vision_line(axes: Any, switch_time: float | None) -> None:
     if switch_time is not None:
         axes.axvline(switch_time, color='tab:green', linestyle='--', label='vision on')
 
 
+def trouble_summary(troubles: Sequence[str]) -> dict[str, Any]:
+    """Which troubles were on and the simulator values they set (empty when none)."""
+    if not troubles:
+        return {'names': [], 'values': {}}
+    from delfly_sim_bridge.sim.troubles import trouble_values
+
+    return {'names': list(troubles), 'values': trouble_values(troubles)}
+
+
 def plot_correlation(
-    log: FlightLog, path: Path, region: str, window_s: float, switch_time: float | None
+    log: FlightLog,
+    path: Path,
+    region: str,
+    window_s: float,
+    switch_time: float | None,
+    troubles: Sequence[str] = (),
 ) -> None:
     """Correlation over time, raw and filtered (Fig. 4)."""
     import matplotlib.pyplot as plt
@@ -144,11 +236,22 @@ def plot_correlation(
     _axes_vision_line(axes, switch_time)
     axes.set_xlabel('time [s]')
     axes.set_ylabel(f'Pearson r over the last {window_s:g} s (less at the start)')
-    axes.set_ylim(-1.0, 1.0)
-    axes.set_title(f'Correlation of estimate and ground truth — {log.learner or "learner"}')
+    curves = []
+    if stamps.size:
+        curves = [curve, curve_filtered]
+    axes.set_ylim(*correlation_limits(curves))
+    title = f'Correlation of estimate and ground truth — {log.learner or "learner"}'
+    if troubles:
+        title += f'\ntroubles: {", ".join(troubles)}'
+    axes.set_title(title)
     axes.grid(alpha=0.3)
     axes.legend(loc='lower right')
-    figure.tight_layout()
+    note = note_of(log, region, window_s, switch_time)
+    if note:
+        figure.text(0.01, 0.01, note, fontsize=7, wrap=True, va='bottom')
+        figure.tight_layout(rect=(0, 0.08, 1, 1))
+    else:
+        figure.tight_layout()
     figure.savefig(path, dpi=120)
     plt.close(figure)
 
@@ -328,10 +431,12 @@ def write_report(
     switch_time: float | None = None,
     extra: dict[str, Any] | None = None,
     room: tuple[float, float] | None = None,
+    troubles: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Write the figures and summary.json into out_dir; returns the summary.
 
-    room: (width, depth) of the simulated room, m, when the log does not say it.
+    room: (width, depth) of the simulated room, m, when the log does not say it. troubles:
+    the simulator's troubles the flight had (delfly_sim_bridge.sim.troubles names).
     """
     import matplotlib
 
@@ -339,7 +444,10 @@ def write_report(
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = summarise(log, region, window_s, switch_time)
     summary.update(extra or {})
-    plot_correlation(log, out_dir / 'correlation_over_time.png', region, window_s, switch_time)
+    summary['troubles'] = trouble_summary(troubles)
+    plot_correlation(
+        log, out_dir / 'correlation_over_time.png', region, window_s, switch_time, troubles
+    )
     plot_estimates(log, out_dir / 'estimates_vs_truth.png', region, switch_time)
     room = room or log.room
     if room is not None:

@@ -12,7 +12,15 @@ collision, as in paper §V-A):
   noise, vibration, image noise), never learned from: the learners trained on A are scored
   on it (held-out r);
 - flight C: `duration` s with disturbances, learned online as A (the paper's real flights),
-  and scored on B as well.
+  and scored on B as well;
+- flight T: `duration` s with the disturbances and the troubles of a real camera and range
+  sensor (`--trouble`, the realistic mix `real` by default: delfly_sim_bridge.sim.troubles),
+  learned online and scored on B flown with the same troubles;
+- cross-lighting: the learners of A (the textures' own light) scored on B flown under
+  another light (troubles.OTHER_LIGHT: dimmer, a lamp's colour, the gradient from the other
+  side, auto-exposure);
+- with `--per-trouble`, one trouble at a time: A flown with it (the same seed, so the same
+  path where the trouble does not change it) and scored on B with it.
 
 The texton dictionary is made in flight from each learning flight's first seconds (no manual
 step), as the histogram node does; B is described with the dictionary of the flight that
@@ -22,36 +30,58 @@ all learners; rooms run in parallel over the cores.
     delfly rooms                           # reporting rooms, the shipped settings
     delfly rooms --role choosing --jobs 2  # the rooms settings may be chosen on
     delfly rooms --rooms gallery --set online.filter_time_constant_s=0.5
+    delfly rooms --per-trouble --cache /tmp/rc   # and one trouble at a time
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
+import itertools
 import json
 import math
 import os
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from delfly_sim_bridge.sim.config import SimConfigError
+from delfly_sim_bridge.sim.troubles import (
+    MIXES,
+    OTHER_LIGHT,
+    TROUBLES,
+    trouble_names,
+    trouble_values,
+)
 from delfly_ssl_learner.core.evaluation import pearson
-from delfly_ssl_learner.core.histogram import DEFAULT_GRID, HistogramExtractor, InFlightHistograms
+from delfly_ssl_learner.core.histogram import DEFAULT_GRID, HistogramExtractor
+from delfly_ssl_learner.core.in_flight import BlockDescriber, InFlightDictionary
 from delfly_ssl_learner.core.learners import LEARNER_KINDS
 from delfly_ssl_learner.core.offline import OfflineRun, run_sequence
 from delfly_ssl_learner.core.online import OnlineConfig
 from delfly_ssl_learner.core.textons import InFlightSettings, TextonDictionary
 
-from delfly_bringup.experiments.closed_loop import DISTURBANCES
+from delfly_bringup.assignments import (
+    AssignmentError,
+    Table,
+    dataclass_table,
+    parse_and_check,
+    signature_table,
+)
+from delfly_bringup.experiments.closed_loop import DISTURBANCES, add_trouble_argument
+from delfly_bringup.experiments.fleet import FleetError, ProgressBar, run_tasks, where
+from delfly_bringup.experiments.report import mean_absolute_error
 
 WINDOW_S = 60.0
-CACHE_VERSION = 2  # raise when what a cached flight holds changes
+CACHE_VERSION = 4  # raise when what a cached flight holds changes
 ROLES = ('reporting', 'choosing', 'all')
+HELD_OUT_SEED = 100  # seed offsets of the flights: B, C, T (A and the per-trouble flights: 0)
+DISTURBED_SEED = 200
+TROUBLED_SEED = 300
 
 
 @dataclass
@@ -66,6 +96,63 @@ class SuiteSettings:
     in_flight: dict[str, Any] = field(default_factory=dict)  # InFlightSettings fields
     online: dict[str, Any] = field(default_factory=dict)  # OnlineConfig fields
     learner_parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
+    troubles: tuple[str, ...] = MIXES['real']  # of flight T (and its B); (): no flight T
+    per_trouble: tuple[str, ...] = ()  # single troubles flown one at a time
+
+
+@dataclass(frozen=True)
+class HeldOut:
+    """A flight never learned from, scored with a condition's learners: `r_held_out` (or
+    `r_held_out_<name>`) of each learner."""
+
+    name: str
+    sim: dict[str, Any]  # simulator values
+    seed_offset: int = HELD_OUT_SEED
+
+    @property
+    def key(self) -> str:
+        """The figure's name in a learner's results."""
+        return f'r_held_out_{self.name}' if self.name else 'r_held_out'
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One learning flight (simulator values, a seed offset) and its held-out flights."""
+
+    name: str
+    sim: dict[str, Any]
+    seed_offset: int
+    held_outs: tuple[HeldOut, ...]
+    troubles: tuple[str, ...] = ()
+
+
+def conditions(settings: SuiteSettings) -> list[Condition]:
+    """What every room is flown under: A, C, T (when troubles are set) and one flight per
+    single trouble of `per_trouble`."""
+    held_out = HeldOut('', dict(DISTURBANCES))
+    result = [
+        Condition(
+            'plain', {}, 0, (held_out, HeldOut('other_light', {**DISTURBANCES, **OTHER_LIGHT}))
+        ),
+        Condition('disturbed', dict(DISTURBANCES), DISTURBED_SEED, (held_out,)),
+    ]
+    if settings.troubles:
+        mix = {**DISTURBANCES, **trouble_values(settings.troubles)}
+        result.append(
+            Condition('troubled', mix, TROUBLED_SEED, (HeldOut('', mix),), settings.troubles)
+        )
+    for name in settings.per_trouble:
+        values = trouble_values(name)
+        result.append(
+            Condition(
+                f'trouble:{name}',
+                values,
+                0,
+                (HeldOut('', {**DISTURBANCES, **values}),),
+                (name,),
+            )
+        )
+    return result
 
 
 @dataclass
@@ -97,26 +184,36 @@ class DescribedFlight:
         return self.bins[:, self.regions.index(name), :]
 
 
-def _simulator(room_name: str, disturbed: bool, seed: int) -> Any:
+def _simulator(room_name: str, sim: bool | dict[str, Any], seed: int) -> Any:
     from delfly_sim_bridge.sim.rooms import room
     from delfly_sim_bridge.sim.simulator import Simulator
 
-    overrides = dict(DISTURBANCES) if disturbed else {}
+    overrides = sim if isinstance(sim, dict) else dict(DISTURBANCES) if sim else {}
     return Simulator(room(room_name).config(**overrides), seed)
 
 
 def fly(
     room_name: str,
-    disturbed: bool,
+    sim: bool | dict[str, Any],
     seed: int,
     duration: float,
     keep_images: bool = False,
     on_image: Any = None,
+    frames: Path | None = None,
 ) -> SimulatedFlight:
-    """Fly the data-collection autopilot once; `on_image(stamp, image)` sees every frame."""
-    simulator = _simulator(room_name, disturbed, seed)
+    """Fly the data-collection autopilot once; `on_image(stamp, image)` sees every frame.
+
+    sim: simulator values on top of the room's (True: the disturbances, False: none).
+    frames: a folder of rendered flights (FrameStore): a flight flown before is replayed
+    from there (the simulator is deterministic per seed), a new one is kept there."""
+    store = FrameStore(frames) if frames is not None else None
+    key = (room_name, _sorted(sim) if isinstance(sim, dict) else sim, seed, duration)
+    if store is not None and store.has(key):
+        return store.replay(key, keep_images, on_image)
+    simulator = _simulator(room_name, sim, seed)
     config = simulator.config
     truth, proximity, odometry, images = [], [], [], []
+    writer = store.writer(key) if store is not None else None
     for _ in range(round(duration * config.frame_rate)):
         frame = simulator.step()
         now = frame.stamp
@@ -124,58 +221,135 @@ def fly(
         proximity.append(
             (now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range)
         )
-        odometry.append((now, frame.forward_speed, frame.yaw, frame.yaw_rate))
+        # What the vehicle measures (the odometry's noise), as the sim node's odom.
+        odometry.append((now, frame.odometry_speed, frame.yaw, frame.yaw_rate))
+        if writer is not None:
+            writer.add(frame.image)
         if keep_images:
             images.append(frame.image)
         if on_image is not None:
             on_image(now, frame.image)
-    return SimulatedFlight(
+    flight = SimulatedFlight(
         np.array(truth),
         np.array(proximity),
         np.array(odometry).reshape(-1, 4),
         images if keep_images else None,
     )
+    if writer is not None:
+        writer.close(flight)
+    return flight
+
+
+class FrameStore:
+    """Rendered flights on disk (frames zstd-compressed, about 1 GB a room for the whole
+    suite), so that other histogram or texton settings replay them instead of rendering:
+    rendering is most of a flight's cost."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+
+    def _paths(self, key: Any) -> tuple[Path, Path]:
+        digest = hashlib.sha256(json.dumps(key, default=str).encode()).hexdigest()[:16]
+        stem = self.folder / f'{key[0]}-{digest}'
+        return stem.with_suffix('.frames.zst'), stem.with_suffix('.series.npz')
+
+    def has(self, key: Any) -> bool:
+        """Whether this flight is stored whole (the series are written last)."""
+        return self._paths(key)[1].exists()
+
+    def writer(self, key: Any) -> _FrameWriter:
+        """Keeps a flight's frames as they are rendered; `close(flight)` commits it."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        return _FrameWriter(*self._paths(key))
+
+    def replay(self, key: Any, keep_images: bool, on_image: Any) -> SimulatedFlight:
+        """A stored flight: its series, and its frames to `on_image` (and kept, if asked)."""
+        import zstandard
+
+        frames_path, series_path = self._paths(key)
+        with np.load(series_path) as data:
+            flight = SimulatedFlight(data['truth'], data['proximity'], data['odometry'])
+            shape = tuple(int(v) for v in data['shape'])
+        size = int(np.prod(shape))
+        images = []
+        with open(frames_path, 'rb') as raw, zstandard.ZstdDecompressor().stream_reader(raw) as z:
+            for stamp in flight.truth[:, 0]:
+                buffer = z.read(size)
+                if len(buffer) != size:
+                    raise ValueError(f'{frames_path} ends before its series')
+                image = np.frombuffer(buffer, np.uint8).reshape(shape)
+                if keep_images:
+                    images.append(image)
+                if on_image is not None:
+                    on_image(float(stamp), image)
+        flight.images = images if keep_images else None
+        return flight
+
+
+class _FrameWriter:
+    def __init__(self, frames_path: Path, series_path: Path) -> None:
+        import zstandard
+
+        self.frames_path, self.series_path = frames_path, series_path
+        # Two processes may render the same flight (a held-out flight two conditions share,
+        # flown in parallel): each writes its own temporary file, the same content wins.
+        self._temporary = frames_path.with_name(f'{frames_path.name}.{os.getpid()}.tmp')
+        self._file = open(self._temporary, 'wb')  # noqa: SIM115 (closed in close)
+        self._stream: Any = zstandard.ZstdCompressor(level=1).stream_writer(self._file)
+        self.shape: tuple[int, ...] = ()
+
+    def add(self, image: np.ndarray) -> None:
+        self.shape = image.shape
+        self._stream.write(np.ascontiguousarray(image).tobytes())
+
+    def close(self, flight: SimulatedFlight) -> None:
+        self._stream.close()  # closes the file too
+        os.replace(self._temporary, self.frames_path)
+        temporary = self.series_path.with_name(f'{self.series_path.stem}.{os.getpid()}.tmp.npz')
+        np.savez(
+            temporary,
+            truth=flight.truth,
+            proximity=flight.proximity,
+            odometry=flight.odometry,
+            shape=np.array(self.shape),
+        )
+        os.replace(temporary, self.series_path)
 
 
 class InFlightDescriber:
-    """Collects a flight's histograms from the core's in-flight stream (what the histogram
-    node publishes in in-flight mode: nothing before the dictionary is frozen)."""
+    """Collects a flight's histograms from the core's in-flight dictionary (what the histogram
+    node publishes in in-flight mode: nothing before the dictionary is frozen), matched
+    `block_frames` at a time."""
 
-    BLOCK_FRAMES = 256  # frames after the freeze matched at once (compute_bins_many)
-
-    def __init__(self, settings: InFlightSettings, grid: tuple[int, int]) -> None:
-        self.stream = InFlightHistograms(settings, grid=grid)
+    def __init__(
+        self, settings: InFlightSettings, grid: tuple[int, int], block_frames: int = 256
+    ) -> None:
+        self.stream = InFlightDictionary(settings, grid=grid)
+        self.blocks = BlockDescriber(self.stream, block_frames)
         self.stamps: list[float] = []
         self.rows: list[np.ndarray] = []
-        self._pending: list[np.ndarray] = []
 
     def __call__(self, stamp: float, image: np.ndarray) -> None:
-        if self.stream.extractor is None:
-            self.stream.add(stamp, image, 'rgb8')  # collecting: no histograms until frozen
-            return
-        self.stamps.append(stamp)
-        self._pending.append(image)
-        if len(self._pending) >= self.BLOCK_FRAMES:
-            self._flush()
+        self._keep(self.blocks.add(stamp, image, 'rgb8'))
 
-    def _flush(self) -> None:
-        if self._pending:
-            assert self.stream.extractor is not None  # frames wait only once frozen
-            self.rows.extend(self.stream.extractor.compute_bins_many(self._pending, 'rgb8'))
-            self._pending = []
+    def _keep(self, described: Iterator[tuple[float, np.ndarray]]) -> None:
+        for stamp, rows in described:
+            self.stamps.append(stamp)
+            self.rows.append(rows)
 
     @property
     def dictionary(self) -> TextonDictionary:
         """The frozen dictionary (ValueError before it is learned)."""
-        if self.stream.dictionary is None:
+        dictionary = self.stream.dictionary
+        if dictionary is None:
             raise ValueError('the flight ended before the dictionary was learned')
-        return self.stream.dictionary
+        return dictionary
 
     def described(self) -> DescribedFlight:
         """The histograms of the frames after the freeze."""
         dictionary = self.dictionary
         assert self.stream.extractor is not None  # frozen with the dictionary
-        self._flush()
+        self._keep(self.blocks.flush())
         return DescribedFlight(
             np.array(self.stamps),
             np.array(self.rows),
@@ -223,19 +397,33 @@ def online_figures(run: OfflineRun, region: str) -> dict[str, Any]:
         'r_last_window': _finite(pearson(raw[last], run.ground_truth[last])),
         'r_filtered_last_window': _finite(pearson(filtered[last], run.ground_truth[last])),
         'r_whole_flight': _finite(pearson(raw, run.ground_truth)),
+        'mae_last_window_m': _metres(mean_absolute_error(raw[last], run.ground_truth[last])),
         'training_samples': run.online.status().training_samples,
         'labelled_total': run.labelled_total,
         'near_collisions': run.near_collisions,
+        'rejected_near_collisions': run.online.counters.rejected_near_collisions,
     }
 
 
-def held_out_r(run: OfflineRun, held_out: DescribedFlight, truth: np.ndarray, region: str) -> Any:
-    """r of a trained learner's estimates on a flight it never learned from."""
+def _metres(value: float | None) -> float | None:
+    return None if value is None else round(value, 3)
+
+
+def held_out_figures(
+    run: OfflineRun, held_out: DescribedFlight, truth: np.ndarray, region: str, name: str = ''
+) -> dict[str, Any]:
+    """r and the mean absolute error (m) of a trained learner's estimates on a flight it
+    never learned from (`r_held_out_<name>`, `mae_held_out_<name>_m` for a named one)."""
+    suffix = f'_{name}' if name else ''
+    keys = (f'r_held_out{suffix}', f'mae_held_out{suffix}_m')
     learner = run.online.learners.get(region)
     if learner is None:
-        return None
+        return dict.fromkeys(keys)
     estimates, _ = learner.estimate_many(held_out.region(region))
-    return _finite(pearson(estimates, truth))
+    return {
+        keys[0]: _finite(pearson(estimates, truth)),
+        keys[1]: _metres(mean_absolute_error(estimates, truth)),
+    }
 
 
 def _cache_file(cache: Path | None, *key: Any) -> Path | None:
@@ -245,54 +433,82 @@ def _cache_file(cache: Path | None, *key: Any) -> Path | None:
     return cache / f'{key[0]}-{digest[:16]}.npz'
 
 
+def _sorted(values: dict[str, Any]) -> list[tuple[str, Any]]:
+    return sorted(values.items())
+
+
 def described_flights(
     room_name: str,
-    disturbed: bool,
+    condition: Condition,
     seed: int,
     settings: SuiteSettings,
-    held_out: Callable[[], SimulatedFlight],
+    held_out: Callable[[HeldOut], SimulatedFlight],
     cache: Path | None = None,
-) -> tuple[SimulatedFlight, DescribedFlight, DescribedFlight, np.ndarray]:
-    """A learning flight with its in-flight dictionary's histograms, and the held-out flight
-    described with that dictionary, and its true ranges; read from `cache` when the same
-    flight was made before (the simulator is deterministic per seed), so comparing learners
-    needs no rendering. `held_out` renders the held-out flight (with images) when needed."""
+    frames: Path | None = None,
+) -> tuple[SimulatedFlight, DescribedFlight, dict[str, tuple[DescribedFlight, np.ndarray]]]:
+    """A condition's learning flight with its in-flight dictionary's histograms, and each
+    held-out flight described with that dictionary, with its true ranges; read from `cache`
+    when the same flights were made before (the simulator is deterministic per seed), so
+    comparing learners needs no rendering. `held_out(spec)` renders a held-out flight (with
+    images) when needed. The cache key holds every simulator value, so the troubles too."""
     path = _cache_file(
         cache,
         room_name,
-        disturbed,
+        _sorted(condition.sim),
         seed,
         settings.duration,
-        settings.in_flight,
+        asdict(InFlightSettings(**settings.in_flight)),  # the defaults too: they may change
         settings.grid,
         settings.held_out_duration,
+        [(spec.name, _sorted(spec.sim), spec.seed_offset) for spec in condition.held_outs],
         CACHE_VERSION,
     )
+    names = [spec.name for spec in condition.held_outs]
     if path is not None and path.exists():
         with np.load(path) as data:
             regions = tuple(str(name) for name in data['regions'])
             dictionary_id = str(data['dictionary_id'])
             flight = SimulatedFlight(data['truth'], data['proximity'], data['odometry'])
+            held_outs = {
+                name: (
+                    DescribedFlight(
+                        data[f'held_out_{name}_stamps'],
+                        data[f'held_out_{name}_bins'],
+                        regions,
+                        dictionary_id,
+                    ),
+                    data[f'held_out_{name}_truth'],
+                )
+                for name in names
+            }
             return (
                 flight,
                 DescribedFlight(data['stamps'], data['bins'], regions, dictionary_id),
-                DescribedFlight(
-                    data['held_out_stamps'], data['held_out_bins'], regions, dictionary_id
-                ),
-                data['held_out_truth'],
+                held_outs,
             )
     describer = InFlightDescriber(InFlightSettings(**settings.in_flight), settings.grid)
-    flight = fly(room_name, disturbed, seed, settings.duration, on_image=describer)
-    described = describer.described()
-    other = held_out()
-    held_out_described = describe_images(
-        other.truth[:, 0],
-        other.images or [],
-        HistogramExtractor(describer.dictionary, grid=settings.grid),
+    flight = fly(
+        room_name, condition.sim, seed, settings.duration, on_image=describer, frames=frames
     )
+    described = describer.described()
+    held_outs = {}
+    for spec in condition.held_outs:
+        other = held_out(spec)
+        # An extractor per flight: a white balance is set from each flight's own first
+        # seconds, as a camera's in a new flight, not held over from another flight.
+        extractor = HistogramExtractor(describer.dictionary, grid=settings.grid)
+        held_outs[spec.name] = (
+            describe_images(other.truth[:, 0], other.images or [], extractor),
+            other.truth[:, 1],
+        )
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        temporary = path.with_suffix('.tmp.npz')
+        temporary = path.with_suffix(f'.{os.getpid()}.tmp.npz')
+        arrays: dict[str, Any] = {}
+        for name, (flight_b, truth_b) in held_outs.items():
+            arrays[f'held_out_{name}_stamps'] = flight_b.stamps
+            arrays[f'held_out_{name}_bins'] = flight_b.bins
+            arrays[f'held_out_{name}_truth'] = truth_b
         np.savez(
             temporary,
             truth=flight.truth,
@@ -302,49 +518,97 @@ def described_flights(
             bins=described.bins,
             regions=np.array(described.regions),
             dictionary_id=np.array(described.dictionary_id),
-            held_out_stamps=held_out_described.stamps,
-            held_out_bins=held_out_described.bins,
-            held_out_truth=other.truth[:, 1],
+            **arrays,
         )
         os.replace(temporary, path)
-    return flight, described, held_out_described, other.truth[:, 1]
+    return flight, described, held_outs
 
 
 def run_room(
-    room_name: str, settings: SuiteSettings, cache: Path | None = None, region: str = 'front'
+    room_name: str,
+    settings: SuiteSettings,
+    cache: Path | None = None,
+    region: str = 'front',
+    frames: Path | None = None,
+    only: Sequence[str] | None = None,
 ) -> dict[str, Any]:
-    """Fly the protocol in one room; the figures of every learner."""
+    """Fly the protocol in one room; the figures of every learner under every condition (or
+    under the conditions named in `only`)."""
     started = time.monotonic()
-    rendered: list[SimulatedFlight] = []
+    plan = [c for c in conditions(settings) if only is None or c.name in only]
+    # A held-out flight several conditions score on (B) is rendered once and kept while the
+    # room runs; the others are rendered when needed and let go.
+    uses: dict[str, int] = {}
+    for condition in plan:
+        for spec in condition.held_outs:
+            key = json.dumps([_sorted(spec.sim), spec.seed_offset], default=str)
+            uses[key] = uses.get(key, 0) + 1
+    rendered: dict[str, SimulatedFlight] = {}
 
-    def held_out() -> SimulatedFlight:
-        if not rendered:
-            rendered.append(
-                fly(room_name, True, settings.seed + 100, settings.held_out_duration, True)
-            )
-        return rendered[0]
+    def held_out(spec: HeldOut) -> SimulatedFlight:
+        key = json.dumps([_sorted(spec.sim), spec.seed_offset], default=str)
+        if key in rendered:
+            return rendered[key]
+        flight = fly(
+            room_name,
+            spec.sim,
+            settings.seed + spec.seed_offset,
+            settings.held_out_duration,
+            True,
+            frames=frames,
+        )
+        if uses[key] > 1:
+            rendered[key] = flight
+        return flight
 
     result: dict[str, Any] = {'room': room_name, 'conditions': {}}
-    for condition, disturbed, seed in (
-        ('plain', False, settings.seed),
-        ('disturbed', True, settings.seed + 200),
-    ):
-        flight, described, held_out_described, held_out_truth = described_flights(
-            room_name, disturbed, seed, settings, held_out, cache
+    for condition in plan:
+        flight, described, held_outs = described_flights(
+            room_name,
+            condition,
+            settings.seed + condition.seed_offset,
+            settings,
+            held_out,
+            cache,
+            frames,
         )
         runs = learn_online(flight, described, settings)
-        result['conditions'][condition] = {
+        figures = {}
+        for kind, run in runs.items():
+            figures[kind] = online_figures(run, region)
+            for spec in condition.held_outs:
+                other, truth = held_outs[spec.name]
+                figures[kind].update(held_out_figures(run, other, truth, region, spec.name))
+        result['conditions'][condition.name] = {
             'dictionary_id': described.dictionary_id,
-            'learners': {
-                kind: {
-                    **online_figures(run, region),
-                    'r_held_out': held_out_r(run, held_out_described, held_out_truth, region),
-                }
-                for kind, run in runs.items()
-            },
+            'troubles': list(condition.troubles),
+            'learners': figures,
         }
     result['seconds'] = round(time.monotonic() - started, 1)
     return result
+
+
+@dataclass(frozen=True)
+class SuiteRun:
+    """One task of a suite: a room flown with one seed and one setting."""
+
+    room: str
+    seed: int
+    setting: str = ''  # the --vary assignments of this run, '' when nothing varies
+
+    def label(self, seeds: int) -> str:
+        """`gallery`, `gallery seed 3`, `gallery seed 3 knn_clustered.merge=plain`."""
+        text = self.room if seeds <= 1 else f'{self.room} seed {self.seed}'
+        return f'{text} {self.setting}' if self.setting else text
+
+
+def suite_task(
+    run: SuiteRun, settings: SuiteSettings, cache: Path | None = None, frames: Path | None = None
+) -> dict[str, Any]:
+    """One run of the suite (what a worker does): run_room with the run's seed, its result
+    labelled with the seed and the setting."""
+    result = run_room(run.room, replace(settings, seed=run.seed), cache, frames=frames)
+    return {**result, 'seed': run.seed, 'setting': run.setting}
 
 
 def run_suite(
@@ -353,22 +617,40 @@ def run_suite(
     jobs: int = 1,
     progress: Any = None,
     cache: Path | None = None,
+    frames: Path | None = None,
+    *,
+    seeds: Sequence[int] | None = None,
+    variants: Mapping[str, SuiteSettings] | None = None,
+    scheduler: str | None = None,
+    bar: ProgressBar | None = None,
 ) -> list[dict[str, Any]]:
-    """Every room (in parallel over `jobs` processes), in the order given."""
-    results: dict[str, dict[str, Any]] = {}
-    if jobs <= 1 or len(rooms) == 1:
-        for name in rooms:
-            results[name] = run_room(name, settings, cache)
-            if progress is not None:
-                progress(results[name])
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {name: pool.submit(run_room, name, settings, cache) for name in rooms}
-            for name, future in futures.items():
-                results[name] = future.result()
-                if progress is not None:
-                    progress(results[name])
-    return [results[name] for name in rooms]
+    """Every room × seed × setting (`variants`: label -> settings; none: `settings` alone;
+    `frames` keeps every rendered flight),
+    on a local Dask cluster of `jobs` workers, on `scheduler`'s cluster, or here (jobs 1);
+    the results in the order rooms, then seeds, then settings, wherever they ran."""
+    chosen = {'': settings} if not variants else dict(variants)
+    runs = [
+        SuiteRun(room, seed, setting)
+        for room in rooms
+        for seed in (seeds or [settings.seed])
+        for setting in chosen
+    ]
+    count = len(seeds or [settings.seed])
+    arguments = [(run, chosen[run.setting], cache, frames) for run in runs]
+
+    def finished(_: int, result: dict[str, Any]) -> None:
+        if progress is not None:
+            progress(result)
+
+    return run_tasks(
+        suite_task,
+        arguments,
+        [run.label(count) for run in runs],
+        workers=jobs,
+        scheduler=scheduler,
+        progress=bar,
+        on_result=finished,
+    )
 
 
 LABELS = {
@@ -383,37 +665,93 @@ def _cell(value: Any) -> str:
     return ' n/a' if value is None else f'{value:.2f}'
 
 
+def _figure(result: dict[str, Any], condition: str, kind: str, name: str) -> Any:
+    return result['conditions'].get(condition, {}).get('learners', {}).get(kind, {}).get(name)
+
+
 def table(results: Sequence[dict[str, Any]], roles: dict[str, str]) -> str:
-    """The per-room table (Markdown) of every learner: plain and disturbed, online and
-    held-out, and the filtered estimate's online r."""
+    """The per-room table (Markdown) of every learner: plain, disturbed and troubled, online
+    and held-out, the filtered estimate's online r, and the cross-lighting held-out r; a
+    seed and a setting column when the runs have more than one of them."""
+    seeds = len({result.get('seed') for result in results}) > 1
+    settings = len({result.get('setting', '') for result in results}) > 1
+    extra = (' seed |' if seeds else '') + (' setting |' if settings else '')
     lines = [
-        '| room | role | learner | A online r | A filtered r | A → B held-out r '
-        '| C (disturbed) online r | C → B held-out r |',
-        '|---|---|---|---|---|---|---|---|',
+        f'| room | role |{extra} learner | A online r | A error m | A filtered r '
+        '| A → B held-out r | A → B error m | A → B other light | C (disturbed) online r '
+        '| C → B held-out r | T (troubled) online r | T → B troubled held-out r |',
+        '|---|---|' + '---|' * (seeds + settings) + '---|---|---|---|---|---|---|---|---|---|---|',
     ]
+    columns = (
+        ('plain', 'r_last_window'),
+        ('plain', 'mae_last_window_m'),
+        ('plain', 'r_filtered_last_window'),
+        ('plain', 'r_held_out'),
+        ('plain', 'mae_held_out_m'),
+        ('plain', 'r_held_out_other_light'),
+        ('disturbed', 'r_last_window'),
+        ('disturbed', 'r_held_out'),
+        ('troubled', 'r_last_window'),
+        ('troubled', 'r_held_out'),
+    )
     for result in results:
-        plain = result['conditions']['plain']['learners']
-        disturbed = result['conditions']['disturbed']['learners']
-        for kind in plain:
+        labels = (f' {result.get("seed")} |' if seeds else '') + (
+            f' {result.get("setting", "")} |' if settings else ''
+        )
+        for kind in result['conditions']['plain']['learners']:
+            cells = ' | '.join(_cell(_figure(result, c, kind, n)) for c, n in columns)
             lines.append(
-                f'| {result["room"]} | {roles.get(result["room"], "")} | {LABELS.get(kind, kind)} '
-                f'| {_cell(plain[kind]["r_last_window"])} '
-                f'| {_cell(plain[kind]["r_filtered_last_window"])} '
-                f'| {_cell(plain[kind]["r_held_out"])} '
-                f'| {_cell(disturbed[kind]["r_last_window"])} '
-                f'| {_cell(disturbed[kind]["r_held_out"])} |'
+                f'| {result["room"]} | {roles.get(result["room"], "")} |{labels} '
+                f'{LABELS.get(kind, kind)} | {cells} |'
             )
     return '\n'.join(lines)
 
 
+def trouble_table(results: Sequence[dict[str, Any]]) -> str:
+    """One trouble at a time (Markdown): online r / held-out r of every learner, clean first;
+    empty when no single trouble was flown."""
+    names = (
+        [
+            condition.split(':', 1)[1]
+            for condition in results[0]['conditions']
+            if condition.startswith('trouble:')
+        ]
+        if results
+        else []
+    )
+    if not names:
+        return ''
+    lines = [
+        '| room | learner | clean: A online / A → B | '
+        + ' | '.join(f'{name}: online / held-out' for name in names)
+        + ' |',
+        '|---|---|---|' + '---|' * len(names),
+    ]
+    for result in results:
+        for kind in result['conditions']['plain']['learners']:
+            cells = [
+                f'{_cell(_figure(result, "plain", kind, "r_last_window"))} / '
+                f'{_cell(_figure(result, "plain", kind, "r_held_out"))}'
+            ]
+            for name in names:
+                condition = f'trouble:{name}'
+                cells.append(
+                    f'{_cell(_figure(result, condition, kind, "r_last_window"))} / '
+                    f'{_cell(_figure(result, condition, kind, "r_held_out"))}'
+                )
+            lines.append(f'| {result["room"]} | {LABELS.get(kind, kind)} | {" | ".join(cells)} |')
+    return '\n'.join(lines)
+
+
 def summary(results: Sequence[dict[str, Any]]) -> dict[str, dict[str, float | None]]:
-    """Mean of every figure over the rooms, per learner (the headline of a run)."""
+    """Mean of every figure over the rooms (and seeds), per learner (the headline of a run)."""
     figures: dict[str, dict[str, list[float]]] = {}
     for result in results:
         for condition, content in result['conditions'].items():
             for kind, values in content['learners'].items():
-                for name in ('r_last_window', 'r_filtered_last_window', 'r_held_out'):
-                    value = values[name]
+                for name, value in values.items():
+                    if not name.startswith(('r_', 'mae_')) or name == 'r_whole_flight':
+                        continue
                     if value is not None:
                         key = f'{condition}_{name}'
                         figures.setdefault(kind, {}).setdefault(key, []).append(value)
@@ -423,25 +761,60 @@ def summary(results: Sequence[dict[str, Any]]) -> dict[str, dict[str, float | No
     }
 
 
-def _parse_sets(assignments: Sequence[str]) -> dict[str, dict[str, Any]]:
-    import yaml
+def summary_by_setting(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """summary() of each setting's runs (label -> means), in the order they first appear."""
+    labels = list(dict.fromkeys(result.get('setting', '') for result in results))
+    return {
+        label: summary([r for r in results if r.get('setting', '') == label]) for label in labels
+    }
 
-    groups: dict[str, dict[str, Any]] = {'online': {}, 'in_flight': {}}
-    learners: dict[str, dict[str, Any]] = {}
-    for assignment in assignments:
-        target, sep, text = assignment.partition('=')
-        group, dot, name = target.partition('.')
-        value = yaml.safe_load(text)
-        if sep and dot and group in groups:
-            groups[group][name] = value
-        elif sep and dot and group in LEARNER_KINDS:
-            learners.setdefault(group, {})[name] = value
-        else:
-            raise SystemExit(
-                f'--set {assignment!r}: expected online.NAME=VALUE, in_flight.NAME=VALUE '
-                f'or LEARNER.NAME=VALUE (LEARNER one of {LEARNER_KINDS})'
-            )
+
+def set_tables() -> dict[str, Table | None]:
+    """The names each `--set` group takes: OnlineConfig's and InFlightSettings' fields, and
+    each learner kind's constructor parameters."""
+    from delfly_ssl_learner.core.learners import make_learner
+
+    tables: dict[str, Table | None] = {
+        'online': dataclass_table(OnlineConfig),
+        'in_flight': dataclass_table(InFlightSettings),
+    }
+    for kind in LEARNER_KINDS:
+        tables[kind] = signature_table(type(make_learner(kind, 1)), skip=('num_bins',))
+    return tables
+
+
+def _parse_sets(assignments: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """online.NAME=VALUE, in_flight.NAME=VALUE or LEARNER.NAME=VALUE, through the one parser
+    (assignments.py): a name the group does not take is refused with a did-you-mean."""
+    groups = parse_and_check(assignments, set_tables(), 'group')
+    learners = {kind: groups.pop(kind) for kind in LEARNER_KINDS if groups.get(kind)}
+    for kind in LEARNER_KINDS:
+        groups.pop(kind, None)
     return {**groups, 'learner_parameters': learners}
+
+
+def _variants(
+    parser: argparse.ArgumentParser, sets: list[str], vary: list[str]
+) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """The --set groups, and per setting label (the product of every --vary NAME=A,B,...;
+    none: one unlabelled) its groups with that setting's values over the --set ones."""
+    axes: list[list[str]] = []
+    for item in vary:
+        name, sep, values = item.partition('=')
+        choices = [value for value in values.split(',') if value]
+        if not sep or not name or not choices:
+            parser.error(f'--vary {item!r}: GROUP.NAME=VALUE,VALUE,...')
+        axes.append([f'{name}={value}' for value in choices])
+    try:
+        base: dict[str, Any] = _parse_sets(sets)
+        labelled: dict[str, dict[str, Any]] = {
+            ' '.join(chosen): _parse_sets([*sets, *chosen]) for chosen in itertools.product(*axes)
+        }
+    except AssignmentError as exc:
+        parser.error(str(exc))
+    if len(labelled) != math.prod(len(axis) for axis in axes):
+        parser.error('--vary: the same setting twice')
+    return base, ({} if not axes else labelled)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -458,21 +831,61 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--duration', type=float, default=600.0, help='learning flights, s')
     parser.add_argument('--held-out-duration', type=float, default=300.0, help='flight B, s')
     parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument(
+        '--seeds', type=int, nargs='+', help='fly every room with each of these seeds (--seed)'
+    )
     parser.add_argument('--learners', nargs='+', choices=LEARNER_KINDS, default=LEARNER_KINDS)
     parser.add_argument('--grid', type=int, nargs=2, metavar=('COLUMNS', 'ROWS'))
-    parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1, help='rooms at once')
+    parser.add_argument(
+        '--jobs',
+        type=int,
+        default=os.cpu_count() or 1,
+        help='worker processes of the local Dask cluster (the CPU count; 1: in this process)',
+    )
+    parser.add_argument(
+        '--scheduler',
+        metavar='tcp://HOST:8786',
+        help="a running Dask cluster's scheduler to run the rooms on instead (README)",
+    )
     parser.add_argument('--output', type=Path, help='folder for rooms.json and table.md')
     parser.add_argument(
         '--cache',
         type=Path,
         help="folder keeping each flight's histograms: a second run with other learner "
-        'settings renders nothing',
+        'settings renders nothing (on a cluster: a folder every worker sees)',
     )
     parser.add_argument(
         '--set',
         action='append',
         default=[],
         help='online.NAME=VALUE, in_flight.NAME=VALUE or LEARNER.NAME=VALUE',
+    )
+    parser.add_argument(
+        '--frames',
+        type=Path,
+        help='folder keeping every rendered flight (zstd, about 1 GB a room with '
+        '--per-trouble): other histogram or texton settings render nothing',
+    )
+    add_trouble_argument(parser, 'real')  # the troubles of flight T
+    parser.add_argument(
+        '--paper-defaults',
+        action='store_true',
+        help="the paper's settings: R = 24 raw textons, 10 x 7 patches, every trigger learned "
+        'from (--grid and --set still win)',
+    )
+    parser.add_argument(
+        '--per-trouble',
+        nargs='*',
+        choices=list(TROUBLES),
+        metavar='TROUBLE',
+        help=f'also fly one trouble at a time (no names: all of {", ".join(TROUBLES)})',
+    )
+    parser.add_argument(
+        '--vary',
+        action='append',
+        default=[],
+        metavar='GROUP.NAME=A,B,...',
+        help='fly every room with each of these values (several --vary: every combination)',
     )
     args = parser.parse_args(argv)
     if args.rooms:
@@ -481,49 +894,122 @@ def main(argv: list[str] | None = None) -> int:
         names = list(ROOMS)
     else:
         names = [entry.name for entry in rooms_for(args.role)]
-    groups = _parse_sets(args.set)
-    settings = SuiteSettings(
-        duration=args.duration,
-        held_out_duration=args.held_out_duration,
-        seed=args.seed,
-        learners=tuple(args.learners),
-        grid=tuple(args.grid) if args.grid else DEFAULT_GRID,
-        **groups,
-    )
+    groups, varied = _variants(parser, args.set, args.vary)
+    try:
+        troubles = trouble_names(args.trouble)
+    except SimConfigError as exc:
+        parser.error(f'--trouble: {exc}')
+    per_trouble = tuple(TROUBLES) if args.per_trouble == [] else tuple(args.per_trouble or ())
+    grid = tuple(args.grid) if args.grid else DEFAULT_GRID
+    if args.paper_defaults:
+        from delfly_bringup.experiments.operating_point import PAPER_HISTOGRAM, paper_online
+
+        if not args.grid:
+            grid = (PAPER_HISTOGRAM['grid_columns'], PAPER_HISTOGRAM['grid_rows'])
+        paper_in_flight = {
+            'num_textons': PAPER_HISTOGRAM['in_flight_textons'],
+            'normalisation': PAPER_HISTOGRAM['normalisation'],
+        }
+        for group in (groups, *varied.values()):
+            group['in_flight'] = {**paper_in_flight, **group['in_flight']}
+            group['online'] = {**paper_online(), **group['online']}
+    common: dict[str, Any] = {
+        'duration': args.duration,
+        'held_out_duration': args.held_out_duration,
+        'seed': args.seed,
+        'learners': tuple(args.learners),
+        'grid': grid,
+        'troubles': troubles,
+        'per_trouble': per_trouble,
+    }
+    settings = SuiteSettings(**common, **groups)
+    variants = {label: SuiteSettings(**common, **g) for label, g in varied.items()}
+    seeds = list(dict.fromkeys(args.seeds)) if args.seeds else [args.seed]
+    count = len(names) * len(seeds) * max(1, len(variants))
     print(
-        f'[rooms] {len(names)} rooms {names}: A {settings.duration:g} s plain, C '
-        f'{settings.duration:g} s disturbed, B {settings.held_out_duration:g} s disturbed held '
-        f'out; {args.jobs} at once',
+        f'[rooms] {len(names)} rooms {names} x {len(seeds)} seeds x {max(1, len(variants))} '
+        f'settings = {count} runs: A {settings.duration:g} s plain, C {settings.duration:g} s '
+        f'disturbed, B {settings.held_out_duration:g} s disturbed held out (and under another '
+        'light)'
+        + (f', T {settings.duration:g} s with {",".join(troubles)}' if troubles else '')
+        + (f', one at a time: {",".join(per_trouble)}' if per_trouble else '')
+        + f'; {where(args.jobs, args.scheduler)}',
         flush=True,
     )
 
-    def progress(result: dict[str, Any]) -> None:
-        clustered = result['conditions']['plain']['learners'].get('knn_clustered', {})
-        print(
-            f'[rooms] {result["room"]}: done in {result["seconds"]:.0f} s; clustered A r '
-            f'{_cell(clustered.get("r_last_window"))}, held-out '
-            f'{_cell(clustered.get("r_held_out"))}',
-            flush=True,
-        )
+    def finished(result: dict[str, Any]) -> str:
+        line = f'done in {result["seconds"]:.0f} s; clustered'
+        for condition, label in (('plain', 'A'), ('troubled', 'T')):
+            if condition in result['conditions']:
+                online = _figure(result, condition, 'knn_clustered', 'r_last_window')
+                error = _figure(result, condition, 'knn_clustered', 'mae_last_window_m')
+                other = _figure(result, condition, 'knn_clustered', 'r_held_out')
+                line += f' {label} r {_cell(online)} (error {_cell(error)} m)'
+                line += f', held-out {_cell(other)}'
+        return line
 
-    results = run_suite(names, settings, max(1, args.jobs), progress, args.cache)
+    bar = _DoneBar(count, finished)
+    try:
+        results = run_suite(
+            names,
+            settings,
+            max(1, args.jobs),
+            bar.keep,
+            args.cache,
+            args.frames,
+            seeds=seeds,
+            variants=variants,
+            scheduler=args.scheduler,
+            bar=bar,
+        )
+    except FleetError as exc:
+        print(f'[rooms] error: {exc}', file=sys.stderr)
+        return 1
     roles = {name: ROOMS[name].role for name in names}
     text = table(results, roles)
+    per_trouble_text = trouble_table(results)
+    if per_trouble_text:
+        text += '\n\n' + per_trouble_text
     print(text)
     means = summary(results)
-    print(json.dumps(means, indent=1))
+    print(json.dumps(means if not variants else summary_by_setting(results), indent=1))
     if args.output:
         args.output.mkdir(parents=True, exist_ok=True)
         document = {
-            'settings': {**asdict(settings), 'learners': list(settings.learners)},
+            'settings': {
+                **asdict(settings),
+                'learners': list(settings.learners),
+                'trouble_values': trouble_values(settings.troubles),
+            },
+            'seeds': seeds,
             'rooms': results,
             'roles': roles,
             'mean_over_rooms': means,
         }
+        if variants:
+            document['variants'] = {
+                label: {**asdict(v), 'learners': list(v.learners)} for label, v in variants.items()
+            }
+            document['mean_by_setting'] = summary_by_setting(results)
         (args.output / 'rooms.json').write_text(json.dumps(document, indent=1) + '\n')
         (args.output / 'table.md').write_text(text + '\n')
         print(f'[rooms] results in {args.output}')
     return 0
+
+
+class _DoneBar(ProgressBar):
+    """The progress bar with each finished run's headline as its label."""
+
+    def __init__(self, total: int, describe: Callable[[dict[str, Any]], str]) -> None:
+        super().__init__(total, 'rooms', sys.stdout)
+        self.describe = describe
+        self.last = ''
+
+    def keep(self, result: dict[str, Any]) -> None:
+        self.last = self.describe(result)
+
+    def advance(self, label: str) -> None:
+        super().advance(f'{label}: {self.last}')
 
 
 if __name__ == '__main__':

@@ -12,6 +12,12 @@ and a ground-station page (tools/web, built by tools/setup) on `http_port`. With
 on it also publishes `view/markers` (visualization_msgs/MarkerArray) for RViz, only while
 someone subscribes.
 
+Clients come through the gate (gate.py, docs/trust.md): Host, Origin and an optional token
+are checked, both names of the protocol (foxglove.websocket.v1, foxglove.sdk.v1) are taken,
+and each client has a bounded send queue; the SDK's server listens on 127.0.0.1 behind it.
+The graph's parameters and services are served as foxglove_bridge serves them, and clients
+may publish on `client_topics` when `client_publish` is on (bridge.py).
+
 Cheap without a client: a topic is subscribed over DDS only while a WebSocket client (or,
 for the markers, an RViz) wants it or something drawn from it, except `odom` and
 `near_collision`, which the scene keeps as history for the client that connects later; and
@@ -20,6 +26,7 @@ nothing is serialized or built for a channel nobody subscribes to.
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import sys
 import threading
@@ -27,21 +34,21 @@ from pathlib import Path
 from typing import Any
 
 import foxglove
-from delfly_ssl_learner.core.errors import ConfigurationError
-from delfly_ssl_learner.runtime.diagnostics import OK, WARN, DiagnosticsReporter
-from delfly_ssl_learner.runtime.entry import run_node
-from delfly_ssl_learner.runtime.params import (
+from delfly_runtime.diagnostics import OK, WARN, DiagnosticsReporter
+from delfly_runtime.entry import run_node
+from delfly_runtime.params import (
     ParameterTable,
     ParamSpec,
     at_least,
     non_empty,
     positive,
 )
-from delfly_ssl_learner.runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA, STATUS
-from delfly_ssl_learner.runtime.rejections import RejectionCounter
+from delfly_runtime.qos import DIAGNOSTICS, RELIABLE, SENSOR_DATA, STATUS
+from delfly_runtime.rejections import RejectionCounter
+from delfly_ssl_learner.core.errors import ConfigurationError
 from diagnostic_msgs.msg import DiagnosticArray
 from foxglove.channels import ImageAnnotationsChannel, LogChannel, SceneUpdateChannel
-from foxglove.websocket import ServerListener
+from foxglove.websocket import Capability, ServerListener, StatusLevel
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import GetParameters
@@ -51,7 +58,10 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import Image, Range
 
 from delfly_bringup.errors import BringupError
+from delfly_bringup.view.access import AccessRules
+from delfly_bringup.view.bridge import BridgeError, GraphBridge
 from delfly_bringup.view.foxglove_messages import event_log, image_annotations, scene_update
+from delfly_bringup.view.gate import Gate, GateSettings
 from delfly_bringup.view.geometry import (
     CameraGeometry,
     ModeTracker,
@@ -63,7 +73,7 @@ from delfly_bringup.view.geometry import (
     near_collision_text,
     odom_pose_from_cdr,
 )
-from delfly_bringup.view.schemas import ros2msg_schema
+from delfly_bringup.view.schemas import ros2msg_schema, typename
 from delfly_bringup.view.web import PageServer
 from delfly_ssl_msgs.msg import DistanceEstimateArray, LearnerStatus, NearCollision
 
@@ -84,11 +94,58 @@ def _port(value: Any) -> str | None:
     return f'must be a port 0..65535 (0: any free port; -1: off for http_port), got {value}'
 
 
+def _origins(value: Any) -> str | None:
+    bad = [o for o in value if o and o != 'null' and '://' not in o]
+    return f'must be origins like https://app.foxglove.dev, got {bad}' if bad else None
+
+
+def _names(value: Any) -> str | None:
+    bad = [n for n in value if n and ('/' in n or ' ' in n)]
+    return f'must be host names or addresses (no scheme, no path), got {bad}' if bad else None
+
+
 PARAMS = (
     ParamSpec('host', '127.0.0.1', 'address the servers bind to (0.0.0.0: all)', non_empty, True),
     ParamSpec('port', 8765, 'Foxglove WebSocket port (0: any free port)', _port, True),
     ParamSpec('http_port', 8080, 'ground-station page port (0: any free, -1: off)', _port, True),
     ParamSpec('web_root', '', 'folder of the built page; empty: share/.../web', None, True),
+    ParamSpec(
+        'allowed_hosts',
+        [''],
+        'names the view may be reached under besides localhost and host (the Host header)',
+        _names,
+        True,
+    ),
+    ParamSpec(
+        'allowed_origins',
+        [''],
+        'web origins allowed besides the allowed hosts, exactly (https://app.foxglove.dev)',
+        _origins,
+        True,
+    ),
+    ParamSpec('token', '', 'secret every client must give (?token=); empty: none', None, True),
+    ParamSpec(
+        'client_queue_bytes',
+        1_000_000,
+        'message data queued per client; beyond it the oldest is dropped',
+        at_least(1),
+        True,
+    ),
+    ParamSpec(
+        'slow_client_timeout',
+        5.0,
+        'a client whose socket takes nothing this long is sent away, s',
+        positive,
+        True,
+    ),
+    ParamSpec('max_clients', 64, 'WebSocket clients served at once', at_least(1), True),
+    ParamSpec('parameters', True, "serve the graph's parameters (get, set, updates)", None, True),
+    ParamSpec('services', ['*'], "the graph's services served (patterns; ['']: none)", None, True),
+    ParamSpec('client_publish', False, 'let clients publish on client_topics', None, True),
+    ParamSpec('client_topics', ['cmd_vel'], 'topics clients may publish on', None, True),
+    ParamSpec(
+        'call_timeout', 5.0, 'wait for a node answering through the view, s', positive, True
+    ),
     ParamSpec('front_split', 0.5, 'where left ends, front begins (histogram.yaml)', _split, True),
     ParamSpec('full_scale', 3.0, 'estimate shown as a full bar on the image, m', positive),
     ParamSpec('scene_period', 0.5, 'scene and marker update period, s', positive, True),
@@ -122,12 +179,16 @@ NEEDED_BY = {
     'odom': None,
     'near_collision': None,
 }
+UPSTREAM_BACKLOG = 64  # messages the SDK queues for the gate (which reads them at once)
+SERVICE_REFRESH_S = 2.0  # how often the graph's services are looked for
 SIM_GEOMETRY = ('room_width', 'room_depth', 'room_height', 'hfov_deg', 'camera_yaw_offset_deg')
 
 
-def _typename(message_class: type) -> str:
-    module = message_class.__module__.split('.')[0]
-    return f'{module}/msg/{message_class.__name__}'
+def _loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == 'localhost'
 
 
 def default_web_root() -> Path | None:
@@ -142,11 +203,50 @@ def default_web_root() -> Path | None:
 
 
 class _Listener(ServerListener):
-    """foxglove-sdk server listener: counts subscribers per channel (called on its threads)."""
+    """foxglove-sdk server listener (called on its threads): counts subscribers per channel and
+    hands parameters and client publishing to the bridge."""
 
-    def __init__(self) -> None:
+    def __init__(self, bridge: GraphBridge) -> None:
         self.lock = threading.Lock()
         self.subscribers: dict[str, int] = {}
+        self.bridge = bridge
+
+    def _failed(self, what: str, exc: BridgeError) -> list[Any]:
+        self.bridge.rejections.reject(what, str(exc))
+        if self.bridge.server is not None:
+            self.bridge.server.publish_status(f'{what}: {exc}', StatusLevel.Error)
+        return []
+
+    def on_get_parameters(
+        self, client: Any, param_names: list[str], request_id: str | None = None
+    ) -> list[Any]:
+        try:
+            return self.bridge.get_parameters(param_names)
+        except BridgeError as exc:
+            return self._failed('get_parameters', exc)
+
+    def on_set_parameters(
+        self, client: Any, parameters: list[Any], request_id: str | None = None
+    ) -> list[Any]:
+        try:
+            return self.bridge.set_parameters(parameters)
+        except BridgeError as exc:
+            return self._failed('set_parameters', exc)
+
+    def on_parameters_subscribe(self, param_names: list[str]) -> None:
+        self.bridge.watch_parameters(param_names, True)
+
+    def on_parameters_unsubscribe(self, param_names: list[str]) -> None:
+        self.bridge.watch_parameters(param_names, False)
+
+    def on_client_advertise(self, client: Any, channel: Any) -> None:
+        self.bridge.client_advertise(client.id, channel)
+
+    def on_client_unadvertise(self, client: Any, client_channel_id: int) -> None:
+        self.bridge.client_unadvertise(client.id, client_channel_id)
+
+    def on_message_data(self, client: Any, client_channel_id: int, data: bytes) -> None:
+        self.bridge.client_message(client.id, client_channel_id, data)
 
     def on_subscribe(self, client: Any, channel: Any) -> None:
         with self.lock:
@@ -180,46 +280,27 @@ class ViewNode(Node):
         self._channels: dict[str, foxglove.Channel] = {}
         for relative, message_class, _ in (*FORWARDED, (IMAGE_TOPIC, Image, None)):
             topic = self.resolve_topic_name(relative)
-            typename = _typename(message_class)
-            msgdef = ros2msg_schema(typename)
+            name = typename(message_class)
+            msgdef = ros2msg_schema(name)
             self._channels[relative] = foxglove.Channel(
                 topic,
                 message_encoding='cdr',
-                schema=foxglove.Schema(name=typename, encoding='ros2msg', data=msgdef.encode()),
+                schema=foxglove.Schema(name=name, encoding='ros2msg', data=msgdef.encode()),
             )
         self._annotations = ImageAnnotationsChannel(self.resolve_topic_name('camera/annotations'))
         self._scene_channel = SceneUpdateChannel(self.resolve_topic_name('view/scene'))
         self._events = LogChannel(self.resolve_topic_name('view/events'))
 
-        self.listener = _Listener()
-        try:
-            self.server = foxglove.start_server(
-                name=f'delfly view {self.get_namespace()}',
-                host=p['host'],
-                port=p['port'],
-                server_listener=self.listener,
-                supported_encodings=['cdr', 'protobuf'],
-            )
-        except RuntimeError as exc:  # address in use, bad host
-            self._close_channels()
-            raise ViewStartError(f'cannot serve on {p["host"]}:{p["port"]}: {exc}') from exc
-        self.page: PageServer | None = None
-        if p['http_port'] >= 0:
-            root = Path(p['web_root']) if p['web_root'] else default_web_root()
-            if root is not None and not (root / 'index.html').is_file():
-                root = None
-            if root is None:
-                self.get_logger().warning(
-                    'the ground-station page is not built (tools/setup builds it with npm)'
-                )
-            try:
-                self.page = PageServer(
-                    p['host'], p['http_port'], root, {'host': p['host'], 'port': self.server.port}
-                )
-            except OSError as exc:
-                self.server.stop()
-                self._close_channels()
-                raise ViewStartError(f'cannot serve the page: {exc}') from exc
+        self.bridge = GraphBridge(
+            self,
+            self.rejections,
+            p['call_timeout'],
+            p['services'],
+            [t for t in p['client_topics'] if t] if p['client_publish'] else None,
+        )
+        self.listener = _Listener(self.bridge)
+        self.server, self.gate, self.page = start_serving(self, self.listener)
+        self.bridge.server = self.server
 
         handlers = {
             'distance/estimates': self._on_estimates,
@@ -257,10 +338,14 @@ class ViewNode(Node):
                 GetParameters, f'{p["sim_node"]}/get_parameters'
             )
             self._geometry_timer = self.create_timer(1.0, self._ask_sim_geometry)
+        if self.bridge.service_patterns:
+            self.create_timer(SERVICE_REFRESH_S, self.bridge.refresh_services)
         self.diagnostics = DiagnosticsReporter(self, self._diagnostics, p['diagnostics_period'])
         page = f', page http://{p["host"]}:{self.page.port}/' if self.page else ''
+        token = '?token=…' if p['token'] else ''
         self.get_logger().info(
-            f'live view on ws://{p["host"]}:{self.server.port}{page} (Foxglove: open connection)'
+            f'live view on ws://{p["host"]}:{self.gate.port}{token}{page} '
+            '(Foxglove: open connection)'
         )
 
     # -- inputs ---------------------------------------------------------------------------------
@@ -396,32 +481,109 @@ class ViewNode(Node):
         with self.listener.lock:
             subscribed = sum(1 for n in self.listener.subscribers.values() if n)
         values: dict[str, Any] = {
-            'port': self.server.port,
+            'port': self.gate.port,
             'http_port': self.page.port if self.page else -1,
             'channels_subscribed': subscribed,
             'inputs_subscribed': ' '.join(sorted(self._input_subs)),
             'room_known': self.scene.room is not None,
             **self.counts,
+            **self.bridge.counts,
+            **{f'ws_{k}': v for k, v in self.gate.counters.snapshot().items()},
         }
         values.update({f'rejected_{k}': v for k, v in self.rejections.counts.items()})
         if self.rejections.total:
             return WARN, f'{self.rejections.total} inputs rejected', values
-        return OK, f'serving ws://{self.params["host"]}:{self.server.port}', values
+        return OK, f'serving ws://{self.params["host"]}:{self.gate.port}', values
 
     def close(self) -> None:
         """Stop the servers (before the node is destroyed)."""
         if self.page is not None:
             self.page.close()
+        self.gate.close()  # first: its clients get a close, the server behind it sees them go
         self.server.stop()
-        self._close_channels()
+        self.close_channels()
 
-    def _close_channels(self) -> None:
+    def close_channels(self) -> None:
         """Unadvertise: the channels live in foxglove-sdk's process-wide context."""
         for channel in self._channels.values():
             channel.close()
         self._annotations.close()
         self._scene_channel.close()
         self._events.close()
+
+
+def start_serving(node: ViewNode, listener: ServerListener) -> tuple[Any, Gate, PageServer | None]:
+    """The Foxglove server on loopback, the gate in front of it (the address users reach) and
+    the ground-station page; a ViewStartError, with what was started stopped again, when one
+    cannot start."""
+    p = node.params
+    capabilities = [Capability.Services]
+    if p['parameters']:
+        capabilities.append(Capability.Parameters)
+    if p['client_publish']:
+        capabilities.append(Capability.ClientPublish)
+    try:  # behind the gate, on loopback: only the gate reaches it
+        server = foxglove.start_server(
+            name=f'delfly view {node.get_namespace()}',
+            host='127.0.0.1',
+            port=0,
+            capabilities=capabilities,
+            server_listener=listener,
+            supported_encodings=['cdr', 'protobuf', 'json'],
+            message_backlog_size=UPSTREAM_BACKLOG,
+        )
+    except RuntimeError as exc:
+        node.close_channels()
+        raise ViewStartError(f'cannot start the Foxglove server: {exc}') from exc
+    rules = AccessRules.build(p['host'], p['allowed_hosts'], p['allowed_origins'], p['token'])
+    try:
+        gate = Gate(
+            GateSettings(
+                p['host'],
+                p['port'],
+                server.port,
+                rules,
+                queue_bytes=p['client_queue_bytes'],
+                stall_timeout=p['slow_client_timeout'],
+                max_clients=p['max_clients'],
+            ),
+            log=node.get_logger().info,
+            refuse=node.rejections.reject,
+        )
+    except OSError as exc:  # address in use, bad host
+        server.stop()
+        node.close_channels()
+        raise ViewStartError(f'cannot serve on {p["host"]}:{p["port"]}: {exc}') from exc
+    if not p['token'] and not _loopback(p['host']):
+        node.get_logger().warning(
+            f'the view listens on {p["host"]} with no token: anyone who reaches port '
+            f'{gate.port} can watch, set parameters and call services (give the view a '
+            'token: docs/trust.md)'
+        )
+    page: PageServer | None = None
+    if p['http_port'] >= 0:
+        root = Path(p['web_root']) if p['web_root'] else default_web_root()
+        if root is not None and not (root / 'index.html').is_file():
+            root = None
+        if root is None:
+            node.get_logger().warning(
+                'the ground-station page is not built (tools/setup builds it with npm)'
+            )
+        try:
+            page = PageServer(
+                p['host'],
+                p['http_port'],
+                root,
+                {'host': p['host'], 'port': gate.port},
+                rules,
+            )
+        except OSError as exc:
+            gate.close()
+            server.stop()
+            node.close_channels()
+            raise ViewStartError(f'cannot serve the page: {exc}') from exc
+
+    return server, gate, page
 
 
 def main(args: list[str] | None = None) -> None:

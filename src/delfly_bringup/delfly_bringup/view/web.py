@@ -13,6 +13,8 @@ from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
+from delfly_bringup.view.access import AccessRules, host_name
+
 MISSING_PAGE = (
     '<!doctype html><title>delfly view</title><h1>The ground-station page is not built</h1>'
     '<p>tools/setup builds it when node and npm are installed (tools/web). The Foxglove '
@@ -22,11 +24,27 @@ MISSING_PAGE = (
 
 class _Handler(SimpleHTTPRequestHandler):
     def __init__(
-        self, *args: Any, config: dict[str, Any], root: Path | None, **kwargs: Any
+        self,
+        *args: Any,
+        config: dict[str, Any],
+        root: Path | None,
+        rules: AccessRules | None,
+        **kwargs: Any,
     ) -> None:
         self._config = config
         self._root = root
+        self._rules = rules
         super().__init__(*args, directory=str(root) if root else None, **kwargs)
+
+    def _host_refused(self) -> bool:
+        """A Host the view is not reached under (a DNS-rebinding page): 403, nothing served."""
+        hosts = self.headers.get_all('Host') or []
+        if self._rules is None or (
+            len(hosts) == 1 and self._rules.host_allowed(host_name(hosts[0]))
+        ):
+            return False
+        self._send(403, b'this Host is not allowed (allowed_hosts)\n', 'text/plain')
+        return True
 
     def _send(self, status: int, body: bytes, content_type: str) -> None:
         self.send_response(status)
@@ -37,6 +55,8 @@ class _Handler(SimpleHTTPRequestHandler):
         self.wfile.write(body)
 
     def do_GET(self) -> None:  # noqa: N802 (the http.server name)
+        if self._host_refused():
+            return
         path = self.path.split('?', 1)[0]
         if path == '/config.json':
             self._send(200, json.dumps(self._config).encode(), 'application/json')
@@ -51,10 +71,18 @@ class _Handler(SimpleHTTPRequestHandler):
 
 
 class PageServer:
-    """Serves `root` (None: a page saying it is not built) and /config.json on host:port."""
+    """Serves `root` (None: a page saying it is not built) and /config.json on host:port, to
+    requests whose Host `rules` allow (docs/trust.md)."""
 
-    def __init__(self, host: str, port: int, root: Path | None, config: dict[str, Any]) -> None:
-        handler = partial(_Handler, config=config, root=root)
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        root: Path | None,
+        config: dict[str, Any],
+        rules: AccessRules | None = None,
+    ) -> None:
+        handler = partial(_Handler, config=config, root=root, rules=rules)
         self._server = ThreadingHTTPServer((host, port), handler)
         self._server.daemon_threads = True
         self._thread = threading.Thread(

@@ -35,8 +35,9 @@ _HEARTBEAT_HEADER = re.compile(
 )
 # A partial frame can never be longer than this; anything beyond is stale garbage.
 _MAX_FRAME = HEADER_LEN_V2 + 255 + 2 + SIGNATURE_LEN
-# An unknown-id candidate also waits for the frame after it; bounded so memory stays bounded.
-_MAX_PENDING = 2 * _MAX_FRAME
+# An unknown-id candidate also waits for the frames after it (a run of unknown frames ends in
+# a verifiable one); bounded so memory stays bounded.
+_MAX_PENDING = 16 * _MAX_FRAME
 
 
 @dataclass
@@ -84,6 +85,7 @@ class FrameParser:
         self._verifier = verifier
         self._codec = new_codec(0, 0)
         self._last_sequence: dict[tuple[int, int], int] = {}
+        self._confirmed: set[int] = set()  # starts of unknown frames a verified run confirmed
 
     def feed(self, data: bytes, heartbeats_only: bool = False) -> list[Frame]:
         """Append received bytes and return every complete valid frame, in order.
@@ -107,6 +109,26 @@ class FrameParser:
         self._datagram_end = self._datagrams
         if heartbeats_only:
             return self._heartbeats_only()
+        return self._parse()
+
+    def end_of_stream(self) -> list[Frame]:
+        """The byte stream ended (a TCP or serial connection closed): settle what waits.
+
+        A run of unknown frames that ends exactly at the end is counted as unknown, as at the
+        end of a datagram; a partial frame is garbage. The next connection starts afresh, so
+        no stale bytes of this one are glued to its first frame.
+        """
+        self._datagram_end = True
+        try:
+            return self._parse()
+        finally:
+            self.counters.garbage_bytes += len(self._buffer)
+            self._buffer.clear()
+            self._last_sequence.clear()
+            self._datagram_end = self._datagrams
+
+    def _parse(self) -> list[Frame]:
+        """Every complete valid frame in the buffer; what may still become one is kept."""
         out: list[Frame] = []
         buf = self._buffer
         pos = 0
@@ -121,7 +143,8 @@ class FrameParser:
             pos = start
             status, length = self._frame_at(buf, pos)
             if status == 'incomplete' and len(buf) - pos > _MAX_PENDING:
-                # Only an unknown-id candidate waiting for its follower gets here; give up on it.
+                # Only a run of unknown-id candidates waiting for a verifiable frame gets
+                # here; give up on it.
                 status = 'bad'
             if status == 'incomplete':
                 break
@@ -135,6 +158,7 @@ class FrameParser:
             if frame is not None:
                 out.append(frame)
         del buf[:pos]
+        self._confirmed.clear()  # positions in the buffer moved
         return out
 
     def _heartbeats_only(self) -> list[Frame]:
@@ -169,17 +193,43 @@ class FrameParser:
         self, buf: bytearray, pos: int, allow_unknown: bool = True, count: bool = True
     ) -> tuple[str, int]:
         """Classify the candidate frame at pos: ('ok', length), ('incomplete', 0) or ('bad', 0)."""
+        status, msg_id, length = self._candidate(buf, pos, count)
+        if status != 'ok':
+            return status, 0
+        message_type = MESSAGE_TYPES.get(msg_id)
+        if message_type is None:
+            # No CRC_EXTRA, so the CRC cannot be checked: trust the boundary only when the run
+            # of unknown frames it starts ends in a frame that does pass its CRC (or exactly at
+            # the end of a datagram or of the stream); otherwise the marker is garbage.
+            if not allow_unknown:
+                return 'bad', 0
+            status = self._unknown_run(buf, pos, length)
+            if status != 'ok':
+                return status, 0
+            self.counters.unknown_messages += 1
+            return 'ok', length
+        header_len = HEADER_LEN_V2 if buf[pos] == PROTOCOL_MARKER_V2 else HEADER_LEN_V1
+        crc_end = pos + header_len + buf[pos + 1]
+        crc = x25crc(bytes(buf[pos + 1 : crc_end]) + bytes([message_type.crc_extra])).crc
+        received = buf[crc_end] | (buf[crc_end + 1] << 8)
+        if crc != received:
+            self.counters.bad_crc += count
+            return 'bad', 0
+        return 'ok', length
+
+    def _candidate(self, buf: bytearray, pos: int, count: bool) -> tuple[str, int, int]:
+        """From the header alone: (status, message id, frame length) of the frame at pos."""
         available = len(buf) - pos
         magic = buf[pos]
         header_len = HEADER_LEN_V2 if magic == PROTOCOL_MARKER_V2 else HEADER_LEN_V1
         if available < header_len:
-            return ('bad' if self._datagram_end else 'incomplete'), 0
+            return ('bad' if self._datagram_end else 'incomplete'), 0, 0
         payload_len = buf[pos + 1]
         if magic == PROTOCOL_MARKER_V2:
             incompat = buf[pos + 2]
             if incompat & ~IFLAG_SIGNED:
                 self.counters.bad_header += count
-                return 'bad', 0
+                return 'bad', 0, 0
             msg_id = buf[pos + 7] | (buf[pos + 8] << 8) | (buf[pos + 9] << 16)
             signed = bool(incompat & IFLAG_SIGNED)
         else:
@@ -188,33 +238,43 @@ class FrameParser:
         length = header_len + payload_len + 2 + (SIGNATURE_LEN if signed else 0)
         if available < length:
             # In a datagram nothing more will come: a frame cannot continue in the next one.
-            return ('bad' if self._datagram_end else 'incomplete'), 0
-        message_type = MESSAGE_TYPES.get(msg_id)
-        if message_type is None:
-            # No CRC_EXTRA, so the CRC cannot be checked: trust the boundary only when a frame
-            # that does pass its CRC follows it; otherwise treat the marker as garbage.
-            if not allow_unknown:
-                return 'bad', 0
-            after = pos + length
-            if after > len(buf) - 1 and not (self._datagram_end and after == len(buf)):
-                return 'incomplete', 0
-            if after < len(buf):
-                if buf[after] not in (PROTOCOL_MARKER_V1, PROTOCOL_MARKER_V2):
-                    return 'bad', 0
+            return ('bad' if self._datagram_end else 'incomplete'), 0, 0
+        return 'ok', msg_id, length
+
+    def _unknown_run(self, buf: bytearray, pos: int, length: int) -> str:
+        """Whether the unknown frames from pos on, back to back, end in a verifiable frame.
+
+        The cheap checks come first (a start marker where each frame ends, the follower's
+        header and CRC); only a run that passes them is searched for a valid frame inside it.
+        A confirmed run is remembered (positions in this buffer), so each of its frames is
+        then taken without walking the run again.
+        """
+        if pos in self._confirmed:
+            return 'ok'
+        run = []
+        at = pos
+        while True:
+            after = at + length
+            run.append((at, after))
+            if after >= len(buf):
+                if not self._datagram_end:
+                    return 'incomplete'  # a stream: whatever follows decides
+                break  # ends exactly at the end of the datagram or of the stream
+            if buf[after] not in (PROTOCOL_MARKER_V1, PROTOCOL_MARKER_V2):
+                return 'bad'
+            status, msg_id, length = self._candidate(buf, after, count=False)
+            if status != 'ok':
+                return status
+            if msg_id in MESSAGE_TYPES:
                 follower, _ = self._frame_at(buf, after, allow_unknown=False, count=False)
                 if follower != 'ok':
-                    return follower, 0
-            if self._valid_frame_inside(buf, pos + 1, after):
-                return 'bad', 0
-            self.counters.unknown_messages += 1
-            return 'ok', length
-        crc_end = pos + header_len + payload_len
-        crc = x25crc(bytes(buf[pos + 1 : crc_end]) + bytes([message_type.crc_extra])).crc
-        received = buf[crc_end] | (buf[crc_end + 1] << 8)
-        if crc != received:
-            self.counters.bad_crc += count
-            return 'bad', 0
-        return 'ok', length
+                    return follower
+                break
+            at = after
+        if any(self._valid_frame_inside(buf, start + 1, stop) for start, stop in run):
+            return 'bad'
+        self._confirmed.update(start for start, _ in run)
+        return 'ok'
 
     def _valid_frame_inside(self, buf: bytearray, start: int, end: int) -> bool:
         """Whether a CRC-valid frame of a known message starts within buf[start:end]."""

@@ -320,6 +320,7 @@ class MavlinkLink:
                 _LOG.warning('transport failed, reconnecting: %s', exc)
                 with self._lock:
                     transport.close()
+                self._end_stream()
             if transport.is_open and not was_open:
                 self._ever_open = True
                 self._reopens += 1  # opened now, or a pending connect completed
@@ -354,6 +355,20 @@ class MavlinkLink:
             self._backlog_bytes -= len(chunk)
             for frame in self._parser.feed(chunk):
                 self._dispatch(frame)
+
+    def _end_stream(self) -> None:
+        """The connection is gone: parse what it delivered, then settle the parser's rest.
+
+        A stream's last frame cannot be confirmed by a follower, and its partial bytes must
+        not be glued to the next connection's first frame.
+        """
+        while self._backlog:
+            chunk = self._backlog.popleft()
+            self._backlog_bytes -= len(chunk)
+            for frame in self._parser.feed(chunk):
+                self._dispatch(frame)
+        for frame in self._parser.end_of_stream():
+            self._dispatch(frame)
 
     def _try_open(self, now: float) -> bool:
         if now < self._next_reopen:

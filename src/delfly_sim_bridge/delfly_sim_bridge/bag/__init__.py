@@ -1,17 +1,21 @@
-"""rosbag2 MCAP reading, writing and replay planning (no rclpy)."""
+"""rosbag2 reading (MCAP, sqlite3), MCAP writing and replay planning (no rclpy)."""
 
 from delfly_sim_bridge.bag.reader import BagDamage, BagMessage, BagReader, BagReadError
 from delfly_sim_bridge.bag.replay import (
     PlaybackEvent,
     ReplayConfigError,
+    TopicSelection,
     parse_remaps,
     playback_events,
+    select_topics,
+    unplayable,
 )
 from delfly_sim_bridge.bag.typestore import make_typestore
-from delfly_sim_bridge.bag.writer import BagWriteError, BagWriter
+from delfly_sim_bridge.bag.writer import BagDiskError, BagWriteError, BagWriter
 
 __all__ = [
     'BagDamage',
+    'BagDiskError',
     'BagMessage',
     'BagReadError',
     'BagReader',
@@ -19,7 +23,10 @@ __all__ = [
     'BagWriter',
     'PlaybackEvent',
     'ReplayConfigError',
+    'TopicSelection',
     'parse_remaps',
     'playback_events',
+    'select_topics',
+    'unplayable',
     'make_typestore',
 ]

@@ -103,6 +103,13 @@ def chunk_length(data: bytearray, layout: Layout, rng: np.random.Generator) -> D
     return data, at, at + 1
 
 
+def chunk_opcode(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
+    """A chunk's opcode byte zeroed (not a valid opcode): the chunk before it is intact."""
+    chunk = _middle(layout)
+    data[chunk.start] = 0
+    return data, chunk.start, chunk.start + 1
+
+
 def chunk_size_field(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
     """A chunk's uncompressed-size field made huge (2**46 more): no giant allocation."""
     chunk = _middle(layout)
@@ -157,6 +164,7 @@ KINDS: dict[str, Damage] = {
     'bit flip in a chunk': flip_bit,
     'bad byte in a chunk': bad_byte,
     'chunk length field': chunk_length,
+    'chunk opcode zeroed': chunk_opcode,
     'chunk size field': chunk_size_field,
     'bad byte in the first chunk': first_chunk,
     'truncated at 60 %': truncate,
@@ -215,6 +223,27 @@ def damaged_copy(
     )
     (target / source.name).write_bytes(bytes(damaged))
     return target, layout, start, end
+
+
+def _crash(data: bytearray, layout: Layout, rng: np.random.Generator) -> Damaged:
+    """A bad byte in the first chunk, then the file cut at 60 %: (data, bad byte, cut)."""
+    data, bad, _ = first_chunk(data, layout, rng)
+    data, cut, _ = truncate(data, layout, rng)
+    return data, bad, cut
+
+
+def crashed_copy(bag: Path, workdir: Path) -> tuple[Path, Counter[Key]]:
+    """`bag` (one file) as a crash on a bad disk leaves it, and the messages still intact.
+
+    A bad byte in the first chunk (the one whose records define every channel) and the file
+    cut at 60 % (a recorder killed mid-chunk: no summary); the intact messages are those of
+    the chunks neither touches.
+    """
+    target, layout, bad, cut = damaged_copy(bag, _crash, workdir)
+    intact = Counter(
+        k for c in layout.chunks if c.end <= cut and not c.start <= bad < c.end for k in c.messages
+    )
+    return target, intact
 
 
 def score(bag: Path, damage: Damage, workdir: Path, seed: int = 0) -> Score:

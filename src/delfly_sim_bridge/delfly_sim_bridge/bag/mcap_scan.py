@@ -4,6 +4,13 @@ The mcap library's stream reader stops at the first bad record and neither check
 CRCs nor catches every decompressor's errors. This scanner walks the records itself with
 `os.pread` (no mmap: a file cut short under the reader cannot raise SIGBUS) and:
 
+- reads what the specification allows: records longer than their fields (extended by a
+  later version, or padded: the extra bytes are ignored), records of unknown or private
+  opcodes (0x80 and up) in the data section, in chunks and in the summary (skipped by their
+  length), chunks compressed as several zstd or lz4 frames, schemaless channels;
+- tells damage apart from extension: a record is accepted when its known fields parse
+  inside it and the next record starts where its length says (a valid opcode and a length
+  that fits the file), so a damaged length field is not taken for an extension;
 - checks each chunk completely before using a byte of it: header fields consistent with the
   record length, known compression, decompressed size as declared (the decompressor is
   bounded by it), CRC-32 of the records, then every inner record parsed strictly. A chunk
@@ -25,10 +32,11 @@ import os
 import stat
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 from delfly_sim_bridge.errors import SimBridgeError
 
@@ -52,8 +60,7 @@ except ImportError:  # pragma: no cover
 
 MAGIC = b'\x89MCAP0\r\n'
 HEADER, FOOTER, SCHEMA, CHANNEL, MESSAGE, CHUNK, MESSAGE_INDEX, CHUNK_INDEX = range(1, 9)
-STATISTICS, DATA_END = 0x0B, 0x0F
-KNOWN_OPCODES = frozenset(range(1, 0x10))
+STATISTICS, METADATA, DATA_END = 0x0B, 0x0C, 0x0F
 COMPRESSIONS = ('', 'lz4', 'zstd')
 # No record this project reads is near this; a damaged length cannot make us read gigabytes.
 MAX_RECORD_BYTES = 512 * 1024 * 1024
@@ -156,25 +163,35 @@ class _Cursor:
     def skip_map(self) -> None:
         self.take(self.uint(4))
 
-    def done(self) -> None:
-        if self.pos != len(self.data):
-            raise RecordError('record is longer than its fields')
+    def text_map(self) -> dict[str, str]:
+        entries = _Cursor(self.take(self.uint(4)))
+        out = {}
+        while entries.pos < len(entries.data):
+            key = entries.text()
+            out[key] = entries.text()
+        return out
+
+    # Bytes after the known fields are a later version's fields (or padding): ignored.
 
 
-def parse_schema(content: bytes | memoryview) -> SchemaRecord:
-    cursor = _Cursor(content)
+def _schema(cursor: _Cursor) -> SchemaRecord:
     record = SchemaRecord(cursor.uint(2), cursor.text(), cursor.text(), b'')
     data = bytes(cursor.take(cursor.uint(4)))
-    cursor.done()
     return SchemaRecord(record.id, record.name, record.encoding, data)
 
 
-def parse_channel(content: bytes | memoryview) -> ChannelRecord:
-    cursor = _Cursor(content)
+def _channel(cursor: _Cursor) -> ChannelRecord:
     record = ChannelRecord(cursor.uint(2), cursor.uint(2), cursor.text(), cursor.text())
     cursor.skip_map()  # metadata
-    cursor.done()
     return record
+
+
+def parse_schema(content: bytes | memoryview) -> SchemaRecord:
+    return _schema(_Cursor(content))
+
+
+def parse_channel(content: bytes | memoryview) -> ChannelRecord:
+    return _channel(_Cursor(content))
 
 
 def parse_message(content: bytes | memoryview) -> MessageRecord:
@@ -184,29 +201,62 @@ def parse_message(content: bytes | memoryview) -> MessageRecord:
     return MessageRecord(channel_id, log_time, bytes(content[22:]))
 
 
-def _check_message_index(content: bytes) -> None:
-    cursor = _Cursor(content)
+def _message_index(cursor: _Cursor) -> None:
     cursor.uint(2)
     length = cursor.uint(4)
     if length % 16:
         raise RecordError('message index entries are not 16 bytes each')
     cursor.take(length)
-    cursor.done()
 
 
-def _records(data: bytes | memoryview) -> Iterator[tuple[int, memoryview]]:
+def _records(data: bytes | memoryview, where: str) -> Iterator[tuple[int, memoryview]]:
+    """The records of a chunk or of the summary (bounded by its CRC-checked bytes)."""
     view = memoryview(data)
     pos = 0
     while pos < len(view):
         if pos + 9 > len(view):
-            raise RecordError('a record header runs past the end of the chunk')
+            raise RecordError(f'a record header runs past the end of the {where}')
         opcode = view[pos]
+        if opcode == 0:
+            raise RecordError(f'opcode 0x00 (not valid) in the {where}')
         length = int.from_bytes(view[pos + 1 : pos + 9], 'little')
         end = pos + 9 + length
         if end > len(view):
-            raise RecordError(f'record of opcode {opcode} runs past the end of the chunk')
+            raise RecordError(f'record of opcode {opcode:#04x} runs past the end of the {where}')
         yield opcode, view[pos + 9 : end]
         pos = end
+
+
+def _frames(decompressor: Callable[[], Any], data: bytes, size: int, name: str) -> bytes:
+    """Every frame of `data` one after the other (a chunk may hold several), at most size+1."""
+    out = bytearray()
+    rest = data
+    while rest:
+        frame = decompressor()
+        out += frame.decompress(rest, max_length=size + 1 - len(out))
+        if len(out) > size:
+            break
+        if not frame.eof:
+            raise RecordError(f'{name} frame ends early')
+        rest = frame.unused_data
+    return bytes(out)
+
+
+def zstd_frames(data: bytes, limit: int) -> bytes:
+    """zstd-compressed bytes (one frame or several) decompressed, at most `limit` bytes.
+
+    Raises RecordError for damaged data or more than `limit` bytes (rosbag2's
+    per-message compression: a damaged message is refused, never passed on).
+    """
+    if _BackportZstd is None:  # pragma: no cover - depends on the installed bindings
+        raise RecordError('no zstd library to decompress the message')
+    try:
+        out = _frames(_BackportZstd, data, limit, 'zstd')
+    except ZSTD_ERRORS as exc:
+        raise RecordError(f'zstd decompression failed: {exc}') from exc
+    if len(out) > limit:
+        raise RecordError(f'decompresses to more than {limit} bytes')
+    return out
 
 
 def _decompress(compression: str, data: bytes, size: int) -> bytes:
@@ -216,24 +266,16 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
             out = data
         elif compression == 'zstd':
             if _BackportZstd is not None:
-                decompressor = _BackportZstd()
-                out = decompressor.decompress(data, max_length=size + 1)
-                complete = decompressor.eof
+                out = _frames(_BackportZstd, data, size, 'zstd')
             elif _zstandard is not None:  # pragma: no cover - other binding installed
-                reader = _zstandard.ZstdDecompressor().stream_reader(data)
+                reader = _zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=True)
                 out = reader.read(size + 1)
-                complete = True
             else:  # pragma: no cover
                 raise RecordError('no zstd library to decompress the chunk')
-            if not complete:
-                raise RecordError('zstd frame ends early')
         elif compression == 'lz4':
             if _lz4 is None:  # pragma: no cover
                 raise RecordError('no lz4 library to decompress the chunk')
-            decompressor = _lz4.LZ4FrameDecompressor()
-            out = decompressor.decompress(data, max_length=size + 1)
-            if not decompressor.eof:
-                raise RecordError('lz4 frame ends early')
+            out = _frames(_lz4.LZ4FrameDecompressor, data, size, 'lz4')
         else:
             raise RecordError(f'unknown compression {compression!r}')
     except DECOMPRESSION_ERRORS as exc:
@@ -247,8 +289,11 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
     return out
 
 
-def _chunk_header(head: bytes, length: int) -> tuple[int, int, str, int]:
-    """(uncompressed size, crc, compression, data offset) if the header fields agree."""
+def _chunk_header(head: bytes, length: int) -> tuple[int, int, str, int, int]:
+    """(uncompressed size, crc, compression, data offset, data length) if the fields agree.
+
+    The records may be followed by fields of a later version (the record is then longer).
+    """
     if length < CHUNK_FIXED or len(head) < 8 + 8 + 8 + 4 + 4:
         raise RecordError('chunk record shorter than its fixed fields')
     size, crc, name_length = struct.unpack_from('<QII', head, 16)
@@ -261,11 +306,11 @@ def _chunk_header(head: bytes, length: int) -> tuple[int, int, str, int]:
     if compression not in COMPRESSIONS:
         raise RecordError(f'unknown chunk compression {compression!r}')
     (data_length,) = struct.unpack_from('<Q', head, 32 + name_length)
-    if data_length != length - CHUNK_FIXED - name_length:
+    if data_length > length - CHUNK_FIXED - name_length:
         raise RecordError('chunk length fields disagree (a damaged length)')
     if size > MAX_RECORD_BYTES:
         raise RecordError(f'chunk claims {size} uncompressed bytes')
-    return size, crc, compression, 32 + name_length + 8
+    return size, crc, compression, 32 + name_length + 8, data_length
 
 
 class McapScan:
@@ -291,6 +336,8 @@ class McapScan:
         self.damage: list[DamagedRange] = []
         self.chunks_read: set[int] = set()
         self.data_end_seen = False
+        self.profile = self.library = ''  # the Header's (after a pass)
+        self.metadata: dict[str, dict[str, str]] = {}  # Metadata records by name (a pass)
 
     def close(self) -> None:
         if self._fd >= 0:
@@ -344,10 +391,11 @@ class McapScan:
             return None
         summary = Summary(start=start, footer_end=magic_at + len(MAGIC))
         try:
-            for opcode, content in _records(section):
+            for opcode, content in _records(section, 'summary'):
                 if opcode == SCHEMA:
                     schema = parse_schema(content)
-                    summary.schemas[schema.id] = schema
+                    if schema.id:  # id 0 is not valid: ignored, as the format says
+                        summary.schemas[schema.id] = schema
                 elif opcode == CHANNEL:
                     channel = parse_channel(content)
                     summary.channels[channel.id] = channel
@@ -366,6 +414,22 @@ class McapScan:
 
     # --- data section ----------------------------------------------------------------------
 
+    def _plausible_record(self, pos: int, limit: int) -> bool:
+        """Whether a record can start at pos: a valid opcode and a length that fits.
+
+        Without a summary the file may be cut short anywhere (a killed recorder): there a
+        record that runs past the end is where the file was cut, not a sign of damage.
+        """
+        head = self._read(pos, 9)
+        if len(head) < 9:
+            return self.summary is None
+        if head[0] == 0:
+            return False
+        length = int.from_bytes(head[1:9], 'little')
+        if length > MAX_RECORD_BYTES:
+            return False
+        return pos + 9 + length <= limit or self.summary is None
+
     def _chunk_at(self, pos: int, limit: int, head: bytes | None = None) -> bool:
         """Whether a chunk whose header fields agree starts at `pos` and ends by `limit`."""
         if head is None or len(head) < CHUNK_HEAD:
@@ -373,13 +437,17 @@ class McapScan:
         if len(head) < 9 or head[0] != CHUNK:
             return False
         length = int.from_bytes(head[1:9], 'little')
-        if pos + 9 + length > limit:
+        end = pos + 9 + length
+        if end > limit:
             return False
         try:
-            _chunk_header(head[9:], length)
+            _, _, _, data_at, data_length = _chunk_header(head[9:], length)
         except RecordError:
             return False
-        return True
+        # A chunk with fields after its records is taken only where the next record follows.
+        return (
+            data_at + data_length == length or end == limit or self._plausible_record(end, limit)
+        )
 
     def _next_chunk(self, start: int, limit: int) -> int | None:
         """The next position >= start where a consistent chunk record begins."""
@@ -398,68 +466,72 @@ class McapScan:
 
     def _chunk_items(
         self, pos: int, length: int
-    ) -> list[SchemaRecord | ChannelRecord | MessageRecord]:
+    ) -> tuple[list[SchemaRecord | ChannelRecord | MessageRecord], bool]:
         content = self._read(pos + 9, length)
         if len(content) != length:
             raise RecordError('the file ends inside the chunk')
-        size, crc, compression, data_at = _chunk_header(content, length)
-        records = _decompress(compression, content[data_at:], size)
+        size, crc, compression, data_at, data_length = _chunk_header(content, length)
+        records = _decompress(compression, content[data_at : data_at + data_length], size)
         if crc and zlib.crc32(records) != crc:
             raise RecordError('chunk CRC mismatch (damaged content)')
         items: list[SchemaRecord | ChannelRecord | MessageRecord] = []
-        for opcode, inner in _records(records):
+        for opcode, inner in _records(records, 'chunk'):
             if opcode == SCHEMA:
-                items.append(parse_schema(inner))
+                schema = parse_schema(inner)
+                if schema.id:  # id 0 is not valid: ignored, as the format says
+                    items.append(schema)
             elif opcode == CHANNEL:
                 items.append(parse_channel(inner))
             elif opcode == MESSAGE:
                 items.append(parse_message(inner))
-            else:
-                raise RecordError(f'opcode {opcode} does not belong in a chunk')
-        return items
+            # Any other record (a private one, or one of a later version) is skipped.
+        return items, data_at + data_length == length
 
     def _record_items(
-        self, pos: int, opcode: int, length: int, limit: int
-    ) -> list[SchemaRecord | ChannelRecord | MessageRecord]:
-        """Items of the record at pos (raises RecordError when it does not check out)."""
+        self, pos: int, opcode: int, length: int
+    ) -> tuple[list[SchemaRecord | ChannelRecord | MessageRecord], bool]:
+        """Items of the record at pos, and whether its fields fill it exactly.
+
+        Raises RecordError when it does not check out. A record its fields do not fill (a
+        message, whose data runs to its end, or one with extra bytes) or one skipped by its
+        length (attachments, indexes, private records, records of later versions) is only
+        as good as its length: the caller checks that the next record starts there.
+        """
         if opcode == CHUNK:
             return self._chunk_items(pos, length)
-        if opcode not in KNOWN_OPCODES:
-            raise RecordError(f'unknown opcode {opcode:#04x}')
-        if opcode in (SCHEMA, CHANNEL, MESSAGE, MESSAGE_INDEX, HEADER, DATA_END, FOOTER):
-            content = self._read(pos + 9, length)
-            if len(content) != length:
-                raise RecordError('the file ends inside a record')
-            if opcode == SCHEMA:
-                return [parse_schema(content)]
-            if opcode == CHANNEL:
-                return [parse_channel(content)]
-            if opcode == MESSAGE:
-                return [parse_message(content)]
-            if opcode == MESSAGE_INDEX:
-                _check_message_index(content)
-            elif opcode == HEADER:
-                cursor = _Cursor(content)
-                cursor.text()
-                cursor.text()
-                cursor.done()
-            elif length != (4 if opcode == DATA_END else 20):
-                raise RecordError('data end or footer record of the wrong length')
-            return []
-        # Attachments, metadata, indexes: skipped by their length, which must land on a
-        # plausible next record (or the end), else the length itself is suspect.
-        after = pos + 9 + length
-        if after < limit:
-            head = self._read(after, 9)
-            if len(head) < 9 or head[0] not in KNOWN_OPCODES:
-                raise RecordError(f'record of opcode {opcode:#04x} has a damaged length')
-        return []
+        if opcode == 0:
+            raise RecordError('opcode 0x00 is not valid')
+        if opcode not in (SCHEMA, CHANNEL, MESSAGE, MESSAGE_INDEX, HEADER, METADATA, DATA_END):
+            return [], False
+        content = self._read(pos + 9, length)
+        if len(content) != length:
+            raise RecordError('the file ends inside a record')
+        if opcode == MESSAGE:
+            return [parse_message(content)], False
+        cursor = _Cursor(content)
+        found: list[SchemaRecord | ChannelRecord | MessageRecord] = []
+        if opcode == SCHEMA:
+            schema = _schema(cursor)
+            found = [schema] if schema.id else []  # id 0 is not valid: ignored
+        elif opcode == CHANNEL:
+            found = [_channel(cursor)]
+        elif opcode == MESSAGE_INDEX:
+            _message_index(cursor)
+        elif opcode == HEADER:
+            self.profile, self.library = cursor.text(), cursor.text()
+        elif opcode == METADATA:
+            name = cursor.text()
+            self.metadata.setdefault(name, cursor.text_map())
+        else:
+            cursor.take(4)  # the data end's CRC
+        return found, cursor.pos == len(content)
 
     def items(self) -> Iterator[SchemaRecord | ChannelRecord | MessageRecord]:
         """One pass in file order; damage and the chunks read are recorded on the scan."""
         self.damage = []
         self.chunks_read = set()
         self.data_end_seen = False
+        self.metadata = {}
         limit = self.summary.start if self.summary is not None else self.size
         pos = len(MAGIC)
         open_damage: DamagedRange | None = None
@@ -474,7 +546,17 @@ class McapScan:
                     raise RecordError(
                         f'record of opcode {opcode:#04x} runs past the end of the data'
                     )
-                found = self._record_items(pos, opcode, length, limit)
+                found, exact = self._record_items(pos, opcode, length)
+                after = pos + 9 + length
+                if (
+                    not exact
+                    and opcode != DATA_END
+                    and after < limit
+                    and not self._plausible_record(after, limit)
+                ):
+                    # The record's length does not lead to a record: the length (or what
+                    # follows) is damaged, so neither the record nor what it holds is used.
+                    raise RecordError(f'record of opcode {opcode:#04x} has a damaged length')
             except RecordError as exc:
                 if open_damage is None:
                     open_damage = DamagedRange(pos, limit, str(exc))
@@ -497,7 +579,7 @@ class McapScan:
             if opcode == CHUNK:
                 self.chunks_read.add(pos)
             yield from found
-            pos += 9 + length
+            pos = after
             if opcode in (DATA_END, FOOTER):
                 self.data_end_seen = True
                 break

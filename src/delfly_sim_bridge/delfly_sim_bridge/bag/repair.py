@@ -4,8 +4,10 @@ A recorder killed with SIGKILL (or a partial copy) leaves an MCAP file without i
 summary and end magic, and a damaged disk or copy leaves chunks with bad bytes: `BagReader`
 reads every intact chunk (damaged ones are refused and counted, never copied), but rosbags
 and the mcap library's summary-based reader refuse such a file. This tool copies every
-readable message (same topics, types, recorded schemas byte for byte, log times) into a new
-bag written by `BagWriter`, which then has a summary and final metadata.yaml:
+readable message (same topics, types, serialization formats, recorded schemas byte for byte,
+log times) into a new bag written by `BagWriter`, which then has a summary and final
+metadata.yaml. Any bag `BagReader` reads can be the input (an sqlite3 bag, a file- or
+message-compressed one: what can be read of a damaged one is copied); the output is MCAP:
 
     python -m delfly_sim_bridge.bag.repair DAMAGED_BAG OUTPUT_BAG
 
@@ -116,6 +118,15 @@ def repair(
         reader = BagReader(damaged)
     except BagReadError as exc:
         raise BagRepairError(f'cannot read {damaged}: {exc}') from exc
+    try:
+        return _copy(reader, Path(output), compression, progress)
+    finally:
+        reader.close()
+
+
+def _copy(
+    reader: BagReader, output: Path, compression: str, progress: TextIO | None
+) -> RepairReport:
     store = make_typestore()
     _register_recorded_types(store, reader.schemas)
     report = RepairReport(
@@ -128,7 +139,12 @@ def repair(
     try:
         with BagWriter(output, store, compression=compression) as writer:
             for topic, typename in reader.topics.items():
-                writer.add_topic(topic, typename, reader.schemas.get(typename))
+                writer.add_topic(
+                    topic,
+                    typename,
+                    reader.schemas.get(typename),
+                    reader.formats.get(topic, 'cdr'),
+                )
                 report.types[topic] = typename
                 report.counts[topic] = 0
             for message in reader.messages():
@@ -148,10 +164,11 @@ def main(argv: list[str] | None = None) -> int:
     """Command line: repair, print progress to stderr and the summary to stdout."""
     parser = argparse.ArgumentParser(
         prog='python -m delfly_sim_bridge.bag.repair',
-        description='Copy the readable part of a damaged (e.g. SIGKILLed) rosbag2 MCAP '
-        'recording into a new, complete bag that rosbags, ros2 bag and Foxglove read.',
+        description='Copy the readable part of a damaged (e.g. SIGKILLed) rosbag2 '
+        'recording (MCAP or sqlite3) into a new, complete MCAP bag that rosbags, ros2 bag and '
+        'Foxglove read.',
     )
-    parser.add_argument('damaged', help='damaged bag directory or bare .mcap file')
+    parser.add_argument('damaged', help='damaged bag directory, or a bare .mcap or .db3 file')
     parser.add_argument('output', help='new bag directory to write (must not exist)')
     parser.add_argument(
         '--compression', choices=('zstd', 'lz4', 'none'), default='zstd', help='chunks'

@@ -1,9 +1,12 @@
-"""Generate a simulated flight log (rosbag2 MCAP) without rclpy, deterministic for a seed.
+"""Generate a simulated flight log (rosbag2) without rclpy, deterministic for a seed.
 
     python -m delfly_sim_bridge.bag.sample --output bags/sim_flight_60s --duration 60 --seed 1
 
 writes camera/image_raw (rgb8), proximity, odom, ground_truth/range and ground_truth/odom
-at the simulator's frame rate, stamped in sim time starting at --start-time.
+at the simulator's frame rate, stamped in sim time starting at --start-time. By default an
+MCAP bag by the project's writer (the recorder's); `--storage sqlite3` and/or
+`--compression-mode file|message` write the other forms rosbag2 writes, with rosbags'
+writer (an independent implementation: the tests read its bags).
 """
 
 from __future__ import annotations
@@ -11,9 +14,12 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 import numpy as np
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+from rosbags.rosbag2.errors import WriterError
 from rosbags.typesys.store import Typestore
 
 from delfly_sim_bridge.bag.typestore import make_typestore
@@ -114,6 +120,22 @@ def frame_messages(
     return messages
 
 
+STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+COMPRESSION_MODES = {'file': CompressionMode.FILE, 'message': CompressionMode.MESSAGE}
+
+
+def flight_messages(
+    duration: float, seed: int, config: SimConfig, store: Typestore, start_time_ns: int = 0
+) -> Iterator[tuple[str, int, object]]:
+    """(topic, log time, rosbags message) of every frame the autopilot flies."""
+    sim = Simulator(config, seed)
+    for _ in range(round(duration * config.frame_rate)):
+        frame = sim.step()
+        stamp_ns = start_time_ns + round(frame.stamp * 1e9)
+        for topic, message in frame_messages(frame, config, store, start_time_ns):
+            yield topic, stamp_ns, message
+
+
 def write_flight(
     output: str,
     duration: float,
@@ -121,20 +143,51 @@ def write_flight(
     config: SimConfig | None = None,
     start_time_ns: int = 0,
     compression: str = 'zstd',
+    storage: str = 'mcap',
+    compression_mode: str = 'none',
+    writer: str = 'project',
 ) -> int:
-    """Fly the autopilot for `duration` sim seconds into a new bag; returns frame count."""
+    """Fly the autopilot for `duration` sim seconds into a new bag; returns frame count.
+
+    MCAP without file/message compression: the project's writer (`compression`: chunks),
+    unless `writer` is 'rosbags'. Any other form: rosbags' writer (sqlite3, or zstd file or
+    message compression).
+    """
     config = config or SimConfig()
-    sim = Simulator(config, seed)
     store = make_typestore()
     frames = round(duration * config.frame_rate)
-    with BagWriter(output, store, compression=compression) as writer:
-        for topic, typename in TOPICS.items():
-            writer.add_topic(topic, typename)
-        for _ in range(frames):
-            frame = sim.step()
-            stamp_ns = start_time_ns + round(frame.stamp * 1e9)
-            for topic, message in frame_messages(frame, config, store, start_time_ns):
-                writer.write_message(topic, stamp_ns, message)
+    if (
+        storage not in STORAGES
+        or compression_mode not in ('none', *COMPRESSION_MODES)
+        or writer not in ('project', 'rosbags')
+    ):
+        raise SimBridgeError(
+            f'storage {storage!r} / compression mode {compression_mode!r} / writer {writer!r}: '
+            f'storage is one of {sorted(STORAGES)}, the mode none, file or message, the writer '
+            'project or rosbags'
+        )
+    messages = flight_messages(duration, seed, config, store, start_time_ns)
+    if storage == 'mcap' and compression_mode == 'none' and writer == 'project':
+        with BagWriter(output, store, compression=compression) as ours:
+            for topic, typename in TOPICS.items():
+                ours.add_topic(topic, typename)
+            for topic, stamp_ns, message in messages:
+                ours.write_message(topic, stamp_ns, message)
+        return frames
+    try:
+        bag = Writer(output, version=9, storage_plugin=STORAGES[storage])
+        if compression_mode != 'none':  # before open(), as rosbags requires
+            bag.set_compression(COMPRESSION_MODES[compression_mode], CompressionFormat.ZSTD)
+        with bag:
+            connections = {
+                topic: bag.add_connection(topic, typename, typestore=store)
+                for topic, typename in TOPICS.items()
+            }
+            for topic, stamp_ns, message in messages:
+                data = store.serialize_cdr(message, TOPICS[topic])
+                bag.write(connections[topic], stamp_ns, data)
+    except WriterError as exc:
+        raise SimBridgeError(f'cannot write {output}: {exc}') from exc
     return frames
 
 
@@ -151,7 +204,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--vibration-std-deg', type=float, default=0.0)
     parser.add_argument('--image-noise-std', type=float, default=0.0)
     parser.add_argument('--start-time', type=float, default=0.0, help='stamp of t=0, s')
-    parser.add_argument('--compression', default='zstd', choices=['zstd', 'lz4', 'none'])
+    parser.add_argument(
+        '--compression', default='zstd', choices=['zstd', 'lz4', 'none'], help='MCAP chunks'
+    )
+    parser.add_argument('--storage', default='mcap', choices=sorted(STORAGES))
+    parser.add_argument(
+        '--compression-mode',
+        default='none',
+        choices=['none', *COMPRESSION_MODES],
+        help="rosbag2's zstd compression of whole files or of each message",
+    )
+    parser.add_argument(
+        '--writer',
+        default='project',
+        choices=['project', 'rosbags'],
+        help="who writes an uncompressed MCAP bag (other forms: rosbags')",
+    )
     args = parser.parse_args(argv)
     try:
         config = SimConfig(
@@ -169,6 +237,9 @@ def main(argv: list[str] | None = None) -> int:
             config,
             round(args.start_time * 1e9),
             args.compression,
+            args.storage,
+            args.compression_mode,
+            args.writer,
         )
     except SimBridgeError as exc:
         print(f'error: {exc}', file=sys.stderr)

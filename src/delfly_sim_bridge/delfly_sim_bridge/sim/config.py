@@ -12,6 +12,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+from delfly_runtime.fields import described
+
 from delfly_sim_bridge.errors import SimBridgeError
 
 SURFACES = ('west', 'east', 'south', 'north', 'floor', 'ceiling')
@@ -28,15 +30,12 @@ DEFAULT_TEXTURES = {
 """Photographs bundled with scikit-image; every wall differs, as in the paper's test room."""
 
 
+PROXIMITY_KINDS = ('ir', 'tof', 'ultrasonic')
+"""Range sensor shapes: the IR's narrow beam, a time-of-flight or an ultrasonic cone."""
+
+
 class SimConfigError(SimBridgeError, ValueError):
     """A simulator parameter is out of its valid range."""
-
-
-def described(default: Any, description: str) -> Any:
-    """A field whose metadata says what it is, as delfly_ssl_learner.core.fields.described
-    writes it (that package's cores are not imported here): the sim node's parameter table
-    (runtime.params.config_specs) takes default, type and description from it."""
-    return field(default=default, metadata={'description': description})
 
 
 @dataclass
@@ -82,6 +81,55 @@ class SimConfig:
     heading_noise_std: float = described(0.0, 'heading random walk, rad/sqrt(s)')
     vibration_std_deg: float = described(0.0, 'per-frame camera jitter std, degrees')
     image_noise_std: float = described(0.0, 'image noise std, grey levels')
+    # The troubles of a real camera and range sensor (all off by default; sim/troubles.py
+    # has the presets, e.g. the realistic mix `real`). Each draws from its own random stream.
+    light_gain: float = described(1.0, 'scene brightness factor (1: the textures as they are)')
+    light_drift_std: float = described(
+        0.0, 'std of the slow drift of the camera gain, natural-log units (0.3: about +-35 %)'
+    )
+    light_drift_tau: float = described(20.0, 'correlation time of the gain drift, s')
+    light_step_interval: float = described(
+        0.0, 'mean seconds between sudden gain steps (a light switched, a cloud); 0: none'
+    )
+    light_step_std: float = described(
+        0.4, 'std of the gain level a step jumps to, natural-log units'
+    )
+    light_gradient: float = described(
+        0.0, 'brightness falls by this fraction across the room, in [0, 1) (0: even light)'
+    )
+    light_gradient_deg: float = described(
+        0.0, 'direction the brightness falls towards, degrees from +x (counter-clockwise)'
+    )
+    colour_temperature_k: float = described(
+        6500.0, 'colour temperature of the light, K (6500: neutral, as the textures; 3000: a lamp)'
+    )
+    auto_exposure_tau: float = described(
+        0.0, "time constant of the camera's auto-exposure (mean brightness to 110), s; 0: fixed"
+    )
+    motion_blur_fraction: float = described(0.0, 'share of the frames with motion blur, [0, 1]')
+    motion_blur_px: float = described(
+        0.0, 'longest motion-blur streak, px (each blurred frame: up to this, random direction)'
+    )
+    jpeg_quality: int = described(
+        0, "JPEG quality of the video link, 1-100 (0: uncompressed); the node's images too"
+    )
+    speed_leg_std: float = described(
+        0.0, 'relative std of the speed of each straight leg (autopilot or commanded), <= 0.5'
+    )
+    odometry_noise: float = described(
+        0.0, 'relative std of the forward speed that odometry reports, per message'
+    )
+    range_miss_prob: float = described(
+        0.0, 'share of approaches the range sensor misses (reads +inf) until the vehicle touches'
+    )
+    range_false_rate: float = described(
+        0.0, 'false short range readings per minute (reflections), below the autopilot trigger'
+    )
+    proximity_kind: str = described(
+        'ir',
+        'range sensor: ir (a narrow beam along the flight direction), tof or ultrasonic (the '
+        'nearest surface within proximity_fov_deg)',
+    )
 
     def __post_init__(self) -> None:
         self.validate()
@@ -99,6 +147,8 @@ class SimConfig:
             'floor_texture_scale_m',
             'ceiling_texture_scale_m',
             'altitude_tau',
+            'light_gain',
+            'light_drift_tau',
         )
         for name in positive:
             value = getattr(self, name)
@@ -117,11 +167,41 @@ class SimConfig:
             'vibration_std_deg',
             'image_noise_std',
             'proximity_fov_deg',
+            'light_drift_std',
+            'light_step_interval',
+            'light_step_std',
+            'auto_exposure_tau',
+            'motion_blur_px',
+            'odometry_noise',
+            'range_false_rate',
         )
         for name in non_negative:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise SimConfigError(f'{name} must be a finite number >= 0, got {value!r}')
+        for name, high in (
+            ('light_gradient', 0.95),
+            ('motion_blur_fraction', 1.0),
+            ('range_miss_prob', 1.0),
+            ('speed_leg_std', 0.5),
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and 0.0 <= value <= high):
+                raise SimConfigError(f'{name} must be a number in [0, {high:g}], got {value!r}')
+        if not math.isfinite(self.light_gradient_deg):
+            raise SimConfigError('light_gradient_deg must be finite')
+        if not 1000.0 <= self.colour_temperature_k <= 40000.0:
+            raise SimConfigError(
+                f'colour_temperature_k must be in [1000, 40000], got {self.colour_temperature_k!r}'
+            )
+        if not (isinstance(self.jpeg_quality, int) and 0 <= self.jpeg_quality <= 100):
+            raise SimConfigError(
+                f'jpeg_quality must be an integer in [0, 100], got {self.jpeg_quality!r}'
+            )
+        if self.proximity_kind not in PROXIMITY_KINDS:
+            raise SimConfigError(
+                f'proximity_kind must be one of {PROXIMITY_KINDS}, got {self.proximity_kind!r}'
+            )
         for name in ('image_width', 'image_height'):
             value = getattr(self, name)
             if not isinstance(value, int) or not 2 <= value <= 4096:

@@ -166,6 +166,13 @@ class RoomRenderer:
         self, x: float, y: float, z: float, yaw: float, pitch: float = 0.0, roll: float = 0.0
     ) -> NDArray[np.uint8]:
         """HxWx3 uint8 RGB image seen by a camera at (x, y, z) looking along yaw."""
+        return self.render_with_points(x, y, z, yaw, pitch, roll)[0]
+
+    def render_with_points(
+        self, x: float, y: float, z: float, yaw: float, pitch: float = 0.0, roll: float = 0.0
+    ) -> tuple[NDArray[np.uint8], np.ndarray]:
+        """The image and the (H*W, 3) world point each pixel sees (for light that varies
+        across the room)."""
         surface, t, points, rays = self.trace(x, y, z, yaw, pitch, roll)
         index = np.arange(len(t))
         axis = surface // 2
@@ -183,7 +190,7 @@ class RoomRenderer:
         flat = self.level_offset[surface, level] + row * lw + col
         cfg = self.config
         image: NDArray[np.uint8] = self.texels[flat].reshape(cfg.image_height, cfg.image_width, 3)
-        return image
+        return image, points
 
     def surface_map(
         self, x: float, y: float, z: float, yaw: float, pitch: float = 0.0, roll: float = 0.0

@@ -15,8 +15,12 @@ Order inside one step (so that the learner sees the reading that caused a turn):
      (forward speed of the frame becomes the distance actually travelled / dt) and a
      collision is counted once per contact (again only after it has left contact);
   4. sense: ground-truth range along the flight direction, proximity (REP-117: +inf
-     beyond max range, -inf below min range), camera image (with vibration jitter and
-     image noise).
+     beyond max range, -inf below min range; its shape, noise, misses and false readings:
+     sim/troubles.py), odometry (the speed flown, with its noise), camera image (vibration
+     jitter, light, motion blur, image noise, the link's JPEG).
+
+The autopilot also turns when the vehicle touches a wall (a missed approach: the paper's
+simulation turned "each time the vehicle hits a wall"); a clean sensor always fires first.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import numpy as np
 from delfly_sim_bridge.errors import SimBridgeError
 from delfly_sim_bridge.sim.config import SimConfig
 from delfly_sim_bridge.sim.render import RoomRenderer, ray_box_hit
+from delfly_sim_bridge.sim.troubles import ImageTroubles, RangeTroubles, SpeedTroubles
 
 AUTOPILOT_HEADING_TRIES = 200
 YAW_RATE_TURNING = 1e-3  # rad/s: commanded rates above this mark the frame heading_changed
@@ -57,6 +62,7 @@ class SimFrame:
     collisions: int  # wall contacts so far
     in_contact: bool  # the vehicle is stopped at a wall
     autopilot: bool  # the last step was flown by the autopilot
+    odometry_speed: float  # m/s the odometry reports (forward_speed with odometry_noise)
 
 
 def wrap_angle(angle: float) -> float:
@@ -77,12 +83,13 @@ class Simulator:
         self.config = config or SimConfig()
         self.config.validate()
         self.seed = int(seed)
-        streams = np.random.SeedSequence(self.seed).spawn(4)
-        # Separate streams: switching a disturbance on does not change the autopilot's turns.
-        self._rng_autopilot = np.random.default_rng(streams[0])
-        self._rng_motion = np.random.default_rng(streams[1])
-        self._rng_vibration = np.random.default_rng(streams[2])
-        self._rng_image = np.random.default_rng(streams[3])
+        streams = [np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(9)]
+        # Separate streams: switching a disturbance or a trouble on does not change another's
+        # draws, nor the autopilot's turns (the first four are those of before the troubles).
+        self._rng_autopilot, self._rng_motion, self._rng_vibration, self._rng_image = streams[:4]
+        self.image_troubles = ImageTroubles(self.config, streams[4], streams[5])
+        self.speed_troubles = SpeedTroubles(self.config, streams[6], streams[7])
+        self.range_troubles = RangeTroubles(self.config, streams[8])
         self.renderer = RoomRenderer(self.config, textures)
         self.x, self.y = self.config.start_position()
         self.yaw = wrap_angle(self.config.start_yaw)
@@ -125,11 +132,11 @@ class Simulator:
                 best_yaw, best_clearance = candidate, clearance
         return best_yaw
 
-    def _proximity(self, true_range: float) -> float:
+    def _proximity(self, true_range: float, heading_changed: bool) -> float:
         cfg = self.config
-        reading = true_range
-        if cfg.proximity_noise_std > 0:
-            reading += float(self._rng_motion.normal(0.0, cfg.proximity_noise_std))
+        sensor = self.range_troubles
+        seen = sensor.clean_range(self, true_range)
+        reading = sensor.read(seen, self.in_contact, heading_changed)
         if reading > cfg.proximity_max_range:
             return math.inf
         if reading < cfg.proximity_min_range:
@@ -155,7 +162,7 @@ class Simulator:
         heading_changed = False
         if command is None:
             speed, yaw_rate = cfg.speed, 0.0
-            if self._last_proximity <= cfg.autopilot_trigger_range:
+            if self._last_proximity <= cfg.autopilot_trigger_range or self.in_contact:
                 self.yaw = wrap_angle(self._autopilot_new_heading())
                 heading_changed = True
         else:
@@ -168,6 +175,7 @@ class Simulator:
             speed = min(max(speed, 0.0), cfg.max_speed)
             yaw_rate = min(max(yaw_rate, -cfg.max_yaw_rate), cfg.max_yaw_rate)
             heading_changed = abs(yaw_rate) > YAW_RATE_TURNING
+        speed = min(self.speed_troubles.flown(speed, heading_changed), cfg.max_speed)
         yaw_before = self.yaw
         turn = yaw_rate * dt
         if cfg.heading_noise_std > 0:
@@ -193,8 +201,9 @@ class Simulator:
         if heading_changed:
             self.heading_changes += 1
         true_range = self.forward_distance()
-        proximity = self._proximity(true_range)
+        proximity = self._proximity(true_range, heading_changed)
         self._last_proximity = proximity
+        self.image_troubles.advance(dt)
         camera_yaw = self.yaw + math.radians(cfg.camera_yaw_offset_deg)
         image = None
         if cfg.vibration_std_deg > 0:
@@ -203,12 +212,7 @@ class Simulator:
             jitter = np.zeros(3)
         camera_yaw += float(jitter[2])
         if render:
-            image = self.renderer.render(
-                self.x, self.y, self.z, camera_yaw, float(jitter[1]), float(jitter[0])
-            )
-            if cfg.image_noise_std > 0:
-                noise = self._rng_image.normal(0.0, cfg.image_noise_std, image.shape)
-                image = np.clip(image + noise, 0, 255).astype(np.uint8)
+            image = self._image(camera_yaw, jitter, dt)
         return SimFrame(
             stamp=self.time,
             image=image,
@@ -225,4 +229,23 @@ class Simulator:
             collisions=self.collisions,
             in_contact=self.in_contact,
             autopilot=command is None,
+            odometry_speed=self.speed_troubles.measured(travel / dt),
         )
+
+    def _image(self, camera_yaw: float, jitter: np.ndarray, dt: float) -> np.ndarray:
+        """The camera's frame: rendering, light and blur, sensor noise, the link's JPEG."""
+        cfg = self.config
+        troubles = self.image_troubles
+        pose = (self.x, self.y, self.z, camera_yaw, float(jitter[1]), float(jitter[0]))
+        if troubles.lit or troubles.blurs:
+            rendered, points = self.renderer.render_with_points(*pose)
+            values = troubles.light(rendered, points if troubles.needs_points else None, dt)
+            if cfg.image_noise_std > 0:
+                values = values + self._rng_image.normal(0.0, cfg.image_noise_std, values.shape)
+            image = np.clip(values, 0, 255).astype(np.uint8)
+        else:  # exactly as before the troubles: the disturbed flights' images are unchanged
+            image = self.renderer.render(*pose)
+            if cfg.image_noise_std > 0:
+                noise = self._rng_image.normal(0.0, cfg.image_noise_std, image.shape)
+                image = np.clip(image + noise, 0, 255).astype(np.uint8)
+        return troubles.compress(image)

@@ -1,8 +1,11 @@
-"""Shared helpers for the JSON-based dictionary and model files (atomic, checksummed)."""
+"""Shared helpers for the JSON-based dictionary and model files (atomic, checksummed), and
+the one way a file that was refused is kept aside (models and in-flight dictionaries alike)."""
 
 from __future__ import annotations
 
 import base64
+import datetime as dt
+import errno
 import hashlib
 import json
 import math
@@ -24,6 +27,9 @@ MAX_FILE_BYTES = 64 * 1024 * 1024
 MAX_JSON_DEPTH = 32
 
 CHECKSUM_FIELD = 'sha256'
+# A refused file is kept as `<name>.refused-<UTC time>`, the newest KEEP_REFUSED of a folder.
+REFUSED_MARK = '.refused-'
+KEEP_REFUSED = 5
 # Arrays in these files are 1-4 dimensional; bounds so a forged shape is an error, not an
 # OverflowError in numpy.
 MAX_ARRAY_DIMS = 8
@@ -257,3 +263,66 @@ def read_document(
     if stored != actual:
         raise error(f'{target}: checksum mismatch (file edited, forged or damaged)')
     return document
+
+
+# --- refused files ------------------------------------------------------------------------------
+
+
+def keep_refused(path: Path, keep: int = KEEP_REFUSED) -> Path:
+    """Move a refused file aside as `<name>.refused-<UTC time>` (never over an earlier one,
+    so whatever it held can still be looked at) and keep only the newest `keep` refused
+    files of its folder; returns where it went. OSError when it cannot be moved."""
+    kept = _move_aside(path)
+    cap_refused(path.parent, keep)
+    return kept
+
+
+def _move_aside(path: Path) -> Path:
+    stamp = dt.datetime.now(dt.UTC).strftime('%Y%m%dT%H%M%S%fZ')
+    for attempt in range(100):
+        suffix = f'{stamp}-{attempt}' if attempt else stamp
+        kept = path.with_name(f'{path.name}{REFUSED_MARK}{suffix}')
+        try:
+            os.link(path, kept, follow_symlinks=False)  # fails if `kept` exists
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK):
+                raise
+            if kept.exists() or kept.is_symlink():
+                continue
+            os.rename(path, kept)  # a file system without hard links
+            return kept
+        os.unlink(path)
+        return kept
+    raise FileExistsError(errno.EEXIST, 'no free name to keep the refused file', str(path))
+
+
+def cap_refused(folder: Path, keep: int = KEEP_REFUSED) -> list[Path]:
+    """Keep the newest `keep` refused files of a folder, delete the older ones; returns the
+    ones deleted."""
+    refused = [
+        entry
+        for entry in folder_entries(folder)
+        if REFUSED_MARK in entry.name
+        and (entry.is_file(follow_symlinks=False) or entry.is_symlink())
+    ]
+    # The UTC time in the name orders them (older `-YYYYmmdd-HHMMSS` names sort first).
+    refused.sort(key=lambda entry: (entry.name.rsplit(REFUSED_MARK, 1)[1], entry.name))
+    removed: list[Path] = []
+    for entry in refused[: max(0, len(refused) - keep)]:
+        try:
+            os.unlink(entry.path)
+        except FileNotFoundError:
+            continue
+        removed.append(Path(entry.path))
+    return removed
+
+
+def folder_entries(folder: Path) -> list[os.DirEntry[str]]:
+    """The entries of a folder (none when it does not exist)."""
+    try:
+        with os.scandir(folder) as entries:
+            return list(entries)
+    except (FileNotFoundError, NotADirectoryError):
+        return []

@@ -33,9 +33,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
+from delfly_runtime.fields import described
+
 from .errors import ConfigurationError
 from .estimates import RegionEstimate
-from .fields import described
 
 DIRECTIONS = ('random', 'alternate', 'left', 'right')
 ESTIMATE_SOURCES = ('filtered', 'raw')
@@ -52,17 +53,19 @@ class AvoidanceConfigError(ConfigurationError):
     """An avoidance parameter is out of range or inconsistent with another one."""
 
 
+PAPER_THRESHOLDS = (1.2, 1.5)  # m, front and left: the paper's flight value and one above it
+
+
 @dataclass(frozen=True)
 class AvoidanceConfig:
-    """Parameters of the controller; defaults are the paper's flight values where it has one.
+    """Parameters of the controller.
 
-    The front threshold is the paper's 1.2 m. The vision turn rate (the paper gives none) is
-    measured: a 0.37 m radius turn at 1.5 rad/s needs less room than 0.55 m at 1 rad/s. In
-    the simulated 4 m room the main job flies with 1.5 m / 1.8 m thresholds
-    (experiments/operating_point.py, docs/results.md): with 1.2 m the estimate crosses the
-    threshold too late (k-NN averages pull short distances up) to turn away in time.
-    Each field says what it is (`described`): the avoidance node's parameter table is made
-    from them.
+    The thresholds are the measured 1.5 m / 1.8 m, not the paper's 1.2 m (PAPER_THRESHOLDS,
+    the --paper-defaults preset): with 1.2 m the estimate crosses the threshold too late
+    (k-NN averages pull short distances up) to turn away in time (docs/results.md). The
+    vision turn rate (the paper gives none) is measured: a 0.37 m radius turn at 1.5 rad/s
+    needs less room than 0.55 m at 1 rad/s. Each field says what it is (`described`): the
+    avoidance node's parameter table is made from them.
     """
 
     forward_speed: float = described(0.55, 'straight flight speed, m/s')
@@ -70,10 +73,12 @@ class AvoidanceConfig:
         1.5, 'left turn rate while an estimate is below its threshold, rad/s'
     )
     front_threshold: float = described(
-        1.2, 'turn left while the front estimate is below this, m (paper: 1.2)'
+        1.5, 'turn left while the front estimate is below this, m (paper: 1.2)'
     )
     left_threshold: float = described(
-        1.5, 'turn left while the left estimate is below this, m (more conservative than front)'
+        1.8,
+        'turn left while the left estimate is below this, m (more conservative than front; '
+        'paper preset: 1.5)',
     )
     threshold_hysteresis: float = described(
         0.0, 'once turning, keep turning until estimates exceed threshold + this, m (0: paper)'

@@ -1,10 +1,17 @@
 """Exception classes of delfly_ssl_learner, so callers can catch exactly what they expect.
 
-`DelflySslError` is the one base of the package: every error it raises on purpose (core,
-nodes, bringup, CLI, experiments) derives from it, so a top-level handler needs one clause.
+`DelflySslError` is the one base of the package: every error it raises on purpose (core and
+nodes) derives from it, so a top-level handler needs one clause. The other packages have
+their own bases (delfly_runtime's DelflyRuntimeError, SimBridgeError, HwBridgeError, and
+BringupError for the graphs, the CLI and the experiments), which test/test_error_hierarchy.py
+walks.
 Errors that are also a bad value or a failed run keep ValueError/RuntimeError as a second
-base for callers that expect the built-in kind.
+base for callers that expect the built-in kind. `ConfigurationError` is also the node
+runtime's `ConfigError`, so a node that refuses its configuration ends with EXIT_CONFIG
+(delfly_runtime.errors is plain Python: the core stays free of ROS).
 """
+
+from delfly_runtime.errors import ConfigError
 
 
 class DelflySslError(Exception):
@@ -65,5 +72,5 @@ class DictionaryMismatchError(ModelFileError):
     """A model file was made with another texton dictionary than the one in use."""
 
 
-class ConfigurationError(CoreError):
+class ConfigurationError(CoreError, ConfigError):
     """A parameter value is outside what the core can work with."""

@@ -7,10 +7,9 @@ whole image. Where the split lies is a parameter (`front_split`, fraction of the
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import cast
 
 import numpy as np
 
@@ -23,16 +22,23 @@ from .errors import (
     ImageError,
     ImageStepError,
 )
-from .textons import InFlightPatchCollector, InFlightSettings, TextonDictionary
+from .textons import (
+    ColourGains,
+    InFlightSettings,
+    TextonDictionary,
+    check_normalisation,
+    image_channel_means,
+    normalise_patches,
+)
 
 SUPPORTED_ENCODINGS = ('rgb8', 'bgr8', 'mono8')
-# columns × rows. The default is the paper's and the camera board's N = 10 × 7 = 70 patches
-# per region (bounded by its 168 MHz processor). Off board, DENSE_GRID's four times as many
-# patches halve the sampling noise of the frequencies and raise r in the simulated rooms
-# (docs/results.md); the main job's operating point uses it.
-DEFAULT_GRID = (10, 7)
-ON_BOARD_GRID = DEFAULT_GRID
+# columns × rows. The paper's and the camera board's N = 10 × 7 = 70 patches per region is
+# bounded by its 168 MHz processor (ON_BOARD_GRID: the board and the paper preset). Off
+# board, the default, DENSE_GRID's four times as many patches halve the sampling noise of the
+# frequencies and measured best across the rooms (docs/defaults.md).
+ON_BOARD_GRID = (10, 7)
 DENSE_GRID = (20, 14)
+DEFAULT_GRID = DENSE_GRID
 _MATCH_BLOCK_ROWS = 256  # patches matched per matrix product (see compute_bins)
 DEFAULT_BLUR_SIGMA = 0.0  # px; 0: patches are matched on the raw image, as on board
 
@@ -148,6 +154,9 @@ class HistogramExtractor:
     given image shape and encoding are computed once and cached. With `blur_sigma` > 0 the
     image is smoothed by a Gaussian of that many pixels before matching (robustness to
     sensor noise); the dictionary should then be learned from images smoothed the same way.
+    Patches are normalised as the dictionary's were (`TextonDictionary.normalisation`,
+    core.textons.normalise_patches) before they are matched; `normalisation`, when given,
+    must be the dictionary's (a dictionary learned with one is never matched with another).
     """
 
     def __init__(
@@ -158,7 +167,21 @@ class HistogramExtractor:
         sampling: str = 'grid',
         seed: int | None = None,
         blur_sigma: float = DEFAULT_BLUR_SIGMA,
+        normalisation: str | None = None,
     ) -> None:
+        if normalisation is not None and check_normalisation(normalisation) != (
+            dictionary.normalisation
+        ):
+            raise DictionaryError(
+                f'dictionary {dictionary.dictionary_id} was learned from patches normalised '
+                f'{dictionary.normalisation!r}, not {normalisation!r}: use a dictionary learned '
+                f'with {normalisation!r}, or set the normalisation to '
+                f'{dictionary.normalisation!r}'
+            )
+        self.normalisation = dictionary.normalisation
+        # The colour gains of grey_world / white_balance; a white balance is set from the
+        # first frames (in time order) and then held, so one extractor describes one flight.
+        self.colour = ColourGains(self.normalisation)
         self.dictionary = dictionary
         self.regions = tuple(regions) if regions is not None else default_regions()
         if not self.regions:
@@ -276,6 +299,7 @@ class HistogramExtractor:
         height, width = pixels.shape[:2]
         index = self._gather_index(height, width, encoding)
         patches = pixels.reshape(-1).take(index).astype(np.float32)
+        normalise_patches(patches, self.normalisation, self._gains(pixels, encoding))
         nearest = self._nearest(patches)
         counts = np.bincount(nearest + self._bin_offsets, minlength=self._total_bins)
         return counts.reshape(len(self.regions), -1) / float(self.patches_per_region)
@@ -328,6 +352,9 @@ class HistogramExtractor:
             rows = chunk.shape[0]
             np.take(chunk.reshape(rows, -1), index, axis=1, out=gathered[:rows])
             np.copyto(patches[:rows], gathered[:rows])
+            normalise_patches(
+                patches[:rows], self.normalisation, self._gains(chunk, encoding, True)
+            )
             self._nearest(patches[:rows], scores[:rows], nearest[:rows])
             counts = np.bincount(
                 (nearest[:rows] + offsets + frame_bins[:rows]).ravel(),
@@ -336,6 +363,23 @@ class HistogramExtractor:
             result[start : start + rows] = counts.reshape(rows, len(self.regions), -1)
         result /= float(self.patches_per_region)
         return result
+
+    def _gains(
+        self, pixels: np.ndarray, encoding: str, batched: bool = False
+    ) -> np.ndarray | None:
+        """(3,) RGB channel gains of one image, or (frames, 3) of a block of images in order
+        (`batched`), for the colour modes (None for the others: nothing to compute)."""
+        if not self.colour.active:
+            return None
+        if encoding == 'mono8':
+            flat = pixels.reshape(pixels.shape[0], -1) if batched else pixels.reshape(-1)
+            grey = flat.sum(axis=-1, dtype=np.uint64) / float(flat.shape[-1])
+            means = np.repeat(np.asarray(grey, dtype=np.float64)[..., None], 3, axis=-1)
+        else:
+            means = image_channel_means(pixels)
+            if encoding == 'bgr8':
+                means = means[..., ::-1]
+        return self.colour.of(means)
 
     def _nearest(
         self,
@@ -405,118 +449,11 @@ def histograms_as_arrays(
     return {name: hist.bins for name, hist in histograms.items()}
 
 
-class InFlightHistograms:
-    """Histograms with a dictionary made from the flight itself, one frame at a time.
-
-    The offline twin of the histogram node's `in_flight` mode: frames feed an
-    InFlightPatchCollector until `settings.seconds` of stamps have passed; the dictionary is
-    then learned and frozen at once (the node learns on a worker thread instead), and every
-    later frame gets histograms. Frames before the freeze get none, as live. Given a
-    `dictionary` (a file's, or one learned on an earlier flight) the stream is frozen from
-    the first frame, as the node with a dictionary file or a reused in-flight dictionary.
-    `extractor_options` are HistogramExtractor keyword arguments (regions, grid, ...).
-    """
-
-    def __init__(
-        self,
-        settings: InFlightSettings | None = None,
-        dictionary: TextonDictionary | None = None,
-        progress: Callable[[str], None] | None = None,
-        **extractor_options: Any,
-    ) -> None:
-        self.collector = InFlightPatchCollector(settings)
-        self.settings = self.collector.settings
-        self.extractor_options = extractor_options
-        self.progress = progress
-        self.extractor: HistogramExtractor | None = None
-        self.frames_before_frozen = 0
-        self.frozen_stamp: float | None = None
-        self.learning_seconds: float | None = None
-        # Options are checked now, not after the seconds of flight the dictionary takes.
-        self._make_extractor(dictionary or placeholder_dictionary(self.settings))
-        if dictionary is not None:
-            self.freeze(dictionary)
-
-    @property
-    def dictionary(self) -> TextonDictionary | None:
-        """The frozen dictionary, or None while collecting."""
-        return self.extractor.dictionary if self.extractor is not None else None
-
-    def _make_extractor(self, dictionary: TextonDictionary) -> HistogramExtractor:
-        return HistogramExtractor(dictionary, **self.extractor_options)
-
-    def freeze(self, dictionary: TextonDictionary, stamp: float | None = None) -> None:
-        """Use this dictionary from now on."""
-        self.extractor = self._make_extractor(dictionary)
-        self.frozen_stamp = stamp
-
-    def add(self, stamp: float, image: np.ndarray, encoding: str = 'rgb8') -> np.ndarray | None:
-        """(regions, R) frequencies once the dictionary is frozen, None while collecting."""
-        if self.extractor is not None:
-            return self.extractor.compute_bins(image, encoding)
-        self.frames_before_frozen += 1
-        if self.collector.add(stamp, image, encoding):
-            started = time.monotonic()
-            dictionary = self.collector.learn(self.progress)
-            self.learning_seconds = time.monotonic() - started
-            self.freeze(dictionary, stamp)
-        return None
-
-
 def placeholder_dictionary(settings: InFlightSettings) -> TextonDictionary:
     """A dictionary of the settings' shape, to check histogram options before one is learned."""
     size = settings.patch_size
-    return TextonDictionary(np.zeros((settings.num_textons, size, size, 3)), method='placeholder')
-
-
-def in_flight_histograms(
-    frames: Iterable[Sequence[Any]],
-    stream: InFlightHistograms,
-    block_frames: int = 256,
-) -> Iterator[tuple[float, dict[str, np.ndarray], str]]:
-    """(stamp, {region: bins}, dictionary_id) of every frame after the dictionary froze.
-
-    Once frozen, frames are matched `block_frames` at a time (compute_bins_many: the same
-    bins as frame by frame, in matrix blocks), so the generator reads that many ahead.
-
-    frames: (stamp, image, encoding) in time order, as FlightLogReader.images() yields. The
-    stream keeps its state (dictionary, frames before the freeze) for the caller to report;
-    to read the same flight again with it, skip its first `frames_before_frozen` frames.
-    Raises DictionaryError when the frames end before the dictionary could be learned.
-    """
-    block: list[tuple[float, np.ndarray]] = []
-    block_kind: tuple[tuple[int, ...], str] | None = None
-
-    def flush() -> Iterator[tuple[float, dict[str, np.ndarray], str]]:
-        extractor = stream.extractor
-        assert extractor is not None and block_kind is not None  # a frozen stream's frames
-        encoding = block_kind[1]
-        try:
-            rows = extractor.compute_bins_many([image for _, image in block], encoding)
-        except ImageError:  # a bad frame: frame by frame, so it fails where it lies
-            rows = None
-        names, dictionary_id = extractor.region_names, extractor.dictionary.dictionary_id
-        for index, (stamp, image) in enumerate(block):
-            bins = rows[index] if rows is not None else extractor.compute_bins(image, encoding)
-            yield stamp, dict(zip(names, bins, strict=True)), dictionary_id
-        block.clear()
-
-    for stamp, image, encoding in frames:
-        if stream.extractor is None:
-            stream.add(float(stamp), image, encoding)  # collecting: None until frozen
-            continue
-        kind = (np.shape(image), encoding)
-        if block and (kind != block_kind or len(block) >= block_frames):
-            yield from flush()
-        block_kind = kind
-        block.append((float(stamp), image))
-    if block:
-        yield from flush()
-    if stream.dictionary is None:
-        collector = stream.collector
-        raise DictionaryError(
-            f'the images end after {collector.seconds_collected:.1f} s '
-            f'({collector.frames} frames), before the {stream.settings.seconds:g} s the '
-            'in-flight dictionary is learned from: no histograms (fly longer, lower the '
-            'in-flight seconds, or use a dictionary file)'
-        )
+    return TextonDictionary(
+        np.zeros((settings.num_textons, size, size, 3)),
+        method='placeholder',
+        normalisation=settings.normalisation,
+    )

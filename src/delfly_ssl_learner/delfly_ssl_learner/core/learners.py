@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -45,8 +46,168 @@ DEFAULT_MERGE = 'ward'
 DEFAULT_LABEL_WEIGHT = 0.1  # per metre, against histogram frequencies
 DEFAULT_PAIRING = 'disjoint'
 LEARNER_KINDS = ('knn_clustered', 'knn', 'knn_fifo', 'widrow_hoff')
+# Bounds, so a forged model file cannot make us allocate gigabytes (and a node refuses what
+# no model file could hold).
+MAX_K = 1_000
+MAX_CAPACITY = 200_000
+MAX_LABEL_WEIGHT = 1e6
 _FLOAT64 = np.dtype(np.float64)  # a singleton: `is` is the cheap dtype test
 _GROUPED_ROWS = 16  # distance rows from which Ward's factors are made per distinct weight
+
+
+@dataclass(frozen=True)
+class LearnerParameter:
+    """One parameter of a learner kind: its default (whose type is the parameter's), why it
+    exists, and the values it takes (a range for numbers, the choices for text). The learner
+    node's parameter table, the model file's checks and the learners themselves read it."""
+
+    name: str
+    default: int | float | str
+    description: str
+    minimum: float | None = None
+    maximum: float | None = None
+    minimum_excluded: bool = False
+    choices: tuple[str, ...] = ()
+    # Settable while the learner runs (`Learner.retune`): the stored points stay valid
+    # under the new value. `capacity` is not: a smaller store would have to merge at once.
+    run_time: bool = True
+
+    def problem(self, value: Any) -> str | None:
+        """Why `value` cannot be this parameter (None: it can)."""
+        if isinstance(self.default, str):
+            if value in self.choices:
+                return None
+            return f'must be one of {", ".join(self.choices)}, got {value!r}'
+        integer = isinstance(self.default, int)
+        if isinstance(value, bool) or not isinstance(value, int if integer else (int, float)):
+            return f'must be {"an integer" if integer else "a number"}, got {value!r}'
+        if not math.isfinite(value):
+            return f'must be finite, got {value}'
+        low, high = self.minimum, self.maximum
+        if (low is not None and (value <= low if self.minimum_excluded else value < low)) or (
+            high is not None and value > high
+        ):
+            return f'must lie within {self.range}, got {value}'
+        return None
+
+    @property
+    def range(self) -> str:
+        """The values it takes, in words: `1..1000`, `(0, 1]`, `[0, 1e+06]`, `a, b`."""
+        if self.choices:
+            return ', '.join(self.choices)
+        if isinstance(self.default, int):
+            return f'{self.minimum:g}..{self.maximum:g}'
+        return f'{"(" if self.minimum_excluded else "["}{self.minimum:g}, {self.maximum:g}]'
+
+    def checked(self, value: Any) -> Any:
+        """The value as the learner keeps it (a float for a number parameter), or
+        ConfigurationError naming the parameter."""
+        problem = self.problem(value)
+        if problem:
+            raise ConfigurationError(f'{self.name} {problem}')
+        return float(value) if isinstance(self.default, float) else value
+
+
+K = LearnerParameter(
+    'k', DEFAULT_K, 'neighbours averaged by the k-NN learners', minimum=1, maximum=MAX_K
+)
+CAPACITY = LearnerParameter(
+    'capacity',
+    DEFAULT_CAPACITY,
+    'stored points of knn_clustered and knn_fifo',
+    minimum=1,
+    maximum=MAX_CAPACITY,
+    run_time=False,
+)
+CLUSTERED_CAPACITY = replace(CAPACITY, minimum=2)  # a merge needs a pair
+MERGE = LearnerParameter(
+    'merge',
+    DEFAULT_MERGE,
+    'knn_clustered, how pairs are chosen and merged: ward (least added squared error, means '
+    'weighted by samples), weighted, plain (the paper: closest pair, plain mean)',
+    choices=MERGE_RULES,
+)
+LABEL_WEIGHT = LearnerParameter(
+    'label_weight',
+    DEFAULT_LABEL_WEIGHT,
+    'knn_clustered: weight per metre of the label difference of two points in the merge '
+    'cost (0: histograms only, as the paper)',
+    minimum=0.0,
+    maximum=MAX_LABEL_WEIGHT,
+)
+PAIRING = LearnerParameter(
+    'pairing',
+    DEFAULT_PAIRING,
+    'knn_clustered: disjoint (one closest pair per new sample, as the firmware) or '
+    'sequential (the closest pair again and again)',
+    choices=PAIRINGS,
+)
+LEARNING_RATE = LearnerParameter(
+    'learning_rate',
+    DEFAULT_LEARNING_RATE,
+    'Widrow-Hoff learning rate alpha',
+    minimum=0.0,
+    maximum=1.0,
+    minimum_excluded=True,
+)
+# The one table: which parameters each learner kind takes, and their ranges.
+LEARNER_PARAMETERS: dict[str, tuple[LearnerParameter, ...]] = {
+    'knn_clustered': (K, CLUSTERED_CAPACITY, MERGE, LABEL_WEIGHT, PAIRING),
+    'knn': (K,),
+    'knn_fifo': (K, CAPACITY),
+    'widrow_hoff': (LEARNING_RATE,),
+}
+# Every parameter name once, as a node declares it (a shared name with its widest range;
+# the kind's own range is checked with the kind, `learner_parameters`).
+ALL_LEARNER_PARAMETERS = (K, CAPACITY, MERGE, LABEL_WEIGHT, PAIRING, LEARNING_RATE)
+
+
+def _kind_table(kind: str) -> dict[str, LearnerParameter]:
+    table = LEARNER_PARAMETERS.get(kind)
+    if table is None:
+        raise ConfigurationError(f'unknown learner {kind!r} (one of {LEARNER_KINDS})')
+    return {parameter.name: parameter for parameter in table}
+
+
+def checked_parameters(kind: str, parameters: Mapping[str, Any]) -> dict[str, Any]:
+    """A learner kind's parameters, each checked (ConfigurationError for a name the kind does
+    not take or a value outside its range); missing ones are left to their defaults."""
+    table = _kind_table(kind)
+    unknown = set(parameters) - set(table)
+    if unknown:
+        raise ConfigurationError(
+            f'parameters for {kind} must be a subset of {sorted(table)}, got {sorted(unknown)}'
+        )
+    return {name: table[name].checked(value) for name, value in parameters.items()}
+
+
+def learner_parameters(kind: str, values: Mapping[str, Any]) -> dict[str, Any]:
+    """The parameters `kind` takes, from `values` that may hold every kind's (a node's
+    parameters), checked with the kind's ranges; missing ones get their defaults."""
+    table = _kind_table(kind)
+    return checked_parameters(
+        kind, {name: values.get(name, parameter.default) for name, parameter in table.items()}
+    )
+
+
+def run_time_changes(
+    kind: str, before: Mapping[str, Any], after: Mapping[str, Any]
+) -> dict[str, Any]:
+    """The parameters of `kind` that differ between two configurations and may change while
+    the learner runs (ConfigurationError for one that may not)."""
+    changed = {}
+    for parameter in LEARNER_PARAMETERS[kind]:
+        name = parameter.name
+        if name in after and after[name] != before.get(name, parameter.default):
+            if not parameter.run_time:
+                raise ConfigurationError(f'{name} of {kind} cannot change while it runs')
+            changed[name] = parameter.checked(after[name])
+    return changed
+
+
+def with_defaults(kind: str, parameters: Mapping[str, Any]) -> dict[str, Any]:
+    """Every parameter of `kind`: the given ones, and the defaults of the others."""
+    return {**{p.name: p.default for p in LEARNER_PARAMETERS[kind]}, **parameters}
 
 
 @dataclass(frozen=True)
@@ -99,6 +260,15 @@ class Learner(ABC):
     @abstractmethod
     def state(self) -> dict[str, np.ndarray]:
         """Learned state as plain arrays (for model files)."""
+
+    def retune(self, **parameters: Any) -> None:
+        """Change run-time parameters (`LearnerParameter.run_time`, checked by the caller
+        with `run_time_changes`) of a learner that keeps what it learned."""
+        for name, value in parameters.items():
+            self._retune(name, value)
+
+    def _retune(self, name: str, value: Any) -> None:
+        raise ConfigurationError(f'{self.kind} has no run-time parameter {name!r}')
 
     @abstractmethod
     def _load_validated_state(self, state: dict[str, np.ndarray]) -> None: ...
@@ -159,9 +329,7 @@ class WidrowHoffLearner(Learner):
 
     def __init__(self, num_bins: int, learning_rate: float = DEFAULT_LEARNING_RATE) -> None:
         super().__init__(num_bins)
-        if not (math.isfinite(learning_rate) and learning_rate > 0):
-            raise ConfigurationError(f'learning_rate must be > 0, got {learning_rate}')
-        self.learning_rate = float(learning_rate)
+        self.learning_rate = float(LEARNING_RATE.checked(learning_rate))
         self.reset()
 
     def reset(self) -> None:
@@ -207,6 +375,11 @@ class WidrowHoffLearner(Learner):
     def parameters(self) -> dict[str, Any]:
         return {'learning_rate': self.learning_rate}
 
+    def _retune(self, name: str, value: Any) -> None:
+        if name != 'learning_rate':
+            super()._retune(name, value)
+        self.learning_rate = float(LEARNING_RATE.checked(value))
+
     def state(self) -> dict[str, np.ndarray]:
         return {
             'weights': self.weights.copy(),
@@ -236,14 +409,17 @@ class _KnnBase(Learner):
 
     def __init__(self, num_bins: int, k: int = DEFAULT_K) -> None:
         super().__init__(num_bins)
-        if k < 1:
-            raise ConfigurationError(f'k must be >= 1, got {k}')
-        self.k = int(k)
+        self.k = int(K.checked(k))
         self._shape = (self.num_bins,)
 
     @abstractmethod
     def _stored(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Views of (points, labels, squared norms) of the stored points."""
+
+    def _retune(self, name: str, value: Any) -> None:
+        if name != 'k':
+            super()._retune(name, value)
+        self.k = int(K.checked(value))
 
     def estimate(self, histogram: np.ndarray) -> Estimate:
         # The per-frame hot path: a float64 row of the right shape skips conversion, and
@@ -363,9 +539,7 @@ class KnnFifoLearner(_KnnBase):
 
     def __init__(self, num_bins: int, k: int = DEFAULT_K, capacity: int = DEFAULT_CAPACITY):
         super().__init__(num_bins, k)
-        if capacity < 1:
-            raise ConfigurationError(f'capacity must be >= 1, got {capacity}')
-        self._capacity = int(capacity)
+        self._capacity = int(CAPACITY.checked(capacity))
         self.reset()
 
     @property
@@ -434,19 +608,11 @@ class ClusteredStore:
         merge: str = DEFAULT_MERGE,
         pairing: str = DEFAULT_PAIRING,
     ) -> None:
-        if capacity < 2:
-            raise ConfigurationError(f'capacity must be >= 2, got {capacity}')
-        if not (math.isfinite(label_weight) and label_weight >= 0):
-            raise ConfigurationError(f'label_weight must be >= 0, got {label_weight}')
-        if merge not in MERGE_RULES:
-            raise ConfigurationError(f'merge must be one of {MERGE_RULES}, got {merge!r}')
         self.num_bins = int(num_bins)
-        self.capacity = int(capacity)
-        self.label_weight = float(label_weight)
-        self.merge_rule = merge
-        if pairing not in PAIRINGS:
-            raise ConfigurationError(f'pairing must be one of {PAIRINGS}, got {pairing!r}')
-        self.pairing = pairing
+        self.capacity = int(CLUSTERED_CAPACITY.checked(capacity))
+        self.label_weight = float(LABEL_WEIGHT.checked(label_weight))
+        self.merge_rule = str(MERGE.checked(merge))
+        self.pairing = str(PAIRING.checked(pairing))
         self.clear()
 
     def clear(self) -> None:
@@ -488,29 +654,32 @@ class ClusteredStore:
             work[2, :size].reshape(rows, n),
         )
 
-    def _distances(self, rows: np.ndarray, n: int) -> np.ndarray:
+    def _distances(self, rows: np.ndarray, n: int, block: np.ndarray | None = None) -> np.ndarray:
         """Squared distances from the points at `rows` to the first n points (with the
-        label term (label_weight · Δlabel)² when label_weight > 0).
+        label term (label_weight · Δlabel)² when label_weight > 0); with `block` (the
+        same index array as `rows`), to those points only: the (rows, rows) block.
 
         The result is a view of the store's work arrays: valid until the next call. In
         place, in the order of (|a|² + |b|²) - 2 a·b (+ (w Δlabel)²) · ward factor: bit
         for bit the straightforward expression (pinned in test_core_fast_paths).
         """
-        dists, products, extra = self._scratch(rows.size, n)
+        columns: Any = slice(0, n) if block is None else block
+        size = n if block is None else block.size
+        dists, products, extra = self._scratch(rows.size, size)
         # (-2a)·b is -2 (a·b) exactly (a power-of-two scale): the factor goes on the small
         # operand instead of a pass over the (rows, n) products.
-        np.matmul(self.points[rows] * -2.0, self.points[:n].T, out=products)
-        np.add.outer(self.norms[rows], self.norms[:n], out=dists)
+        np.matmul(self.points[rows] * -2.0, self.points[columns].T, out=products)
+        np.add.outer(self.norms[rows], self.norms[columns], out=dists)
         dists += products
         if self.label_weight > 0:
-            np.subtract.outer(self.labels[rows], self.labels[:n], out=extra)
+            np.subtract.outer(self.labels[rows], self.labels[columns], out=extra)
             extra *= self.label_weight
             np.multiply(extra, extra, out=extra)
             dists += extra
         if self.merge_rule == 'ward':
             # What a merge costs: the growth of the squared error around the cluster means,
             # w_i·w_j/(w_i + w_j)·|x_i − x_j|², so large clusters stop absorbing everything.
-            mine, theirs = self.weights[rows], self.weights[:n]
+            mine, theirs = self.weights[rows], self.weights[columns]
             if rows.size >= _GROUPED_ROWS:
                 values, which = np.unique(mine, return_inverse=True)
             if rows.size >= _GROUPED_ROWS and 4 * values.size <= rows.size:
@@ -528,7 +697,10 @@ class ClusteredStore:
                 extra /= products
                 dists *= extra
         np.maximum(dists, 0.0, out=dists)
-        dists[np.arange(rows.size), rows] = np.inf
+        if block is None:
+            dists[np.arange(rows.size), rows] = np.inf
+        else:
+            np.fill_diagonal(dists, np.inf)
         return dists
 
     def insert(self, histogram: np.ndarray, label: float) -> None:
@@ -571,51 +743,45 @@ class ClusteredStore:
         excess = n - self.capacity
         if excess > 0 and self.pairing == 'sequential':
             for _ in range(excess):  # the closest pair each time, merged points included
-                self._merge([self.closest_pair()], self.count)
+                keep, drop = self.closest_pair()
+                self._merge(np.array([keep]), np.array([drop]), self.count)
         elif excess > 0:
-            self._merge(self._greedy_pairs(n, excess), n)
+            self._merge(*self._greedy_pairs(n, excess), n)
 
-    def _greedy_pairs(self, n: int, wanted: int) -> list[tuple[int, int]]:
-        """`wanted` disjoint pairs, each the closest pair among points not yet paired."""
-        nn, nn_dist = self.nn, self.nn_dist
-        available = np.ones(n, dtype=bool)
-        pairs: list[tuple[int, int]] = []
-        while len(pairs) < wanted:
-            # Points whose neighbour was paired hold only a lower bound. Recompute (among
-            # available points) those whose bound is below the best trustworthy edge;
-            # the others cannot be next and wait, as in a lazy priority queue.
-            stale_mask = available & ~available[nn[:n]]
-            trusted = np.flatnonzero(available & ~stale_mask)
-            # About `remaining` more edges will be taken: recompute the stale points whose
-            # bound lies below the remaining-th trusted edge.
-            remaining = min(wanted - len(pairs), trusted.size)
-            if remaining:
-                bound = np.partition(nn_dist[trusted], remaining - 1)[remaining - 1]
+    def _greedy_pairs(self, n: int, wanted: int) -> tuple[np.ndarray, np.ndarray]:
+        """`wanted` disjoint pairs (keep < drop), each the closest pair among points not yet
+        paired: the first `wanted` edges of the greedy matching, found without a Python round
+        per pair.
+
+        Greedy takes edges in increasing cost, so an edge of cost at most θ joins two points
+        whose nearest-neighbour cost is at most θ: the greedy edges up to θ are those of the
+        greedy matching of the points with nn_dist <= θ alone, over their edges <= θ. So the
+        `candidates` points of least nn_dist (θ: the largest of theirs) get one block of
+        pairwise costs, matched in rounds of mutual nearest neighbours (every such pair is
+        a greedy edge; see _block_matching), and the `wanted` cheapest matched edges are the
+        answer once there are that many; else the block doubles (all n points at most).
+        """
+        nn_dist = self.nn_dist[:n]
+        candidates = min(n, max(3 * wanted, 32))
+        while True:
+            if candidates >= n:
+                rows = np.arange(n)
+                theta = math.inf
             else:
-                bound = np.inf
-            stale = np.flatnonzero(stale_mask & (nn_dist[:n] <= bound))
-            if stale.size:
-                dists = self._distances(stale, n)
-                dists[:, ~available] = np.inf
-                nn[stale] = dists.argmin(axis=1)
-                nn_dist[stale] = dists[np.arange(stale.size), nn[stale]]
-            candidates = np.flatnonzero(available)
-            order = candidates[np.argsort(nn_dist[candidates], kind='stable')]
-            for point in order.tolist():
-                if not available[point]:
-                    continue
-                partner = int(nn[point])
-                if not available[partner]:
-                    break  # a lower bound: recompute before trusting later candidates
-                pairs.append((point, partner) if point < partner else (partner, point))
-                available[point] = available[partner] = False
-                if len(pairs) == wanted:
-                    break
-        return pairs
+                rows = np.argpartition(nn_dist, candidates - 1)[:candidates]
+                rows.sort()
+                theta = float(nn_dist[rows].max())
+            first, second, cost = _block_matching(self._distances(rows, n, rows), theta)
+            if first.size >= wanted or candidates >= n:
+                break
+            candidates *= 2
+        chosen = np.argsort(cost, kind='stable')[:wanted]
+        a, b = rows[first[chosen]], rows[second[chosen]]
+        return np.minimum(a, b), np.maximum(a, b)
 
-    def _merge(self, pairs: list[tuple[int, int]], n: int) -> None:
-        keep = np.array([pair[0] for pair in pairs], dtype=np.intp)
-        drop = np.array([pair[1] for pair in pairs], dtype=np.intp)
+    def _merge(self, keep: np.ndarray, drop: np.ndarray, n: int) -> None:
+        """Merge each point `drop[i]` into `keep[i]` (disjoint pairs), compact the store and
+        restore every point's nearest neighbour."""
         points, nn, weights = self.points, self.nn, self.weights
         if self.merge_rule in ('weighted', 'ward'):
             share = weights[keep] / (weights[keep] + weights[drop])
@@ -642,7 +808,7 @@ class ClusteredStore:
         affected = np.flatnonzero(affected[order])
         merged = remap[keep]
         self.count = m
-        self.merges += len(pairs)
+        self.merges += int(keep.size)
         self.nn[m:n] = -1
         self.nn_dist[m:n] = np.inf
         if m < 2:
@@ -682,6 +848,49 @@ class ClusteredStore:
         self._work = np.empty((3, 0))  # n × n work arrays: not kept for the small inserts
 
 
+def _block_matching(costs: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The greedy matching of a square block of pair costs over its edges <= `limit`:
+    (first, second, cost) of each matched pair, in rounds without a Python step per pair.
+
+    Each round pairs every two points that are each other's cheapest remaining partner:
+    no cheaper edge touches either, so greedy (cheapest edge first) takes that pair too,
+    whatever it does elsewhere. Ties go to the lower index (argmin), which makes the
+    cheapest remaining edge always such a pair, so every round pairs at least one. The
+    block is made symmetric first (the product's rounding may differ by an ulp between
+    (i, j) and (j, i)); it is overwritten.
+    """
+    np.minimum(costs, costs.T, out=costs)
+    if math.isfinite(limit):
+        costs[costs > limit] = np.inf
+    size = costs.shape[0]
+    order = np.arange(size)
+    best = costs.argmin(axis=1)
+    best_cost = costs[order, best]
+    alive = np.isfinite(best_cost)
+    firsts, seconds, values = [], [], []
+    while alive.any():
+        points = np.flatnonzero(alive)
+        partners = best[points]
+        mutual = points[(best[partners] == points) & (points < partners)]
+        others = best[mutual]
+        firsts.append(mutual)
+        seconds.append(others)
+        values.append(best_cost[mutual])
+        alive[mutual] = alive[others] = False
+        costs[:, mutual] = np.inf
+        costs[:, others] = np.inf
+        # Rows whose cheapest partner was just paired look again among the rest.
+        again = np.flatnonzero(alive & ~alive[best])
+        if again.size:
+            best[again] = costs[again].argmin(axis=1)
+            best_cost[again] = costs[again, best[again]]
+            alive[again] = np.isfinite(best_cost[again])
+    if not firsts:
+        empty = np.empty(0, dtype=np.intp)
+        return empty, empty, np.empty(0)
+    return np.concatenate(firsts), np.concatenate(seconds), np.concatenate(values)
+
+
 class KnnClusteredLearner(_KnnBase):
     """k-NN over at most `capacity` points kept by merging the most similar pairs."""
 
@@ -712,6 +921,20 @@ class KnnClusteredLearner(_KnnBase):
 
     def _learn_validated(self, histograms: np.ndarray, labels: np.ndarray) -> None:
         self.store.insert_batch(histograms, labels)
+
+    def _retune(self, name: str, value: Any) -> None:
+        store = self.store
+        if name == 'label_weight':
+            store.label_weight = float(LABEL_WEIGHT.checked(value))
+        elif name == 'merge':
+            store.merge_rule = str(MERGE.checked(value))
+        elif name == 'pairing':
+            store.pairing = str(PAIRING.checked(value))
+            return  # which pairs a batch takes: the neighbour table does not depend on it
+        else:
+            super()._retune(name, value)
+            return
+        store.rebuild_neighbours()  # the merge cost changed, so did every nearest neighbour
 
     def parameters(self) -> dict[str, Any]:
         return {
@@ -755,10 +978,5 @@ _LEARNER_CLASSES: dict[str, type[Learner]] = {
 
 def make_learner(kind: str, num_bins: int, **parameters: Any) -> Learner:
     """Create a learner by name (knn_clustered | knn | knn_fifo | widrow_hoff)."""
-    cls = _LEARNER_CLASSES.get(kind)
-    if cls is None:
-        raise ConfigurationError(f'unknown learner {kind!r} (one of {LEARNER_KINDS})')
-    try:
-        return cls(num_bins, **parameters)
-    except TypeError as exc:
-        raise ConfigurationError(f'bad parameters for {kind}: {exc}') from exc
+    checked = checked_parameters(kind, parameters)  # ConfigurationError for an unknown kind
+    return _LEARNER_CLASSES[kind](num_bins, **checked)

@@ -8,7 +8,6 @@ nothing in memory is touched unless the whole file is valid.
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -16,22 +15,14 @@ from pathlib import Path
 from typing import Any
 
 from ._fileio import decode_array, encode_array, read_document, write_document_atomically
-from .errors import CoreError, DictionaryMismatchError, ModelFileError
-from .learners import LEARNER_KINDS, MERGE_RULES, PAIRINGS, Learner, make_learner
+from .errors import ConfigurationError, CoreError, DictionaryMismatchError, ModelFileError
+from .learners import LEARNER_KINDS, Learner, checked_parameters, make_learner
 
 MODEL_FORMAT = 'delfly-ssl-model'
 MODEL_FORMAT_VERSION = 1
-# Bounds on parameters read from a file, so a forged file cannot make us allocate gigabytes.
-MAX_CAPACITY = 200_000
-MAX_K = 1_000
+# A bound, so a forged file cannot make us allocate gigabytes (the learner parameters' bounds
+# are those of their table, core.learners.LEARNER_PARAMETERS).
 MAX_BINS = 4_096
-MAX_LABEL_WEIGHT = 1e6
-ALLOWED_PARAMETERS = {
-    'widrow_hoff': {'learning_rate'},
-    'knn': {'k'},
-    'knn_fifo': {'k', 'capacity'},
-    'knn_clustered': {'k', 'capacity', 'label_weight', 'merge', 'pairing'},
-}
 
 
 @dataclass
@@ -85,35 +76,13 @@ def save_model(
 
 
 def _checked_parameters(kind: str, parameters: Any) -> dict[str, Any]:
-    if not isinstance(parameters, dict) or set(parameters) - ALLOWED_PARAMETERS[kind]:
-        raise ModelFileError(
-            f'parameters for {kind} must be a subset of {sorted(ALLOWED_PARAMETERS[kind])}'
-        )
-    checked: dict[str, Any] = {}
-    for name, value in parameters.items():
-        if name == 'learning_rate':
-            if not isinstance(value, (int, float)) or isinstance(value, bool):
-                raise ModelFileError('learning_rate must be a number')
-            if not (math.isfinite(value) and 0 < value <= 1):
-                raise ModelFileError(f'learning_rate {value} outside (0, 1]')
-            checked[name] = float(value)
-        elif name == 'label_weight':
-            if not isinstance(value, (int, float)) or isinstance(value, bool):
-                raise ModelFileError('label_weight must be a number')
-            if not (math.isfinite(value) and 0 <= value <= MAX_LABEL_WEIGHT):
-                raise ModelFileError(f'label_weight {value} outside [0, {MAX_LABEL_WEIGHT}]')
-            checked[name] = float(value)
-        elif name in ('merge', 'pairing'):
-            allowed = MERGE_RULES if name == 'merge' else PAIRINGS
-            if value not in allowed:
-                raise ModelFileError(f'{name} must be one of {allowed}, got {value!r}')
-            checked[name] = value
-        else:
-            limit = MAX_K if name == 'k' else MAX_CAPACITY
-            if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= limit:
-                raise ModelFileError(f'{name} must be an integer within 1..{limit}')
-            checked[name] = value
-    return checked
+    """The file's learner parameters, checked against the kind's table."""
+    if not isinstance(parameters, dict):
+        raise ModelFileError(f'parameters for {kind} must be an object')
+    try:
+        return checked_parameters(kind, parameters)
+    except ConfigurationError as exc:
+        raise ModelFileError(str(exc)) from exc
 
 
 def load_model(
@@ -182,17 +151,39 @@ def load_model(
     return ModelContents(kind, parameters, dictionary_id, num_bins, learners, metadata)
 
 
-def confined_model_path(
-    model_directory: str | os.PathLike[str], requested: str, default_name: str = 'model.json'
-) -> Path:
-    """Resolve a save/load service path inside the configured model directory.
+def control_characters(text: str) -> str | None:
+    """Why a path with control characters is refused (None: it has none). A NUL cuts a path
+    short on its way through C strings: `x\\0y.json` arrived as `x`."""
+    bad = sorted({f'{ord(char):#04x}' for char in text if ord(char) < 32 or ord(char) == 127})
+    return f'{text!r} contains control characters ({", ".join(bad)})' if bad else None
 
-    Empty means the configured file; relative paths are taken inside the directory;
-    anything that resolves outside it (.., absolute elsewhere, symlinks out) is refused,
-    so a service caller cannot read or overwrite arbitrary files.
+
+def confined_model_path(
+    model_directory: str | os.PathLike[str],
+    requested: str,
+    default_name: str = 'model.json',
+    *,
+    follow_last: bool = True,
+) -> Path:
+    """Resolve a path inside `model_directory` (the learner's, or one vehicle's folder of it).
+
+    Empty means `default_name`; relative paths are taken inside the directory; anything that
+    resolves outside it (.., absolute elsewhere, symlinks out) is refused, so a service
+    caller cannot read or overwrite arbitrary files; so is a path with control characters.
+    With `follow_last` False only the folders are resolved: a symlink as the file itself is
+    returned as it is (the store refuses it as a model file, rather than reading its target).
     """
+    problem = control_characters(requested)
+    if problem is not None:
+        raise ModelFileError(problem)
     base = Path(model_directory).expanduser().resolve()
-    candidate = (base / (requested or default_name)).resolve()
+    joined = base / (requested or default_name)
+    if follow_last:
+        candidate = joined.resolve()
+    elif joined.name in ('', '.', '..'):
+        raise ModelFileError(f'{requested!r} names no file')
+    else:
+        candidate = joined.parent.resolve() / joined.name
     if candidate == base or base not in candidate.parents:
         raise ModelFileError(f'{requested!r} is outside the model directory {base}')
     return candidate

@@ -25,28 +25,32 @@ calls (`save_as`, `load_from`) go through the same confinement and checks. No RO
 
 from __future__ import annotations
 
-import datetime as dt
-import errno
 import os
 import re
+import stat
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ._fileio import KEEP_REFUSED, cap_refused, folder_entries, keep_refused
 from .errors import ConfigurationError, CoreError, ModelFileError
 from .learners import Learner
-from .model_file import ModelContents, confined_model_path, load_model, save_model
+from .model_file import (
+    ModelContents,
+    confined_model_path,
+    load_model,
+    save_model,
+)
 
 DEFAULT_MODEL_FILE = '{vehicle}/{learner}-{dictionary}.json'
 DEFAULT_VEHICLE = 'default'
-DEFAULT_KEEP_REFUSED = 5
+DEFAULT_KEEP_REFUSED = KEEP_REFUSED
 # A temp file younger than this may belong to a save running right now (another process
 # writing into the same directory); older ones are left-overs of a killed save.
 DEFAULT_TEMP_MIN_AGE_S = 10.0
 PLACEHOLDERS = ('vehicle', 'learner', 'dictionary')
-REFUSED_MARK = '.refused-'
 # write_document_atomically writes `.<target name>.<mkstemp random>.tmp` beside the target.
 _TEMP_NAME = re.compile(r'^\.(?P<target>.+\.json)\.[A-Za-z0-9_]{6,16}\.tmp$')
 _UNSAFE = re.compile(r'[^A-Za-z0-9_.-]')
@@ -170,15 +174,27 @@ class ModelStore:
         ):
             name = name.replace('{' + key + '}', value)
         try:
-            return confined_model_path(self.directory, name)
+            # The file itself is not resolved: a symlink there is refused as a model file
+            # (autoload moves it aside), never followed out of the directory.
+            return confined_model_path(self.directory, name, follow_last=False)
         except ModelFileError as exc:
             raise ConfigurationError(f'model_file {self.model_file!r}: {exc}') from exc
 
+    @property
+    def vehicle_folder(self) -> Path:
+        """`<directory>/<vehicle>`: where this vehicle's service calls read and write."""
+        return self.directory / self.vehicle
+
     def service_path(self, requested: str, learner_kind: str, dictionary_id: str | None) -> Path:
         """The file a save/load service call means: empty is the current model file, any
-        other path is taken inside the directory; ModelFileError when it would leave it."""
+        other path is taken inside this vehicle's folder (`delfly2/x.json` from delfly1 is
+        `delfly1/delfly2/x.json`, never delfly2's file) and must end in .json;
+        ModelFileError when it would leave that folder or has control characters."""
         if requested:
-            return confined_model_path(self.directory, requested)
+            path = confined_model_path(self.vehicle_folder, requested)  # control characters too
+            if path.suffix != '.json':
+                raise ModelFileError(f'{requested!r}: a model file name ends in .json')
+            return path
         if not dictionary_id:
             raise ModelFileError('no expected texton dictionary yet, so no model file either')
         return self.path(learner_kind, dictionary_id)
@@ -227,11 +243,23 @@ class ModelStore:
         moved aside (`refuse`) and the outcome says the learner starts fresh."""
         path = self.path(learner_kind, dictionary_id)
         try:
-            os.lstat(path)
+            info = os.lstat(path)
         except FileNotFoundError:
             return AutoloadOutcome('absent', path)
         except OSError as exc:
             return self.refuse(path, learner_kind, dictionary_id, f'cannot stat: {exc}')
+        if stat.S_ISLNK(info.st_mode):
+            try:
+                target = f' to {os.readlink(path)}'
+            except OSError:
+                target = ''
+            return self.refuse(
+                path,
+                learner_kind,
+                dictionary_id,
+                f'a symbolic link{target}, not a model file: a model is a regular file in '
+                'its vehicle folder',
+            )
         try:
             contents = self.read(path, learner_kind, dictionary_id, num_bins)
         except ModelFileError as exc:
@@ -273,35 +301,14 @@ class ModelStore:
         fits = f'a {learner_kind} model of texton dictionary {dictionary_id}'
         reason = reason.replace(f'{path}: ', '')
         try:
-            kept = self._move_aside(path)
+            kept = keep_refused(path, self.keep_refused)
         except OSError as exc:
             self._blocked.add(path)
             return AutoloadOutcome(
                 'refused', path, f'{reason}; move aside failed: {exc}', None, fits
             )
         self._blocked.discard(path)
-        self.cap_refused(path.parent)
         return AutoloadOutcome('refused', path, reason, kept, fits)
-
-    def _move_aside(self, path: Path) -> Path:
-        stamp = dt.datetime.now(dt.UTC).strftime('%Y%m%dT%H%M%S%fZ')
-        for attempt in range(100):
-            suffix = f'{stamp}-{attempt}' if attempt else stamp
-            kept = path.with_name(f'{path.name}{REFUSED_MARK}{suffix}')
-            try:
-                os.link(path, kept, follow_symlinks=False)  # fails if `kept` exists
-            except FileExistsError:
-                continue
-            except OSError as exc:
-                if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK):
-                    raise
-                if kept.exists() or kept.is_symlink():
-                    continue
-                os.rename(path, kept)  # a file system without hard links
-                return kept
-            os.unlink(path)
-            return kept
-        raise FileExistsError(errno.EEXIST, 'no free name to keep the refused model', str(path))
 
     def is_blocked(self, path: Path) -> bool:
         """A refused file is still at `path` (could not be moved): do not write there."""
@@ -376,7 +383,7 @@ class ModelStore:
         """Delete `.<name>.json.<random>.tmp` files older than `temp_min_age_s`."""
         removed: list[Path] = []
         now = time.time()  # compared with file modification times, not a timeout
-        for entry in _entries(folder):
+        for entry in folder_entries(folder):
             if not _TEMP_NAME.match(entry.name) or not entry.is_file(follow_symlinks=False):
                 continue
             try:
@@ -390,26 +397,4 @@ class ModelStore:
 
     def cap_refused(self, folder: Path) -> list[Path]:
         """Keep the newest `keep_refused` refused files of a folder, delete the older ones."""
-        refused = [
-            entry
-            for entry in _entries(folder)
-            if REFUSED_MARK in entry.name and entry.is_file(follow_symlinks=False)
-        ]
-        # The UTC time in the name orders them (older `-YYYYmmdd-HHMMSS` names sort first).
-        refused.sort(key=lambda entry: (entry.name.rsplit(REFUSED_MARK, 1)[1], entry.name))
-        removed: list[Path] = []
-        for entry in refused[: max(0, len(refused) - self.keep_refused)]:
-            try:
-                os.unlink(entry.path)
-            except FileNotFoundError:
-                continue
-            removed.append(Path(entry.path))
-        return removed
-
-
-def _entries(folder: Path) -> list[os.DirEntry[str]]:
-    try:
-        with os.scandir(folder) as entries:
-            return list(entries)
-    except (FileNotFoundError, NotADirectoryError):
-        return []
+        return cap_refused(folder, self.keep_refused)

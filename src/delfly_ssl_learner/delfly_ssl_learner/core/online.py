@@ -12,6 +12,15 @@ Running correlation vs ground truth uses one region (`correlation_region`, defau
 `front`, which looks along the flight direction where the ground-truth range is measured;
 `full` or the first region when there is no `front`).
 
+Which near collisions teach: a range sensor that fires falsely would label up to 64 frames
+with a distance wrong by metres, so a trigger is checked first (`trigger_problem`): against
+the range readings before it (core.proximity.TriggerCheck: a real obstacle is seen coming,
+a spike is not) and, once the learner knows the room, against its own estimates (a trained
+learner that confidently sees the obstacle far away). A refused trigger labels nothing, is
+counted (`no_approach`, `seen_far`, LearnerStatus.rejected_near_collisions) and leaves the
+buffer as it was; a missed trigger costs only its own frames (the heading change that
+follows empties the buffer).
+
 Which dictionary: the learner is told which texton dictionary to expect (`dictionary_id` in
 the config, or `expect_dictionary()` when it is announced); it never adopts the dictionary
 of whichever frame arrives first, so one forged frame cannot lock the genuine ones out.
@@ -25,6 +34,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -40,9 +50,29 @@ from .labels import (
     DEFAULT_SPEED,
     RetrogradeLabeller,
 )
-from .learners import LEARNER_KINDS, Learner, make_learner
+from .learners import LEARNER_KINDS, Learner, make_learner, run_time_changes, with_defaults
 from .model_file import ModelContents, load_model, save_model
+from .proximity import TriggerCheck
 from .refusal import Refusal
+
+# The settings `retune` applies to a running learner (the others are read at start).
+RUN_TIME_FIELDS = (
+    'default_speed',
+    'max_label_distance',
+    'filter_time_constant_s',
+    'filter_follows_motion',
+    'correlation_window_s',
+    'correlation_region',
+)
+# The trigger check's settings, also applied by `retune` (set_trigger_check).
+TRIGGER_FIELDS = (
+    'trigger_doubt_distance',
+    'trigger_doubt_spread',
+    'trigger_doubt_samples',
+    'trigger_approach_readings',
+    'trigger_approach_window_s',
+    'trigger_max_closing_speed',
+)
 
 # One frame's histograms by region: lists (messages) or arrays (the describer, offline).
 RegionHistograms = Mapping[str, Sequence[float] | np.ndarray]
@@ -70,6 +100,13 @@ class OnlineConfig:
     correlation_region: str = 'front'
     ground_truth_tolerance_s: float = 0.15
     histogram_sum_tolerance: float = 0.02
+    # Which near collisions teach (core.proximity.TriggerCheck, and the learner's own eyes).
+    trigger_approach_readings: int = 1  # finite range readings before a trigger; 0: no check
+    trigger_approach_window_s: float = 0.5
+    trigger_max_closing_speed: float = 2.0  # m/s the range may fall between two readings
+    trigger_doubt_distance: float = 0.0  # m; 0: the learner's estimates never refuse one
+    trigger_doubt_spread: float = 0.5  # m: neighbours' label spread below which it is sure
+    trigger_doubt_samples: int = 100  # training samples before its estimates count
 
     def validate(self) -> None:
         """Raise ConfigurationError for values the learner cannot work with."""
@@ -98,6 +135,21 @@ class OnlineConfig:
                 raise ConfigurationError(f'{name} must be >= 0, got {value}')
         if self.buffer_size < 1:
             raise ConfigurationError(f'buffer_size must be >= 1, got {self.buffer_size}')
+        for name in ('trigger_doubt_distance', 'trigger_doubt_spread'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigurationError(f'{name} must be >= 0, got {value}')
+        if self.trigger_doubt_samples < 0:
+            raise ConfigurationError('trigger_doubt_samples must be >= 0')
+        self.trigger_check()  # approach readings, window and speed
+
+    def trigger_check(self) -> TriggerCheck:
+        """The approach check these settings describe (ConfigurationError when bad)."""
+        return TriggerCheck(
+            self.trigger_approach_readings,
+            self.trigger_approach_window_s,
+            self.trigger_max_closing_speed,
+        )
 
 
 @dataclass(frozen=True)
@@ -122,6 +174,7 @@ class LearnerStatusSnapshot:
     labelled_total: int
     correlation: float
     correlation_window: float
+    rejected_near_collisions: int = 0  # refused by the trigger check (no_approach, seen_far)
 
 
 @dataclass
@@ -136,13 +189,25 @@ class InputCounters:
     not_normalised: int = 0
     missing_region: int = 0
     bad_near_collision: int = 0
+    no_approach: int = 0  # near collisions that ended no approach (a spike)
+    seen_far: int = 0  # near collisions the trained learner saw, confidently, far away
     bad_ground_truth: int = 0
     bad_speed: int = 0
     time_jumps: int = 0
+    # Estimates outside what the learner can know, [0, max_label_distance], set to the bound
+    # (`clamp_estimate`): the motion-following filter and Widrow-Hoff can leave it.
+    clamped_estimates: int = 0
+    # Near collisions while no dictionary was expected yet: none of them is the model's.
+    near_collisions_before_dictionary: int = 0
 
     def as_dict(self) -> dict[str, int]:
         """Counters by name."""
         return dict(self.__dict__)
+
+    @property
+    def rejected_near_collisions(self) -> int:
+        """Near collisions the trigger check refused."""
+        return self.no_approach + self.seen_far
 
     @property
     def rejected_frames(self) -> int:
@@ -158,19 +223,27 @@ class InputCounters:
 
 
 class LearningJob:
-    """One near collision's learning, done on copies of the learners (see
-    `OnlineSelfSupervisedLearner.label_near_collision`)."""
+    """One near collision's learning (`OnlineSelfSupervisedLearner.near_collision`): the
+    labelled frames, learned by `run()` into the learners in use or into copies of them, and
+    put in place by `commit()`. A caller whose frames must not wait for the batch insert
+    (tens of ms into a full clustered store) labels with `copy=True` under its lock, runs the
+    job outside it and commits under it again; everyone else calls `learn()`."""
 
     def __init__(
         self,
-        base: dict[str, Learner],
+        online: OnlineSelfSupervisedLearner,
         regions: tuple[str, ...],
         features: np.ndarray,
         labels: np.ndarray,
-        in_place: bool = False,
+        copy_learners: bool = False,
     ) -> None:
-        self.base = base  # the learners copied: committed only while they are still in use
-        self.copies = base if in_place else {r: copy.deepcopy(base[r]) for r in regions}
+        self._online = online
+        self.base = online.learners  # the learners copied: committed only while still in use
+        self.copies = (
+            {r: copy.deepcopy(self.base[r]) for r in regions}
+            if copy_learners and len(labels)
+            else self.base
+        )
         self.regions = regions
         self.features = features
         self.labels = labels
@@ -178,10 +251,35 @@ class LearningJob:
 
     def run(self) -> LearningJob:
         """The batch insert, into the copies (no lock needed: nothing else holds them)."""
-        for index, region in enumerate(self.regions):
-            self.copies[region].learn(self.features[:, index, :], self.labels)
+        if len(self.labels):
+            for index, region in enumerate(self.regions):
+                self.copies[region].learn(self.features[:, index, :], self.labels)
         self.learned = self.copies
         return self
+
+    def commit(self) -> int:
+        """Put the learned learners in place; returns the frames learned (0, nothing changed,
+        when nothing was labelled or the model was replaced meanwhile: a reset, a load,
+        another dictionary)."""
+        online = self._online
+        if not len(self.labels) or self.base is not online.learners or self.learned is None:
+            return 0
+        if self.learned is not self.base:  # copies: a retune meanwhile applies to them too
+            for learner in self.learned.values():
+                changed = {
+                    name: value
+                    for name, value in online.learner_parameters.items()
+                    if learner.parameters().get(name) != value
+                }
+                if changed:
+                    learner.retune(**changed)
+        online.learners = self.learned  # the same dict when learned in place
+        online.labelled_total += len(self.labels)
+        return len(self.labels)
+
+    def learn(self) -> int:
+        """Run and commit at once; the frames learned."""
+        return self.run().commit()
 
 
 class OnlineSelfSupervisedLearner:
@@ -212,6 +310,9 @@ class OnlineSelfSupervisedLearner:
         self._speed: tuple[float, float] | None = None
         self._truth = NearestTruth(self.config.ground_truth_tolerance_s)
         self._filter_restart_at: float | None = None
+        self._trigger_check = self.config.trigger_check()
+        # (stamp, distance, spread, training samples) of the correlation region's estimates.
+        self._seen: deque[tuple[float, float, float, int]] = deque(maxlen=16)
 
     # --- frames ------------------------------------------------------------------------
     def add_histograms(
@@ -253,21 +354,41 @@ class OnlineSelfSupervisedLearner:
         estimates = []
         for index, region in enumerate(regions):
             result = self.learners[region].estimate(rows[index])
-            filtered = self._filters[region].update(stamp, result.distance, rate)
+            distance = self.clamp_estimate(result.distance)
+            lowpass = self._filters[region]
+            filtered = self.clamp_estimate(lowpass.update(stamp, distance, rate))
+            lowpass.value = filtered  # the filter goes on from the bound, not beyond it
             estimates.append(
                 RegionEstimate(
                     region=region,
-                    distance=result.distance,
+                    distance=distance,
                     distance_filtered=filtered,
                     spread=result.spread,
                 )
             )
             if region == self.correlation_region:
-                self._pair_estimate(stamp, result.distance)
+                self._pair_estimate(stamp, distance)
+                samples = self.learners[region].training_samples
+                self._seen.append((stamp, distance, result.spread, samples))
         primary = self.learners[self.correlation_region]
         return FrameEstimates(
             stamp, self.config.learner, primary.training_samples, tuple(estimates)
         )
+
+    def clamp_estimate(self, distance: float) -> float:
+        """`distance` within [0, max_label_distance], the range the labels span (counted
+        when it was outside; NaN, no estimate, stays NaN).
+
+        Two things leave it: the motion-following filter, whose state moves at minus the
+        forward speed between frames, settles `filter_time_constant` x speed below a
+        constant raw estimate (0.17 m at 0.3 s and 0.55 m/s), so near a wall, where the
+        labels are a few tenths of a metre, it went below zero; and Widrow-Hoff's linear
+        estimate, which no label bounds."""
+        high = self.config.max_label_distance
+        if distance < 0.0 or distance > high:
+            self.counters.clamped_estimates += 1
+            return 0.0 if distance < 0.0 else high
+        return distance
 
     def _check_frame(
         self, stamp: float, histograms: RegionHistograms, dictionary_id: str
@@ -340,61 +461,123 @@ class OnlineSelfSupervisedLearner:
         return self._speed[1]
 
     def near_collision(
-        self, stamp: float, trigger_distance: float, speed: float | None = None
-    ) -> int:
-        """Label the buffered frames up to `stamp` and learn from them; returns how many
-        (0 for a refused trigger: `offer_near_collision` says why)."""
-        result = self.offer_near_collision(stamp, trigger_distance, speed)
-        return 0 if isinstance(result, Refusal) else result
-
-    def offer_near_collision(
-        self, stamp: float, trigger_distance: float, speed: float | None = None
-    ) -> int | Refusal:
-        """Label the buffered frames up to `stamp` and learn from them; returns how many,
-        or (counted) why the trigger is refused.
-
-        A speed that is missing, NaN or not positive means "use the default speed".
-        Frames that carried odometry speeds are labelled by integrating those instead.
-        """
-        job = self.label_near_collision(stamp, trigger_distance, speed, in_place=True)
-        if isinstance(job, Refusal):
-            return job
-        return self.commit_learning(job.run()) if job is not None else 0
-
-    def label_near_collision(
         self,
         stamp: float,
         trigger_distance: float,
         speed: float | None = None,
-        in_place: bool = False,
-    ) -> LearningJob | Refusal | None:
-        """The cheap half of `near_collision`: label the buffered frames now and return the
-        learning to do on copies of the learners (`job.run()`, outside any lock the frames
-        take), put in place by `commit_learning`; None when there is nothing to learn, the
-        (counted) reason for a refused trigger. The batch insert into a full clustered store
-        is the slow part: frames keep being estimated meanwhile, with the store as it was
-        before this near collision. `in_place`: learn into the learners in use (no copy; for
-        a caller that runs the job at once)."""
+        copy: bool = False,
+    ) -> LearningJob | Refusal:
+        """A near collision at `stamp`: label the buffered frames up to it and return their
+        learning (`job.learn()`, or `run()` then `commit()`), or (counted) why the trigger is
+        refused. `copy`: learn into copies of the learners, so frames keep being estimated
+        with the store as it was before this near collision while the job runs outside the
+        caller's lock (the learning session).
+
+        A speed that is missing, NaN or not positive means "use the default speed".
+        Frames that carried odometry speeds are labelled by integrating those instead.
+        """
         if not (
             math.isfinite(stamp) and math.isfinite(trigger_distance) and trigger_distance >= 0
         ):
             return self._refuse(Refusal.BAD_NEAR_COLLISION)
+        problem = self.trigger_problem(stamp, trigger_distance)
+        if problem is not None:
+            return self._refuse(problem)
         usable_speed = speed if speed is not None and math.isfinite(speed) and speed > 0 else None
         batch = self._labeller.label(stamp, trigger_distance, usable_speed)
+        if self.dictionary_id is None:
+            # No model yet (the in-flight dictionary is still being made): nothing to learn,
+            # and not the model's near collision either, so the model's count (learner/
+            # status) starts at its dictionary instead of dropping back to 0 there.
+            self.counters.near_collisions_before_dictionary += 1
+            return LearningJob(self, (), np.empty((0, 0, 0)), np.empty(0))
         self.near_collisions += 1
         if len(batch) == 0 or self.num_bins is None or self.regions is None:
-            return None
+            return LearningJob(self, (), np.empty((0, 0, 0)), np.empty(0))  # nothing to learn
         features = batch.features.reshape(len(batch), len(self.regions), self.num_bins)
-        return LearningJob(self.learners, self.regions, features, batch.labels, in_place)
+        return LearningJob(self, self.regions, features, batch.labels, copy)
 
-    def commit_learning(self, job: LearningJob) -> int:
-        """Put a run job's learners in place; returns the frames learned (0, nothing changed,
-        when the model was replaced meanwhile: a reset, a load, another dictionary)."""
-        if job.base is not self.learners or job.learned is None:
-            return 0
-        self.learners = job.learned  # the same dict when learned in place
-        self.labelled_total += len(job.labels)
-        return len(job.labels)
+    def set_trigger_check(self, config: OnlineConfig) -> None:
+        """Take another config's trigger-check settings (a parameter changed at run time);
+        the readings seen so far are kept."""
+        check = config.trigger_check()  # validated
+        current = self._trigger_check
+        current.readings, current.window = check.readings, check.window
+        current.max_closing_speed = check.max_closing_speed
+        for name in TRIGGER_FIELDS:
+            setattr(self.config, name, getattr(config, name))
+
+    def observe_range(
+        self, stamp: float, range_m: float, min_range: float = 0.0, max_range: float = math.inf
+    ) -> None:
+        """A proximity reading (REP-117), for the check of the next near collisions."""
+        self._trigger_check.observe(stamp, range_m, min_range, max_range)
+
+    def trigger_problem(self, stamp: float, trigger_distance: float) -> Refusal | None:
+        """Why a near collision at `stamp` must not teach (not counted here), or None.
+
+        NO_APPROACH: the range readings before it did not fall towards it. SEEN_FAR: the
+        learner, trained on `trigger_doubt_samples` samples or more, estimated every frame
+        of the last 0.35 s at `trigger_doubt_distance` or farther with a spread below
+        `trigger_doubt_spread` (its neighbours agree): a near obstacle it could not miss.
+        """
+        if self._trigger_check.problem(stamp, trigger_distance) is not None:
+            return Refusal.NO_APPROACH
+        config = self.config
+        if config.trigger_doubt_distance > 0:
+            recent = [seen for seen in self._seen if stamp - 0.35 <= seen[0] <= stamp]
+            if recent and all(
+                samples >= config.trigger_doubt_samples
+                and distance >= config.trigger_doubt_distance
+                and spread <= config.trigger_doubt_spread
+                for _, distance, spread, samples in recent
+            ):
+                return Refusal.SEEN_FAR
+        return None
+
+    def retune(self, config: OnlineConfig) -> dict[str, Any]:
+        """Apply a new configuration's run-time settings (`RUN_TIME_FIELDS`, the trigger check's
+        `TRIGGER_FIELDS`) and the learner
+        parameters that changed from the current configuration and may change in flight
+        (`LearnerParameter.run_time`: k, label_weight, merge, pairing, learning_rate), to
+        the model in use too; the rest of `config` is ignored (read at start). Parameters
+        that did not change keep the model's values (an autoloaded model's own k stays
+        until k is set). Returns {name: new value} of what changed; ConfigurationError,
+        nothing changed, for a value it cannot take."""
+        config.validate()
+        old = self.config
+        if config.learner != old.learner:
+            raise ConfigurationError('another learner kind is another model, not a retune')
+        learner_changes = run_time_changes(
+            old.learner, old.learner_parameters, config.learner_parameters
+        )
+        changes: dict[str, Any] = {
+            name: getattr(config, name)
+            for name in RUN_TIME_FIELDS
+            if getattr(config, name) != getattr(old, name)
+        }
+        trigger_changes = {
+            name: getattr(config, name)
+            for name in TRIGGER_FIELDS
+            if getattr(config, name) != getattr(old, name)
+        }
+        if trigger_changes:
+            self.set_trigger_check(config)  # validated; the readings seen so far are kept
+        for name, value in changes.items():
+            setattr(old, name, value)
+        old.learner_parameters = {**old.learner_parameters, **learner_changes}
+        self.learner_parameters.update(learner_changes)
+        for learner in self.learners.values():
+            learner.retune(**learner_changes)
+        labeller = self._labeller
+        labeller.default_speed = old.default_speed
+        labeller.max_label_distance = old.max_label_distance
+        for lowpass in self._filters.values():
+            lowpass.time_constant_s = float(old.filter_time_constant_s)
+        self._correlation.window_s = float(old.correlation_window_s)
+        if 'correlation_region' in changes:
+            self._correlation.clear()
+        return {**changes, **trigger_changes, **learner_changes}
 
     def heading_changed(self, stamp: float | None = None) -> None:
         """The vehicle turned (at `stamp`): frames before it no longer lie on the approach
@@ -433,6 +616,8 @@ class OnlineSelfSupervisedLearner:
 
     def _clear_transient(self) -> None:
         self._labeller.clear()
+        self._trigger_check.clear()
+        self._seen.clear()
         for lowpass in self._filters.values():
             lowpass.reset()
         self._correlation.clear()
@@ -504,6 +689,7 @@ class OnlineSelfSupervisedLearner:
             labelled_total=self.labelled_total,
             correlation=self.correlation,
             correlation_window=self.config.correlation_window_s,
+            rejected_near_collisions=self.counters.rejected_near_collisions,
         )
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -527,10 +713,17 @@ class OnlineSelfSupervisedLearner:
             raise ModelFileError(f'{path}: no expected texton dictionary yet to load a model for')
         self.adopt_model(load_model(path, self.dictionary_id, self.num_bins), path)
 
-    def adopt_model(self, contents: ModelContents, path: str | os.PathLike[str] = '') -> None:
+    def adopt_model(
+        self, contents: ModelContents, path: str | os.PathLike[str] = ''
+    ) -> dict[str, tuple[Any, Any]]:
         """Replace the model by one read from a file (`path` only names it in errors);
         refused (ModelFileError, nothing changed) unless it fits this learner: same kind,
-        the expected dictionary, the bins and regions in use."""
+        the expected dictionary, the bins and regions in use.
+
+        The model keeps the learner parameters it was learned with (its stored points were
+        made with them); returns those that differ from the configured ones, {name:
+        (configured, the model's)}, for the caller to say so. The configured ones apply
+        again to a fresh model (`reset`, another dictionary)."""
         if contents.dictionary_id != self.dictionary_id:
             raise DictionaryMismatchError(
                 f'{path}: model was learned with texton dictionary {contents.dictionary_id}, '
@@ -556,6 +749,13 @@ class OnlineSelfSupervisedLearner:
                 f'histograms in use have {sorted(self.regions)}'
             )
         regions = self.regions if self.regions is not None else file_regions
+        configured = with_defaults(contents.learner_kind, self.config.learner_parameters)
+        kept = with_defaults(contents.learner_kind, contents.parameters)
+        differing = {
+            name: (configured[name], value)
+            for name, value in kept.items()
+            if configured.get(name) != value
+        }
         # Everything validated: switch over in one go.
         self.regions = regions
         self.num_bins = contents.num_bins
@@ -567,6 +767,7 @@ class OnlineSelfSupervisedLearner:
             }
         self.near_collisions = _count(contents.metadata.get('near_collisions'))
         self.labelled_total = _count(contents.metadata.get('labelled_total'))
+        return differing
 
 
 def _count(value: Any) -> int:

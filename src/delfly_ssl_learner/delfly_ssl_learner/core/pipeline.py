@@ -27,7 +27,7 @@ import numpy as np
 
 from .evaluation import NearestTruth
 from .heading import HeadingChangeDetector
-from .online import FrameEstimates, LearningJob, OnlineSelfSupervisedLearner
+from .online import FrameEstimates, OnlineSelfSupervisedLearner
 from .proximity import NearCollisionDetector, NearCollisionEvent, reading_problem
 from .refusal import Refusal
 
@@ -210,7 +210,10 @@ class Pipeline:
     """Feeds events to one online learner through the trigger and heading detectors.
 
     `online` may be replaced (another learner kind, a loaded model); the detectors and
-    the per-frame ground-truth pairing stay. `describer` turns ImageFrames into histogram
+    the per-frame ground-truth pairing stay. Range readings always reach the learner's
+    trigger check (`observe_range`); with `detect_near_collisions` False (the learner node,
+    whose near collisions come from the proximity node as NearCollision events) they start
+    no near collision themselves. `describer` turns ImageFrames into histogram
     frames (None until it can, e.g. while an in-flight dictionary is learned); the learner
     is told the dictionary of the frames it describes, never that of a HistogramFrame.
     """
@@ -221,8 +224,10 @@ class Pipeline:
         detector: NearCollisionDetector | None = None,
         headings: HeadingChangeDetector | None = None,
         describer: Describer | None = None,
+        detect_near_collisions: bool = True,
     ) -> None:
         self.online = online
+        self.detect_near_collisions = detect_near_collisions
         self.detector = detector or NearCollisionDetector()
         self.headings = headings or HeadingChangeDetector()
         self.describer = describer
@@ -257,6 +262,9 @@ class Pipeline:
     # --- near collisions -------------------------------------------------------------------
     def _range(self, event: RangeReading) -> Outcome:
         problem = reading_problem(event.stamp, event.range)
+        self.online.observe_range(event.stamp, event.range, event.min_range, event.max_range)
+        if not self.detect_near_collisions:  # near collisions come from elsewhere
+            return Outcome(refused=Refusal.BAD_RANGE) if problem else USED
         trigger = self.detector.feed(event.stamp, event.range, event.min_range, event.max_range)
         if problem:
             return Outcome(refused=Refusal.BAD_RANGE)
@@ -269,29 +277,11 @@ class Pipeline:
         trigger = NearCollisionEvent(event.stamp, event.trigger_distance)
         return self._learn(trigger, event.speed)
 
-    def label(self, event: NearCollision) -> LearningJob | Outcome:
-        """A near collision in two halves, for a live caller whose frames must not wait for
-        the batch insert (tens of ms into a full store): label now, under the caller's lock,
-        and get the insert back to run outside it (`job.run()`), then `commit(event, job)`.
-        An Outcome instead when there is nothing to run (a refused trigger, no frames)."""
-        trigger = NearCollisionEvent(event.stamp, event.trigger_distance)
-        job = self.online.label_near_collision(trigger.stamp, trigger.distance, event.speed)
+    def _learn(self, trigger: NearCollisionEvent, speed: float | None) -> Outcome:
+        job = self.online.near_collision(trigger.stamp, trigger.distance, speed)
         if isinstance(job, Refusal):
             return Outcome(refused=job)
-        if job is None:
-            return Outcome(near_collision=trigger)
-        return job
-
-    def commit(self, event: NearCollision, job: LearningJob) -> Outcome:
-        """Put a run job's learners in place (nothing when the model changed meanwhile)."""
-        trigger = NearCollisionEvent(event.stamp, event.trigger_distance)
-        return Outcome(near_collision=trigger, labelled=self.online.commit_learning(job))
-
-    def _learn(self, trigger: NearCollisionEvent, speed: float | None) -> Outcome:
-        result = self.online.offer_near_collision(trigger.stamp, trigger.distance, speed)
-        if isinstance(result, Refusal):
-            return Outcome(refused=result)
-        return Outcome(near_collision=trigger, labelled=result)
+        return Outcome(near_collision=trigger, labelled=job.learn())
 
     # --- motion ----------------------------------------------------------------------------
     def _odometry(self, event: Odometry) -> Outcome:

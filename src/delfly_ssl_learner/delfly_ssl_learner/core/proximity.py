@@ -13,10 +13,12 @@ that never comes.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
+from delfly_runtime.fields import described
+
 from .errors import ConfigurationError
-from .fields import described
 
 DEFAULT_TRIGGER_DISTANCE = 0.5  # m, the IR sensor of the paper
 
@@ -158,4 +160,78 @@ class NearCollisionDetector:
                 self._far_run = 0
         elif not self.armed:
             self._far_run = 0
+        return None
+
+
+APPROACH_MARGIN = 0.1  # m: range noise allowed on top of the closing speed between readings
+APPROACH_MEMORY_S = 3.0  # s of readings kept; none seen for this long: no evidence
+
+
+@dataclass
+class TriggerCheck:
+    """Is a near collision the end of an approach, or a spike?
+
+    A range sensor that fires falsely (a reflection, sunlight in an IR sensor) gives one
+    short reading out of nothing; a real obstacle is seen coming: the readings before the
+    trigger are finite and fall towards it no faster than the vehicle closes in. A trigger
+    with fewer than `readings` finite readings in the `window` before it, or whose last one
+    lies farther above it than `max_closing_speed` allows, is no approach's end, and its
+    frames are not labelled (a spike would label up to 64 frames with a distance wrong by
+    metres). Without any range reading in the few seconds before a trigger there is no
+    evidence either way and it passes (a learner that gets near collisions but no ranges). A
+    binary sensor, which reads only 'near' or nothing, needs `readings` = 0.
+    """
+
+    readings: int = 1
+    window: float = 0.5
+    max_closing_speed: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.readings < 0:
+            raise ConfigurationError(f'approach readings must be >= 0, got {self.readings}')
+        for name in ('window', 'max_closing_speed'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigurationError(f'approach {name} must be > 0, got {value}')
+        self._readings: deque[tuple[float, float]] = deque()
+
+    def observe(
+        self, stamp: float, range_m: float, min_range: float = 0.0, max_range: float = math.inf
+    ) -> None:
+        """Remember one REP-117 reading (invalid ones are ignored, as the trigger does)."""
+        if reading_problem(stamp, range_m):
+            return
+        if self._readings and stamp < self._readings[-1][0]:
+            self.clear()  # time went backwards: another run
+        low = min_range if math.isfinite(min_range) and min_range >= 0 else 0.0
+        if range_m == -math.inf or range_m < low:
+            distance = low
+        elif range_m == math.inf or range_m > max_range:
+            distance = math.inf
+        else:
+            distance = range_m
+        self._readings.append((stamp, distance))
+        while self._readings and self._readings[0][0] < stamp - APPROACH_MEMORY_S:
+            self._readings.popleft()
+
+    def clear(self) -> None:
+        """Forget the readings (a time jump, a reset)."""
+        self._readings.clear()
+
+    def problem(self, stamp: float, distance: float) -> str | None:
+        """'no_approach' when a trigger at `stamp` (`distance` m) is no approach's end,
+        None when it is one, or when there is no evidence (no recent readings, readings 0)."""
+        if self.readings == 0:
+            return None
+        earlier = [
+            (s, d) for s, d in self._readings if stamp - APPROACH_MEMORY_S <= s < stamp - 1e-9
+        ]
+        if not earlier:
+            return None  # the sensor said nothing before: no evidence either way
+        seen = [(s, d) for s, d in earlier if s >= stamp - self.window and math.isfinite(d)]
+        if len(seen) < self.readings:
+            return 'no_approach'
+        last_stamp, last = seen[-1]
+        if last - distance > self.max_closing_speed * (stamp - last_stamp) + APPROACH_MARGIN:
+            return 'no_approach'
         return None

@@ -21,6 +21,11 @@ class Refusal(StrEnum):
     MISSING_REGION = 'missing_region'  # a region of the model is not in the frame
     NOT_DESCRIBED = 'not_described'  # an image before the in-flight dictionary is frozen
     BAD_NEAR_COLLISION = 'bad_near_collision'  # a non-finite stamp or trigger distance
+    # A near collision that is no approach's end (core.proximity.TriggerCheck): the range
+    # readings before it did not fall towards it (a spike, a reflection).
+    NO_APPROACH = 'no_approach'
+    # A near collision while the trained learner saw, confidently, a far obstacle.
+    SEEN_FAR = 'seen_far'
     BAD_RANGE = 'bad_range'  # a NaN or negative proximity reading (REP-117)
     BAD_GROUND_TRUTH = 'bad_ground_truth'  # a NaN, infinite or negative true range
     BAD_SPEED = 'bad_speed'  # a non-finite or negative odometry speed

@@ -9,6 +9,7 @@ learning rate, as the DelFly group's tools do, or by k-means.
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -16,15 +17,80 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from delfly_runtime.fields import described
 
-from ._fileio import decode_array, encode_array, read_document, write_document_atomically
+from ._fileio import (
+    decode_array,
+    encode_array,
+    keep_refused,
+    read_document,
+    write_document_atomically,
+)
 from .errors import DictionaryError, ImageEncodingError, ImageError
 from .model_store import vehicle_name
 
 DICTIONARY_FORMAT = 'delfly-ssl-textons'
 DICTIONARY_FORMAT_VERSION = 1
-DEFAULT_NUM_TEXTONS = 24
+# R: the paper's 24 (also the camera board's) lose the distance in rooms with low-contrast
+# walls (one texton at every distance); 48 measured best across the choosing rooms, clean and
+# troubled (docs/defaults.md). The paper's value stays a preset (--paper-defaults).
+PAPER_NUM_TEXTONS = 24
+DEFAULT_NUM_TEXTONS = 48
 DEFAULT_PATCH_SIZE = 5
+# What a dictionary may be, wherever one comes from (a file, an announcement, the in-flight
+# settings): one texton gives one-bin histograms (nothing to learn from), and a dictionary of
+# 2,000,000 textons (a 96 MB announcement) cost the learner 451 MB and 20 s. 256 textons of
+# 16 x 16 pixels are 786 KB of texton values; the paper's are 24 of 5 x 5.
+MIN_TEXTONS, MAX_TEXTONS = 2, 256
+MIN_PATCH_SIZE, MAX_PATCH_SIZE = 2, 16
+
+
+def dictionary_size_problem(num_textons: int, patch_size: int) -> str | None:
+    """Why a dictionary of this many textons of this size is refused (None: it is not)."""
+    if not MIN_TEXTONS <= num_textons <= MAX_TEXTONS:
+        return f'{num_textons} textons: a dictionary has {MIN_TEXTONS} to {MAX_TEXTONS}'
+    if not MIN_PATCH_SIZE <= patch_size <= MAX_PATCH_SIZE:
+        return (
+            f'textons of {patch_size}x{patch_size} pixels: {MIN_PATCH_SIZE}x{MIN_PATCH_SIZE} '
+            f'to {MAX_PATCH_SIZE}x{MAX_PATCH_SIZE}'
+        )
+    return None
+
+
+# How patches are normalised before they are learned into textons and matched with them. A
+# real camera's gain drifts and steps (auto-exposure, a light switched), its light is uneven
+# and coloured: raw RGB patches of one wall then match other textons under another light.
+NORMALISATIONS = (
+    'none',
+    'patch_gain',
+    'patch_contrast',
+    'grey_world',
+    'grey_world_patch_gain',
+    'white_balance',
+    'white_balance_patch_gain',
+)
+# The defaults' normalisation: raw RGB, as the paper. white_balance keeps the clean figures
+# and is the only one that holds up under another light, but a balance set from a flight's
+# first seconds depends on what they saw, and a held-out flight of the same room then
+# transfers worse (docs/defaults.md).
+DEFAULT_NORMALISATION = 'none'
+NORMALISATION_DESCRIPTION = (
+    'how patches are normalised before texton learning and matching: none (raw RGB, as the '
+    "paper and the camera board); patch_gain (each patch's mean brightness to 100: a gain, a "
+    'drift, a gradient do not change it); patch_contrast (each patch to mean 128 and a fixed '
+    "contrast: gain and offset); grey_world (each image's colour channels to mean 100: a "
+    'global gain and the colour of the light); white_balance (the colour channels to mean 100 '
+    "by the mean of a flight's first 30 s of images, then held, as a camera's white balance: "
+    "the light's colour and level without the content of one view); grey_world_patch_gain, "
+    'white_balance_patch_gain '
+    '(both). The dictionary file records it; a dictionary is only used with its own'
+)
+NORMALISED_MEAN = 100.0  # grey level a normalised patch's (or image channel's) mean goes to
+WHITE_BALANCE_FRAMES = 300  # images the white balance is set from, then held (30 s at 10 Hz)
+CONTRAST_SCALE = 32.0  # grey levels per standard deviation of a contrast-normalised patch
+# A patch's standard deviation counts as at least this share of its mean (plus one grey
+# level), so a plain wall's sensor noise is not stretched into texture (gain-invariant).
+CONTRAST_FLOOR = 0.04
 
 
 def compute_dictionary_id(textons: np.ndarray) -> str:
@@ -37,15 +103,181 @@ def compute_dictionary_id(textons: np.ndarray) -> str:
     return digest.hexdigest()[:16]
 
 
+def check_normalisation(normalisation: str) -> str:
+    """The normalisation if it is one of NORMALISATIONS; DictionaryError otherwise."""
+    if normalisation not in NORMALISATIONS:
+        raise DictionaryError(
+            f'unknown patch normalisation {normalisation!r} (one of {", ".join(NORMALISATIONS)})'
+        )
+    return normalisation
+
+
+def image_channel_means(images: np.ndarray) -> np.ndarray:
+    """(..., 3) mean of each colour channel of (..., H, W, 3) uint8 images (grey_world).
+
+    Summed as exact integers, channel by channel (a strided float reduction over the pixels
+    is many times slower), so one image alone and in a block of images give the same means.
+    """
+    array = np.asarray(images)
+    flat = array.reshape(*array.shape[:-3], -1, 3)
+    sums = np.stack(
+        [flat[..., channel].sum(axis=-1, dtype=np.uint64) for channel in range(3)], axis=-1
+    )
+    means: np.ndarray = sums / float(flat.shape[-2])
+    return means
+
+
+def uses_colour_gains(normalisation: str) -> bool:
+    """Whether a normalisation scales the colour channels by per-image gains (ColourGains)."""
+    return normalisation.startswith(('grey_world', 'white_balance'))
+
+
+class ColourGains:
+    """The per-image channel gains of a normalisation, from each image's channel means.
+
+    grey_world: the image's own means to NORMALISED_MEAN. white_balance: the mean of the
+    channel means of the flight's first WHITE_BALANCE_FRAMES images (30 s at 10 Hz), then
+    held (`locked`), as a camera's white balance set once for the light of the room: the
+    light's colour and level, not one view's content, and no drift afterwards. Images must
+    come in time order; a block of images gives the same gains as the same images one by one.
+    """
+
+    def __init__(self, normalisation: str, frames: int = WHITE_BALANCE_FRAMES) -> None:
+        check_normalisation(normalisation)
+        if frames < 1:
+            raise DictionaryError(f'white balance frames must be >= 1, got {frames}')
+        self.normalisation = normalisation
+        self.frames = frames
+        self.reset()
+
+    @property
+    def active(self) -> bool:
+        """Whether images get gains at all."""
+        return uses_colour_gains(self.normalisation)
+
+    @property
+    def locked(self) -> bool:
+        """Whether the white balance is held (no image changes it any more)."""
+        return self._locked or self.count >= self.frames
+
+    def reset(self) -> None:
+        """Forget the light seen so far (a new flight, a restarted collection)."""
+        self.means: np.ndarray | None = None
+        self.count = 0
+        self._locked = False
+
+    def lock(self) -> None:
+        """Hold the white balance as it is (the in-flight dictionary was learned with it)."""
+        self._locked = True
+
+    def seed(self, other: ColourGains) -> None:
+        """Go on from another's white balance (and hold it if that one is held)."""
+        self.means = None if other.means is None else other.means.copy()
+        self.count = other.count
+        self._locked = other.locked
+
+    def current(self) -> np.ndarray:
+        """(3,) gains of the white balance as it stands (all ones before any image)."""
+        means = np.full(3, NORMALISED_MEAN) if self.means is None else self.means
+        return self._gains(means)
+
+    def of(self, channel_means: np.ndarray) -> np.ndarray:
+        """(3,) gains of one image, or (F, 3) of F images in order, from their channel means
+        (for white_balance: the balance after each image)."""
+        means = np.asarray(channel_means, dtype=np.float64)
+        if self.normalisation.startswith('white_balance'):
+            rows = means.reshape(-1, 3)
+            balance = np.empty_like(rows)
+            for index, row in enumerate(rows):
+                if not self.locked:
+                    self.count += 1
+                    if self.means is None:
+                        self.means = row.copy()
+                    else:
+                        self.means = self.means + (row - self.means) / self.count
+                assert self.means is not None
+                balance[index] = self.means
+            means = balance.reshape(means.shape)
+        return self._gains(means)
+
+    @staticmethod
+    def _gains(means: np.ndarray) -> np.ndarray:
+        gains: np.ndarray = (NORMALISED_MEAN / np.maximum(means, 1.0)).astype(np.float32)
+        return gains
+
+
+def normalise_collected(
+    blocks: Sequence[np.ndarray], means: Sequence[np.ndarray], colour: ColourGains
+) -> np.ndarray:
+    """Patches collected image by image (`blocks`, raw (n_i, p*p*3) rows, and each image's
+    channel means), normalised as textons are learned: grey_world by each image's own gains,
+    white_balance by the balance after the last image (`colour`, fed with `means` already
+    when given a balance that ran over them), the rest patch by patch. Returns a new array."""
+    normalisation = colour.normalisation
+    patches = np.concatenate(blocks).astype(np.float32)
+    if normalisation == 'none':
+        return patches
+    if normalisation.startswith('grey_world'):  # each image's own gains, block by block
+        start = 0
+        for block, image_means in zip(blocks, means, strict=True):
+            stop = start + block.shape[0]
+            normalise_patches(patches[start:stop], normalisation, colour.of(image_means))
+            start = stop
+        return patches
+    gains = colour.current() if normalisation.startswith('white_balance') else None
+    return normalise_patches(patches, normalisation, gains)
+
+
+def normalise_patches(
+    patches: np.ndarray, normalisation: str, gains: np.ndarray | None = None
+) -> np.ndarray:
+    """Patches (..., P, p*p*3) float32 in (y, x, channel) order, normalised in place.
+
+    gains: (..., 3) the image's channel gains (one image per leading index; ColourGains),
+    needed by the grey_world and white_balance modes. Every operation is per patch or per
+    image and elementwise, so a frame normalised alone and in a block of frames gives the
+    same values bit for bit. Values stay within 0..255, the range of textons.
+    """
+    if normalisation == 'none':
+        return patches
+    check_normalisation(normalisation)
+    values = patches.shape[-1]
+    if uses_colour_gains(normalisation):
+        if gains is None:
+            raise DictionaryError(f'{normalisation} needs the image channel gains')
+        grouped = patches.reshape(*patches.shape[:-1], values // 3, 3)
+        grouped *= np.asarray(gains, dtype=np.float32)[..., None, None, :]
+    if normalisation.endswith('patch_gain'):
+        total = patches.sum(axis=-1, keepdims=True)
+        patches *= np.float32(NORMALISED_MEAN * values) / np.maximum(total, np.float32(values))
+    elif normalisation == 'patch_contrast':
+        mean = patches.sum(axis=-1, keepdims=True) / np.float32(values)
+        patches -= mean
+        spread = np.sqrt(np.square(patches).sum(axis=-1, keepdims=True) / np.float32(values))
+        floor = np.float32(CONTRAST_FLOOR) * mean + np.float32(1.0)
+        patches *= np.float32(CONTRAST_SCALE) / np.maximum(spread, floor)
+        patches += np.float32(128.0)
+        np.maximum(patches, np.float32(0.0), out=patches)
+    np.minimum(patches, np.float32(255.0), out=patches)  # never below 0 but for contrast
+    return patches
+
+
 @dataclass(frozen=True)
 class TextonDictionary:
-    """R textons of patch_size×patch_size RGB pixels (values 0..255) and their fingerprint."""
+    """R textons of patch_size×patch_size RGB pixels (values 0..255) and their fingerprint,
+    and the normalisation of the patches they were learned from (and must be matched with).
+
+    The fingerprint is of the textons alone (a learner checks an announcement by recomputing
+    it from the textons); textons learned from differently normalised patches differ anyway,
+    and an extractor refuses a dictionary of another normalisation than it is set to."""
 
     textons: np.ndarray  # (R, patch, patch, 3) float32
     method: str = 'unknown'
     parameters: dict[str, Any] = field(default_factory=dict)
+    normalisation: str = 'none'
 
     def __post_init__(self) -> None:
+        check_normalisation(self.normalisation)
         textons = np.asarray(self.textons, dtype=np.float32)
         if textons.ndim != 4 or textons.shape[3] != 3 or textons.shape[1] != textons.shape[2]:
             raise DictionaryError(
@@ -89,6 +321,7 @@ def save_dictionary(dictionary: TextonDictionary, path: str | os.PathLike[str]) 
         'patch_size': dictionary.patch_size,
         'channels': 'rgb',
         'method': dictionary.method,
+        'normalisation': dictionary.normalisation,
         'parameters': dictionary.parameters,
         'textons': encode_array(dictionary.textons.astype('<f4')),
     }
@@ -107,9 +340,15 @@ def load_dictionary(path: str | os.PathLike[str]) -> TextonDictionary:
     parameters = document.get('parameters', {})
     if not isinstance(parameters, dict):
         raise DictionaryError(f'{path}: parameters must be an object')
+    normalisation = document.get('normalisation', 'none')  # files before it: raw patches
+    if not isinstance(normalisation, str):
+        raise DictionaryError(f'{path}: normalisation must be a string')
     try:
         dictionary = TextonDictionary(
-            textons=textons, method=str(document.get('method', 'unknown')), parameters=parameters
+            textons=textons,
+            method=str(document.get('method', 'unknown')),
+            parameters=parameters,
+            normalisation=normalisation,
         )
     except DictionaryError as exc:
         raise DictionaryError(f'{path}: {exc}') from exc
@@ -117,14 +356,23 @@ def load_dictionary(path: str | os.PathLike[str]) -> TextonDictionary:
         raise DictionaryError(f'{path}: stored dictionary_id does not match its textons')
     if document.get('num_textons') != dictionary.num_textons:
         raise DictionaryError(f'{path}: num_textons does not match the texton array')
+    problem = dictionary_size_problem(dictionary.num_textons, dictionary.patch_size)
+    if problem is not None:
+        raise DictionaryError(f'{path}: {problem}')
     return dictionary
 
 
 def sample_patches(
-    images: Iterable[np.ndarray], patch_size: int, patches_per_image: int, rng: np.random.Generator
+    images: Iterable[np.ndarray],
+    patch_size: int,
+    patches_per_image: int,
+    rng: np.random.Generator,
+    normalisation: str = 'none',
 ) -> np.ndarray:
-    """Random patch_size² RGB patches from each image, as (n, p*p*3) float32 rows."""
-    rows = []
+    """Random patch_size² RGB patches from each image, as (n, p*p*3) float32 rows,
+    normalised as the textons of those images are learned (`normalise_collected`)."""
+    colour = ColourGains(normalisation)
+    blocks, means = [], []
     for image in images:
         rgb = as_rgb(image)
         height, width = rgb.shape[:2]
@@ -135,10 +383,14 @@ def sample_patches(
         offsets = np.arange(patch_size)
         yy = ys[:, None, None] + offsets[None, :, None]
         xx = xs[:, None, None] + offsets[None, None, :]
-        rows.append(rgb[yy, xx].reshape(patches_per_image, -1).astype(np.float32))
-    if not rows:
+        blocks.append(rgb[yy, xx].reshape(patches_per_image, -1).astype(np.float32))
+        if colour.active:
+            means.append(image_channel_means(rgb))
+    if not blocks:
         raise ImageError('no images to learn textons from')
-    return np.concatenate(rows)
+    if normalisation.startswith('white_balance'):
+        colour.of(np.stack(means))  # the balance of these images
+    return normalise_collected(blocks, means, colour)
 
 
 def as_rgb(image: np.ndarray) -> np.ndarray:
@@ -287,12 +539,14 @@ def learn_dictionary(
     iterations: int | None = None,
     seed: int = 0,
     progress: Any = None,
+    normalisation: str = 'none',
 ) -> TextonDictionary:
-    """Learn a dictionary from RGB (or grey) images; deterministic for a given seed."""
+    """Learn a dictionary from RGB (or grey) images; deterministic for a given seed (raw
+    patches unless told a normalisation; the in-flight settings default to the defaults')."""
     if num_textons < 1 or patch_size < 1:
         raise DictionaryError('num_textons and patch_size must be positive')
     rng = np.random.default_rng(seed)
-    patches = sample_patches(images, patch_size, patches_per_image, rng)
+    patches = sample_patches(images, patch_size, patches_per_image, rng, normalisation)
     if progress is not None:
         progress(f'sampled {patches.shape[0]} patches of {patch_size}×{patch_size} pixels')
     if method == 'competitive':
@@ -315,6 +569,7 @@ def learn_dictionary(
             'iterations': iterations,
             'num_images': len(images),
         },
+        normalisation=normalisation,
     )
 
 
@@ -338,17 +593,22 @@ class InFlightSettings:
     patches_per_frame: int = DEFAULT_IN_FLIGHT_PATCHES_PER_FRAME
     method: str = DEFAULT_IN_FLIGHT_METHOD
     seed: int = 0
+    normalisation: str = described(DEFAULT_NORMALISATION, NORMALISATION_DESCRIPTION)
 
     def validate(self) -> InFlightSettings:
         """Raise DictionaryError for settings no dictionary can be learned with."""
-        if self.num_textons < 1 or self.patch_size < 1 or self.patches_per_frame < 1:
-            raise DictionaryError('num_textons, patch_size and patches_per_frame must be >= 1')
+        if self.patches_per_frame < 1:
+            raise DictionaryError('patches_per_frame must be >= 1')
+        problem = dictionary_size_problem(self.num_textons, self.patch_size)
+        if problem is not None:
+            raise DictionaryError(problem)
         if not (np.isfinite(self.seconds) and self.seconds > 0):
             raise DictionaryError(f'in-flight seconds must be > 0, got {self.seconds}')
         if self.method not in ('competitive', 'kmeans'):
             raise DictionaryError(f'unknown method {self.method!r} (competitive or kmeans)')
         if self.seed < 0:
             raise DictionaryError(f'seed must be >= 0, got {self.seed}')
+        check_normalisation(self.normalisation)
         return self
 
     @classmethod
@@ -366,14 +626,17 @@ class InFlightSettings:
             ),
             method=str(values.get('in_flight_method', defaults.method)),
             seed=int(values.get('seed', defaults.seed)),
+            normalisation=str(values.get('normalisation', defaults.normalisation)),
         ).validate()
 
     def matches(self, dictionary: TextonDictionary) -> bool:
-        """Whether a saved dictionary is what these settings would learn (R, p, method)."""
+        """Whether a saved dictionary is what these settings would learn (R, p, method,
+        normalisation)."""
         return (
             dictionary.num_textons == self.num_textons
             and dictionary.patch_size == self.patch_size
             and dictionary.method == self.method
+            and dictionary.normalisation == self.normalisation
         )
 
 
@@ -401,7 +664,11 @@ class InFlightPatchCollector:
     def __init__(self, settings: InFlightSettings | None = None) -> None:
         self.settings = (settings or InFlightSettings()).validate()
         self._rng = np.random.default_rng(self.settings.seed)
-        self._patches: list[np.ndarray] = []
+        # The white balance (white_balance modes) of the collected images; the extractor of
+        # the dictionary goes on from it (core.in_flight.InFlightDictionary).
+        self.colour = ColourGains(self.settings.normalisation)
+        self._patches: list[np.ndarray] = []  # raw, normalised when learned
+        self._means: list[np.ndarray] = []
         self.first_stamp: float | None = None
         self.last_stamp: float | None = None
         self.frames = 0
@@ -423,7 +690,9 @@ class InFlightPatchCollector:
     def restart(self) -> None:
         """Forget every patch; the next image starts a new collection (same seed)."""
         self._rng = np.random.default_rng(self.settings.seed)
+        self.colour.reset()
         self._patches.clear()
+        self._means.clear()
         self.first_stamp = self.last_stamp = None
         self.frames = 0
         self.complete = False
@@ -446,6 +715,10 @@ class InFlightPatchCollector:
         patches = sample_patches(
             [rgb], self.settings.patch_size, self.settings.patches_per_frame, self._rng
         )
+        if self.colour.active:
+            means = image_channel_means(rgb)
+            self._means.append(means)
+            self.colour.of(means)
         if self.first_stamp is None:
             self.first_stamp = float(stamp)
         self.last_stamp = float(stamp)
@@ -456,10 +729,13 @@ class InFlightPatchCollector:
         return self.complete
 
     def patches(self) -> np.ndarray:
-        """All collected patches as (n, p*p*3) rows (a copy a worker thread may own)."""
+        """All collected patches as (n, p*p*3) rows, normalised as the settings say (a new
+        array a worker thread may own)."""
         if not self._patches:
             raise DictionaryError('no images collected to learn textons from')
-        return np.concatenate(self._patches)
+        colour = ColourGains(self.colour.normalisation, self.colour.frames)
+        colour.seed(self.colour)  # the balance as it stands, not moved by this call
+        return normalise_collected(self._patches, self._means, colour)
 
     def learn(self, progress: Any = None) -> TextonDictionary:
         """Learn and freeze the dictionary from the collected patches (seconds of CPU)."""
@@ -492,7 +768,85 @@ def learn_in_flight(
             'patches_per_frame': settings.patches_per_frame,
             'seed': settings.seed,
         },
+        normalisation=settings.normalisation,
     )
+
+
+# What a dictionary learned in flight must show before it is frozen, saved or reused (issue
+# 20: 30 s of black, white or grey images made 24 identical textons, saved and reused at
+# every start). Measured on the six simulated rooms (30 s of each, 24 textons): image
+# contrast 36 to 61 grey levels, nearest other texton 3.9 to 16 (RMS per value), 13 to 20
+# bins in effect; black, white and grey images give 0, 0 and 1, and images of sensor noise
+# only give their noise (2 to 5) as contrast.
+MIN_CONTRAST = 8.0  # standard deviation of the collected patches' values, grey levels
+MIN_TEXTON_DISTANCE = 2.0  # RMS difference per value below which two textons are one
+MIN_DISTINCT_SHARE = 0.5  # of the textons must be distinct
+MAX_EFFECTIVE_BINS_ASKED = 3.0  # bins in effect the collected patches must fill (R/2 if less)
+
+
+@dataclass(frozen=True)
+class DictionaryQuality:
+    """How usable a dictionary is: its distinct textons, and, given the patches it was
+    learned from, their contrast and how many histogram bins they fill in effect (the
+    exponential of the entropy of their texton counts)."""
+
+    num_textons: int
+    distinct_textons: int
+    contrast: float | None = None
+    effective_bins: float | None = None
+
+    def problem(self) -> str | None:
+        """Why the dictionary is not good enough to keep (None: it is)."""
+        if self.contrast is not None and self.contrast < MIN_CONTRAST:
+            return (
+                f'the images have a contrast of {self.contrast:.1f} grey levels, less than '
+                f'{MIN_CONTRAST:g} (a lens cap, the lights off, a blank view?)'
+            )
+        if self.distinct_textons < math.ceil(MIN_DISTINCT_SHARE * self.num_textons):
+            return (
+                f'only {self.distinct_textons} of its {self.num_textons} textons are distinct '
+                f'(closer than {MIN_TEXTON_DISTANCE:g} grey levels RMS count as one)'
+            )
+        wanted = min(MAX_EFFECTIVE_BINS_ASKED, self.num_textons / 2)
+        if self.effective_bins is not None and self.effective_bins < wanted:
+            return (
+                f'the images fill {self.effective_bins:.1f} histogram bins in effect, fewer '
+                f'than {wanted:g}: every histogram would look alike'
+            )
+        return None
+
+
+def distinct_textons(dictionary: TextonDictionary) -> int:
+    """Textons left when those closer than MIN_TEXTON_DISTANCE (RMS per value) to an earlier
+    kept one are counted as that one."""
+    flat = dictionary.flat().astype(np.float64)
+    norms = (flat**2).sum(1)
+    squared = np.maximum(norms[:, None] + norms[None, :] - 2.0 * flat @ flat.T, 0.0)
+    rms = np.sqrt(squared / flat.shape[1])
+    kept: list[int] = []
+    for index in range(len(flat)):
+        if not kept or rms[index, kept].min() >= MIN_TEXTON_DISTANCE:
+            kept.append(index)
+    return len(kept)
+
+
+def dictionary_quality(
+    dictionary: TextonDictionary, patches: np.ndarray | None = None
+) -> DictionaryQuality:
+    """The quality of a dictionary, and of the (n, p*p*3) patches it was learned from when
+    given (a saved dictionary has none: its textons alone are checked)."""
+    distinct = distinct_textons(dictionary)
+    if patches is None or len(patches) == 0:
+        return DictionaryQuality(dictionary.num_textons, distinct)
+    samples = np.asarray(patches, dtype=np.float64)
+    contrast = float(samples.std())
+    assignment, _ = _nearest_centres(
+        samples, (samples**2).sum(1), dictionary.flat().astype(np.float64)
+    )
+    counts = np.bincount(assignment, minlength=dictionary.num_textons)
+    shares = counts[counts > 0] / len(assignment)
+    effective = float(np.exp(-(shares * np.log(shares)).sum()))
+    return DictionaryQuality(dictionary.num_textons, distinct, contrast, effective)
 
 
 def in_flight_dictionary_path(directory: str | os.PathLike[str], namespace: str) -> Path:
@@ -502,7 +856,9 @@ def in_flight_dictionary_path(directory: str | os.PathLike[str], namespace: str)
 
 
 def keep_aside(path: Path, tag: str) -> Path:
-    """Rename a file to `<name>.<tag>` (a free name) so nothing overwrites it; returns it."""
+    """Rename a superseded (not refused) file to `<name>.<tag>` (a free name), e.g. a
+    dictionary under its id, so nothing overwrites it; returns it. Refused files are kept
+    with core._fileio.keep_refused instead."""
     candidate = path.with_name(f'{path.name}.{tag}')
     number = 1
     while candidate.exists():
@@ -516,7 +872,9 @@ def save_in_flight_dictionary(dictionary: TextonDictionary, path: Path) -> Path 
     """Save atomically; another dictionary saved there before is kept, not overwritten.
 
     A model learned with the previous dictionary needs it to be read again, so it moves to
-    `textons_in_flight.json.<its id>` (or `.refused` when unreadable). Returns where it went.
+    `textons_in_flight.json.<its id>` (or, unreadable, is kept as a refused file:
+    `.refused-<UTC time>`, the newest 5 of the folder, as refused models). Returns where it
+    went.
     """
     kept = None
     if path.exists():
@@ -525,7 +883,7 @@ def save_in_flight_dictionary(dictionary: TextonDictionary, path: Path) -> Path 
         except DictionaryError:
             previous = None
         if previous is None:
-            kept = keep_aside(path, 'refused')
+            kept = keep_refused(path)
         elif previous.dictionary_id != dictionary.dictionary_id:
             kept = keep_aside(path, previous.dictionary_id)
     save_dictionary(dictionary, path)

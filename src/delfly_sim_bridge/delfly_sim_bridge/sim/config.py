@@ -15,6 +15,13 @@ from typing import Any
 from delfly_runtime.fields import described
 
 from delfly_sim_bridge.errors import SimBridgeError
+from delfly_sim_bridge.sim.obstacles import (
+    Obstacle,
+    ObstacleError,
+    blocking_at,
+    check_layout,
+    label,
+)
 
 SURFACES = ('west', 'east', 'south', 'north', 'floor', 'ceiling')
 """Surface order used everywhere: index = 2 * axis + (1 if the upper bound else 0)."""
@@ -72,6 +79,9 @@ class SimConfig:
     start_y: float = described(math.nan, 'start y, m; NaN: room centre')
     start_yaw: float = described(0.0, 'start heading from +x, rad')
     textures: dict[str, str] = field(default_factory=lambda: dict(DEFAULT_TEXTURES))
+    # Furniture (sim/obstacles.py): boxes and pillars, each with its own texture; none in the
+    # named empty rooms. Set by a room (sim/rooms.py) or a room file (sim/room_file.py).
+    obstacles: tuple[Obstacle, ...] = ()
     wall_texture_scale_m: float = described(1.25, 'metres covered by one wall texture image')
     floor_texture_scale_m: float = described(0.8, 'metres covered by one floor texture image')
     ceiling_texture_scale_m: float = described(1.0, 'metres covered by one ceiling texture image')
@@ -231,6 +241,11 @@ class SimConfig:
         unknown = set(self.textures) - set(SURFACES)
         if unknown:
             raise SimConfigError(f'unknown texture surfaces {sorted(unknown)}; use {SURFACES}')
+        if self.obstacles:
+            try:
+                check_layout(self.obstacles, self.room_width, self.room_depth, self.room_height)
+            except ObstacleError as exc:
+                raise SimConfigError(str(exc)) from exc
 
     def start_position(self) -> tuple[float, float]:
         """Start (x, y): the configured point, or the room centre where it is NaN."""
@@ -239,6 +254,12 @@ class SimConfig:
         r = self.collision_radius
         if not (r <= x <= self.room_width - r and r <= y <= self.room_depth - r):
             raise SimConfigError(f'start position ({x}, {y}) is outside the room')
+        inside = blocking_at(self.obstacles, x, y, r)
+        if inside is not None:
+            raise SimConfigError(
+                f'start position ({x:g}, {y:g}) is inside {label(self.obstacles, inside)} '
+                f'(or closer to it than collision_radius {r:g} m)'
+            )
         return x, y
 
     @classmethod

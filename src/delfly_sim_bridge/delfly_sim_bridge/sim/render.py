@@ -2,7 +2,8 @@
 
 Per-pixel ray directions are computed once; every frame rotates them into the world,
 intersects them with the room's six planes (three candidate planes per ray, chosen by the
-sign of each direction component) and samples the surface's photograph, tiled at a fixed
+sign of each direction component) and with its furniture (sim/obstacles.py: the nearest hit
+occludes what lies behind) and samples the surface's photograph, tiled at a fixed
 physical scale. The mip level is picked from each pixel's footprint on the surface, so
 apparent texture scale and detail change with distance as they do for a real camera.
 """
@@ -16,6 +17,7 @@ from numpy.typing import NDArray
 
 from delfly_sim_bridge.errors import SimBridgeError
 from delfly_sim_bridge.sim.config import SURFACES, SimConfig
+from delfly_sim_bridge.sim.obstacles import Box, pixel_hits
 from delfly_sim_bridge.sim.textures import load_texture, mip_pyramid
 
 MIN_COS_INCIDENCE = 0.15  # limits blur at grazing angles (no anisotropic filtering)
@@ -97,8 +99,17 @@ class RoomRenderer:
             else:
                 texture = load_texture(cfg.textures.get(name, '#808080'))
             pyramids.append(mip_pyramid(texture))
+        # The obstacles' surfaces follow the room's six: a box's four sides and its top, a
+        # pillar's mantle, each box's five sharing one texture.
+        self.obstacle_base: list[int] = []
+        for obstacle in cfg.obstacles:
+            self.obstacle_base.append(len(pyramids))
+            pyramid = mip_pyramid(load_texture(obstacle.texture))
+            faces = 5 if isinstance(obstacle, Box) else 1
+            pyramids += [pyramid] * faces
+            scales += [obstacle.texture_scale_m] * faces
         max_levels = max(len(p) for p in pyramids)
-        shape = (len(SURFACES), max_levels)
+        shape = (len(pyramids), max_levels)
         self.level_count = np.array([len(p) for p in pyramids])
         self.level_offset = np.zeros(shape, dtype=np.int64)
         self.level_w = np.ones(shape, dtype=np.int64)
@@ -107,17 +118,22 @@ class RoomRenderer:
         self.texel_h = np.ones(shape)
         chunks: list[np.ndarray] = []
         offset = 0
+        stored: dict[int, int] = {}  # id of a pyramid already stored -> its surface
         for s, pyramid in enumerate(pyramids):
             h0, w0 = pyramid[0].shape[:2]
             width_m = scales[s]
             height_m = scales[s] * h0 / w0
+            first = stored.setdefault(id(pyramid), s)
             for lev in range(max_levels):
                 img = pyramid[min(lev, len(pyramid) - 1)]
                 lh, lw = img.shape[:2]
-                self.level_offset[s, lev] = offset
                 self.level_w[s, lev], self.level_h[s, lev] = lw, lh
                 self.texel_w[s, lev] = width_m / lw
                 self.texel_h[s, lev] = height_m / lh
+                if first != s:  # the same texture as an earlier surface: its texels
+                    self.level_offset[s, lev] = self.level_offset[first, lev]
+                    continue
+                self.level_offset[s, lev] = offset
                 if lev < len(pyramid):
                     chunks.append(img.reshape(-1, 3))
                     offset += lw * lh
@@ -127,12 +143,45 @@ class RoomRenderer:
         self.base_texel = self.texel_w[:, 0].copy()
         wd, dp, ht = self.size
         # u = sign * P[axis] + offset, per surface (see SURFACES order); images upright
-        self.u_axis = np.array([1, 1, 0, 0, 0, 0])
-        self.u_sign = np.array([1.0, -1.0, -1.0, 1.0, 1.0, 1.0])
-        self.u_off = np.array([0.0, dp, wd, 0.0, 0.0, 0.0])
-        self.v_axis = np.array([2, 2, 2, 2, 1, 1])
-        self.v_sign = np.array([-1.0, -1.0, -1.0, -1.0, 1.0, -1.0])
-        self.v_off = np.array([ht, ht, ht, ht, 0.0, dp])
+        u_axis, u_sign, u_off = (
+            [1, 1, 0, 0, 0, 0],
+            [1.0, -1.0, -1.0, 1.0, 1.0, 1.0],
+            [0.0, dp, wd, 0.0, 0.0, 0.0],
+        )
+        v_axis, v_sign, v_off = (
+            [2, 2, 2, 2, 1, 1],
+            [-1.0, -1.0, -1.0, -1.0, 1.0, -1.0],
+            [ht, ht, ht, ht, 0.0, dp],
+        )
+        normal_axis = [0, 0, 1, 1, 2, 2]
+        pillar = [-1] * 6  # per surface: the index of its pillar in cfg.obstacles, or -1
+        for index, obstacle in enumerate(cfg.obstacles):
+            if isinstance(obstacle, Box):
+                # Seen from outside: west side (viewer looks +x, right is -y), east, south,
+                # north, and the top (north up).
+                x0, y0, x1, y1 = obstacle.bounds()
+                h = obstacle.height
+                u_axis += [1, 1, 0, 0, 0]
+                u_sign += [-1.0, 1.0, 1.0, -1.0, 1.0]
+                u_off += [y1, -y0, -x0, x1, -x0]
+                v_axis += [2, 2, 2, 2, 1]
+                v_sign += [-1.0, -1.0, -1.0, -1.0, -1.0]
+                v_off += [h, h, h, h, y1]
+                normal_axis += [0, 0, 1, 1, 2]
+                pillar += [-1] * 5
+            else:  # the mantle: u along the circumference (pillar_uv), v down from the top
+                u_axis.append(0)
+                u_sign.append(1.0)
+                u_off.append(0.0)
+                v_axis.append(2)
+                v_sign.append(-1.0)
+                v_off.append(ht)
+                normal_axis.append(0)
+                pillar.append(index)
+        self.u_axis, self.u_sign, self.u_off = np.array(u_axis), np.array(u_sign), np.array(u_off)
+        self.v_axis, self.v_sign, self.v_off = np.array(v_axis), np.array(v_sign), np.array(v_off)
+        self.normal_axis = np.array(normal_axis)
+        self.pillar_of = np.array(pillar)
 
     def _check_pose(self, origin: np.ndarray) -> None:
         if not np.all(np.isfinite(origin)):
@@ -159,6 +208,11 @@ class RoomRenderer:
         index = np.arange(len(axis))
         t = t_axes[index, axis]
         surface = 2 * axis + upper[index, axis]
+        for base, obstacle in zip(self.obstacle_base, self.config.obstacles, strict=True):
+            t_obstacle, face = pixel_hits(obstacle, origin, rays, self.config.room_height)
+            closer = t_obstacle < t
+            t = np.where(closer, t_obstacle, t)
+            surface = np.where(closer, base + face, surface)
         points = origin + rays * t[:, None]
         return surface, t, points, rays
 
@@ -175,13 +229,17 @@ class RoomRenderer:
         across the room)."""
         surface, t, points, rays = self.trace(x, y, z, yaw, pitch, roll)
         index = np.arange(len(t))
-        axis = surface // 2
-        cos_term = np.maximum(np.abs(rays[index, axis]), MIN_COS_INCIDENCE * self.ray_norms)
+        axis = self.normal_axis[surface]
+        incidence = np.abs(rays[index, axis])
+        u = self.u_sign[surface] * points[index, self.u_axis[surface]] + self.u_off[surface]
+        on_pillar = self.pillar_of[surface] >= 0
+        if on_pillar.any():
+            incidence, u = self._pillar_uv(surface, points, rays, on_pillar, incidence, u)
+        cos_term = np.maximum(incidence, MIN_COS_INCIDENCE * self.ray_norms)
         footprint = t / (self.fx * cos_term)
         with np.errstate(divide='ignore'):
             level_f = np.log2(np.maximum(footprint / self.base_texel[surface], 1e-9))
         level = np.clip(np.rint(level_f).astype(np.int64), 0, self.level_count[surface] - 1)
-        u = self.u_sign[surface] * points[index, self.u_axis[surface]] + self.u_off[surface]
         v = self.v_sign[surface] * points[index, self.v_axis[surface]] + self.v_off[surface]
         lw = self.level_w[surface, level]
         lh = self.level_h[surface, level]
@@ -191,6 +249,29 @@ class RoomRenderer:
         cfg = self.config
         image: NDArray[np.uint8] = self.texels[flat].reshape(cfg.image_height, cfg.image_width, 3)
         return image, points
+
+    def _pillar_uv(
+        self,
+        surface: np.ndarray,
+        points: np.ndarray,
+        rays: np.ndarray,
+        on_pillar: np.ndarray,
+        incidence: np.ndarray,
+        u: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The pixels on a pillar: |ray . normal| (the mantle's normal is radial) and u, the
+        arc length clockwise seen from above (left to right for a viewer outside)."""
+        obstacles = self.config.obstacles
+        which = self.pillar_of[surface[on_pillar]]
+        centres = np.array([[obstacles[i].x, obstacles[i].y] for i in which]).reshape(-1, 2)
+        radii = np.array([obstacles[i].radius for i in which])
+        radial = points[on_pillar, :2] - centres
+        normal = radial / np.maximum(np.linalg.norm(radial, axis=1), 1e-12)[:, None]
+        incidence = incidence.copy()
+        incidence[on_pillar] = np.abs(np.sum(rays[on_pillar, :2] * normal, axis=1))
+        u = u.copy()
+        u[on_pillar] = -radii * np.arctan2(radial[:, 1], radial[:, 0])
+        return incidence, u
 
     def surface_map(
         self, x: float, y: float, z: float, yaw: float, pitch: float = 0.0, roll: float = 0.0

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from delfly_sim_bridge.sim.config import DEFAULT_TEXTURES, SimConfig, SimConfigError
+from delfly_sim_bridge.sim.obstacles import Obstacle
 
 CHOOSING = 'choosing'
 REPORTING = 'reporting'
@@ -21,7 +22,7 @@ REPORTING = 'reporting'
 
 @dataclass(frozen=True)
 class Room:
-    """A room's size, textures and role (choosing or reporting)."""
+    """A room's size, textures, furniture and role (choosing or reporting)."""
 
     name: str
     role: str
@@ -31,9 +32,13 @@ class Room:
     textures: dict[str, str] = field(default_factory=dict)
     height: float = 2.5
     wall_texture_scale_m: float = 1.25
+    obstacles: tuple[Obstacle, ...] = ()
+    start: tuple[float, float, float] | None = None  # x, y, yaw; None: SimConfig's
+    floor_texture_scale_m: float | None = None  # None: SimConfig's
+    ceiling_texture_scale_m: float | None = None
 
-    def config(self, **overrides: Any) -> SimConfig:
-        """The SimConfig of this room, with any other simulator parameters overridden."""
+    def values(self) -> dict[str, Any]:
+        """The simulator values this room sets (size, textures, furniture, start)."""
         values: dict[str, Any] = {
             'room_width': self.width,
             'room_depth': self.depth,
@@ -41,8 +46,18 @@ class Room:
             'wall_texture_scale_m': self.wall_texture_scale_m,
             'textures': {**DEFAULT_TEXTURES, **self.textures},
         }
-        values.update(overrides)
-        return SimConfig.from_dict(values)
+        if self.obstacles:
+            values['obstacles'] = tuple(self.obstacles)
+        if self.start is not None:
+            values['start_x'], values['start_y'], values['start_yaw'] = self.start
+        for name in ('floor_texture_scale_m', 'ceiling_texture_scale_m'):
+            if getattr(self, name) is not None:
+                values[name] = getattr(self, name)
+        return values
+
+    def config(self, **overrides: Any) -> SimConfig:
+        """The SimConfig of this room, with any other simulator parameters overridden."""
+        return SimConfig.from_dict({**self.values(), **overrides})
 
 
 ROOMS: dict[str, Room] = {

@@ -10,14 +10,16 @@ Order inside one step (so that the learner sees the reading that caused a turn):
      `heading_changed=True`;
   2. move: forward speed and yaw rate (command, or the autopilot's constant speed),
      plus heading noise; altitude follows an Ornstein-Uhlenbeck deviation;
-  3. contact: the vehicle never passes a wall. If a move would bring it closer than
-     `collision_radius` to a wall along its flight direction, it stops at that distance
+  3. contact: the vehicle never passes a wall or an obstacle. If a move would bring it
+     closer than `collision_radius` to a wall along its flight direction (or its body, a
+     disc of that radius, into an obstacle: sim/obstacles.py), it stops at that distance
      (forward speed of the frame becomes the distance actually travelled / dt) and a
      collision is counted once per contact (again only after it has left contact);
-  4. sense: ground-truth range along the flight direction, proximity (REP-117: +inf
-     beyond max range, -inf below min range; its shape, noise, misses and false readings:
-     sim/troubles.py), odometry (the speed flown, with its noise), camera image (vibration
-     jitter, light, motion blur, image noise, the link's JPEG).
+  4. sense: ground-truth range along the flight direction (walls and obstacles),
+     proximity (REP-117: +inf beyond max range, -inf below min range; its shape, noise,
+     misses and false readings: sim/troubles.py), odometry (the speed flown, with its
+     noise), camera image (vibration jitter, light, motion blur, image noise, the link's
+     JPEG).
 
 The autopilot also turns when the vehicle touches a wall (a missed approach: the paper's
 simulation turned "each time the vehicle hits a wall"); a clean sensor always fires first.
@@ -32,6 +34,7 @@ import numpy as np
 
 from delfly_sim_bridge.errors import SimBridgeError
 from delfly_sim_bridge.sim.config import SimConfig
+from delfly_sim_bridge.sim.obstacles import ray_distance, sweep_distance
 from delfly_sim_bridge.sim.render import RoomRenderer, ray_box_hit
 from delfly_sim_bridge.sim.troubles import ImageTroubles, RangeTroubles, SpeedTroubles
 
@@ -59,8 +62,8 @@ class SimFrame:
     forward_speed: float  # m/s actually flown during the last step
     yaw_rate: float  # rad/s actually turned during the last step (noise included)
     heading_changed: bool  # autopilot turn, or a commanded yaw rate, in the last step
-    collisions: int  # wall contacts so far
-    in_contact: bool  # the vehicle is stopped at a wall
+    collisions: int  # wall and obstacle contacts so far
+    in_contact: bool  # the vehicle is stopped at a wall or an obstacle
     autopilot: bool  # the last step was flown by the autopilot
     odometry_speed: float  # m/s the odometry reports (forward_speed with odometry_noise)
 
@@ -95,7 +98,8 @@ class Simulator:
         self.yaw = wrap_angle(self.config.start_yaw)
         self.altitude_deviation = 0.0
         self.time = 0.0
-        self.collisions = 0
+        self.collisions = 0  # contacts with walls and obstacles
+        self.obstacle_contacts = 0  # of which with obstacles
         self.in_contact = False
         self.heading_changes = 0
         self._last_proximity = math.inf
@@ -109,15 +113,37 @@ class Simulator:
         )
 
     def forward_distance(self, yaw: float | None = None) -> float:
-        """True horizontal distance to the wall along `yaw` (default: flight direction)."""
+        """True horizontal distance to a wall or an obstacle along `yaw` (default: flight
+        direction)."""
         heading = self.yaw if yaw is None else yaw
+        return self.ray_distance((math.cos(heading), math.sin(heading), 0.0))
+
+    def ray_distance(self, direction: tuple[float, float, float]) -> float:
+        """Distance from the camera along a (unit) direction to the nearest wall, floor,
+        ceiling or obstacle: what a range sensor's ray sees."""
         cfg = self.config
-        _, dist = ray_box_hit(
-            (self.x, self.y, self.z),
-            (math.cos(heading), math.sin(heading), 0.0),
-            (cfg.room_width, cfg.room_depth, cfg.room_height),
-        )
+        origin = (self.x, self.y, self.z)
+        _, dist = ray_box_hit(origin, direction, (cfg.room_width, cfg.room_depth, cfg.room_height))
+        if cfg.obstacles:
+            dist = min(dist, ray_distance(cfg.obstacles, origin, direction, cfg.room_height))
         return dist
+
+    def _clearance(self) -> tuple[float, bool]:
+        """How far the vehicle can fly ahead before it touches something, and whether that
+        is an obstacle (walls: the range ahead less collision_radius; an obstacle: the sweep
+        of the vehicle's body, so that it does not graze a pillar's side)."""
+        cfg = self.config
+        heading = (math.cos(self.yaw), math.sin(self.yaw), 0.0)
+        _, wall = ray_box_hit(
+            (self.x, self.y, self.z), heading, (cfg.room_width, cfg.room_depth, cfg.room_height)
+        )
+        clearance = wall - cfg.collision_radius
+        if not cfg.obstacles:
+            return clearance, False
+        sweep = sweep_distance(
+            cfg.obstacles, self.x, self.y, self.z, self.yaw, cfg.collision_radius
+        )
+        return (sweep, True) if sweep < clearance else (clearance, False)
 
     def _autopilot_new_heading(self) -> float:
         """A random heading with enough free space ahead; the freest sampled one otherwise."""
@@ -188,12 +214,13 @@ class Simulator:
                 self._rng_motion.normal()
             )
         travel = speed * dt
-        clearance = self.forward_distance() - cfg.collision_radius
+        clearance, at_obstacle = self._clearance()
         contact = travel > 0 and travel >= clearance
         if contact:
             travel = clearance if clearance > 1e-9 else 0.0  # no float creep into walls
             if not self.in_contact:
                 self.collisions += 1
+                self.obstacle_contacts += int(at_obstacle)
         self.in_contact = contact
         self.x += travel * math.cos(self.yaw)
         self.y += travel * math.sin(self.yaw)

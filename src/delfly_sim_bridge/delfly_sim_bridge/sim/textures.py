@@ -219,11 +219,10 @@ PROCEDURAL_KINDS = {
 }
 
 
-def procedural_texture(spec: str, size: int = PROCEDURAL_SIZE) -> NDArray[np.uint8]:
-    """The texture `KIND[:SEED]` as an RGB uint8 image; the same spec gives the same pixels."""
+def _procedural_spec(spec: str) -> tuple[str, int]:
+    """(kind, seed) of `KIND[:SEED]`; TextureError for an unknown kind or a bad seed."""
     kind, _, seed_text = spec.partition(':')
-    generator = PROCEDURAL_KINDS.get(kind)
-    if generator is None:
+    if kind not in PROCEDURAL_KINDS:
         raise TextureError(
             f'unknown procedural texture {kind!r} (one of {sorted(PROCEDURAL_KINDS)})'
         )
@@ -233,6 +232,25 @@ def procedural_texture(spec: str, size: int = PROCEDURAL_SIZE) -> NDArray[np.uin
         raise TextureError(f'procedural seed must be an integer, got {seed_text!r}') from exc
     if seed < 0:
         raise TextureError(f'procedural seed must be >= 0, got {seed}')
+    return kind, seed
+
+
+def check_texture(source: str) -> None:
+    """TextureError when `source` cannot be loaded, without painting a procedural texture:
+    a room file's textures are checked before a simulator starts."""
+    base = source.rpartition('#')[0] if isinstance(source, str) and '#' in source else source
+    if isinstance(base, str) and base.startswith('procedural:'):
+        if '#' in source:
+            _parse_colour(source.rpartition('#')[2])
+        _procedural_spec(base.split(':', 1)[1])
+        return
+    load_texture(source)
+
+
+def procedural_texture(spec: str, size: int = PROCEDURAL_SIZE) -> NDArray[np.uint8]:
+    """The texture `KIND[:SEED]` as an RGB uint8 image; the same spec gives the same pixels."""
+    kind, seed = _procedural_spec(spec)
+    generator = PROCEDURAL_KINDS[kind]
     rng = np.random.default_rng([seed, sorted(PROCEDURAL_KINDS).index(kind)])
     image = generator(rng, size)
     texture: NDArray[np.uint8] = np.clip(np.rint(image), 0, 255).astype(np.uint8)

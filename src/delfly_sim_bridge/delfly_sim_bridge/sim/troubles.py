@@ -367,16 +367,11 @@ class RangeTroubles:
         nearest surface in the cone."""
         if self._cone is None:
             return true_range
-        from delfly_sim_bridge.sim.render import ray_box_hit
-
-        cfg = self.config
         cy, sy = math.cos(simulator.yaw), math.sin(simulator.yaw)
-        size = (cfg.room_width, cfg.room_depth, cfg.room_height)
-        origin = (simulator.x, simulator.y, simulator.z)
         nearest = math.inf
         for forward, left, up in self._cone:
             direction = (forward * cy - left * sy, forward * sy + left * cy, up)
-            nearest = min(nearest, ray_box_hit(origin, direction, size)[1])
+            nearest = min(nearest, simulator.ray_distance(direction))
         return nearest
 
     def read(self, distance: float, in_contact: bool, heading_changed: bool) -> float:

@@ -14,6 +14,7 @@ setup(
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/config', glob('config/*.yaml') + glob('config/*.json')),
+        (f'share/{PACKAGE}/config/rooms', glob('config/rooms/*.yaml')),  # example room files
     ],
     install_requires=['setuptools'],
     zip_safe=False,

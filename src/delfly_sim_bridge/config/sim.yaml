@@ -15,6 +15,7 @@
     camera_yaw_offset_deg: 15.0   # camera yawed left of the flight direction (paper IV)
     camera_height: 1.0            # m above the floor
     room: ''                      # a named room (sim/rooms.py) instead of the size above
+    room_file: ''                 # or a room file: size, textures, furniture (sim/room_file.py)
     texture_west: ''              # '' = default photo; skimage:NAME[#rrggbb], a file, #rrggbb
     texture_east: ''
     texture_south: ''

@@ -33,7 +33,9 @@ from sensor_msgs.msg import Image, Range
 
 from delfly_sim_bridge.sim import SimConfig, SimConfigError, SimFrame, Simulator
 from delfly_sim_bridge.sim.config import SURFACES
-from delfly_sim_bridge.sim.rooms import ROOMS, room
+from delfly_sim_bridge.sim.obstacles import describe
+from delfly_sim_bridge.sim.room_file import load_room_file
+from delfly_sim_bridge.sim.rooms import ROOMS, Room, room
 from delfly_sim_bridge.sim.troubles import TROUBLE_FIELDS
 
 # The SimConfig fields the node exposes as parameters: default, type and description are the
@@ -81,6 +83,12 @@ PARAMS = (
         f'a named room ({", ".join(ROOMS)}): its size and textures; '
         'empty: room_width/depth/height and the texture_* parameters',
     ),
+    ParamSpec(
+        'room_file',
+        '',
+        'a room file (YAML: size, textures, boxes and pillars; sim/room_file.py) instead of '
+        '`room`; empty: none',
+    ),
     ParamSpec('seed', 1, 'random seed (deterministic runs)'),
     ParamSpec(
         'real_time_factor', 1.0, 'sim speed vs wall clock; <= 0: as fast as possible', finite
@@ -101,20 +109,22 @@ LIVE_PARAMETERS = ('real_time_factor', 'cmd_vel_timeout')
 ROOM_SIZE = ('room_width', 'room_depth', 'room_height')
 
 
-def room_values(name: str, values: dict[str, Any]) -> dict[str, Any]:
-    """The simulator values with the named room's size and textures (sim/rooms.py); a
-    texture_* parameter still wins for its surface. A size set beside a room is refused, so
-    neither silently loses."""
-    chosen = room(name)
+def room_values(chosen: str | Room, values: dict[str, Any]) -> dict[str, Any]:
+    """The simulator values with a room's size, textures and furniture (a name of
+    sim/rooms.py, or the Room of a room file); a texture_* parameter still wins for its
+    surface. A size set beside a room is refused, so neither silently loses."""
+    if isinstance(chosen, str):
+        chosen = room(chosen)
     default = defaults(SIM_SPECS)
     clashing = [key for key in ROOM_SIZE if values[key] != default[key]]
     if clashing:
-        raise SimConfigError(f'room {name!r} sets the size: leave {", ".join(clashing)} unset')
-    config = chosen.config()
+        raise SimConfigError(
+            f'room {chosen.name!r} sets the size: leave {", ".join(clashing)} unset'
+        )
     result = {key: value for key, value in values.items() if key != 'textures'}
-    result.update({key: getattr(config, key) for key in ROOM_SIZE})
-    result['wall_texture_scale_m'] = config.wall_texture_scale_m
-    result['textures'] = {**config.textures, **values.get('textures', {})}
+    given = chosen.values()
+    result.update({key: value for key, value in given.items() if key != 'textures'})
+    result['textures'] = {**given['textures'], **values.get('textures', {})}
     return result
 
 
@@ -145,7 +155,14 @@ class SimNode(Node):
         self.finished = False
         self.frames = {key: p[key] for key, _ in FRAMES}
         try:
-            if p['room']:
+            if p['room'] and p['room_file']:
+                raise SimConfigError(
+                    f'room {p["room"]!r} and room_file {p["room_file"]!r} are both set: '
+                    'set one (the other empty)'
+                )
+            if p['room_file']:
+                values = room_values(load_room_file(p['room_file']), values)
+            elif p['room']:
                 values = room_values(p['room'], values)
             elif values.get('textures'):
                 values['textures'] = {**SimConfig().textures, **values['textures']}
@@ -201,7 +218,8 @@ class SimNode(Node):
             self.timer.cancel()
             self.get_logger().info(
                 f'flight ended at sim time {self.sim.time:.1f} s (max_sim_time): '
-                f'{self.frame_count} frames, {self.sim.collisions} wall contacts'
+                f'{self.frame_count} frames, {self.sim.collisions} wall and obstacle contacts'
+                f' ({self.sim.obstacle_contacts} with obstacles)'
             )
             return
         controlled = self.sim.time - self.command_time <= self.cmd_vel_timeout
@@ -290,6 +308,9 @@ class SimNode(Node):
             'room_width': f'{self.config.room_width:g}',
             'room_depth': f'{self.config.room_depth:g}',
         }
+        if self.config.obstacles:  # and its furniture, as JSON (sim/obstacles.py: describe)
+            values['obstacles'] = describe(self.config.obstacles)
+            values['obstacle_contacts'] = self.sim.obstacle_contacts
         return OK, 'autopilot' if self.autopilot_active else 'cmd_vel control', values
 
 

@@ -13,6 +13,7 @@ stopped by the top (it leaves through the nearest side; see `sweep_distance`).
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -81,6 +82,39 @@ class Pillar:
 
 
 Obstacle = Box | Pillar
+
+
+def describe(obstacles: Sequence[Obstacle]) -> str:
+    """The obstacles as compact JSON (the sim node's diagnostics carry it, so that the report
+    of a recorded flight can draw them: `parse_described`)."""
+    rows: list[dict[str, object]] = []
+    for item in obstacles:
+        row: dict[str, object] = {'type': item.kind, 'name': item.name, 'x': item.x, 'y': item.y}
+        if isinstance(item, Box):
+            row.update(width=item.width, depth=item.depth, height=item.height)
+        else:
+            row['radius'] = item.radius
+        rows.append(row)
+    return json.dumps(rows, separators=(',', ':'))
+
+
+def parse_described(text: str) -> tuple[Obstacle, ...]:
+    """The obstacles `describe` wrote (textures are not carried); ObstacleError otherwise."""
+    try:
+        rows = json.loads(text)
+        result: list[Obstacle] = []
+        for row in rows:
+            if row['type'] == 'box':
+                values = (row['x'], row['y'], row['width'], row['depth'], row['height'])
+                result.append(Box(*(float(v) for v in values), name=str(row['name'])))
+            elif row['type'] == 'pillar':
+                values = (row['x'], row['y'], row['radius'])
+                result.append(Pillar(*(float(v) for v in values), name=str(row['name'])))
+            else:
+                raise ObstacleError(f'unknown obstacle type {row["type"]!r}')
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ObstacleError(f'not a list of obstacles: {text[:80]!r} ({exc})') from exc
+    return tuple(result)
 
 
 def label(obstacles: Sequence[Obstacle], index: int) -> str:

@@ -194,15 +194,19 @@ def test_a_long_evaluation_prints_progress_lines(tmp_path, capsys) -> None:
     assert 'frame ' not in capsys.readouterr().out
 
 
-def _flight_with_diagnostics(folder: Path, contacts: dict[int, int], room=(3.0, 2.5)) -> Path:
+def _flight_with_diagnostics(
+    folder: Path, contacts: dict[int, int], room=(3.0, 2.5), obstacles=()
+) -> Path:
     """A simulated flight bag with the sim node's diagnostics every 10 frames: sim time,
-    the cumulative wall contacts (`contacts`: frame -> count from then on) and the room."""
+    the cumulative wall contacts (`contacts`: frame -> count from then on), the room and its
+    furniture (when there is some)."""
     from delfly_sim_bridge.bag.sample import TOPICS, frame_messages
     from delfly_sim_bridge.bag.typestore import make_typestore
     from delfly_sim_bridge.bag.writer import BagWriter
     from delfly_sim_bridge.sim import SimConfig, Simulator
+    from delfly_sim_bridge.sim.obstacles import describe
 
-    config = SimConfig(room_width=room[0], room_depth=room[1])
+    config = SimConfig(room_width=room[0], room_depth=room[1], obstacles=tuple(obstacles))
     sim = Simulator(config, 3)
     store = make_typestore()
     t = store.types
@@ -225,6 +229,8 @@ def _flight_with_diagnostics(folder: Path, contacts: dict[int, int], room=(3.0, 
                     'room_width': f'{room[0]:g}',
                     'room_depth': f'{room[1]:g}',
                 }
+                if obstacles:
+                    values['obstacles'] = describe(obstacles)
                 status = t['diagnostic_msgs/msg/DiagnosticStatus'](
                     level=0,
                     name='sim: simulator',
@@ -290,6 +296,35 @@ def test_the_trajectory_has_walls_start_end_direction_and_wall_contacts(tmp_path
     summary = write_report(log, tmp_path / 'report', switch_time=10.0)
     assert summary['room_m'] == [3.0, 2.5] and summary['wall_contacts'] == 3
     assert (tmp_path / 'report' / 'trajectory.png').stat().st_size > 10_000
+
+
+def test_the_trajectory_draws_the_furniture_and_places_contacts_at_it(tmp_path) -> None:
+    from delfly_bringup.experiments.flight_log import FlightLogReader
+    from delfly_bringup.experiments.report import trajectory_figure, write_report
+    from delfly_sim_bridge.sim.obstacles import Box, Pillar
+    from matplotlib.patches import Circle, Rectangle
+
+    furniture = (Box(0.8, 0.5, 0.6, 0.4, 0.75, name='table'), Pillar(2.5, 2.0, 0.2))
+    bag = _flight_with_diagnostics(tmp_path, {45: 1}, obstacles=furniture)
+    log = FlightLogReader(bag).read()
+    assert [(o.kind, o.x, o.y, o.name) for o in log.obstacles] == [
+        ('box', 0.8, 0.5, 'table'),
+        ('pillar', 2.5, 2.0, ''),
+    ]
+    figure = trajectory_figure(log, switch_time=10.0)
+    for axes in figure.axes:
+        boxes = [p for p in axes.patches if isinstance(p, Rectangle)]
+        assert len(boxes) == 2  # the walls and the table, at its footprint
+        assert boxes[1].get_xy() == pytest.approx((0.5, 0.3))
+        assert (boxes[1].get_width(), boxes[1].get_height()) == pytest.approx((0.6, 0.4))
+        assert boxes[1].get_hatch() == '//'  # lower than the camera: flown over
+        (pillar,) = [p for p in axes.patches if isinstance(p, Circle)]
+        assert pillar.center == pytest.approx((2.5, 2.0)) and pillar.radius == 0.2
+        assert 'table' in [text.get_text() for text in axes.texts]
+    (contact,) = [line for line in figure.axes[0].get_lines() if 'contact' in line.get_label()]
+    assert contact.get_label() == '1 wall or obstacle contact'
+    summary = write_report(log, tmp_path / 'report', switch_time=10.0)
+    assert [row['type'] for row in summary['obstacles']] == ['box', 'pillar']
 
 
 def test_a_trajectory_without_a_known_room_has_no_walls(tmp_path) -> None:

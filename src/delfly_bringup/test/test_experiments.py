@@ -214,6 +214,30 @@ def test_the_main_job_flies_the_troubles_it_is_given(tmp_path, capsys) -> None:
 
 
 @pytest.mark.node
+def test_fly_takes_a_room_file_or_a_named_room(tmp_path, capsys) -> None:
+    from delfly_bringup.experiments.closed_loop import overrides_for, parse_arguments
+    from delfly_bringup.graph import apply_overrides, find_graph, load_graph
+
+    example = REPO / 'src/delfly_sim_bridge/config/rooms/furnished_lab.yaml'
+    args = parse_arguments(['--room', str(example)])
+    assert args.room == str(example.resolve())
+    graph = load_graph(find_graph('closed_loop_flight.yaml'))
+    apply_overrides(graph, overrides_for(args, tmp_path))  # checked against the node table
+    assert graph.process('sim').overrides['room_file'] == str(example.resolve())
+    named = load_graph(find_graph('closed_loop_flight.yaml'))
+    apply_overrides(named, overrides_for(parse_arguments(['--room', 'gallery']), tmp_path))
+    assert named.process('sim').overrides['room'] == 'gallery'
+    assert 'room_file' not in named.process('sim').overrides
+    # A bad room file stops the command before any graph starts, saying why.
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('size: {width: 4.0, depth: 4.0, height: 2.5}\nobstacles: [{type: sofa}]\n')
+    for spec, message in ((str(bad), 'type must be one of'), ('cellar', 'unknown room')):
+        with pytest.raises(SystemExit):
+            parse_arguments(['--room', spec])
+        assert message in capsys.readouterr().err
+
+
+@pytest.mark.node
 def test_the_in_process_loop_and_its_report_say_which_troubles_were_on(tmp_path) -> None:
     from delfly_bringup.experiments.inprocess_flight import LoopSettings, fly_in_process
     from delfly_sim_bridge.sim.troubles import trouble_values

@@ -10,6 +10,7 @@ simulator ends the flight, the graph stops and the recorded MCAP becomes the rep
     tools/fly                         # 600 s, vision from 300 s, reports/flight-<time>/
     tools/fly --duration 120 --vision-from 60 --disturbances --output /tmp/f1
     tools/fly --trouble real          # a real camera's and range sensor's troubles
+    tools/fly --room my_lab.yaml      # a room file: its size, textures and furniture
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument('--learner', default='knn_clustered', choices=LEARNER_KINDS)
     parser.add_argument('--seed', type=int, default=1, help='simulator seed (1)')
+    add_room_argument(parser)
     parser.add_argument('--disturbances', action='store_true', help='real-flight disturbances')
     add_trouble_argument(parser)
     parser.add_argument(
@@ -97,7 +99,46 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
     if args.real_time_factor <= 0:
         parser.error('--real-time-factor must be > 0 (the loop needs a paced clock)')
     args.trouble = parse_trouble(parser, args.trouble)
+    args.room = parse_room(parser, args.room)
     return args
+
+
+def add_room_argument(parser: argparse.ArgumentParser) -> None:
+    """`--room FILE|NAME`: a room file (sim/room_file.py) or a named room (sim/rooms.py)."""
+    from delfly_sim_bridge.sim.rooms import ROOMS
+
+    parser.add_argument(
+        '--room',
+        default='',
+        metavar='FILE|NAME',
+        help='fly in a room file (YAML: size, textures, boxes and pillars; the example: '
+        'share/delfly_sim_bridge/config/rooms/furnished_lab.yaml) or a named room '
+        f"({', '.join(ROOMS)}); default: the graph's room (paper)",
+    )
+
+
+def parse_room(parser: argparse.ArgumentParser, spec: str) -> str:
+    """A --room checked before anything starts: a room file as an absolute path (the nodes
+    run elsewhere), a name as it is; a parser error naming what is wrong."""
+    from delfly_sim_bridge.sim.config import SimConfigError
+    from delfly_sim_bridge.sim.room_file import is_room_file, resolve_room
+
+    if not spec:
+        return ''
+    try:
+        resolve_room(spec)
+    except SimConfigError as exc:
+        parser.error(f'--room: {exc}')
+    return str(Path(spec).expanduser().resolve()) if is_room_file(spec) else spec
+
+
+def room_assignments(spec: str, process: str = 'sim') -> list[str]:
+    """--set assignments of a checked --room for the simulator process."""
+    from delfly_sim_bridge.sim.room_file import is_room_file
+
+    if not spec:
+        return []
+    return [f'{process}.room_file={spec}' if is_room_file(spec) else f'{process}.room={spec}']
 
 
 def add_trouble_argument(parser: argparse.ArgumentParser, default: str = '') -> None:
@@ -142,6 +183,7 @@ def overrides_for(args: argparse.Namespace, output: Path) -> list[str]:
         f'learner.learner={args.learner}',
         f'record.output={output / "flight"}',
     ]
+    assignments += room_assignments(getattr(args, 'room', ''))
     models = getattr(args, 'model_directory', None)
     # The dictionary is learned in flight (the histogram node's default) and saved beside
     # the model: in this flight's own folder (a new room, a new dictionary, a new model), or
@@ -266,6 +308,7 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
     switch = f'from {vision:g} s' if vision is not None else 'off'
     print(
         f'[fly] {args.duration:g} s simulated flight, {args.learner}, vision avoidance {switch}'
+        f'{", room " + args.room if args.room else ""}'
         f'{", real-flight disturbances" if args.disturbances else ""}'
         f'{", troubles: " + ", ".join(args.trouble) if args.trouble else ""}; '
         f'about {args.duration / args.real_time_factor:.0f} s of wall time',
@@ -320,6 +363,7 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         troubles=args.trouble,
         extra={
             'seed': args.seed,
+            'room': getattr(args, 'room', '') or 'paper',
             'settings': paper_parameters() if args.paper_defaults else 'the defaults',
             'dictionary': log.dictionary,
             'disturbances': DISTURBANCES if args.disturbances else None,

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from delfly_sim_bridge.bag.reader import BagReader, BagReadError
 from delfly_sim_bridge.bag.typestore import make_typestore
+from delfly_sim_bridge.sim.obstacles import Obstacle, ObstacleError, parse_described
 from delfly_ssl_learner.core.heading import HeadingChangeDetector, yaw_of
 from delfly_ssl_learner.core.histogram import image_from_buffer
 from delfly_ssl_learner.core.pipeline import heading_changes
@@ -69,6 +70,7 @@ class FlightLog:
     status: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t, samples, nc, r
     wall_contacts: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, count
     room: tuple[float, float] | None = None  # width, depth (m): the simulator's diagnostics
+    obstacles: tuple[Obstacle, ...] = ()  # the room's furniture: the simulator's diagnostics
     learner: str = ''
     dictionary: dict[str, Any] = field(default_factory=dict)  # the last textons/dictionary
     image_count: int = 0
@@ -210,6 +212,11 @@ class FlightLogReader:
                         log.room = (float(values['room_width']), float(values['room_depth']))
                     except ValueError:
                         pass
+                if 'obstacles' in values and not log.obstacles:
+                    try:
+                        log.obstacles = parse_described(values['obstacles'])
+                    except ObstacleError as exc:
+                        log.warnings.append(f"the diagnostics' obstacles are unreadable: {exc}")
                 if 'collisions' in values and 'sim_time' in values:
                     try:
                         rows['contacts'].append(

@@ -5,8 +5,8 @@
 - `estimates_vs_truth.png`: estimated and true distance over the whole flight and over its
   last minute (Fig. 3).
 - `trajectory.png`: the flight path before and after the switch (Fig. 6): the room's walls
-  (when the log or the caller knows them), start and end, direction arrows, near collisions
-  and the simulator's wall contacts.
+  and furniture (when the log or the caller knows them), start and end, direction arrows,
+  near collisions and the simulator's wall and obstacle contacts.
 - `summary.json`: final correlation, near collisions per minute before and after the switch,
   training samples, what the log held, and which of the simulator's troubles were on
   (`troubles`: the names and the simulator values they set; none is an empty list).
@@ -21,11 +21,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from delfly_sim_bridge.sim.obstacles import Box, Obstacle, describe
 from delfly_ssl_learner.core.evaluation import correlation_over_time, pearson
 
 from delfly_bringup.experiments.flight_log import FlightLog, truth_at
 
 PAPER_BAND = (0.6, 0.7)  # correlation after 600 s in the paper's simulations
+FLOWN_OVER_BELOW_M = 1.0  # boxes lower than the camera's default height are drawn hatched
 
 
 def correlation_limits(curves: list[np.ndarray], margin: float = 0.05) -> tuple[float, float]:
@@ -284,12 +286,29 @@ def plot_estimates(log: FlightLog, path: Path, region: str, switch_time: float |
     plt.close(figure)
 
 
-def contact_points(log: FlightLog, room: tuple[float, float] | None) -> np.ndarray:
-    """(t, x, y, contacts) where the simulator counted new wall contacts.
+def obstacle_gaps(obstacles: Sequence[Obstacle], xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Horizontal distance of each (x, y) to the nearest obstacle's footprint (inf: none)."""
+    gaps = np.full(np.shape(xs), np.inf)
+    for item in obstacles:
+        if isinstance(item, Box):
+            x0, y0, x1, y1 = item.bounds()
+            dx = np.maximum.reduce([x0 - xs, np.zeros_like(xs), xs - x1])
+            dy = np.maximum.reduce([y0 - ys, np.zeros_like(ys), ys - y1])
+            gap = np.hypot(dx, dy)
+        else:
+            gap = np.maximum(np.hypot(xs - item.x, ys - item.y) - item.radius, 0.0)
+        gaps = np.minimum(gaps, gap)
+    return gaps
+
+
+def contact_points(
+    log: FlightLog, room: tuple[float, float] | None, obstacles: Sequence[Obstacle] = ()
+) -> np.ndarray:
+    """(t, x, y, contacts) where the simulator counted new wall or obstacle contacts.
 
     The diagnostics give a cumulative count now and then; a rise between two of them is
-    put where the path came closest to a wall in that interval (when the room is known),
-    else at the later diagnostics' stamp.
+    put where the path came closest to a wall or an obstacle in that interval (when the room
+    is known), else at the later diagnostics' stamp.
     """
     contacts, trajectory = log.wall_contacts, log.trajectory
     if not len(contacts) or not len(trajectory):
@@ -303,6 +322,7 @@ def contact_points(log: FlightLog, room: tuple[float, float] | None) -> np.ndarr
                 gap = np.minimum.reduce(
                     [inside[:, 1], room[0] - inside[:, 1], inside[:, 2], room[1] - inside[:, 2]]
                 )
+                gap = np.minimum(gap, obstacle_gaps(obstacles, inside[:, 1], inside[:, 2]))
                 row = inside[int(np.argmin(gap))]
                 points.append((row[0], row[1], row[2], n - previous_n))
             else:
@@ -338,18 +358,48 @@ def _direction_arrows(axes: Any, part: np.ndarray, count: int = 12) -> None:
     )
 
 
+def _draw_obstacles(axes: Any, obstacles: Sequence[Obstacle]) -> None:
+    """The furniture seen from above: boxes as rectangles (hatched when lower than the
+    camera's usual height, flown over), pillars as circles, each with its name."""
+    from matplotlib.patches import Circle, Rectangle
+
+    for index, item in enumerate(obstacles):
+        style = {
+            'facecolor': 'tan',
+            'edgecolor': 'saddlebrown',
+            'alpha': 0.6,
+            'label': 'furniture' if index == 0 else None,
+        }
+        if isinstance(item, Box):
+            x0, y0, x1, y1 = item.bounds()
+            low = item.height < FLOWN_OVER_BELOW_M
+            patch: Any = Rectangle(
+                (x0, y0), x1 - x0, y1 - y0, hatch='//' if low else None, **style
+            )
+        else:
+            patch = Circle((item.x, item.y), item.radius, **style)
+        axes.add_patch(patch)
+        if item.name:
+            axes.text(item.x, item.y, item.name, ha='center', va='center', fontsize=7)
+
+
 def trajectory_figure(
-    log: FlightLog, switch_time: float | None, room: tuple[float, float] | None = None
+    log: FlightLog,
+    switch_time: float | None,
+    room: tuple[float, float] | None = None,
+    obstacles: Sequence[Obstacle] | None = None,
 ) -> Any:
-    """Flight path before and after the vision switch (Fig. 6): the room's walls (when
-    known), start and end, direction arrows, near collisions and wall contacts."""
+    """Flight path before and after the vision switch (Fig. 6): the room's walls and
+    furniture (when known), start and end, direction arrows, near collisions and contacts."""
     import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
     room = room or log.room
+    obstacles = log.obstacles if obstacles is None else obstacles
     trajectory = log.trajectory
     near = log.near_collisions
-    contacts = contact_points(log, room)
+    contacts = contact_points(log, room, obstacles)
+    noun = 'wall or obstacle contact' if obstacles else 'wall contact'
     phases = [('whole flight', -math.inf, math.inf)]
     if switch_time is not None:
         phases = [('before vision', -math.inf, switch_time), ('vision on', switch_time, math.inf)]
@@ -367,6 +417,7 @@ def trajectory_figure(
                     label=f'walls ({room[0]:g} × {room[1]:g} m)',
                 )
             )
+        _draw_obstacles(axes, obstacles)
         if len(trajectory):
             part = trajectory[(trajectory[:, 0] >= start) & (trajectory[:, 0] < end)]
             axes.plot(part[:, 1], part[:, 2], lw=0.6, color='tab:blue', label='path')
@@ -389,7 +440,7 @@ def trajectory_figure(
                     color='tab:orange',
                     ms=11,
                     markeredgecolor='black',
-                    label=f'{total} wall contact{"" if total == 1 else "s"}',
+                    label=f'{total} {noun}{"" if total == 1 else "s"}',
                 )
             minutes = (min(end, trajectory[-1, 0]) - max(start, trajectory[0, 0])) / 60.0
             title = f'{title} ({minutes:.1f} min)'
@@ -413,12 +464,16 @@ def trajectory_figure(
 
 
 def plot_trajectory(
-    log: FlightLog, path: Path, switch_time: float | None, room: tuple[float, float] | None = None
+    log: FlightLog,
+    path: Path,
+    switch_time: float | None,
+    room: tuple[float, float] | None = None,
+    obstacles: Sequence[Obstacle] | None = None,
 ) -> None:
     """The trajectory figure (trajectory_figure) as a PNG."""
     import matplotlib.pyplot as plt
 
-    figure = trajectory_figure(log, switch_time, room)
+    figure = trajectory_figure(log, switch_time, room, obstacles)
     figure.savefig(path, dpi=120, bbox_inches='tight')
     plt.close(figure)
 
@@ -452,6 +507,8 @@ def write_report(
     room = room or log.room
     if room is not None:
         summary['room_m'] = list(room)
+    if log.obstacles:
+        summary['obstacles'] = json.loads(describe(log.obstacles))
     plot_trajectory(log, out_dir / 'trajectory.png', switch_time, room)
     (out_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     return summary

@@ -364,7 +364,7 @@ def _draw_obstacles(axes: Any, obstacles: Sequence[Obstacle]) -> None:
     from matplotlib.patches import Circle, Rectangle
 
     for index, item in enumerate(obstacles):
-        style = {
+        style: dict[str, Any] = {
             'facecolor': 'tan',
             'edgecolor': 'saddlebrown',
             'alpha': 0.6,

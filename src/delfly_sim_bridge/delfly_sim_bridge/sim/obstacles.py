@@ -104,12 +104,12 @@ def parse_described(text: str) -> tuple[Obstacle, ...]:
         rows = json.loads(text)
         result: list[Obstacle] = []
         for row in rows:
+            x, y, name = float(row['x']), float(row['y']), str(row['name'])
             if row['type'] == 'box':
-                values = (row['x'], row['y'], row['width'], row['depth'], row['height'])
-                result.append(Box(*(float(v) for v in values), name=str(row['name'])))
+                width, depth = float(row['width']), float(row['depth'])
+                result.append(Box(x, y, width, depth, float(row['height']), name=name))
             elif row['type'] == 'pillar':
-                values = (row['x'], row['y'], row['radius'])
-                result.append(Pillar(*(float(v) for v in values), name=str(row['name'])))
+                result.append(Pillar(x, y, float(row['radius']), name=name))
             else:
                 raise ObstacleError(f'unknown obstacle type {row["type"]!r}')
     except (ValueError, TypeError, KeyError) as exc:

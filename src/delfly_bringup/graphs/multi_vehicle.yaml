@@ -4,6 +4,7 @@
 # avoidance nodes under its namespace, its own in-flight dictionary and its own model file:
 #   <model_directory>/delfly1/knn_clustered-<dictionary>.json, .../delfly2/..., .../delfly3/...
 #   delfly launch multi_vehicle [rate:=1.0] [in_flight_seconds:=30.0] [--duration 600]
+#   delfly launch multi_vehicle room2:= room_file2:=/path/my_lab.yaml   # delfly2 in a room file
 #   delfly topic echo /delfly2/distance/estimates
 #
 # Clocks: every simulator drives the time of its own vehicle, and the three run apart (each
@@ -29,6 +30,13 @@ arguments:
   dictionary_directory:
     default: '$(var model_directory)'
     description: 'folder of the in-flight dictionaries, <this>/<vehicle>/'
+  # Each vehicle's room: a named room, or (with its name emptied) a room file.
+  room1: {default: paper, description: "delfly1's named room (sim/rooms.py); '' with room_file1"}
+  room2: {default: studio, description: "delfly2's named room; '' with room_file2"}
+  room3: {default: workshop, description: "delfly3's named room; '' with room_file3"}
+  room_file1: {default: '', description: "delfly1's room file (YAML, furniture too); room1:=''"}
+  room_file2: {default: '', description: "delfly2's room file; room2:=''"}
+  room_file3: {default: '', description: "delfly3's room file; room3:=''"}
 use_sim_time: true
 processes:
   # -- delfly1: the paper's room --------------------------------------------------------------
@@ -73,7 +81,9 @@ processes:
     namespace: delfly1
     package: delfly_sim_bridge
     executable: sim_node
-    parameters: {use_sim_time: false, real_time_factor: $(var rate), room: paper, seed: 1}
+    parameters:
+      {use_sim_time: false, real_time_factor: $(var rate), room: $(var room1),
+       room_file: $(var room_file1), seed: 1}
     remappings: *clock1
   # -- delfly2: the studio, 6 x 6 m -----------------------------------------------------------
   - name: delfly2_histogram
@@ -112,7 +122,9 @@ processes:
     namespace: delfly2
     package: delfly_sim_bridge
     executable: sim_node
-    parameters: {use_sim_time: false, real_time_factor: $(var rate), room: studio, seed: 2}
+    parameters:
+      {use_sim_time: false, real_time_factor: $(var rate), room: $(var room2),
+       room_file: $(var room_file2), seed: 2}
     remappings: *clock2
   # -- delfly3: the workshop, 3 x 3.5 m -------------------------------------------------------
   - name: delfly3_histogram
@@ -151,5 +163,7 @@ processes:
     namespace: delfly3
     package: delfly_sim_bridge
     executable: sim_node
-    parameters: {use_sim_time: false, real_time_factor: $(var rate), room: workshop, seed: 3}
+    parameters:
+      {use_sim_time: false, real_time_factor: $(var rate), room: $(var room3),
+       room_file: $(var room_file3), seed: 3}
     remappings: *clock3

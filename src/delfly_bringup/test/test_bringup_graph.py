@@ -299,6 +299,15 @@ def test_the_multi_vehicle_graph_keeps_each_vehicle_in_its_namespace_and_clock(p
     written = yaml.safe_load((tmp_path / 'out' / 'delfly2_learner.yaml').read_text())
     assert written == {'/delfly2/learner': {'ros__parameters': {'model_directory': '/m', 'k': 3}}}
     assert 'k' not in graph.process('delfly1_learner').overrides
+    # A vehicle flies a room file when its room's name is emptied.
+    furnished = load_graph(
+        GRAPHS / 'multi_vehicle.yaml',
+        {'model_directory': '/m', 'room2': '', 'room_file2': '/rooms/lab.yaml'},
+    )
+    second = furnished.process('delfly2_sim').parameters
+    assert (second['room'], second['room_file']) == ('', '/rooms/lab.yaml')
+    first = furnished.process('delfly1_sim').parameters
+    assert (first['room'], first['room_file']) == ('paper', '')
 
 
 def test_node_names_are_checked_and_two_processes_cannot_be_one_node(prefix, tmp_path):

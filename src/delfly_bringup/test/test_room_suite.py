@@ -110,3 +110,32 @@ def test_suite_refuses_settings_it_does_not_know():
         room_suite.main(['--rooms', 'attic'])
     with pytest.raises(SystemExit):
         room_suite.main(['--rooms', 'workshop', '--trouble', 'fog'])
+
+
+def test_suite_flies_a_room_file_and_names_it_by_its_name(tmp_path):
+    room_file = tmp_path / 'den.yaml'
+    room_file.write_text(
+        'name: den\nrole: choosing\nsize: {width: 3.0, depth: 3.0, height: 2.5}\n'
+        'start: {x: 0.8, y: 0.8}\nobstacles:\n'
+        '  - {type: pillar, x: 2.0, y: 2.0, radius: 0.2, texture: procedural:dots:1}\n',
+        encoding='utf-8',
+    )
+    output, cache = tmp_path / 'out', tmp_path / 'cache'
+    args = ['--room', str(room_file), *SHORT, '--trouble', 'none', '--learners', 'knn']
+    assert room_suite.main([*args, '--cache', str(cache), '--output', str(output)]) == 0
+    document = json.loads((output / 'rooms.json').read_text())
+    (result,) = document['rooms']
+    assert result['room'] == 'den' and result['room_file'] == str(room_file)
+    assert document['roles'] == {'den': 'choosing'}
+    assert '| den | choosing |' in (output / 'table.md').read_text()
+    # Cached under the file's name and a digest of its text: a changed file is flown anew.
+    first = {path.name for path in cache.glob('den-*.npz')}
+    assert first
+    room_file.write_text(room_file.read_text().replace('x: 2.0', 'x: 1.9'), encoding='utf-8')
+    assert room_suite.main([*args, '--cache', str(cache), '--output', str(output)]) == 0
+    assert {path.name for path in cache.glob('den-*.npz')} > first
+    # A bad file is refused before anything is flown.
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('size: {width: 3.0, depth: 3.0, height: 2.5}\nstart: {x: 9.0, y: 1.0}\n')
+    with pytest.raises(SystemExit):
+        room_suite.main(['--room', str(bad), *SHORT])

@@ -31,6 +31,7 @@ all learners; rooms run in parallel over the cores.
     delfly rooms --role choosing --jobs 2  # the rooms settings may be chosen on
     delfly rooms --rooms gallery --set online.filter_time_constant_s=0.5
     delfly rooms --per-trouble --cache /tmp/rc   # and one trouble at a time
+    delfly rooms --room my_lab.yaml        # the room a room file describes (furniture too)
 """
 
 from __future__ import annotations
@@ -185,11 +186,29 @@ class DescribedFlight:
 
 
 def _simulator(room_name: str, sim: bool | dict[str, Any], seed: int) -> Any:
-    from delfly_sim_bridge.sim.rooms import room
+    from delfly_sim_bridge.sim.room_file import resolve_room
     from delfly_sim_bridge.sim.simulator import Simulator
 
     overrides = sim if isinstance(sim, dict) else dict(DISTURBANCES) if sim else {}
-    return Simulator(room(room_name).config(**overrides), seed)
+    return Simulator(resolve_room(room_name).config(**overrides), seed)
+
+
+def room_stem(spec: str) -> str:
+    """What a room's cached flights are named after: a named room's name; a room file's name
+    and a digest of its text, so that a changed file is flown anew."""
+    from delfly_sim_bridge.sim.room_file import is_room_file
+
+    if not is_room_file(spec):
+        return spec
+    path = Path(spec)
+    return f'{path.stem}-{hashlib.sha256(path.read_bytes()).hexdigest()[:8]}'
+
+
+def room_label(spec: str) -> str:
+    """How tables name a room: a named room's name, a room file's `name`."""
+    from delfly_sim_bridge.sim.room_file import resolve_room
+
+    return resolve_room(spec).name
 
 
 def fly(
@@ -250,7 +269,7 @@ class FrameStore:
 
     def _paths(self, key: Any) -> tuple[Path, Path]:
         digest = hashlib.sha256(json.dumps(key, default=str).encode()).hexdigest()[:16]
-        stem = self.folder / f'{key[0]}-{digest}'
+        stem = self.folder / f'{room_stem(key[0])}-{digest}'
         return stem.with_suffix('.frames.zst'), stem.with_suffix('.series.npz')
 
     def has(self, key: Any) -> bool:
@@ -430,7 +449,7 @@ def _cache_file(cache: Path | None, *key: Any) -> Path | None:
     if cache is None:
         return None
     digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()
-    return cache / f'{key[0]}-{digest[:16]}.npz'
+    return cache / f'{room_stem(key[0])}-{digest[:16]}.npz'
 
 
 def _sorted(values: dict[str, Any]) -> list[tuple[str, Any]]:
@@ -561,7 +580,9 @@ def run_room(
             rendered[key] = flight
         return flight
 
-    result: dict[str, Any] = {'room': room_name, 'conditions': {}}
+    result: dict[str, Any] = {'room': room_label(room_name), 'conditions': {}}
+    if room_label(room_name) != room_name:
+        result['room_file'] = room_name
     for condition in plan:
         flight, described, held_outs = described_flights(
             room_name,
@@ -817,6 +838,18 @@ def _variants(
     return base, ({} if not axes else labelled)
 
 
+def _room_file(parser: argparse.ArgumentParser, spec: str) -> tuple[Path, Any]:
+    """A --room FILE as an absolute path (the workers may run elsewhere) and its Room; a
+    parser error saying what is wrong with the file."""
+    from delfly_sim_bridge.sim.room_file import load_room_file
+
+    path = Path(spec).expanduser().resolve()
+    try:
+        return path, load_room_file(path)
+    except SimConfigError as exc:
+        parser.error(f'--room: {exc}')
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line of the room suite."""
     from delfly_sim_bridge.sim.rooms import ROOMS, rooms_for
@@ -826,7 +859,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument('--rooms', nargs='+', choices=sorted(ROOMS), help='rooms to fly')
     parser.add_argument(
-        '--role', choices=ROLES, default='reporting', help='which rooms, without --rooms'
+        '--room',
+        action='append',
+        default=[],
+        metavar='FILE',
+        dest='room_files',
+        help='also fly the room a room file describes (sim/room_file.py; repeatable); alone: '
+        'only the room files',
+    )
+    parser.add_argument(
+        '--role',
+        choices=ROLES,
+        default='reporting',
+        help='which rooms, without --rooms or --room',
     )
     parser.add_argument('--duration', type=float, default=600.0, help='learning flights, s')
     parser.add_argument('--held-out-duration', type=float, default=300.0, help='flight B, s')
@@ -888,12 +933,15 @@ def main(argv: list[str] | None = None) -> int:
         help='fly every room with each of these values (several --vary: every combination)',
     )
     args = parser.parse_args(argv)
-    if args.rooms:
-        names = list(args.rooms)
+    files = [_room_file(parser, spec) for spec in args.room_files]
+    if args.rooms or files:
+        names = list(args.rooms or []) + [str(path) for path, _ in files]
     elif args.role == 'all':
         names = list(ROOMS)
     else:
         names = [entry.name for entry in rooms_for(args.role)]
+    roles = {entry.name: entry.role for entry in ROOMS.values()}
+    roles.update({described.name: described.role for _, described in files})
     groups, varied = _variants(parser, args.set, args.vary)
     try:
         troubles = trouble_names(args.trouble)
@@ -965,7 +1013,7 @@ def main(argv: list[str] | None = None) -> int:
     except FleetError as exc:
         print(f'[rooms] error: {exc}', file=sys.stderr)
         return 1
-    roles = {name: ROOMS[name].role for name in names}
+    roles = {room_label(name): roles[room_label(name)] for name in names}
     text = table(results, roles)
     per_trouble_text = trouble_table(results)
     if per_trouble_text:

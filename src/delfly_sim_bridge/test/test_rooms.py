@@ -53,6 +53,18 @@ def test_rooms_differ_in_size_and_textures_and_have_both_roles():
         room('attic')
 
 
+def test_each_role_has_a_furnished_room_with_boxes_and_pillars():
+    for role in (CHOOSING, REPORTING):
+        furnished = [r for r in rooms_for(role) if r.obstacles]
+        assert furnished, role
+        kinds = {item.kind for r in furnished for item in r.obstacles}
+        assert kinds == {'box', 'pillar'}
+        # Something stands at the camera's height (a range sensor sees it), something lower.
+        config = furnished[0].config()
+        heights = [getattr(item, 'height', config.room_height) for item in config.obstacles]
+        assert max(heights) > config.camera_height > min(heights)
+
+
 @pytest.mark.parametrize('name', sorted(ROOMS))
 def test_every_room_flies_with_the_autopilot(name):
     simulator = Simulator(room(name).config(), seed=1)

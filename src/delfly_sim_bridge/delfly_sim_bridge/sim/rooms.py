@@ -5,7 +5,8 @@ Each room has a role. Rooms for *choosing* are the ones settings may be tuned on
 *reporting* are flown only to report how the chosen settings generalise, never to choose
 them (docs/results.md reports on them alone). `paper` is the default room of SimConfig, the
 paper's 4 × 4 m test room lined with photographs; the room every earlier setting was fitted
-to, so it is a choosing room.
+to, so it is a choosing room. `lounge` (choosing) and `office` (reporting) are furnished:
+boxes and pillars (sim/obstacles.py), some lower than the camera and flown over.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from delfly_sim_bridge.sim.config import DEFAULT_TEXTURES, SimConfig, SimConfigError
-from delfly_sim_bridge.sim.obstacles import Obstacle
+from delfly_sim_bridge.sim.obstacles import Box, Obstacle, Pillar
 
 CHOOSING = 'choosing'
 REPORTING = 'reporting'
@@ -148,6 +149,53 @@ ROOMS: dict[str, Room] = {
                 'ceiling': 'procedural:plain:36#f0f0f0',
             },
             wall_texture_scale_m=1.8,
+        ),
+        Room(
+            'lounge',
+            CHOOSING,
+            '5.5 x 4.5 m, furnished: a sofa and a table (flown over), a bookshelf, a pillar',
+            5.5,
+            4.5,
+            {
+                'west': 'procedural:stripes:51',
+                'east': 'procedural:tiles:52',
+                'south': 'procedural:marble:53',
+                'north': 'procedural:bricks:54',
+                'floor': 'procedural:noise:55#908070',
+                'ceiling': 'procedural:plain:56#f0f0f0',
+            },
+            wall_texture_scale_m=1.3,
+            obstacles=(
+                Box(1.5, 0.45, 1.8, 0.8, 0.8, 'procedural:noise:57#c09080', 0.8, 'sofa'),
+                Box(2.75, 2.2, 1.0, 0.6, 0.45, 'procedural:marble:58#b08060', 0.6, 'table'),
+                Box(5.3, 2.5, 0.4, 1.6, 2.0, 'procedural:stripes:59#d0c0a0', 0.8, 'bookshelf'),
+                Pillar(1.2, 3.4, 0.2, 'procedural:plain:60#e0e0e0', name='pillar'),
+            ),
+            start=(2.75, 3.5, 0.0),
+        ),
+        Room(
+            'office',
+            REPORTING,
+            '6.5 x 4 m, furnished: a desk (flown over), a cupboard, a filing cabinet, two pillars',
+            6.5,
+            4.0,
+            {
+                'west': 'procedural:dots:61',
+                'east': 'procedural:plain:62',
+                'south': 'procedural:stripes:63',
+                'north': 'procedural:tiles:64',
+                'floor': 'procedural:tiles:65#a0a0a0',
+                'ceiling': 'procedural:plain:66#f0f0f0',
+            },
+            wall_texture_scale_m=1.5,
+            obstacles=(
+                Box(1.5, 3.65, 1.4, 0.7, 0.75, 'procedural:marble:67', 0.8, 'desk'),
+                Box(6.2, 1.0, 0.6, 1.2, 1.8, 'procedural:bricks:68#c0c0d0', 1.0, 'cupboard'),
+                Box(3.5, 0.3, 0.5, 0.6, 1.3, 'procedural:plain:69#8090a0', 1.0, 'cabinet'),
+                Pillar(2.5, 2.0, 0.18, 'procedural:noise:70', name='pillar west'),
+                Pillar(4.5, 2.2, 0.18, 'procedural:noise:71', name='pillar east'),
+            ),
+            start=(1.0, 1.0, 0.0),
         ),
     )
 }

@@ -109,6 +109,27 @@ def test_the_simulator_stops_at_an_obstacle_and_counts_the_contact():
     assert frames[-1].collisions == 2 and simulator.obstacle_contacts == 1
 
 
+def test_a_glancing_touch_slides_the_vehicle_along_the_obstacle():
+    # Flying north 0.05 m inside the pillar's reach: the IR beam misses the pillar, the body
+    # brushes it. The vehicle is not held there for good: it slides round the pillar and
+    # flies on north; the touch is one contact, an obstacle's.
+    config = furnished(start_x=1.25, start_y=2.6, start_yaw=math.pi / 2, obstacles=(PILLAR,))
+    simulator = Simulator(config, seed=1)
+    frames = [simulator.step(command=(0.5, 0.0)) for _ in range(16)]
+    assert all(frame.proximity_range == math.inf for frame in frames)  # the wall: far yet
+    assert any(frame.in_contact for frame in frames) and not frames[-1].in_contact
+    assert frames[-1].y > 3.2 and frames[-1].x > 1.3
+    assert simulator.collisions == 1 and simulator.obstacle_contacts == 1
+    for frame in frames:
+        assert PILLAR.gap(frame.x, frame.y) >= config.collision_radius - 1e-9
+    # Head on, it stops (and the beam sees the pillar).
+    config = furnished(start_x=1.0, start_y=2.6, start_yaw=math.pi / 2, obstacles=(PILLAR,))
+    simulator = Simulator(config, seed=1)
+    frames = [simulator.step(command=(0.5, 0.0)) for _ in range(30)]
+    assert frames[-1].in_contact and frames[-1].y == pytest.approx(3.2 - 0.3)
+    assert frames[-1].proximity_range == pytest.approx(0.1)
+
+
 @pytest.mark.parametrize('kind', ['ir', 'tof', 'ultrasonic'])
 def test_the_proximity_sensor_fires_in_front_of_a_box(kind):
     # 0.4 m before the cupboard's west face, looking at it; the walls are far.

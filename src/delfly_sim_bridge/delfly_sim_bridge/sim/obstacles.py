@@ -263,9 +263,38 @@ def sweep_distance(
     A vehicle already within `radius` of an obstacle (stopped at it, or sunk below a box's top
     from above) is stopped only when it flies towards the obstacle: it can always leave.
     """
+    return sweep_hit(obstacles, x, y, z, yaw, radius)[0]
+
+
+def contact_normal(obstacle: Obstacle, x: float, y: float) -> tuple[float, float]:
+    """The outward horizontal unit normal of an obstacle seen from (x, y) outside it: from
+    the nearest point of its footprint (a box's corners are round, as its grown shape)."""
+    if isinstance(obstacle, Box):
+        x0, y0, x1, y1 = obstacle.bounds()
+        nx, ny = x - min(max(x, x0), x1), y - min(max(y, y0), y1)
+    else:
+        nx, ny = x - obstacle.x, y - obstacle.y
+    norm = math.hypot(nx, ny)
+    if norm == 0.0:
+        return 0.0, 0.0
+    return nx / norm, ny / norm
+
+
+def sweep_hit(
+    obstacles: Sequence[Obstacle],
+    x: float,
+    y: float,
+    z: float,
+    yaw: float,
+    radius: float,
+    skip: int | None = None,
+) -> tuple[float, int | None]:
+    """sweep_distance and the index of the obstacle met (None: none); `skip` one of them."""
     dx, dy = math.cos(yaw), math.sin(yaw)
-    best = math.inf
-    for item in obstacles:
+    best, which = math.inf, None
+    for index, item in enumerate(obstacles):
+        if index == skip:
+            continue
         if isinstance(item, Box):
             if z >= item.height:
                 continue
@@ -281,12 +310,12 @@ def sweep_distance(
             inside = math.hypot(x - item.x, y - item.y) < item.radius + radius
             toward = (x - item.x) * dx + (y - item.y) * dy < 0.0
         if inside:
-            if toward:
-                best = 0.0
+            if toward and best > 0.0:
+                best, which = 0.0, index
             continue
-        if t_near <= t_far and t_near >= 0.0:
-            best = min(best, t_near)
-    return best
+        if t_near <= t_far and 0.0 <= t_near < best:
+            best, which = t_near, index
+    return best, which
 
 
 def pixel_hits(

@@ -13,6 +13,7 @@ Order inside one step (so that the learner sees the reading that caused a turn):
   3. contact: the vehicle never passes a wall or an obstacle. If a move would bring it
      closer than `collision_radius` to a wall along its flight direction (or its body, a
      disc of that radius, into an obstacle: sim/obstacles.py), it stops at that distance
+     (an obstacle touched at a glance: it slides along it with the rest of the step)
      (forward speed of the frame becomes the distance actually travelled / dt) and a
      collision is counted once per contact (again only after it has left contact);
   4. sense: ground-truth range along the flight direction (walls and obstacles),
@@ -34,7 +35,7 @@ import numpy as np
 
 from delfly_sim_bridge.errors import SimBridgeError
 from delfly_sim_bridge.sim.config import SimConfig
-from delfly_sim_bridge.sim.obstacles import ray_distance, sweep_distance
+from delfly_sim_bridge.sim.obstacles import contact_normal, ray_distance, sweep_hit
 from delfly_sim_bridge.sim.render import RoomRenderer, ray_box_hit
 from delfly_sim_bridge.sim.troubles import ImageTroubles, RangeTroubles, SpeedTroubles
 
@@ -128,22 +129,49 @@ class Simulator:
             dist = min(dist, ray_distance(cfg.obstacles, origin, direction, cfg.room_height))
         return dist
 
-    def _clearance(self) -> tuple[float, bool]:
-        """How far the vehicle can fly ahead before it touches something, and whether that
-        is an obstacle (walls: the range ahead less collision_radius; an obstacle: the sweep
-        of the vehicle's body, so that it does not graze a pillar's side)."""
+    def _wall_clearance(self, x: float, y: float, yaw: float) -> float:
+        """How far the vehicle at (x, y) can fly along yaw before a wall: the range ahead less
+        collision_radius."""
         cfg = self.config
-        heading = (math.cos(self.yaw), math.sin(self.yaw), 0.0)
+        heading = (math.cos(yaw), math.sin(yaw), 0.0)
         _, wall = ray_box_hit(
-            (self.x, self.y, self.z), heading, (cfg.room_width, cfg.room_depth, cfg.room_height)
+            (x, y, self.z), heading, (cfg.room_width, cfg.room_depth, cfg.room_height)
         )
-        clearance = wall - cfg.collision_radius
+        return wall - cfg.collision_radius
+
+    def _clearance(self) -> tuple[float, int | None]:
+        """How far the vehicle can fly ahead before it touches something, and the index of
+        the obstacle it touches there (None: a wall, or nothing; an obstacle: the sweep of the
+        vehicle's body, so that it does not graze a pillar's side)."""
+        cfg = self.config
+        clearance = self._wall_clearance(self.x, self.y, self.yaw)
         if not cfg.obstacles:
-            return clearance, False
-        sweep = sweep_distance(
+            return clearance, None
+        sweep, index = sweep_hit(
             cfg.obstacles, self.x, self.y, self.z, self.yaw, cfg.collision_radius
         )
-        return (sweep, True) if sweep < clearance else (clearance, False)
+        return (sweep, index) if sweep < clearance else (clearance, None)
+
+    def _slide(self, index: int, remaining: float) -> tuple[float, float]:
+        """The displacement along an obstacle the vehicle touched at a glance: what is left of
+        the step, projected on the obstacle's tangent, up to a wall or another obstacle.
+
+        A wall is always in the range sensor's beam when the vehicle meets it; an obstacle
+        the body brushes may not be, and a vehicle held there would be held for good."""
+        cfg = self.config
+        dx, dy = math.cos(self.yaw), math.sin(self.yaw)
+        nx, ny = contact_normal(cfg.obstacles[index], self.x, self.y)
+        along = dx * nx + dy * ny
+        tx, ty = dx - along * nx, dy - along * ny
+        length = remaining * math.hypot(tx, ty)
+        if length <= 1e-9:
+            return 0.0, 0.0
+        yaw = math.atan2(ty, tx)
+        free, _ = sweep_hit(
+            cfg.obstacles, self.x, self.y, self.z, yaw, cfg.collision_radius, skip=index
+        )
+        length = max(0.0, min(length, free, self._wall_clearance(self.x, self.y, yaw)))
+        return length * math.cos(yaw), length * math.sin(yaw)
 
     def _autopilot_new_heading(self) -> float:
         """A random heading with enough free space ahead; the freest sampled one otherwise."""
@@ -214,16 +242,23 @@ class Simulator:
                 self._rng_motion.normal()
             )
         travel = speed * dt
-        clearance, at_obstacle = self._clearance()
+        clearance, obstacle = self._clearance()
         contact = travel > 0 and travel >= clearance
+        remaining = 0.0
         if contact:
+            remaining = travel - max(clearance, 0.0)
             travel = clearance if clearance > 1e-9 else 0.0  # no float creep into walls
             if not self.in_contact:
                 self.collisions += 1
-                self.obstacle_contacts += int(at_obstacle)
+                self.obstacle_contacts += int(obstacle is not None)
         self.in_contact = contact
         self.x += travel * math.cos(self.yaw)
         self.y += travel * math.sin(self.yaw)
+        if obstacle is not None and remaining > 0:  # a glancing touch slides along it
+            slide_x, slide_y = self._slide(obstacle, remaining)
+            self.x += slide_x
+            self.y += slide_y
+            travel += math.hypot(slide_x, slide_y)
         self.time += dt
         if heading_changed:
             self.heading_changes += 1

@@ -231,6 +231,7 @@ def _flight_with_diagnostics(
                 }
                 if obstacles:
                     values['obstacles'] = describe(obstacles)
+                    values['obstacle_contacts'] = str(max(count - 1, 0))
                 status = t['diagnostic_msgs/msg/DiagnosticStatus'](
                     level=0,
                     name='sim: simulator',
@@ -305,7 +306,7 @@ def test_the_trajectory_draws_the_furniture_and_places_contacts_at_it(tmp_path) 
     from matplotlib.patches import Circle, Rectangle
 
     furniture = (Box(0.8, 0.5, 0.6, 0.4, 0.75, name='table'), Pillar(2.5, 2.0, 0.2))
-    bag = _flight_with_diagnostics(tmp_path, {45: 1}, obstacles=furniture)
+    bag = _flight_with_diagnostics(tmp_path, {45: 1, 150: 3}, obstacles=furniture)
     log = FlightLogReader(bag).read()
     assert [(o.kind, o.x, o.y, o.name) for o in log.obstacles] == [
         ('box', 0.8, 0.5, 'table'),
@@ -325,6 +326,8 @@ def test_the_trajectory_draws_the_furniture_and_places_contacts_at_it(tmp_path) 
     assert contact.get_label() == '1 wall or obstacle contact'
     summary = write_report(log, tmp_path / 'report', switch_time=10.0)
     assert [row['type'] for row in summary['obstacles']] == ['box', 'pillar']
+    assert summary['wall_contacts'] == 3 and summary['wall_contacts_before_switch'] == 1
+    assert summary['obstacle_contacts'] == 2 and summary['obstacle_contacts_before_switch'] == 0
 
 
 def test_a_trajectory_without_a_known_room_has_no_walls(tmp_path) -> None:

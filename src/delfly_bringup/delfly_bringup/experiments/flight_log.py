@@ -69,6 +69,8 @@ class FlightLog:
     estimates: dict[str, np.ndarray] = field(default_factory=dict)  # region: t, raw, filtered
     status: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t, samples, nc, r
     wall_contacts: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, count
+    # of which with obstacles (t, count; only a furnished room's diagnostics have it)
+    obstacle_contacts: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     room: tuple[float, float] | None = None  # width, depth (m): the simulator's diagnostics
     obstacles: tuple[Obstacle, ...] = ()  # the room's furniture: the simulator's diagnostics
     learner: str = ''
@@ -156,6 +158,7 @@ class FlightLogReader:
                 'near',
                 'status',
                 'contacts',
+                'obstacle_contacts',
             )
         }
         estimates: dict[str, list[tuple[float, ...]]] = {}
@@ -224,6 +227,13 @@ class FlightLogReader:
                         )
                     except ValueError:
                         continue
+                if 'obstacle_contacts' in values and 'sim_time' in values:
+                    try:
+                        rows['obstacle_contacts'].append(
+                            (float(values['sim_time']), float(values['obstacle_contacts']))
+                        )
+                    except ValueError:
+                        continue
 
         names = self.topics
         handlers = [
@@ -267,6 +277,7 @@ class FlightLogReader:
         log.near_collisions = sorted_array(rows['near'], 2)
         log.status = sorted_array(rows['status'], 4)
         log.wall_contacts = sorted_array(rows['contacts'], 2)
+        log.obstacle_contacts = sorted_array(rows['obstacle_contacts'], 2)
         log.heading_changes = heading_changes(log.odometry, self.headings)
         log.estimates = {region: sorted_array(v, 3) for region, v in estimates.items()}
         return log

@@ -185,12 +185,17 @@ def summarise(
         summary['learner_near_collisions'] = int(log.status[-1, 2])
         summary['learner_running_correlation'] = _finite_or_none(log.status[-1, 3])
     summary.update(near_collision_rates(log, switch_time, start, end))
-    if len(log.wall_contacts):
-        contacts = log.wall_contacts
-        summary['wall_contacts'] = int(contacts[-1, 1])
-        if switch_time is not None:
-            before = contacts[contacts[:, 0] <= switch_time]
-            summary['wall_contacts_before_switch'] = int(before[-1, 1]) if len(before) else 0
+    # wall_contacts counts every contact (with walls and obstacles); obstacle_contacts, in a
+    # furnished room, those with its obstacles.
+    for key, contacts in (
+        ('wall_contacts', log.wall_contacts),
+        ('obstacle_contacts', log.obstacle_contacts),
+    ):
+        if len(contacts):
+            summary[key] = int(contacts[-1, 1])
+            if switch_time is not None:
+                before = contacts[contacts[:, 0] <= switch_time]
+                summary[f'{key}_before_switch'] = int(before[-1, 1]) if len(before) else 0
     return summary
 
 

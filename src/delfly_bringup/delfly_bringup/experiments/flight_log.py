@@ -220,20 +220,15 @@ class FlightLogReader:
                         log.obstacles = parse_described(values['obstacles'])
                     except ObstacleError as exc:
                         log.warnings.append(f"the diagnostics' obstacles are unreadable: {exc}")
-                if 'collisions' in values and 'sim_time' in values:
-                    try:
-                        rows['contacts'].append(
-                            (float(values['sim_time']), float(values['collisions']))
-                        )
-                    except ValueError:
-                        continue
-                if 'obstacle_contacts' in values and 'sim_time' in values:
-                    try:
-                        rows['obstacle_contacts'].append(
-                            (float(values['sim_time']), float(values['obstacle_contacts']))
-                        )
-                    except ValueError:
-                        continue
+                for key, row in (
+                    ('collisions', 'contacts'),
+                    ('obstacle_contacts', 'obstacle_contacts'),
+                ):
+                    if key in values and 'sim_time' in values:
+                        try:
+                            rows[row].append((float(values['sim_time']), float(values[key])))
+                        except ValueError:
+                            continue
 
         names = self.topics
         handlers = [

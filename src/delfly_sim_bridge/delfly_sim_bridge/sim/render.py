@@ -102,6 +102,11 @@ class RoomRenderer:
         # The obstacles' surfaces follow the room's six: a box's four sides and its top, a
         # pillar's mantle, each box's five sharing one texture.
         self.obstacle_base: list[int] = []
+        # The radius of a circle round each obstacle's footprint (the view culling in trace).
+        self.obstacle_reach = [
+            math.hypot(o.width, o.depth) / 2 if isinstance(o, Box) else o.radius
+            for o in cfg.obstacles
+        ]
         for obstacle in cfg.obstacles:
             self.obstacle_base.append(len(pyramids))
             pyramid = mip_pyramid(load_texture(obstacle.texture))
@@ -208,13 +213,37 @@ class RoomRenderer:
         index = np.arange(len(axis))
         t = t_axes[index, axis]
         surface = 2 * axis + upper[index, axis]
-        for base, obstacle in zip(self.obstacle_base, self.config.obstacles, strict=True):
-            t_obstacle, face = pixel_hits(obstacle, origin, rays, self.config.room_height)
-            closer = t_obstacle < t
-            t = np.where(closer, t_obstacle, t)
-            surface = np.where(closer, base + face, surface)
+        if self.config.obstacles:
+            self._trace_obstacles(origin, rays, t, surface)
         points = origin + rays * t[:, None]
         return surface, t, points, rays
+
+    def _trace_obstacles(
+        self, origin: np.ndarray, rays: np.ndarray, t: np.ndarray, surface: np.ndarray
+    ) -> None:
+        """Let the obstacles occlude what the rays hit (t and surface updated in place).
+
+        Only the rays whose horizontal direction points into an obstacle's bounding circle
+        can meet it: each obstacle is intersected with those alone (most are out of view)."""
+        flat = rays[:, :2]
+        flat_norm = np.hypot(flat[:, 0], flat[:, 1])
+        for base, obstacle, reach in zip(
+            self.obstacle_base, self.config.obstacles, self.obstacle_reach, strict=True
+        ):
+            dx, dy = obstacle.x - origin[0], obstacle.y - origin[1]
+            gap = math.hypot(dx, dy)
+            if gap > reach:
+                cos_limit = math.sqrt(1.0 - (reach / gap) ** 2)
+                cosine = (flat[:, 0] * dx + flat[:, 1] * dy) / (np.maximum(flat_norm, 1e-12) * gap)
+                index = np.flatnonzero((cosine >= cos_limit - 1e-9) | (flat_norm < 1e-9))
+                if not index.size:
+                    continue
+            else:
+                index = np.arange(len(rays))
+            t_obstacle, face = pixel_hits(obstacle, origin, rays[index], self.config.room_height)
+            closer = t_obstacle < t[index]
+            t[index[closer]] = t_obstacle[closer]
+            surface[index[closer]] = base + face[closer]
 
     def render(
         self, x: float, y: float, z: float, yaw: float, pitch: float = 0.0, roll: float = 0.0

@@ -164,6 +164,7 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     log.status = np.array(rows['status']).reshape(-1, 4)
     log.wall_contacts = np.array(rows['contacts'], dtype=np.float64).reshape(-1, 2)
     log.room = (config.room_width, config.room_depth)
+    log.obstacles = tuple(config.obstacles)
     log.estimates = {region: np.array(v) for region, v in estimates.items()}
     return log
 

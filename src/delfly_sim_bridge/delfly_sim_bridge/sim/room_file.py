@@ -219,7 +219,8 @@ def load_room_file(path: str | Path) -> Room:
     try:
         text = path.read_text(encoding='utf-8')
     except (OSError, UnicodeDecodeError) as exc:
-        raise RoomFileError(f'room file {str(path)!r} cannot be read: {exc}') from exc
+        where = '' if path.is_absolute() else f' (relative to {Path.cwd()})'
+        raise RoomFileError(f'room file {str(path)!r}{where} cannot be read: {exc}') from exc
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

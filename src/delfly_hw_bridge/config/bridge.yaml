@@ -36,6 +36,7 @@
       # -- on-board histograms and odometry (read-only) --------------------------------------
       dictionary_file: ''              # texton dictionary the camera board uses (fingerprint + bins)
       dictionary_id: ''                # expected fingerprint when no file; '' = trust the board's
+      announce_period: 5.0             # s between repeats of the latched dictionary (0: once)
       histogram_regions: [full, front, left]
       odom_fallback_after: 1.0         # s without LOCAL_POSITION_NED -> VFR_HUD, then ATTITUDE
       stamp_source: vehicle            # vehicle (time_boot_ms mapped to ROS time) | arrival

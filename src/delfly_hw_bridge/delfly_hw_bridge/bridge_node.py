@@ -21,6 +21,7 @@ from typing import Any
 from delfly_runtime.diagnostics import diagnostic_status
 from delfly_runtime.entry import run_node
 from delfly_runtime.executor import callback_faults
+from delfly_runtime.latched import RepeatedAnnouncement
 from delfly_runtime.params import ParameterTable
 from delfly_runtime.qos import DIAGNOSTICS, DICTIONARY, RELIABLE, SENSOR_DATA
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -153,13 +154,15 @@ class MavlinkBridgeNode(Node):
                 'delfly_ssl_msgs not found: on-board histograms are not published'
             )
         path = self.params['dictionary_file']
-        if path:  # announced once, latched: learners expect the board's one
+        if path:  # announced latched (and repeated): learners expect the board's one
             announcement = dictionary_to_msg(path, self._header(''), self._expected.dictionary_id)
             if announcement is not None:
-                self._pub_dictionary = self.create_publisher(
-                    type(announcement), 'textons/dictionary', DICTIONARY
+                self._announcement = RepeatedAnnouncement(
+                    self,
+                    self.create_publisher(type(announcement), 'textons/dictionary', DICTIONARY),
+                    self.params['announce_period'],
                 )
-                self._pub_dictionary.publish(announcement)
+                self._announcement.publish(announcement)
 
     def _message_handlers(self) -> dict[int, Callable[[Any], None]]:
         """MAVLink message id -> what the node does with it (other ids are ignored)."""

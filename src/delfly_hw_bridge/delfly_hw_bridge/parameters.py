@@ -14,7 +14,8 @@ from __future__ import annotations
 from dataclasses import MISSING, fields
 from typing import Any
 
-from delfly_runtime.params import ParamSpec, non_empty, one_of, positive
+from delfly_runtime.latched import DEFAULT_REPEAT_PERIOD_S, REPEAT_DESCRIPTION
+from delfly_runtime.params import ParamSpec, non_empty, non_negative, one_of, positive
 
 from .mavlink.command import CommandLimits
 from .mavlink.link import LinkConfig
@@ -95,6 +96,7 @@ PARAMS = (
         'texton dictionary file the camera board uses; its fingerprint and bin count are '
         'read at start and every histogram is checked against them',
     ),
+    _link('announce_period', DEFAULT_REPEAT_PERIOD_S, REPEAT_DESCRIPTION, non_negative),
     _link(
         'dictionary_id',
         '',

@@ -151,10 +151,11 @@ def test_onboard_histograms_reach_the_topic_and_odom_falls_back_to_vfr_hud(
 
 @pytest.mark.node
 def test_the_board_dictionary_is_announced_latched(context, dictionary_file):
-    """With dictionary_file the bridge announces it once on textons/dictionary (latched), so
-    a learner started later expects the dictionary of the on-board histograms."""
+    """With dictionary_file the bridge announces it on textons/dictionary (latched), so a
+    learner started later expects the dictionary of the on-board histograms; with
+    announce_period 0 it is announced once only (the repeats: the next test)."""
     path, dictionary_id = dictionary_file
-    graph = Graph(context, link='udpout:127.0.0.1:9', dictionary_file=path)
+    graph = Graph(context, link='udpout:127.0.0.1:9', dictionary_file=path, announce_period=0.0)
     announced = []
     graph.probe.create_subscription(
         TextonDictionary, 'textons/dictionary', announced.append, DICTIONARY
@@ -176,6 +177,24 @@ def test_the_board_dictionary_is_announced_latched(context, dictionary_file):
         assert graph.bridge.count_publishers('textons/dictionary') == 0
     finally:
         graph.close()
+
+
+@pytest.mark.node
+def test_the_board_dictionary_announcement_is_repeated(context, dictionary_file):
+    """The latched announcement is repeated every announce_period s (a late joiner whose DDS
+    missed the latched copy still gets it), the same message each time."""
+    path, dictionary_id = dictionary_file
+    graph = Graph(context, link='udpout:127.0.0.1:9', dictionary_file=path, announce_period=0.2)
+    announced = []
+    graph.probe.create_subscription(
+        TextonDictionary, 'textons/dictionary', announced.append, DICTIONARY
+    )
+    try:
+        assert graph.spin_until(lambda: len(announced) >= 3, 10.0)
+    finally:
+        graph.close()
+    assert {msg.dictionary_id for msg in announced} == {dictionary_id}
+    assert len({tuple(msg.textons) for msg in announced}) == 1
 
 
 @pytest.mark.node

@@ -16,6 +16,8 @@ apart. Below the learner in the dependency order; it imports no other delfly-ssl
   a core config dataclass);
 - `rejections`: `RejectionCounter` and the stamp checks;
 - `diagnostics`: the one diagnostics publisher (`DiagnosticsReporter`);
+- `latched`: `RepeatedAnnouncement`, a latched announcement also repeated (a late joiner's
+  DDS can miss the latched copy);
 - `qos`: the named QoS profiles of the design's topics (DESIGN.md section 4, kept beside
   the repository, not in it; the README's "The ROS interface").
 

@@ -20,7 +20,8 @@ The dictionary (`dictionary_mode`):
   tools run (learning inline there).
 - `file`: the shipped dictionary, or a hand-made one (`dictionary_file`, `learn_textons`).
 
-Either way the dictionary is published latched on `textons/dictionary` once it is fixed.
+Either way the dictionary is published latched on `textons/dictionary` once it is fixed, and
+repeated every `announce_period` s (delfly_runtime.latched says why).
 """
 
 from __future__ import annotations
@@ -34,6 +35,11 @@ import numpy as np
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 from delfly_runtime.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
 from delfly_runtime.entry import NodeEntry
+from delfly_runtime.latched import (
+    DEFAULT_REPEAT_PERIOD_S,
+    REPEAT_DESCRIPTION,
+    RepeatedAnnouncement,
+)
 from delfly_runtime.local import hand_off_publisher, hand_off_subscription
 from delfly_runtime.params import (
     ParameterTable,
@@ -211,6 +217,7 @@ PARAMS = (
         'noise. Learn the dictionary from images smoothed the same way',
         non_negative,
     ),
+    ParamSpec('announce_period', DEFAULT_REPEAT_PERIOD_S, REPEAT_DESCRIPTION, non_negative, True),
     ParamSpec('diagnostics_period', 1.0, 'diagnostics publish period, s', positive, True),
 )
 
@@ -296,8 +303,10 @@ class HistogramNode(Node):
         self.dictionary_path = in_flight_dictionary_path(
             values['dictionary_directory'], self.get_namespace()
         )
-        self.dictionary_publisher = self.create_publisher(
-            TextonDictionaryMsg, 'textons/dictionary', DICTIONARY
+        self.announcement = RepeatedAnnouncement(
+            self,
+            self.create_publisher(TextonDictionaryMsg, 'textons/dictionary', DICTIONARY),
+            values['announce_period'],
         )
         # Straight to a learner in the same process too (a composed vehicle: local.py).
         self.publisher = hand_off_publisher(
@@ -358,7 +367,7 @@ class HistogramNode(Node):
         """Announce a frozen dictionary on textons/dictionary (latched)."""
         source = 'in_flight' if self.mode == 'in_flight' else self.dictionary_source
         stamp = self.get_clock().now().to_msg()
-        self.dictionary_publisher.publish(dictionary_message(dictionary, source, stamp))
+        self.announcement.publish(dictionary_message(dictionary, source, stamp))
 
     # -- parameters ---------------------------------------------------------------------------
 

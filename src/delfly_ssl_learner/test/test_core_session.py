@@ -283,6 +283,22 @@ def test_a_strangers_announcement_is_held_and_never_stops_the_learning(tmp_path)
     assert values['dictionary_held'] == OTHER_DICTIONARY
 
 
+def test_a_repeated_announcement_of_the_dictionary_in_use_changes_nothing(tmp_path):
+    """The histogram node repeats its latched announcement (delfly_runtime.latched): each
+    repeat of the dictionary in use is a no-op, counted nowhere, and the model stays."""
+    flight = Flight(tmp_path, dictionary_id='')
+    session = flight.session
+    assert session.announce(DICTIONARY, NUM_BINS) is None
+    flight.fly_approach(1.0)
+    lines = list(flight.log.lines)
+    for _ in range(5):
+        assert session.announce(DICTIONARY, NUM_BINS) is None
+    session.switch_if_chosen()
+    assert flight.online.dictionary_id == DICTIONARY and flight.online.labelled_total == 30
+    assert session.announcements_held == 0 and session.dictionary_changes == 0
+    assert flight.log.lines == lines  # nothing said about a repeat
+
+
 def test_a_held_dictionary_is_used_once_its_histograms_arrive_and_the_current_ones_stop(
     tmp_path,
 ):

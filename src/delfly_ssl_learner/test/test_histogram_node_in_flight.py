@@ -292,6 +292,23 @@ def test_bad_dictionary_settings_are_refused(context, tmp_path) -> None:
     assert not any(tmp_path.iterdir())  # nothing was written by nodes that never learned
 
 
+def test_the_announcement_is_repeated_every_announce_period(context, tmp_path) -> None:
+    """Latched and repeated (a learner whose DDS missed the latched copy gets a repeat); with
+    announce_period 0, once only."""
+    for period, wanted in ((0.2, 3), (0.0, 1)):
+        node = in_flight_node(context, tmp_path, dictionary_mode='file', announce_period=period)
+        harness = Harness(context, node)
+        flight = Flight(harness)
+        try:
+            assert harness.spin_until(lambda f=flight, w=wanted: len(f.dictionaries) >= w)
+            harness.spin_for(1.0)
+            ids = {msg.dictionary_id for msg in flight.dictionaries}
+            assert len(ids) == 1 and (len(flight.dictionaries) == 1) == (period == 0.0)
+            assert (node.announcement.repeats == 0) == (period == 0.0)
+        finally:
+            harness.close()
+
+
 def test_file_mode_announces_its_dictionary_and_publishes_from_the_first_image(
     context, tmp_path
 ) -> None:

@@ -2,12 +2,15 @@
 
 import numpy as np
 import pytest
-from delfly_sim_bridge.sim.config import SimConfigError
+from delfly_sim_bridge.sim import textures as texture_module
+from delfly_sim_bridge.sim.config import SimConfig, SimConfigError
 from delfly_sim_bridge.sim.rooms import CHOOSING, REPORTING, ROOMS, room, rooms_for
 from delfly_sim_bridge.sim.simulator import Simulator
 from delfly_sim_bridge.sim.textures import (
+    PLAIN_SKIMAGE_PNGS,
     PROCEDURAL_KINDS,
     TextureError,
+    _to_rgb,
     load_texture,
     procedural_texture,
 )
@@ -61,3 +64,24 @@ def test_every_room_flies_with_the_autopilot(name):
     assert all(f.image.shape == (96, 128, 3) for f in frames)
     assert all(0 < f.x < config.room_width and 0 < f.y < config.room_depth for f in frames)
     assert max(f.image.std() for f in frames) > 5
+
+
+@pytest.mark.parametrize('name', sorted(PLAIN_SKIMAGE_PNGS))
+def test_skimage_textures_read_without_skimage_are_the_images_skimage_gives(name):
+    skimage_data = pytest.importorskip('skimage.data')
+    np.testing.assert_array_equal(
+        load_texture(f'skimage:{name}'), _to_rgb(np.asarray(getattr(skimage_data, name)()))
+    )
+
+
+def test_the_default_room_is_built_without_importing_scikit_image(monkeypatch):
+    """scikit-image's import brings scipy, PIL and imageio into every simulator (memory per
+    vehicle); the default room's textures are read from its data folder instead."""
+
+    def refuse(name: str) -> np.ndarray:
+        raise AssertionError(f'skimage imported for {name}')
+
+    monkeypatch.setattr(texture_module, '_skimage_image', refuse)
+    Simulator(SimConfig(), 1).step()
+    with pytest.raises(AssertionError, match='rocket'):
+        load_texture('skimage:rocket')  # a JPEG: read by scikit-image (its decoder)

@@ -12,6 +12,8 @@ and may end in '#rrggbb' to tint it (a grey photo becomes a coloured one), e.g.
 
 from __future__ import annotations
 
+import importlib.util
+import os
 import re
 
 import cv2
@@ -68,17 +70,11 @@ def load_texture(source: str) -> np.ndarray:
         image = procedural_texture(base.split(':', 1)[1])
     elif base.startswith('skimage:'):
         name = base.split(':', 1)[1]
-        try:
-            import skimage.data
-        except ImportError as exc:
-            raise TextureError('scikit-image is needed for skimage: textures') from exc
-        loader = getattr(skimage.data, name, None)
-        if loader is None or not callable(loader):
-            raise TextureError(f'skimage.data has no image {name!r}')
-        try:
-            image = np.asarray(loader())
-        except (OSError, ValueError) as exc:
-            raise TextureError(f'skimage.data.{name} could not be loaded: {exc}') from exc
+        bundled = _bundled_skimage_png(name)
+        if bundled is not None:
+            image = bundled
+        else:
+            image = _skimage_image(name)
     else:
         bgr = cv2.imread(base, cv2.IMREAD_COLOR)
         if bgr is None:
@@ -88,6 +84,47 @@ def load_texture(source: str) -> np.ndarray:
     if tint is not None:
         rgb = np.clip(rgb.astype(np.float32) * (tint / 255.0), 0, 255).astype(np.uint8)
     return rgb
+
+
+# scikit-image images whose skimage.data loader only reads data/<name>.png (a test compares
+# each with skimage.data itself): read here with OpenCV, because importing skimage.data brings
+# scipy, PIL and imageio into every simulator process (bench/README.md: memory per vehicle).
+PLAIN_SKIMAGE_PNGS = frozenset(
+    ('astronaut', 'brick', 'camera', 'chelsea', 'coffee', 'coins', 'grass', 'gravel', 'moon')
+    + ('page', 'text')
+)
+
+
+def _bundled_skimage_png(name: str) -> np.ndarray | None:
+    """The image of skimage.data.<name> read from scikit-image's own data folder without
+    importing it (None: not one of PLAIN_SKIMAGE_PNGS, or scikit-image is not installed)."""
+    if name not in PLAIN_SKIMAGE_PNGS:
+        return None
+    spec = importlib.util.find_spec('skimage')  # finds the package, does not import it
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    path = os.path.join(spec.submodule_search_locations[0], 'data', f'{name}.png')
+    image = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if image is None:
+        return None
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    return np.asarray(image)
+
+
+def _skimage_image(name: str) -> np.ndarray:
+    """skimage.data.<name>(), through scikit-image."""
+    try:
+        import skimage.data
+    except ImportError as exc:
+        raise TextureError('scikit-image is needed for skimage: textures') from exc
+    loader = getattr(skimage.data, name, None)
+    if loader is None or not callable(loader):
+        raise TextureError(f'skimage.data has no image {name!r}')
+    try:
+        return np.asarray(loader())
+    except (OSError, ValueError) as exc:
+        raise TextureError(f'skimage.data.{name} could not be loaded: {exc}') from exc
 
 
 def mip_pyramid(texture: np.ndarray) -> list[np.ndarray]:

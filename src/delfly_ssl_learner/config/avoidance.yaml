@@ -23,6 +23,10 @@
     # node with speed_source: odom so the labels use the real speed.
     estimate_timeout: 1.0         # s
     stale_speed: 0.3              # m/s
+    # An estimate is as old as its image (its stamp against the node clock): subtract the
+    # distance flown since (forward_speed x age) before the thresholds, so a lagging graph
+    # turns earlier; an image older than estimate_timeout makes the estimates stale too.
+    lag_compensation: true
     # Evasive turn at each near collision (both modes): a uniform random angle in
     # [evasive_angle_min, evasive_angle_max] at evasive_turn_rate, then straight flight.
     evasive_direction: random     # random (seeded) | alternate | left | right

@@ -4,8 +4,10 @@ Subscribes `distance/estimates` (delfly_ssl_msgs/DistanceEstimateArray) and `nea
 (delfly_ssl_msgs/NearCollision); publishes `cmd_vel` (geometry_msgs/Twist, linear.x m/s,
 angular.z rad/s left positive) every 1/`rate` s of the node clock, so with use_sim_time the
 commands follow /clock; and `diagnostics`. All rules live in the core; this node converts
-messages and times (node clock, seconds) and owns parameters. Inputs act when they arrive
-(their header stamps are not used), and estimate staleness is measured on the node clock.
+messages and times (node clock, seconds) and owns parameters. Inputs act when they arrive;
+an estimate's header stamp (its image's) gives its age on the node clock, which the
+controller uses against lag (`lag_compensation`) and staleness, and diagnostics report
+(`estimate_age_ms_*`: the graph's lag from camera to controller). A zero stamp means none.
 NaN distances mean an untrained learner (training_samples 0): proximity-only at full speed;
 only NaN for the steering regions from a learner with samples is counted (`no_distance`) and
 is not fresh, so the stale fallback (reduced speed) fires.
@@ -125,7 +127,8 @@ class AvoidanceNode(Node):
             )
             return
         before = self.controller.counters.rejected_estimates
-        self.controller.observe_estimates(self._now(), regions)
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self.controller.observe_estimates(self._now(), regions, stamp if stamp > 0 else None)
         if self.controller.counters.rejected_estimates > before:
             self.rejections.reject('negative_estimate', 'negative distance estimate ignored')
         elif self.params['command_on_estimate']:
@@ -167,6 +170,9 @@ class AvoidanceNode(Node):
             'turn_remaining': status.turn_remaining,
             'elapsed': status.elapsed,
             'cmd_vel_published': self.published,
+            'estimate_age_ms_last': round(status.estimate_age.last * 1e3, 1),
+            'estimate_age_ms_mean': round(status.estimate_age.mean * 1e3, 1),
+            'estimate_age_ms_max': round(status.estimate_age.largest * 1e3, 1),
         }
         values.update(status.counters)
         values.update({f'rejected_{k}': v for k, v in self.rejections.counts.items()})

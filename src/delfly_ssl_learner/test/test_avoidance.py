@@ -385,3 +385,55 @@ def test_the_learner_and_the_controller_share_one_region_estimate():
     assert controller.counters.estimate_messages == 1
     assert controller.counters.missing_regions == 0
     assert controller.counters.rejected_estimates == 0
+
+
+# --- late estimates ------------------------------------------------------------------------
+
+
+def test_a_late_estimate_is_as_near_as_the_distance_flown_since_its_image():
+    """Front 1.4 m with the paper's 1.2 m threshold: straight when fresh; 0.4 s old at
+    0.55 m/s the vehicle is 0.22 m nearer, below the threshold: it turns."""
+    for age, behaviour in ((0.0, BEHAVIOUR_STRAIGHT), (0.4, BEHAVIOUR_VISION_TURN)):
+        controller = vision_controller()
+        controller.observe_estimates(10.0, estimates(front=1.4, left=3.0), stamp=10.0 - age)
+        assert controller.update(10.0).behaviour == behaviour, age
+    off = vision_controller(lag_compensation=False)
+    off.observe_estimates(10.0, estimates(front=1.4, left=3.0), stamp=9.6)
+    assert off.update(10.0).behaviour == BEHAVIOUR_STRAIGHT
+    # Without a stamp the age runs from the arrival: 0.4 s later it is as old.
+    unstamped = vision_controller()
+    unstamped.observe_estimates(10.0, estimates(front=1.4, left=3.0))
+    assert unstamped.update(10.0).behaviour == BEHAVIOUR_STRAIGHT
+    assert unstamped.update(10.4).behaviour == BEHAVIOUR_VISION_TURN
+
+
+def test_an_estimate_of_an_old_image_is_stale_and_its_age_is_counted():
+    controller = vision_controller(estimate_timeout=1.0, stale_speed=0.25)
+    controller.observe_estimates(10.0, estimates(front=3.0, left=3.0), stamp=8.5)
+    command = controller.update(10.0)  # it arrived now, but shows the room of 1.5 s ago
+    assert (command.linear_x, command.angular_z) == (0.25, 0.0)
+    assert controller.status().estimates_stale
+    controller.observe_estimates(10.1, estimates(front=3.0, left=3.0), stamp=10.05)
+    assert controller.update(10.1).linear_x == 0.55
+    age = controller.status().estimate_age
+    assert age.count == 2 and age.largest == pytest.approx(1.5)
+    assert age.last == pytest.approx(0.05) and age.mean == pytest.approx(0.775)
+
+
+def test_a_stamp_of_another_clock_is_counted_and_the_arrival_used():
+    """A wall-clock stamp against sim time (or the reverse): no age from it."""
+    controller = vision_controller()
+    for stamp in (1.7e9, 5.0, 30.0):  # far ahead, far behind, ahead by more than the skew
+        controller.observe_estimates(20.0, estimates(front=3.0, left=3.0), stamp=stamp)
+        assert controller.update(20.0).behaviour == BEHAVIOUR_STRAIGHT
+    assert controller.counters.stamp_clock_mismatches == 3
+    assert controller.status().estimate_age.count == 0
+    # A stamp a little ahead (the two nodes' readings of /clock): age 0, not a mismatch.
+    controller.observe_estimates(20.0, estimates(front=3.0, left=3.0), stamp=20.1)
+    assert controller.counters.stamp_clock_mismatches == 3
+    assert controller.status().estimate_age.last == 0.0
+
+
+def test_lag_compensation_must_be_a_boolean():
+    with pytest.raises(AvoidanceConfigError, match='lag_compensation'):
+        AvoidanceConfig(lag_compensation=1).validate()  # type: ignore[arg-type]

@@ -63,9 +63,12 @@ class Graph(Harness):
             )
         )
 
-    def send_estimates(self, front, left, extra=()):
+    def send_estimates(self, front, left, extra=(), stamp=None):
         count = self.node.controller.counters.estimate_messages
-        self.estimates.publish(estimate_array(front, left, extra))
+        msg = estimate_array(front, left, extra)
+        if stamp is not None:
+            msg.header.stamp = rclpy.time.Time(seconds=stamp).to_msg()
+        self.estimates.publish(msg)
         assert self.spin_until(lambda: self.node.controller.counters.estimate_messages > count)
 
     def send_near_collision(self):
@@ -186,6 +189,50 @@ def test_sim_time_drives_the_timer_and_the_vision_switch(context):
         tick(5.6)
         assert graph.spin_until(lambda: graph.twists)
         assert graph.twists[-1].angular.z == pytest.approx(1.0)
+    finally:
+        graph.close()
+
+
+@pytest.mark.parametrize('compensated', [True, False])
+def test_an_estimate_of_an_older_image_turns_earlier_and_its_age_is_reported(context, compensated):
+    """On sim time: front 1.4 m (threshold 1.2 m) from an image of 0.4 s ago is 0.22 m
+    nearer by now: with lag_compensation the vehicle turns, without it flies on; either way
+    diagnostics report the estimate's age."""
+    graph = Graph(
+        context,
+        [
+            Parameter('use_sim_time', value=True),
+            Parameter('vision_start_time', value=0.0),
+            Parameter('lag_compensation', value=compensated),
+        ],
+    )
+    try:
+        graph.clock.publish(Clock(clock=rclpy.time.Time(seconds=10.0).to_msg()))
+        assert graph.spin_until(lambda: graph.node.get_clock().now().nanoseconds == int(10e9))
+        graph.send_estimates(1.4, 3.0, stamp=9.6)
+        published = graph.node.published
+        graph.clock.publish(Clock(clock=rclpy.time.Time(seconds=10.1).to_msg()))
+        assert graph.spin_until(lambda: graph.node.published > published)  # a tick at 10.1 s
+        behaviour = graph.node.controller.status().behaviour
+        assert behaviour == ('vision_turn' if compensated else 'straight')
+        assert graph.wait_twist(0.55, 1.0 if compensated else 0.0)
+
+        def after_the_estimate() -> dict[str, str] | None:
+            """The values of the last diagnostics made after the estimate (ones made before
+            it may still be on their way)."""
+            for array in reversed(graph.diagnostics):
+                values = {kv.key: kv.value for kv in array.status[0].values}
+                if values['estimate_messages'] == '1':
+                    return values
+            return None
+
+        graph.clock.publish(Clock(clock=rclpy.time.Time(seconds=11.2).to_msg()))
+        assert graph.spin_until(lambda: after_the_estimate() is not None)
+        values = after_the_estimate()
+        assert values is not None
+        assert float(values['estimate_age_ms_last']) == pytest.approx(400.0)
+        assert float(values['estimate_age_ms_max']) == pytest.approx(400.0)
+        assert values['stamp_clock_mismatches'] == '0'
     finally:
         graph.close()
 

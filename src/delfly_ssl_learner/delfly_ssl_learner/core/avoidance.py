@@ -19,6 +19,16 @@ all yet) are a fault of the learner or the link: the controller then flies proxi
 the reduced `stale_speed` (a lower speed leaves more room for the evasive turn when the
 proximity sensor fires) and reports `estimates_stale` for diagnostics.
 
+Late estimates (`lag_compensation`): an estimate describes the image it was made from, and
+the vehicle has flown on since. With the image's stamp passed in, the controller knows the
+estimate's age on the caller's clock; it subtracts the distance flown straight since
+(forward_speed × age) from the front and left estimates before comparing them with the
+thresholds, so a graph that lags turns earlier instead of later; an estimate whose image is
+older than `estimate_timeout` is stale (reduced speed, as above). The age is counted for
+diagnostics (last, mean, max). A stamp from another clock than the caller's (an age below
+-`STAMP_SKEW_S` or above `MAX_PLAUSIBLE_AGE_S`) is counted (`stamp_clock_mismatches`) and
+the estimate taken at its arrival instead.
+
 Time is passed in by the caller (the node clock, so sim time works). Internally durations run
 on an accumulated controller time that never goes backwards: a clock jump back (bag loop,
 simulator restart) is counted and treated as zero elapsed time, so a turn in progress or the
@@ -54,6 +64,11 @@ class AvoidanceConfigError(ConfigurationError):
 
 
 PAPER_THRESHOLDS = (1.2, 1.5)  # m, front and left: the paper's flight value and one above it
+# An estimate's stamp this far ahead of the caller's clock is still the same clock (the two
+# nodes' readings of /clock differ by a step or so); further ahead, or older than
+# MAX_PLAUSIBLE_AGE_S, it is another clock's stamp and the age is not used.
+STAMP_SKEW_S = 0.5
+MAX_PLAUSIBLE_AGE_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -95,6 +110,11 @@ class AvoidanceConfig:
         1.0, 'no estimates for this long (s): proximity-only at stale_speed, flagged stale'
     )
     stale_speed: float = described(0.3, 'forward speed while estimates are stale, m/s')
+    lag_compensation: bool = described(
+        True,
+        "subtract the distance flown since the estimate's image (forward_speed x its age by "
+        'stamp) from the estimates before the thresholds: a lagging graph turns earlier',
+    )
     front_region: str = described('front', 'estimate region looking ahead')
     left_region: str = described('left', 'estimate region looking left')
     evasive_turn_rate: float = described(
@@ -160,6 +180,10 @@ class AvoidanceConfig:
                 )
         if not self.front_region or not self.left_region:
             raise AvoidanceConfigError('front_region and left_region must not be empty')
+        if not isinstance(self.lag_compensation, bool):
+            raise AvoidanceConfigError(
+                f'lag_compensation must be true or false, got {self.lag_compensation!r}'
+            )
         if not isinstance(self.seed, int):
             raise AvoidanceConfigError(f'seed must be an integer, got {self.seed!r}')
         return self
@@ -200,10 +224,34 @@ class AvoidanceCounters:
     rejected_estimates: int = 0  # negative or -inf distances
     missing_regions: int = 0
     time_jumps_back: int = 0
+    stamp_clock_mismatches: int = 0  # a stamp of another clock: its age not used
 
     def as_dict(self) -> dict[str, int]:
         """Counters by name."""
         return dict(self.__dict__)
+
+
+@dataclass
+class EstimateAge:
+    """How old the estimates were when they arrived (caller's clock minus their image's
+    stamp), s: the lag of the graph from camera to controller."""
+
+    count: int = 0
+    last: float = math.nan
+    total: float = 0.0
+    largest: float = 0.0
+
+    def add(self, age: float) -> None:
+        """One estimate's age at its arrival."""
+        self.count += 1
+        self.last = age
+        self.total += age
+        self.largest = max(self.largest, age)
+
+    @property
+    def mean(self) -> float:
+        """The mean age (NaN before any)."""
+        return self.total / self.count if self.count else math.nan
 
 
 @dataclass(frozen=True)
@@ -219,6 +267,7 @@ class AvoidanceStatus:
     left: float
     turn_remaining: float  # s of evasive turn left
     elapsed: float  # controller time, s
+    estimate_age: EstimateAge = field(default_factory=EstimateAge)
     counters: dict[str, int] = field(default_factory=dict)
 
 
@@ -235,6 +284,10 @@ class AvoidanceController:
         self._turn_sign = 1.0
         self._last_direction_sign = -1.0  # so that `alternate` starts with a left turn
         self._estimate_at: float | None = None  # controller time of the last estimate message
+        # The caller's clock at which the last estimate's image was taken: its stamp, or its
+        # arrival when it came without one (or with another clock's).
+        self._image_at: float | None = None
+        self.estimate_age = EstimateAge()
         self._front = math.nan
         self._left = math.nan
         self._vision_turning = False
@@ -271,11 +324,23 @@ class AvoidanceController:
             self._turn_remaining = max(0.0, self._turn_remaining - dt)
         self._last_now = now
 
-    def observe_estimates(self, now: float, regions: Mapping[str, RegionEstimate]) -> None:
-        """Take one DistanceEstimateArray; NaN means untrained, negative values are rejected."""
+    def observe_estimates(
+        self, now: float, regions: Mapping[str, RegionEstimate], stamp: float | None = None
+    ) -> None:
+        """Take one DistanceEstimateArray; NaN means untrained, negative values are rejected.
+        `stamp`: its image's time on the caller's clock (None: taken as now)."""
         self._advance(now)
         self.counters.estimate_messages += 1
         self._estimate_at = self._elapsed
+        image_at = now
+        if stamp is not None and math.isfinite(stamp):
+            age = now - stamp
+            if -STAMP_SKEW_S <= age <= MAX_PLAUSIBLE_AGE_S:
+                image_at = min(stamp, now)
+                self.estimate_age.add(now - image_at)
+            else:
+                self.counters.stamp_clock_mismatches += 1
+        self._image_at = image_at
         self._front = self._pick(regions, self._config.front_region)
         self._left = self._pick(regions, self._config.left_region)
 
@@ -339,10 +404,18 @@ class AvoidanceController:
         return self._elapsed >= start
 
     def estimates_stale(self) -> bool:
-        """No estimate message within estimate_timeout (or none at all yet)."""
+        """No estimate message within estimate_timeout, or the last one's image older than
+        that by its stamp (or none at all yet)."""
         if self._estimate_at is None:
             return True
-        return self._elapsed - self._estimate_at > self._config.estimate_timeout
+        timeout = self._config.estimate_timeout
+        return self._elapsed - self._estimate_at > timeout or self._age() > timeout
+
+    def _age(self) -> float:
+        """How old the last estimate's image is now, on the caller's clock (0 before any)."""
+        if self._image_at is None or self._last_now is None:
+            return 0.0
+        return max(0.0, self._last_now - self._image_at)
 
     def update(self, now: float) -> Command:
         """The command to send now (call at the control rate)."""
@@ -378,9 +451,11 @@ class AvoidanceController:
     def _vision_says_turn(self) -> bool:
         config = self._config
         margin = config.threshold_hysteresis if self._vision_turning else 0.0
+        # The distance flown since the estimates' image: they are that much too far.
+        flown = config.forward_speed * self._age() if config.lag_compensation else 0.0
         # NaN < x is False: an unknown region never asks for a turn.
-        turn = self._front < config.front_threshold + margin or (
-            self._left < config.left_threshold + margin
+        turn = self._front - flown < config.front_threshold + margin or (
+            self._left - flown < config.left_threshold + margin
         )
         self._vision_turning = turn
         return turn
@@ -398,5 +473,6 @@ class AvoidanceController:
             left=self._left,
             turn_remaining=self._turn_remaining,
             elapsed=self._elapsed,
+            estimate_age=replace(self.estimate_age),
             counters=self.counters.as_dict(),
         )

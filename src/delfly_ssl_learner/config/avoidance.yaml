@@ -14,6 +14,8 @@
     front_threshold: 1.5          # m (the paper's flight value 1.2 turns too late with k-NN
     left_threshold: 1.8           # m  estimates: docs/results.md; paper preset: 1.2 / 1.5)
     threshold_hysteresis: 0.0     # m, 0 is the paper's plain threshold
+    vision_turn_direction: left   # left (the paper) | away: right when the left estimate is
+    turn_away_margin: 0.3         # m nearer than the front one (an oblique approach on the left)
     vision_turn_rate: 1.5         # rad/s, left positive (turn radius 0.37 m at 0.55 m/s)
     estimate_source: filtered     # filtered (distance_filtered) | raw (distance)
     front_region: front

@@ -437,3 +437,40 @@ def test_a_stamp_of_another_clock_is_counted_and_the_arrival_used():
 def test_lag_compensation_must_be_a_boolean():
     with pytest.raises(AvoidanceConfigError, match='lag_compensation'):
         AvoidanceConfig(lag_compensation=1).validate()  # type: ignore[arg-type]
+
+
+# --- which way to turn -----------------------------------------------------------------------
+
+
+def test_away_turns_right_on_an_oblique_approach_to_an_obstacle_on_the_left():
+    """Left 1.0 m, front 1.6 m: the obstacle is on the left; `away` turns right and keeps
+    that side until the turn ends, `left` (the paper) turns left."""
+    away = vision_controller(vision_turn_direction='away')
+    away.observe_estimates(1.0, estimates(front=1.6, left=1.0))
+    command = away.update(1.0)
+    assert command.behaviour == BEHAVIOUR_VISION_TURN and command.angular_z == -1.5
+    # Mid-turn the front comes nearer than the left: the turn keeps its side.
+    away.observe_estimates(1.1, estimates(front=0.9, left=1.2))
+    assert away.update(1.1).angular_z == -1.5
+    away.observe_estimates(1.2, estimates(front=3.0, left=3.0))  # clear: straight
+    assert away.update(1.2).behaviour == BEHAVIOUR_STRAIGHT
+    away.observe_estimates(1.3, estimates(front=0.9, left=1.2))  # head-on: a new turn, left
+    assert away.update(1.3).angular_z == 1.5
+    assert away.counters.vision_turns_right == 1
+    paper = vision_controller()
+    paper.observe_estimates(1.0, estimates(front=1.6, left=1.0))
+    assert paper.update(1.0).angular_z == 1.5
+
+
+def test_away_turns_left_when_the_left_is_not_clearly_nearer_or_unknown():
+    for front, left in ((1.0, 0.8), (1.0, NAN), (NAN, 1.0)):
+        controller = vision_controller(vision_turn_direction='away', turn_away_margin=0.3)
+        controller.observe_estimates(1.0, estimates(front=front, left=left))
+        assert controller.update(1.0).angular_z == 1.5, (front, left)
+
+
+def test_the_turn_direction_and_margin_are_validated():
+    with pytest.raises(AvoidanceConfigError, match='vision_turn_direction'):
+        AvoidanceConfig(vision_turn_direction='right').validate()
+    with pytest.raises(AvoidanceConfigError, match='turn_away_margin'):
+        AvoidanceConfig(turn_away_margin=-0.1).validate()

@@ -237,6 +237,28 @@ def test_an_estimate_of_an_older_image_turns_earlier_and_its_age_is_reported(con
         graph.close()
 
 
+def test_an_oblique_approach_turns_away_from_the_nearer_side(context):
+    """vision_turn_direction away over DDS: the wall nearer on the left turns the vehicle
+    right; head-on it turns left as the paper's."""
+    graph = Graph(
+        context,
+        [
+            Parameter('vision_start_time', value=0.0),
+            Parameter('vision_turn_direction', value='away'),
+        ],
+    )
+    try:
+        graph.send_estimates(1.6, 0.9)
+        assert graph.wait_twist(0.55, -1.0)
+        graph.send_estimates(3.0, 3.0)
+        assert graph.wait_twist(0.55, 0.0)
+        graph.send_estimates(1.0, 1.1)
+        assert graph.wait_twist(0.55, 1.0)
+        assert graph.node.controller.counters.vision_turns_right == 1
+    finally:
+        graph.close()
+
+
 def test_parameter_updates_are_validated_and_applied(context):
     graph = Graph(context)
     node = graph.node

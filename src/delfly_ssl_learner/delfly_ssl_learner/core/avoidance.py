@@ -8,11 +8,16 @@ tend to trap the vehicle in a corner, a fixed side makes it circle one wall.
 
 Vision: turn left at `vision_turn_rate` while the `front` estimate is below `front_threshold`
 or the `left` estimate is below `left_threshold` (larger: keeps free space on the left for the
-turn), else fly straight. Near collisions still trigger the evasive turn, which has priority.
-An estimate that is NaN (learner untrained) or missing gives no information: with no usable
-estimate the controller behaves as proximity-only. Vision starts once `vision_start_time` is
-reached (-1: never, 0: at once), measured as controller time since the first update
-(`vision_start_reference: elapsed`) or as the clock value itself (`clock`, e.g. sim time).
+turn), else fly straight. Which way (`vision_turn_direction`): `left` always, as the paper's
+DelFly, which needed an external tracker to choose on oblique approaches; or `away`: right
+when the left estimate is nearer than the front one by more than `turn_away_margin` (an
+oblique approach to an obstacle on the left), else left; a turn keeps its side until it
+ends, so it never swings back and forth in front of a wall. Near collisions still trigger
+the evasive turn, which has priority. An estimate that is NaN (learner untrained) or
+missing gives no information: with no usable estimate the controller behaves as
+proximity-only. Vision starts once `vision_start_time` is reached (-1: never, 0: at once),
+measured as controller time since the first update (`vision_start_reference: elapsed`) or
+as the clock value itself (`clock`, e.g. sim time).
 
 Stale estimates (none received for `estimate_timeout` s while vision is on, including none at
 all yet) are a fault of the learner or the link: the controller then flies proximity-only at
@@ -49,6 +54,7 @@ from .errors import ConfigurationError
 from .estimates import RegionEstimate
 
 DIRECTIONS = ('random', 'alternate', 'left', 'right')
+VISION_TURN_DIRECTIONS = ('left', 'away')
 ESTIMATE_SOURCES = ('filtered', 'raw')
 VISION_START_REFERENCES = ('elapsed', 'clock')
 
@@ -94,6 +100,14 @@ class AvoidanceConfig:
         1.8,
         'turn left while the left estimate is below this, m (more conservative than front; '
         'paper preset: 1.5)',
+    )
+    vision_turn_direction: str = described(
+        'left',
+        'left: every vision turn to the left (the paper); away: to the right when the left '
+        'estimate is nearer than the front one by more than turn_away_margin',
+    )
+    turn_away_margin: float = described(
+        0.3, 'away: how much nearer the left estimate must be to turn right, m'
     )
     threshold_hysteresis: float = described(
         0.0, 'once turning, keep turning until estimates exceed threshold + this, m (0: paper)'
@@ -151,6 +165,7 @@ class AvoidanceConfig:
             'stale_speed',
             'evasive_speed',
             'threshold_hysteresis',
+            'turn_away_margin',
             'evasive_angle_min',
         ):
             finite(name, low=0.0)
@@ -171,6 +186,7 @@ class AvoidanceConfig:
             )
         for name, allowed in (
             ('evasive_direction', DIRECTIONS),
+            ('vision_turn_direction', VISION_TURN_DIRECTIONS),
             ('estimate_source', ESTIMATE_SOURCES),
             ('vision_start_reference', VISION_START_REFERENCES),
         ):
@@ -218,6 +234,7 @@ class AvoidanceCounters:
     evasive_turns: int = 0
     near_collisions_during_turn: int = 0
     vision_turn_updates: int = 0
+    vision_turns_right: int = 0  # vision turns begun to the right (vision_turn_direction away)
     uninformed_updates: int = 0  # vision on, but every estimate NaN/missing
     stale_updates: int = 0
     estimate_messages: int = 0
@@ -291,6 +308,7 @@ class AvoidanceController:
         self._front = math.nan
         self._left = math.nan
         self._vision_turning = False
+        self._vision_turn_sign = 1.0  # the side of the vision turn in progress (left +)
         self._behaviour = BEHAVIOUR_STRAIGHT
 
     @property
@@ -437,7 +455,9 @@ class AvoidanceController:
             self._vision_turning = False
         elif vision and not stale and self._vision_says_turn():
             self.counters.vision_turn_updates += 1
-            command = Command(speed, config.vision_turn_rate, BEHAVIOUR_VISION_TURN)
+            command = Command(
+                speed, self._vision_turn_sign * config.vision_turn_rate, BEHAVIOUR_VISION_TURN
+            )
         else:
             if vision and not stale and not self._informed():
                 self.counters.uninformed_updates += 1
@@ -457,6 +477,12 @@ class AvoidanceController:
         turn = self._front - flown < config.front_threshold + margin or (
             self._left - flown < config.left_threshold + margin
         )
+        if turn and not self._vision_turning:  # a new turn chooses its side
+            right = config.vision_turn_direction == 'away' and (
+                self._left < self._front - config.turn_away_margin
+            )
+            self._vision_turn_sign = -1.0 if right else 1.0
+            self.counters.vision_turns_right += int(right)
         self._vision_turning = turn
         return turn
 

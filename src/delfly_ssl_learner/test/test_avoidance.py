@@ -385,3 +385,92 @@ def test_the_learner_and_the_controller_share_one_region_estimate():
     assert controller.counters.estimate_messages == 1
     assert controller.counters.missing_regions == 0
     assert controller.counters.rejected_estimates == 0
+
+
+# --- late estimates ------------------------------------------------------------------------
+
+
+def test_a_late_estimate_is_as_near_as_the_distance_flown_since_its_image():
+    """Front 1.4 m with the paper's 1.2 m threshold: straight when fresh; 0.4 s old at
+    0.55 m/s the vehicle is 0.22 m nearer, below the threshold: it turns."""
+    for age, behaviour in ((0.0, BEHAVIOUR_STRAIGHT), (0.4, BEHAVIOUR_VISION_TURN)):
+        controller = vision_controller()
+        controller.observe_estimates(10.0, estimates(front=1.4, left=3.0), stamp=10.0 - age)
+        assert controller.update(10.0).behaviour == behaviour, age
+    off = vision_controller(lag_compensation=False)
+    off.observe_estimates(10.0, estimates(front=1.4, left=3.0), stamp=9.6)
+    assert off.update(10.0).behaviour == BEHAVIOUR_STRAIGHT
+    # Without a stamp the age runs from the arrival: 0.4 s later it is as old.
+    unstamped = vision_controller()
+    unstamped.observe_estimates(10.0, estimates(front=1.4, left=3.0))
+    assert unstamped.update(10.0).behaviour == BEHAVIOUR_STRAIGHT
+    assert unstamped.update(10.4).behaviour == BEHAVIOUR_VISION_TURN
+
+
+def test_an_estimate_of_an_old_image_is_stale_and_its_age_is_counted():
+    controller = vision_controller(estimate_timeout=1.0, stale_speed=0.25)
+    controller.observe_estimates(10.0, estimates(front=3.0, left=3.0), stamp=8.5)
+    command = controller.update(10.0)  # it arrived now, but shows the room of 1.5 s ago
+    assert (command.linear_x, command.angular_z) == (0.25, 0.0)
+    assert controller.status().estimates_stale
+    controller.observe_estimates(10.1, estimates(front=3.0, left=3.0), stamp=10.05)
+    assert controller.update(10.1).linear_x == 0.55
+    age = controller.status().estimate_age
+    assert age.count == 2 and age.largest == pytest.approx(1.5)
+    assert age.last == pytest.approx(0.05) and age.mean == pytest.approx(0.775)
+
+
+def test_a_stamp_of_another_clock_is_counted_and_the_arrival_used():
+    """A wall-clock stamp against sim time (or the reverse): no age from it."""
+    controller = vision_controller()
+    for stamp in (1.7e9, 5.0, 30.0):  # far ahead, far behind, ahead by more than the skew
+        controller.observe_estimates(20.0, estimates(front=3.0, left=3.0), stamp=stamp)
+        assert controller.update(20.0).behaviour == BEHAVIOUR_STRAIGHT
+    assert controller.counters.stamp_clock_mismatches == 3
+    assert controller.status().estimate_age.count == 0
+    # A stamp a little ahead (the two nodes' readings of /clock): age 0, not a mismatch.
+    controller.observe_estimates(20.0, estimates(front=3.0, left=3.0), stamp=20.1)
+    assert controller.counters.stamp_clock_mismatches == 3
+    assert controller.status().estimate_age.last == 0.0
+
+
+def test_lag_compensation_must_be_a_boolean():
+    with pytest.raises(AvoidanceConfigError, match='lag_compensation'):
+        AvoidanceConfig(lag_compensation=1).validate()  # type: ignore[arg-type]
+
+
+# --- which way to turn -----------------------------------------------------------------------
+
+
+def test_away_turns_right_on_an_oblique_approach_to_an_obstacle_on_the_left():
+    """Left 1.0 m, front 1.6 m: the obstacle is on the left; `away` turns right and keeps
+    that side until the turn ends, `left` (the paper) turns left."""
+    away = vision_controller(vision_turn_direction='away')
+    away.observe_estimates(1.0, estimates(front=1.6, left=1.0))
+    command = away.update(1.0)
+    assert command.behaviour == BEHAVIOUR_VISION_TURN and command.angular_z == -1.5
+    # Mid-turn the front comes nearer than the left: the turn keeps its side.
+    away.observe_estimates(1.1, estimates(front=0.9, left=1.2))
+    assert away.update(1.1).angular_z == -1.5
+    away.observe_estimates(1.2, estimates(front=3.0, left=3.0))  # clear: straight
+    assert away.update(1.2).behaviour == BEHAVIOUR_STRAIGHT
+    away.observe_estimates(1.3, estimates(front=0.9, left=1.2))  # head-on: a new turn, left
+    assert away.update(1.3).angular_z == 1.5
+    assert away.counters.vision_turns_right == 1
+    paper = vision_controller()
+    paper.observe_estimates(1.0, estimates(front=1.6, left=1.0))
+    assert paper.update(1.0).angular_z == 1.5
+
+
+def test_away_turns_left_when_the_left_is_not_clearly_nearer_or_unknown():
+    for front, left in ((1.0, 0.8), (1.0, NAN), (NAN, 1.0)):
+        controller = vision_controller(vision_turn_direction='away', turn_away_margin=0.3)
+        controller.observe_estimates(1.0, estimates(front=front, left=left))
+        assert controller.update(1.0).angular_z == 1.5, (front, left)
+
+
+def test_the_turn_direction_and_margin_are_validated():
+    with pytest.raises(AvoidanceConfigError, match='vision_turn_direction'):
+        AvoidanceConfig(vision_turn_direction='right').validate()
+    with pytest.raises(AvoidanceConfigError, match='turn_away_margin'):
+        AvoidanceConfig(turn_away_margin=-0.1).validate()

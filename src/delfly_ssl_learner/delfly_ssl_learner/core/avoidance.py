@@ -8,16 +8,31 @@ tend to trap the vehicle in a corner, a fixed side makes it circle one wall.
 
 Vision: turn left at `vision_turn_rate` while the `front` estimate is below `front_threshold`
 or the `left` estimate is below `left_threshold` (larger: keeps free space on the left for the
-turn), else fly straight. Near collisions still trigger the evasive turn, which has priority.
-An estimate that is NaN (learner untrained) or missing gives no information: with no usable
-estimate the controller behaves as proximity-only. Vision starts once `vision_start_time` is
-reached (-1: never, 0: at once), measured as controller time since the first update
-(`vision_start_reference: elapsed`) or as the clock value itself (`clock`, e.g. sim time).
+turn), else fly straight. Which way (`vision_turn_direction`): `left` always, as the paper's
+DelFly, which needed an external tracker to choose on oblique approaches; or `away`: right
+when the left estimate is nearer than the front one by more than `turn_away_margin` (an
+oblique approach to an obstacle on the left), else left; a turn keeps its side until it
+ends, so it never swings back and forth in front of a wall. Near collisions still trigger
+the evasive turn, which has priority. An estimate that is NaN (learner untrained) or
+missing gives no information: with no usable estimate the controller behaves as
+proximity-only. Vision starts once `vision_start_time` is reached (-1: never, 0: at once),
+measured as controller time since the first update (`vision_start_reference: elapsed`) or
+as the clock value itself (`clock`, e.g. sim time).
 
 Stale estimates (none received for `estimate_timeout` s while vision is on, including none at
 all yet) are a fault of the learner or the link: the controller then flies proximity-only at
 the reduced `stale_speed` (a lower speed leaves more room for the evasive turn when the
 proximity sensor fires) and reports `estimates_stale` for diagnostics.
+
+Late estimates (`lag_compensation`): an estimate describes the image it was made from, and
+the vehicle has flown on since. With the image's stamp passed in, the controller knows the
+estimate's age on the caller's clock; it subtracts the distance flown straight since
+(forward_speed × age) from the front and left estimates before comparing them with the
+thresholds, so a graph that lags turns earlier instead of later; an estimate whose image is
+older than `estimate_timeout` is stale (reduced speed, as above). The age is counted for
+diagnostics (last, mean, max). A stamp from another clock than the caller's (an age below
+-`STAMP_SKEW_S` or above `MAX_PLAUSIBLE_AGE_S`) is counted (`stamp_clock_mismatches`) and
+the estimate taken at its arrival instead.
 
 Time is passed in by the caller (the node clock, so sim time works). Internally durations run
 on an accumulated controller time that never goes backwards: a clock jump back (bag loop,
@@ -39,6 +54,7 @@ from .errors import ConfigurationError
 from .estimates import RegionEstimate
 
 DIRECTIONS = ('random', 'alternate', 'left', 'right')
+VISION_TURN_DIRECTIONS = ('left', 'away')
 ESTIMATE_SOURCES = ('filtered', 'raw')
 VISION_START_REFERENCES = ('elapsed', 'clock')
 
@@ -54,6 +70,11 @@ class AvoidanceConfigError(ConfigurationError):
 
 
 PAPER_THRESHOLDS = (1.2, 1.5)  # m, front and left: the paper's flight value and one above it
+# An estimate's stamp this far ahead of the caller's clock is still the same clock (the two
+# nodes' readings of /clock differ by a step or so); further ahead, or older than
+# MAX_PLAUSIBLE_AGE_S, it is another clock's stamp and the age is not used.
+STAMP_SKEW_S = 0.5
+MAX_PLAUSIBLE_AGE_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -80,6 +101,14 @@ class AvoidanceConfig:
         'turn left while the left estimate is below this, m (more conservative than front; '
         'paper preset: 1.5)',
     )
+    vision_turn_direction: str = described(
+        'left',
+        'left: every vision turn to the left (the paper); away: to the right when the left '
+        'estimate is nearer than the front one by more than turn_away_margin',
+    )
+    turn_away_margin: float = described(
+        0.3, 'away: how much nearer the left estimate must be to turn right, m'
+    )
     threshold_hysteresis: float = described(
         0.0, 'once turning, keep turning until estimates exceed threshold + this, m (0: paper)'
     )
@@ -95,6 +124,11 @@ class AvoidanceConfig:
         1.0, 'no estimates for this long (s): proximity-only at stale_speed, flagged stale'
     )
     stale_speed: float = described(0.3, 'forward speed while estimates are stale, m/s')
+    lag_compensation: bool = described(
+        True,
+        "subtract the distance flown since the estimate's image (forward_speed x its age by "
+        'stamp) from the estimates before the thresholds: a lagging graph turns earlier',
+    )
     front_region: str = described('front', 'estimate region looking ahead')
     left_region: str = described('left', 'estimate region looking left')
     evasive_turn_rate: float = described(
@@ -131,6 +165,7 @@ class AvoidanceConfig:
             'stale_speed',
             'evasive_speed',
             'threshold_hysteresis',
+            'turn_away_margin',
             'evasive_angle_min',
         ):
             finite(name, low=0.0)
@@ -151,6 +186,7 @@ class AvoidanceConfig:
             )
         for name, allowed in (
             ('evasive_direction', DIRECTIONS),
+            ('vision_turn_direction', VISION_TURN_DIRECTIONS),
             ('estimate_source', ESTIMATE_SOURCES),
             ('vision_start_reference', VISION_START_REFERENCES),
         ):
@@ -160,6 +196,10 @@ class AvoidanceConfig:
                 )
         if not self.front_region or not self.left_region:
             raise AvoidanceConfigError('front_region and left_region must not be empty')
+        if not isinstance(self.lag_compensation, bool):
+            raise AvoidanceConfigError(
+                f'lag_compensation must be true or false, got {self.lag_compensation!r}'
+            )
         if not isinstance(self.seed, int):
             raise AvoidanceConfigError(f'seed must be an integer, got {self.seed!r}')
         return self
@@ -194,16 +234,41 @@ class AvoidanceCounters:
     evasive_turns: int = 0
     near_collisions_during_turn: int = 0
     vision_turn_updates: int = 0
+    vision_turns_right: int = 0  # vision turns begun to the right (vision_turn_direction away)
     uninformed_updates: int = 0  # vision on, but every estimate NaN/missing
     stale_updates: int = 0
     estimate_messages: int = 0
     rejected_estimates: int = 0  # negative or -inf distances
     missing_regions: int = 0
     time_jumps_back: int = 0
+    stamp_clock_mismatches: int = 0  # a stamp of another clock: its age not used
 
     def as_dict(self) -> dict[str, int]:
         """Counters by name."""
         return dict(self.__dict__)
+
+
+@dataclass
+class EstimateAge:
+    """How old the estimates were when they arrived (caller's clock minus their image's
+    stamp), s: the lag of the graph from camera to controller."""
+
+    count: int = 0
+    last: float = math.nan
+    total: float = 0.0
+    largest: float = 0.0
+
+    def add(self, age: float) -> None:
+        """One estimate's age at its arrival."""
+        self.count += 1
+        self.last = age
+        self.total += age
+        self.largest = max(self.largest, age)
+
+    @property
+    def mean(self) -> float:
+        """The mean age (NaN before any)."""
+        return self.total / self.count if self.count else math.nan
 
 
 @dataclass(frozen=True)
@@ -219,6 +284,7 @@ class AvoidanceStatus:
     left: float
     turn_remaining: float  # s of evasive turn left
     elapsed: float  # controller time, s
+    estimate_age: EstimateAge = field(default_factory=EstimateAge)
     counters: dict[str, int] = field(default_factory=dict)
 
 
@@ -235,9 +301,14 @@ class AvoidanceController:
         self._turn_sign = 1.0
         self._last_direction_sign = -1.0  # so that `alternate` starts with a left turn
         self._estimate_at: float | None = None  # controller time of the last estimate message
+        # The caller's clock at which the last estimate's image was taken: its stamp, or its
+        # arrival when it came without one (or with another clock's).
+        self._image_at: float | None = None
+        self.estimate_age = EstimateAge()
         self._front = math.nan
         self._left = math.nan
         self._vision_turning = False
+        self._vision_turn_sign = 1.0  # the side of the vision turn in progress (left +)
         self._behaviour = BEHAVIOUR_STRAIGHT
 
     @property
@@ -271,11 +342,23 @@ class AvoidanceController:
             self._turn_remaining = max(0.0, self._turn_remaining - dt)
         self._last_now = now
 
-    def observe_estimates(self, now: float, regions: Mapping[str, RegionEstimate]) -> None:
-        """Take one DistanceEstimateArray; NaN means untrained, negative values are rejected."""
+    def observe_estimates(
+        self, now: float, regions: Mapping[str, RegionEstimate], stamp: float | None = None
+    ) -> None:
+        """Take one DistanceEstimateArray; NaN means untrained, negative values are rejected.
+        `stamp`: its image's time on the caller's clock (None: taken as now)."""
         self._advance(now)
         self.counters.estimate_messages += 1
         self._estimate_at = self._elapsed
+        image_at = now
+        if stamp is not None and math.isfinite(stamp):
+            age = now - stamp
+            if -STAMP_SKEW_S <= age <= MAX_PLAUSIBLE_AGE_S:
+                image_at = min(stamp, now)
+                self.estimate_age.add(now - image_at)
+            else:
+                self.counters.stamp_clock_mismatches += 1
+        self._image_at = image_at
         self._front = self._pick(regions, self._config.front_region)
         self._left = self._pick(regions, self._config.left_region)
 
@@ -339,10 +422,18 @@ class AvoidanceController:
         return self._elapsed >= start
 
     def estimates_stale(self) -> bool:
-        """No estimate message within estimate_timeout (or none at all yet)."""
+        """No estimate message within estimate_timeout, or the last one's image older than
+        that by its stamp (or none at all yet)."""
         if self._estimate_at is None:
             return True
-        return self._elapsed - self._estimate_at > self._config.estimate_timeout
+        timeout = self._config.estimate_timeout
+        return self._elapsed - self._estimate_at > timeout or self._age() > timeout
+
+    def _age(self) -> float:
+        """How old the last estimate's image is now, on the caller's clock (0 before any)."""
+        if self._image_at is None or self._last_now is None:
+            return 0.0
+        return max(0.0, self._last_now - self._image_at)
 
     def update(self, now: float) -> Command:
         """The command to send now (call at the control rate)."""
@@ -364,7 +455,9 @@ class AvoidanceController:
             self._vision_turning = False
         elif vision and not stale and self._vision_says_turn():
             self.counters.vision_turn_updates += 1
-            command = Command(speed, config.vision_turn_rate, BEHAVIOUR_VISION_TURN)
+            command = Command(
+                speed, self._vision_turn_sign * config.vision_turn_rate, BEHAVIOUR_VISION_TURN
+            )
         else:
             if vision and not stale and not self._informed():
                 self.counters.uninformed_updates += 1
@@ -378,10 +471,18 @@ class AvoidanceController:
     def _vision_says_turn(self) -> bool:
         config = self._config
         margin = config.threshold_hysteresis if self._vision_turning else 0.0
+        # The distance flown since the estimates' image: they are that much too far.
+        flown = config.forward_speed * self._age() if config.lag_compensation else 0.0
         # NaN < x is False: an unknown region never asks for a turn.
-        turn = self._front < config.front_threshold + margin or (
-            self._left < config.left_threshold + margin
+        turn = self._front - flown < config.front_threshold + margin or (
+            self._left - flown < config.left_threshold + margin
         )
+        if turn and not self._vision_turning:  # a new turn chooses its side
+            right = config.vision_turn_direction == 'away' and (
+                self._left < self._front - config.turn_away_margin
+            )
+            self._vision_turn_sign = -1.0 if right else 1.0
+            self.counters.vision_turns_right += int(right)
         self._vision_turning = turn
         return turn
 
@@ -398,5 +499,6 @@ class AvoidanceController:
             left=self._left,
             turn_remaining=self._turn_remaining,
             elapsed=self._elapsed,
+            estimate_age=replace(self.estimate_age),
             counters=self.counters.as_dict(),
         )

@@ -195,11 +195,13 @@ def test_a_long_evaluation_prints_progress_lines(tmp_path, capsys) -> None:
 
 
 def _flight_with_diagnostics(
-    folder: Path, contacts: dict[int, int], room=(3.0, 2.5), obstacles=()
+    folder: Path, contacts: dict[int, int], room=(3.0, 2.5), obstacles=(), ages=None
 ) -> Path:
     """A simulated flight bag with the sim node's diagnostics every 10 frames: sim time,
     the cumulative wall contacts (`contacts`: frame -> count from then on), the room and its
-    furniture (when there is some)."""
+    furniture (when there is some); and the avoidance node's values at the frames of `ages`
+    (frame -> its diagnostics values)."""
+    ages = ages or {}
     from delfly_sim_bridge.bag.sample import TOPICS, frame_messages
     from delfly_sim_bridge.bag.typestore import make_typestore
     from delfly_sim_bridge.bag.writer import BagWriter
@@ -232,16 +234,22 @@ def _flight_with_diagnostics(
                 if obstacles:
                     values['obstacles'] = describe(obstacles)
                     values['obstacle_contacts'] = str(max(count - 1, 0))
-                status = t['diagnostic_msgs/msg/DiagnosticStatus'](
-                    level=0,
-                    name='sim: simulator',
-                    message='autopilot',
-                    hardware_id='',
-                    values=[
-                        t['diagnostic_msgs/msg/KeyValue'](key=k, value=v)
-                        for k, v in values.items()
-                    ],
-                )
+                statuses = [
+                    t['diagnostic_msgs/msg/DiagnosticStatus'](
+                        level=0,
+                        name=name,
+                        message='',
+                        hardware_id='',
+                        values=[
+                            t['diagnostic_msgs/msg/KeyValue'](key=k, value=v)
+                            for k, v in status_values.items()
+                        ],
+                    )
+                    for name, status_values in (
+                        ('sim: simulator', values),
+                        *((('avoidance: controller', ages[number]),) if number in ages else ()),
+                    )
+                ]
                 stamp = t['builtin_interfaces/msg/Time'](
                     sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9
                 )
@@ -249,7 +257,7 @@ def _flight_with_diagnostics(
                 writer.write_message(
                     '/diagnostics',
                     stamp_ns,
-                    t['diagnostic_msgs/msg/DiagnosticArray'](header=header, status=[status]),
+                    t['diagnostic_msgs/msg/DiagnosticArray'](header=header, status=statuses),
                 )
     return path
 
@@ -328,6 +336,28 @@ def test_the_trajectory_draws_the_furniture_and_places_contacts_at_it(tmp_path) 
     assert [row['type'] for row in summary['obstacles']] == ['box', 'pillar']
     assert summary['wall_contacts'] == 3 and summary['wall_contacts_before_switch'] == 1
     assert summary['obstacle_contacts'] == 2 and summary['obstacle_contacts_before_switch'] == 0
+
+
+def test_the_report_gives_the_estimates_age_the_controller_saw(tmp_path) -> None:
+    """The avoidance node's last estimate_age_ms_mean/max (the graph's lag from camera to
+    controller) go into the summary; an unreadable or NaN one (no estimate yet) does not
+    replace an earlier one."""
+    from delfly_bringup.experiments.flight_log import FlightLogReader
+    from delfly_bringup.experiments.report import write_report
+
+    ages = {
+        49: {'estimate_age_ms_mean': 'nan', 'estimate_age_ms_max': '0.0'},
+        99: {'estimate_age_ms_mean': '2.5', 'estimate_age_ms_max': '100.0'},
+        149: {'estimate_age_ms_mean': '3.1', 'estimate_age_ms_max': '200.0'},
+        199: {'estimate_age_ms_mean': 'x', 'estimate_age_ms_max': '300.0'},
+    }
+    log = FlightLogReader(_flight_with_diagnostics(tmp_path, {}, ages=ages)).read()
+    assert log.estimate_age_ms == (3.1, 200.0)
+    summary = write_report(log, tmp_path / 'report', switch_time=10.0)
+    assert (summary['estimate_age_ms_mean'], summary['estimate_age_ms_max']) == (3.1, 200.0)
+    bare = FlightLogReader(_flight_with_diagnostics(tmp_path / 'bare', {})).read()
+    assert bare.estimate_age_ms is None
+    assert 'estimate_age_ms_mean' not in write_report(bare, tmp_path / 'bare_report', None)
 
 
 def test_a_trajectory_without_a_known_room_has_no_walls(tmp_path) -> None:

@@ -414,6 +414,8 @@ def main(argv: list[str] | None = None) -> int:
         'near_collisions_per_minute',
         'wall_contacts',
         'wall_contacts_before_switch',
+        'estimate_age_ms_mean',
+        'estimate_age_ms_max',
     )
     print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2))
     if summary.get('near_collisions_after_switch') == 0:

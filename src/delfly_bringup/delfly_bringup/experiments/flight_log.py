@@ -72,6 +72,9 @@ class FlightLog:
     # of which with obstacles (t, count; only a furnished room's diagnostics have it)
     obstacle_contacts: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     room: tuple[float, float] | None = None  # width, depth (m): the simulator's diagnostics
+    # The estimates' age at the controller (its clock minus their image's stamp), mean and
+    # largest over the flight, ms: the avoidance node's last diagnostics (None: none recorded).
+    estimate_age_ms: tuple[float, float] | None = None
     obstacles: tuple[Obstacle, ...] = ()  # the room's furniture: the simulator's diagnostics
     learner: str = ''
     dictionary: dict[str, Any] = field(default_factory=dict)  # the last textons/dictionary
@@ -215,6 +218,16 @@ class FlightLogReader:
                         log.room = (float(values['room_width']), float(values['room_depth']))
                     except ValueError:
                         pass
+                if 'estimate_age_ms_mean' in values and 'estimate_age_ms_max' in values:
+                    try:
+                        age = (
+                            float(values['estimate_age_ms_mean']),
+                            float(values['estimate_age_ms_max']),
+                        )
+                    except ValueError:
+                        age = (math.nan, math.nan)
+                    if all(math.isfinite(value) for value in age):
+                        log.estimate_age_ms = age
                 if 'obstacles' in values and not log.obstacles:
                     try:
                         log.obstacles = parse_described(values['obstacles'])

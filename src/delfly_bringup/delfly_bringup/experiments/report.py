@@ -185,6 +185,8 @@ def summarise(
         summary['learner_near_collisions'] = int(log.status[-1, 2])
         summary['learner_running_correlation'] = _finite_or_none(log.status[-1, 3])
     summary.update(near_collision_rates(log, switch_time, start, end))
+    if log.estimate_age_ms is not None:  # the graph's lag from camera to controller
+        summary['estimate_age_ms_mean'], summary['estimate_age_ms_max'] = log.estimate_age_ms
     # wall_contacts counts every contact (with walls and obstacles); obstacle_contacts, in a
     # furnished room, those with its obstacles.
     for key, contacts in (

@@ -850,6 +850,39 @@ def _room_file(parser: argparse.ArgumentParser, spec: str) -> tuple[Path, Any]:
         parser.error(f'--room: {exc}')
 
 
+def _closed_loop(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, names: list[str]
+) -> int:
+    """`delfly rooms --closed-loop`: the closed-loop suite (closed_loop_suite.py)."""
+    from delfly_bringup.experiments.closed_loop_suite import run_closed_loop_suite
+    from delfly_bringup.experiments.inprocess_flight import parse_sets
+
+    if args.vary or args.per_trouble is not None or args.cache or args.frames:
+        parser.error('--closed-loop takes no --vary, --per-trouble, --cache or --frames')
+    try:
+        troubles = trouble_names(args.trouble)
+        sets = parse_sets(args.set)
+    except (SimConfigError, AssignmentError) as exc:
+        parser.error(str(exc))
+    seeds = list(dict.fromkeys(args.seeds)) if args.seeds else [args.seed]
+    try:
+        run_closed_loop_suite(
+            names,
+            seeds,
+            troubles,
+            duration=args.duration,
+            paper_defaults=args.paper_defaults,
+            sets=sets,
+            jobs=args.jobs,
+            scheduler=args.scheduler,
+            output=args.output,
+        )
+    except FleetError as exc:
+        print(f'[closed-loop] error: {exc}', file=sys.stderr)
+        return 1
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line of the room suite."""
     from delfly_sim_bridge.sim.rooms import ROOMS, rooms_for
@@ -932,6 +965,14 @@ def main(argv: list[str] | None = None) -> int:
         metavar='GROUP.NAME=A,B,...',
         help='fly every room with each of these values (several --vary: every combination)',
     )
+    parser.add_argument(
+        '--closed-loop',
+        action='store_true',
+        help='fly the main job instead (in-process closed loop, vision from half the '
+        'duration) in each room x seed, clean and with --trouble: near collisions, contacts, '
+        'r and coverage before and after the switch (closed_loop_suite.py); --set takes '
+        'GROUP.NAME=VALUE of fly-in-process (online, avoidance, histogram, proximity, sim)',
+    )
     args = parser.parse_args(argv)
     files = [_room_file(parser, spec) for spec in args.room_files]
     if args.rooms or files:
@@ -942,6 +983,8 @@ def main(argv: list[str] | None = None) -> int:
         names = [entry.name for entry in rooms_for(args.role)]
     roles = {entry.name: entry.role for entry in ROOMS.values()}
     roles.update({described.name: described.role for _, described in files})
+    if args.closed_loop:
+        return _closed_loop(parser, args, names)
     groups, varied = _variants(parser, args.set, args.vary)
     try:
         troubles = trouble_names(args.trouble)

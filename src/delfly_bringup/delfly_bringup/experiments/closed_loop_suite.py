@@ -1,0 +1,225 @@
+"""The closed-loop suite: the main job flown in every room, over seeds, clean and troubled.
+
+`delfly rooms --closed-loop` flies each room x seed x condition (clean, and with the
+troubles of `--trouble`) as the in-process closed loop (`inprocess_flight`: the nodes' core
+objects stepped together, so a seed gives the same flight on any machine, however loaded),
+learning throughout and steering by vision from half the flight on. Per flight it measures
+what issue 24 asks of the main job:
+
+- near collisions per minute before and after the vision switch;
+- contacts (walls and obstacles) after the switch;
+- r of the front estimates against the true distance in the 60 s before the switch and in
+  the 60 s after it;
+- coverage: the share of the room's 0.5 m cells the vehicle visited before and after the
+  switch (a vehicle that avoids walls by circling one loop covers little).
+
+It prints a table per flight and writes `closed_loop.json` and `closed_loop.md` to
+`--output`. The live graph over DDS (tools/fly) differs from these flights only in message
+latency and scheduling (docs/results.md measures both).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from delfly_ssl_learner.core.evaluation import pearson
+
+from delfly_bringup.experiments.fleet import ProgressBar, run_tasks, where
+from delfly_bringup.experiments.flight_log import FlightLog, truth_at
+from delfly_bringup.experiments.inprocess_flight import LoopSettings, fly_in_process
+from delfly_bringup.experiments.report import near_collision_rates
+
+CELL_M = 0.5  # the coverage grid's cell, m
+WINDOW_S = 60.0  # r is measured over this long before and after the switch
+CLEAN = 'clean'
+
+
+@dataclass(frozen=True)
+class ClosedLoopRun:
+    """One flight of the suite."""
+
+    room: str
+    seed: int
+    troubles: tuple[str, ...] = ()
+    duration: float = 600.0
+    paper_defaults: bool = False
+    sets: dict[str, dict[str, Any]] = field(default_factory=dict)  # inprocess_flight groups
+
+    @property
+    def condition(self) -> str:
+        """'clean' or the troubles' names."""
+        return ','.join(self.troubles) if self.troubles else CLEAN
+
+    @property
+    def label(self) -> str:
+        """How the progress line names it."""
+        return f'{self.room} seed {self.seed} {self.condition}'
+
+
+def coverage(log: FlightLog, start: float, end: float, cell: float = CELL_M) -> float:
+    """The share of the room's `cell` x `cell` cells the trajectory visited in [start, end)
+    (NaN without a room or a trajectory)."""
+    if log.room is None or not len(log.trajectory):
+        return math.nan
+    width, depth = log.room
+    columns, rows = max(1, math.ceil(width / cell)), max(1, math.ceil(depth / cell))
+    span = log.trajectory[(log.trajectory[:, 0] >= start) & (log.trajectory[:, 0] < end)]
+    if not len(span):
+        return 0.0
+    column = np.clip((span[:, 1] / cell).astype(int), 0, columns - 1)
+    row = np.clip((span[:, 2] / cell).astype(int), 0, rows - 1)
+    return len(set(zip(column.tolist(), row.tolist(), strict=True))) / (columns * rows)
+
+
+def window_r(log: FlightLog, start: float, end: float, region: str = 'front') -> float | None:
+    """r of the region's raw estimates against the true distance in [start, end) (None when
+    it cannot be measured: too few finite pairs, or no spread)."""
+    series = log.estimates.get(region)
+    if series is None or not len(series):
+        return None
+    inside = series[(series[:, 0] >= start) & (series[:, 0] < end)]
+    if len(inside) < 3:
+        return None
+    truth = truth_at(log, inside[:, 0])
+    value = pearson(inside[:, 1], truth)
+    return float(value) if math.isfinite(value) else None
+
+
+def measure(log: FlightLog, switch: float, end: float) -> dict[str, Any]:
+    """The suite's figures of one flight (switch: the vision switch's time, s)."""
+    rates = near_collision_rates(log, switch, 0.0, end)
+    contacts = log.wall_contacts
+    total = int(contacts[-1, 1]) if len(contacts) else 0
+    before = contacts[contacts[:, 0] <= switch] if len(contacts) else contacts
+    at_switch = int(before[-1, 1]) if len(before) else 0
+    covered_before, covered_after = coverage(log, 0.0, switch), coverage(log, switch, end)
+    return {
+        'near_collisions_per_minute_before': rates.get('near_collisions_per_minute_before'),
+        'near_collisions_per_minute_after': rates.get('near_collisions_per_minute_after'),
+        'contacts_before_switch': at_switch,
+        'contacts_after_switch': total - at_switch,
+        'r_before_switch': window_r(log, switch - WINDOW_S, switch),
+        'r_after_switch': window_r(log, switch, switch + WINDOW_S),
+        'coverage_before_switch': covered_before,
+        'coverage_after_switch': covered_after,
+    }
+
+
+def fly_run(run: ClosedLoopRun) -> dict[str, Any]:
+    """Fly one run in-process and measure it (a Dask task: plain data in and out)."""
+    from delfly_sim_bridge.sim.room_file import resolve_room
+
+    room = resolve_room(run.room)
+    groups = {name: dict(values) for name, values in run.sets.items()}
+    sim = {**room.values(), **groups.pop('sim', {})}
+    switch = run.duration / 2.0
+    settings = LoopSettings(
+        duration=run.duration,
+        vision_from=switch,
+        seed=run.seed,
+        troubles=run.troubles,
+        paper_defaults=run.paper_defaults,
+        sim=sim,
+        **groups,
+    )
+    log = fly_in_process(settings)
+    return {
+        'room': room.name,
+        'seed': run.seed,
+        'condition': run.condition,
+        **measure(log, switch, run.duration),
+    }
+
+
+def _figure(value: Any, digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return 'n/a'
+    if isinstance(value, float):
+        return f'{value:.{digits}f}'
+    return str(value)
+
+
+def table(results: Sequence[dict[str, Any]]) -> str:
+    """The per-flight table (Markdown)."""
+    lines = [
+        '| room | seed | condition | near collisions / min before → after | contacts after '
+        'the switch | r 60 s before / after | coverage before / after |',
+        '|---|---|---|---|---|---|---|',
+    ]
+    for result in results:
+        lines.append(
+            f'| {result["room"]} | {result["seed"]} | {result["condition"]} | '
+            f'{_figure(result["near_collisions_per_minute_before"], 1)} → '
+            f'{_figure(result["near_collisions_per_minute_after"], 1)} | '
+            f'{result["contacts_after_switch"]} | '
+            f'{_figure(result["r_before_switch"])} / {_figure(result["r_after_switch"])} | '
+            f'{_figure(result["coverage_before_switch"])} / '
+            f'{_figure(result["coverage_after_switch"])} |'
+        )
+    return '\n'.join(lines)
+
+
+def totals(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """What the whole run says against issue 24's targets."""
+    after = [r['near_collisions_per_minute_after'] or 0.0 for r in results]
+    return {
+        'flights': len(results),
+        'flights_with_contacts_after_switch': sum(
+            1 for r in results if r['contacts_after_switch']
+        ),
+        'contacts_after_switch': sum(r['contacts_after_switch'] for r in results),
+        'near_collisions_per_minute_after_max': max(after, default=None),
+    }
+
+
+def run_closed_loop_suite(
+    rooms: Sequence[str],
+    seeds: Sequence[int],
+    troubles: tuple[str, ...],
+    *,
+    duration: float = 600.0,
+    paper_defaults: bool = False,
+    sets: dict[str, dict[str, Any]] | None = None,
+    jobs: int = 1,
+    scheduler: str | None = None,
+    output: Path | None = None,
+) -> dict[str, Any]:
+    """Fly every room x seed x condition (clean; and `troubles` when any) and report."""
+    conditions: list[tuple[str, ...]] = [()] + ([troubles] if troubles else [])
+    runs = [
+        ClosedLoopRun(room, seed, condition, duration, paper_defaults, dict(sets or {}))
+        for room in rooms
+        for seed in seeds
+        for condition in conditions
+    ]
+    print(
+        f'[closed-loop] {len(rooms)} rooms x {len(seeds)} seeds x {len(conditions)} conditions '
+        f'= {len(runs)} flights of {duration:g} s, vision from {duration / 2:g} s, in-process; '
+        f'{where(jobs, scheduler)}',
+        flush=True,
+    )
+    progress = ProgressBar(len(runs), '[closed-loop]')
+    results = run_tasks(
+        fly_run,
+        [(run,) for run in runs],
+        [run.label for run in runs],
+        workers=jobs,
+        scheduler=scheduler,
+        progress=progress,
+    )
+    report = {'flights': results, 'totals': totals(results)}
+    text = table(results)
+    print(text)
+    print(json.dumps(report['totals'], indent=1))
+    if output is not None:
+        output.mkdir(parents=True, exist_ok=True)
+        (output / 'closed_loop.json').write_text(json.dumps(report, indent=1) + '\n')
+        (output / 'closed_loop.md').write_text(text + '\n')
+        print(f'[closed-loop] results in {output}')
+    return report

@@ -1,0 +1,93 @@
+"""The closed-loop suite (`delfly rooms --closed-loop`): its figures from a flight, and a
+short run end to end in this process (no rclpy: the in-process closed loop)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from delfly_bringup.experiments.closed_loop_suite import (
+    coverage,
+    measure,
+    table,
+    totals,
+    window_r,
+)
+from delfly_bringup.experiments.flight_log import FlightLog
+from delfly_bringup.experiments.room_suite import main as rooms_main
+
+pytestmark = pytest.mark.unit
+
+
+def flight() -> FlightLog:
+    """A 4 x 2 m room; 0-100 s along the bottom row of cells, 100-200 s in one cell; front
+    estimates that follow the truth before 100 s and oppose it after."""
+    log = FlightLog(path=None, room=(4.0, 2.0))  # type: ignore[arg-type]
+    t = np.arange(0.0, 200.0, 0.1)
+    x = np.where(t < 100.0, t / 100.0 * 3.99, 1.2)
+    y = np.full_like(t, 0.2)
+    log.trajectory = np.column_stack([t, x, y, np.zeros_like(t)])
+    truth = 1.0 + np.sin(t / 5.0)
+    log.ground_truth = np.column_stack([t, truth])
+    estimate = np.where(t < 100.0, truth, 3.0 - truth)
+    log.estimates = {'front': np.column_stack([t, estimate, estimate])}
+    log.near_collisions = np.array([[10.0, 0.5], [20.0, 0.5], [150.0, 0.5]])
+    log.wall_contacts = np.array([[50.0, 1.0], [100.0, 2.0], [150.0, 2.0], [190.0, 5.0]])
+    return log
+
+
+def test_coverage_is_the_share_of_half_metre_cells_visited():
+    log = flight()
+    assert coverage(log, 0.0, 100.0) == pytest.approx(8 / 32)  # the bottom row of 8 x 4
+    assert coverage(log, 100.0, 200.0) == pytest.approx(1 / 32)
+    assert coverage(log, 300.0, 400.0) == 0.0
+    log.room = None
+    assert math.isnan(coverage(log, 0.0, 100.0))
+
+
+def test_the_figures_of_a_flight_split_at_the_switch():
+    log = flight()
+    figures = measure(log, switch=100.0, end=200.0)
+    assert figures['r_before_switch'] == pytest.approx(1.0)
+    assert figures['r_after_switch'] == pytest.approx(-1.0)
+    assert figures['contacts_before_switch'] == 2 and figures['contacts_after_switch'] == 3
+    assert figures['near_collisions_per_minute_before'] == pytest.approx(2 / (100 / 60))
+    assert figures['near_collisions_per_minute_after'] == pytest.approx(1 / (100 / 60))
+    assert window_r(log, 500.0, 560.0) is None  # no estimates there
+    results = [{'room': 'r', 'seed': 1, 'condition': 'clean', **figures}]
+    assert '| r | 1 | clean | 1.2 → 0.6 | 3 | 1.00 / -1.00 | 0.25 / 0.03 |' in table(results)
+    assert totals(results)['flights_with_contacts_after_switch'] == 1
+
+
+def test_a_short_suite_flies_each_room_seed_and_condition_and_writes_its_results(tmp_path, capsys):
+    code = rooms_main(
+        [
+            '--closed-loop',
+            '--rooms', 'paper',
+            '--seeds', '1', '2',
+            '--trouble', 'light',
+            '--duration', '30',
+            '--set', 'histogram.in_flight_seconds=3',
+            '--jobs', '1',
+            '--output', str(tmp_path),
+        ]
+    )  # fmt: skip
+    assert code == 0
+    report = json.loads((tmp_path / 'closed_loop.json').read_text())
+    rows = [(f['room'], f['seed'], f['condition']) for f in report['flights']]
+    assert rows == [('paper', 1, 'clean'), ('paper', 1, 'light'), ('paper', 2, 'clean'),
+                    ('paper', 2, 'light')]  # fmt: skip
+    assert report['totals']['flights'] == 4
+    assert all(0.0 < f['coverage_before_switch'] <= 1.0 for f in report['flights'])
+    assert (tmp_path / 'closed_loop.md').read_text().startswith('| room | seed | condition')
+    assert '4 flights of 30 s, vision from 15 s' in capsys.readouterr().out
+
+
+def test_closed_loop_refuses_what_only_the_learning_suite_takes(tmp_path):
+    for extra in (['--vary', 'online.k=3,5'], ['--per-trouble'], ['--cache', str(tmp_path)]):
+        with pytest.raises(SystemExit):
+            rooms_main(['--closed-loop', '--rooms', 'paper', *extra])
+    with pytest.raises(SystemExit):  # a group fly-in-process does not have
+        rooms_main(['--closed-loop', '--rooms', 'paper', '--set', 'in_flight.seconds=3'])

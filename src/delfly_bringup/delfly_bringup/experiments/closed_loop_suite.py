@@ -126,7 +126,10 @@ def fly_run(run: ClosedLoopRun) -> dict[str, Any]:
         troubles=run.troubles,
         paper_defaults=run.paper_defaults,
         sim=sim,
-        **groups,
+        histogram=groups.get('histogram', {}),
+        avoidance=groups.get('avoidance', {}),
+        online=groups.get('online', {}),
+        proximity=groups.get('proximity', {}),
     )
     log = fly_in_process(settings)
     return {

@@ -39,6 +39,10 @@ INVARIANT = {
     'grey_world_patch_gain': ('gain', 'colour'),
     'white_balance': ('gain', 'colour'),  # once the white balance has seen the new light
     'white_balance_patch_gain': ('gain', 'colour'),
+    'frame_gain': ('gain',),
+    'frame_gain_balance': ('gain', 'colour'),  # one image: its own colour is the balance
+    'running_balance': ('gain', 'colour'),
+    'running_balance_patch_gain': ('gain', 'colour'),
 }
 
 
@@ -256,3 +260,104 @@ def test_the_white_balance_is_set_from_the_first_frames_then_held():
     own_distance = max(distance(a, b) for a, b in zip(own[-3:], neutral[-3:], strict=True))
     carried_distance = max(distance(a, b) for a, b in zip(carried[-3:], neutral[-3:], strict=True))
     assert own_distance < carried_distance
+
+
+def extractor_with_balance(dictionary: TextonDictionary, frames: int) -> HistogramExtractor:
+    """A fresh extractor (one flight) whose following balance has a time constant of
+    `frames` images (the default's is tens of seconds of images)."""
+    extractor = HistogramExtractor(dictionary, grid=(20, 14))
+    extractor.colour = ColourGains(dictionary.normalisation, frames=frames)
+    return extractor
+
+
+@pytest.mark.parametrize('mode', ['frame_gain', 'frame_gain_balance'])
+def test_a_gain_that_steps_mid_flight_is_removed_at_the_frame_it_steps(extractors, mode):
+    """One gain per image: a light switched (the gain steps from one frame to the next) or an
+    auto-exposure that drifts leaves every frame's histogram as it was, from that frame on
+    (the running colour balance is unchanged by a gain: chromaticity does not change)."""
+    views = [texture(seed) for seed in range(120, 150)]
+    dictionary = extractors[mode].dictionary
+    steady = HistogramExtractor(dictionary, grid=(20, 14)).compute_bins_many(np.stack(views))
+    gains = [1.0] * 10 + [0.55] * 10 + list(np.linspace(0.6, 1.3, 10))
+    stepped = [lit(view, gain) for view, gain in zip(views, gains, strict=True)]
+    moved = HistogramExtractor(dictionary, grid=(20, 14)).compute_bins_many(np.stack(stepped))
+    worst = max(distance(a, b) for a, b in zip(steady, moved, strict=True))
+    assert worst <= GAIN_TOLERANCE, worst
+    raw = extractors['none'].dictionary
+    steady_raw = HistogramExtractor(raw, grid=(20, 14)).compute_bins_many(np.stack(views[10:20]))
+    moved_raw = HistogramExtractor(raw, grid=(20, 14)).compute_bins_many(np.stack(stepped[10:20]))
+    assert min(distance(a, b) for a, b in zip(steady_raw, moved_raw, strict=True)) > 0.5
+
+
+@pytest.mark.parametrize(
+    'mode', ['frame_gain_balance', 'running_balance', 'running_balance_patch_gain']
+)
+def test_the_following_balance_follows_a_step_of_the_lights_colour(extractors, mode):
+    """The light turns warm and dim mid-flight (a lamp switched on): right after the step the
+    views' histograms have moved, a few time constants later they are those of the same views
+    under the first light again; a white balance held from the first frames never comes back.
+    """
+    frames = 5
+    views = [texture(seed) for seed in range(150, 200)]
+    warm = (1.25, 0.95, 0.6)
+    flight_views = views[:10] + [lit(view, 0.7, colour=warm) for view in views[10:]]
+    dictionary = extractors[mode].dictionary
+    neutral = extractor_with_balance(dictionary, frames).compute_bins_many(np.stack(views))
+    followed = extractor_with_balance(dictionary, frames).compute_bins_many(np.stack(flight_views))
+
+    def worst(first: int, last: int) -> float:
+        pairs = zip(neutral[first:last], followed[first:last], strict=True)
+        return max(distance(a, b) for a, b in pairs)
+
+    assert worst(0, 10) == 0.0  # the same images, the same balance
+    assert worst(10, 11) > GAIN_TOLERANCE  # the step: not yet followed
+    assert worst(40, 50) <= GAIN_TOLERANCE  # six time constants later: followed
+    # Its gains come back to the first light's times the step's (the balance, not the view).
+    gains = ColourGains(mode, frames=frames)
+    for view in flight_views:
+        gains.of(image_channel_means(view))
+    reference = ColourGains(mode, frames=frames)
+    for view in views:
+        reference.of(image_channel_means(view))
+    # frame_gain_balance follows the light's chromaticity alone (its level is each frame's).
+    step = (
+        np.asarray(warm) * 0.7 if mode.startswith('running') else warm / np.prod(warm) ** (1 / 3)
+    )
+    np.testing.assert_allclose(gains.current() * step, reference.current(), rtol=0.03)
+    held = ColourGains('white_balance', frames=frames)
+    for view in flight_views:
+        before = held.current()
+        held.of(image_channel_means(view))
+    np.testing.assert_array_equal(held.current(), before)  # held since the fifth image
+
+
+@pytest.mark.parametrize('mode', ['frame_gain_balance', 'running_balance'])
+def test_the_in_flight_dictionary_is_learned_with_each_images_balance_then_follows(mode):
+    """The collected patches are normalised with the balance each image had when it was seen
+    (not the balance at the end of the collection), the same however often they are asked
+    for; once frozen, the flight's balance goes on from the collection's, not from scratch."""
+    settings = InFlightSettings(
+        num_textons=6, seconds=0.5, patches_per_frame=40, normalisation=mode
+    )
+    views = [lit(texture(index), 0.6 + 0.1 * index, colour=(1.1, 1.0, 0.8)) for index in range(6)]
+    collector = InFlightPatchCollector(settings)
+    for index, view in enumerate(views):
+        collector.add(index / 10, view)
+    first = collector.patches()
+    np.testing.assert_array_equal(collector.patches(), first)
+    replay = np.random.default_rng(settings.seed)
+    from delfly_ssl_learner.core.textons import sample_patches
+
+    expected = np.concatenate(
+        [sample_patches([view], 5, 40, replay) for view in views]
+    )  # raw, in the collector's order
+    gains = ColourGains(mode)
+    for index, view in enumerate(views):
+        rows = slice(40 * index, 40 * (index + 1))
+        normalise_patches(expected[rows], mode, gains.of(image_channel_means(view)))
+    np.testing.assert_allclose(first, expected, rtol=1e-6)
+    stream = InFlightDictionary(settings, grid=(10, 7))
+    for index, view in enumerate(views):
+        stream.add(index / 10, view)
+    assert stream.extractor is not None and stream.extractor.colour.count == len(views)
+    np.testing.assert_allclose(stream.extractor.colour.current(), collector.colour.current())

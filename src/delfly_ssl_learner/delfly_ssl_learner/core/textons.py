@@ -68,7 +68,15 @@ NORMALISATIONS = (
     'grey_world_patch_gain',
     'white_balance',
     'white_balance_patch_gain',
+    'frame_gain',
+    'frame_gain_balance',
+    'running_balance',
+    'running_balance_patch_gain',
 )
+# Normalisations whose gains follow the light from image to image (a running estimate), and
+# those whose gains are each image's own (nothing carried from one image to the next).
+FOLLOWING_NORMALISATIONS = ('frame_gain_balance', 'running_balance', 'running_balance_patch_gain')
+PER_IMAGE_NORMALISATIONS = ('grey_world', 'grey_world_patch_gain', 'frame_gain')
 # The defaults' normalisation: raw RGB, as the paper. white_balance keeps the clean figures
 # and is the only one that holds up under another light, but a balance set from a flight's
 # first seconds depends on what they saw, and a held-out flight of the same room then
@@ -82,11 +90,21 @@ NORMALISATION_DESCRIPTION = (
     'global gain and the colour of the light); white_balance (the colour channels to mean 100 '
     "by the mean of a flight's first 30 s of images, then held, as a camera's white balance: "
     "the light's colour and level without the content of one view); grey_world_patch_gain, "
-    'white_balance_patch_gain '
-    '(both). The dictionary file records it; a dictionary is only used with its own'
+    'white_balance_patch_gain (both); frame_gain (one gain per image, its geometric-mean '
+    'brightness to 100: a global gain, drift or step is removed exactly, colour is kept); '
+    'frame_gain_balance (frame_gain and a colour balance that follows the light: the running '
+    "mean of the images' log chromaticity, time constant 30 s, divided out); running_balance "
+    '(each colour channel by the running mean of its log level, time constant 30 s: the '
+    "light followed, one view's brightness kept); running_balance_patch_gain (both: the "
+    "light's colour followed, each patch's brightness to 100). The dictionary file records "
+    'it; a dictionary is only used with its own'
 )
 NORMALISED_MEAN = 100.0  # grey level a normalised patch's (or image channel's) mean goes to
 WHITE_BALANCE_FRAMES = 300  # images the white balance is set from, then held (30 s at 10 Hz)
+# Time constant of the following balances (frame_gain_balance, running_balance), in images:
+# long enough to average the content of many views (30 s at 10 Hz), short enough to follow a
+# new light within a minute. The first images are averaged with equal weights (1/n).
+BALANCE_TIME_CONSTANT_FRAMES = 300
 CONTRAST_SCALE = 32.0  # grey levels per standard deviation of a contrast-normalised patch
 # A patch's standard deviation counts as at least this share of its mean (plus one grey
 # level), so a plain wall's sensor noise is not stretched into texture (gain-invariant).
@@ -129,7 +147,9 @@ def image_channel_means(images: np.ndarray) -> np.ndarray:
 
 def uses_colour_gains(normalisation: str) -> bool:
     """Whether a normalisation scales the colour channels by per-image gains (ColourGains)."""
-    return normalisation.startswith(('grey_world', 'white_balance'))
+    return normalisation.startswith(('grey_world', 'white_balance', 'frame_gain')) or (
+        normalisation in FOLLOWING_NORMALISATIONS
+    )
 
 
 class ColourGains:
@@ -138,16 +158,28 @@ class ColourGains:
     grey_world: the image's own means to NORMALISED_MEAN. white_balance: the mean of the
     channel means of the flight's first WHITE_BALANCE_FRAMES images (30 s at 10 Hz), then
     held (`locked`), as a camera's white balance set once for the light of the room: the
-    light's colour and level, not one view's content, and no drift afterwards. Images must
-    come in time order; a block of images gives the same gains as the same images one by one.
+    light's colour and level, not one view's content, and no drift afterwards. frame_gain:
+    one gain for the three channels, the image's geometric-mean level to NORMALISED_MEAN.
+    frame_gain_balance: that gain, and the running mean of the images' log chromaticity (log
+    channel mean less the mean of the three) divided out; running_balance: each channel by
+    the running mean of its log level. The running means (FOLLOWING_NORMALISATIONS) weigh an
+    image 1/n for the first `frames` images, then 1/`frames` (an exponential mean with a time
+    constant of `frames` images): a constant light's colour is a constant in the log domain
+    and cancels exactly once seen, a new one is followed within a few time constants, and one
+    view's colour moves the balance by 1/`frames` of itself. Images must come in time order;
+    a block of images gives the same gains as the same images one by one.
     """
 
-    def __init__(self, normalisation: str, frames: int = WHITE_BALANCE_FRAMES) -> None:
+    def __init__(self, normalisation: str, frames: int | None = None) -> None:
         check_normalisation(normalisation)
+        following = normalisation in FOLLOWING_NORMALISATIONS
+        if frames is None:
+            frames = BALANCE_TIME_CONSTANT_FRAMES if following else WHITE_BALANCE_FRAMES
         if frames < 1:
             raise DictionaryError(f'white balance frames must be >= 1, got {frames}')
         self.normalisation = normalisation
         self.frames = frames
+        self.following = following
         self.reset()
 
     @property
@@ -157,34 +189,46 @@ class ColourGains:
 
     @property
     def locked(self) -> bool:
-        """Whether the white balance is held (no image changes it any more)."""
+        """Whether the white balance is held (no image changes it any more); only a
+        white_balance is ever held, a following balance follows every image."""
+        if not self.normalisation.startswith('white_balance'):
+            return False
         return self._locked or self.count >= self.frames
 
     def reset(self) -> None:
         """Forget the light seen so far (a new flight, a restarted collection)."""
-        self.means: np.ndarray | None = None
+        self.means: np.ndarray | None = None  # following: the running log means
         self.count = 0
         self._locked = False
 
     def lock(self) -> None:
-        """Hold the white balance as it is (the in-flight dictionary was learned with it)."""
+        """Hold the white balance as it is (the in-flight dictionary was learned with it);
+        a following balance is not held."""
         self._locked = True
 
     def seed(self, other: ColourGains) -> None:
         """Go on from another's white balance (and hold it if that one is held)."""
         self.means = None if other.means is None else other.means.copy()
         self.count = other.count
-        self._locked = other.locked
+        self._locked = other._locked
 
     def current(self) -> np.ndarray:
-        """(3,) gains of the white balance as it stands (all ones before any image)."""
+        """(3,) gains of the balance as it stands (all ones before any image; for
+        frame_gain_balance the balance's colour alone, at the level it leaves)."""
+        if self.following:
+            logs = np.full(3, math.log(NORMALISED_MEAN)) if self.means is None else self.means
+            if self.normalisation == 'frame_gain_balance':
+                logs = logs + math.log(NORMALISED_MEAN)
+            return self._gains(np.exp(logs))
         means = np.full(3, NORMALISED_MEAN) if self.means is None else self.means
         return self._gains(means)
 
     def of(self, channel_means: np.ndarray) -> np.ndarray:
         """(3,) gains of one image, or (F, 3) of F images in order, from their channel means
-        (for white_balance: the balance after each image)."""
+        (for white_balance and the following balances: the balance after each image)."""
         means = np.asarray(channel_means, dtype=np.float64)
+        if self.following or self.normalisation == 'frame_gain':
+            return self._follow(means)
         if self.normalisation.startswith('white_balance'):
             rows = means.reshape(-1, 3)
             balance = np.empty_like(rows)
@@ -200,6 +244,26 @@ class ColourGains:
             means = balance.reshape(means.shape)
         return self._gains(means)
 
+    def _follow(self, means: np.ndarray) -> np.ndarray:
+        """Gains of frame_gain and the following balances, image by image in order."""
+        logs = np.log(np.maximum(means.reshape(-1, 3), 1.0))
+        level = logs.mean(axis=1, keepdims=True)  # log of the geometric-mean level
+        if self.normalisation == 'frame_gain':
+            return self._gains(np.exp(np.repeat(level, 3, axis=1)).reshape(means.shape))
+        seen = logs - level if self.normalisation == 'frame_gain_balance' else logs
+        balance = np.empty_like(seen)
+        for index, row in enumerate(seen):
+            self.count += 1
+            if self.means is None:
+                self.means = row.copy()
+            else:
+                weight = 1.0 / min(self.count, self.frames)
+                self.means = self.means + weight * (row - self.means)
+            balance[index] = self.means
+        if self.normalisation == 'frame_gain_balance':
+            balance = balance + level
+        return self._gains(np.exp(balance).reshape(means.shape))
+
     @staticmethod
     def _gains(means: np.ndarray) -> np.ndarray:
         gains: np.ndarray = (NORMALISED_MEAN / np.maximum(means, 1.0)).astype(np.float32)
@@ -210,14 +274,16 @@ def normalise_collected(
     blocks: Sequence[np.ndarray], means: Sequence[np.ndarray], colour: ColourGains
 ) -> np.ndarray:
     """Patches collected image by image (`blocks`, raw (n_i, p*p*3) rows, and each image's
-    channel means), normalised as textons are learned: grey_world by each image's own gains,
+    channel means), normalised as textons are learned: grey_world, frame_gain and the
+    following balances by each image's gains in turn (`colour` a fresh one, replayed over
+    `means` from the first image: each image gets the gains it had when it was seen),
     white_balance by the balance after the last image (`colour`, fed with `means` already
     when given a balance that ran over them), the rest patch by patch. Returns a new array."""
     normalisation = colour.normalisation
     patches = np.concatenate(blocks).astype(np.float32)
     if normalisation == 'none':
         return patches
-    if normalisation.startswith('grey_world'):  # each image's own gains, block by block
+    if normalisation in PER_IMAGE_NORMALISATIONS or colour.following:
         start = 0
         for block, image_means in zip(blocks, means, strict=True):
             stop = start + block.shape[0]
@@ -734,7 +800,8 @@ class InFlightPatchCollector:
         if not self._patches:
             raise DictionaryError('no images collected to learn textons from')
         colour = ColourGains(self.colour.normalisation, self.colour.frames)
-        colour.seed(self.colour)  # the balance as it stands, not moved by this call
+        if not colour.following:  # a following balance is replayed from the first image
+            colour.seed(self.colour)  # the balance as it stands, not moved by this call
         return normalise_collected(self._patches, self._means, colour)
 
     def learn(self, progress: Any = None) -> TextonDictionary:

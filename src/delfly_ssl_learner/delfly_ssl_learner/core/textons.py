@@ -93,8 +93,8 @@ NORMALISATION_DESCRIPTION = (
     'white_balance_patch_gain (both); frame_gain (one gain per image, its geometric-mean '
     'brightness to 100: a global gain, drift or step is removed exactly, colour is kept); '
     'frame_gain_balance (frame_gain and a colour balance that follows the light: the running '
-    "mean of the images' log chromaticity, time constant 30 s, divided out); running_balance "
-    '(each colour channel by the running mean of its log level, time constant 30 s: the '
+    "mean of the images' log chromaticity, time constant 2 min, divided out); running_balance "
+    '(each colour channel by the running mean of its log level, time constant 2 min: the '
     "light followed, one view's brightness kept); running_balance_patch_gain (both: the "
     "light's colour followed, each patch's brightness to 100). The dictionary file records "
     'it; a dictionary is only used with its own'
@@ -102,9 +102,10 @@ NORMALISATION_DESCRIPTION = (
 NORMALISED_MEAN = 100.0  # grey level a normalised patch's (or image channel's) mean goes to
 WHITE_BALANCE_FRAMES = 300  # images the white balance is set from, then held (30 s at 10 Hz)
 # Time constant of the following balances (frame_gain_balance, running_balance), in images:
-# long enough to average the content of many views (30 s at 10 Hz), short enough to follow a
-# new light within a minute. The first images are averaged with equal weights (1/n).
-BALANCE_TIME_CONSTANT_FRAMES = 300
+# long enough to average the content of many views (2 min at 10 Hz: it measured better than
+# 30 s, docs/defaults.md), short enough to follow a new light within minutes. The first
+# images are averaged with equal weights (1/n).
+BALANCE_TIME_CONSTANT_FRAMES = 1200
 CONTRAST_SCALE = 32.0  # grey levels per standard deviation of a contrast-normalised patch
 # A patch's standard deviation counts as at least this share of its mean (plus one grey
 # level), so a plain wall's sensor noise is not stretched into texture (gain-invariant).

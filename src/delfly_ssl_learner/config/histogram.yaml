@@ -18,8 +18,11 @@
     normalisation: none           # patches before texton learning and matching: none (the
                                   # paper's raw RGB) | patch_gain | patch_contrast | grey_world |
                                   # grey_world_patch_gain | white_balance (a flight's first 30 s,
-                                  # then held) | white_balance_patch_gain (the dictionary records
-                                  # it; docs/defaults.md)
+                                  # then held) | white_balance_patch_gain | frame_gain (one gain
+                                  # per image) | frame_gain_balance (and a colour balance that
+                                  # follows the light, 2 min) | running_balance |
+                                  # running_balance_patch_gain (the dictionary records it;
+                                  # docs/defaults.md)
     regions: [full, front, left]  # the camera is yawed 15 deg left: front = right part
     front_split: 0.5              # fraction of the width where left ends and front begins
     grid_columns: 20              # 20 x 14 = 280 patches per region off board (docs/defaults.md);

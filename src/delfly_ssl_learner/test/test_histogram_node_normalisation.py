@@ -152,3 +152,48 @@ def test_a_dictionary_file_of_another_normalisation_is_refused_and_its_own_is_in
         np.array([h.bins for h in msg.histograms], dtype=np.float64) for msg in camera.histograms
     )
     assert 0.5 * np.abs(bright - dim).sum(axis=1).max() <= 0.05
+
+
+def test_a_following_balance_gives_the_histograms_live_that_it_gives_offline(
+    context, tmp_path
+) -> None:
+    """frame_gain_balance carries a balance from image to image, from the collection into the
+    frozen dictionary's flight: the node publishes, frame for frame, the bins the offline
+    path (core.in_flight, as the room suite and `delfly evaluate` use it) computes from the
+    same images, while the light's level and colour change under it."""
+    from delfly_ssl_learner.core.in_flight import FROZEN, InFlightDictionary, in_flight_histograms
+    from delfly_ssl_learner.core.textons import InFlightSettings
+
+    def lit_scene(index: int) -> np.ndarray:
+        light = np.array([1.0 + 0.03 * index, 1.0, 1.0 - 0.02 * index]) * (0.6 + 0.05 * index)
+        return np.clip(np.rint(scene(index) * light), 0, 255).astype(np.uint8)
+
+    values = {'normalisation': 'frame_gain_balance'}
+    harness = Harness(context, node(context, tmp_path, **values))
+    camera = Camera(harness)
+    try:
+        for index in range(11):  # 1.0 s: the collection is complete
+            camera.send(index / 10, lit_scene(index))
+        assert harness.spin_until(lambda: harness.node.in_flight.state == FROZEN, timeout=30)
+        for index in range(11, 17):
+            camera.send(index / 10, lit_scene(index))
+        assert harness.spin_until(lambda: len(camera.histograms) == 6)
+    finally:
+        harness.close()
+    offline = InFlightDictionary(
+        InFlightSettings.from_parameters(
+            {
+                'in_flight_seconds': 1.0,
+                'in_flight_textons': 6,
+                'in_flight_patches_per_frame': 30,
+                **values,
+            }
+        )
+    )
+    frames = ((index / 10, lit_scene(index), 'rgb8') for index in range(17))
+    expected = list(in_flight_histograms(frames, offline))
+    assert len(expected) == 6
+    for message, (_, bins, dictionary_id) in zip(camera.histograms, expected, strict=True):
+        assert message.dictionary_id == dictionary_id
+        for histogram in message.histograms:
+            np.testing.assert_allclose(histogram.bins, bins[histogram.region], atol=1e-6)

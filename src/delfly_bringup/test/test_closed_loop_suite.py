@@ -1,5 +1,7 @@
 """The closed-loop suite (`delfly rooms --closed-loop`): its figures from a flight, and a
-short run end to end in this process (no rclpy: the in-process closed loop)."""
+short run end to end in this process (the in-process closed loop). Node tier as the room
+suite's tests: the command line's modules import the main job's (experiments/closed_loop.py),
+which imports rclpy, although no test here starts it."""
 
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ from delfly_bringup.experiments.closed_loop_suite import (
 from delfly_bringup.experiments.flight_log import FlightLog
 from delfly_bringup.experiments.room_suite import main as rooms_main
 
-pytestmark = pytest.mark.unit
+pytestmark = pytest.mark.node
 
 
 def flight() -> FlightLog:

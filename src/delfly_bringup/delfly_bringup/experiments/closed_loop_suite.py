@@ -33,7 +33,7 @@ from delfly_ssl_learner.core.evaluation import pearson
 from delfly_bringup.experiments.fleet import ProgressBar, run_tasks, where
 from delfly_bringup.experiments.flight_log import FlightLog, truth_at
 from delfly_bringup.experiments.inprocess_flight import LoopSettings, fly_in_process
-from delfly_bringup.experiments.report import near_collision_rates
+from delfly_bringup.experiments.report import count_at, near_collision_rates
 
 CELL_M = 0.5  # the coverage grid's cell, m
 WINDOW_S = 60.0  # r is measured over this long before and after the switch
@@ -94,10 +94,7 @@ def window_r(log: FlightLog, start: float, end: float, region: str = 'front') ->
 def measure(log: FlightLog, switch: float, end: float) -> dict[str, Any]:
     """The suite's figures of one flight (switch: the vision switch's time, s)."""
     rates = near_collision_rates(log, switch, 0.0, end)
-    contacts = log.wall_contacts
-    total = int(contacts[-1, 1]) if len(contacts) else 0
-    before = contacts[contacts[:, 0] <= switch] if len(contacts) else contacts
-    at_switch = int(before[-1, 1]) if len(before) else 0
+    total, at_switch = count_at(log.wall_contacts, math.inf), count_at(log.wall_contacts, switch)
     covered_before, covered_after = coverage(log, 0.0, switch), coverage(log, switch, end)
     return {
         'near_collisions_per_minute_before': rates.get('near_collisions_per_minute_before'),

@@ -196,9 +196,15 @@ def summarise(
         if len(contacts):
             summary[key] = int(contacts[-1, 1])
             if switch_time is not None:
-                before = contacts[contacts[:, 0] <= switch_time]
-                summary[f'{key}_before_switch'] = int(before[-1, 1]) if len(before) else 0
+                summary[f'{key}_before_switch'] = count_at(contacts, switch_time)
     return summary
+
+
+def count_at(counts: np.ndarray, time: float) -> int:
+    """A cumulative count (rows of time, count: the simulator's contacts) as it stood at
+    `time` (0 before its first row)."""
+    before = counts[counts[:, 0] <= time] if len(counts) else counts
+    return int(before[-1, 1]) if len(before) else 0
 
 
 def note_of(log: FlightLog, region: str, window_s: float, switch_time: float | None) -> str:

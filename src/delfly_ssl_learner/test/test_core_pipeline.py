@@ -219,3 +219,16 @@ def test_heading_changes_of_recorded_odometry_are_the_ones_the_pipeline_sees():
     seen = [row[0] for row in rows if p.feed(Odometry(*row)).heading_changed]
     np.testing.assert_array_equal(heading_changes(rows), seen)
     assert {5.0, 12.0, 12.1, 20.0} <= set(np.round(seen, 6)) and 1.0 not in seen
+
+
+def test_a_trigger_the_learner_refuses_is_still_reported_for_the_controller():
+    # A spike with no approach before it teaches nothing (NO_APPROACH), but the proximity
+    # sensor did fire: the in-process controller turns at it, as the avoidance node does at
+    # every near_collision the proximity node publishes.
+    p = pipeline()
+    last = approach(p, 0.0)
+    assert p.feed(RangeReading(last, math.inf, 0.02, 1.0)).near_collision is None  # nothing
+    out = p.feed(RangeReading(last + 0.05, 0.45, 0.02, 1.0))  # then at once 0.45 m
+    assert out.refused is Refusal.NO_APPROACH and out.labelled == 0
+    assert out.near_collision is not None and out.near_collision.distance == 0.45
+    assert p.online.labelled_total == 0

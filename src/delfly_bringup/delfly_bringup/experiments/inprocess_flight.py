@@ -24,10 +24,12 @@ from typing import Any
 
 import numpy as np
 from delfly_ssl_learner.core.avoidance import AvoidanceConfig, AvoidanceController
+from delfly_ssl_learner.core.estimates import RegionEstimate
 from delfly_ssl_learner.core.histogram import DEFAULT_GRID
 from delfly_ssl_learner.core.in_flight import InFlightDictionary
 from delfly_ssl_learner.core.online import OnlineConfig, OnlineSelfSupervisedLearner
 from delfly_ssl_learner.core.pipeline import (
+    Describer,
     GroundTruth,
     ImageFrame,
     Odometry,
@@ -67,6 +69,33 @@ class LoopSettings:
     proximity: dict[str, Any] = field(default_factory=dict)
 
 
+def as_sent(describe: Describer) -> Describer:
+    """A describer whose histograms are rounded to float32, as textons/histograms carries
+    them to the learner node."""
+
+    def described(stamp: float, image: np.ndarray, encoding: str = 'rgb8') -> Any:
+        frame = describe(stamp, image, encoding)
+        if frame is None:
+            return None
+        rounded = {
+            region: np.asarray(bins, dtype=np.float32).astype(np.float64)
+            for region, bins in frame.histograms.items()
+        }
+        return replace(frame, histograms=rounded)
+
+    return described
+
+
+def float32_estimate(estimate: RegionEstimate) -> RegionEstimate:
+    """An estimate as the avoidance node reads it from a DistanceEstimate (float32)."""
+    return replace(
+        estimate,
+        distance=float(np.float32(estimate.distance)),
+        distance_filtered=float(np.float32(estimate.distance_filtered)),
+        spread=float(np.float32(estimate.spread)),
+    )
+
+
 def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     """Fly the closed loop; returns the flight as a FlightLog (as if read from a bag)."""
     from delfly_sim_bridge.sim.config import SimConfig
@@ -96,7 +125,7 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     paper = paper_online() if settings.paper_defaults else {}
     online = OnlineSelfSupervisedLearner(OnlineConfig(**{**paper, **settings.online}))
     pipeline = Pipeline(
-        online, NearCollisionDetector(**settings.proximity), describer=stream.frame
+        online, NearCollisionDetector(**settings.proximity), describer=as_sent(stream.frame)
     )
     vision = -1.0 if settings.vision_from is None else float(settings.vision_from)
     controller = AvoidanceController(
@@ -117,33 +146,50 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     steps = round(settings.duration * config.frame_rate)
     for step in range(steps):
         frame = sim.step(command=None if settings.autopilot else command)
-        now = frame.stamp
-        rows['truth'].append((now, frame.ground_truth_range))
+        # Times as the graph's nodes have them: the stamps as messages carry them (whole
+        # nanoseconds, read as seconds + nanoseconds), the controller's as its clock's.
+        ns = round(frame.stamp * 1e9)
+        now = ns // 10**9 + (ns % 10**9) * 1e-9
+        clock = ns * 1e-9
+        # Ranges as sensor_msgs/Range carries them (float32), as the nodes read them.
+        truth = float(np.float32(frame.ground_truth_range))
+        rows['truth'].append((now, truth))
         rows['trajectory'].append((now, frame.x, frame.y, frame.yaw))
         rows['contacts'].append((now, frame.collisions))  # as the sim node's diagnostics
         # What the vehicle measures (the odometry's noise), as the sim node's odom.
         rows['odometry'].append((now, frame.odometry_speed, frame.yaw, frame.yaw_rate))
         rows['proximity'].append(
-            (now, frame.proximity_range, config.proximity_min_range, config.proximity_max_range)
+            (
+                now,
+                *(
+                    float(np.float32(value))
+                    for value in (
+                        frame.proximity_range,
+                        config.proximity_min_range,
+                        config.proximity_max_range,
+                    )
+                ),
+            )
         )
         if pipeline.feed(Odometry(*rows['odometry'][-1])).heading_changed:
             rows['turns'].append(now)
         assert frame.image is not None, 'the loop steps the simulator with rendering on'
         result = pipeline.feed(ImageFrame(now, frame.image, 'rgb8')).estimates
-        pipeline.feed(GroundTruth(now, frame.ground_truth_range))
+        pipeline.feed(GroundTruth(now, truth))
         trigger = pipeline.feed(RangeReading(*rows['proximity'][-1])).near_collision
         if trigger is not None:
             rows['near'].append((trigger.stamp, trigger.distance))
-            controller.observe_near_collision(now)
+            controller.observe_near_collision(clock)
         if result is not None:
             regions = {}
             for estimate in result.estimates:
+                estimate = float32_estimate(estimate)  # as distance/estimates carries it
                 estimates.setdefault(estimate.region, []).append(
                     (now, estimate.distance, estimate.distance_filtered)
                 )
                 regions[estimate.region] = estimate
-            controller.observe_estimates(now, regions)
-        decided = controller.update(now)
+            controller.observe_estimates(clock, regions, now)
+        decided = controller.update(clock)
         command = (decided.linear_x, decided.angular_z)
         if step % round(config.frame_rate) == 0:
             status = online.status()

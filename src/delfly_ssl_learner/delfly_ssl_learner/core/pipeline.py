@@ -170,7 +170,8 @@ class Outcome:
     estimates: FrameEstimates | None = None  # an accepted frame
     truth: float = math.nan  # an accepted frame's true range, if already known
     paired: tuple[float, float] | None = None  # (frame stamp, range) a reading completed
-    near_collision: NearCollisionEvent | None = None  # a trigger, detected or given
+    # A trigger, detected or given, whether learned from or refused (`refused` says why).
+    near_collision: NearCollisionEvent | None = None
     labelled: int = 0  # frames the near collision labelled
     heading_changed: bool = False
     dictionary_changed: bool = False
@@ -279,8 +280,10 @@ class Pipeline:
 
     def _learn(self, trigger: NearCollisionEvent, speed: float | None) -> Outcome:
         job = self.online.near_collision(trigger.stamp, trigger.distance, speed)
-        if isinstance(job, Refusal):
+        if job is Refusal.BAD_NEAR_COLLISION:  # no trigger at all
             return Outcome(refused=job)
+        if isinstance(job, Refusal):  # not learned from; still a trigger (the controller's)
+            return Outcome(refused=job, near_collision=trigger)
         return Outcome(near_collision=trigger, labelled=job.learn())
 
     # --- motion ----------------------------------------------------------------------------

@@ -483,3 +483,29 @@ def test_the_report_gives_the_error_in_metres_and_explains_a_fall_after_the_swit
     assert [t.get_text() for t in figure.texts] == [note]
     # No switch, or no fall: no line.
     assert 'correlation_after_switch_note' not in summarise(log, 'front', 60.0, None)
+
+
+def test_the_report_gives_a_lockstep_flights_answers_timeouts_and_waits(tmp_path) -> None:
+    """The simulator's last lockstep figures go into the summary; an unreadable set is said
+    in the log's warnings and does not replace the earlier one."""
+    from delfly_bringup.experiments.flight_log import FlightLogReader
+    from delfly_bringup.experiments.report import write_report
+
+    figures = {
+        99: {
+            'lockstep_answers': '99',
+            'lockstep_timeouts': '1',
+            'lockstep_late_answers': '0',
+            'lockstep_wait_ms_mean': '8.50',
+            'lockstep_wait_ms_max': '10012.00',
+        },
+        199: {'lockstep_answers': 'many', 'lockstep_timeouts': '1'},
+    }
+    log = FlightLogReader(_flight_with_diagnostics(tmp_path, {}, ages=figures)).read()
+    assert log.lockstep is not None and log.lockstep['lockstep_answers'] == 99.0
+    assert any('lockstep' in warning for warning in log.warnings)
+    summary = write_report(log, tmp_path / 'report', switch_time=10.0)
+    assert summary['lockstep_timeouts'] == 1.0 and summary['lockstep_wait_ms_max'] == 10012.0
+    bare = FlightLogReader(_flight_with_diagnostics(tmp_path / 'bare', {})).read()
+    assert bare.lockstep is None
+    assert 'lockstep_timeouts' not in write_report(bare, tmp_path / 'bare_report', None)

@@ -59,6 +59,8 @@
     real_time_factor: 1.0         # sim speed vs wall clock; <= 0: as fast as possible
     max_sim_time: 0.0             # s; end the flight (and the node) here; 0: never
     publish_clock: true
+    lockstep: false               # step a frame only once the graph answered the last one
+    lockstep_timeout: 10.0        # s (wall) to wait for that answer (docs/lockstep.md)
     # frame ids
     camera_frame: camera
     proximity_frame: proximity

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from typing import Any
 
 from builtin_interfaces.msg import Time
@@ -25,7 +26,7 @@ from delfly_runtime.params import (
     positive,
 )
 from delfly_runtime.qos import CLOCK, RELIABLE, SENSOR_DATA
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -33,6 +34,7 @@ from sensor_msgs.msg import Image, Range
 
 from delfly_sim_bridge.sim import SimConfig, SimConfigError, SimFrame, Simulator
 from delfly_sim_bridge.sim.config import SURFACES
+from delfly_sim_bridge.sim.lockstep import LockstepWait
 from delfly_sim_bridge.sim.obstacles import describe
 from delfly_sim_bridge.sim.room_file import load_room_file
 from delfly_sim_bridge.sim.rooms import ROOMS, Room, room
@@ -98,6 +100,20 @@ PARAMS = (
     ),
     ParamSpec('publish_clock', True, 'publish /clock'),
     ParamSpec(
+        'lockstep',
+        False,
+        'step the next frame only once the controller has answered the last one on '
+        "cmd_vel_stamped (TwistStamped, the frame's stamp; cmd_vel is then not obeyed), or "
+        'after lockstep_timeout: a seed flies the same on any load (docs/lockstep.md)',
+    ),
+    ParamSpec(
+        'lockstep_timeout',
+        10.0,
+        'wall seconds to wait for an answer before stepping anyway (counted): a graph that '
+        'stopped; the in-flight dictionary is learned while the simulator waits',
+        positive,
+    ),
+    ParamSpec(
         'max_sim_time',
         0.0,
         'end the flight (and the node) at this sim time, s; 0: never',
@@ -105,7 +121,14 @@ PARAMS = (
     ),
     *(ParamSpec(key, default, f'frame id: {key}') for key, default in FRAMES),
 )
-LIVE_PARAMETERS = ('real_time_factor', 'cmd_vel_timeout')
+LIVE_PARAMETERS = ('real_time_factor', 'cmd_vel_timeout', 'lockstep_timeout')
+# Lockstep starts once the graph is there (these topics matched), and this long after: the
+# first frames must not be lost to discovery still under way in the graph.
+LOCKSTEP_READERS = ('camera/image_raw', 'proximity')
+LOCKSTEP_SETTLE = 2.0  # s, wall
+# As fast as possible in lockstep: the answers step the simulator; this timer only checks the
+# timeout.
+LOCKSTEP_WATCH_PERIOD = 0.005  # s
 ROOM_SIZE = ('room_width', 'room_depth', 'room_height')
 
 
@@ -128,9 +151,14 @@ def room_values(chosen: str | Room, values: dict[str, Any]) -> dict[str, Any]:
     return result
 
 
+def stamp_ns(seconds: float) -> int:
+    """Sim seconds to the integer nanoseconds of its stamp."""
+    return round(seconds * 1e9)
+
+
 def stamp_msg(seconds: float) -> Time:
     """Sim seconds to a builtin_interfaces/Time."""
-    nanoseconds = round(seconds * 1e9)
+    nanoseconds = stamp_ns(seconds)
     return Time(sec=nanoseconds // 10**9, nanosec=nanoseconds % 10**9)
 
 
@@ -152,6 +180,9 @@ class SimNode(Node):
         self.cmd_vel_timeout = p['cmd_vel_timeout']
         self.publish_clock = p['publish_clock']
         self.max_sim_time = p['max_sim_time']
+        self.lockstep = LockstepWait() if p['lockstep'] else None
+        self.lockstep_timeout = p['lockstep_timeout']
+        self._graph_up_at: float | None = None  # lockstep: when the graph was first seen
         self.finished = False
         self.frames = {key: p[key] for key, _ in FRAMES}
         try:
@@ -178,6 +209,8 @@ class SimNode(Node):
         self.pub_gt_odom = self.create_publisher(Odometry, 'ground_truth/odom', SENSOR_DATA)
         self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK)
         self.create_subscription(Twist, 'cmd_vel', self._on_cmd_vel, RELIABLE)
+        if self.lockstep is not None:
+            self.create_subscription(TwistStamped, 'cmd_vel_stamped', self._on_answer, RELIABLE)
         self.command: tuple[float, float] | None = None
         self.command_time = -math.inf
         self.rejected_commands = 0
@@ -190,11 +223,12 @@ class SimNode(Node):
 
     def _period(self) -> float:
         if self.real_time_factor <= 0:
-            return 0.0
+            return LOCKSTEP_WATCH_PERIOD if self.lockstep is not None else 0.0
         return 1.0 / (self.config.frame_rate * self.real_time_factor)
 
     def _apply(self, values: dict[str, Any]) -> None:
         self.cmd_vel_timeout = values['cmd_vel_timeout']
+        self.lockstep_timeout = values['lockstep_timeout']
         if values['real_time_factor'] != self.real_time_factor:
             self.real_time_factor = values['real_time_factor']
             self.timer.cancel()
@@ -202,17 +236,49 @@ class SimNode(Node):
             self.timer = self.create_timer(self._period(), self._tick)
 
     def _on_cmd_vel(self, msg: Twist) -> None:
+        if self.lockstep is None:  # in lockstep only the answers steer
+            self._take_command(msg)
+
+    def _take_command(self, msg: Twist) -> bool:
         speed, yaw_rate = msg.linear.x, msg.angular.z
         if not (math.isfinite(speed) and math.isfinite(yaw_rate)):
             self.rejected_commands += 1
             self.get_logger().warning('non-finite cmd_vel rejected', throttle_duration_sec=5.0)
-            return
+            return False
         self.command = (speed, yaw_rate)
         self.command_time = self.sim.time
+        return True
+
+    def _on_answer(self, msg: TwistStamped) -> None:
+        assert self.lockstep is not None, 'subscribed in lockstep only'
+        stamp = int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
+        if self.lockstep.answered(stamp) and self._take_command(msg.twist):
+            if self.real_time_factor <= 0:  # as fast as the graph answers
+                self._tick()
+
+    def _graph_ready(self) -> bool:
+        """Lockstep: whether the controller and the sensors' readers are up (and settled)."""
+        if self._graph_up_at is None:
+            if self.count_publishers('cmd_vel_stamped') == 0 or any(
+                self.count_subscribers(topic) == 0 for topic in LOCKSTEP_READERS
+            ):
+                return False
+            self._graph_up_at = time.monotonic()
+            self.get_logger().info('lockstep: the graph is up; flying in lockstep')
+        return time.monotonic() - self._graph_up_at >= LOCKSTEP_SETTLE
 
     def _tick(self) -> None:
         if self.finished:
             return
+        if self.lockstep is not None and self.frame_count == 0 and not self._graph_ready():
+            return
+        if self.lockstep is not None and self.lockstep.frame is not None:
+            if not self.lockstep.timed_out(self.lockstep_timeout):
+                return
+            self.get_logger().warning(
+                f'lockstep: no answer within {self.lockstep_timeout:g} s; stepping on',
+                throttle_duration_sec=5.0,
+            )
         if 0 < self.max_sim_time <= self.sim.time + 1e-9:
             self.finished = True
             self.timer.cancel()
@@ -231,6 +297,8 @@ class SimNode(Node):
         frame = self.sim.step(command=self.command if controlled else None)
         self.frame_count += 1
         self._publish(frame)
+        if self.lockstep is not None:
+            self.lockstep.start(stamp_ns(frame.stamp))
 
     def _range(
         self,
@@ -263,9 +331,14 @@ class SimNode(Node):
         return msg
 
     def _publish(self, frame: SimFrame) -> None:
+        # In the in-process loop's order (odometry, image, ground truth, range): a node that
+        # reads the latest odom at a reading (the proximity node's speed) reads this frame's.
         stamp = stamp_msg(frame.stamp)
         if self.publish_clock:
             self.pub_clock.publish(Clock(clock=stamp))
+        # odom is what the vehicle measures (odometry_noise); ground truth what it flew.
+        odom = self._odom(frame, stamp, self.frames['odom_frame'], frame.odometry_speed)
+        self.pub_odom.publish(odom)
         assert frame.image is not None, 'the node steps the simulator with rendering on'
         image = Image()
         image.header.stamp = stamp
@@ -275,6 +348,11 @@ class SimNode(Node):
         image.step = image.width * 3
         image.data = frame.image.tobytes()
         self.pub_image.publish(image)
+        self.pub_gt_range.publish(
+            self._range(self.frames['base_frame'], stamp, frame.ground_truth_range, 0.0, 100.0)
+        )
+        truth = self._odom(frame, stamp, self.frames['map_frame'], frame.forward_speed)
+        self.pub_gt_odom.publish(truth)
         cfg = self.config
         self.pub_proximity.publish(
             self._range(
@@ -286,14 +364,6 @@ class SimNode(Node):
                 Range.ULTRASOUND if cfg.proximity_kind == 'ultrasonic' else Range.INFRARED,
             )
         )
-        # odom is what the vehicle measures (odometry_noise); ground truth what it flew.
-        odom = self._odom(frame, stamp, self.frames['odom_frame'], frame.odometry_speed)
-        self.pub_odom.publish(odom)
-        self.pub_gt_range.publish(
-            self._range(self.frames['base_frame'], stamp, frame.ground_truth_range, 0.0, 100.0)
-        )
-        truth = self._odom(frame, stamp, self.frames['map_frame'], frame.forward_speed)
-        self.pub_gt_odom.publish(truth)
 
     def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
         values = {
@@ -304,6 +374,7 @@ class SimNode(Node):
             'rejected_cmd_vel': self.rejected_commands,
             'missed_approaches': self.sim.range_troubles.missed_approaches,
             'false_range_readings': self.sim.range_troubles.false_readings,
+            **(self.lockstep.figures() if self.lockstep is not None else {}),
             # The room's size, so a recorded flight's report can draw its walls.
             'room_width': f'{self.config.room_width:g}',
             'room_depth': f'{self.config.room_depth:g}',

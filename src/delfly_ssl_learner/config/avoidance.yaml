@@ -6,6 +6,7 @@
     rate: 10.0                    # Hz, cmd_vel on the node clock (sim time aware)
     command_on_estimate: false    # true: also cmd_vel at once on each estimate (image -> cmd_vel
                                   # without waiting for the timer: bench/bench_live_latency.py)
+    lockstep: false               # one answer per frame in the simulator's lockstep (docs/)
     forward_speed: 0.55           # m/s, the paper's straight flight speed
     # Vision control (paper V-B / VI): turn left while front < front_threshold or
     # left < left_threshold; the left threshold is more conservative (larger).

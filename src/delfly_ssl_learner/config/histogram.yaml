@@ -32,6 +32,7 @@
     blur_sigma: 0.0               # px, Gaussian pre-smoothing before matching; 0: none (measured:
                                   # no gain, image noise is not what limits r, docs/results.md)
     announce_period: 5.0          # s between repeats of the latched dictionary (0: once)
+    lockstep: false               # the simulator's lockstep (docs/lockstep.md; tools/fly)
     diagnostics_period: 1.0
 # The paper's settings (tools/fly --paper-defaults; docs/defaults.md says why the defaults
 # above depart from them), to paste over the values above:

@@ -50,6 +50,7 @@
     model_directory: ~/.local/share/delfly_ssl/models
     model_file: '{vehicle}/{learner}-{dictionary}.json'
     autoload: true                # load the model when the dictionary becomes known
+    lockstep: false               # the simulator's lockstep (docs/lockstep.md; tools/fly)
     autosave: true
     autosave_period: 5.0          # s (wall) after a change
     # Each region's estimate also as sensor_msgs/Range on distance/range/<region> (nav2's

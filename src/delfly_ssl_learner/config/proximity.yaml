@@ -13,4 +13,5 @@
     speed_source: parameter       # parameter | odom (latest odom twist speed)
     speed: 0.55                   # m/s, NearCollision.speed (and the fallback without odom)
     odom_timeout: 1.0             # s, older odom falls back to speed
+    lockstep: false               # the simulator's lockstep (docs/lockstep.md; tools/fly)
     diagnostics_period: 1.0       # s

@@ -26,8 +26,9 @@ from delfly_runtime.local import hand_off_subscription
 from delfly_runtime.params import ParameterTable, ParamSpec, config_specs, positive
 from delfly_runtime.qos import RELIABLE
 from delfly_runtime.rejections import RejectionCounter
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import Twist, TwistStamped
 from rclpy.node import Node
+from std_msgs.msg import Header
 
 from delfly_ssl_msgs.msg import DistanceEstimateArray, NearCollision
 
@@ -37,6 +38,7 @@ from .core.avoidance import (
     AvoidanceController,
 )
 from .core.estimates import RegionEstimate
+from .core.lockstep import LockstepAnswers, stamp_ns
 
 # The controller's parameters are AvoidanceConfig's fields (defaults, types, descriptions);
 # AvoidanceConfig.validate checks their values (the table's `check`).
@@ -47,6 +49,15 @@ PARAMS = (
         False,
         'also publish cmd_vel as soon as an estimate is taken in (not only every 1/rate s): '
         'image -> cmd_vel without waiting up to one timer period (bench_live_latency.py)',
+    ),
+    ParamSpec(
+        'lockstep',
+        False,
+        "the simulator's lockstep (docs/lockstep.md): no timer; one command per camera frame, "
+        'once proximity/checked and its estimate (or textons/skipped, distance/skipped) have '
+        'its stamp; published on cmd_vel and, stamped with the frame, on cmd_vel_stamped',
+        None,
+        True,  # read at start
     ),
     *config_specs(AvoidanceConfig),
     ParamSpec('diagnostics_period', 1.0, 'diagnostics publish period, s', positive, True),
@@ -65,14 +76,24 @@ class AvoidanceNode(Node):
         self.controller = AvoidanceController(self._config(self.params.values()))
         self.published = 0
         self._pub = self.create_publisher(Twist, 'cmd_vel', RELIABLE)
-        hand_off_subscription(  # handed over by a learner in the same process (local.py)
-            self, DistanceEstimateArray, 'distance/estimates', self._on_estimates, RELIABLE
-        )
+        # Near collisions first: when both are waiting, the executor takes them in this order.
         self.create_subscription(
             NearCollision, 'near_collision', self._on_near_collision, RELIABLE
         )
+        hand_off_subscription(  # handed over by a learner in the same process (local.py)
+            self, DistanceEstimateArray, 'distance/estimates', self._on_estimates, RELIABLE
+        )
+        self.lockstep: LockstepAnswers | None = None
         self._rate = self.params['rate']
-        self._timer = self.create_timer(1.0 / self._rate, self._on_timer)
+        self._timer = None
+        if self.params['lockstep']:
+            self.lockstep = LockstepAnswers()
+            self._stamped_pub = self.create_publisher(TwistStamped, 'cmd_vel_stamped', RELIABLE)
+            self.create_subscription(Header, 'proximity/checked', self._on_checked, RELIABLE)
+            for skipped in ('textons/skipped', 'distance/skipped'):
+                self.create_subscription(Header, skipped, self._on_skipped, RELIABLE)
+        else:
+            self._timer = self.create_timer(1.0 / self._rate, self._on_timer)
         self.diagnostics = DiagnosticsReporter(
             self, self._diagnostics, self.params['diagnostics_period']
         )
@@ -94,7 +115,7 @@ class AvoidanceNode(Node):
 
     def _apply(self, values: dict[str, Any]) -> None:
         self.controller.reconfigure(self._config(values))
-        if values['rate'] != self._rate:
+        if self.lockstep is None and values['rate'] != self._rate and self._timer is not None:
             self._rate = values['rate']
             self._timer.cancel()
             self.destroy_timer(self._timer)
@@ -103,9 +124,35 @@ class AvoidanceNode(Node):
     # -- inputs and output -----------------------------------------------------------------------
 
     def _now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        clock = self.get_clock().now().nanoseconds
+        if self.lockstep is not None:  # the frame being answered, should /clock lag behind it
+            clock = max(clock, self.lockstep.newest)
+        return clock * 1e-9
 
     def _on_estimates(self, msg: DistanceEstimateArray) -> None:
+        self._take_estimates(msg)
+        if self.lockstep is not None:  # answered by the learner, whether usable or not
+            self._answer(self.lockstep.on_vision(stamp_ns(msg.header)))
+
+    def _on_checked(self, msg: Header) -> None:
+        assert self.lockstep is not None, 'subscribed in lockstep only'
+        self._answer(self.lockstep.on_checked(stamp_ns(msg)))
+
+    def _on_skipped(self, msg: Header) -> None:
+        assert self.lockstep is not None, 'subscribed in lockstep only'
+        self._answer(self.lockstep.on_vision(stamp_ns(msg)))
+
+    def _answer(self, frame: int | None) -> None:
+        """The one command for a lockstep frame, computed at its stamp."""
+        if frame is None:
+            return
+        twist = self._command(frame * 1e-9)
+        stamped = TwistStamped(twist=twist)
+        stamped.header.stamp.sec, stamped.header.stamp.nanosec = divmod(frame, 10**9)
+        stamped.header.frame_id = 'base_link'
+        self._stamped_pub.publish(stamped)
+
+    def _take_estimates(self, msg: DistanceEstimateArray) -> None:
         regions: dict[str, RegionEstimate] = {}
         for estimate in msg.estimates:
             if estimate.region in regions:
@@ -131,7 +178,7 @@ class AvoidanceNode(Node):
         self.controller.observe_estimates(self._now(), regions, stamp if stamp > 0 else None)
         if self.controller.counters.rejected_estimates > before:
             self.rejections.reject('negative_estimate', 'negative distance estimate ignored')
-        elif self.params['command_on_estimate']:
+        elif self.params['command_on_estimate'] and self.lockstep is None:
             self._on_timer()
 
     def _carries_a_distance(self, regions: dict[str, RegionEstimate]) -> bool:
@@ -148,12 +195,16 @@ class AvoidanceNode(Node):
         self.controller.observe_near_collision(self._now())
 
     def _on_timer(self) -> None:
-        command = self.controller.update(self._now())
+        self._command(self._now())
+
+    def _command(self, now: float) -> Twist:
+        command = self.controller.update(now)
         twist = Twist()
         twist.linear.x = float(command.linear_x)
         twist.angular.z = float(command.angular_z)
         self._pub.publish(twist)
         self.published += 1
+        return twist
 
     # -- diagnostics -----------------------------------------------------------------------------
 
@@ -174,6 +225,8 @@ class AvoidanceNode(Node):
             'estimate_age_ms_mean': round(status.estimate_age.mean * 1e3, 1),
             'estimate_age_ms_max': round(status.estimate_age.largest * 1e3, 1),
         }
+        if self.lockstep is not None:
+            values['lockstep_answers'] = self.lockstep.answers
         values.update(status.counters)
         values.update({f'rejected_{k}': v for k, v in self.rejections.counts.items()})
         if status.estimates_stale:

@@ -73,6 +73,7 @@ from .core.histogram import (
 from .core.in_flight import (
     COLLECTING,
     FROZEN,
+    INLINE,
     LEARNING,
     WORKER,
     InFlightDictionary,
@@ -218,6 +219,15 @@ PARAMS = (
         non_negative,
     ),
     ParamSpec('announce_period', DEFAULT_REPEAT_PERIOD_S, REPEAT_DESCRIPTION, non_negative, True),
+    ParamSpec(
+        'lockstep',
+        False,
+        "the simulator's lockstep (docs/lockstep.md): the in-flight dictionary learned in the "
+        'image callback (the simulator waits), and each image without histograms answered on '
+        'textons/skipped (std_msgs/Header)',
+        None,
+        True,
+    ),
     ParamSpec('diagnostics_period', 1.0, 'diagnostics publish period, s', positive, True),
 )
 
@@ -312,6 +322,11 @@ class HistogramNode(Node):
         self.publisher = hand_off_publisher(
             self, TextonHistogramArray, 'textons/histograms', RELIABLE
         )
+        self.skipped_pub = (
+            self.create_publisher(Header, 'textons/skipped', RELIABLE)
+            if values['lockstep']
+            else None
+        )
         self.in_flight = self._dictionary(values)
         hand_off_subscription(self, Image, 'camera/image_raw', self._on_image, SENSOR_DATA)
         self.diagnostics = DiagnosticsReporter(
@@ -352,7 +367,10 @@ class HistogramNode(Node):
         )
         return InFlightDictionary(
             settings,
-            learning=WORKER,
+            # In lockstep the simulator waits for the learn; so the same frames always get
+            # the same histograms, as offline (INLINE).
+            learning=INLINE if values['lockstep'] else WORKER,
+            raise_errors=False,
             save_to=path,
             on_frozen=self._learned,
             log=log,
@@ -395,12 +413,18 @@ class HistogramNode(Node):
     # -- images -------------------------------------------------------------------------------
 
     def _on_image(self, msg: Image) -> None:
+        if not self._describe(msg) and self.skipped_pub is not None:
+            self.skipped_pub.publish(msg.header)  # lockstep: answered without histograms
+
+    def _describe(self, msg: Image) -> bool:
+        """Histograms of an image published (True), or none: collected for the dictionary,
+        dropped while it is learned, or refused (counted)."""
         self.images += 1
         try:
             pixels = image_from_buffer(msg.data, msg.height, msg.width, msg.step, msg.encoding)
         except ImageError as exc:
             self.rejections.reject(exc.reason, str(exc))
-            return
+            return False
         extractor = self.in_flight.extractor
         if extractor is None:
             stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
@@ -408,12 +432,12 @@ class HistogramNode(Node):
                 self.in_flight.collect(stamp, pixels, msg.encoding)
             except ImageError as exc:
                 self.rejections.reject('image', str(exc))
-            return
+            return False
         try:
             bins = extractor.compute_bins(pixels, msg.encoding)
         except ImageError as exc:
             self.rejections.reject(exc.reason, str(exc))
-            return
+            return False
         out = TextonHistogramArray(header=msg.header)
         out.dictionary_id = extractor.dictionary.dictionary_id
         out.histograms = [
@@ -426,6 +450,7 @@ class HistogramNode(Node):
         ]
         self.publisher.publish(out)
         self.published += 1
+        return True
 
     def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
         in_flight = self.in_flight

@@ -57,6 +57,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Range
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from delfly_ssl_msgs.msg import (
@@ -73,6 +74,7 @@ from .core import pipeline as events
 from .core.errors import ConfigurationError, CoreError
 from .core.folder_lock import FolderLock
 from .core.heading import yaw_of
+from .core.lockstep import NEAR_COLLISION, LearnerInputOrder, stamp_ns
 from .core.model_store import ModelStore, vehicle_name
 from .core.online import FrameEstimates, OnlineSelfSupervisedLearner
 from .core.refusal import Refusal
@@ -141,22 +143,36 @@ class LearnerNode(Node):
         )
         self.ranges = RangeOutputs(self)  # distance/range/<region>
         self.status_pub = self.create_publisher(LearnerStatus, 'learner/status', STATUS)
-        hand_off_subscription(
-            self, TextonHistogramArray, 'textons/histograms', self._on_histograms, FRAMES_IN
-        )
         # Learning at a near collision on a thread of its own (the node runtime's executor
-        # runs each non-default group on one), so its batch insert never holds up frames.
+        # runs each non-default group on one), so its batch insert never holds up frames; in
+        # lockstep in turn with the frames (created first: taken first when both wait), so
+        # the same flight learns the same.
+        lockstep = values['lockstep']
         self.create_subscription(
             NearCollision,
             'near_collision',
             self._on_near_collision,
             RELIABLE,
-            callback_group=MutuallyExclusiveCallbackGroup(),
+            callback_group=None if lockstep else MutuallyExclusiveCallbackGroup(),
         )
+        hand_off_subscription(
+            self, TextonHistogramArray, 'textons/histograms', self._on_histograms, FRAMES_IN
+        )
+        self.skipped_pub = (
+            self.create_publisher(Header, 'distance/skipped', RELIABLE) if lockstep else None
+        )
+        self.order: LearnerInputOrder[TextonHistogramArray, NearCollision] | None = None
+        if lockstep:  # a frame's odometry, histograms and near collision in turn, as in process
+            self.order = LearnerInputOrder()
+            self.create_subscription(Header, 'proximity/checked', self._on_checked, RELIABLE)
+            self.create_subscription(Header, 'textons/skipped', self._on_skipped, RELIABLE)
         self.create_subscription(Odometry, 'odom', self._on_odom, SENSOR_DATA)
         # The range readings themselves, for the check of each near collision's approach.
         self.create_subscription(Range, 'proximity', self._on_proximity, SENSOR_DATA)
-        self.create_subscription(Twist, 'cmd_vel', self._on_cmd_vel, RELIABLE)
+        # A commanded turn, taken at the time it arrives. In lockstep turns come from odometry
+        # only, as in the in-process loop: a command's arrival is in no frame's order.
+        if not lockstep:
+            self.create_subscription(Twist, 'cmd_vel', self._on_cmd_vel, RELIABLE)
         self.create_subscription(Range, 'ground_truth/range', self._on_ground_truth, SENSOR_DATA)
         self.create_timer(self.params['status_period'], self._publish_status)
 
@@ -256,23 +272,49 @@ class LearnerNode(Node):
 
     # --- inputs ---------------------------------------------------------------------------
     def _on_histograms(self, msg: TextonHistogramArray) -> None:
+        if self.order is None:
+            self._estimate(msg)
+        else:  # lockstep: after the frame's odometry
+            self._take_in(self.order.on_frame(stamp_ns(msg.header), msg))
+
+    def _on_skipped(self, msg: Header) -> None:
+        assert self.order is not None, 'subscribed in lockstep only'
+        self._take_in(self.order.on_skipped(stamp_ns(msg)))
+
+    def _on_checked(self, msg: Header) -> None:
+        assert self.order is not None, 'subscribed in lockstep only'
+        self._take_in(self.order.on_checked(stamp_ns(msg)))
+
+    def _take_in(self, ready: list[tuple[str, Any]]) -> None:
+        """Lockstep: the held inputs now due, in the in-process loop's order."""
+        assert self.skipped_pub is not None, 'made in lockstep'
+        for kind, msg in ready:
+            if kind == NEAR_COLLISION:
+                self._learn_near_collision(msg)
+            elif not self._estimate(msg):
+                self.skipped_pub.publish(msg.header)  # answered without estimates
+
+    def _estimate(self, msg: TextonHistogramArray) -> bool:
+        """Estimates of a frame published (True), or none (refused, counted)."""
         histograms: dict[str, Any] = {}
         for histogram in msg.histograms:
             if histogram.region in histograms:
                 self.rejections.reject('duplicate_region', f'region {histogram.region!r} twice')
-                return
+                return False
             histograms[histogram.region] = histogram.bins
         stamp = checked_stamp(msg.header.stamp, self.rejections)
         if stamp is None:
-            return
+            return False
         outcome, expected = self.session.frame(
             events.HistogramFrame(stamp, histograms, msg.dictionary_id),
             self.get_clock().now().nanoseconds,
         )
         if outcome.estimates is not None:
             self._publish_estimates(msg, outcome.estimates)
-        elif outcome.refused is not None:
+            return True
+        if outcome.refused is not None:
             self._count_refused(msg.dictionary_id, outcome.refused, expected)
+        return False
 
     def _count_refused(self, dictionary_id: str, reason: Refusal, expected: str | None) -> None:
         if reason is Refusal.NO_DICTIONARY:
@@ -310,6 +352,12 @@ class LearnerNode(Node):
             self.ranges.publish(msg.header, frame, self.params)
 
     def _on_near_collision(self, msg: NearCollision) -> None:
+        if self.order is not None:
+            self.order.on_near_collision(msg)  # lockstep: after its frame is taken in
+        else:
+            self._learn_near_collision(msg)
+
+    def _learn_near_collision(self, msg: NearCollision) -> None:
         speed = msg.speed if self.params['speed_source'] == 'odom' else None
         stamp = checked_stamp(msg.header.stamp, self.rejections)
         if stamp is None:
@@ -350,6 +398,8 @@ class LearnerNode(Node):
         )
         if self.session.feed(event).refused is Refusal.BAD_ODOMETRY:
             self.rejections.reject('odom', 'neither a finite speed nor a finite yaw')
+        if self.order is not None:  # lockstep: the frame's histograms may follow now
+            self._take_in(self.order.on_odom(stamp_ns(msg.header)))
 
     def _on_proximity(self, msg: Range) -> None:
         stamp = checked_stamp(msg.header.stamp, self.rejections)

@@ -174,6 +174,15 @@ PARAMS = (
         True,
     ),
     ParamSpec('autoload', True, 'load the model file when the dictionary becomes known'),
+    ParamSpec(
+        'lockstep',
+        False,
+        "the simulator's lockstep (docs/lockstep.md): near collisions learned in turn with the "
+        'frames (not on a thread of their own), and each histogram array without estimates '
+        'answered on distance/skipped (std_msgs/Header)',
+        None,
+        True,
+    ),
     ParamSpec('autosave', True, 'save the model file after changes and at shutdown'),
     ParamSpec('autosave_period', 5.0, 'seconds (wall) after a change before saving', positive),
     ParamSpec(

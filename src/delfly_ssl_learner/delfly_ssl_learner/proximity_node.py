@@ -31,6 +31,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import Range
+from std_msgs.msg import Header
 
 from delfly_ssl_msgs.msg import NearCollision
 
@@ -57,6 +58,15 @@ PARAMS = (
         one_of('parameter', 'odom'),
     ),
     ParamSpec('odom_timeout', 1.0, 'odom older than this (s) falls back to speed', positive),
+    ParamSpec(
+        'lockstep',
+        False,
+        'lockstep: after each reading (and the near collision it may start), publish its '
+        'stamp on proximity/checked (std_msgs/Header), which the avoidance node waits for '
+        '(docs/lockstep.md)',
+        None,
+        True,  # read at start
+    ),
     ParamSpec('diagnostics_period', 1.0, 'diagnostics publish period, s', positive, True),
 )
 
@@ -101,8 +111,15 @@ class ProximityNode(Node):
         self._odom_speed: float | None = None
         self._odom_time: Time | None = None
         self._pub = self.create_publisher(NearCollision, 'near_collision', RELIABLE)
-        self.create_subscription(Range, 'proximity', self._on_range, SENSOR_DATA)
+        # Read at start: the lockstep graph sets it (tools/fly --lockstep).
+        self._checked_pub = (
+            self.create_publisher(Header, 'proximity/checked', RELIABLE)
+            if self.params['lockstep']
+            else None
+        )
+        # odom first: when a frame's odom and reading wait together, its odom is taken first.
         self.create_subscription(Odometry, 'odom', self._on_odom, SENSOR_DATA)
+        self.create_subscription(Range, 'proximity', self._on_range, SENSOR_DATA)
         self.diagnostics = DiagnosticsReporter(
             self, self._diagnostics, self.params['diagnostics_period']
         )
@@ -155,6 +172,11 @@ class ProximityNode(Node):
         return float(self.params['speed'])
 
     def _on_range(self, msg: Range) -> None:
+        self._take_range(msg)
+        if self._checked_pub is not None:  # after the near collision, whatever the reading was
+            self._checked_pub.publish(msg.header)
+
+    def _take_range(self, msg: Range) -> None:
         reason = range_rejection(msg)
         if reason is not None:
             self.rejections.reject(

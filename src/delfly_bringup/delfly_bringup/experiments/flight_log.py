@@ -43,6 +43,16 @@ def topic_suffix(topic: str, suffix: str) -> bool:
     return topic.rstrip('/') == '/' + suffix or topic.endswith('/' + suffix)
 
 
+# The simulator's lockstep figures (sim/lockstep.py) a report carries.
+LOCKSTEP_KEYS = (
+    'lockstep_answers',
+    'lockstep_timeouts',
+    'lockstep_late_answers',
+    'lockstep_wait_ms_mean',
+    'lockstep_wait_ms_max',
+)
+
+
 @dataclass(frozen=True)
 class FlightTopics:
     """The topics a flight's inputs were recorded on (matched without their namespace): the
@@ -76,6 +86,8 @@ class FlightLog:
     # largest over the flight, ms: the avoidance node's last diagnostics (None: none recorded).
     estimate_age_ms: tuple[float, float] | None = None
     obstacles: tuple[Obstacle, ...] = ()  # the room's furniture: the simulator's diagnostics
+    # A lockstep flight's answers, timeouts and waits (the simulator's last diagnostics).
+    lockstep: dict[str, float] | None = None
     learner: str = ''
     dictionary: dict[str, Any] = field(default_factory=dict)  # the last textons/dictionary
     image_count: int = 0
@@ -228,6 +240,13 @@ class FlightLogReader:
                         age = (math.nan, math.nan)
                     if all(math.isfinite(value) for value in age):
                         log.estimate_age_ms = age
+                if 'lockstep_timeouts' in values:
+                    try:
+                        log.lockstep = {
+                            key: float(values[key]) for key in LOCKSTEP_KEYS if key in values
+                        }
+                    except ValueError:
+                        log.warnings.append("the diagnostics' lockstep figures are unreadable")
                 if 'obstacles' in values and not log.obstacles:
                     try:
                         log.obstacles = parse_described(values['obstacles'])

@@ -187,6 +187,8 @@ def summarise(
     summary.update(near_collision_rates(log, switch_time, start, end))
     if log.estimate_age_ms is not None:  # the graph's lag from camera to controller
         summary['estimate_age_ms_mean'], summary['estimate_age_ms_max'] = log.estimate_age_ms
+    if log.lockstep is not None:  # answers, timeouts and waits of a lockstep flight
+        summary.update(log.lockstep)
     # wall_contacts counts every contact (with walls and obstacles); obstacle_contacts, in a
     # furnished room, those with its obstacles.
     for key, contacts in (

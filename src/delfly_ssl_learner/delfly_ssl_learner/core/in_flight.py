@@ -13,9 +13,10 @@ restart the collection. Given a dictionary (a file's, or one this vehicle learne
 it is frozen from the start.
 
 How it learns is the one thing that differs, and it is chosen when it is made:
-- `INLINE` (the offline tools): at the image that completes the collection, in the caller's
-  thread, so the same images always give the same histograms from the same frame on; an
-  error in learning is raised to the caller.
+- `INLINE` (the offline tools, and the histogram node in the simulator's lockstep): at the
+  image that completes the collection, in the caller's thread, so the same images always
+  give the same histograms from the same frame on; an error in learning is raised to the
+  caller (unless `raise_errors` is False: then as WORKER's).
 - `WORKER` (the histogram node): on a thread of its own, so the image callback never waits.
   Images during learning are dropped; stamps going back while it learns throw that learn
   away (a generation counter), and a learn that fails starts the collection again.
@@ -75,12 +76,16 @@ class InFlightDictionary:
         on_frozen: Callable[[TextonDictionary], None] | None = None,
         log: Log | None = None,
         progress: Callable[[str], None] | None = None,
+        raise_errors: bool | None = None,
         **extractor_options: Any,
     ) -> None:
         if learning not in (INLINE, WORKER):
             raise ValueError(f'learning must be {INLINE} or {WORKER}, got {learning!r}')
         self.settings = (settings or InFlightSettings()).validate()
         self.learning = learning
+        # A learn that fails: raised to the caller (INLINE's default), or logged and the
+        # collection started again (WORKER's; the histogram node's lockstep learns INLINE).
+        self.raise_errors = learning == INLINE if raise_errors is None else raise_errors
         self.save_to = save_to
         self.extractor_options = dict(extractor_options)
         self._on_frozen = on_frozen
@@ -239,7 +244,7 @@ class InFlightDictionary:
         except LearningCancelledError:
             return
         except DictionaryError as exc:
-            if self.learning == INLINE:
+            if self.raise_errors:
                 raise
             if self._log is not None:
                 self._log.error(

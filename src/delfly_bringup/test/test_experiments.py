@@ -192,6 +192,33 @@ def test_the_in_process_loop_learns_its_dictionary_in_flight_first() -> None:
 
 
 @pytest.mark.node
+def test_the_main_job_flies_in_lockstep_unless_told_to_run_free(tmp_path, capsys) -> None:
+    from delfly_bringup.experiments.closed_loop import (
+        LOCKSTEP_PROCESSES,
+        overrides_for,
+        parse_arguments,
+    )
+    from delfly_bringup.graph import apply_overrides, find_graph, load_graph
+
+    def flown(argv: list[str]) -> dict[str, dict]:
+        graph = load_graph(find_graph('closed_loop_flight.yaml'))
+        apply_overrides(graph, overrides_for(parse_arguments(argv), tmp_path))
+        return {name: graph.process(name).overrides for name in LOCKSTEP_PROCESSES}
+
+    locked = flown(['--seed', '3'])
+    assert all(overrides['lockstep'] is True for overrides in locked.values())
+    assert locked['avoidance']['seed'] == 3 == locked['sim']['seed']  # as in process
+    free = flown(['--free-running'])
+    assert not any('lockstep' in overrides for overrides in free.values())
+    assert parse_arguments(['--real-time-factor', '0']).real_time_factor == 0.0
+    with pytest.raises(SystemExit):  # free-running needs a paced clock
+        parse_arguments(['--free-running', '--real-time-factor', '0'])
+    assert 'real-time-factor' in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parse_arguments(['--lockstep', '--free-running'])
+
+
+@pytest.mark.node
 def test_the_main_job_flies_the_troubles_it_is_given(tmp_path, capsys) -> None:
     from delfly_bringup.experiments.closed_loop import overrides_for, parse_arguments
     from delfly_bringup.graph import apply_overrides, find_graph, load_graph

@@ -4,13 +4,17 @@ The graph `closed_loop_flight.yaml` runs as separate processes over DDS: the tex
 simulator (it drives /clock), histogram, proximity, learner and avoidance nodes, and a
 recorder. Vision-based avoidance switches on at `--vision-from` seconds of sim time; before
 that the controller only turns away at near collisions, as the paper's Fig. 6 flight.
-Progress is printed every `--progress-every` sim seconds from `learner/status`. When the
-simulator ends the flight, the graph stops and the recorded MCAP becomes the report:
+In lockstep (the default, docs/lockstep.md) the simulator steps a frame only once the graph
+has answered the last one, so a seed flies the same on any load, and the same as the
+in-process loop. Progress is printed every `--progress-every` sim seconds from
+`learner/status`. When the simulator ends the flight, the graph stops and the recorded MCAP
+becomes the report:
 
     tools/fly                         # 600 s, vision from 300 s, reports/flight-<time>/
     tools/fly --duration 120 --vision-from 60 --disturbances --output /tmp/f1
     tools/fly --trouble real          # a real camera's and range sensor's troubles
     tools/fly --room my_lab.yaml      # a room file: its size, textures and furniture
+    tools/fly --free-running          # not in lockstep: the graph's lag as a vehicle meets it
 """
 
 from __future__ import annotations
@@ -44,6 +48,12 @@ DISTURBANCES = {
 }
 
 
+# The lockstep graph (docs/lockstep.md): the simulator waits for the controller's answer to
+# each frame, which waits for the range chain's and the vision chain's answers to it.
+LOCKSTEP_PROCESSES = ('sim', 'histogram', 'proximity', 'learner', 'avoidance')
+LOCKSTEP_ASSIGNMENTS = [f'{process}.lockstep=true' for process in LOCKSTEP_PROCESSES]
+
+
 class FlightError(BringupError, RuntimeError):
     """The flight could not be flown or reported."""
 
@@ -65,7 +75,27 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument('--disturbances', action='store_true', help='real-flight disturbances')
     add_trouble_argument(parser)
     parser.add_argument(
-        '--real-time-factor', type=float, default=4.0, help='sim speed vs wall clock (4)'
+        '--real-time-factor',
+        type=float,
+        default=4.0,
+        help='sim speed vs wall clock (4); 0 (lockstep only): as fast as the graph answers',
+    )
+    pacing = parser.add_mutually_exclusive_group()
+    pacing.add_argument(
+        '--lockstep',
+        dest='lockstep',
+        action='store_true',
+        default=True,
+        help='(the default) the simulator steps a frame only once the graph has answered the '
+        'last one (docs/lockstep.md): a seed flies the same on a quiet or a loaded machine, '
+        'and the same as `delfly fly-in-process`',
+    )
+    pacing.add_argument(
+        '--free-running',
+        dest='lockstep',
+        action='store_false',
+        help="the simulator runs at the real-time factor whatever the graph's lag, as a real "
+        'vehicle meets it (frames dropped under load, commands a frame late)',
     )
     parser.add_argument('--output', type=Path, default=None, help='report folder (new)')
     parser.add_argument(
@@ -96,8 +126,11 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
         args.vision_from = args.duration / 2
     if args.vision_from >= args.duration:
         parser.error('--vision-from must be below --duration (or -1 for never)')
-    if args.real_time_factor <= 0:
-        parser.error('--real-time-factor must be > 0 (the loop needs a paced clock)')
+    if not math.isfinite(args.real_time_factor) or (
+        args.real_time_factor <= 0 and not args.lockstep
+    ):
+        parser.error('--real-time-factor must be > 0 (or 0 in lockstep, without --free-running)')
+    args.real_time_factor = max(args.real_time_factor, 0.0)
     args.trouble = parse_trouble(parser, args.trouble)
     args.room = parse_room(parser, args.room)
     return args
@@ -178,12 +211,16 @@ def overrides_for(args: argparse.Namespace, output: Path) -> list[str]:
         f'sim.max_sim_time={float(args.duration)}',
         f'sim.real_time_factor={float(args.real_time_factor)}',
         f'sim.seed={int(args.seed)}',
+        # The evasive turns' random side from the flight's seed too, as in the in-process loop.
+        f'avoidance.seed={int(args.seed)}',
         f'avoidance.vision_start_time={float(args.vision_from)}',
         'avoidance.vision_start_reference=clock',
         f'learner.learner={args.learner}',
         f'record.output={output / "flight"}',
     ]
     assignments += room_assignments(getattr(args, 'room', ''))
+    if getattr(args, 'lockstep', False):
+        assignments += LOCKSTEP_ASSIGNMENTS
     models = getattr(args, 'model_directory', None)
     # The dictionary is learned in flight (the histogram node's default) and saved beside
     # the model: in this flight's own folder (a new room, a new dictionary, a new model), or
@@ -306,12 +343,17 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
     args.output = output  # main() marks it if the flight cannot be reported
     vision = args.vision_from if args.vision_from >= 0 else None
     switch = f'from {vision:g} s' if vision is not None else 'off'
+    # The wall time a flight takes: at the real-time factor, or (lockstep, as fast as the
+    # graph answers) guessed as at least real time.
+    pace = args.real_time_factor if args.real_time_factor > 0 else 1.0
     print(
         f'[fly] {args.duration:g} s simulated flight, {args.learner}, vision avoidance {switch}'
         f'{", room " + args.room if args.room else ""}'
         f'{", real-flight disturbances" if args.disturbances else ""}'
-        f'{", troubles: " + ", ".join(args.trouble) if args.trouble else ""}; '
-        f'about {args.duration / args.real_time_factor:.0f} s of wall time',
+        f'{", troubles: " + ", ".join(args.trouble) if args.trouble else ""}'
+        f'{", lockstep" if args.lockstep else ", free-running"}; '
+        f'{"at most" if args.real_time_factor <= 0 else "about"} '
+        f'{args.duration / pace:.0f} s of wall time',
         flush=True,
     )
     print(f'[fly] node logs: {output / "logs"}', flush=True)
@@ -323,7 +365,7 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
             log_dir=output / 'logs',
             output=graph_log,
             colour=False,
-            duration=args.duration / args.real_time_factor * 3 + 120,
+            duration=args.duration / pace * 3 + 120,
         )
         result: dict[str, int] = {}
         thread = threading.Thread(
@@ -368,6 +410,7 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
             'dictionary': log.dictionary,
             'disturbances': DISTURBANCES if args.disturbances else None,
             'real_time_factor': args.real_time_factor,
+            'lockstep': bool(getattr(args, 'lockstep', False)),
             'report_folder': str(output),
         },
     )
@@ -416,6 +459,8 @@ def main(argv: list[str] | None = None) -> int:
         'wall_contacts_before_switch',
         'estimate_age_ms_mean',
         'estimate_age_ms_max',
+        'lockstep_timeouts',
+        'lockstep_wait_ms_mean',
     )
     print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2))
     if summary.get('near_collisions_after_switch') == 0:

@@ -59,8 +59,19 @@ def test_the_figures_of_a_flight_split_at_the_switch():
     assert figures['near_collisions_per_minute_after'] == pytest.approx(1 / (100 / 60))
     assert window_r(log, 500.0, 560.0) is None  # no estimates there
     results = [{'room': 'r', 'seed': 1, 'condition': 'clean', **figures}]
-    assert '| r | 1 | clean | 1.2 → 0.6 | 3 | 1.00 / -1.00 | 0.25 / 0.03 |' in table(results)
+    assert '| r | 1 | clean | switch | 1.2 → 0.6 | 3 | 1.00 / -1.00 | 0.25 / 0.03 |' in table(
+        results
+    )
     assert totals(results)['flights_with_contacts_after_switch'] == 1
+
+
+def test_with_vision_from_the_start_the_whole_flight_is_after_the_switch():
+    figures = measure(flight(), switch=0.0, end=200.0)
+    assert figures['near_collisions_per_minute_before'] is None
+    assert figures['near_collisions_per_minute_after'] == pytest.approx(3 / (200 / 60))
+    assert figures['contacts_before_switch'] == 0 and figures['contacts_after_switch'] == 5
+    assert math.isnan(figures['coverage_before_switch'])
+    assert figures['coverage_after_switch'] == pytest.approx(8 / 32)
 
 
 def test_a_short_suite_flies_each_room_seed_and_condition_and_writes_its_results(tmp_path, capsys):
@@ -84,7 +95,51 @@ def test_a_short_suite_flies_each_room_seed_and_condition_and_writes_its_results
     assert report['totals']['flights'] == 4
     assert all(0.0 < f['coverage_before_switch'] <= 1.0 for f in report['flights'])
     assert (tmp_path / 'closed_loop.md').read_text().startswith('| room | seed | condition')
-    assert '4 flights of 30 s, vision from 15 s' in capsys.readouterr().out
+    assert 'x 1 protocols (switch) = 4 flights of 30 s' in capsys.readouterr().out
+
+
+def test_the_second_flight_starts_from_the_training_flights_model_and_dictionary():
+    from delfly_bringup.experiments.inprocess_flight import (
+        LoopSettings,
+        fly_in_process,
+        fly_keeping,
+    )
+
+    settings = LoopSettings(duration=40.0, vision_from=20.0, histogram={'in_flight_seconds': 3})
+    training, retained = fly_keeping(settings)
+    assert retained is not None and retained.online.status().training_samples > 0
+    samples = retained.online.status().training_samples
+    second = fly_in_process(LoopSettings(duration=5.0, vision_from=0.0, seed=2), retained=retained)
+    # The dictionary from the start: an estimate for every frame, from a trained learner.
+    front = second.estimates['front']
+    assert len(front) == 50 and front[0, 0] == pytest.approx(0.1)
+    assert np.isfinite(front[:, 1]).all()
+    assert retained.online.status().training_samples >= samples  # it went on learning
+    assert training.estimates['front'][0, 0] >= 3.0  # the first flight learned its own
+
+
+def test_a_short_suite_flies_the_fig_6_protocols(tmp_path):
+    code = rooms_main(
+        [
+            '--closed-loop',
+            '--rooms', 'paper',
+            '--protocols', 'from-start', 'second-flight',
+            '--trouble', 'none',
+            '--duration', '30',
+            '--set', 'histogram.in_flight_seconds=3',
+            '--jobs', '1',
+            '--output', str(tmp_path),
+        ]
+    )  # fmt: skip
+    assert code == 0
+    flights = json.loads((tmp_path / 'closed_loop.json').read_text())['flights']
+    assert [f['protocol'] for f in flights] == ['from-start', 'second-flight']
+    assert all(f['near_collisions_per_minute_before'] is None for f in flights)
+    assert all(0.0 < f['coverage_after_switch'] <= 1.0 for f in flights)
+    with pytest.raises(SystemExit):  # a protocol without --closed-loop
+        rooms_main(['--rooms', 'paper', '--protocols', 'from-start'])
+    with pytest.raises(SystemExit):
+        rooms_main(['--closed-loop', '--rooms', 'paper', '--protocols', 'backwards'])
 
 
 def test_closed_loop_refuses_what_only_the_learning_suite_takes(tmp_path):

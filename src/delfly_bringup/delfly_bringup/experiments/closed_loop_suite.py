@@ -13,6 +13,13 @@ what issue 24 asks of the main job:
 - coverage: the share of the room's 0.5 m cells the vehicle visited before and after the
   switch (a vehicle that avoids walls by circling one loop covers little).
 
+`--protocols` chooses how the flights steer (PROTOCOLS): `switch` (the main job: vision from
+half the flight), `from-start` (the paper's Fig. 6 left: vision from the first frame,
+learning throughout) and `second-flight` (the paper's real-flight protocol: a training flight
+as `switch`, then a second flight in the same room, another seed, that starts from the
+retained model and dictionary and steers by vision from its first frame; the second is
+measured). With vision from the start, everything counts as after the switch.
+
 It prints a table per flight and writes `closed_loop.json` and `closed_loop.md` to
 `--output`. The live graph over DDS (tools/fly) differs from these flights only in message
 latency and scheduling (docs/results.md measures both).
@@ -23,21 +30,26 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from delfly_ssl_learner.core.evaluation import pearson
 
+from delfly_bringup.errors import BringupError
 from delfly_bringup.experiments.fleet import ProgressBar, run_tasks, where
 from delfly_bringup.experiments.flight_log import FlightLog, truth_at
-from delfly_bringup.experiments.inprocess_flight import LoopSettings, fly_in_process
+from delfly_bringup.experiments.inprocess_flight import LoopSettings, fly_in_process, fly_keeping
 from delfly_bringup.experiments.report import count_at, near_collision_rates
 
 CELL_M = 0.5  # the coverage grid's cell, m
 WINDOW_S = 60.0  # r is measured over this long before and after the switch
 CLEAN = 'clean'
+SWITCH, FROM_START, SECOND_FLIGHT = 'switch', 'from-start', 'second-flight'
+PROTOCOLS = (SWITCH, FROM_START, SECOND_FLIGHT)
+# The second flight's seed: another flight in the same room than the training flight's.
+SECOND_FLIGHT_SEED_OFFSET = 1000
 
 
 @dataclass(frozen=True)
@@ -50,6 +62,7 @@ class ClosedLoopRun:
     duration: float = 600.0
     paper_defaults: bool = False
     sets: dict[str, dict[str, Any]] = field(default_factory=dict)  # inprocess_flight groups
+    protocol: str = SWITCH  # PROTOCOLS
 
     @property
     def condition(self) -> str:
@@ -59,7 +72,12 @@ class ClosedLoopRun:
     @property
     def label(self) -> str:
         """How the progress line names it."""
-        return f'{self.room} seed {self.seed} {self.condition}'
+        shown = '' if self.protocol == SWITCH else f' {self.protocol}'
+        return f'{self.room} seed {self.seed} {self.condition}{shown}'
+
+
+class ClosedLoopError(BringupError, RuntimeError):
+    """A closed-loop run could not be flown as its protocol asks."""
 
 
 def coverage(log: FlightLog, start: float, end: float, cell: float = CELL_M) -> float:
@@ -96,9 +114,12 @@ def measure(log: FlightLog, switch: float, end: float) -> dict[str, Any]:
     rates = near_collision_rates(log, switch, 0.0, end)
     total, at_switch = count_at(log.wall_contacts, math.inf), count_at(log.wall_contacts, switch)
     covered_before, covered_after = coverage(log, 0.0, switch), coverage(log, switch, end)
+    after = rates.get('near_collisions_per_minute_after')
+    if switch <= 0.0:  # vision from the start: the whole flight is after the switch
+        covered_before, after = math.nan, rates.get('near_collisions_per_minute')
     return {
         'near_collisions_per_minute_before': rates.get('near_collisions_per_minute_before'),
-        'near_collisions_per_minute_after': rates.get('near_collisions_per_minute_after'),
+        'near_collisions_per_minute_after': after,
         'contacts_before_switch': at_switch,
         'contacts_after_switch': total - at_switch,
         'r_before_switch': window_r(log, switch - WINDOW_S, switch),
@@ -115,7 +136,7 @@ def fly_run(run: ClosedLoopRun) -> dict[str, Any]:
     room = resolve_room(run.room)
     groups = {name: dict(values) for name, values in run.sets.items()}
     sim = {**room.values(), **groups.pop('sim', {})}
-    switch = run.duration / 2.0
+    switch = run.duration / 2.0 if run.protocol == SWITCH else 0.0
     settings = LoopSettings(
         duration=run.duration,
         vision_from=switch,
@@ -128,11 +149,19 @@ def fly_run(run: ClosedLoopRun) -> dict[str, Any]:
         online=groups.get('online', {}),
         proximity=groups.get('proximity', {}),
     )
-    log = fly_in_process(settings)
+    if run.protocol == SECOND_FLIGHT:
+        training, retained = fly_keeping(replace(settings, vision_from=run.duration / 2.0))
+        if retained is None:
+            raise ClosedLoopError(f'{run.label}: the training flight froze no dictionary')
+        second = replace(settings, seed=run.seed + SECOND_FLIGHT_SEED_OFFSET)
+        log = fly_in_process(second, retained=retained)
+    else:
+        log = fly_in_process(settings)
     return {
         'room': room.name,
         'seed': run.seed,
         'condition': run.condition,
+        'protocol': run.protocol,
         **measure(log, switch, run.duration),
     }
 
@@ -148,13 +177,14 @@ def _figure(value: Any, digits: int = 2) -> str:
 def table(results: Sequence[dict[str, Any]]) -> str:
     """The per-flight table (Markdown)."""
     lines = [
-        '| room | seed | condition | near collisions / min before → after | contacts after '
-        'the switch | r 60 s before / after | coverage before / after |',
-        '|---|---|---|---|---|---|---|',
+        '| room | seed | condition | protocol | near collisions / min before → after | '
+        'contacts after the switch | r 60 s before / after | coverage before / after |',
+        '|---|---|---|---|---|---|---|---|',
     ]
     for result in results:
         lines.append(
             f'| {result["room"]} | {result["seed"]} | {result["condition"]} | '
+            f'{result.get("protocol", SWITCH)} | '
             f'{_figure(result["near_collisions_per_minute_before"], 1)} → '
             f'{_figure(result["near_collisions_per_minute_after"], 1)} | '
             f'{result["contacts_after_switch"]} | '
@@ -186,22 +216,27 @@ def run_closed_loop_suite(
     duration: float = 600.0,
     paper_defaults: bool = False,
     sets: dict[str, dict[str, Any]] | None = None,
+    protocols: Sequence[str] = (SWITCH,),
     jobs: int = 1,
     scheduler: str | None = None,
     output: Path | None = None,
 ) -> dict[str, Any]:
     """Fly every room x seed x condition (clean; and `troubles` when any) and report."""
     conditions: list[tuple[str, ...]] = [()] + ([troubles] if troubles else [])
+    unknown = [name for name in protocols if name not in PROTOCOLS]
+    if unknown:
+        raise ClosedLoopError(f'unknown protocol {unknown[0]!r}: one of {", ".join(PROTOCOLS)}')
     runs = [
-        ClosedLoopRun(room, seed, condition, duration, paper_defaults, dict(sets or {}))
+        ClosedLoopRun(room, seed, condition, duration, paper_defaults, dict(sets or {}), protocol)
         for room in rooms
         for seed in seeds
         for condition in conditions
+        for protocol in protocols
     ]
     print(
         f'[closed-loop] {len(rooms)} rooms x {len(seeds)} seeds x {len(conditions)} conditions '
-        f'= {len(runs)} flights of {duration:g} s, vision from {duration / 2:g} s, in-process; '
-        f'{where(jobs, scheduler)}',
+        f'x {len(protocols)} protocols ({", ".join(protocols)}) = {len(runs)} flights of '
+        f'{duration:g} s, in-process; {where(jobs, scheduler)}',
         flush=True,
     )
     progress = ProgressBar(len(runs), '[closed-loop]')

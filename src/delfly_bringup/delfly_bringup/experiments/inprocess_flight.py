@@ -37,7 +37,7 @@ from delfly_ssl_learner.core.pipeline import (
     RangeReading,
 )
 from delfly_ssl_learner.core.proximity import NearCollisionDetector
-from delfly_ssl_learner.core.textons import InFlightSettings, load_dictionary
+from delfly_ssl_learner.core.textons import InFlightSettings, TextonDictionary, load_dictionary
 
 from delfly_bringup.assignments import AssignmentError, Table, dataclass_table, parse_and_check
 from delfly_bringup.experiments.closed_loop import (
@@ -96,8 +96,28 @@ def float32_estimate(estimate: RegionEstimate) -> RegionEstimate:
     )
 
 
-def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
+@dataclass
+class Retained:
+    """What a flight leaves the next one, as the nodes keep it in the model folder: the
+    trained learner and the frozen dictionary (the paper's second flight starts from them)."""
+
+    online: OnlineSelfSupervisedLearner
+    dictionary: TextonDictionary
+
+
+def fly_in_process(
+    settings: LoopSettings, progress: Any = None, retained: Retained | None = None
+) -> FlightLog:
     """Fly the closed loop; returns the flight as a FlightLog (as if read from a bag)."""
+    return fly_keeping(settings, progress, retained)[0]
+
+
+def fly_keeping(
+    settings: LoopSettings, progress: Any = None, retained: Retained | None = None
+) -> tuple[FlightLog, Retained | None]:
+    """Fly the closed loop, from what an earlier flight `retained` (its learner goes on
+    learning; its stamps start again, which clears the learner's buffers, not its model);
+    returns the flight and what it retains (None: no dictionary was frozen)."""
     from delfly_sim_bridge.sim.config import SimConfig
     from delfly_sim_bridge.sim.simulator import Simulator
     from delfly_sim_bridge.sim.troubles import trouble_values
@@ -117,13 +137,18 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     # The histogram node's path: the first seconds of images make the dictionary (or a file's
     # dictionary from the start); frames before it is frozen get no histograms.
     extractor_options: dict[str, Any] = {'grid': grid} if grid else {}
+    given = load_dictionary(settings.dictionary) if settings.dictionary else None
     stream = InFlightDictionary(
         InFlightSettings.from_parameters(histogram),
-        dictionary=load_dictionary(settings.dictionary) if settings.dictionary else None,
+        dictionary=retained.dictionary if retained is not None else given,
         **extractor_options,
     )
     paper = paper_online() if settings.paper_defaults else {}
-    online = OnlineSelfSupervisedLearner(OnlineConfig(**{**paper, **settings.online}))
+    online = (
+        retained.online
+        if retained is not None
+        else OnlineSelfSupervisedLearner(OnlineConfig(**{**paper, **settings.online}))
+    )
     pipeline = Pipeline(
         online, NearCollisionDetector(**settings.proximity), describer=as_sent(stream.frame)
     )
@@ -212,7 +237,8 @@ def fly_in_process(settings: LoopSettings, progress: Any = None) -> FlightLog:
     log.room = (config.room_width, config.room_depth)
     log.obstacles = tuple(config.obstacles)
     log.estimates = {region: np.array(v) for region, v in estimates.items()}
-    return log
+    frozen = stream.dictionary
+    return log, (Retained(online, frozen) if frozen is not None else None)
 
 
 def dictionary_summary(stream: InFlightDictionary, file: Path | None) -> dict[str, Any]:

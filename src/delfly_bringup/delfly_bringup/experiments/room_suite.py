@@ -74,6 +74,7 @@ from delfly_bringup.assignments import (
     signature_table,
 )
 from delfly_bringup.experiments.closed_loop import DISTURBANCES, add_trouble_argument
+from delfly_bringup.experiments.closed_loop_suite import PROTOCOLS, SWITCH
 from delfly_bringup.experiments.fleet import FleetError, ProgressBar, run_tasks, where
 from delfly_bringup.experiments.report import mean_absolute_error
 
@@ -854,7 +855,7 @@ def _closed_loop(
     parser: argparse.ArgumentParser, args: argparse.Namespace, names: list[str]
 ) -> int:
     """`delfly rooms --closed-loop`: the closed-loop suite (closed_loop_suite.py)."""
-    from delfly_bringup.experiments.closed_loop_suite import run_closed_loop_suite
+    from delfly_bringup.experiments.closed_loop_suite import ClosedLoopError, run_closed_loop_suite
     from delfly_bringup.experiments.inprocess_flight import parse_sets
 
     if args.vary or args.per_trouble is not None or args.cache or args.frames:
@@ -873,11 +874,12 @@ def _closed_loop(
             duration=args.duration,
             paper_defaults=args.paper_defaults,
             sets=sets,
+            protocols=list(dict.fromkeys(args.protocols)),
             jobs=args.jobs,
             scheduler=args.scheduler,
             output=args.output,
         )
-    except FleetError as exc:
+    except (FleetError, ClosedLoopError) as exc:
         print(f'[closed-loop] error: {exc}', file=sys.stderr)
         return 1
     return 0
@@ -973,7 +975,18 @@ def main(argv: list[str] | None = None) -> int:
         'r and coverage before and after the switch (closed_loop_suite.py); --set takes '
         'GROUP.NAME=VALUE of fly-in-process (online, avoidance, histogram, proximity, sim)',
     )
+    parser.add_argument(
+        '--protocols',
+        nargs='+',
+        default=[SWITCH],
+        choices=PROTOCOLS,
+        help='with --closed-loop: switch (vision from half the flight), from-start (vision '
+        'from the first frame, Fig. 6 left), second-flight (a training flight, then a second '
+        'from its model with vision from the start; the second measured); default: switch',
+    )
     args = parser.parse_args(argv)
+    if args.protocols != [SWITCH] and not args.closed_loop:
+        parser.error('--protocols goes with --closed-loop')
     files = [_room_file(parser, spec) for spec in args.room_files]
     if args.rooms or files:
         names = list(args.rooms or []) + [str(path) for path, _ in files]

@@ -216,6 +216,11 @@ def test_the_main_job_flies_in_lockstep_unless_told_to_run_free(tmp_path, capsys
     assert 'real-time-factor' in capsys.readouterr().err
     with pytest.raises(SystemExit):
         parse_arguments(['--lockstep', '--free-running'])
+    assert parse_arguments(['--second-flight']).second_flight
+    for clash in (['--model-directory', str(tmp_path)], ['--fresh']):
+        with pytest.raises(SystemExit):  # the protocol makes its own model folder
+            parse_arguments(['--second-flight', *clash])
+    assert 'makes its own model folder' in capsys.readouterr().err
 
 
 @pytest.mark.node

@@ -15,6 +15,8 @@ becomes the report:
     tools/fly --trouble real          # a real camera's and range sensor's troubles
     tools/fly --room my_lab.yaml      # a room file: its size, textures and furniture
     tools/fly --free-running          # not in lockstep: the graph's lag as a vehicle meets it
+    tools/fly --second-flight         # a training flight, then one from its model (Fig. 6)
+    tools/fly --vision-from 0         # vision from the first frame, learning throughout
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import argparse
 import datetime as dt
 import json
 import math
+import shutil
 import sys
 import threading
 import time
@@ -110,6 +113,13 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
         help='with --model-directory: start from nothing there (no model loaded, a new '
         'dictionary); without it every flight is fresh anyway',
     )
+    parser.add_argument(
+        '--second-flight',
+        action='store_true',
+        help="the paper's real-flight protocol: this flight as training (in training/), then a "
+        'second one in the same room (another seed) from its model and dictionary, steering '
+        'by vision from the first frame (in second_flight/, the report that counts)',
+    )
     parser.add_argument('--graph', default='closed_loop_flight.yaml', help='graph file')
     parser.add_argument('--progress-every', type=float, default=30.0, help='sim s (30)')
     parser.add_argument('--set', action='append', default=[], help='extra process.param=value')
@@ -131,6 +141,8 @@ def parse_arguments(argv: list[str] | None) -> argparse.Namespace:
     ):
         parser.error('--real-time-factor must be > 0 (or 0 in lockstep, without --free-running)')
     args.real_time_factor = max(args.real_time_factor, 0.0)
+    if args.second_flight and (args.model_directory is not None or args.fresh):
+        parser.error('--second-flight makes its own model folder: no --model-directory/--fresh')
     args.trouble = parse_trouble(parser, args.trouble)
     args.room = parse_room(parser, args.room)
     return args
@@ -326,10 +338,56 @@ class ProgressMonitor:
         try_shutdown(context=self.context)
 
 
-def fly(args: argparse.Namespace) -> dict[str, Any]:
-    """Fly, record and report; returns the summary."""
+# The second flight's seed: another flight in the same room than the training flight's.
+SECOND_FLIGHT_SEED_OFFSET = 1000
+TRAINING, SECOND = 'training', 'second_flight'
+
+
+def fly_second_flight(args: argparse.Namespace) -> dict[str, Any]:
+    """The paper's real-flight protocol: a training flight, then a second flight that starts
+    from its model and dictionary (a copy of its model folder) and steers by vision from the
+    first frame. Returns the second flight's summary, which names the training flight's."""
     output = (args.output or default_output()).resolve()
     if output.exists() and any(output.iterdir()):
+        raise FlightError(f'{output} exists and is not empty: choose another --output')
+    training = argparse.Namespace(**{**vars(args), 'output': output / TRAINING})
+    first = fly(training)
+    models = output / SECOND / 'model'
+    shutil.copytree(output / TRAINING / 'model', models)
+    second = argparse.Namespace(
+        **{
+            **vars(args),
+            'output': output / SECOND,
+            'vision_from': 0.0,
+            'seed': args.seed + SECOND_FLIGHT_SEED_OFFSET,
+            'model_directory': models,
+            'fresh': False,
+        }
+    )
+    args.output = second.output  # main() marks it if the second flight cannot be reported
+    print("[fly] second flight: from the training flight's model, vision from the start")
+    keys = ('final_correlation', 'training_samples', 'wall_contacts', 'near_collisions_total')
+    return fly(
+        second,
+        protocol={
+            'protocol': 'second flight (a training flight, then this one from its model)',
+            'training_flight': {
+                'report_folder': str(output / TRAINING),
+                **{key: first.get(key) for key in keys},
+                'wall_contacts_after_switch': (first.get('wall_contacts') or 0)
+                - (first.get('wall_contacts_before_switch') or 0),
+            },
+        },
+    )
+
+
+def fly(args: argparse.Namespace, protocol: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Fly, record and report (`protocol`: what the report says about the flights before
+    this one); returns the summary."""
+    output = (args.output or default_output()).resolve()
+    models = getattr(args, 'model_directory', None)
+    # Empty, or holding only the model folder this flight goes on from (a second flight's).
+    if output.exists() and any(entry != models for entry in output.iterdir()):
         raise FlightError(f'{output} exists and is not empty: choose another --output')
     try:
         graph = load_graph(find_graph(args.graph))
@@ -412,6 +470,7 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
             'real_time_factor': args.real_time_factor,
             'lockstep': bool(getattr(args, 'lockstep', False)),
             'report_folder': str(output),
+            **(protocol or {}),
         },
     )
 
@@ -440,7 +499,7 @@ def main(argv: list[str] | None = None) -> int:
     """Command line of the main job."""
     args = parse_arguments(argv)
     try:
-        summary = fly(args)
+        summary = fly_second_flight(args) if args.second_flight else fly(args)
     except FlightError as exc:
         print(f'[fly] error: {exc}', file=sys.stderr)
         marked = mark_incomplete(args.output, str(exc))

@@ -38,6 +38,7 @@ import numpy as np
 from delfly_ssl_learner.core.evaluation import pearson
 
 from delfly_bringup.errors import BringupError
+from delfly_bringup.experiments.closed_loop import SECOND_FLIGHT_SEED_OFFSET
 from delfly_bringup.experiments.fleet import ProgressBar, run_tasks, where
 from delfly_bringup.experiments.flight_log import FlightLog, truth_at
 from delfly_bringup.experiments.inprocess_flight import LoopSettings, fly_in_process, fly_keeping
@@ -48,8 +49,6 @@ WINDOW_S = 60.0  # r is measured over this long before and after the switch
 CLEAN = 'clean'
 SWITCH, FROM_START, SECOND_FLIGHT = 'switch', 'from-start', 'second-flight'
 PROTOCOLS = (SWITCH, FROM_START, SECOND_FLIGHT)
-# The second flight's seed: another flight in the same room than the training flight's.
-SECOND_FLIGHT_SEED_OFFSET = 1000
 
 
 @dataclass(frozen=True)

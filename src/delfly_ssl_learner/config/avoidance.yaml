@@ -32,7 +32,7 @@
     lag_compensation: true
     # Evasive turn at each near collision (both modes): a uniform random angle in
     # [evasive_angle_min, evasive_angle_max] at evasive_turn_rate, then straight flight.
-    evasive_direction: random     # random (seeded) | alternate | left | right
+    evasive_direction: random     # random (seeded) | alternate | left | right | open_side
     evasive_angle_min: 90.0       # degrees
     evasive_angle_max: 180.0      # degrees
     evasive_turn_rate: 1.5        # rad/s

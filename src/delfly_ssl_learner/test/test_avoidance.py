@@ -166,6 +166,26 @@ def test_direction_modes(direction, expected):
     assert signs == expected
 
 
+def test_open_side_turns_where_vision_sees_space_and_falls_back_to_random():
+    def sign_after(front: float, left: float, vision_from: float = 0.0, seed: int = 0) -> int:
+        controller = AvoidanceController(
+            AvoidanceConfig(
+                evasive_direction='open_side', vision_start_time=vision_from, seed=seed
+            )
+        )
+        controller.update(0.0)
+        controller.observe_estimates(0.05, estimates(front, left))
+        controller.observe_near_collision(0.1)
+        return int(math.copysign(1, controller.update(0.1).angular_z))
+
+    assert sign_after(front=0.5, left=2.0) == 1  # the wall ahead, open on the left: left
+    assert sign_after(front=2.0, left=0.6) == -1  # something near on the left: right
+    # Within the margin, unknown, or before vision is on: the seeded random side.
+    for front, left, vision_from in ((1.0, 1.1, 0.0), (NAN, 2.0, 0.0), (0.5, 2.0, 50.0)):
+        sides = {sign_after(front, left, vision_from, seed) for seed in range(12)}
+        assert sides == {-1, 1}, (front, left, vision_from)
+
+
 def test_near_collision_during_a_turn_extends_it_in_the_same_direction():
     config = AvoidanceConfig(evasive_angle_min=90.0, evasive_angle_max=90.0)
     controller = AvoidanceController(config)

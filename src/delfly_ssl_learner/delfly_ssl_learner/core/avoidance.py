@@ -2,7 +2,8 @@
 
 Proximity-only: fly straight at `forward_speed`; at each near collision make an evasive turn
 (constant rate, a random angle in [evasive_angle_min, evasive_angle_max] degrees, direction
-`random` (seeded), `alternate`, `left` or `right`), then fly straight again. The default is
+`random` (seeded), `alternate`, `left`, `right`, or `open_side`: once vision is on, the side
+its estimates see open, else random), then fly straight again. The default is
 `random`, like the paper's simulation (a random heading offset at each wall): alternating turns
 tend to trap the vehicle in a corner, a fixed side makes it circle one wall.
 
@@ -53,7 +54,7 @@ from delfly_runtime.fields import described
 from .errors import ConfigurationError
 from .estimates import RegionEstimate
 
-DIRECTIONS = ('random', 'alternate', 'left', 'right')
+DIRECTIONS = ('random', 'alternate', 'left', 'right', 'open_side')
 VISION_TURN_DIRECTIONS = ('left', 'away')
 ESTIMATE_SOURCES = ('filtered', 'raw')
 VISION_START_REFERENCES = ('elapsed', 'clock')
@@ -141,7 +142,12 @@ class AvoidanceConfig:
     evasive_angle_max: float = described(
         180.0, 'largest evasive turn, degrees (the angle is uniform in [min, max])'
     )
-    evasive_direction: str = described('random', 'random (seeded) | alternate | left | right')
+    evasive_direction: str = described(
+        'random',
+        'random (seeded) | alternate | left | right | open_side (with vision on: left when the '
+        'left estimate is farther than the front by turn_away_margin, right when nearer, else '
+        'random)',
+    )
     seed: int = described(0, 'seed of the evasive turn random choices', read_only=True)
 
     def validate(self) -> AvoidanceConfig:
@@ -404,10 +410,29 @@ class AvoidanceController:
             sign = -1.0
         elif direction == 'alternate':
             sign = -self._last_direction_sign
+        elif direction == 'open_side' and (seen := self._open_side()) is not None:
+            sign = seen
         else:
             sign = 1.0 if self._rng.random() < 0.5 else -1.0
         self._last_direction_sign = sign
         return sign
+
+    def _open_side(self) -> float | None:
+        """The side vision sees open (left +1, right -1), or None: vision off, estimates
+        stale or unknown, or the two within turn_away_margin of each other. The camera sees
+        ahead and to the left only, so a left that looks nearer than the front is an
+        obstacle there: turn right."""
+        if not self.vision_active() or self.estimates_stale():
+            return None
+        left, front = self._left, self._front
+        if math.isnan(left) or math.isnan(front):
+            return None
+        margin = self._config.turn_away_margin
+        if left - front >= margin:
+            return 1.0
+        if front - left >= margin:
+            return -1.0
+        return None
 
     # -- output ----------------------------------------------------------------------------------
 

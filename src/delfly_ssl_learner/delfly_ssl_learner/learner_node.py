@@ -199,9 +199,19 @@ class LearnerNode(Node):
         self._start = StartUp(self, self.session.start, io_group)
         self.diagnostics = DiagnosticsReporter(
             self,
-            lambda: self.session.health(self.rejections.total, self.published),
+            self._health,
             self.params['diagnostics_period'],
         )
+
+    def _health(self) -> tuple[int, str, dict[str, Any]]:
+        level, message, values = self.session.health(self.rejections.total, self.published)
+        if self.order is not None:  # lockstep: what waits for its turn, and overflows
+            values = {
+                **values,
+                'lockstep_held': self.order.held,
+                'lockstep_overflows': self.order.overflows,
+            }
+        return level, message, values
 
     # --- parameters ----------------------------------------------------------------------
     def _check(self, values: dict[str, Any]) -> str | None:

@@ -80,3 +80,17 @@ def test_stamps_are_whole_nanoseconds():
             sec, nanosec = 12, 345_678_901
 
     assert stamp_ns(Header) == 12_345_678_901
+
+
+def test_too_much_held_is_released_in_stamp_order_and_counted():
+    # A graph whose odometry or proximity node is not in lockstep: nothing would release.
+    order: LearnerInputOrder[str, str] = LearnerInputOrder(max_held=3)
+    assert order.on_frame(N2, 'h2') == [] and order.on_frame(N1, 'h1') == []
+    assert order.on_near_collision('nc') == []
+    assert order.on_frame(N3, 'h3') == [
+        (FRAME, 'h1'),
+        (FRAME, 'h2'),
+        (FRAME, 'h3'),
+        (NEAR_COLLISION, 'nc'),
+    ]
+    assert order.overflows == 1 and order.held == 0

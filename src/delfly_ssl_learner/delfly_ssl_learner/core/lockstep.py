@@ -80,10 +80,14 @@ class LearnerInputOrder(Generic[Frame, Item]):
       proximity node publishes it after the near collision) and that frame's histograms
       (or its `textons/skipped`) have been taken in.
     Every call returns what to take in now, in order: (FRAME, frame) or (NEAR_COLLISION,
-    item). Stamps are integer nanoseconds.
+    item). Stamps are integer nanoseconds. More than `max_held` inputs waiting (a graph
+    where the proximity node or odometry is not in lockstep) releases them all, in stamp
+    order, counted in `overflows`: memory stays bounded and nothing is lost.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, max_held: int = 200) -> None:
+        self.max_held = max_held
+        self.overflows = 0
         self._frames: list[tuple[int, Frame]] = []  # held: (stamp, histograms)
         self._untagged: list[Item] = []  # arrived; their frame's check not yet
         self._tagged: list[tuple[int, Item]] = []  # (frame stamp, near collision)
@@ -94,12 +98,27 @@ class LearnerInputOrder(Generic[Frame, Item]):
     def on_frame(self, stamp: int, frame: Frame) -> list[tuple[str, Any]]:
         """A frame's histograms arrived."""
         self._frames.append((stamp, frame))
-        return self._ready()
+        return self._flush() if self.held > self.max_held else self._ready()
 
     def on_near_collision(self, item: Item) -> list[tuple[str, Any]]:
         """A near collision arrived: held until its frame is known and taken in."""
         self._untagged.append(item)
-        return []
+        return self._flush() if self.held > self.max_held else []
+
+    def _flush(self) -> list[tuple[str, Any]]:
+        """Everything held, in stamp order (untagged near collisions last), counted."""
+        self.overflows += 1
+        entries: list[tuple[int, int, str, Any]] = [
+            (stamp, 0, FRAME, frame) for stamp, frame in self._frames
+        ]
+        entries += [(stamp, 1, NEAR_COLLISION, item) for stamp, item in self._tagged]
+        entries.sort(key=lambda entry: entry[:2])
+        ready: list[tuple[str, Any]] = [(kind, value) for _, _, kind, value in entries]
+        ready += [(NEAR_COLLISION, item) for item in self._untagged]
+        if self._frames:
+            self.vision = max(self.vision, max(stamp for stamp, _ in self._frames))
+        self._frames, self._tagged, self._untagged = [], [], []
+        return ready
 
     def on_odom(self, stamp: int) -> list[tuple[str, Any]]:
         """A frame's odometry has been taken in."""

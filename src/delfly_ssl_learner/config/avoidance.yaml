@@ -30,6 +30,7 @@
     # distance flown since (forward_speed x age) before the thresholds, so a lagging graph
     # turns earlier; an image older than estimate_timeout makes the estimates stale too.
     lag_compensation: true
+    proximity_reflex: true        # vision on: a near collision still turns (false: counted)
     # Evasive turn at each near collision (both modes): a uniform random angle in
     # [evasive_angle_min, evasive_angle_max] at evasive_turn_rate, then straight flight.
     evasive_direction: random     # random (seeded) | alternate | left | right | open_side

@@ -186,6 +186,22 @@ def test_open_side_turns_where_vision_sees_space_and_falls_back_to_random():
         assert sides == {-1, 1}, (front, left, vision_from)
 
 
+def test_without_the_proximity_reflex_vision_alone_steers_once_it_is_on():
+    controller = AvoidanceController(
+        AvoidanceConfig(proximity_reflex=False, vision_start_time=5.0)
+    )
+    controller.update(0.0)
+    controller.observe_near_collision(1.0)  # before vision: the evasive turn as ever
+    assert controller.update(1.0).behaviour == 'evasive_turn'
+    controller.update(20.0)
+    controller.observe_estimates(20.0, estimates(3.0, 3.0))
+    controller.observe_near_collision(20.1)  # vision on, estimates fresh: counted, no turn
+    assert controller.update(20.1).behaviour == 'straight'
+    assert controller.counters.near_collisions_without_reflex == 1
+    controller.observe_near_collision(30.0)  # estimates stale: the reflex is back
+    assert controller.update(30.0).behaviour == 'evasive_turn'
+
+
 def test_near_collision_during_a_turn_extends_it_in_the_same_direction():
     config = AvoidanceConfig(evasive_angle_min=90.0, evasive_angle_max=90.0)
     controller = AvoidanceController(config)

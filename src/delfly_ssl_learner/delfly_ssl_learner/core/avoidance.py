@@ -130,6 +130,11 @@ class AvoidanceConfig:
         "subtract the distance flown since the estimate's image (forward_speed x its age by "
         'stamp) from the estimates before the thresholds: a lagging graph turns earlier',
     )
+    proximity_reflex: bool = described(
+        True,
+        'with vision on (and estimates fresh), a near collision still starts the evasive turn; '
+        'false: vision alone steers then, near collisions are only counted',
+    )
     front_region: str = described('front', 'estimate region looking ahead')
     left_region: str = described('left', 'estimate region looking left')
     evasive_turn_rate: float = described(
@@ -202,6 +207,10 @@ class AvoidanceConfig:
                 )
         if not self.front_region or not self.left_region:
             raise AvoidanceConfigError('front_region and left_region must not be empty')
+        if not isinstance(self.proximity_reflex, bool):
+            raise AvoidanceConfigError(
+                f'proximity_reflex must be true or false, got {self.proximity_reflex!r}'
+            )
         if not isinstance(self.lag_compensation, bool):
             raise AvoidanceConfigError(
                 f'lag_compensation must be true or false, got {self.lag_compensation!r}'
@@ -239,6 +248,7 @@ class AvoidanceCounters:
     near_collisions: int = 0
     evasive_turns: int = 0
     near_collisions_during_turn: int = 0
+    near_collisions_without_reflex: int = 0  # vision on, proximity_reflex false: no turn
     vision_turn_updates: int = 0
     vision_turns_right: int = 0  # vision turns begun to the right (vision_turn_direction away)
     uninformed_updates: int = 0  # vision on, but every estimate NaN/missing
@@ -391,6 +401,10 @@ class AvoidanceController:
         """The proximity sensor fired: start an evasive turn (or restart the one in progress)."""
         self._advance(now)
         self.counters.near_collisions += 1
+        config = self._config
+        if not config.proximity_reflex and self.vision_active(now) and not self.estimates_stale():
+            self.counters.near_collisions_without_reflex += 1
+            return
         if self._turn_remaining > 0:
             # A new obstacle during the turn: turn further the same way; flipping would
             # oscillate in front of the wall.
@@ -398,7 +412,6 @@ class AvoidanceController:
         else:
             self._turn_sign = self._choose_direction()
             self.counters.evasive_turns += 1
-        config = self._config
         angle = math.radians(self._rng.uniform(config.evasive_angle_min, config.evasive_angle_max))
         self._turn_remaining = angle / config.evasive_turn_rate
 

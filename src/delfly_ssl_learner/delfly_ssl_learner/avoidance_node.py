@@ -36,6 +36,7 @@ from .core.avoidance import (
     AvoidanceConfig,
     AvoidanceConfigError,
     AvoidanceController,
+    estimate_value,
 )
 from .core.estimates import RegionEstimate
 from .core.lockstep import LockstepAnswers, stamp_ns
@@ -182,13 +183,11 @@ class AvoidanceNode(Node):
             self._on_timer()
 
     def _carries_a_distance(self, regions: dict[str, RegionEstimate]) -> bool:
-        filtered = self.params['estimate_source'] == 'filtered'
+        source = self.params['estimate_source']
         for name in (self.params['front_region'], self.params['left_region']):
             estimate = regions.get(name)
-            if estimate is not None:
-                value = estimate.distance_filtered if filtered else estimate.distance
-                if not math.isnan(value):
-                    return True
+            if estimate is not None and not math.isnan(estimate_value(estimate, source)):
+                return True
         return False
 
     def _on_near_collision(self, msg: NearCollision) -> None:

@@ -202,6 +202,19 @@ def test_without_the_proximity_reflex_vision_alone_steers_once_it_is_on():
     assert controller.update(30.0).behaviour == 'evasive_turn'
 
 
+def test_the_nearer_source_takes_the_nearer_of_raw_and_filtered():
+    from delfly_ssl_learner.core.avoidance import estimate_value
+
+    assert estimate_value(RegionEstimate(distance=0.7, distance_filtered=2.2), 'nearer') == 0.7
+    assert estimate_value(RegionEstimate(distance=2.5, distance_filtered=1.1), 'nearer') == 1.1
+    assert estimate_value(RegionEstimate(distance=NAN, distance_filtered=1.1), 'nearer') == 1.1
+    assert math.isnan(estimate_value(RegionEstimate(), 'nearer'))
+    controller = vision_controller(estimate_source='nearer')
+    controller.update(0.0)
+    controller.observe_estimates(0.1, estimates(front=2.2, left=3.0, raw_front=0.7))
+    assert controller.update(0.1).behaviour == 'vision_turn'  # the raw one reads near
+
+
 def test_near_collision_during_a_turn_extends_it_in_the_same_direction():
     config = AvoidanceConfig(evasive_angle_min=90.0, evasive_angle_max=90.0)
     controller = AvoidanceController(config)

@@ -56,7 +56,7 @@ from .estimates import RegionEstimate
 
 DIRECTIONS = ('random', 'alternate', 'left', 'right', 'open_side')
 VISION_TURN_DIRECTIONS = ('left', 'away')
-ESTIMATE_SOURCES = ('filtered', 'raw')
+ESTIMATE_SOURCES = ('filtered', 'raw', 'nearer')
 VISION_START_REFERENCES = ('elapsed', 'clock')
 
 MODE_PROXIMITY_ONLY = 'proximity_only'
@@ -120,7 +120,11 @@ class AvoidanceConfig:
         'elapsed',
         'elapsed: s since this node started; clock: the node clock value (e.g. sim time)',
     )
-    estimate_source: str = described('filtered', 'filtered: distance_filtered; raw: distance')
+    estimate_source: str = described(
+        'filtered',
+        'filtered: distance_filtered; raw: distance; nearer: the nearer of the two (the '
+        "filter's lag at close range, the raw one's noise far)",
+    )
     estimate_timeout: float = described(
         1.0, 'no estimates for this long (s): proximity-only at stale_speed, flagged stale'
     )
@@ -238,6 +242,19 @@ class Command:
     linear_x: float
     angular_z: float
     behaviour: str
+
+
+def estimate_value(estimate: RegionEstimate, source: str) -> float:
+    """The distance an estimate gives the controller by `estimate_source` (NaN: none; for
+    `nearer`, NaN only when both are); TypeError/ValueError for a value that is no number."""
+    filtered, raw = float(estimate.distance_filtered), float(estimate.distance)
+    if source == 'filtered':
+        return filtered
+    if source == 'raw':
+        return raw
+    if math.isnan(filtered) or math.isnan(raw):
+        return raw if math.isnan(filtered) else filtered
+    return min(filtered, raw)
 
 
 @dataclass
@@ -383,12 +400,8 @@ class AvoidanceController:
         if estimate is None:
             self.counters.missing_regions += 1
             return math.nan
-        if self._config.estimate_source == 'filtered':
-            value = estimate.distance_filtered
-        else:
-            value = estimate.distance
         try:
-            value = float(value)
+            value = estimate_value(estimate, self._config.estimate_source)
         except (TypeError, ValueError):
             self.counters.rejected_estimates += 1
             return math.nan

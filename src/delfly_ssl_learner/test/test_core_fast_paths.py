@@ -19,19 +19,24 @@ from delfly_ssl_learner.core import (
     TextonDictionary,
 )
 from delfly_ssl_learner.core.in_flight import InFlightDictionary, in_flight_histograms
-from delfly_ssl_learner.core.learners import MERGE_RULES
+from delfly_ssl_learner.core.learners import MERGE_RULES, nearest_indices
 
 pytestmark = pytest.mark.unit
 
 
 def reference_estimate(points, labels, row, k):
-    """The k-NN estimate as first written: scores |p|² - 2 p·x, the k lowest."""
+    """The k-NN estimate written plainly: scores |p|² - 2 p·x, the k lowest by a stable sort
+    (ties to the lower index), their labels summed nearest first."""
     norms = np.einsum('ij,ij->i', points, points)
     scores = norms - 2.0 * (points @ row)
-    chosen = labels[scores.argpartition(k - 1)[:k]] if labels.size > k else labels
-    chosen = chosen.tolist()
+    chosen = labels[np.argsort(scores, kind='stable')[:k]].tolist()
     mean = sum(chosen) / len(chosen)
     return mean, math.sqrt(sum((v - mean) ** 2 for v in chosen) / len(chosen))
+
+
+def plain_neighbours(points, row, k):
+    """The k nearest by the plain formula |x - p|², ties to the lower index."""
+    return np.argsort(((points - row) ** 2).sum(1), kind='stable')[:k]
 
 
 def histogram_rows(rng, count, bins=24):
@@ -54,6 +59,47 @@ def test_estimate_equals_the_reference_bit_for_bit(cls):
     for row in queries[20:60]:
         exact = np.argsort(((points - row) ** 2).sum(1))[:5]
         assert learner.estimate(row).distance == pytest.approx(labels[exact].mean(), rel=1e-12)
+
+
+@pytest.mark.parametrize('k', [1, 5, 8, 9, 40])
+def test_estimate_ties_go_to_the_lower_index_as_the_plain_formula_sorts_them(k):
+    """Duplicated stored points with other labels tie exactly (both formulas give equal
+    rows equal distances): the neighbours are those of a stable sort of the plain |x - p|²,
+    for the argmin path (k <= 8) and the partition path alike."""
+    rng = np.random.default_rng(k)
+    points = histogram_rows(rng, 300)
+    points[150:200] = points[100:150]  # 50 duplicates, far in the store from their twin
+    points[250:260] = points[100]  # and one point 11 times
+    labels = rng.uniform(0.5, 4.0, 300)
+    learner = KnnLearner(24, k=k)
+    learner.learn(points, labels)
+    queries = np.concatenate([points[95:160], points[[100, 250, 7]], histogram_rows(rng, 40)])
+    queries[-10:] = points[100:110] + rng.normal(0.0, 0.01, (10, 24))  # near a duplicated pair
+    tied = 0
+    for row in queries:
+        plain = plain_neighbours(points, row, k)
+        distances = ((points - row) ** 2).sum(1)
+        tied += int(np.sum(distances == distances[plain[-1]]) > 1)
+        got = learner.estimate(row)
+        chosen = labels[plain].tolist()
+        mean = sum(chosen) / k
+        assert got.distance == mean
+        assert got.spread == math.sqrt(sum((v - mean) ** 2 for v in chosen) / k)
+        assert (got.distance, got.spread) == reference_estimate(points, labels, row, k)
+    assert tied >= 10  # the boundary of the k nearest fell inside a tie that often
+
+
+def test_nearest_indices_equal_a_stable_sort():
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        n = int(rng.integers(2, 300))
+        scores = rng.integers(0, 12, n).astype(np.float64)  # many exact ties
+        k = int(rng.integers(1, n))
+        expected = np.argsort(scores, kind='stable')[:k]
+        np.testing.assert_array_equal(nearest_indices(scores, k), expected)
+    scores = np.array([3.0, np.nan, 1.0, 2.0])  # a NaN query's scores: still k indices
+    assert set(nearest_indices(scores, 2).tolist()) <= {0, 1, 2, 3}
+    assert nearest_indices(scores, 2).size == 2
 
 
 def test_estimate_converts_other_inputs_and_refuses_a_wrong_size():
@@ -144,6 +190,9 @@ def test_batched_histograms_equal_frame_by_frame_and_the_reference(grid, num_tex
     images[:4] = images[:4] // 64 * 64  # few grey levels: many equal patches
     for integer in (True, False):
         extractor = HistogramExtractor(random_dictionary(rng, num_textons, integer), grid=grid)
+        # Integer textons: one frame's distances in one product (exact), the frames of a
+        # block in the two-step product; both must agree with each other and the reference.
+        assert (extractor._exact_rows is not None) == integer
         frame_by_frame = np.stack([extractor.compute_bins(image, encoding) for image in images])
         many = extractor.compute_bins_many(images, encoding)
         assert many.shape == (12, 3, num_textons)

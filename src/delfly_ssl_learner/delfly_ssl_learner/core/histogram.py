@@ -200,8 +200,25 @@ class HistogramExtractor:
         self.sampling = sampling
         self._rng = np.random.default_rng(seed)
         flat = dictionary.flat().astype(np.float32)
-        self._textons_t = np.ascontiguousarray(flat.T)
+        # -2 t, so a product gives -2 p·t at once: exactly -2 (p·t) (a power-of-two scale).
+        self._textons_t = np.ascontiguousarray(flat.T) * np.float32(-2.0)
         self._texton_norms = (flat.astype(np.float64) ** 2).sum(1).astype(np.float32)
+        # Integer textons matched with raw (integer) patches: every product and partial sum
+        # of |t|² - 2 p·t is an integer below 2^24, exact in float32 in any order, so |t|²
+        # rides in the same product (a ones column on the patches, a |t|² row on the
+        # textons) and a frame takes one BLAS call for its distances, same results.
+        values = flat.shape[1]
+        self._exact_rows: np.ndarray | None = None
+        if (
+            self.normalisation == 'none'
+            and np.array_equal(flat, np.rint(flat))
+            and flat.min(initial=0.0) >= 0.0
+            and flat.max(initial=0.0) <= 255.0
+            and 3 * values * 255 * 255 < 1 << 24
+        ):
+            self._exact_rows = np.vstack([self._textons_t, self._texton_norms[None, :]])
+        # Frequencies of every count of patches, divided once: c / N as the division gives it.
+        self._frequencies = np.arange(self.patches_per_region + 1) / float(self.patches_per_region)
         self._bin_offsets = np.repeat(
             np.arange(len(self.regions)) * dictionary.num_textons, self.patches_per_region
         )
@@ -298,11 +315,20 @@ class HistogramExtractor:
             pixels = smooth_image(pixels, self.blur_sigma)
         height, width = pixels.shape[:2]
         index = self._gather_index(height, width, encoding)
-        patches = pixels.reshape(-1).take(index).astype(np.float32)
-        normalise_patches(patches, self.normalisation, self._gains(pixels, encoding))
-        nearest = self._nearest(patches)
+        exact = self._exact_rows
+        if exact is not None and index.shape[0] <= _MATCH_BLOCK_ROWS:
+            # One product: [p, 1]·[-2t; |t|²] (see __init__).
+            patches = np.empty((index.shape[0], index.shape[1] + 1), dtype=np.float32)
+            patches[:, -1] = 1.0
+            np.copyto(patches[:, :-1], pixels.reshape(-1).take(index))
+            nearest = patches.dot(exact).argmin(axis=1)
+        else:
+            patches = pixels.reshape(-1).take(index).astype(np.float32)
+            normalise_patches(patches, self.normalisation, self._gains(pixels, encoding))
+            nearest = self._nearest(patches)
         counts = np.bincount(nearest + self._bin_offsets, minlength=self._total_bins)
-        return counts.reshape(len(self.regions), -1) / float(self.patches_per_region)
+        frequencies: np.ndarray = self._frequencies.take(counts.reshape(len(self.regions), -1))
+        return frequencies
 
     def compute_bins_many(
         self, images: np.ndarray | Sequence[np.ndarray], encoding: str = 'rgb8'
@@ -404,12 +430,11 @@ class HistogramExtractor:
         for start in range(0, count, _MATCH_BLOCK_ROWS):
             block = patches[..., start : start + _MATCH_BLOCK_ROWS, :]
             if scores is None:
-                out = block @ self._textons_t
+                out = block @ self._textons_t  # -2 p·t (the textons hold -2 t)
             else:
                 out = scores[..., : block.shape[-2], :]
                 np.matmul(block, self._textons_t, out=out)
-            out *= -2.0  # exact; |t|² + (-2 p·t) is |t|² - 2 p·t bit for bit
-            out += self._texton_norms
+            out += self._texton_norms  # |t|² + (-2 p·t) is |t|² - 2 p·t bit for bit
             out.argmin(axis=-1, out=nearest[..., start : start + block.shape[-2]])
         return nearest
 

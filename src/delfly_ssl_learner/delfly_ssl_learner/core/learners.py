@@ -22,7 +22,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
@@ -53,6 +53,7 @@ MAX_CAPACITY = 200_000
 MAX_LABEL_WEIGHT = 1e6
 _FLOAT64 = np.dtype(np.float64)  # a singleton: `is` is the cheap dtype test
 _GROUPED_ROWS = 16  # distance rows from which Ward's factors are made per distinct weight
+_ARGMIN_K = 8  # up to this k, the estimate takes its neighbours one argmin at a time
 
 
 @dataclass(frozen=True)
@@ -210,9 +211,9 @@ def with_defaults(kind: str, parameters: Mapping[str, Any]) -> dict[str, Any]:
     return {**{p.name: p.default for p in LEARNER_PARAMETERS[kind]}, **parameters}
 
 
-@dataclass(frozen=True)
-class Estimate:
-    """A distance estimate in metres and its spread (NaN when unknown)."""
+class Estimate(NamedTuple):
+    """A distance estimate in metres and its spread (NaN when unknown). A named tuple: made
+    once per region and frame, it costs less than a frozen dataclass."""
 
     distance: float
     spread: float
@@ -320,6 +321,20 @@ class Learner(ABC):
         return rows
 
 
+def nearest_indices(scores: np.ndarray, k: int) -> np.ndarray:
+    """Indices of the k lowest of (n,) finite scores (k < n), lowest first, ties to the lower
+    index: the order a stable sort gives, without sorting all n. A NaN among the scores
+    (a NaN query) falls back to argpartition's choice."""
+    kth = np.partition(scores, k - 1)[k - 1]
+    below = np.flatnonzero(scores < kth)
+    ties = np.flatnonzero(scores == kth)[: k - below.size]
+    chosen = np.concatenate([below, ties])
+    if chosen.size < k:
+        chosen = scores.argpartition(k - 1)[:k]
+    result: np.ndarray = chosen[np.argsort(scores[chosen], kind='stable')]
+    return result
+
+
 class WidrowHoffLearner(Learner):
     """ADALINE: a = W·p + b, updated per labelled sample with W += 2αe·p, b += 2αe."""
 
@@ -422,11 +437,13 @@ class _KnnBase(Learner):
         self.k = int(K.checked(value))
 
     def estimate(self, histogram: np.ndarray) -> Estimate:
-        # The per-frame hot path: a float64 row of the right shape skips conversion, and
-        # the scores take one product and one in-place sum. |x - p|² up to the constant
-        # |x|² (which does not change the ranking) is |p|² - 2 p·x; p·(-2x) equals -2 (p·x)
-        # exactly (a power-of-two scale), so the scores are bit-for-bit those of the
-        # straightforward `norms - 2.0 * (points @ row)` (pinned in test_learners_fast).
+        # The per-frame hot path, a handful of numpy calls: a float64 row of the right shape
+        # skips conversion; the scores |p|² - 2 p·x (|x - p|² up to the constant |x|², which
+        # does not change the ranking) take one matrix-vector product and one in-place sum,
+        # and p·(-2x) equals -2 (p·x) exactly (a power-of-two scale), so they are bit for
+        # bit those of the straightforward `norms - 2.0 * (points @ row)`. The k lowest
+        # scores are the neighbours, ties to the lower index, and their labels are summed
+        # nearest first (`nearest_indices`; pinned in test_core_fast_paths).
         row = histogram
         if type(row) is not np.ndarray or row.dtype is not _FLOAT64 or row.shape != self._shape:
             row = self._check_row(row)
@@ -434,13 +451,21 @@ class _KnnBase(Learner):
         count = labels.shape[0]
         if count == 0:
             return NO_ESTIMATE
-        scores = points @ (row * -2.0)
+        scores = points.dot(row * -2.0)
         scores += norms
         k = self.k
-        if count > k:
-            chosen = labels[scores.argpartition(k - 1)[:k]].tolist()
-        else:
+        if count <= k:
             chosen = labels.tolist()
+        elif k <= _ARGMIN_K:
+            # One argmin per neighbour (the first of equal scores: the lower index), each
+            # taken out by an infinite score: cheaper than a partition for a few.
+            chosen = []
+            for _ in range(k):
+                index = scores.argmin()
+                chosen.append(labels.item(index))
+                scores[index] = math.inf
+        else:
+            chosen = labels[nearest_indices(scores, k)].tolist()
         size = len(chosen)
         mean = sum(chosen) / size
         spread = math.sqrt(sum([(value - mean) ** 2 for value in chosen]) / size)

@@ -19,24 +19,32 @@ from delfly_ssl_learner.core import (
     TextonDictionary,
 )
 from delfly_ssl_learner.core.in_flight import InFlightDictionary, in_flight_histograms
-from delfly_ssl_learner.core.learners import MERGE_RULES, nearest_indices
+from delfly_ssl_learner.core.learners import MERGE_RULES
 
 pytestmark = pytest.mark.unit
 
 
+def reference_scores(points, row):
+    """The scores as first written: |p|² - 2 p·x."""
+    return np.einsum('ij,ij->i', points, points) - 2.0 * (points @ row)
+
+
 def reference_estimate(points, labels, row, k):
-    """The k-NN estimate written plainly: scores |p|² - 2 p·x, the k lowest by a stable sort
-    (ties to the lower index), their labels summed nearest first."""
-    norms = np.einsum('ij,ij->i', points, points)
-    scores = norms - 2.0 * (points @ row)
-    chosen = labels[np.argsort(scores, kind='stable')[:k]].tolist()
+    """The k-NN estimate as first written (the k lowest scores as argpartition picks them),
+    with the labels summed nearest first when the k-th score is not tied with the next (the
+    set is then unique), else in argpartition's order."""
+    scores = reference_scores(points, row)
+    if labels.size <= k:
+        chosen = labels.tolist()
+    else:
+        nearest = scores.argpartition(k - 1)[:k]
+        ordered = np.argsort(scores, kind='stable')
+        if k <= 8 and scores[ordered[k]] != scores[ordered[k - 1]]:
+            assert sorted(nearest.tolist()) == sorted(ordered[:k].tolist())
+            nearest = ordered[:k]
+        chosen = labels[nearest].tolist()
     mean = sum(chosen) / len(chosen)
     return mean, math.sqrt(sum((v - mean) ** 2 for v in chosen) / len(chosen))
-
-
-def plain_neighbours(points, row, k):
-    """The k nearest by the plain formula |x - p|², ties to the lower index."""
-    return np.argsort(((points - row) ** 2).sum(1), kind='stable')[:k]
 
 
 def histogram_rows(rng, count, bins=24):
@@ -62,10 +70,11 @@ def test_estimate_equals_the_reference_bit_for_bit(cls):
 
 
 @pytest.mark.parametrize('k', [1, 5, 8, 9, 40])
-def test_estimate_ties_go_to_the_lower_index_as_the_plain_formula_sorts_them(k):
-    """Duplicated stored points with other labels tie exactly (both formulas give equal
-    rows equal distances): the neighbours are those of a stable sort of the plain |x - p|²,
-    for the argmin path (k <= 8) and the partition path alike."""
+def test_estimate_keeps_argpartitions_neighbours_through_ties(k):
+    """Duplicated stored points with other labels tie exactly (equal rows get equal scores):
+    the neighbours are argpartition's, as the estimate first chose them, for the argmin
+    path (k <= 8) and the partition path alike; without a tie at the k-th, the plain
+    formula |x - p|² gives the same neighbours."""
     rng = np.random.default_rng(k)
     points = histogram_rows(rng, 300)
     points[150:200] = points[100:150]  # 50 duplicates, far in the store from their twin
@@ -77,29 +86,18 @@ def test_estimate_ties_go_to_the_lower_index_as_the_plain_formula_sorts_them(k):
     queries[-10:] = points[100:110] + rng.normal(0.0, 0.01, (10, 24))  # near a duplicated pair
     tied = 0
     for row in queries:
-        plain = plain_neighbours(points, row, k)
-        distances = ((points - row) ** 2).sum(1)
-        tied += int(np.sum(distances == distances[plain[-1]]) > 1)
+        scores = reference_scores(points, row)
+        first = labels[scores.argpartition(k - 1)[:k]]
+        ordered = np.sort(scores)
+        tie = ordered[k] == ordered[k - 1]
+        tied += int(tie)
         got = learner.estimate(row)
-        chosen = labels[plain].tolist()
-        mean = sum(chosen) / k
-        assert got.distance == mean
-        assert got.spread == math.sqrt(sum((v - mean) ** 2 for v in chosen) / k)
         assert (got.distance, got.spread) == reference_estimate(points, labels, row, k)
-    assert tied >= 10  # the boundary of the k nearest fell inside a tie that often
-
-
-def test_nearest_indices_equal_a_stable_sort():
-    rng = np.random.default_rng(4)
-    for _ in range(200):
-        n = int(rng.integers(2, 300))
-        scores = rng.integers(0, 12, n).astype(np.float64)  # many exact ties
-        k = int(rng.integers(1, n))
-        expected = np.argsort(scores, kind='stable')[:k]
-        np.testing.assert_array_equal(nearest_indices(scores, k), expected)
-    scores = np.array([3.0, np.nan, 1.0, 2.0])  # a NaN query's scores: still k indices
-    assert set(nearest_indices(scores, 2).tolist()) <= {0, 1, 2, 3}
-    assert nearest_indices(scores, 2).size == 2
+        assert got.distance == pytest.approx(first.mean(), rel=1e-14)
+        if not tie:
+            plain = np.argsort(((points - row) ** 2).sum(1), kind='stable')[:k]
+            assert sorted(labels[plain].tolist()) == sorted(first.tolist())
+    assert tied >= 10  # the k-th score fell inside a tie that often
 
 
 def test_estimate_converts_other_inputs_and_refuses_a_wrong_size():

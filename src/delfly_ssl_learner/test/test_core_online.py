@@ -185,6 +185,36 @@ def test_rejected_inputs_are_counted_not_raised():
     assert learner.add_histograms(stamp, good, DICT) is not None
 
 
+@pytest.mark.filterwarnings('ignore:overflow encountered:RuntimeWarning')
+def test_non_finite_and_unnormalised_bins_are_told_apart():
+    """The frame check reads the least and largest bin: an infinity or NaN anywhere is
+    not_finite, finite bins whose sum misses 1 (or overflows) are not_normalised, negative
+    bins too."""
+    learner, stamp = trained_learner(flights=1)
+    good = frame(2.0)
+    cases = []
+    for value in (np.inf, -np.inf, np.nan):
+        bad = good['front'].copy()
+        bad[3] = value
+        cases.append(({'front': bad, 'left': good['left']}, Refusal.NOT_FINITE))
+    plus_minus = good['front'].copy()
+    plus_minus[:2] = np.inf, -np.inf  # a NaN sum
+    cases.append(({'front': plus_minus, 'left': good['left']}, Refusal.NOT_FINITE))
+    huge = good['front'].copy()
+    huge[:2] = 1e308  # finite, the sum overflows
+    cases.append(({'front': huge, 'left': good['left']}, Refusal.NOT_NORMALISED))
+    cases.append(({'front': good['front'] * 2, 'left': good['left']}, Refusal.NOT_NORMALISED))
+    negative = good['front'].copy()
+    shift = negative[1] + 0.1  # the same sum with a negative bin
+    negative[:2] += (shift, -shift)
+    assert negative.min() < 0 and abs(negative.sum() - good['front'].sum()) < 1e-9
+    cases.append(({'front': negative, 'left': good['left']}, Refusal.NOT_NORMALISED))
+    for histograms, reason in cases:
+        assert learner.offer_histograms(stamp, histograms, DICT) is reason
+    assert learner.offer_histograms(math.inf, good, DICT) is Refusal.NOT_FINITE
+    assert learner.offer_histograms(stamp, good, DICT) is not None
+
+
 def test_time_jump_back_keeps_the_model_and_drops_buffered_frames():
     learner, stamp = trained_learner(flights=2)
     samples = learner.status().training_samples

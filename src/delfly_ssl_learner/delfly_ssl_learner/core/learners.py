@@ -321,18 +321,24 @@ class Learner(ABC):
         return rows
 
 
-def nearest_indices(scores: np.ndarray, k: int) -> np.ndarray:
-    """Indices of the k lowest of (n,) finite scores (k < n), lowest first, ties to the lower
-    index: the order a stable sort gives, without sorting all n. A NaN among the scores
-    (a NaN query) falls back to argpartition's choice."""
-    kth = np.partition(scores, k - 1)[k - 1]
-    below = np.flatnonzero(scores < kth)
-    ties = np.flatnonzero(scores == kth)[: k - below.size]
-    chosen = np.concatenate([below, ties])
-    if chosen.size < k:
-        chosen = scores.argpartition(k - 1)[:k]
-    result: np.ndarray = chosen[np.argsort(scores[chosen], kind='stable')]
-    return result
+def _nearest_labels(scores: np.ndarray, labels: np.ndarray, k: int) -> list[float]:
+    """The labels of the k lowest of (n > k,) scores, nearest first, taken one argmin at a
+    time (each then set to infinity: `scores` is overwritten), cheaper than a partition for
+    a few. Empty when the next score equals the k-th: which of the tied points is a
+    neighbour is then left to argpartition, as the estimate always did, so the neighbours
+    are the same; only the order their labels are summed in (nearest first here) can move
+    the mean by a rounding."""
+    chosen = []
+    argmin, label = scores.argmin, labels.item
+    last = math.nan
+    for _ in range(k):
+        index = argmin()
+        chosen.append(label(index))
+        last = scores.item(index)
+        scores[index] = math.inf
+    if scores.min() == last or not math.isfinite(last):
+        return []
+    return chosen
 
 
 class WidrowHoffLearner(Learner):
@@ -441,9 +447,9 @@ class _KnnBase(Learner):
         # skips conversion; the scores |p|² - 2 p·x (|x - p|² up to the constant |x|², which
         # does not change the ranking) take one matrix-vector product and one in-place sum,
         # and p·(-2x) equals -2 (p·x) exactly (a power-of-two scale), so they are bit for
-        # bit those of the straightforward `norms - 2.0 * (points @ row)`. The k lowest
-        # scores are the neighbours, ties to the lower index, and their labels are summed
-        # nearest first (`nearest_indices`; pinned in test_core_fast_paths).
+        # bit those of the straightforward `norms - 2.0 * (points @ row)`. The neighbours
+        # are the k lowest scores as argpartition picks them (pinned in
+        # test_core_fast_paths).
         row = histogram
         if type(row) is not np.ndarray or row.dtype is not _FLOAT64 or row.shape != self._shape:
             row = self._check_row(row)
@@ -456,16 +462,12 @@ class _KnnBase(Learner):
         k = self.k
         if count <= k:
             chosen = labels.tolist()
-        elif k <= _ARGMIN_K:
-            # One argmin per neighbour (the first of equal scores: the lower index), each
-            # taken out by an infinite score: cheaper than a partition for a few.
-            chosen = []
-            for _ in range(k):
-                index = scores.argmin()
-                chosen.append(labels.item(index))
-                scores[index] = math.inf
         else:
-            chosen = labels[nearest_indices(scores, k)].tolist()
+            chosen = _nearest_labels(scores, labels, k) if k <= _ARGMIN_K else []
+            if not chosen:  # a tie at the k-th score (or a large k): argpartition decides
+                scores = points.dot(row * -2.0)
+                scores += norms
+                chosen = labels[scores.argpartition(k - 1)[:k]].tolist()
         size = len(chosen)
         mean = sum(chosen) / size
         spread = math.sqrt(sum([(value - mean) ** 2 for value in chosen]) / size)
@@ -939,6 +941,10 @@ class KnnClusteredLearner(_KnnBase):
 
     def reset(self) -> None:
         self.store.clear()
+
+    @property
+    def training_samples(self) -> int:
+        return self.store.count
 
     def _stored(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self.store.count

@@ -352,6 +352,9 @@ class OnlineSelfSupervisedLearner:
         if self.config.filter_follows_motion:
             rate = -(self.config.default_speed if speed is None else speed)
         estimates = []
+        correlation_region = self.correlation_region
+        primary = self.learners[correlation_region]
+        samples = primary.training_samples
         for index, region in enumerate(regions):
             result = self.learners[region].estimate(rows[index])
             distance = self.clamp_estimate(result.distance)
@@ -366,14 +369,10 @@ class OnlineSelfSupervisedLearner:
                     spread=result.spread,
                 )
             )
-            if region == self.correlation_region:
+            if region == correlation_region:
                 self._pair_estimate(stamp, distance)
-                samples = self.learners[region].training_samples
                 self._seen.append((stamp, distance, result.spread, samples))
-        primary = self.learners[self.correlation_region]
-        return FrameEstimates(
-            stamp, self.config.learner, primary.training_samples, tuple(estimates)
-        )
+        return FrameEstimates(stamp, self.config.learner, samples, tuple(estimates))
 
     def clamp_estimate(self, distance: float) -> float:
         """`distance` within [0, max_label_distance], the range the labels span (counted
@@ -411,10 +410,13 @@ class OnlineSelfSupervisedLearner:
             or (self.num_bins is not None and rows.shape[1] != self.num_bins)
         ):
             return Refusal.WRONG_LENGTH
-        if not np.all(np.isfinite(rows)):
+        # Per frame, so few reductions: the least and the largest bin are finite exactly
+        # when every bin is (min and max pass a NaN on), and the least tells a negative bin.
+        low, high = float(rows.min()), float(rows.max())
+        if not (math.isfinite(low) and math.isfinite(high)):
             return Refusal.NOT_FINITE
-        sums = rows.sum(axis=1)
-        if np.any(rows < 0) or np.any(np.abs(sums - 1.0) > self.config.histogram_sum_tolerance):
+        tolerance = self.config.histogram_sum_tolerance
+        if low < 0 or any(abs(total - 1.0) > tolerance for total in rows.sum(axis=1).tolist()):
             return Refusal.NOT_NORMALISED
         if not math.isfinite(stamp):
             return Refusal.NOT_FINITE

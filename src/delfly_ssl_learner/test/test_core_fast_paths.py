@@ -30,19 +30,10 @@ def reference_scores(points, row):
 
 
 def reference_estimate(points, labels, row, k):
-    """The k-NN estimate as first written (the k lowest scores as argpartition picks them),
-    with the labels summed nearest first when the k-th score is not tied with the next (the
-    set is then unique), else in argpartition's order."""
+    """The k-NN estimate as first written: scores |p|² - 2 p·x, the k lowest."""
     scores = reference_scores(points, row)
-    if labels.size <= k:
-        chosen = labels.tolist()
-    else:
-        nearest = scores.argpartition(k - 1)[:k]
-        ordered = np.argsort(scores, kind='stable')
-        if k <= 8 and scores[ordered[k]] != scores[ordered[k - 1]]:
-            assert sorted(nearest.tolist()) == sorted(ordered[:k].tolist())
-            nearest = ordered[:k]
-        chosen = labels[nearest].tolist()
+    chosen = labels[scores.argpartition(k - 1)[:k]] if labels.size > k else labels
+    chosen = chosen.tolist()
     mean = sum(chosen) / len(chosen)
     return mean, math.sqrt(sum((v - mean) ** 2 for v in chosen) / len(chosen))
 
@@ -72,9 +63,9 @@ def test_estimate_equals_the_reference_bit_for_bit(cls):
 @pytest.mark.parametrize('k', [1, 5, 8, 9, 40])
 def test_estimate_keeps_argpartitions_neighbours_through_ties(k):
     """Duplicated stored points with other labels tie exactly (equal rows get equal scores):
-    the neighbours are argpartition's, as the estimate first chose them, for the argmin
-    path (k <= 8) and the partition path alike; without a tie at the k-th, the plain
-    formula |x - p|² gives the same neighbours."""
+    the estimate stays bit for bit the one first written, whose neighbours argpartition
+    picks among the tied; without a tie at the k-th, the plain formula |x - p|² gives the
+    same neighbours."""
     rng = np.random.default_rng(k)
     points = histogram_rows(rng, 300)
     points[150:200] = points[100:150]  # 50 duplicates, far in the store from their twin
@@ -94,6 +85,7 @@ def test_estimate_keeps_argpartitions_neighbours_through_ties(k):
         got = learner.estimate(row)
         assert (got.distance, got.spread) == reference_estimate(points, labels, row, k)
         assert got.distance == pytest.approx(first.mean(), rel=1e-14)
+        assert got.distance == sum(first.tolist()) / k
         if not tie:
             plain = np.argsort(((points - row) ** 2).sum(1), kind='stable')[:k]
             assert sorted(labels[plain].tolist()) == sorted(first.tolist())

@@ -53,7 +53,6 @@ MAX_CAPACITY = 200_000
 MAX_LABEL_WEIGHT = 1e6
 _FLOAT64 = np.dtype(np.float64)  # a singleton: `is` is the cheap dtype test
 _GROUPED_ROWS = 16  # distance rows from which Ward's factors are made per distinct weight
-_ARGMIN_K = 8  # up to this k, the estimate takes its neighbours one argmin at a time
 
 
 @dataclass(frozen=True)
@@ -321,26 +320,6 @@ class Learner(ABC):
         return rows
 
 
-def _nearest_labels(scores: np.ndarray, labels: np.ndarray, k: int) -> list[float]:
-    """The labels of the k lowest of (n > k,) scores, nearest first, taken one argmin at a
-    time (each then set to infinity: `scores` is overwritten), cheaper than a partition for
-    a few. Empty when the next score equals the k-th: which of the tied points is a
-    neighbour is then left to argpartition, as the estimate always did, so the neighbours
-    are the same; only the order their labels are summed in (nearest first here) can move
-    the mean by a rounding."""
-    chosen = []
-    argmin, label = scores.argmin, labels.item
-    last = math.nan
-    for _ in range(k):
-        index = argmin()
-        chosen.append(label(index))
-        last = scores.item(index)
-        scores[index] = math.inf
-    if scores.min() == last or not math.isfinite(last):
-        return []
-    return chosen
-
-
 class WidrowHoffLearner(Learner):
     """ADALINE: a = W·p + b, updated per labelled sample with W += 2αe·p, b += 2αe."""
 
@@ -448,8 +427,9 @@ class _KnnBase(Learner):
         # does not change the ranking) take one matrix-vector product and one in-place sum,
         # and p·(-2x) equals -2 (p·x) exactly (a power-of-two scale), so they are bit for
         # bit those of the straightforward `norms - 2.0 * (points @ row)`. The neighbours
-        # are the k lowest scores as argpartition picks them (pinned in
-        # test_core_fast_paths).
+        # are the k lowest scores as argpartition picks them, summed in its order: any
+        # other selection (one argmin per neighbour measured no faster here) would sum
+        # them in another order and so move the mean by a rounding (test_core_fast_paths).
         row = histogram
         if type(row) is not np.ndarray or row.dtype is not _FLOAT64 or row.shape != self._shape:
             row = self._check_row(row)
@@ -460,14 +440,10 @@ class _KnnBase(Learner):
         scores = points.dot(row * -2.0)
         scores += norms
         k = self.k
-        if count <= k:
-            chosen = labels.tolist()
+        if count > k:
+            chosen = labels[scores.argpartition(k - 1)[:k]].tolist()
         else:
-            chosen = _nearest_labels(scores, labels, k) if k <= _ARGMIN_K else []
-            if not chosen:  # a tie at the k-th score (or a large k): argpartition decides
-                scores = points.dot(row * -2.0)
-                scores += norms
-                chosen = labels[scores.argpartition(k - 1)[:k]].tolist()
+            chosen = labels.tolist()
         size = len(chosen)
         mean = sum(chosen) / size
         spread = math.sqrt(sum([(value - mean) ** 2 for value in chosen]) / size)

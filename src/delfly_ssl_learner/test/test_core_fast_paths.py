@@ -180,14 +180,20 @@ def test_batched_histograms_equal_frame_by_frame_and_the_reference(grid, num_tex
     images[:4] = images[:4] // 64 * 64  # few grey levels: many equal patches
     for integer in (True, False):
         extractor = HistogramExtractor(random_dictionary(rng, num_textons, integer), grid=grid)
-        # Integer textons: one frame's distances in one product (exact), the frames of a
-        # block in the two-step product; both must agree with each other and the reference.
+        # Integer textons: a frame's distances in one product (exact, frame by frame and
+        # in blocks); it must agree with the two-step product and the reference.
         assert (extractor._exact_rows is not None) == integer
         frame_by_frame = np.stack([extractor.compute_bins(image, encoding) for image in images])
         many = extractor.compute_bins_many(images, encoding)
         assert many.shape == (12, 3, num_textons)
         np.testing.assert_array_equal(many, frame_by_frame)
         np.testing.assert_array_equal(extractor.compute_bins_many(list(images), encoding), many)
+        if integer:  # the one-product path against the two-step one, ties included
+            two_step = HistogramExtractor(extractor.dictionary, grid=grid)
+            two_step._exact_rows = None
+            np.testing.assert_array_equal(two_step.compute_bins_many(images, encoding), many)
+            for image, bins in zip(images, many, strict=True):
+                np.testing.assert_array_equal(two_step.compute_bins(image, encoding), bins)
         if integer:  # |t|² - 2 p·t is exact for integer textons: the plain argmin agrees
             for image, bins in zip(images[:3], many[:3], strict=True):
                 np.testing.assert_array_equal(bins, reference_bins(extractor, image, encoding))

@@ -364,7 +364,12 @@ class HistogramExtractor:
         offsets = self._bin_offsets[None, :]
         frame_bins = np.arange(step)[:, None] * self._total_bins
         gathered = np.empty((step, *index.shape), dtype=np.uint8)
-        patches = np.empty(gathered.shape, dtype=np.float32)
+        exact = self._exact_rows if index.shape[0] <= _MATCH_BLOCK_ROWS else None
+        if exact is not None:  # one product per frame (see __init__): a ones column
+            patches = np.empty((step, index.shape[0], index.shape[1] + 1), dtype=np.float32)
+            patches[..., -1] = 1.0
+        else:
+            patches = np.empty(gathered.shape, dtype=np.float32)
         scores = np.empty(
             (step, min(index.shape[0], _MATCH_BLOCK_ROWS), len(self._texton_norms)),
             dtype=np.float32,
@@ -377,11 +382,16 @@ class HistogramExtractor:
                 raise ImageError(f'image dtype must be uint8, got {chunk.dtype}')
             rows = chunk.shape[0]
             np.take(chunk.reshape(rows, -1), index, axis=1, out=gathered[:rows])
-            np.copyto(patches[:rows], gathered[:rows])
-            normalise_patches(
-                patches[:rows], self.normalisation, self._gains(chunk, encoding, True)
-            )
-            self._nearest(patches[:rows], scores[:rows], nearest[:rows])
+            if exact is not None:
+                np.copyto(patches[:rows, :, :-1], gathered[:rows])
+                np.matmul(patches[:rows], exact, out=scores[:rows])
+                scores[:rows].argmin(axis=-1, out=nearest[:rows])
+            else:
+                np.copyto(patches[:rows], gathered[:rows])
+                normalise_patches(
+                    patches[:rows], self.normalisation, self._gains(chunk, encoding, True)
+                )
+                self._nearest(patches[:rows], scores[:rows], nearest[:rows])
             counts = np.bincount(
                 (nearest[:rows] + offsets + frame_bins[:rows]).ravel(),
                 minlength=rows * self._total_bins,

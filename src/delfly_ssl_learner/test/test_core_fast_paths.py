@@ -6,6 +6,7 @@ results must stay bit for bit those of the plain formulas they replaced.
 """
 
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -264,3 +265,42 @@ def test_in_flight_histograms_fail_at_the_bad_frame_after_the_good_ones():
         for item in in_flight_histograms(frames, InFlightDictionary(dictionary=dictionary)):
             produced.append(item[0])
     assert produced == [0.0, 0.1, 0.2]
+
+
+def test_one_product_histograms_across_sizes_and_threads():
+    """The [patches, 1] work array is kept between frames: another image size gets its own,
+    and threads sharing an extractor never share it."""
+    rng = np.random.default_rng(12)
+    dictionary = random_dictionary(rng, 24, True)
+    extractor = HistogramExtractor(dictionary, grid=(10, 7))
+    assert extractor._exact_rows is not None
+    large = rng.integers(0, 256, (20, 96, 128, 3), dtype=np.uint8)
+    small = rng.integers(0, 256, (20, 48, 64, 3), dtype=np.uint8)
+    expected = {
+        'large': HistogramExtractor(dictionary, grid=(10, 7)).compute_bins_many(large),
+        'small': HistogramExtractor(dictionary, grid=(10, 7)).compute_bins_many(small),
+    }
+    for index in range(20):  # sizes alternating on one extractor
+        np.testing.assert_array_equal(
+            extractor.compute_bins(large[index], 'rgb8'), expected['large'][index]
+        )
+        np.testing.assert_array_equal(
+            extractor.compute_bins(small[index], 'rgb8'), expected['small'][index]
+        )
+    failures = []
+
+    def work(images, reference):
+        for _ in range(50):
+            for image, bins in zip(images, reference, strict=True):
+                if not np.array_equal(extractor.compute_bins(image, 'rgb8'), bins):
+                    failures.append(1)
+
+    threads = [
+        threading.Thread(target=work, args=(large, expected['large'])),
+        threading.Thread(target=work, args=(large[::-1], expected['large'][::-1])),
+    ]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert not failures

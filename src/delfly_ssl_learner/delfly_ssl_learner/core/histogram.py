@@ -217,6 +217,9 @@ class HistogramExtractor:
             and 3 * values * 255 * 255 < 1 << 24
         ):
             self._exact_rows = np.vstack([self._textons_t, self._texton_norms[None, :]])
+        # compute_bins' [patches, 1] work array, taken out of the instance while in use (a
+        # dict pop is atomic), so two threads never share it; kept between frames.
+        self._exact_patches: np.ndarray | None = None
         # Frequencies of every count of patches, divided once: c / N as the division gives it.
         self._frequencies = np.arange(self.patches_per_region + 1) / float(self.patches_per_region)
         self._bin_offsets = np.repeat(
@@ -318,15 +321,20 @@ class HistogramExtractor:
         exact = self._exact_rows
         if exact is not None and index.shape[0] <= _MATCH_BLOCK_ROWS:
             # One product: [p, 1]·[-2t; |t|²] (see __init__).
-            patches = np.empty((index.shape[0], index.shape[1] + 1), dtype=np.float32)
-            patches[:, -1] = 1.0
+            patches = self.__dict__.pop('_exact_patches', None)
+            if patches is None or patches.shape != (index.shape[0], index.shape[1] + 1):
+                patches = np.empty((index.shape[0], index.shape[1] + 1), dtype=np.float32)
+                patches[:, -1] = 1.0
             np.copyto(patches[:, :-1], pixels.reshape(-1).take(index))
             nearest = patches.dot(exact).argmin(axis=1)
+            self._exact_patches = patches
         else:
             patches = pixels.reshape(-1).take(index).astype(np.float32)
             normalise_patches(patches, self.normalisation, self._gains(pixels, encoding))
             nearest = self._nearest(patches)
-        counts = np.bincount(nearest + self._bin_offsets, minlength=self._total_bins)
+        if len(self.regions) > 1:
+            nearest += self._bin_offsets
+        counts = np.bincount(nearest, minlength=self._total_bins)
         frequencies: np.ndarray = self._frequencies.take(counts.reshape(len(self.regions), -1))
         return frequencies
 

@@ -6,6 +6,7 @@ results must stay bit for bit those of the plain formulas they replaced.
 """
 
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -24,10 +25,14 @@ from delfly_ssl_learner.core.learners import MERGE_RULES
 pytestmark = pytest.mark.unit
 
 
+def reference_scores(points, row):
+    """The scores as first written: |p|² - 2 p·x."""
+    return np.einsum('ij,ij->i', points, points) - 2.0 * (points @ row)
+
+
 def reference_estimate(points, labels, row, k):
     """The k-NN estimate as first written: scores |p|² - 2 p·x, the k lowest."""
-    norms = np.einsum('ij,ij->i', points, points)
-    scores = norms - 2.0 * (points @ row)
+    scores = reference_scores(points, row)
     chosen = labels[scores.argpartition(k - 1)[:k]] if labels.size > k else labels
     chosen = chosen.tolist()
     mean = sum(chosen) / len(chosen)
@@ -54,6 +59,38 @@ def test_estimate_equals_the_reference_bit_for_bit(cls):
     for row in queries[20:60]:
         exact = np.argsort(((points - row) ** 2).sum(1))[:5]
         assert learner.estimate(row).distance == pytest.approx(labels[exact].mean(), rel=1e-12)
+
+
+@pytest.mark.parametrize('k', [1, 5, 8, 9, 40])
+def test_estimate_keeps_argpartitions_neighbours_through_ties(k):
+    """Duplicated stored points with other labels tie exactly (equal rows get equal scores):
+    the estimate stays bit for bit the one first written, whose neighbours argpartition
+    picks among the tied; without a tie at the k-th, the plain formula |x - p|² gives the
+    same neighbours."""
+    rng = np.random.default_rng(k)
+    points = histogram_rows(rng, 300)
+    points[150:200] = points[100:150]  # 50 duplicates, far in the store from their twin
+    points[250:260] = points[100]  # and one point 11 times
+    labels = rng.uniform(0.5, 4.0, 300)
+    learner = KnnLearner(24, k=k)
+    learner.learn(points, labels)
+    queries = np.concatenate([points[95:160], points[[100, 250, 7]], histogram_rows(rng, 40)])
+    queries[-10:] = points[100:110] + rng.normal(0.0, 0.01, (10, 24))  # near a duplicated pair
+    tied = 0
+    for row in queries:
+        scores = reference_scores(points, row)
+        first = labels[scores.argpartition(k - 1)[:k]]
+        ordered = np.sort(scores)
+        tie = ordered[k] == ordered[k - 1]
+        tied += int(tie)
+        got = learner.estimate(row)
+        assert (got.distance, got.spread) == reference_estimate(points, labels, row, k)
+        assert got.distance == pytest.approx(first.mean(), rel=1e-14)
+        assert got.distance == sum(first.tolist()) / k
+        if not tie:
+            plain = np.argsort(((points - row) ** 2).sum(1), kind='stable')[:k]
+            assert sorted(labels[plain].tolist()) == sorted(first.tolist())
+    assert tied >= 10  # the k-th score fell inside a tie that often
 
 
 def test_estimate_converts_other_inputs_and_refuses_a_wrong_size():
@@ -144,11 +181,20 @@ def test_batched_histograms_equal_frame_by_frame_and_the_reference(grid, num_tex
     images[:4] = images[:4] // 64 * 64  # few grey levels: many equal patches
     for integer in (True, False):
         extractor = HistogramExtractor(random_dictionary(rng, num_textons, integer), grid=grid)
+        # Integer textons: a frame's distances in one product (exact, frame by frame and
+        # in blocks); it must agree with the two-step product and the reference.
+        assert (extractor._exact_rows is not None) == integer
         frame_by_frame = np.stack([extractor.compute_bins(image, encoding) for image in images])
         many = extractor.compute_bins_many(images, encoding)
         assert many.shape == (12, 3, num_textons)
         np.testing.assert_array_equal(many, frame_by_frame)
         np.testing.assert_array_equal(extractor.compute_bins_many(list(images), encoding), many)
+        if integer:  # the one-product path against the two-step one, ties included
+            two_step = HistogramExtractor(extractor.dictionary, grid=grid)
+            two_step._exact_rows = None
+            np.testing.assert_array_equal(two_step.compute_bins_many(images, encoding), many)
+            for image, bins in zip(images, many, strict=True):
+                np.testing.assert_array_equal(two_step.compute_bins(image, encoding), bins)
         if integer:  # |t|² - 2 p·t is exact for integer textons: the plain argmin agrees
             for image, bins in zip(images[:3], many[:3], strict=True):
                 np.testing.assert_array_equal(bins, reference_bins(extractor, image, encoding))
@@ -219,3 +265,42 @@ def test_in_flight_histograms_fail_at_the_bad_frame_after_the_good_ones():
         for item in in_flight_histograms(frames, InFlightDictionary(dictionary=dictionary)):
             produced.append(item[0])
     assert produced == [0.0, 0.1, 0.2]
+
+
+def test_one_product_histograms_across_sizes_and_threads():
+    """The [patches, 1] work array is kept between frames: another image size gets its own,
+    and threads sharing an extractor never share it."""
+    rng = np.random.default_rng(12)
+    dictionary = random_dictionary(rng, 24, True)
+    extractor = HistogramExtractor(dictionary, grid=(10, 7))
+    assert extractor._exact_rows is not None
+    large = rng.integers(0, 256, (20, 96, 128, 3), dtype=np.uint8)
+    small = rng.integers(0, 256, (20, 48, 64, 3), dtype=np.uint8)
+    expected = {
+        'large': HistogramExtractor(dictionary, grid=(10, 7)).compute_bins_many(large),
+        'small': HistogramExtractor(dictionary, grid=(10, 7)).compute_bins_many(small),
+    }
+    for index in range(20):  # sizes alternating on one extractor
+        np.testing.assert_array_equal(
+            extractor.compute_bins(large[index], 'rgb8'), expected['large'][index]
+        )
+        np.testing.assert_array_equal(
+            extractor.compute_bins(small[index], 'rgb8'), expected['small'][index]
+        )
+    failures = []
+
+    def work(images, reference):
+        for _ in range(50):
+            for image, bins in zip(images, reference, strict=True):
+                if not np.array_equal(extractor.compute_bins(image, 'rgb8'), bins):
+                    failures.append(1)
+
+    threads = [
+        threading.Thread(target=work, args=(large, expected['large'])),
+        threading.Thread(target=work, args=(large[::-1], expected['large'][::-1])),
+    ]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert not failures

@@ -200,8 +200,28 @@ class HistogramExtractor:
         self.sampling = sampling
         self._rng = np.random.default_rng(seed)
         flat = dictionary.flat().astype(np.float32)
-        self._textons_t = np.ascontiguousarray(flat.T)
+        # -2 t, so a product gives -2 p·t at once: exactly -2 (p·t) (a power-of-two scale).
+        self._textons_t = np.ascontiguousarray(flat.T) * np.float32(-2.0)
         self._texton_norms = (flat.astype(np.float64) ** 2).sum(1).astype(np.float32)
+        # Integer textons matched with raw (integer) patches: every product and partial sum
+        # of |t|² - 2 p·t is an integer below 2^24, exact in float32 in any order, so |t|²
+        # rides in the same product (a ones column on the patches, a |t|² row on the
+        # textons) and a frame takes one BLAS call for its distances, same results.
+        values = flat.shape[1]
+        self._exact_rows: np.ndarray | None = None
+        if (
+            self.normalisation == 'none'
+            and np.array_equal(flat, np.rint(flat))
+            and flat.min(initial=0.0) >= 0.0
+            and flat.max(initial=0.0) <= 255.0
+            and 3 * values * 255 * 255 < 1 << 24
+        ):
+            self._exact_rows = np.vstack([self._textons_t, self._texton_norms[None, :]])
+        # compute_bins' [patches, 1] work array, taken out of the instance while in use (a
+        # dict pop is atomic), so two threads never share it; kept between frames.
+        self._exact_patches: np.ndarray | None = None
+        # Frequencies of every count of patches, divided once: c / N as the division gives it.
+        self._frequencies = np.arange(self.patches_per_region + 1) / float(self.patches_per_region)
         self._bin_offsets = np.repeat(
             np.arange(len(self.regions)) * dictionary.num_textons, self.patches_per_region
         )
@@ -298,11 +318,25 @@ class HistogramExtractor:
             pixels = smooth_image(pixels, self.blur_sigma)
         height, width = pixels.shape[:2]
         index = self._gather_index(height, width, encoding)
-        patches = pixels.reshape(-1).take(index).astype(np.float32)
-        normalise_patches(patches, self.normalisation, self._gains(pixels, encoding))
-        nearest = self._nearest(patches)
-        counts = np.bincount(nearest + self._bin_offsets, minlength=self._total_bins)
-        return counts.reshape(len(self.regions), -1) / float(self.patches_per_region)
+        exact = self._exact_rows
+        if exact is not None and index.shape[0] <= _MATCH_BLOCK_ROWS:
+            # One product: [p, 1]·[-2t; |t|²] (see __init__).
+            patches = self.__dict__.pop('_exact_patches', None)
+            if patches is None or patches.shape != (index.shape[0], index.shape[1] + 1):
+                patches = np.empty((index.shape[0], index.shape[1] + 1), dtype=np.float32)
+                patches[:, -1] = 1.0
+            np.copyto(patches[:, :-1], pixels.reshape(-1).take(index))
+            nearest = patches.dot(exact).argmin(axis=1)
+            self._exact_patches = patches
+        else:
+            patches = pixels.reshape(-1).take(index).astype(np.float32)
+            normalise_patches(patches, self.normalisation, self._gains(pixels, encoding))
+            nearest = self._nearest(patches)
+        if len(self.regions) > 1:
+            nearest += self._bin_offsets
+        counts = np.bincount(nearest, minlength=self._total_bins)
+        frequencies: np.ndarray = self._frequencies.take(counts.reshape(len(self.regions), -1))
+        return frequencies
 
     def compute_bins_many(
         self, images: np.ndarray | Sequence[np.ndarray], encoding: str = 'rgb8'
@@ -338,7 +372,12 @@ class HistogramExtractor:
         offsets = self._bin_offsets[None, :]
         frame_bins = np.arange(step)[:, None] * self._total_bins
         gathered = np.empty((step, *index.shape), dtype=np.uint8)
-        patches = np.empty(gathered.shape, dtype=np.float32)
+        exact = self._exact_rows if index.shape[0] <= _MATCH_BLOCK_ROWS else None
+        if exact is not None:  # one product per frame (see __init__): a ones column
+            patches = np.empty((step, index.shape[0], index.shape[1] + 1), dtype=np.float32)
+            patches[..., -1] = 1.0
+        else:
+            patches = np.empty(gathered.shape, dtype=np.float32)
         scores = np.empty(
             (step, min(index.shape[0], _MATCH_BLOCK_ROWS), len(self._texton_norms)),
             dtype=np.float32,
@@ -351,11 +390,16 @@ class HistogramExtractor:
                 raise ImageError(f'image dtype must be uint8, got {chunk.dtype}')
             rows = chunk.shape[0]
             np.take(chunk.reshape(rows, -1), index, axis=1, out=gathered[:rows])
-            np.copyto(patches[:rows], gathered[:rows])
-            normalise_patches(
-                patches[:rows], self.normalisation, self._gains(chunk, encoding, True)
-            )
-            self._nearest(patches[:rows], scores[:rows], nearest[:rows])
+            if exact is not None:
+                np.copyto(patches[:rows, :, :-1], gathered[:rows])
+                np.matmul(patches[:rows], exact, out=scores[:rows])
+                scores[:rows].argmin(axis=-1, out=nearest[:rows])
+            else:
+                np.copyto(patches[:rows], gathered[:rows])
+                normalise_patches(
+                    patches[:rows], self.normalisation, self._gains(chunk, encoding, True)
+                )
+                self._nearest(patches[:rows], scores[:rows], nearest[:rows])
             counts = np.bincount(
                 (nearest[:rows] + offsets + frame_bins[:rows]).ravel(),
                 minlength=rows * self._total_bins,
@@ -404,12 +448,11 @@ class HistogramExtractor:
         for start in range(0, count, _MATCH_BLOCK_ROWS):
             block = patches[..., start : start + _MATCH_BLOCK_ROWS, :]
             if scores is None:
-                out = block @ self._textons_t
+                out = block @ self._textons_t  # -2 p·t (the textons hold -2 t)
             else:
                 out = scores[..., : block.shape[-2], :]
                 np.matmul(block, self._textons_t, out=out)
-            out *= -2.0  # exact; |t|² + (-2 p·t) is |t|² - 2 p·t bit for bit
-            out += self._texton_norms
+            out += self._texton_norms  # |t|² + (-2 p·t) is |t|² - 2 p·t bit for bit
             out.argmin(axis=-1, out=nearest[..., start : start + block.shape[-2]])
         return nearest
 

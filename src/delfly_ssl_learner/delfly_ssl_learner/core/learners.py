@@ -22,7 +22,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
@@ -210,9 +210,9 @@ def with_defaults(kind: str, parameters: Mapping[str, Any]) -> dict[str, Any]:
     return {**{p.name: p.default for p in LEARNER_PARAMETERS[kind]}, **parameters}
 
 
-@dataclass(frozen=True)
-class Estimate:
-    """A distance estimate in metres and its spread (NaN when unknown)."""
+class Estimate(NamedTuple):
+    """A distance estimate in metres and its spread (NaN when unknown). A named tuple: made
+    once per region and frame, it costs less than a frozen dataclass."""
 
     distance: float
     spread: float
@@ -422,11 +422,14 @@ class _KnnBase(Learner):
         self.k = int(K.checked(value))
 
     def estimate(self, histogram: np.ndarray) -> Estimate:
-        # The per-frame hot path: a float64 row of the right shape skips conversion, and
-        # the scores take one product and one in-place sum. |x - p|² up to the constant
-        # |x|² (which does not change the ranking) is |p|² - 2 p·x; p·(-2x) equals -2 (p·x)
-        # exactly (a power-of-two scale), so the scores are bit-for-bit those of the
-        # straightforward `norms - 2.0 * (points @ row)` (pinned in test_learners_fast).
+        # The per-frame hot path, a handful of numpy calls: a float64 row of the right shape
+        # skips conversion; the scores |p|² - 2 p·x (|x - p|² up to the constant |x|², which
+        # does not change the ranking) take one matrix-vector product and one in-place sum,
+        # and p·(-2x) equals -2 (p·x) exactly (a power-of-two scale), so they are bit for
+        # bit those of the straightforward `norms - 2.0 * (points @ row)`. The neighbours
+        # are the k lowest scores as argpartition picks them, summed in its order: any
+        # other selection (one argmin per neighbour measured no faster here) would sum
+        # them in another order and so move the mean by a rounding (test_core_fast_paths).
         row = histogram
         if type(row) is not np.ndarray or row.dtype is not _FLOAT64 or row.shape != self._shape:
             row = self._check_row(row)
@@ -434,7 +437,7 @@ class _KnnBase(Learner):
         count = labels.shape[0]
         if count == 0:
             return NO_ESTIMATE
-        scores = points @ (row * -2.0)
+        scores = points.dot(row * -2.0)
         scores += norms
         k = self.k
         if count > k:
@@ -914,6 +917,10 @@ class KnnClusteredLearner(_KnnBase):
 
     def reset(self) -> None:
         self.store.clear()
+
+    @property
+    def training_samples(self) -> int:
+        return self.store.count
 
     def _stored(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self.store.count

@@ -375,9 +375,10 @@ class SimNode(Node):
             'missed_approaches': self.sim.range_troubles.missed_approaches,
             'false_range_readings': self.sim.range_troubles.false_readings,
             **(self.lockstep.figures() if self.lockstep is not None else {}),
-            # The room's size, so a recorded flight's report can draw its walls.
+            # The room's size, so a recorded flight's report and the live view draw its walls.
             'room_width': f'{self.config.room_width:g}',
             'room_depth': f'{self.config.room_depth:g}',
+            'room_height': f'{self.config.room_height:g}',
         }
         if self.config.obstacles:  # and its furniture, as JSON (sim/obstacles.py: describe)
             values['obstacles'] = describe(self.config.obstacles)

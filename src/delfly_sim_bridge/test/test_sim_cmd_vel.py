@@ -125,6 +125,7 @@ def test_sim_node_follows_cmd_vel_then_autopilot(context):
         # the room's size (the default 4 m x 4 m), for a recorded flight's report
         assert probe.diagnostics[-1]['room_width'] == f'{sim.config.room_width:g}' == '4'
         assert probe.diagnostics[-1]['room_depth'] == f'{sim.config.room_depth:g}' == '4'
+        assert probe.diagnostics[-1]['room_height'] == f'{sim.config.room_height:g}'
         # 3. silence: after cmd_vel_timeout the autopilot flies (and turns at a wall)
         probe.commanding = False
         executor.spin_once(timeout_sec=0.01)

@@ -29,5 +29,5 @@
     scene_frame: odom             # frame of the scene and markers (the odometry frame)
     max_trajectory: 5000          # trajectory points kept
     markers: false                # publish view/markers (MarkerArray) for RViz
-    sim_node: sim                 # simulator node asked for the room; '': none
+    sim_node: sim                 # simulator whose diagnostics (or parameters) give the room; '': none
     diagnostics_period: 1.0       # s

@@ -11,6 +11,8 @@ import math
 from foxglove.messages import (
     ArrowPrimitive,
     Color,
+    CubePrimitive,
+    CylinderPrimitive,
     ImageAnnotations,
     LinePrimitive,
     LinePrimitiveLineType,
@@ -32,9 +34,12 @@ from foxglove.messages import (
 
 from delfly_bringup.view.geometry import (
     NEAR_COLOUR,
+    OBSTACLE_ALPHA,
+    OBSTACLE_COLOURS,
     REGION_COLOURS,
     ImagePlan,
     SceneModel,
+    Solid,
     room_edges,
 )
 
@@ -120,8 +125,37 @@ def _yaw_pose(x: float, y: float, z: float, yaw: float) -> Pose:
     )
 
 
+def _vector(v: tuple[float, float, float]) -> Vector3:
+    return Vector3(x=v[0], y=v[1], z=v[2])
+
+
+def obstacle_entity(solids: list[Solid], stamp: Timestamp, frame_id: str) -> SceneEntity:
+    """The furniture as one entity: a cube per box, a cylinder per pillar."""
+    cubes, cylinders = [], []
+    for solid in solids:
+        pose = _yaw_pose(*solid.centre, 0.0)
+        colour = _colour(OBSTACLE_COLOURS[solid.kind], OBSTACLE_ALPHA)
+        if solid.kind == 'box':
+            cubes.append(CubePrimitive(pose=pose, size=_vector(solid.size), color=colour))
+        else:
+            cylinders.append(
+                CylinderPrimitive(
+                    pose=pose,
+                    size=_vector(solid.size),
+                    bottom_scale=1.0,
+                    top_scale=1.0,
+                    color=colour,
+                )
+            )
+    return SceneEntity(
+        timestamp=stamp, frame_id=frame_id, id='obstacles', cubes=cubes, cylinders=cylinders
+    )
+
+
 def scene_update(scene: SceneModel, stamp_ns: int, frame_id: str) -> SceneUpdate:
-    """Entities `room` (when known), `trajectory`, `rays` and `near_collisions`.
+    """Entities `room` and `obstacles` (when the room is known; an empty room's `obstacles`
+    has no primitives, so it replaces the furniture of a room drawn before), `trajectory`,
+    `rays` and `near_collisions`.
 
     Each entity keeps its id, so every update replaces the previous one in Foxglove.
     """
@@ -144,6 +178,7 @@ def scene_update(scene: SceneModel, stamp_ns: int, frame_id: str) -> SceneUpdate
                 ],
             )
         )
+        entities.append(obstacle_entity(scene.solids(), stamp, frame_id))
     if len(scene.trajectory) >= 2:
         entities.append(
             SceneEntity(

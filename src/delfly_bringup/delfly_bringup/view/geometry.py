@@ -13,6 +13,14 @@ from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
+from delfly_sim_bridge.sim.obstacles import (
+    Box,
+    Obstacle,
+    ObstacleError,
+    check_layout,
+    parse_described,
+    top,
+)
 from delfly_ssl_learner.core.heading import yaw_from_quaternion
 from delfly_ssl_learner.core.histogram import default_regions
 
@@ -22,6 +30,11 @@ from delfly_bringup.errors import BringupError
 DRAWN_REGIONS = ('front', 'left')
 REGION_COLOURS = {'front': (0.10, 0.65, 1.00), 'left': (1.00, 0.60, 0.10)}
 NEAR_COLOUR = (0.95, 0.15, 0.15)
+OBSTACLE_COLOURS = {'box': (0.70, 0.50, 0.30), 'pillar': (0.60, 0.60, 0.68)}
+OBSTACLE_ALPHA = 0.6  # the trajectory behind a cupboard stays visible
+# The simulator's diagnostics (sim_node) that give its room; `obstacles` only in a furnished one.
+ROOM_KEYS = ('room_width', 'room_depth', 'room_height')
+MAX_OBSTACLES = 256  # a longer list is refused, not cut short: the view draws the whole room
 
 
 class ViewInputError(BringupError, ValueError):
@@ -195,12 +208,17 @@ class CameraGeometry:
         return math.radians(self.yaw_offset_deg) + math.atan((1.0 - 2.0 * centre) * half_width)
 
 
+def _check_room(width: float, depth: float, height: float) -> None:
+    sizes = (width, depth, height)
+    if not all(math.isfinite(v) and v > 0 for v in sizes):
+        raise ViewInputError(f'room size must be positive, got {width}×{depth}×{height}')
+
+
 def room_edges(
     width: float, depth: float, height: float
 ) -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
     """The 12 edges of the simulator's room, the box [0, width] × [0, depth] × [0, height]."""
-    if not (width > 0 and depth > 0 and height > 0):
-        raise ViewInputError(f'room size must be positive, got {width}×{depth}×{height}')
+    _check_room(width, depth, height)
     corners = [(x, y, z) for z in (0.0, height) for y in (0.0, depth) for x in (0.0, width)]
     edges = []
     for i, a in enumerate(corners):
@@ -210,6 +228,62 @@ def room_edges(
     return edges
 
 
+def room_from_diagnostics(
+    values: Mapping[str, str],
+) -> tuple[tuple[float, float, float], tuple[Obstacle, ...]] | None:
+    """The room size and furniture in the simulator's diagnostics values, or None when they do
+    not give the whole size (a simulator from before `room_height`: the view asks its
+    parameters instead). ViewInputError for a size or obstacles the view cannot draw.
+
+    The simulator's parameters keep their defaults when it flies a named room or a room file,
+    so only its diagnostics say which room it really flies.
+    """
+    if not all(key in values for key in ROOM_KEYS):
+        return None
+    try:
+        width, depth, height = (float(values[key]) for key in ROOM_KEYS)
+    except ValueError as exc:
+        raise ViewInputError(f'the room size is not numbers: {exc}') from exc
+    _check_room(width, depth, height)
+    text = values.get('obstacles', '')
+    if not text:
+        return (width, depth, height), ()
+    try:
+        obstacles = parse_described(text)
+        if len(obstacles) > MAX_OBSTACLES:
+            raise ViewInputError(f'{len(obstacles)} obstacles, more than {MAX_OBSTACLES}')
+        check_layout(obstacles, width, depth, height)
+    except ObstacleError as exc:
+        raise ViewInputError(f'the obstacles cannot be drawn: {exc}') from exc
+    return (width, depth, height), obstacles
+
+
+@dataclass(frozen=True)
+class Solid:
+    """An obstacle as a 3D panel draws it: a box or an upright cylinder given by its centre and
+    its extent along x, y and z (m), as Foxglove's primitives and RViz's markers both take."""
+
+    kind: str  # 'box' or 'pillar'
+    name: str
+    centre: tuple[float, float, float]
+    size: tuple[float, float, float]
+
+
+def obstacle_solids(obstacles: Iterable[Obstacle], room_height: float) -> list[Solid]:
+    """Each obstacle at its footprint and height: a box from the floor to its top, a pillar
+    from the floor to the ceiling (sim/obstacles.py)."""
+    solids = []
+    for item in obstacles:
+        height = float(top(item, room_height))
+        if isinstance(item, Box):
+            size = (float(item.width), float(item.depth), height)
+        else:
+            size = (2.0 * item.radius, 2.0 * item.radius, height)
+        centre = (float(item.x), float(item.y), 0.5 * height)
+        solids.append(Solid(item.kind, item.name, centre, size))
+    return solids
+
+
 @dataclass
 class SceneModel:
     """What the 3D scene shows, updated as messages arrive; bounded in memory."""
@@ -217,6 +291,7 @@ class SceneModel:
     max_trajectory: int = 5000
     min_step: float = 0.02  # m; closer trajectory points are not kept
     room: tuple[float, float, float] | None = None
+    obstacles: tuple[Obstacle, ...] = ()  # the room's furniture (only with a room)
     pose: Pose2D | None = None
     rays: dict[str, Ray] = field(default_factory=dict)
     camera: CameraGeometry = field(default_factory=CameraGeometry)
@@ -226,6 +301,18 @@ class SceneModel:
     def __post_init__(self) -> None:
         self.trajectory = deque(maxlen=self.max_trajectory)
         self.near_collisions = deque(maxlen=500)
+
+    def set_room(
+        self, size: tuple[float, float, float], obstacles: tuple[Obstacle, ...] = ()
+    ) -> None:
+        """The room's walls and furniture; ViewInputError (and the old room kept) for a size
+        that cannot be drawn."""
+        _check_room(*size)
+        self.room, self.obstacles = size, obstacles
+
+    def solids(self) -> list[Solid]:
+        """The furniture to draw (none while the room is unknown)."""
+        return obstacle_solids(self.obstacles, self.room[2]) if self.room is not None else []
 
     def add_pose(self, pose: Pose2D) -> None:
         values = (pose.x, pose.y, pose.z, pose.yaw)

@@ -10,13 +10,15 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from delfly_bringup.view.geometry import (
     NEAR_COLOUR,
+    OBSTACLE_ALPHA,
+    OBSTACLE_COLOURS,
     REGION_COLOURS,
     SceneModel,
     ray_end,
     room_edges,
 )
 
-NAMESPACES = ('trajectory', 'rays', 'near_collisions', 'room')
+NAMESPACES = ('trajectory', 'rays', 'near_collisions', 'room', 'obstacles')
 
 
 def _rgba(rgb: tuple[float, float, float], alpha: float = 1.0) -> ColorRGBA:
@@ -43,7 +45,9 @@ def _marker(namespace: str, kind: int, frame_id: str, stamp: Time, scale: float)
 def scene_markers(scene: SceneModel, stamp_ns: int, frame_id: str) -> MarkerArray:
     """One marker per namespace: the trajectory (LINE_STRIP), the estimate rays (LINE_LIST,
     coloured per region), the near collisions (SPHERE_LIST) and the room (LINE_LIST) when known.
-    Each keeps id 0 in its namespace, so a new array replaces the old one in RViz."""
+    Each keeps id 0 in its namespace, so a new array replaces the old one in RViz. The room's
+    furniture is namespace `obstacles`, a CUBE per box and a CYLINDER per pillar, id i for the
+    room's obstacle i (a room is flown with the same furniture throughout)."""
     stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
     markers = []
     trajectory = _marker('trajectory', Marker.LINE_STRIP, frame_id, stamp, 0.02)
@@ -67,4 +71,12 @@ def scene_markers(scene: SceneModel, stamp_ns: int, frame_id: str) -> MarkerArra
         room.color = _rgba((0.8, 0.8, 0.8))
         room.points = [_point(p) for edge in room_edges(*scene.room) for p in edge]
         markers.append(room)
+    for index, solid in enumerate(scene.solids()):
+        kind = Marker.CUBE if solid.kind == 'box' else Marker.CYLINDER
+        marker = _marker('obstacles', kind, frame_id, stamp, 1.0)
+        marker.id = index
+        marker.pose.position = _point(solid.centre)
+        marker.scale.x, marker.scale.y, marker.scale.z = (float(v) for v in solid.size)
+        marker.color = _rgba(OBSTACLE_COLOURS[solid.kind], OBSTACLE_ALPHA)
+        markers.append(marker)
     return MarkerArray(markers=markers)

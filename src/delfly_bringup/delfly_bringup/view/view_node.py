@@ -20,8 +20,14 @@ may publish on `client_topics` when `client_publish` is on (bridge.py).
 
 Cheap without a client: a topic is subscribed over DDS only while a WebSocket client (or,
 for the markers, an RViz) wants it or something drawn from it, except `odom` and
-`near_collision`, which the scene keeps as history for the client that connects later; and
-nothing is serialized or built for a channel nobody subscribes to.
+`near_collision`, which the scene keeps as history for the client that connects later, and
+`diagnostics` until the simulator's diagnostics have said which room it flies; and nothing
+is serialized or built for a channel nobody subscribes to.
+
+The room (walls and furniture) comes from the simulator's diagnostics (`room_width`,
+`room_depth`, `room_height`, `obstacles`): its parameters keep their defaults when it flies a
+named room or a room file. A simulator whose diagnostics do not give the size is asked for its
+parameters instead; `room_source` in the view's diagnostics says which one drew the room.
 """
 
 from __future__ import annotations
@@ -63,6 +69,7 @@ from delfly_bringup.view.bridge import BridgeError, GraphBridge
 from delfly_bringup.view.foxglove_messages import event_log, image_annotations, scene_update
 from delfly_bringup.view.gate import Gate, GateSettings
 from delfly_bringup.view.geometry import (
+    ROOM_KEYS,
     CameraGeometry,
     ModeTracker,
     SceneModel,
@@ -72,6 +79,7 @@ from delfly_bringup.view.geometry import (
     image_plan,
     near_collision_text,
     odom_pose_from_cdr,
+    room_from_diagnostics,
 )
 from delfly_bringup.view.schemas import ros2msg_schema, typename
 from delfly_bringup.view.web import PageServer
@@ -152,7 +160,13 @@ PARAMS = (
     ParamSpec('scene_frame', 'odom', 'frame of the scene and markers (the odometry frame)'),
     ParamSpec('max_trajectory', 5000, 'trajectory points kept', at_least(2), True),
     ParamSpec('markers', False, 'publish view/markers (MarkerArray) for RViz', None, True),
-    ParamSpec('sim_node', 'sim', 'simulator node asked for the room; empty: none', None, True),
+    ParamSpec(
+        'sim_node',
+        'sim',
+        'simulator node whose diagnostics (or parameters) give the room; empty: none',
+        None,
+        True,
+    ),
     ParamSpec('diagnostics_period', 1.0, 'diagnostics publish period, s', positive, True),
 )
 
@@ -173,7 +187,8 @@ RAW_INPUTS = ('odom',)
 NEEDED_BY = {
     IMAGE_TOPIC: ('camera/annotations',),  # the annotations need the image size
     'distance/estimates': ('camera/annotations', 'view/scene', 'markers'),
-    'diagnostics': ('view/events',),  # controller mode changes
+    # Controller mode changes, and the room kept current (also while the simulator's is awaited).
+    'diagnostics': ('view/events', 'view/scene', 'markers'),
     'ground_truth/range': (),
     'learner/status': (),
     'odom': None,
@@ -276,6 +291,12 @@ class ViewNode(Node):
         self.image_size: tuple[int, int] | None = None
         self._input_subs: dict[str, Any] = {}
         self.sim_geometry: dict[str, float] | None = None
+        # Whose diagnostics give the room (the simulator's status is named after the node).
+        self._sim_name = (
+            self.resolve_topic_name(p['sim_node']).lstrip('/') if p['sim_node'] else ''
+        )
+        self.room_source = 'none'  # then 'parameters' or 'diagnostics'
+        self._sim_room: tuple[str | None, ...] | None = None  # the values the room was taken from
 
         self._channels: dict[str, foxglove.Channel] = {}
         for relative, message_class, _ in (*FORWARDED, (IMAGE_TOPIC, Image, None)):
@@ -404,6 +425,31 @@ class ViewNode(Node):
         change = self.modes.update(controller_mode(statuses))
         if change is not None:
             self._log_event(change, self._now_ns(), 'avoidance')
+        for name, values in statuses:
+            if self._sim_name and (
+                name == self._sim_name or name.startswith(self._sim_name + ':')
+            ):
+                self._take_sim_room(values)
+
+    def _take_sim_room(self, values: dict[str, str]) -> None:
+        """The room the simulator's diagnostics give; bad values are counted, the room drawn
+        before is kept. The same values again are not read again."""
+        key = tuple(values.get(k) for k in (*ROOM_KEYS, 'obstacles'))
+        if key == self._sim_room:
+            return
+        try:
+            room = room_from_diagnostics(values)
+            if room is None:  # a simulator that does not say: its parameters draw the room
+                return
+            self.scene.set_room(*room)
+        except ViewInputError as exc:
+            self.rejections.reject('sim_room', str(exc))
+            return
+        self._sim_room = key
+        self.room_source = 'diagnostics'
+        self.get_logger().info(
+            f'room from the simulator: {self.scene.room}, {len(self.scene.obstacles)} obstacles'
+        )
 
     def _log_event(self, text: str, stamp_ns: int, name: str, warning: bool = False) -> None:
         if self._events.has_sinks():
@@ -429,6 +475,8 @@ class ViewNode(Node):
         """Subscribe each input while someone wants it, unsubscribe when nobody does."""
         for relative, (subscribe, wanting) in self._inputs.items():
             wanted = wanting is None or self.listener.wanted(*wanting)
+            if relative == 'diagnostics' and self._sim_name and self._sim_room is None:
+                wanted = True  # the simulator's room, awaited
             if not wanted and wanting is not None and 'markers' in wanting:
                 wanted = self._wanted_marker_pub() is not None
             subscription = self._input_subs.get(relative)
@@ -468,14 +516,20 @@ class ViewNode(Node):
             self.get_logger().warning(f'the simulator did not give its room size: {values}')
             return
         self.sim_geometry = values
-        try:
-            self.scene.room = (values['room_width'], values['room_depth'], values['room_height'])
-        except ViewInputError as exc:
-            self.rejections.reject('sim_geometry', str(exc))
         self.scene.camera = CameraGeometry(
             values['hfov_deg'], values['camera_yaw_offset_deg'], self.params['front_split']
         )
-        self.get_logger().info(f'room from the simulator: {self.scene.room}')
+        if self.room_source == 'diagnostics':  # they say which room it really flies
+            return
+        try:
+            self.scene.set_room(
+                (values['room_width'], values['room_depth'], values['room_height'])
+            )
+        except ViewInputError as exc:
+            self.rejections.reject('sim_geometry', str(exc))
+            return
+        self.room_source = 'parameters'
+        self.get_logger().info(f"room from the simulator's parameters: {self.scene.room}")
 
     def _diagnostics(self) -> tuple[int, str, dict[str, Any]]:
         with self.listener.lock:
@@ -486,6 +540,8 @@ class ViewNode(Node):
             'channels_subscribed': subscribed,
             'inputs_subscribed': ' '.join(sorted(self._input_subs)),
             'room_known': self.scene.room is not None,
+            'room_source': self.room_source,
+            'obstacles_drawn': len(self.scene.obstacles),
             **self.counts,
             **self.bridge.counts,
             **{f'ws_{k}': v for k, v in self.gate.counters.snapshot().items()},

@@ -126,16 +126,21 @@ def test_bad_room_values_are_counted_and_the_view_keeps_drawing(context, tmp_pat
     try:
         # No client: the view subscribes the diagnostics while the simulator's room is awaited.
         assert harness.spin_until(lambda: diagnostics.get_subscription_count() > 0)
+        # Another node's status with room-like values is not the simulator's. Sent until the
+        # view has read one: the view's side of the match may come after the probe's.
+        gallery = sim_room_values(ROOMS['gallery'])
+        assert harness.spin_until(
+            lambda: (
+                diagnostics.publish(_status('simulated_sensor', gallery, 'vision')),
+                harness.node.modes.mode == 'vision',
+            )[1]
+        )
+        assert harness.node.scene.room is None
         lounge = sim_room_values(ROOMS['lounge'])
         diagnostics.publish(_status('sim: simulator', {**lounge, 'obstacles': '[{"type": 7'}))
         counts = harness.node.rejections.counts
         assert harness.spin_until(lambda: counts.get('sim_room') == 1)
         assert harness.node.scene.room is None and harness.node.room_source == 'none'
-        # Another node's status with room-like values is not the simulator's.
-        gallery = sim_room_values(ROOMS['gallery'])
-        diagnostics.publish(_status('simulated_sensor', gallery, 'vision'))
-        assert harness.spin_until(lambda: harness.node.modes.mode == 'vision')
-        assert harness.node.scene.room is None
         diagnostics.publish(_status('sim: simulator', lounge))
         assert harness.spin_until(lambda: harness.node.room_source == 'diagnostics')
         assert harness.node.scene.room == (5.5, 4.5, 2.5)
@@ -156,8 +161,10 @@ def test_bad_values_after_a_good_room_keep_the_room(context, tmp_path) -> None:
     try:
         # An RViz watches the markers: the diagnostics stay subscribed, the room kept current.
         assert harness.spin_until(lambda: diagnostics.get_subscription_count() > 0)
-        diagnostics.publish(_status('sim: simulator', sim_room_values(ROOMS['office'])))
-        assert harness.spin_until(lambda: len(harness.node.scene.obstacles) == 5)
+        office = _status('sim: simulator', sim_room_values(ROOMS['office']))
+        assert harness.spin_until(  # sent until read (the view's side may match later)
+            lambda: (diagnostics.publish(office), len(harness.node.scene.obstacles) == 5)[1]
+        )
         harness.spin_until(lambda: False, timeout=0.5)  # the marker subscription reconciled
         assert diagnostics.get_subscription_count() > 0
         for bad in ({'room_height': 'high'}, {'obstacles': 'null'}):
@@ -199,9 +206,14 @@ def test_a_simulator_without_room_diagnostics_is_asked_for_its_parameters(
         assert harness.spin_until(lambda: harness.node.room_source == 'parameters')
         assert harness.node.scene.room == (3.0, 3.5, 2.4)
         assert harness.spin_until(lambda: diagnostics.get_subscription_count() > 0)
-        old_style = {'sim_time': '2.00', 'room_width': '3', 'room_depth': '3.5'}
-        diagnostics.publish(_status('sim: simulator', old_style, 'vision'))
-        assert harness.spin_until(lambda: harness.node.modes.mode == 'vision')  # it was read
+        old_style = _status(
+            'sim: simulator',
+            {'sim_time': '2.00', 'room_width': '3', 'room_depth': '3.5'},
+            'vision',
+        )
+        assert harness.spin_until(  # sent until read (the view's side may match later)
+            lambda: (diagnostics.publish(old_style), harness.node.modes.mode == 'vision')[1]
+        )
         assert harness.node.room_source == 'parameters'  # no height: not taken from there
         assert harness.node.scene.room == (3.0, 3.5, 2.4)
         assert _view_diagnostics(harness)['room_source'] == 'parameters'

@@ -375,10 +375,11 @@ class SimNode(Node):
             'missed_approaches': self.sim.range_troubles.missed_approaches,
             'false_range_readings': self.sim.range_troubles.false_readings,
             **(self.lockstep.figures() if self.lockstep is not None else {}),
-            # The room's size, so a recorded flight's report and the live view draw its walls.
-            'room_width': f'{self.config.room_width:g}',
-            'room_depth': f'{self.config.room_depth:g}',
-            'room_height': f'{self.config.room_height:g}',
+            # The room's size (12 digits: an obstacle that touches a wall stays inside), so a
+            # recorded flight's report and the live view draw its walls.
+            'room_width': f'{self.config.room_width:.12g}',
+            'room_depth': f'{self.config.room_depth:.12g}',
+            'room_height': f'{self.config.room_height:.12g}',
         }
         if self.config.obstacles:  # and its furniture, as JSON (sim/obstacles.py: describe)
             values['obstacles'] = describe(self.config.obstacles)

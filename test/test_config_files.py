@@ -114,7 +114,11 @@ def test_the_paper_preset_names_table_parameters_with_their_types():
     }
     preset = paper_parameters()
     assert set(preset) <= set(tables)
-    assert preset['avoidance'] == {'front_threshold': 1.2, 'left_threshold': 1.5}
+    assert preset['avoidance'] == {
+        'front_threshold': 1.2,
+        'left_threshold': 1.5,
+        'evasive_direction': 'random',
+    }
     assert preset['histogram']['in_flight_textons'] == 24
     assert (preset['histogram']['grid_columns'], preset['histogram']['grid_rows']) == (10, 7)
     for process, values in preset.items():

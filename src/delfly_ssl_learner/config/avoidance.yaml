@@ -33,7 +33,7 @@
     proximity_reflex: true        # vision on: a near collision still turns (false: counted)
     # Evasive turn at each near collision (both modes): a uniform random angle in
     # [evasive_angle_min, evasive_angle_max] at evasive_turn_rate, then straight flight.
-    evasive_direction: random     # random (seeded) | alternate | left | right | open_side
+    evasive_direction: open_side  # random (seeded) | alternate | left | right | open_side
     evasive_angle_min: 90.0       # degrees
     evasive_angle_max: 180.0      # degrees
     evasive_turn_rate: 1.5        # rad/s
@@ -43,3 +43,4 @@
 # The paper's settings (tools/fly --paper-defaults):
 #   front_threshold: 1.2
 #   left_threshold: 1.5
+#   evasive_direction: random

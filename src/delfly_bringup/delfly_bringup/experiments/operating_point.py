@@ -33,7 +33,10 @@ PAPER_HISTOGRAM: dict[str, Any] = {
     'normalisation': 'none',
 }
 PAPER_AVOIDANCE = dataclasses.replace(
-    AvoidanceConfig(), front_threshold=PAPER_THRESHOLDS[0], left_threshold=PAPER_THRESHOLDS[1]
+    AvoidanceConfig(),
+    front_threshold=PAPER_THRESHOLDS[0],
+    left_threshold=PAPER_THRESHOLDS[1],
+    evasive_direction='random',  # the paper's simulation: a random side at every wall
 )
 # The paper learns from every trigger (learner node parameter names).
 PAPER_LEARNER: dict[str, Any] = {'trigger_approach_readings': 0, 'trigger_doubt_distance': 0.0}

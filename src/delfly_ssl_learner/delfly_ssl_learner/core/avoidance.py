@@ -3,9 +3,10 @@
 Proximity-only: fly straight at `forward_speed`; at each near collision make an evasive turn
 (constant rate, a random angle in [evasive_angle_min, evasive_angle_max] degrees, direction
 `random` (seeded), `alternate`, `left`, `right`, or `open_side`: once vision is on, the side
-its estimates see open, else random), then fly straight again. The default is
-`random`, like the paper's simulation (a random heading offset at each wall): alternating turns
-tend to trap the vehicle in a corner, a fixed side makes it circle one wall.
+its estimates see open, else random), then fly straight again. The default is `open_side`
+(measured: docs/results.md); before vision is on it is `random`, like the paper's simulation
+(a random heading offset at each wall, the `--paper-defaults` side): alternating turns tend
+to trap the vehicle in a corner, a fixed side makes it circle one wall.
 
 Vision: turn left at `vision_turn_rate` while the `front` estimate is below `front_threshold`
 or the `left` estimate is below `left_threshold` (larger: keeps free space on the left for the
@@ -152,7 +153,7 @@ class AvoidanceConfig:
         180.0, 'largest evasive turn, degrees (the angle is uniform in [min, max])'
     )
     evasive_direction: str = described(
-        'random',
+        'open_side',
         'random (seeded) | alternate | left | right | open_side (with vision on: left when the '
         'left estimate is farther than the front by turn_away_margin, right when nearer, else '
         'random)',

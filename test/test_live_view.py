@@ -51,7 +51,9 @@ def live_graph(tmp_path_factory):
         tmp / 'models',
         sim={'real_time_factor': 2.0, 'seed': 3},
         view={**ports, 'scene_period': 0.25},
-        avoidance={'vision_start_time': 15.0, 'vision_start_reference': 'clock'},
+        # Proximity-only: near collisions keep coming every few seconds for the layout's
+        # near-collision panel; once vision steers, they can stop for minutes.
+        avoidance={'vision_start_time': -1.0},
     )
     main_graph = yaml.safe_load(MAIN_GRAPH.read_text())
     record = next(p for p in main_graph['processes'] if p['name'] == 'record')

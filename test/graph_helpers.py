@@ -91,12 +91,27 @@ class Probe:
     def spin_for(self, seconds: float) -> None:
         self.spin_until(lambda: False, timeout=seconds)
 
-    def call(self, service_type: type, name: str, request: Any, timeout: float = 30.0) -> Any:
+    def call(
+        self,
+        service_type: type,
+        name: str,
+        request: Any,
+        timeout: float = 30.0,
+        resend_after: float | None = None,
+    ) -> Any:
+        """Call a service; `resend_after` s without an answer sends the request again (for
+        an idempotent one: a service that has just appeared may not have matched its reply
+        to this client yet, and that first answer is lost)."""
         client = self.node.create_client(service_type, name)
         assert self.spin_until(client.service_is_ready, timeout), f'{name} never appeared'
-        future = client.call_async(request)
-        assert self.spin_until(future.done, timeout), f'{name} did not answer'
-        return future.result()
+        deadline = time.monotonic() + timeout
+        while True:
+            future = client.call_async(request)
+            left = deadline - time.monotonic()
+            wait = left if resend_after is None else min(resend_after, left)
+            if self.spin_until(future.done, max(wait, 0.0)):
+                return future.result()
+            assert time.monotonic() < deadline, f'{name} did not answer'
 
     def close(self) -> None:
         self.executor.shutdown()

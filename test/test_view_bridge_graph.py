@@ -58,8 +58,15 @@ def test_a_parameter_set_and_a_service_call_through_the_view_reach_the_learner(t
     probe = Probe('view_bridge_probe')
     try:
         with RunningGraph(processes, tmp_path / 'logs') as graph:
-            # both up: the learner answers over DDS
-            probe.call(SaveModel, '/learner/save', SaveModel.Request(path='before.json'), 60)
+            # both up: the learner answers over DDS (sent again while the first answer may
+            # be lost to a reply path not yet matched; saving twice is harmless)
+            probe.call(
+                SaveModel,
+                '/learner/save',
+                SaveModel.Request(path='before.json'),
+                60,
+                resend_after=5.0,
+            )
             result = call(f'ws://127.0.0.1:{port}', steps, timeout=60)
             client = AsyncParameterClient(probe.node, '/learner')
             assert probe.spin_until(client.services_are_ready, 30)

@@ -4,6 +4,7 @@
         prints each received message as one JSON line, exits after 3
     python ros_peer.py serve delfly_ssl_msgs/srv/SaveModel learner/save 1
         answers requests with success=True and message='served:<path>', exits after 1
+        (requests with the path 'ping' are answered and not counted)
     python ros_peer.py echo ... 3 60
         the same with 60 s instead of the default timeout (a slow start-up)
 
@@ -21,6 +22,10 @@ import time
 from typing import Any
 
 TIMEOUT_S = 30.0
+# A request with this path is answered and not counted: a client sends pings until one is
+# answered (a service just up may not have matched its reply to the client yet, and that
+# first answer is lost), then its real request.
+PING = 'ping'
 
 
 def import_interface(name: str) -> type:
@@ -65,7 +70,8 @@ def main() -> int:
         def on_request(request: Any, response: Any) -> Any:
             response.success = True
             response.message = f'served:{request.path}'
-            handled.append(1)
+            if request.path != PING:  # a ping proves the reply path; it does not count
+                handled.append(1)
             return response
 
         node.create_service(import_interface(interface), name, on_request)

@@ -19,7 +19,7 @@ import rclpy
 from builtin_interfaces.msg import Time
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-from ros_peer import message_to_dict
+from ros_peer import PING, message_to_dict
 from std_msgs.msg import Header
 
 from delfly_ssl_msgs.msg import (
@@ -166,6 +166,12 @@ def test_service_round_trips_to_another_process(node, service_type: type) -> Non
         while not client.service_is_ready() and time.monotonic() < deadline:
             node.executor_for_test.spin_once(timeout_sec=0.05)
         assert client.service_is_ready(), 'the other process never offered the service'
+        answered = None
+        while answered is None and time.monotonic() < deadline:  # the reply path proven
+            ping = client.call_async(service_type.Request(path=PING))
+            node.executor_for_test.spin_until_future_complete(ping, timeout_sec=2)
+            answered = ping.result()
+        assert answered is not None, 'the other process never answered a ping'
         future = client.call_async(service_type.Request(path='models/flight 7.model'))
         node.executor_for_test.spin_until_future_complete(future, timeout_sec=20)
         response = future.result()

@@ -17,7 +17,7 @@ from delfly_bringup.experiments.closed_loop_suite import (
     totals,
     window_r,
 )
-from delfly_bringup.experiments.flight_log import FlightLog
+from delfly_bringup.experiments.flight_log import ContactEvent, FlightLog
 from delfly_bringup.experiments.room_suite import main as rooms_main
 
 pytestmark = pytest.mark.node
@@ -95,6 +95,7 @@ def test_a_short_suite_flies_each_room_seed_and_condition_and_writes_its_results
     assert report['totals']['flights'] == 4
     assert all(0.0 < f['coverage_before_switch'] <= 1.0 for f in report['flights'])
     assert (tmp_path / 'closed_loop.md').read_text().startswith('| room | seed | condition')
+    assert (tmp_path / 'contacts.md').read_text().startswith('| cause (behaviour at the')
     assert 'x 1 protocols (switch) = 4 flights of 30 s' in capsys.readouterr().out
 
 
@@ -116,6 +117,39 @@ def test_the_second_flight_starts_from_the_training_flights_model_and_dictionary
     assert np.isfinite(front[:, 1]).all()
     assert retained.online.status().training_samples >= samples  # it went on learning
     assert training.estimates['front'][0, 0] >= 3.0  # the first flight learned its own
+
+
+def test_each_contact_is_recorded_with_what_it_touched_and_how_the_loop_steered():
+    from delfly_bringup.experiments.closed_loop_suite import contact_cause, contact_table
+    from delfly_bringup.experiments.inprocess_flight import LoopSettings, fly_in_process
+    from delfly_sim_bridge.sim.obstacles import Pillar
+
+    # A range sensor that misses every approach: the vehicle flies straight from the centre
+    # of the default room (east) into a pillar, then into walls; nothing turns it but contact.
+    pillar = Pillar(x=3.0, y=2.0, radius=0.2, name='post')
+    log = fly_in_process(
+        LoopSettings(
+            duration=20.0,
+            vision_from=None,
+            sim={'range_miss_prob': 1.0, 'start_yaw': 0.0, 'obstacles': (pillar,)},
+            histogram={'in_flight_seconds': 3},
+        )
+    )
+    events = log.contact_events
+    assert len(events) == int(log.wall_contacts[-1, 1]) >= 1
+    first = events[0]
+    assert first.touched == "obstacles[0] (pillar 'post')"
+    assert first.behaviour == 'straight' and first.since_near_collision is None
+    assert first.range_ahead <= ContactEvent.BESIDE_PATH_M and not first.beside_path
+    assert first.x < pillar.x - pillar.radius  # stopped before it
+    assert all(a.stamp < b.stamp for a, b in zip(events, events[1:]))
+    # The suite's figures keep those after the switch; the table counts them by cause.
+    figures = measure(log, switch=0.0, end=20.0)
+    assert len(figures['contacts']) == len(events)
+    assert contact_cause(figures['contacts'][0]) == 'straight, an obstacle ahead'
+    text = contact_table([{'room': 'paper', 'seed': 1, 'condition': 'clean', **figures}])
+    assert '| straight, an obstacle ahead | 1 |' in text
+    assert "| paper | 1 | clean | " in text and "pillar 'post'" in text
 
 
 def test_a_short_suite_flies_the_fig_6_protocols(tmp_path):

@@ -21,8 +21,10 @@ retained model and dictionary and steers by vision from its first frame; the sec
 measured). With vision from the start, everything counts as after the switch.
 
 It prints a table per flight and writes `closed_loop.json` and `closed_loop.md` to
-`--output`. The live graph over DDS (tools/fly) differs from these flights only in message
-latency and scheduling (docs/results.md measures both).
+`--output`, and `contacts.md`: every contact after the switch with what it touched, how the
+controller was steering and by which estimates, and their count per cause. The live graph
+over DDS (tools/fly) differs from these flights only in message latency and scheduling
+(docs/results.md measures both).
 """
 
 from __future__ import annotations
@@ -125,6 +127,7 @@ def measure(log: FlightLog, switch: float, end: float) -> dict[str, Any]:
         'r_after_switch': window_r(log, switch, switch + WINDOW_S),
         'coverage_before_switch': covered_before,
         'coverage_after_switch': covered_after,
+        'contacts': [event.as_dict() for event in log.contact_events if event.stamp >= switch],
     }
 
 
@@ -194,6 +197,42 @@ def table(results: Sequence[dict[str, Any]]) -> str:
     return '\n'.join(lines)
 
 
+def contact_cause(contact: dict[str, Any]) -> str:
+    """A contact's cause in words: what the controller was doing, and whether the vehicle
+    flew into what it touched or brushed it beside its path."""
+    where_ = 'beside the path' if contact['beside_path'] else 'ahead'
+    touched = 'a wall' if contact['touched'] == 'wall' else 'an obstacle'
+    return f'{contact["behaviour"]}, {touched} {where_}'
+
+
+def contact_table(results: Sequence[dict[str, Any]]) -> str:
+    """Every contact after the switch (Markdown) and, first, their count per cause: what the
+    controller has to change (docs/results.md reads it)."""
+    contacts = [
+        (result, contact) for result in results for contact in result.get('contacts', ())
+    ]
+    causes: dict[str, int] = {}
+    for _, contact in contacts:
+        causes[contact_cause(contact)] = causes.get(contact_cause(contact), 0) + 1
+    lines = ['| cause (behaviour at the contact, what, where) | contacts |', '|---|---|']
+    lines += [f'| {cause} | {count} |' for cause, count in sorted(causes.items())]
+    lines += [
+        '',
+        '| room | seed | condition | t s | touched | behaviour | front / left estimate m | '
+        'range ahead m | s since near collision |',
+        '|---|---|---|---|---|---|---|---|---|',
+    ]
+    for result, contact in contacts:
+        since = contact['since_near_collision']
+        lines.append(
+            f'| {result["room"]} | {result["seed"]} | {result["condition"]} | '
+            f'{contact["stamp"]:.1f} | {contact["touched"]} | {contact["behaviour"]} | '
+            f'{_figure(contact["front"])} / {_figure(contact["left"])} | '
+            f'{contact["range_ahead"]:.2f} | {_figure(since, 1)} |'
+        )
+    return '\n'.join(lines)
+
+
 def totals(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """What the whole run says against issue 24's targets."""
     after = [r['near_collisions_per_minute_after'] or 0.0 for r in results]
@@ -255,5 +294,6 @@ def run_closed_loop_suite(
         output.mkdir(parents=True, exist_ok=True)
         (output / 'closed_loop.json').write_text(json.dumps(report, indent=1) + '\n')
         (output / 'closed_loop.md').write_text(text + '\n')
+        (output / 'contacts.md').write_text(contact_table(results) + '\n')
         print(f'[closed-loop] results in {output}')
     return report

@@ -64,6 +64,50 @@ class FlightTopics:
     truth: str = 'ground_truth/range'
 
 
+@dataclass(frozen=True)
+class ContactEvent:
+    """One contact and the moment before it, as the closed loop had it: why a flight touched.
+
+    `range_ahead` is the true distance along the flight direction at the contact frame: about
+    the collision radius when the vehicle flew into what it touched, more when its body
+    brushed something beside its path (which neither the range sensor's beam nor, on the
+    right, the camera sees)."""
+
+    stamp: float
+    touched: str  # 'wall' or the obstacle's label
+    x: float
+    y: float
+    heading_deg: float
+    behaviour: str  # the controller's behaviour at the contact frame
+    front: float  # the estimates the controller steered by (NaN: none)
+    left: float
+    range_ahead: float
+    since_near_collision: float | None  # s since the last near collision (None: none yet)
+
+    BESIDE_PATH_M = 0.2  # range ahead above this: brushed beside the path, not flown into
+
+    @property
+    def beside_path(self) -> bool:
+        """Whether the body brushed something beside the path (not met along the heading)."""
+        return self.range_ahead > self.BESIDE_PATH_M
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain data (closed_loop.json)."""
+        return {
+            'stamp': self.stamp,
+            'touched': self.touched,
+            'x': self.x,
+            'y': self.y,
+            'heading_deg': self.heading_deg,
+            'behaviour': self.behaviour,
+            'front': None if math.isnan(self.front) else self.front,
+            'left': None if math.isnan(self.left) else self.left,
+            'range_ahead': self.range_ahead,
+            'beside_path': self.beside_path,
+            'since_near_collision': self.since_near_collision,
+        }
+
+
 @dataclass
 class FlightLog:
     """The series a report or an offline evaluation needs, each sorted by stamp."""
@@ -81,6 +125,9 @@ class FlightLog:
     wall_contacts: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # t, count
     # of which with obstacles (t, count; only a furnished room's diagnostics have it)
     obstacle_contacts: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    # Each contact as the in-process loop saw it (ContactEvent: what was touched, how the
+    # controller was steering, its estimates); a bag has the counts only.
+    contact_events: list[ContactEvent] = field(default_factory=list)
     room: tuple[float, float] | None = None  # width, depth (m): the simulator's diagnostics
     # The estimates' age at the controller (its clock minus their image's stamp), mean and
     # largest over the flight, ms: the avoidance node's last diagnostics (None: none recorded).

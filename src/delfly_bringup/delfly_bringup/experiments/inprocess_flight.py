@@ -45,7 +45,7 @@ from delfly_bringup.experiments.closed_loop import (
     add_trouble_argument,
     parse_trouble,
 )
-from delfly_bringup.experiments.flight_log import FlightLog
+from delfly_bringup.experiments.flight_log import ContactEvent, FlightLog
 from delfly_bringup.experiments.operating_point import paper_online, paper_parameters
 from delfly_bringup.experiments.report import write_report
 
@@ -166,6 +166,7 @@ def fly_keeping(
         k: [] for k in ('truth', 'trajectory', 'near', 'proximity', 'odometry', 'turns', 'status')
     }
     rows['contacts'] = []
+    contacts: list[ContactEvent] = []
     estimates: dict[str, list[tuple[float, ...]]] = {}
     command = (config.speed, 0.0)
     steps = round(settings.duration * config.frame_rate)
@@ -216,6 +217,8 @@ def fly_keeping(
             controller.observe_estimates(clock, regions, now)
         decided = controller.update(clock)
         command = (decided.linear_x, decided.angular_z)
+        if frame.collisions > len(contacts):
+            contacts.append(contact_event(now, frame, sim, controller, rows['near']))
         if step % round(config.frame_rate) == 0:
             status = online.status()
             rows['status'].append(
@@ -234,11 +237,31 @@ def fly_keeping(
     log.near_collisions = np.array(rows['near']).reshape(-1, 2)
     log.status = np.array(rows['status']).reshape(-1, 4)
     log.wall_contacts = np.array(rows['contacts'], dtype=np.float64).reshape(-1, 2)
+    log.contact_events = contacts
     log.room = (config.room_width, config.room_depth)
     log.obstacles = tuple(config.obstacles)
     log.estimates = {region: np.array(v) for region, v in estimates.items()}
     frozen = stream.dictionary
     return log, (Retained(online, frozen) if frozen is not None else None)
+
+
+def contact_event(
+    now: float, frame: Any, sim: Any, controller: AvoidanceController, near: list[Any]
+) -> ContactEvent:
+    """The contact of this frame (the simulator's newest) and how the loop was steering."""
+    status = controller.status()
+    return ContactEvent(
+        stamp=now,
+        touched=sim.last_contact,
+        x=round(frame.x, 3),
+        y=round(frame.y, 3),
+        heading_deg=round(math.degrees(frame.yaw), 1),
+        behaviour=status.behaviour,
+        front=status.front,
+        left=status.left,
+        range_ahead=round(float(frame.ground_truth_range), 3),
+        since_near_collision=round(now - near[-1][0], 3) if near else None,
+    )
 
 
 def dictionary_summary(stream: InFlightDictionary, file: Path | None) -> dict[str, Any]:

@@ -36,6 +36,7 @@ import numpy as np
 from delfly_sim_bridge.errors import SimBridgeError
 from delfly_sim_bridge.sim.config import SimConfig
 from delfly_sim_bridge.sim.obstacles import contact_normal, ray_distance, sweep_hit
+from delfly_sim_bridge.sim.obstacles import label as obstacle_label
 from delfly_sim_bridge.sim.render import RoomRenderer, ray_box_hit
 from delfly_sim_bridge.sim.troubles import ImageTroubles, RangeTroubles, SpeedTroubles
 
@@ -101,6 +102,7 @@ class Simulator:
         self.time = 0.0
         self.collisions = 0  # contacts with walls and obstacles
         self.obstacle_contacts = 0  # of which with obstacles
+        self.last_contact = ''  # what the newest contact touched: 'wall' or an obstacle's label
         self.in_contact = False
         self.heading_changes = 0
         self._last_proximity = math.inf
@@ -251,6 +253,9 @@ class Simulator:
             if not self.in_contact:
                 self.collisions += 1
                 self.obstacle_contacts += int(obstacle is not None)
+                self.last_contact = (
+                    'wall' if obstacle is None else obstacle_label(cfg.obstacles, obstacle)
+                )
         self.in_contact = contact
         self.x += travel * math.cos(self.yaw)
         self.y += travel * math.sin(self.yaw)

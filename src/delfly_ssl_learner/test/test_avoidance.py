@@ -166,17 +166,22 @@ def test_direction_modes(direction, expected):
     assert signs == expected
 
 
+def evasive_sign(
+    direction: str, front: float, left: float, vision_from: float = 0.0, seed: int = 0
+) -> int:
+    """The side (left +1) of the evasive turn at a near collision right after estimates."""
+    controller = AvoidanceController(
+        AvoidanceConfig(evasive_direction=direction, vision_start_time=vision_from, seed=seed)
+    )
+    controller.update(0.0)
+    controller.observe_estimates(0.05, estimates(front, left))
+    controller.observe_near_collision(0.1)
+    return int(math.copysign(1, controller.update(0.1).angular_z))
+
+
 def test_open_side_turns_where_vision_sees_space_and_falls_back_to_random():
     def sign_after(front: float, left: float, vision_from: float = 0.0, seed: int = 0) -> int:
-        controller = AvoidanceController(
-            AvoidanceConfig(
-                evasive_direction='open_side', vision_start_time=vision_from, seed=seed
-            )
-        )
-        controller.update(0.0)
-        controller.observe_estimates(0.05, estimates(front, left))
-        controller.observe_near_collision(0.1)
-        return int(math.copysign(1, controller.update(0.1).angular_z))
+        return evasive_sign('open_side', front, left, vision_from, seed)
 
     assert sign_after(front=0.5, left=2.0) == 1  # the wall ahead, open on the left: left
     assert sign_after(front=2.0, left=0.6) == -1  # something near on the left: right
@@ -184,6 +189,54 @@ def test_open_side_turns_where_vision_sees_space_and_falls_back_to_random():
     for front, left, vision_from in ((1.0, 1.1, 0.0), (NAN, 2.0, 0.0), (0.5, 2.0, 50.0)):
         sides = {sign_after(front, left, vision_from, seed) for seed in range(12)}
         assert sides == {-1, 1}, (front, left, vision_from)
+
+
+def test_seen_side_turns_left_unless_vision_sees_something_near_there():
+    def sign_after(front: float, left: float, vision_from: float = 0.0, seed: int = 0) -> int:
+        return evasive_sign('seen_side', front, left, vision_from, seed)
+
+    # Vision saw nothing near (the obstacle on the blind right), or the wall ahead: left.
+    for front, left in ((3.4, 2.2), (2.0, 1.9), (0.5, 2.0), (NAN, NAN), (NAN, 2.5)):
+        assert sign_after(front, left) == 1, (front, left)
+    # Something near on the left (below left_threshold and nearer than the front): right.
+    assert sign_after(front=2.0, left=0.6) == -1
+    assert sign_after(front=NAN, left=0.6) == -1
+    assert sign_after(front=0.5, left=1.0) == 1  # nearer ahead than on the left: left
+    # Before vision is on: the seeded random side.
+    sides = {sign_after(3.0, 0.6, vision_from=50.0, seed=seed) for seed in range(12)}
+    assert sides == {-1, 1}
+
+
+def test_a_vision_turn_turns_on_its_extra_angle_once_the_estimates_clear():
+    controller = vision_controller(vision_turn_extra_deg=45.0, vision_turn_rate=1.5)
+    controller.update(0.0)
+    controller.observe_estimates(0.0, estimates(front=0.8, left=3.0))
+    assert controller.update(0.1).behaviour == 'vision_turn'
+    controller.observe_estimates(0.2, estimates(front=3.0, left=3.0))  # clear now
+    extra = []
+    for i in range(3, 20):
+        t = i / 10
+        controller.observe_estimates(t, estimates(front=3.0, left=3.0))
+        extra.append(controller.update(t))
+    turning = [c for c in extra if c.behaviour == 'vision_turn']
+    # 45 degrees at 1.5 rad/s: about 0.52 s, five or six updates at 10 Hz, the same side.
+    assert len(turning) in (5, 6) and all(c.angular_z == 1.5 for c in turning)
+    assert extra[-1].behaviour == 'straight'
+    assert controller.counters.vision_turn_extra_updates == len(turning)
+    # A near collision takes over and ends the extra turn; none without the setting.
+    controller.observe_estimates(2.0, estimates(front=0.8, left=3.0))
+    controller.update(2.0)
+    controller.observe_near_collision(2.05)
+    controller.observe_estimates(2.1, estimates(front=3.0, left=3.0))
+    assert controller.update(2.1).behaviour == 'evasive_turn'
+    plain = vision_controller()
+    plain.update(0.0)
+    plain.observe_estimates(0.0, estimates(front=0.8, left=3.0))
+    plain.update(0.1)
+    plain.observe_estimates(0.2, estimates(front=3.0, left=3.0))
+    assert plain.update(0.2).behaviour == 'straight'
+    with pytest.raises(AvoidanceConfigError, match='vision_turn_extra_deg'):
+        AvoidanceConfig(vision_turn_extra_deg=-5.0).validate()
 
 
 def test_without_the_proximity_reflex_vision_alone_steers_once_it_is_on():

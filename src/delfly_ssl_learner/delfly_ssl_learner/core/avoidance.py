@@ -2,9 +2,12 @@
 
 Proximity-only: fly straight at `forward_speed`; at each near collision make an evasive turn
 (constant rate, a random angle in [evasive_angle_min, evasive_angle_max] degrees, direction
-`random` (seeded), `alternate`, `left`, `right`, or `open_side`: once vision is on, the side
-its estimates see open, else random), then fly straight again. The default is `open_side`
-(measured: docs/results.md); before vision is on it is `random`, like the paper's simulation
+`random` (seeded), `alternate`, `left`, `right`, `open_side` (once vision is on, the side
+its estimates see open, else random) or `seen_side` (once vision is on, left, the side the
+camera sees, unless its left estimate is near; else random), then fly straight again. The
+default is `seen_side` (measured: docs/results.md: with vision on, a near collision is
+mostly one the camera could not see, on its blind right); before vision is on it is
+`random`, like the paper's simulation
 (a random heading offset at each wall, the `--paper-defaults` side): alternating turns tend
 to trap the vehicle in a corner, a fixed side makes it circle one wall.
 
@@ -14,7 +17,9 @@ turn), else fly straight. Which way (`vision_turn_direction`): `left` always, as
 DelFly, which needed an external tracker to choose on oblique approaches; or `away`: right
 when the left estimate is nearer than the front one by more than `turn_away_margin` (an
 oblique approach to an obstacle on the left), else left; a turn keeps its side until it
-ends, so it never swings back and forth in front of a wall. Near collisions still trigger
+ends, so it never swings back and forth in front of a wall; with `vision_turn_extra_deg` it
+turns on that many degrees once the estimates clear (a wall met obliquely is left behind, not
+flown along). Near collisions still trigger
 the evasive turn, which has priority. An estimate that is NaN (learner untrained) or
 missing gives no information: with no usable estimate the controller behaves as
 proximity-only. Vision starts once `vision_start_time` is reached (-1: never, 0: at once),
@@ -55,7 +60,7 @@ from delfly_runtime.fields import described
 from .errors import ConfigurationError
 from .estimates import RegionEstimate
 
-DIRECTIONS = ('random', 'alternate', 'left', 'right', 'open_side')
+DIRECTIONS = ('random', 'alternate', 'left', 'right', 'open_side', 'seen_side')
 VISION_TURN_DIRECTIONS = ('left', 'away')
 ESTIMATE_SOURCES = ('filtered', 'raw', 'nearer')
 VISION_START_REFERENCES = ('elapsed', 'clock')
@@ -114,6 +119,12 @@ class AvoidanceConfig:
     threshold_hysteresis: float = described(
         0.0, 'once turning, keep turning until estimates exceed threshold + this, m (0: paper)'
     )
+    vision_turn_extra_deg: float = described(
+        0.0,
+        'once a vision turn ends, turn on this many degrees the same way (0: the paper): a '
+        'vehicle that turned away from a wall met obliquely leaves it instead of flying '
+        'along it, its blind right side to the wall',
+    )
     vision_start_time: float = described(
         -1.0, 'switch from proximity-only to vision control at this time, s; -1 never, 0 at once'
     )
@@ -153,10 +164,11 @@ class AvoidanceConfig:
         180.0, 'largest evasive turn, degrees (the angle is uniform in [min, max])'
     )
     evasive_direction: str = described(
-        'open_side',
+        'seen_side',
         'random (seeded) | alternate | left | right | open_side (with vision on: left when the '
         'left estimate is farther than the front by turn_away_margin, right when nearer, else '
-        'random)',
+        'random) | seen_side (with vision on: left, the side the camera sees, unless the left '
+        'estimate is below left_threshold and nearer than the front, then right; else random)',
     )
     seed: int = described(0, 'seed of the evasive turn random choices', read_only=True)
 
@@ -181,6 +193,7 @@ class AvoidanceConfig:
             'stale_speed',
             'evasive_speed',
             'threshold_hysteresis',
+            'vision_turn_extra_deg',
             'turn_away_margin',
             'evasive_angle_min',
         ):
@@ -269,6 +282,7 @@ class AvoidanceCounters:
     near_collisions_without_reflex: int = 0  # vision on, proximity_reflex false: no turn
     vision_turn_updates: int = 0
     vision_turns_right: int = 0  # vision turns begun to the right (vision_turn_direction away)
+    vision_turn_extra_updates: int = 0  # turning on after a vision turn (vision_turn_extra_deg)
     uninformed_updates: int = 0  # vision on, but every estimate NaN/missing
     stale_updates: int = 0
     estimate_messages: int = 0
@@ -332,6 +346,7 @@ class AvoidanceController:
         self._last_now: float | None = None
         self._elapsed = 0.0
         self._turn_remaining = 0.0
+        self._extra_remaining = 0.0  # s of vision_turn_extra_deg left after a vision turn
         self._turn_sign = 1.0
         self._last_direction_sign = -1.0  # so that `alternate` starts with a left turn
         self._estimate_at: float | None = None  # controller time of the last estimate message
@@ -374,6 +389,7 @@ class AvoidanceController:
                 dt = 0.0
             self._elapsed += dt
             self._turn_remaining = max(0.0, self._turn_remaining - dt)
+            self._extra_remaining = max(0.0, self._extra_remaining - dt)
         self._last_now = now
 
     def observe_estimates(
@@ -439,6 +455,8 @@ class AvoidanceController:
             sign = -self._last_direction_sign
         elif direction == 'open_side' and (seen := self._open_side()) is not None:
             sign = seen
+        elif direction == 'seen_side' and (seen := self._seen_side()) is not None:
+            sign = seen
         else:
             sign = 1.0 if self._rng.random() < 0.5 else -1.0
         self._last_direction_sign = sign
@@ -460,6 +478,21 @@ class AvoidanceController:
         if front - left >= margin:
             return -1.0
         return None
+
+    def _seen_side(self) -> float | None:
+        """The side the camera sees (left, +1), or right (-1) when the left estimate is below
+        left_threshold and nearer than the front one; None: vision off or estimates stale.
+
+        The camera looks ahead and to the left, and vision would have turned already had it
+        seen the obstacle ahead: a near collision with vision on and fresh estimates is mostly
+        one it could not see, on the blind right (a wall met obliquely, an obstacle beside
+        the path). Turning left turns away from it, into space the camera judged open."""
+        if not self.vision_active() or self.estimates_stale():
+            return None
+        left, front = self._left, self._front
+        if not math.isnan(left) and left < self._config.left_threshold and not left >= front:
+            return -1.0
+        return 1.0
 
     # -- output ----------------------------------------------------------------------------------
 
@@ -497,6 +530,7 @@ class AvoidanceController:
         if stale:
             self.counters.stale_updates += 1
             self._vision_turning = False
+            self._extra_remaining = 0.0
         speed = config.stale_speed if stale else config.forward_speed
         if self._turn_remaining > 0:
             command = Command(
@@ -505,8 +539,14 @@ class AvoidanceController:
                 BEHAVIOUR_EVASIVE_TURN,
             )
             self._vision_turning = False
+            self._extra_remaining = 0.0
         elif vision and not stale and self._vision_says_turn():
             self.counters.vision_turn_updates += 1
+            command = Command(
+                speed, self._vision_turn_sign * config.vision_turn_rate, BEHAVIOUR_VISION_TURN
+            )
+        elif vision and not stale and self._extra_remaining > 0:
+            self.counters.vision_turn_extra_updates += 1
             command = Command(
                 speed, self._vision_turn_sign * config.vision_turn_rate, BEHAVIOUR_VISION_TURN
             )
@@ -535,6 +575,10 @@ class AvoidanceController:
             )
             self._vision_turn_sign = -1.0 if right else 1.0
             self.counters.vision_turns_right += int(right)
+        if self._vision_turning and not turn:  # a turn ends: turn on the extra angle
+            self._extra_remaining = math.radians(config.vision_turn_extra_deg) / (
+                config.vision_turn_rate
+            )
         self._vision_turning = turn
         return turn
 

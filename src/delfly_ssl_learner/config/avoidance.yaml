@@ -15,7 +15,7 @@
     front_threshold: 1.5          # m (the paper's flight value 1.2 turns too late with k-NN
     left_threshold: 1.8           # m  estimates: docs/results.md; paper preset: 1.2 / 1.5)
     threshold_hysteresis: 0.0     # m, 0 is the paper's plain threshold
-    vision_turn_extra_deg: 0.0    # turn on this far once a vision turn ends (0: the paper)
+    vision_turn_extra_deg: 15.0   # turn on this far once a vision turn ends (0: the paper)
     vision_turn_direction: left   # left (the paper) | away: right when the left estimate is
     turn_away_margin: 0.3         # m nearer than the front one (an oblique approach on the left)
     vision_turn_rate: 1.5         # rad/s, left positive (turn radius 0.37 m at 0.55 m/s)
@@ -46,3 +46,4 @@
 #   front_threshold: 1.2
 #   left_threshold: 1.5
 #   evasive_direction: random
+#   vision_turn_extra_deg: 0.0

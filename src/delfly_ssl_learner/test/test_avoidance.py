@@ -229,7 +229,7 @@ def test_a_vision_turn_turns_on_its_extra_angle_once_the_estimates_clear():
     controller.observe_near_collision(2.05)
     controller.observe_estimates(2.1, estimates(front=3.0, left=3.0))
     assert controller.update(2.1).behaviour == 'evasive_turn'
-    plain = vision_controller()
+    plain = vision_controller(vision_turn_extra_deg=0.0)
     plain.update(0.0)
     plain.observe_estimates(0.0, estimates(front=0.8, left=3.0))
     plain.update(0.1)
@@ -377,7 +377,7 @@ def test_region_names_are_configurable():
 
 
 def test_threshold_hysteresis_keeps_turning_until_clear_by_the_margin():
-    controller = vision_controller(threshold_hysteresis=0.2)
+    controller = vision_controller(threshold_hysteresis=0.2, vision_turn_extra_deg=0.0)
     controller.observe_estimates(0.0, estimates(front=1.1, left=3.0))
     assert controller.update(0.1).behaviour == BEHAVIOUR_VISION_TURN
     controller.observe_estimates(0.2, estimates(front=1.3, left=3.0))  # < 1.2 + 0.2
@@ -547,7 +547,7 @@ def test_lag_compensation_must_be_a_boolean():
 def test_away_turns_right_on_an_oblique_approach_to_an_obstacle_on_the_left():
     """Left 1.0 m, front 1.6 m: the obstacle is on the left; `away` turns right and keeps
     that side until the turn ends, `left` (the paper) turns left."""
-    away = vision_controller(vision_turn_direction='away')
+    away = vision_controller(vision_turn_direction='away', vision_turn_extra_deg=0.0)
     away.observe_estimates(1.0, estimates(front=1.6, left=1.0))
     command = away.update(1.0)
     assert command.behaviour == BEHAVIOUR_VISION_TURN and command.angular_z == -1.5
@@ -559,7 +559,7 @@ def test_away_turns_right_on_an_oblique_approach_to_an_obstacle_on_the_left():
     away.observe_estimates(1.3, estimates(front=0.9, left=1.2))  # head-on: a new turn, left
     assert away.update(1.3).angular_z == 1.5
     assert away.counters.vision_turns_right == 1
-    paper = vision_controller()
+    paper = vision_controller(vision_turn_extra_deg=0.0)
     paper.observe_estimates(1.0, estimates(front=1.6, left=1.0))
     assert paper.update(1.0).angular_z == 1.5
 

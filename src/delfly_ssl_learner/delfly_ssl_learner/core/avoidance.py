@@ -120,7 +120,7 @@ class AvoidanceConfig:
         0.0, 'once turning, keep turning until estimates exceed threshold + this, m (0: paper)'
     )
     vision_turn_extra_deg: float = described(
-        0.0,
+        15.0,
         'once a vision turn ends, turn on this many degrees the same way (0: the paper): a '
         'vehicle that turned away from a wall met obliquely leaves it instead of flying '
         'along it, its blind right side to the wall',

@@ -142,14 +142,14 @@ def test_each_contact_is_recorded_with_what_it_touched_and_how_the_loop_steered(
     assert first.behaviour == 'straight' and first.since_near_collision is None
     assert first.range_ahead <= ContactEvent.BESIDE_PATH_M and not first.beside_path
     assert first.x < pillar.x - pillar.radius  # stopped before it
-    assert all(a.stamp < b.stamp for a, b in zip(events, events[1:]))
+    assert all(a.stamp < b.stamp for a, b in zip(events, events[1:], strict=False))
     # The suite's figures keep those after the switch; the table counts them by cause.
     figures = measure(log, switch=0.0, end=20.0)
     assert len(figures['contacts']) == len(events)
     assert contact_cause(figures['contacts'][0]) == 'straight, an obstacle ahead'
     text = contact_table([{'room': 'paper', 'seed': 1, 'condition': 'clean', **figures}])
     assert '| straight, an obstacle ahead | 1 |' in text
-    assert "| paper | 1 | clean | " in text and "pillar 'post'" in text
+    assert '| paper | 1 | clean | ' in text and "pillar 'post'" in text
 
 
 def test_a_short_suite_flies_the_fig_6_protocols(tmp_path):

@@ -208,9 +208,7 @@ def contact_cause(contact: dict[str, Any]) -> str:
 def contact_table(results: Sequence[dict[str, Any]]) -> str:
     """Every contact after the switch (Markdown) and, first, their count per cause: what the
     controller has to change (docs/results.md reads it)."""
-    contacts = [
-        (result, contact) for result in results for contact in result.get('contacts', ())
-    ]
+    contacts = [(result, contact) for result in results for contact in result.get('contacts', ())]
     causes: dict[str, int] = {}
     for _, contact in contacts:
         causes[contact_cause(contact)] = causes.get(contact_cause(contact), 0) + 1

@@ -127,7 +127,7 @@ def measure(log: FlightLog, switch: float, end: float) -> dict[str, Any]:
         'r_after_switch': window_r(log, switch, switch + WINDOW_S),
         'coverage_before_switch': covered_before,
         'coverage_after_switch': covered_after,
-        'contacts': [event.as_dict() for event in log.contact_events if event.stamp >= switch],
+        'contacts': [event.as_dict() for event in log.contact_events if event.stamp > switch],
     }
 
 

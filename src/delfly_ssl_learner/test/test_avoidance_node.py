@@ -116,9 +116,16 @@ def test_vision_rules_near_collision_and_bad_estimates(context):
         graph.send_estimates(-1.0, 3.0, extra=(('left', 0.1),))
         rejected = graph.node.rejections.counts
         assert rejected == {'duplicate_region': 1, 'negative_estimate': 1}
-        graph.diagnostics.clear()
-        assert graph.spin_until(lambda: graph.diagnostics)
-        values = {kv.key: kv.value for kv in graph.diagnostics[-1].status[0].values}
+
+        # A diagnostics message published before the rejections may still be on its way:
+        # wait for one that counts them.
+        def latest_values() -> dict[str, str]:
+            if not graph.diagnostics:
+                return {}
+            return {kv.key: kv.value for kv in graph.diagnostics[-1].status[0].values}
+
+        assert graph.spin_until(lambda: 'rejected_duplicate_region' in latest_values())
+        values = latest_values()
         assert values['mode'] == 'vision'
         assert values['near_collisions'] == '1'
         assert values['rejected_duplicate_region'] == '1'

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -209,9 +210,7 @@ def contact_table(results: Sequence[dict[str, Any]]) -> str:
     """Every contact after the switch (Markdown) and, first, their count per cause: what the
     controller has to change (docs/results.md reads it)."""
     contacts = [(result, contact) for result in results for contact in result.get('contacts', ())]
-    causes: dict[str, int] = {}
-    for _, contact in contacts:
-        causes[contact_cause(contact)] = causes.get(contact_cause(contact), 0) + 1
+    causes = Counter(contact_cause(contact) for _, contact in contacts)
     lines = ['| cause (behaviour at the contact, what, where) | contacts |', '|---|---|']
     lines += [f'| {cause} | {count} |' for cause, count in sorted(causes.items())]
     lines += [

@@ -490,7 +490,8 @@ class AvoidanceController:
         if not self.vision_active() or self.estimates_stale():
             return None
         left, front = self._left, self._front
-        if not math.isnan(left) and left < self._config.left_threshold and not left >= front:
+        near_left = left < self._config.left_threshold  # False for NaN: nothing seen there
+        if near_left and (math.isnan(front) or left < front):
             return -1.0
         return 1.0
 
@@ -540,13 +541,11 @@ class AvoidanceController:
             )
             self._vision_turning = False
             self._extra_remaining = 0.0
-        elif vision and not stale and self._vision_says_turn():
-            self.counters.vision_turn_updates += 1
-            command = Command(
-                speed, self._vision_turn_sign * config.vision_turn_rate, BEHAVIOUR_VISION_TURN
-            )
-        elif vision and not stale and self._extra_remaining > 0:
-            self.counters.vision_turn_extra_updates += 1
+        elif vision and not stale and (self._vision_says_turn() or self._extra_remaining > 0):
+            if self._vision_turning:
+                self.counters.vision_turn_updates += 1
+            else:  # the turn has ended: its extra angle
+                self.counters.vision_turn_extra_updates += 1
             command = Command(
                 speed, self._vision_turn_sign * config.vision_turn_rate, BEHAVIOUR_VISION_TURN
             )

@@ -4,7 +4,8 @@ Subscribes `distance/estimates` (delfly_ssl_msgs/DistanceEstimateArray) and `nea
 (delfly_ssl_msgs/NearCollision); publishes `cmd_vel` (geometry_msgs/Twist, linear.x m/s,
 angular.z rad/s left positive) every 1/`rate` s of the node clock, so with use_sim_time the
 commands follow /clock; and `diagnostics`. All rules live in the core; this node converts
-messages and times (node clock, seconds) and owns parameters. Inputs act when they arrive;
+messages and times (node clock, seconds) and owns parameters. Inputs act when they arrive
+(in lockstep: when their frame is answered, at its stamp, core.lockstep);
 an estimate's header stamp (its image's) gives its age on the node clock, which the
 controller uses against lag (`lag_compensation`) and staleness, and diagnostics report
 (`estimate_age_ms_*`: the graph's lag from camera to controller). A zero stamp means none.
@@ -39,7 +40,7 @@ from .core.avoidance import (
     estimate_value,
 )
 from .core.estimates import RegionEstimate
-from .core.lockstep import LockstepAnswers, stamp_ns
+from .core.lockstep import FRAME, AvoidanceInputOrder, LockstepAnswers, stamp_ns
 
 # The controller's parameters are AvoidanceConfig's fields (defaults, types, descriptions);
 # AvoidanceConfig.validate checks their values (the table's `check`).
@@ -85,6 +86,9 @@ class AvoidanceNode(Node):
             self, DistanceEstimateArray, 'distance/estimates', self._on_estimates, RELIABLE
         )
         self.lockstep: LockstepAnswers | None = None
+        self._held: AvoidanceInputOrder[tuple[dict[str, RegionEstimate], float | None]] = (
+            AvoidanceInputOrder()
+        )
         self._rate = self.params['rate']
         self._timer = None
         if self.params['lockstep']:
@@ -125,10 +129,8 @@ class AvoidanceNode(Node):
     # -- inputs and output -----------------------------------------------------------------------
 
     def _now(self) -> float:
-        clock = self.get_clock().now().nanoseconds
-        if self.lockstep is not None:  # the frame being answered, should /clock lag behind it
-            clock = max(clock, self.lockstep.newest)
-        return clock * 1e-9
+        """The node clock (free-running; lockstep takes everything in at its frame's stamp)."""
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_estimates(self, msg: DistanceEstimateArray) -> None:
         self._take_estimates(msg)
@@ -147,7 +149,14 @@ class AvoidanceNode(Node):
         """The one command for a lockstep frame, computed at its stamp."""
         if frame is None:
             return
-        twist = self._command(frame * 1e-9)
+        now = frame * 1e-9  # the in-process loop's clock: the frame's stamp
+        for kind, item in self._held.due(frame):
+            if kind == FRAME:
+                assert item is not None
+                self._observe_estimates(now, *item)
+            else:
+                self.controller.observe_near_collision(now)
+        twist = self._command(now)
         stamped = TwistStamped(twist=twist)
         stamped.header.stamp.sec, stamped.header.stamp.nanosec = divmod(frame, 10**9)
         stamped.header.frame_id = 'base_link'
@@ -174,13 +183,24 @@ class AvoidanceNode(Node):
                 f'only NaN distances from a learner with {msg.training_samples} samples',
             )
             return
-        before = self.controller.counters.rejected_estimates
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        self.controller.observe_estimates(self._now(), regions, stamp if stamp > 0 else None)
+        if self.lockstep is not None:  # taken in when its frame is answered
+            self._held.on_estimates(stamp_ns(msg.header), (regions, stamp if stamp > 0 else None))
+            return
+        if self._observe_estimates(self._now(), regions, stamp if stamp > 0 else None):
+            if self.params['command_on_estimate']:
+                self._on_timer()
+
+    def _observe_estimates(
+        self, now: float, regions: dict[str, RegionEstimate], stamp: float | None
+    ) -> bool:
+        """Give the controller one estimate array; False (counted) if it held a negative one."""
+        before = self.controller.counters.rejected_estimates
+        self.controller.observe_estimates(now, regions, stamp)
         if self.controller.counters.rejected_estimates > before:
             self.rejections.reject('negative_estimate', 'negative distance estimate ignored')
-        elif self.params['command_on_estimate'] and self.lockstep is None:
-            self._on_timer()
+            return False
+        return True
 
     def _carries_a_distance(self, regions: dict[str, RegionEstimate]) -> bool:
         source = self.params['estimate_source']
@@ -191,6 +211,9 @@ class AvoidanceNode(Node):
         return False
 
     def _on_near_collision(self, msg: NearCollision) -> None:
+        if self.lockstep is not None:  # taken in when its frame is answered
+            self._held.on_near_collision(stamp_ns(msg.header))
+            return
         self.controller.observe_near_collision(self._now())
 
     def _on_timer(self) -> None:
@@ -226,6 +249,7 @@ class AvoidanceNode(Node):
         }
         if self.lockstep is not None:
             values['lockstep_answers'] = self.lockstep.answers
+            values['lockstep_held_inputs'] = self._held.held
         values.update(status.counters)
         values.update({f'rejected_{k}': v for k, v in self.rejections.counts.items()})
         if status.estimates_stale:

@@ -5,6 +5,7 @@ import pytest
 from delfly_ssl_learner.core.lockstep import (
     FRAME,
     NEAR_COLLISION,
+    AvoidanceInputOrder,
     LearnerInputOrder,
     LockstepAnswers,
     stamp_ns,
@@ -94,3 +95,15 @@ def test_too_much_held_is_released_in_stamp_order_and_counted():
         (NEAR_COLLISION, 'nc'),
     ]
     assert order.overflows == 1 and order.held == 0
+
+
+def test_the_avoidance_takes_a_frames_near_collision_before_its_estimates_at_its_answer():
+    order: AvoidanceInputOrder[str] = AvoidanceInputOrder()
+    order.on_estimates(N2, 'e2')  # the learner answered first
+    order.on_near_collision(N2)
+    order.on_estimates(N1, 'e1')  # a late one of the frame before
+    order.on_estimates(N3, 'e3')  # the next frame's: not yet due
+    assert order.held == 4
+    assert order.due(N2) == [(FRAME, 'e1'), (NEAR_COLLISION, None), (FRAME, 'e2')]
+    assert order.held == 1 and order.due(N2) == []
+    assert order.due(N3) == [(FRAME, 'e3')] and order.held == 0

@@ -10,6 +10,8 @@ import pytest
 from builtin_interfaces.msg import Time
 from delfly_runtime.qos import RELIABLE, SENSOR_DATA
 from delfly_ssl_learner.avoidance_node import AvoidanceNode
+from delfly_ssl_learner.core.avoidance import AvoidanceController
+from delfly_ssl_learner.core.estimates import RegionEstimate
 from delfly_ssl_learner.core.in_flight import FROZEN
 from delfly_ssl_learner.proximity_node import ProximityNode
 from geometry_msgs.msg import Twist, TwistStamped
@@ -86,6 +88,80 @@ def test_the_avoidance_node_answers_each_frame_once_when_both_chains_have(contex
         checked.publish(header(1.1))  # a repeat answers nothing
         harness.spin_for(0.3)
         assert len(answers) == 2 and node.lockstep is not None and node.lockstep.answers == 2
+    finally:
+        harness.close()
+
+
+def test_the_avoidance_node_takes_a_frames_inputs_in_the_in_process_order(context) -> None:
+    """A frame's estimates arriving before its near collision (and before /clock) still
+    steer as the in-process loop steers: near collision, then estimates, at the frame's
+    stamp. Taken in on arrival, the near left of frame 1.2 turned the evasive turn right."""
+    node = AvoidanceNode(
+        context=context,
+        parameter_overrides=[
+            Parameter('lockstep', value=True),
+            Parameter('vision_start_time', value=0.0),
+            Parameter('evasive_direction', value='seen_side'),
+        ],
+    )
+    reference = AvoidanceController(AvoidanceNode._config(node.params.values()))
+    harness = Harness(context, node)
+    answers: list[TwistStamped] = []
+    probe = harness.probe
+    probe.create_subscription(TwistStamped, 'cmd_vel_stamped', answers.append, RELIABLE)
+    checked = probe.create_publisher(Header, 'proximity/checked', RELIABLE)
+    near = probe.create_publisher(NearCollision, 'near_collision', RELIABLE)
+    estimates = probe.create_publisher(DistanceEstimateArray, 'distance/estimates', RELIABLE)
+
+    def frame_estimates(seconds: float, front: float, left: float) -> DistanceEstimateArray:
+        msg = estimate_array(front, left)
+        msg.training_samples = 10
+        msg.header.stamp = stamp(seconds)
+        return msg
+
+    def regions(msg: DistanceEstimateArray) -> dict[str, RegionEstimate]:
+        return {
+            e.region: RegionEstimate(
+                region=e.region,
+                distance=float(e.distance),
+                distance_filtered=float(e.distance_filtered),
+                spread=float(e.spread),
+            )
+            for e in msg.estimates
+        }
+
+    try:
+        assert harness.spin_until(
+            lambda: (
+                all(p.get_subscription_count() for p in (checked, near, estimates))
+                and probe.count_publishers('cmd_vel_stamped') > 0
+            )
+        )
+        harness.spin_for(0.5)
+        open_room = frame_estimates(1.1, 3.0, 3.0)
+        estimates.publish(open_room)
+        checked.publish(header(1.1))
+        assert harness.spin_until(lambda: len(answers) == 1)
+        # Frame 1.2: its estimates (a wall near on the left) first, then its near collision.
+        wall_left = frame_estimates(1.2, 3.0, 0.3)
+        estimates.publish(wall_left)
+        harness.spin_for(0.3)
+        collision = NearCollision(trigger_distance=0.5, speed=0.55)
+        collision.header.stamp = stamp(1.2)
+        near.publish(collision)
+        harness.spin_for(0.3)
+        assert len(answers) == 1 and node._held.held == 2  # held for the frame's answer
+        checked.publish(header(1.2))
+        assert harness.spin_until(lambda: len(answers) == 2)
+        reference.observe_estimates(1.1, regions(open_room), 1.1)
+        reference.update(1.1)
+        reference.observe_near_collision(1.2)  # the in-process order
+        reference.observe_estimates(1.2, regions(wall_left), 1.2)
+        expected = reference.update(1.2)
+        assert node.controller.counters.evasive_turns == 1
+        assert answers[1].twist.angular.z == pytest.approx(expected.angular_z, abs=1e-6)
+        assert answers[1].twist.angular.z > 0  # left: the side seen open before the wall
+        assert node._held.held == 0
     finally:
         harness.close()
 

@@ -68,6 +68,42 @@ class LockstepAnswers:
 FRAME, NEAR_COLLISION = 'frame', 'near_collision'
 
 
+class AvoidanceInputOrder(Generic[Item]):
+    """The avoidance controller's inputs in lockstep, taken in when their frame is answered.
+
+    The in-process loop gives the controller a frame's near collision, then its estimates,
+    then asks for the command, all at the frame's stamp. Over DDS the near collision (from the
+    proximity node) and the estimates (from the learner) arrive in either order, and the node
+    clock (/clock) may still be at the previous frame when they do: taken in on arrival, the
+    same seed turned a frame earlier or later on another run. This holds both until the frame
+    is answered; `due` returns them in the in-process order: oldest frame first, at one stamp
+    the near collision before the estimates. Stamps are integer nanoseconds.
+    """
+
+    def __init__(self) -> None:
+        self._held: list[tuple[int, int, str, Item | None]] = []
+
+    def on_near_collision(self, stamp: int) -> None:
+        """A near collision of the frame with this stamp arrived."""
+        self._held.append((stamp, 0, NEAR_COLLISION, None))
+
+    def on_estimates(self, stamp: int, estimates: Item) -> None:
+        """The estimates of the frame with this stamp arrived."""
+        self._held.append((stamp, 1, FRAME, estimates))
+
+    def due(self, frame: int) -> list[tuple[str, Item | None]]:
+        """What to take in before answering `frame`: (NEAR_COLLISION, None) or
+        (FRAME, estimates), of this frame and any before it."""
+        ready = sorted((e for e in self._held if e[0] <= frame), key=lambda e: e[:2])
+        self._held = [entry for entry in self._held if entry[0] > frame]
+        return [(kind, item) for _, _, kind, item in ready]
+
+    @property
+    def held(self) -> int:
+        """Inputs waiting for their frame's answer (for diagnostics)."""
+        return len(self._held)
+
+
 class LearnerInputOrder(Generic[Frame, Item]):
     """The learner's inputs in lockstep, taken in in the in-process loop's order.
 

@@ -182,3 +182,29 @@ def test_closed_loop_refuses_what_only_the_learning_suite_takes(tmp_path):
             rooms_main(['--closed-loop', '--rooms', 'paper', *extra])
     with pytest.raises(SystemExit):  # a group fly-in-process does not have
         rooms_main(['--closed-loop', '--rooms', 'paper', '--set', 'in_flight.seconds=3'])
+
+
+def test_a_flight_that_fails_is_named_after_the_others_are_reported(tmp_path, monkeypatch):
+    from delfly_bringup.experiments import closed_loop_suite
+
+    fly = closed_loop_suite.fly_run
+
+    def fly_or_fail(run: closed_loop_suite.ClosedLoopRun) -> dict:
+        if run.seed == 2:
+            raise RuntimeError('the simulator lost its room')
+        return fly(run)
+
+    monkeypatch.setattr(closed_loop_suite, 'fly_run', fly_or_fail)
+    with pytest.raises(closed_loop_suite.ClosedLoopError, match='1 of 2 flights failed'):
+        closed_loop_suite.run_closed_loop_suite(
+            ['paper'],
+            [1, 2],
+            (),
+            duration=20.0,
+            sets={'histogram': {'in_flight_seconds': 3.0}},
+            output=tmp_path,
+        )
+    report = json.loads((tmp_path / 'closed_loop.json').read_text())
+    assert [flight['seed'] for flight in report['flights']] == [1]
+    assert report['failed'] == ['paper seed 2 clean: RuntimeError: the simulator lost its room']
+    assert report['totals']['flights'] == 1

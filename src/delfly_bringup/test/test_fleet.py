@@ -42,6 +42,23 @@ def test_a_failing_task_is_named_with_its_cause():
         run_tasks(power, [(2, 1)], [])
 
 
+def test_with_a_failure_list_the_other_tasks_run_on_and_the_failure_is_named():
+    failures: list[FleetError] = []
+    stream = io.StringIO()
+    results = run_tasks(
+        power,
+        [(2, 1), (-2, 1), (3, 2)],
+        ['two', 'minus two', 'three'],
+        progress=ProgressBar(3, 'test', stream),
+        failures=failures,
+    )
+    assert results == [2, None, 9]
+    assert [str(f) for f in failures] == ['minus two: ValueError: no negative bases here']
+    assert isinstance(failures[0].__cause__, ValueError)
+    lines = stream.getvalue().splitlines()
+    assert lines[1].endswith('minus two: FAILED') and '3/3' in lines[2]
+
+
 def test_the_bar_counts_time_and_says_where_tasks_run():
     now = [100.0]
     bar = ProgressBar(4, 'rooms', io.StringIO(), monotonic=lambda: now[0])

@@ -139,3 +139,27 @@ def test_suite_flies_a_room_file_and_names_it_by_its_name(tmp_path):
     bad.write_text('size: {width: 3.0, depth: 3.0, height: 2.5}\nstart: {x: 9.0, y: 1.0}\n')
     with pytest.raises(SystemExit):
         room_suite.main(['--room', str(bad), *SHORT])
+
+
+def test_a_room_that_fails_is_named_and_the_others_are_still_tabled(tmp_path, capsys):
+    """A room whose in-flight dictionary is never learned (every surface one plain grey)
+    fails; the room after it is flown and tabled, and the exit code says one failed."""
+    blank, den = tmp_path / 'blank.yaml', tmp_path / 'den.yaml'
+    plain = ', '.join(
+        f'{side}: procedural:plain:1'
+        for side in ('west', 'east', 'south', 'north', 'floor', 'ceiling')
+    )
+    common = (
+        'role: choosing\nsize: {width: 3.0, depth: 3.0, height: 2.5}\nstart: {x: 0.8, y: 0.8}\n'
+    )
+    blank.write_text(f'name: blank\n{common}textures: {{{plain}}}\n', encoding='utf-8')
+    den.write_text(f'name: den\n{common}', encoding='utf-8')
+    output = tmp_path / 'out'
+    args = ['--room', str(blank), '--room', str(den), *SHORT, '--trouble', 'none']
+    assert room_suite.main([*args, '--learners', 'knn', '--output', str(output)]) == 1
+    document = json.loads((output / 'rooms.json').read_text())
+    assert [result['room'] for result in document['rooms']] == ['den']
+    (failure,) = document['failed']
+    assert 'blank.yaml' in failure and 'before the dictionary was learned' in failure
+    assert '| den | choosing |' in (output / 'table.md').read_text()
+    assert 'blank.yaml: FAILED' in capsys.readouterr().out

@@ -42,7 +42,7 @@ from delfly_ssl_learner.core.evaluation import pearson
 
 from delfly_bringup.errors import BringupError
 from delfly_bringup.experiments.closed_loop import SECOND_FLIGHT_SEED_OFFSET
-from delfly_bringup.experiments.fleet import ProgressBar, run_tasks, where
+from delfly_bringup.experiments.fleet import FleetError, ProgressBar, run_tasks, where
 from delfly_bringup.experiments.flight_log import FlightLog, truth_at
 from delfly_bringup.experiments.inprocess_flight import LoopSettings, fly_in_process, fly_keeping
 from delfly_bringup.experiments.report import count_at, near_collision_rates
@@ -256,7 +256,9 @@ def run_closed_loop_suite(
     scheduler: str | None = None,
     output: Path | None = None,
 ) -> dict[str, Any]:
-    """Fly every room x seed x condition (clean; and `troubles` when any) and report."""
+    """Fly every room x seed x condition (clean; and `troubles` when any) and report. A
+    flight that fails is named in the report's `failed` (and raised as ClosedLoopError once
+    the others are reported): hours of flights are not lost to one."""
     conditions: list[tuple[str, ...]] = [()] + ([troubles] if troubles else [])
     unknown = [name for name in protocols if name not in PROTOCOLS]
     if unknown:
@@ -275,6 +277,7 @@ def run_closed_loop_suite(
         flush=True,
     )
     progress = ProgressBar(len(runs), '[closed-loop]')
+    failures: list[FleetError] = []
     results = run_tasks(
         fly_run,
         [(run,) for run in runs],
@@ -282,8 +285,14 @@ def run_closed_loop_suite(
         workers=jobs,
         scheduler=scheduler,
         progress=progress,
+        failures=failures,
     )
-    report = {'flights': results, 'totals': totals(results)}
+    results = [result for result in results if result is not None]
+    report = {
+        'flights': results,
+        'totals': totals(results),
+        'failed': [str(failure) for failure in failures],
+    }
     text = table(results)
     print(text)
     print(json.dumps(report['totals'], indent=1))
@@ -293,4 +302,8 @@ def run_closed_loop_suite(
         (output / 'closed_loop.md').write_text(text + '\n')
         (output / 'contacts.md').write_text(contact_table(results) + '\n')
         print(f'[closed-loop] results in {output}')
+    if failures:
+        raise ClosedLoopError(
+            f'{len(failures)} of {len(runs)} flights failed, the first: {failures[0]}'
+        ) from failures[0]
     return report

@@ -80,6 +80,10 @@ class ProgressBar:
             self.stream.write(text + '\n')
         self.stream.flush()
 
+    def fail(self, label: str) -> None:
+        """One more task ended, without a result."""
+        ProgressBar.advance(self, f'{label}: FAILED')
+
 
 def _clock(seconds: float) -> str:
     if not math.isfinite(seconds):
@@ -123,14 +127,26 @@ def run_tasks(
     scheduler: str | None = None,
     progress: ProgressBar | None = None,
     on_result: Callable[[int, Any], None] | None = None,
+    failures: list[FleetError] | None = None,
 ) -> list[Any]:
     """`function(*arguments[i])` for every i, where `workers` and `scheduler` say (module
     doc); the results in the order of `arguments`. `on_result(i, result)` sees each one as
-    it finishes. The first task that raises ends the run: the others are cancelled and
-    FleetError names the task (chained to its exception)."""
+    it finishes. A task that raises is named by a FleetError (chained to its exception):
+    without `failures` the first one ends the run (the others are cancelled) and is raised;
+    with it, each is appended there, its result stays None and the others run on (a
+    suite of hours keeps the rooms that finished)."""
     if len(labels) != len(arguments):
         raise ValueError('one label per task')
     results: list[Any] = [None] * len(arguments)
+
+    def failed(index: int, exc: Exception) -> None:
+        error = FleetError(f'{labels[index]}: {type(exc).__name__}: {exc}')
+        if failures is None:
+            raise error from exc
+        error.__cause__ = exc
+        failures.append(error)
+        if progress is not None:
+            progress.fail(labels[index])
 
     def finished(index: int, result: Any) -> None:
         results[index] = result
@@ -144,7 +160,8 @@ def run_tasks(
             try:
                 result = function(*args)
             except Exception as exc:  # a run that failed: name it, keep its cause
-                raise FleetError(f'{labels[index]}: {type(exc).__name__}: {exc}') from exc
+                failed(index, exc)
+                continue
             finished(index, result)
         return results
     with _Client(workers, scheduler) as client:
@@ -161,7 +178,8 @@ def run_tasks(
                 try:
                     result = future.result()
                 except Exception as exc:  # raised in the worker, re-raised here
-                    raise FleetError(f'{labels[index]}: {type(exc).__name__}: {exc}') from exc
+                    failed(index, exc)
+                    continue
                 finished(index, result)
         except BaseException:
             client.cancel(futures)

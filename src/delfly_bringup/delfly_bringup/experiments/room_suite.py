@@ -645,11 +645,13 @@ def run_suite(
     variants: Mapping[str, SuiteSettings] | None = None,
     scheduler: str | None = None,
     bar: ProgressBar | None = None,
+    failures: list[FleetError] | None = None,
 ) -> list[dict[str, Any]]:
     """Every room × seed × setting (`variants`: label -> settings; none: `settings` alone;
     `frames` keeps every rendered flight),
     on a local Dask cluster of `jobs` workers, on `scheduler`'s cluster, or here (jobs 1);
-    the results in the order rooms, then seeds, then settings, wherever they ran."""
+    the results in the order rooms, then seeds, then settings, wherever they ran. With
+    `failures`, a run that fails is appended there and left out; the others run on."""
     chosen = {'': settings} if not variants else dict(variants)
     runs = [
         SuiteRun(room, seed, setting)
@@ -664,7 +666,7 @@ def run_suite(
         if progress is not None:
             progress(result)
 
-    return run_tasks(
+    results = run_tasks(
         suite_task,
         arguments,
         [run.label(count) for run in runs],
@@ -672,7 +674,9 @@ def run_suite(
         scheduler=scheduler,
         progress=bar,
         on_result=finished,
+        failures=failures,
     )
+    return [result for result in results if result is not None]
 
 
 LABELS = {
@@ -1053,6 +1057,7 @@ def main(argv: list[str] | None = None) -> int:
         return line
 
     bar = _DoneBar(count, finished)
+    failures: list[FleetError] = []
     try:
         results = run_suite(
             names,
@@ -1065,9 +1070,14 @@ def main(argv: list[str] | None = None) -> int:
             variants=variants,
             scheduler=args.scheduler,
             bar=bar,
+            failures=failures,
         )
-    except FleetError as exc:
+    except FleetError as exc:  # the cluster, not a run
         print(f'[rooms] error: {exc}', file=sys.stderr)
+        return 1
+    for failure in failures:  # the rooms that finished are still tabled below
+        print(f'[rooms] error: {failure}', file=sys.stderr)
+    if not results:
         return 1
     roles = {room_label(name): roles[room_label(name)] for name in names}
     text = table(results, roles)
@@ -1089,6 +1099,7 @@ def main(argv: list[str] | None = None) -> int:
             'rooms': results,
             'roles': roles,
             'mean_over_rooms': means,
+            'failed': [str(failure) for failure in failures],
         }
         if variants:
             document['variants'] = {
@@ -1098,6 +1109,12 @@ def main(argv: list[str] | None = None) -> int:
         (args.output / 'rooms.json').write_text(json.dumps(document, indent=1) + '\n')
         (args.output / 'table.md').write_text(text + '\n')
         print(f'[rooms] results in {args.output}')
+    if failures:
+        print(
+            f'[rooms] {len(failures)} of {count} runs failed (above); the table has the others',
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 

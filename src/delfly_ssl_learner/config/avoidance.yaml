@@ -19,6 +19,7 @@
     vision_turn_direction: left   # left (the paper) | away: right when the left estimate is
     turn_away_margin: 0.3         # m nearer than the front one (an oblique approach on the left)
     vision_turn_rate: 1.5         # rad/s, left positive (turn radius 0.37 m at 0.55 m/s)
+    vision_turn_speed_factor: 1.0 # share of forward_speed during a vision turn (1: the paper)
     estimate_source: filtered     # filtered (distance_filtered) | raw (distance) | nearer
     front_region: front
     left_region: left

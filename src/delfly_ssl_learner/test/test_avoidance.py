@@ -239,6 +239,23 @@ def test_a_vision_turn_turns_on_its_extra_angle_once_the_estimates_clear():
         AvoidanceConfig(vision_turn_extra_deg=-5.0).validate()
 
 
+def test_a_vision_turn_flies_at_its_share_of_the_speed_and_straight_flight_at_full():
+    controller = vision_controller(vision_turn_speed_factor=0.5, vision_turn_extra_deg=0.0)
+    controller.update(0.0)
+    controller.observe_estimates(0.0, estimates(front=0.8, left=3.0))
+    turn = controller.update(0.1)
+    assert turn.behaviour == 'vision_turn' and turn.linear_x == pytest.approx(0.275)
+    controller.observe_estimates(0.2, estimates(front=3.0, left=3.0))
+    straight = controller.update(0.2)
+    assert straight.behaviour == 'straight' and straight.linear_x == pytest.approx(0.55)
+    paper = vision_controller()  # 1: the paper's vision turn, at the straight flight speed
+    paper.observe_estimates(0.0, estimates(front=0.8, left=3.0))
+    assert paper.update(0.1).linear_x == pytest.approx(0.55)
+    for bad in (0.0, -0.5, 1.5, math.nan):
+        with pytest.raises(AvoidanceConfigError, match='vision_turn_speed_factor'):
+            AvoidanceConfig(vision_turn_speed_factor=bad).validate()
+
+
 def test_without_the_proximity_reflex_vision_alone_steers_once_it_is_on():
     controller = AvoidanceController(
         AvoidanceConfig(proximity_reflex=False, vision_start_time=5.0)

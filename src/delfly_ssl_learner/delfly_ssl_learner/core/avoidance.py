@@ -125,6 +125,12 @@ class AvoidanceConfig:
         'vehicle that turned away from a wall met obliquely leaves it instead of flying '
         'along it, its blind right side to the wall',
     )
+    vision_turn_speed_factor: float = described(
+        1.0,
+        'forward speed during a vision turn, as a share of the straight flight speed (1: the '
+        'paper): slower, the turn is tighter (radius speed / vision_turn_rate) and sweeps the '
+        "vehicle's body less far towards what the range sensor does not see",
+    )
     vision_start_time: float = described(
         -1.0, 'switch from proximity-only to vision control at this time, s; -1 never, 0 at once'
     )
@@ -199,6 +205,11 @@ class AvoidanceConfig:
         ):
             finite(name, low=0.0)
         finite('evasive_angle_max', positive=True)
+        finite('vision_turn_speed_factor', positive=True)
+        if self.vision_turn_speed_factor > 1.0:
+            raise AvoidanceConfigError(
+                f'vision_turn_speed_factor must be <= 1, got {self.vision_turn_speed_factor}'
+            )
         finite('vision_start_time')
         if self.evasive_angle_max > 360.0:
             raise AvoidanceConfigError(
@@ -547,7 +558,9 @@ class AvoidanceController:
             else:  # the turn has ended: its extra angle
                 self.counters.vision_turn_extra_updates += 1
             command = Command(
-                speed, self._vision_turn_sign * config.vision_turn_rate, BEHAVIOUR_VISION_TURN
+                speed * config.vision_turn_speed_factor,
+                self._vision_turn_sign * config.vision_turn_rate,
+                BEHAVIOUR_VISION_TURN,
             )
         else:
             if vision and not stale and not self._informed():

@@ -119,6 +119,7 @@ def test_the_paper_preset_names_table_parameters_with_their_types():
         'left_threshold': 1.5,
         'evasive_direction': 'random',
         'vision_turn_extra_deg': 0.0,
+        'evasive_speed': 0.2,
     }
     assert preset['histogram']['in_flight_textons'] == 24
     assert (preset['histogram']['grid_columns'], preset['histogram']['grid_rows']) == (10, 7)

@@ -40,7 +40,7 @@
     evasive_angle_min: 90.0       # degrees
     evasive_angle_max: 180.0      # degrees
     evasive_turn_rate: 1.5        # rad/s
-    evasive_speed: 0.2            # m/s (turn radius 0.13 m: inside the 0.5 m sensor range)
+    evasive_speed: 0.05           # m/s (turn radius 0.03 m: nearly in place; 0.2 before)
     seed: 0
     diagnostics_period: 1.0       # s
 # The paper's settings (tools/fly --paper-defaults):
@@ -48,3 +48,4 @@
 #   left_threshold: 1.5
 #   evasive_direction: random
 #   vision_turn_extra_deg: 0.0
+#   evasive_speed: 0.2            (the paper gives none; its preset's figures were flown so)

@@ -111,7 +111,7 @@ def test_vision_rules_near_collision_and_bad_estimates(context):
         graph.send_estimates(3.0, 1.4)  # left below 1.5: turn left
         assert graph.wait_twist(0.55, 1.0)
         graph.send_near_collision()  # evasive turn, to the right as configured
-        assert graph.wait_twist(0.2, -1.5)
+        assert graph.wait_twist(0.05, -1.5)
         # Bad estimates: negative and duplicated regions are counted, never crash the node.
         graph.send_estimates(-1.0, 3.0, extra=(('left', 0.1),))
         rejected = graph.node.rejections.counts

@@ -39,6 +39,7 @@ PAPER_AVOIDANCE = dataclasses.replace(
     evasive_direction='random',  # the paper's simulation: a random side at every wall
     vision_turn_extra_deg=0.0,  # the paper's vision turn ends with its threshold
     vision_turn_speed_factor=1.0,  # and flies it at the straight flight speed
+    evasive_speed=0.2,  # the paper gives none; the preset's figures were flown at 0.2 m/s
 )
 # The paper learns from every trigger (learner node parameter names).
 PAPER_LEARNER: dict[str, Any] = {'trigger_approach_readings': 0, 'trigger_doubt_distance': 0.0}

@@ -163,7 +163,9 @@ class AvoidanceConfig:
         1.5, 'turn rate of the evasive turn after a near collision, rad/s'
     )
     evasive_speed: float = described(
-        0.2, 'forward speed during the evasive turn, m/s (turn radius 0.13 m)'
+        0.05,
+        'forward speed during the evasive turn, m/s (turn radius 0.03 m at 1.5 rad/s: nearly '
+        'in place, so the body does not sweep into what the range sensor saw; 0.2 before)',
     )
     evasive_angle_min: float = described(90.0, 'smallest evasive turn, degrees')
     evasive_angle_max: float = described(

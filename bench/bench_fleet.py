@@ -10,7 +10,12 @@ folder, without a flight cache (every run renders its flights), and prints
     BENCH fleet_<layout>_48 wall=<s> speedup=<here / layout> equal=<yes|no> load=<1-min>
 
 equal: rooms.json without its wall times (fleet.without_wall_times) is the in-process
-run's to the last digit. Run from the repository root:
+run's to the last digit. First it prints what the machine gives two processes at once (a
+pure-Python loop timed alone and as two processes side by side; 2.00 on two real cores):
+
+    BENCH fleet_machine_parallel_speedup=<two loops' work per second / one's>
+
+Run from the repository root:
 
     source env.sh && python bench/bench_fleet.py [--seeds 8] [--duration 20]
         [--held-out-duration 10] [--scheduler tcp://HOST:8786]
@@ -40,6 +45,31 @@ ROOMS = ('paper', 'studio', 'workshop', 'gallery', 'tiled', 'hall')
 
 def load() -> str:
     return Path('/proc/loadavg').read_text().split()[0]
+
+
+SPIN = (
+    'import time\n'
+    't = time.perf_counter()\n'
+    'x = 0\n'
+    'for i in range(10_000_000):\n'
+    '    x += i\n'
+    'print(time.perf_counter() - t)\n'
+)
+
+
+def parallel_speedup() -> float:
+    """How much more work two CPU-bound processes get done at once than one alone."""
+
+    def spin(count: int) -> float:
+        processes = [
+            subprocess.Popen([sys.executable, '-c', SPIN], stdout=subprocess.PIPE, text=True)
+            for _ in range(count)
+        ]
+        return max(float(p.communicate()[0]) for p in processes)
+
+    alone = min(spin(1) for _ in range(2))
+    together = min(spin(2) for _ in range(2))
+    return 2 * alone / together
 
 
 def sweep(folder: Path, args: argparse.Namespace, where: list[str]) -> tuple[float, dict]:
@@ -73,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--scheduler', help='also on this running cluster (tcp://HOST:PORT)')
     args = parser.parse_args(argv)
     runs = len(ROOMS) * args.seeds
+    print(f'BENCH fleet_machine_parallel_speedup={parallel_speedup():.2f}', flush=True)
     layouts = [('here', ['--jobs', '1'])]  # first: the reference
     if args.local:
         layouts.append(('local_dask_2', ['--jobs', '2']))
